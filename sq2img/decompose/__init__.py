@@ -57,7 +57,8 @@ class DecompositionResult:
     existence : (K,) float ndarray
         Network existence probability of each primitive (1 for the k-means baseline).
     chamfer : float
-        Two-sided mean Chamfer proxy in the normalised frame (radius 0.5) after refinement.
+        Two-sided L2 Chamfer proxy (mean squared distances) in the normalised frame (radius 0.5)
+        after refinement.
     centre : (3,) ndarray
         Normalisation centre (input units).
     factor : float
@@ -91,16 +92,22 @@ def _cached_model(weights, device):
     return _MODEL_CACHE[key]
 
 
-def _prepare(points, count, rng):
-    """Normalised float32 subsample (count, 3), with the centre (3,) and factor of the transform."""
-    points = np.asarray(points, dtype=np.float64)
+def _normalisation(points):
+    """Centre (3,) and factor of the map ``(x - centre) * factor`` into the sphere of radius 0.5."""
     centre = 0.5 * (points.min(0) + points.max(0))
     radius = float(np.sqrt(((points - centre) ** 2).sum(1)).max())
     # A cloud of identical points still gets a finite frame: a radius at float64 resolution.
     floor = 1e-9 * max(1.0, float(np.abs(centre).max()))
-    factor = 0.5 / max(radius, floor)
-    pick = rng.choice(len(points), size=count, replace=len(points) < count)
-    return ((points[pick] - centre) * factor).astype(np.float32), centre, factor
+    return centre, 0.5 / max(radius, floor)
+
+
+def _normalised_batch(clouds, frames, count, rng):
+    """(B, count, 3) float32 tensor: each cloud subsampled (or repeated) and mapped by its frame."""
+    batch = []
+    for points, (centre, factor) in zip(clouds, frames, strict=True):
+        pick = rng.choice(len(points), size=count, replace=len(points) < count)
+        batch.append(((points[pick] - centre) * factor).astype(np.float32))
+    return torch.as_tensor(np.stack(batch))
 
 
 def kmeans_initialisation(points, k, seed=0):
@@ -361,10 +368,10 @@ def _unrefined(points, pred):
     return params, pred["active"], chamfer.float()
 
 
-def _best_hypothesis(pred, params, active, chamfer, count, per_primitive=2e-4):
-    """Per object, the strategy with the lowest proxy plus ``per_primitive`` per primitive."""
+def _best_hypothesis(pred, params, active, chamfer, count, per_primitive=0.01):
+    """Per object, the strategy with the lowest proxy, raised by ``per_primitive`` (relative) per primitive."""
     b = active.shape[0] // count
-    score = (chamfer + per_primitive * active.sum(1)).reshape(count, b)
+    score = (chamfer * (1 + per_primitive * active.sum(1))).reshape(count, b)
     score = torch.nan_to_num(score, nan=float("inf"))
     pick = score.argmin(0) * b + torch.arange(b)
     exist = pred["exist"]
@@ -390,6 +397,7 @@ def decompose_objects(
     grow_limit=8,
     grow_rounds=None,
     polish_iterations=30,
+    polish_points=4096,
     seed=0,
 ):
     """Decompose many objects at once (batched network and batched LM).
@@ -437,6 +445,10 @@ def decompose_objects(
     polish_iterations : int
         LM iterations on the chosen fit when several strategies were tried or the fit was grown
         or pruned (0 to skip).
+    polish_points : int, optional
+        Points of each object used by that polish (a denser sample than ``points_per_object``:
+        the chosen fit is refined once, so it can afford more points); ``None`` uses the same
+        points as the rest of the refinement.
     seed : int
         Seed of the subsampling.
 
@@ -448,7 +460,7 @@ def decompose_objects(
         raise Sq2imgError(f"--max-primitives {max_primitives}: must be at least 1: give a positive count")
     device = resolve_device(device)
     rng = np.random.default_rng(seed)
-    originals, prepared = [], []
+    originals, frames = [], []
     for cloud in clouds:
         points = cloud[0] if isinstance(cloud, tuple) else cloud
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -456,10 +468,10 @@ def decompose_objects(
         if len(points) == 0:
             raise Sq2imgError("decompose: an object has no finite points: remove it or fix its coordinates")
         originals.append(points)
-        prepared.append(_prepare(points, points_per_object, rng))
-    if not prepared:
+        frames.append(_normalisation(points))
+    if not originals:
         return []
-    batch = torch.as_tensor(np.stack([p[0] for p in prepared]))
+    batch = _normalised_batch(originals, frames, points_per_object, rng)
     strategies = (init,) if isinstance(init, str) else tuple(init)
     # With pruning, the cap is applied after refinement so LM starts from every candidate.
     pruning = refine and prune_tolerance is not None
@@ -482,8 +494,11 @@ def decompose_objects(
     if refine and polish_iterations and extended:
         # A last LM pass on each object's chosen fit only (growing and pruning end with short ones).
         lm_device = device if device.type == "cuda" else torch.device("cpu")
+        dense = batch
+        if polish_points is not None and polish_points != points_per_object:
+            dense = _normalised_batch(originals, frames, polish_points, rng)
         out = levenberg_marquardt(
-            batch.to(lm_device),
+            dense.to(lm_device),
             *(p.to(lm_device) for p in params),
             active.to(lm_device),
             iterations=polish_iterations,
@@ -494,7 +509,7 @@ def decompose_objects(
     exist = pred["exist"]
     results = []
     arrays = [p.numpy().astype(np.float64) for p in params]
-    for b, (points, (_, centre, factor)) in enumerate(zip(originals, prepared, strict=True)):
+    for b, (points, (centre, factor)) in enumerate(zip(originals, frames, strict=True)):
         act = active[b].numpy()
         prims = _to_primitives(*(a[b] for a in arrays), act, centre, factor)
         results.append(

@@ -329,21 +329,26 @@ def _primitive_distances(points, valid, samples, budget=2e7):
 
 
 def _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active):
-    """Area-weighted two-sided Chamfer proxy (B,) for the primitives in ``active`` (B, P)."""
+    """Area-weighted two-sided squared-distance (L2) Chamfer proxy (B,) of the primitives in ``active`` (B, P).
+
+    Squared distances, like the L2 Chamfer of the evaluation and the least squares LM minimises: a
+    mean of plain distances prefers fits that miss a few parts badly to fits that are slightly off
+    everywhere, which is the wrong choice for L2.
+    """
     validf = valid.to(point_to_prim.dtype)
     acc = point_to_prim.masked_fill(~active[:, None, :], float("inf")).min(-1).values
-    acc = (torch.nan_to_num(acc, posinf=1e3) * validf).sum(-1) / validf.sum(-1).clamp_min(1)
+    acc = (torch.nan_to_num(acc**2, posinf=1e3) * validf).sum(-1) / validf.sum(-1).clamp_min(1)
     weight = area * active
-    comp = (sample_to_cloud.mean(-1) * weight).sum(-1) / weight.sum(-1).clamp_min(1e-12)
+    comp = ((sample_to_cloud**2).mean(-1) * weight).sum(-1) / weight.sum(-1).clamp_min(1e-12)
     return torch.nan_to_num(0.5 * (acc + comp), nan=float("inf"))
 
 
 def chamfer_proxy(points, valid, scale, exponents, rotation, translation, active, directions):
-    """Two-sided Chamfer proxy (B,) between points and the active primitives' samples.
+    """Two-sided L2 Chamfer proxy (B,) between points and the active primitives' samples.
 
-    Accuracy is the mean distance from the points to the nearest sample; completeness is each
-    primitive's mean sample-to-cloud distance weighted by its surface area, like the evaluation
-    protocol's area-uniform sampling of the primitives' meshes.
+    Accuracy is the mean squared distance from the points to the nearest sample; completeness is
+    each primitive's mean squared sample-to-cloud distance weighted by its surface area, like the
+    evaluation protocol's area-uniform sampling of the primitives' meshes.
     """
     samples = geometry.sample_surface(scale, exponents, rotation, translation, directions)
     point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples)
