@@ -540,34 +540,48 @@ def grow(
     best = dict(zip(("scale", "exponents", "rotation", "translation"), (p.clone() for p in params), strict=True))
     best["active"] = active.clone()
     best["chamfer_end"] = chamfer_proxy(points, valid, *params, active, directions)
+    # Objects leave the loop once they are full or have no poorly fitted cluster left; each round
+    # samples and refines only the objects still growing.
+    growing = (active.sum(1) < max_primitives) & ~active.all(1)
     for _ in range(max_primitives if rounds is None else rounds):
-        samples = geometry.sample_surface(*params, directions)
-        point_to_prim, _ = _primitive_distances(points, valid, samples)
-        distance = point_to_prim.masked_fill(~active[:, None, :], float("inf")).min(-1).values
-        added = False
-        for k in range(b):
-            if active[k].sum() >= max_primitives or active[k].all():
-                continue
+        index = torch.nonzero(growing)[:, 0]
+        if len(index) == 0:
+            break
+        sub = [t[index] for t in params]
+        samples = geometry.sample_surface(*sub, directions)
+        point_to_prim, _ = _primitive_distances(points[index], valid[index], samples)
+        distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).min(-1).values
+        for row, k in enumerate(index.tolist()):
             pts = points[k][valid[k]]
             members = _poorly_fitted_cluster(
-                pts, distance[k][valid[k]], threshold, 2.5 * threshold, max(8, int(min_share * len(pts)))
+                pts, distance[row][valid[k]], threshold, 2.5 * threshold, max(8, int(min_share * len(pts)))
             )
             if members is None:
+                growing[k] = False
                 continue
             slot = int(torch.nonzero(~active[k])[0, 0])
             for tensor, value in zip(params, box_initialisation(pts[members]), strict=True):
                 tensor[k, slot] = value
             active[k, slot] = True
-            added = True
-        if not added:
+        index = index[growing[index]]
+        if len(index) == 0:
             break
-        out = levenberg_marquardt(points, *params, active, valid=valid, iterations=iterations, dtype=dtype)
-        improved = out["chamfer_end"] < best["chamfer_end"]
+        out = levenberg_marquardt(
+            points[index],
+            *(t[index] for t in params),
+            active[index],
+            valid=valid[index],
+            iterations=iterations,
+            dtype=dtype,
+        )
+        improved = out["chamfer_end"] < best["chamfer_end"][index]
         for key in best:
             mask = improved.reshape(-1, *([1] * (best[key].dim() - 1)))
-            best[key] = torch.where(mask, out[key].to(best[key].dtype), best[key])
-        params = [out[key].clone() for key in ("scale", "exponents", "rotation", "translation")]
-        active = out["active"].clone()
+            best[key][index] = torch.where(mask, out[key].to(best[key].dtype), best[key][index])
+        for tensor, key in zip(params, ("scale", "exponents", "rotation", "translation"), strict=True):
+            tensor[index] = out[key].to(tensor.dtype)
+        active[index] = out["active"]
+        growing &= (active.sum(1) < max_primitives) & ~active.all(1)
     return best
 
 
