@@ -7,8 +7,8 @@ each ``0.5 * (accuracy + completeness)``, the number of primitives and the secon
 
 Methods: ``net`` (network only), ``net+lm`` (network then Levenberg-Marquardt, the paper's
 pipeline), ``kmeans+lm`` (LM from an 8-way k-means split, no network) and ``full`` (the library
-default: network, k-means and single-box starts refined together with growing and pruning, the
-best Chamfer proxy kept per object). Sets: a held-out procedural set (a seed never
+default: network and 4-, 6- and 8-way k-means starts refined together with growing and pruning,
+the best L2 Chamfer proxy kept per object and polished on 4096 points). Sets: a held-out procedural set (a seed never
 used in training) and the real objects of ``--objects`` (evaluation only, never used to train).
 
 Usage::
@@ -120,14 +120,15 @@ def evaluate(items, methods, options):
         rows = []
         for name, points in items:
             start = time.perf_counter()
+            tuning = {"iterations": options.iterations} if options.iterations else {}
             result = decompose_object(
                 points,
                 points_per_object=options.points,
-                iterations=options.iterations,
                 max_primitives=options.max_primitives,
                 device=options.device,
                 weights=options.weights,
                 **METHODS[method],
+                **tuning,
             )
             seconds = time.perf_counter() - start
             normalised = (points - result.centre) * result.factor
@@ -203,7 +204,7 @@ def main(argv=None):
     parser.add_argument("--procedural", type=int, default=18, help="held-out procedural objects (0 to skip)")
     parser.add_argument("--methods", default="net,net+lm,kmeans+lm,full", help="comma list of " + ",".join(METHODS))
     parser.add_argument("--points", type=int, default=2048, help="points per object given to the network and LM")
-    parser.add_argument("--iterations", type=int, default=15, help="LM iterations")
+    parser.add_argument("--iterations", type=int, default=None, help="LM iterations (default: the library's)")
     parser.add_argument("--max-primitives", type=int, default=None)
     parser.add_argument("--scene-objects", type=int, default=50, help="objects in the timed scene (0 to skip)")
     parser.add_argument("--device", default="cpu")

@@ -106,3 +106,67 @@ def test_lm_never_worse_and_never_nan_on_a_bad_start():
     )
     assert torch.isfinite(out["scale"]).all() and torch.isfinite(out["translation"]).all()
     assert (out["chamfer_end"] <= out["chamfer_start"] + 1e-9).all()
+
+
+def _sphere(radius, count=2048):
+    directions = geometry.fibonacci_directions(count, dtype=torch.float64)
+    return radius * directions
+
+
+def test_chamfer_proxy_is_the_squared_distance_between_concentric_spheres():
+    # Points on a sphere of radius 0.3 + 0.02 along the same directions as the samples of a
+    # spherical primitive of radius 0.3: each point's nearest sample is its radial partner (and
+    # back), 0.02 away, so the L2 proxy is 0.02 ** 2 (a mean of plain distances would give 0.02).
+    points = _sphere(0.32, 512)[None]
+    valid = torch.ones(1, points.shape[1], dtype=torch.bool)
+    proxy = refine.chamfer_proxy(
+        points,
+        valid,
+        torch.full((1, 1, 3), 0.3, dtype=torch.float64),
+        torch.ones(1, 1, 2, dtype=torch.float64),
+        torch.eye(3, dtype=torch.float64)[None, None],
+        torch.zeros(1, 1, 3, dtype=torch.float64),
+        torch.ones(1, 1, dtype=torch.bool),
+        geometry.fibonacci_directions(512, dtype=torch.float64),
+    )
+    assert proxy.item() == pytest.approx(0.02**2, rel=1e-6)
+
+
+def test_grow_adds_a_primitive_where_the_fit_misses_and_leaves_full_objects_alone():
+    # Two spheres of radius 0.15; object 0 starts with a primitive on one of them only, object 1
+    # already has its maximum of one primitive and must come back unchanged.
+    cloud = torch.cat(
+        [_sphere(0.15, 1024) - torch.tensor([0.25, 0, 0]), _sphere(0.15, 1024) + torch.tensor([0.25, 0, 0])]
+    )
+    points = cloud[None].repeat(2, 1, 1)
+    scale = torch.full((2, 1, 3), 0.15, dtype=torch.float64)
+    exponents = torch.ones(2, 1, 2, dtype=torch.float64)
+    rotation = torch.eye(3, dtype=torch.float64).repeat(2, 1, 1, 1)
+    translation = torch.tensor([-0.25, 0.0, 0.0], dtype=torch.float64).repeat(2, 1, 1)
+    active = torch.ones(2, 1, dtype=torch.bool)
+    common = dict(threshold=0.02, iterations=6)
+    grown = refine.grow(
+        points[:1], scale[:1], exponents[:1], rotation[:1], translation[:1], active[:1], max_primitives=2, **common
+    )
+    assert grown["active"][0].sum().item() == 2
+    assert (
+        grown["chamfer_end"][0].item()
+        < 0.1
+        * refine.chamfer_proxy(
+            points[:1],
+            torch.ones(1, 2048, dtype=torch.bool),
+            scale[:1],
+            exponents[:1],
+            rotation[:1],
+            translation[:1],
+            active[:1],
+            geometry.fibonacci_directions(128, dtype=torch.float64),
+        ).item()
+    )
+    centres = grown["translation"][0][grown["active"][0]]
+    np.testing.assert_allclose(np.sort(centres[:, 0].numpy()), [-0.25, 0.25], atol=0.02)
+    full = refine.grow(
+        points[1:], scale[1:], exponents[1:], rotation[1:], translation[1:], active[1:], max_primitives=1, **common
+    )
+    assert full["active"].sum().item() == 1
+    assert torch.equal(full["translation"][0, 0], translation[1, 0])

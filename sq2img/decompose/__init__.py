@@ -16,9 +16,10 @@ frame the network was trained in); results are mapped back to the input's frame 
 
 Pipeline: the network (:mod:`.model`) predicts up to 16 primitives and a soft segmentation;
 Levenberg-Marquardt (:mod:`.refine`) refines them. For single objects (and scenes of at most 8)
-the default also refines k-means and single-box starts in the same batch, grows primitives on
-poorly fitted clusters, prunes unneeded ones and keeps the fit with the best Chamfer proxy; larger
-scenes use the paper's pipeline (network then LM) to stay within seconds.
+the default also refines 4-, 6- and 8-way k-means starts in the same batch, grows primitives on
+poorly fitted clusters, prunes unneeded ones, keeps the fit with the best L2 Chamfer proxy and
+polishes it on a denser sample of the points; larger scenes use the paper's pipeline (network
+then LM) to stay within seconds.
 """
 
 from dataclasses import dataclass
@@ -387,9 +388,9 @@ def decompose_objects(
     refine=True,
     device="auto",
     max_primitives=None,
-    init=("network", "kmeans4", "kmeans6", "kmeans8", "box"),
+    init=("network", "kmeans4", "kmeans6", "kmeans8"),
     kmeans_k=8,
-    iterations=15,
+    iterations=10,
     points_per_object=2048,
     prune_tolerance=0.02,
     prune_iterations=4,
@@ -421,8 +422,8 @@ def decompose_objects(
         Initialisations: the network's prediction (primitives with existence > 0.5);
         ``"network-all"``, all 16 predicted primitives as candidates; ``"kmeans"``, the optimisation-only baseline
         (LM from a k-means split); ``"box"``, one principal box then growing. With several, all
-        are refined in one batch and each object keeps the one with the lowest Chamfer proxy
-        (plus a small cost per primitive).
+        are refined in one batch and each object keeps the one with the lowest L2 Chamfer proxy
+        (raised by 1% per primitive).
     kmeans_k : int
         Clusters of the baseline.
     iterations : int
@@ -549,7 +550,7 @@ def decompose_object(points, normals=None, **options):
     return decompose_objects([(points, normals)], **options)[0]
 
 
-def decompose_scene(objects, up="z", camera_count=4, points_per_object=1024, iterations=10, **options):
+def decompose_scene(objects, up="z", camera_count=4, **options):
     """Decompose a list of objects into a scene with framing cameras.
 
     Parameters
@@ -559,11 +560,10 @@ def decompose_scene(objects, up="z", camera_count=4, points_per_object=1024, ite
         Up axis of the data (used for the cameras).
     camera_count : int
         Orbit cameras added besides ``"auto"``.
-    points_per_object, iterations : int
-        As for :func:`decompose_objects`, with defaults sized for scenes of tens of objects.
     **options
         As for :func:`decompose_objects`. With more than 8 objects the defaults become the
-        paper's pipeline: ``init=("network",)``, no growing and no pruning.
+        paper's pipeline on 1024 points per object: ``init=("network",)``, no growing and no
+        pruning; up to 8 objects get the single-object defaults.
 
     Returns
     -------
@@ -580,8 +580,9 @@ def decompose_scene(objects, up="z", camera_count=4, points_per_object=1024, ite
         options.setdefault("init", ("network",))
         options.setdefault("grow_threshold", None)
         options.setdefault("prune_tolerance", None)
+        options.setdefault("points_per_object", 1024)
     clouds = [(o.points, o.normals) for o in objects]
-    results = decompose_objects(clouds, points_per_object=points_per_object, iterations=iterations, **options)
+    results = decompose_objects(clouds, **options)
     scene_objects = tuple(
         SceneObject(o.id, o.label, tuple(r.primitives)) for o, r in zip(objects, results, strict=True) if r.primitives
     )
