@@ -501,8 +501,9 @@ def grow(
 
     Every object with fewer than ``max_primitives`` primitives and a cluster of at least
     ``min_share`` of its points farther than ``threshold`` (normalised units) from its primitives
-    gets a new primitive on that cluster's principal box; all primitives are then refined with LM
-    (which re-assigns points, so the new primitive takes over the part it was placed on).
+    gets a new primitive on that cluster's principal box; the primitives of the objects not yet
+    full are then refined with LM (which re-assigns points, so the new primitive takes over the
+    part it was placed on); full objects are left as they are.
 
     Parameters
     ----------
@@ -540,8 +541,8 @@ def grow(
     best = dict(zip(("scale", "exponents", "rotation", "translation"), (p.clone() for p in params), strict=True))
     best["active"] = active.clone()
     best["chamfer_end"] = chamfer_proxy(points, valid, *params, active, directions)
-    # Objects leave the loop once they are full or have no poorly fitted cluster left; each round
-    # samples and refines only the objects still growing.
+    # Objects leave the loop once they are full; each round samples and refines only the others
+    # (one that found no poorly fitted cluster this round may find one once LM has moved its fit).
     growing = (active.sum(1) < max_primitives) & ~active.all(1)
     for _ in range(max_primitives if rounds is None else rounds):
         index = torch.nonzero(growing)[:, 0]
@@ -551,20 +552,20 @@ def grow(
         samples = geometry.sample_surface(*sub, directions)
         point_to_prim, _ = _primitive_distances(points[index], valid[index], samples)
         distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).min(-1).values
+        added = False
         for row, k in enumerate(index.tolist()):
             pts = points[k][valid[k]]
             members = _poorly_fitted_cluster(
                 pts, distance[row][valid[k]], threshold, 2.5 * threshold, max(8, int(min_share * len(pts)))
             )
             if members is None:
-                growing[k] = False
                 continue
             slot = int(torch.nonzero(~active[k])[0, 0])
             for tensor, value in zip(params, box_initialisation(pts[members]), strict=True):
                 tensor[k, slot] = value
             active[k, slot] = True
-        index = index[growing[index]]
-        if len(index) == 0:
+            added = True
+        if not added:
             break
         out = levenberg_marquardt(
             points[index],
