@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from sq2img import superquadric
-from sq2img.decompose import data, geometry, refine
+from sq2img.decompose import data, geometry, refine, structure
 from sq2img.rotation import axis_angle_matrix
 
 torch.set_num_threads(1)
@@ -145,7 +145,7 @@ def test_grow_adds_a_primitive_where_the_fit_misses_and_leaves_full_objects_alon
     translation = torch.tensor([-0.25, 0.0, 0.0], dtype=torch.float64).repeat(2, 1, 1)
     active = torch.ones(2, 1, dtype=torch.bool)
     common = dict(threshold=0.02, iterations=6)
-    grown = refine.grow(
+    grown = structure.grow(
         points[:1], scale[:1], exponents[:1], rotation[:1], translation[:1], active[:1], max_primitives=2, **common
     )
     assert grown["active"][0].sum().item() == 2
@@ -165,7 +165,7 @@ def test_grow_adds_a_primitive_where_the_fit_misses_and_leaves_full_objects_alon
     )
     centres = grown["translation"][0][grown["active"][0]]
     np.testing.assert_allclose(np.sort(centres[:, 0].numpy()), [-0.25, 0.25], atol=0.02)
-    full = refine.grow(
+    full = structure.grow(
         points[1:], scale[1:], exponents[1:], rotation[1:], translation[1:], active[1:], max_primitives=1, **common
     )
     assert full["active"].sum().item() == 1

@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from sq2img.decompose import geometry
-from sq2img.decompose.refine import grow, levenberg_marquardt, prune, radial_assignment
+from sq2img.decompose.refine import levenberg_marquardt, radial_assignment
+from sq2img.decompose.structure import grow, prune
 from sq2img.decompose.weights_io import DEFAULT_WEIGHTS, load_model
 from sq2img.errors import Sq2imgError
 
