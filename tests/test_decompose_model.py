@@ -145,3 +145,23 @@ def test_nan_rows_are_dropped_and_max_primitives_is_respected():
         decompose_object(np.full((10, 3), np.nan))
     with pytest.raises(Sq2imgError):
         decompose_object(points, max_primitives=0)
+
+
+def test_selecting_the_start_before_refining_keeps_the_better_start():
+    # Six well separated spheres: a 6-way k-means start fits them (one sphere per cluster), the
+    # under-segmenting network's start does not, so choosing before LM must keep the k-means one.
+    rng = np.random.default_rng(5)
+    centres = np.array([[x, y, 0.0] for x in (-1.0, 0.0, 1.0) for y in (-0.5, 0.5)])
+    directions = rng.normal(size=(1200, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    points = 0.2 * directions + np.repeat(centres, 200, axis=0)
+    options = dict(device="cpu", init=("network", "kmeans6"), grow_threshold=None, prune_tolerance=None)
+    result = decompose_object(points, select="before", points_per_object=512, polish_iterations=0, **options)
+    assert len(result.primitives) == 6
+    assert result.chamfer < 5e-4  # L2 proxy in the normalised frame (radius 0.5): every sphere fitted
+    network_only = dict(options, init=("network",))
+    assert decompose_object(points, points_per_object=512, polish_iterations=0, **network_only).chamfer > result.chamfer
+    fitted = np.array(sorted(np.round(p.translation, 1).tolist() for p in result.primitives))
+    np.testing.assert_allclose(fitted, np.array(sorted(centres.tolist())), atol=0.1)
+    with pytest.raises(Sq2imgError, match="select"):
+        decompose_object(points, select="sideways", **options)

@@ -18,8 +18,8 @@ Pipeline: the network (:mod:`.model`) predicts up to 16 primitives and a soft se
 Levenberg-Marquardt (:mod:`.refine`) refines them. For single objects (and scenes of at most 8)
 the default also refines 4-, 6- and 8-way k-means starts in the same batch, grows primitives on
 poorly fitted clusters, prunes unneeded ones, keeps the fit with the best L2 Chamfer proxy and
-polishes it on a denser sample of the points; larger scenes use the paper's pipeline (network
-then LM) to stay within seconds.
+polishes it on a denser sample of the points; larger scenes refine the network's and a 6-way
+k-means start only, to stay within seconds.
 """
 
 from dataclasses import dataclass
@@ -370,12 +370,17 @@ def _unrefined(points, pred):
     return params, pred["active"], chamfer.float()
 
 
-def _best_hypothesis(pred, params, active, chamfer, count, per_primitive=0.01):
-    """Per object, the strategy with the lowest proxy, raised by ``per_primitive`` (relative) per primitive."""
+def _best_rows(chamfer, active, count, per_primitive=0.01):
+    """Row (B,) of each object's best strategy: lowest proxy, raised by ``per_primitive`` (relative) per primitive."""
     b = active.shape[0] // count
     score = (chamfer * (1 + per_primitive * active.sum(1))).reshape(count, b)
     score = torch.nan_to_num(score, nan=float("inf"))
-    pick = score.argmin(0) * b + torch.arange(b)
+    return score.argmin(0) * b + torch.arange(b)
+
+
+def _best_hypothesis(pred, params, active, chamfer, count):
+    """Per object, the refined strategy chosen by :func:`_best_rows`."""
+    pick = _best_rows(chamfer, active, count)
     exist = pred["exist"]
     if active.shape[1] > exist.shape[1]:  # primitives added by growing have no network score
         exist = torch.cat([exist, exist.new_ones(exist.shape[0], active.shape[1] - exist.shape[1])], 1)
@@ -400,6 +405,7 @@ def decompose_objects(
     grow_rounds=None,
     polish_iterations=30,
     polish_points=4096,
+    select="after",
     seed=0,
 ):
     """Decompose many objects at once (batched network and batched LM).
@@ -451,6 +457,10 @@ def decompose_objects(
         Points of each object used by that polish (a denser sample than ``points_per_object``:
         the chosen fit is refined once, so it can afford more points); ``None`` uses the same
         points as the rest of the refinement.
+    select : {"after", "before"}
+        With several starts: ``"after"`` refines them all and keeps each object's best fit;
+        ``"before"`` keeps each object's best start (by the proxy of the unrefined primitives) and
+        refines only that one, which costs one refinement instead of one per start.
     seed : int
         Seed of the subsampling.
 
@@ -460,6 +470,8 @@ def decompose_objects(
     """
     if max_primitives is not None and max_primitives < 1:
         raise Sq2imgError(f"--max-primitives {max_primitives}: must be at least 1: give a positive count")
+    if select not in ("after", "before"):
+        raise Sq2imgError(f"decompose: select={select!r}: use 'after' or 'before'")
     device = resolve_device(device)
     rng = np.random.default_rng(seed)
     originals, frames = [], []
@@ -480,6 +492,12 @@ def decompose_objects(
     cap = None if pruning else max_primitives
     hypotheses = [_initial(s, batch, model, weights, device, cap, kmeans_k, seed) for s in strategies]
     pred = _stack_hypotheses(hypotheses)
+    if select == "before" and len(strategies) > 1:
+        # Keep each object's best start by the proxy of the unrefined primitives; refine only that.
+        _, _, start_chamfer = _unrefined(batch.repeat(len(strategies), 1, 1), pred)
+        pick = _best_rows(start_chamfer, pred["active"], len(strategies))
+        pred = _compact({k: v[pick] for k, v in pred.items()}, pred["active"][pick])
+        strategies = ("best start",)
     points = batch.repeat(len(strategies), 1, 1)
     options = dict(
         iterations=iterations,
@@ -562,9 +580,10 @@ def decompose_scene(objects, up="z", camera_count=4, **options):
     camera_count : int
         Orbit cameras added besides ``"auto"``.
     **options
-        As for :func:`decompose_objects`. With more than 8 objects the defaults become the
-        paper's pipeline on 1024 points per object: ``init=("network",)``, no growing and no
-        pruning; up to 8 objects get the single-object defaults.
+        As for :func:`decompose_objects`. With more than 8 objects the defaults become
+        ``init=("network", "kmeans6")`` with ``select="before"`` on 1024 points per object (LM
+        from each object's better start), no growing, no pruning and no polish; up to 8 objects
+        get the single-object defaults.
 
     Returns
     -------
@@ -576,12 +595,15 @@ def decompose_scene(objects, up="z", camera_count=4, **options):
 
     objects = list(objects)
     if len(objects) > 8:
-        # Many objects: the paper's pipeline (network, then LM), which keeps a 50-object scene
-        # within seconds; multi-start, growing and pruning cost several times more per object.
-        options.setdefault("init", ("network",))
+        # Many objects: each object's better start of the network's and a 6-way k-means (the
+        # network alone under-segments) is refined, without growing, pruning or the dense polish,
+        # which cost several times more per object; a 50-object scene stays within seconds.
+        options.setdefault("init", ("network", "kmeans6"))
+        options.setdefault("select", "before")
         options.setdefault("grow_threshold", None)
         options.setdefault("prune_tolerance", None)
         options.setdefault("points_per_object", 1024)
+        options.setdefault("polish_iterations", 0)
     clouds = [(o.points, o.normals) for o in objects]
     results = decompose_objects(clouds, **options)
     scene_objects = tuple(
