@@ -6,15 +6,17 @@ sample 4096 points on the union of the primitives' meshes and report Chamfer L1 
 each ``0.5 * (accuracy + completeness)``, the number of primitives and the seconds per object.
 
 Methods: ``net`` (network only), ``net+lm`` (network then Levenberg-Marquardt, the paper's
-pipeline), ``kmeans+lm`` (LM from an 8-way k-means split, no network) and ``full`` (the library
+pipeline), ``kmeans+lm`` (LM from an 8-way k-means split, no network), ``full`` (the library
 default: network and 4-, 6- and 8-way k-means starts refined together with growing and pruning,
-the best L2 Chamfer proxy kept per object and polished on 4096 points). Sets: a held-out procedural set (a seed never
-used in training) and the real objects of ``--objects`` (evaluation only, never used to train).
+the best L2 Chamfer proxy kept per object and polished on 4096 points) and ``scene`` (what
+``decompose_scene`` uses for more than 8 objects: the better start of the network's and a 6-way
+k-means, refined on 1024 points). Sets: a held-out procedural set (a seed never used in
+training) and the real objects of ``--objects`` (evaluation only, never used to train).
 
 Usage::
 
     python benchmarks/eval_decompose.py [--objects ../shared/data/objects] [--procedural 24]
-        [--methods net,net+lm,kmeans+lm,full] [--scene-objects 50] [--device cpu] [--weights FILE]
+        [--methods net,net+lm,kmeans+lm,full,scene] [--scene-objects 50] [--device cpu] [--weights FILE]
 """
 
 import argparse
@@ -28,7 +30,14 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sq2img.decompose import _MODEL_CACHE, data, decompose_object, decompose_scene, load_model  # noqa: E402
+from sq2img.decompose import (  # noqa: E402
+    _MODEL_CACHE,
+    LARGE_SCENE_OPTIONS,
+    data,
+    decompose_object,
+    decompose_scene,
+    load_model,
+)
 from sq2img.decompose.inputs import ObjectCloud, read_points  # noqa: E402
 
 EVAL_POINTS = 4096
@@ -108,8 +117,10 @@ METHODS = {
     "net+lm": {"init": "network", **PLAIN},
     # the optimisation-only baseline: LM from an 8-way k-means split
     "kmeans+lm": {"init": "kmeans", "kmeans_k": 8, **PLAIN},
-    # the library default: network, k-means and box starts, LM, growing, pruning, best proxy kept
+    # the library default: network and k-means starts, LM, growing, pruning, best proxy kept
     "full": {},
+    # what decompose_scene uses for scenes of more than 8 objects, one object at a time
+    "scene": LARGE_SCENE_OPTIONS,
 }
 
 
@@ -121,14 +132,13 @@ def evaluate(items, methods, options):
         for name, points in items:
             start = time.perf_counter()
             tuning = {"iterations": options.iterations} if options.iterations else {}
+            tuning.setdefault("points_per_object", METHODS[method].get("points_per_object", options.points))
             result = decompose_object(
                 points,
-                points_per_object=options.points,
                 max_primitives=options.max_primitives,
                 device=options.device,
                 weights=options.weights,
-                **METHODS[method],
-                **tuning,
+                **{**METHODS[method], **tuning},
             )
             seconds = time.perf_counter() - start
             normalised = (points - result.centre) * result.factor
@@ -202,8 +212,12 @@ def main(argv=None):
         help="folder of real objects (default ../shared/data/objects)",
     )
     parser.add_argument("--procedural", type=int, default=18, help="held-out procedural objects (0 to skip)")
-    parser.add_argument("--methods", default="net,net+lm,kmeans+lm,full", help="comma list of " + ",".join(METHODS))
-    parser.add_argument("--points", type=int, default=2048, help="points per object given to the network and LM")
+    parser.add_argument(
+        "--methods", default="net,net+lm,kmeans+lm,full,scene", help="comma list of " + ",".join(METHODS)
+    )
+    parser.add_argument(
+        "--points", type=int, default=2048, help="points per object given to the network and LM (scene: 1024)"
+    )
     parser.add_argument("--iterations", type=int, default=None, help="LM iterations (default: the library's)")
     parser.add_argument("--max-primitives", type=int, default=None)
     parser.add_argument("--scene-objects", type=int, default=50, help="objects in the timed scene (0 to skip)")

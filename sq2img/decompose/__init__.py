@@ -35,6 +35,7 @@ from sq2img.errors import Sq2imgError
 
 __all__ = [
     "DecompositionResult",
+    "LARGE_SCENE_OPTIONS",
     "decompose_object",
     "decompose_objects",
     "decompose_scene",
@@ -311,6 +312,18 @@ def _stack_hypotheses(hypotheses):
 
 _PARAMS = ("scale", "exponents", "rotation", "translation")
 
+# Defaults of decompose_scene for more than 8 objects: each object's better start of the network's
+# and a 6-way k-means (the network alone under-segments) is refined, without growing, pruning or
+# the dense polish, which cost several times more per object; a 50-object scene stays within seconds.
+LARGE_SCENE_OPTIONS = {
+    "init": ("network", "kmeans6"),
+    "select": "before",
+    "grow_threshold": None,
+    "prune_tolerance": None,
+    "points_per_object": 1024,
+    "polish_iterations": 0,
+}
+
 
 def _refined(
     points,
@@ -581,9 +594,9 @@ def decompose_scene(objects, up="z", camera_count=4, **options):
         Orbit cameras added besides ``"auto"``.
     **options
         As for :func:`decompose_objects`. With more than 8 objects the defaults become
-        ``init=("network", "kmeans6")`` with ``select="before"`` on 1024 points per object (LM
-        from each object's better start), no growing, no pruning and no polish; up to 8 objects
-        get the single-object defaults.
+        ``LARGE_SCENE_OPTIONS``: ``init=("network", "kmeans6")`` with ``select="before"`` on 1024
+        points per object (LM from each object's better start), no growing, no pruning and no
+        polish; up to 8 objects get the single-object defaults.
 
     Returns
     -------
@@ -595,15 +608,8 @@ def decompose_scene(objects, up="z", camera_count=4, **options):
 
     objects = list(objects)
     if len(objects) > 8:
-        # Many objects: each object's better start of the network's and a 6-way k-means (the
-        # network alone under-segments) is refined, without growing, pruning or the dense polish,
-        # which cost several times more per object; a 50-object scene stays within seconds.
-        options.setdefault("init", ("network", "kmeans6"))
-        options.setdefault("select", "before")
-        options.setdefault("grow_threshold", None)
-        options.setdefault("prune_tolerance", None)
-        options.setdefault("points_per_object", 1024)
-        options.setdefault("polish_iterations", 0)
+        for key, value in LARGE_SCENE_OPTIONS.items():
+            options.setdefault(key, value)
     clouds = [(o.points, o.normals) for o in objects]
     results = decompose_objects(clouds, **options)
     scene_objects = tuple(
