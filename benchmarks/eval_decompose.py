@@ -30,15 +30,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sq2img.decompose import (  # noqa: E402
-    _MODEL_CACHE,
-    LARGE_SCENE_OPTIONS,
-    data,
-    decompose_object,
-    decompose_scene,
-    load_model,
-)
+from sq2img.decompose import LARGE_SCENE_OPTIONS, data, decompose_object, decompose_scene, load_model  # noqa: E402
 from sq2img.decompose.inputs import ObjectCloud, read_points  # noqa: E402
+from sq2img.decompose.pipeline import _MODEL_CACHE  # noqa: E402
 
 EVAL_POINTS = 4096
 
