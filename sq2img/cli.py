@@ -219,7 +219,8 @@ def _add_model_options(p, recorded=False):
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
-    from .generate import CONTROLNET_ENV, DEFAULT_CONTROLNET, DEFAULT_MODEL, DEVICES, DTYPES, MODEL_ENV
+    from .devices import DEVICES, DTYPES
+    from .generate import CONTROLNET_ENV, DEFAULT_CONTROLNET, DEFAULT_MODEL, MODEL_ENV
 
     model = "as recorded" if recorded else f"${MODEL_ENV}, else {DEFAULT_MODEL}"
     controlnet = "as recorded" if recorded else f"${CONTROLNET_ENV}, else {DEFAULT_CONTROLNET} (SDXL: a depth SDXL one)"

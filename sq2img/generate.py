@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .devices import resolve_device, resolve_dtype
 from .errors import Sq2imgError
 from .io import atomic_path, atomic_write_bytes
 
@@ -25,8 +26,6 @@ DEFAULT_SDXL_CONTROLNET = "diffusers/controlnet-depth-sdxl-1.0"
 MODEL_ENV = "SQ2IMG_MODEL"
 CONTROLNET_ENV = "SQ2IMG_CONTROLNET"
 SAMPLER = "UniPC"
-DEVICES = ("auto", "cuda", "mps", "cpu")
-DTYPES = ("auto", "fp16", "bf16", "fp32")
 METADATA_KEY = "sq2img"
 PARAMETERS_KEY = "parameters"
 
@@ -41,37 +40,7 @@ DEFAULTS = {
 }
 
 
-# -- devices, dtypes, sizes ----------------------------------------------------------------------
-def resolve_device(device="auto"):
-    """The torch device name for ``device``: ``auto`` picks cuda, then mps, then cpu."""
-    import torch
-
-    if device not in DEVICES:
-        raise Sq2imgError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
-    if device == "auto":
-        if torch.cuda.is_available():
-            return "cuda"
-        return "mps" if torch.backends.mps.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise Sq2imgError("--device cuda: no CUDA GPU is visible to torch; use --device cpu (or auto)")
-    if device == "mps" and not torch.backends.mps.is_available():
-        raise Sq2imgError("--device mps: Apple MPS is not available; use --device cpu (or auto)")
-    return device
-
-
-def resolve_dtype(dtype, device):
-    """``(name, torch.dtype)`` for ``dtype`` on ``device``: ``auto`` is fp16 on GPUs, fp32 on CPU."""
-    import torch
-
-    if dtype not in DTYPES:
-        raise Sq2imgError(f"unknown dtype {dtype!r}; use one of {', '.join(DTYPES)}")
-    if dtype == "auto":
-        dtype = "fp32" if device == "cpu" else "fp16"
-    if dtype == "fp16" and device == "cpu":
-        raise Sq2imgError("--dtype fp16 is not supported on the CPU; use --dtype fp32 (or bf16)")
-    return dtype, {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}[dtype]
-
-
+# -- sizes ----------------------------------------------------------------------------------------
 def round_size(width, height, multiple=8):
     """``(width, height)`` rounded to the nearest multiple of ``multiple`` (at least one multiple)."""
     return tuple(max(multiple, int(round(v / multiple)) * multiple) for v in (width, height))

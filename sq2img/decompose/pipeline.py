@@ -47,15 +47,16 @@ class DecompositionResult:
 
 
 def resolve_device(device="auto"):
-    """``"auto"`` -> ``"cuda"`` when available, else ``"cpu"``; raise for an unusable choice."""
+    """The ``torch.device`` for ``device`` (see :func:`sq2img.devices.resolve_device`).
+
+    ``"auto"`` (or ``None``) is cuda when available, else cpu: the decomposer is not tested on
+    Apple MPS, so it is used only when asked for.
+    """
+    from sq2img import devices
+
     if device in (None, "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if str(device).startswith("cuda") and not torch.cuda.is_available():
-        raise Sq2imgError("--device cuda: no CUDA device is available here: use --device cpu or auto")
-    try:
-        return torch.device(device)
-    except RuntimeError as exc:
-        raise Sq2imgError(f"--device {device}: not a torch device ({exc}): use auto, cpu or cuda") from exc
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(devices.resolve_device(device))
 
 
 def _cached_model(weights, device):

@@ -1,0 +1,36 @@
+"""Devices and dtypes by name, shared by generation and decomposition."""
+
+import pytest
+import torch
+
+from sq2img import decompose, devices, generate
+from sq2img.errors import Sq2imgError
+
+
+@pytest.mark.parametrize("name", ["tpu", "cuda:x", "cpu:1", "", "gpu"])
+def test_unknown_devices_name_the_choices(name):
+    with pytest.raises(Sq2imgError, match="use one of auto, cuda, mps, cpu"):
+        devices.resolve_device(name)
+
+
+def test_generation_and_decomposition_share_one_resolver():
+    assert generate.resolve_device is devices.resolve_device
+    assert decompose.resolve_device("cpu") == torch.device("cpu")
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert decompose.resolve_device("auto").type == expected
+    assert decompose.resolve_device(None).type == expected
+    with pytest.raises(Sq2imgError, match="tpu"):
+        decompose.resolve_device("tpu")
+
+
+def test_cuda_index_without_cuda_is_a_user_error(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(Sq2imgError, match="no CUDA GPU"):
+        devices.resolve_device("cuda:0")
+
+
+def test_dtype_by_name():
+    assert devices.resolve_dtype("auto", "cpu") == ("fp32", torch.float32)
+    assert devices.resolve_dtype("auto", "cuda") == ("fp16", torch.float16)
+    with pytest.raises(Sq2imgError, match="fp16 is not supported on the CPU"):
+        devices.resolve_dtype("fp16", "cpu")
