@@ -170,3 +170,37 @@ def test_grow_adds_a_primitive_where_the_fit_misses_and_leaves_full_objects_alon
     )
     assert full["active"].sum().item() == 1
     assert torch.equal(full["translation"][0, 0], translation[1, 0])
+
+
+def test_exact_pose_columns_match_finite_differences():
+    # Two rotated primitives fitted to a cloud they do not match: every residual group has
+    # non-trivial pose derivatives. Compare the Jacobian LM uses with 11 central differences.
+    rng = np.random.default_rng(7)
+    points = torch.as_tensor(rng.uniform(-0.4, 0.4, size=(1, 300, 3)))
+    rotation = torch.stack([torch.as_tensor(axis_angle_matrix(a, d)) for a, d in (([1, 2, 3], 40), ([0, 1, -1], 75))])
+    state = refine._State(
+        torch.tensor([[[0.2, 0.1, 0.15], [0.1, 0.25, 0.12]]], dtype=torch.float64),
+        torch.tensor([[[0.5, 1.2], [1.5, 0.3]]], dtype=torch.float64),
+        rotation[None],
+        torch.tensor([[[-0.1, 0.05, 0.0], [0.15, -0.1, 0.1]]], dtype=torch.float64),
+    )
+    active = torch.ones(1, 2, dtype=torch.bool)
+    valid = torch.ones(1, 300, dtype=torch.bool)
+    directions = geometry.fibonacci_directions(32, dtype=torch.float64)
+    samples = refine._surface_points(state.theta(), state.rotation, state.translation, directions)
+    near_prim, near_dir, nearest = refine._correspondences(samples, points, valid, active)
+    label = refine.radial_assignment(points, *state.arrays(), active)
+    weights = (0.5, 1.0, torch.full((1, 2), 0.7, dtype=torch.float64))
+    ctx = refine._Context(
+        state, points, valid.double(), active, directions, label, near_prim, near_dir, nearest, weights
+    )
+    base = [r[0] for r in refine._residuals(torch.zeros(1, 1, 1, 11, dtype=torch.float64), ctx)]
+    used = refine._jacobian(ctx, base, step=1e-7)
+    h = 1e-6
+    eye = torch.eye(11, dtype=torch.float64).reshape(11, 1, 1, 11) * h
+    plus, minus = refine._residuals(eye, ctx), refine._residuals(-eye, ctx)
+    for jac, p, m in zip(used, plus, minus, strict=True):
+        reference = torch.movedim((p - m) / (2 * h), 0, -1)
+        scale = reference.abs().max()
+        assert scale > 0
+        np.testing.assert_allclose(jac[..., 5:].numpy(), reference[..., 5:].numpy(), atol=1e-5 * scale.item())

@@ -194,6 +194,15 @@ def _radial_residuals(full, rot, shift, ctx):
     return geometry.radial_distance(local, scale, exps) * ctx.valid * ctx.radial_weight
 
 
+def _plane_samples(theta, ctx):
+    """Nearest surface sample of every point and its normal in the primitive's frame, (..., N, 3) each."""
+    scale, exps = torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5])
+    v = ctx.near_dir * scale
+    log_f = geometry.log_inside_outside(v, scale, exps)
+    local = v * torch.exp(-0.5 * exps[..., 0:1] * log_f[..., None])
+    return local, geometry.surface_normals(local, scale, exps)
+
+
 def _plane_residuals(full, rot, shift, ctx):
     """Signed distance of every point to the tangent plane of its nearest surface sample, (D, B, N).
 
@@ -201,12 +210,7 @@ def _plane_residuals(full, rot, shift, ctx):
     this point-to-plane term is the linearised accuracy half of the Chamfer distance and corrects
     that bias. It is evaluated in the primitive's base frame (distances are frame invariant).
     """
-    theta = full[:, ctx.rows, ctx.near_prim]
-    scale, exps = torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5])
-    v = ctx.near_dir * scale
-    log_f = geometry.log_inside_outside(v, scale, exps)
-    local = v * torch.exp(-0.5 * exps[..., 0:1] * log_f[..., None])
-    normal = geometry.surface_normals(local, scale, exps)
+    local, normal = _plane_samples(full[:, ctx.rows, ctx.near_prim], ctx)
     r = rot[:, ctx.rows, ctx.near_prim]
     sample = torch.einsum("dbnij,dbnj->dbni", r, local) + shift[:, ctx.rows, ctx.near_prim]
     normal = torch.einsum("dbnij,dbnj->dbni", r, normal)
@@ -271,15 +275,49 @@ def _group_costs(residuals, labels, p):
 
 
 def _jacobian(ctx, base, step=1e-6):
-    """Forward-difference Jacobians of every residual group, last axis the 11 parameters.
+    """Jacobians of every residual group, last axis the 11 parameters.
 
-    Each residual depends on one primitive only, so moving all primitives by ``step * e_k`` at
-    once gives every primitive's column ``k``.
+    The 5 shape columns (log scale, exponent logits) are forward differences: each residual
+    depends on one primitive only, so moving all primitives by ``step * e_k`` at once gives every
+    primitive's column ``k``. The 6 pose columns are exact (:func:`_pose_columns`).
     """
     dtype, device = base[0].dtype, base[0].device
-    delta = (torch.eye(11, dtype=dtype, device=device) * step).reshape(11, 1, 1, 11)
+    delta = (torch.eye(11, dtype=dtype, device=device)[:5] * step).reshape(5, 1, 1, 11)
     moved = _residuals(delta, ctx)
-    return [torch.movedim((m - r) / step, 0, -1) for m, r in zip(moved, base, strict=True)]
+    shape = [torch.movedim((m - r) / step, 0, -1) for m, r in zip(moved, base, strict=True)]
+    return [torch.cat([s, p], -1) for s, p in zip(shape, _pose_columns(ctx), strict=True)]
+
+
+def _pose_columns(ctx):
+    """Derivatives of every residual group by the rotation increment and the shift, (..., 6).
+
+    At ``delta = 0`` the increment rotation is ``I + [omega]x`` to first order, so for a point
+    ``x`` in a primitive's base frame (base rotation ``R0``) and a residual with gradient ``g`` in
+    that frame: radial ``d/domega = g x x``, ``d/dt = -R0 g``; point-to-plane (sample normal ``n``)
+    ``n x x`` and ``-R0 n``; surface sample ``s`` (unit direction ``u`` to its nearest point, in
+    world) ``s x R0^T u`` and ``u``. Exact, and 6 fewer residual evaluations than differences.
+    """
+    rows, rotation = ctx.rows, ctx.state.rotation
+    theta = ctx.theta[rows, ctx.label]
+    with torch.enable_grad():
+        x = ctx.base_radial.detach().requires_grad_(True)
+        d = geometry.radial_distance(x, torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5]))
+        (g,) = torch.autograd.grad(d.sum(), x)
+    g = torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
+    r0 = rotation[rows, ctx.label]
+    radial = torch.cat([torch.cross(g, ctx.base_radial, dim=-1), -torch.einsum("bnij,bnj->bni", r0, g)], -1)
+    _, normal = _plane_samples(ctx.theta[rows, ctx.near_prim], ctx)
+    r0 = rotation[rows, ctx.near_prim]
+    plane = torch.cat([torch.cross(normal, ctx.base_plane, dim=-1), -torch.einsum("bnij,bnj->bni", r0, normal)], -1)
+    local = geometry.project_directions(ctx.directions, torch.exp(ctx.theta[..., 0:3]), _exponents(ctx.theta[..., 3:5]))
+    diff = geometry.to_world(local, rotation, ctx.state.translation) - ctx.nearest
+    u = diff / torch.sqrt((diff * diff).sum(-1, keepdim=True) + 1e-18)
+    surface = torch.cat([torch.cross(local, torch.einsum("bpji,bpkj->bpki", rotation, u), dim=-1), u], -1)
+    return (
+        radial * (ctx.valid * ctx.radial_weight)[..., None],
+        plane * (ctx.valid * ctx.plane_weight)[..., None],
+        surface * (ctx.surface_weight * ctx.active)[..., None, None],
+    )
 
 
 def _correspondences(samples, points, valid, active):
