@@ -15,9 +15,10 @@ solved in a single batched call. Residual groups:
   sample (the accuracy half of the Chamfer distance), which removes the bias of the radial
   distance near the flat faces of elongated primitives.
 
-The Jacobian comes from forward differences with respect to an 11-vector added to every primitive
-at once, which separates exactly because no residual sees two primitives; all 11 directions are
-evaluated in one broadcast call. Damping is adapted per primitive (accepted steps shrink it,
+The Jacobian's 6 pose columns (rotation increment, shift) are exact; its 5 shape columns come from
+forward differences with respect to a vector added to every primitive at once, which separates
+exactly because no residual sees two primitives; all 5 directions are evaluated in one broadcast
+call. Damping is adapted per primitive (accepted steps shrink it,
 rejected ones grow it), non-finite candidates are rejected, and each object's final fit is
 compared to its start with a Chamfer proxy and reset if it got worse, so the result is never NaN
 and never worse than the input.
