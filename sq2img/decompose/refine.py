@@ -444,7 +444,7 @@ def levenberg_marquardt(
     radial_weight, plane_weight, surface_weight : float
         Weights of the radial, point-to-plane and surface-sample residual groups.
     dtype : torch.dtype
-        Working precision. float64 (default) gives exact finite differences; float32 is about
+        Working precision. float64 (default) gives accurate finite differences; float32 is about
         twice as fast and is used for large scenes.
 
     Returns
