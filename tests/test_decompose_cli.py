@@ -1,5 +1,7 @@
 """``sq2img decompose`` on every input kind, and its one-line errors."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -184,3 +186,15 @@ def test_conflicting_options(tmp_path, capsys):
     _assert_one_line_error(status, err, "--segment")
     status, _, err = _run(argv + ["--max-primitives", "0"], capsys)
     _assert_one_line_error(status, err, "--max-primitives")
+
+
+def test_example_point_clouds_read_as_documented():
+    from sq2img.decompose.inputs import read_objects
+
+    folder = Path(__file__).resolve().parents[1] / "examples" / "point_clouds"
+    labelled, split = read_objects(folder / "living_room_labelled.ply")
+    assert split and len(labelled) == 8
+    (armchair,), split = read_objects(folder / "armchair.ply")
+    assert not split and len(armchair.points) > 4000
+    scan, _ = read_objects(folder / "living_room_scan.ply")
+    assert len(scan) == 1 and len(scan[0].points) > 70000
