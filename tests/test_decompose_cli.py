@@ -47,8 +47,9 @@ def test_point_cloud_inputs(tmp_path, capsys, suffix):
         trimesh.PointCloud(points).export(path)
     before = path.read_bytes()
     out = tmp_path / "out.sq.json"
-    status, stdout, _ = _run(["decompose", str(path), "-o", str(out), "--device", "cpu"], capsys)
+    status, stdout, stderr = _run(["decompose", str(path), "-o", str(out), "--device", "cpu"], capsys)
     assert status == 0 and "wrote" in stdout
+    assert "decomposing 1 object" in stderr and "5/5" in stderr  # the stage progress bar, on stderr
     scene = _check_scene(out, 1)
     assert (scene.objects[0].id, scene.objects[0].label) == ("cloud", "object")  # id from the file's stem
     assert path.read_bytes() == before  # inputs are never modified

@@ -51,6 +51,7 @@ def run(args, say=print):
         device=args.device,
         max_primitives=args.max_primitives,
         weights=args.weights,
+        progress=True,
     )
     if not scene.objects:
         raise Sq2imgError(f"{args.input}: no primitives could be fitted: check the input holds surface points")

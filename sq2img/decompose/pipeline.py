@@ -3,6 +3,7 @@
 The public functions are re-exported by :mod:`sq2img.decompose`; see its docstring for the API.
 """
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,33 @@ class DecompositionResult:
     chamfer: float
     centre: np.ndarray
     factor: float
+
+
+class _StageBar:
+    """A tqdm bar over the pipeline's stages, on stderr, naming the stage running; silent unless ``enabled``."""
+
+    def __init__(self, stages, objects, enabled):
+        from tqdm import tqdm
+
+        self.stages, self.done = list(stages), 0
+        noun = "object" if objects == 1 else "objects"
+        self.bar = tqdm(
+            total=len(self.stages),
+            desc=f"decomposing {objects} {noun}",
+            unit="stage",
+            file=sys.stderr,
+            disable=not enabled,
+        )
+        self.bar.set_postfix_str(self.stages[0])
+
+    def next(self):
+        """Mark the running stage done and show the next one."""
+        self.done += 1
+        self.bar.update(1)
+        if self.done < len(self.stages):
+            self.bar.set_postfix_str(self.stages[self.done])
+        else:
+            self.bar.close()
 
 
 def resolve_device(device="auto"):
@@ -307,6 +335,7 @@ def _refined(
     grow_threshold,
     grow_limit,
     grow_rounds,
+    stages,
 ):
     """LM, then growing and pruning; returns params (list), active (B, P) and proxies (B,)."""
     lm_device = device if device.type == "cuda" else torch.device("cpu")
@@ -319,6 +348,7 @@ def _refined(
         iterations=iterations,
         dtype=torch.float32,
     )
+    stages.next()
     if grow_threshold is not None:
         limit = min(grow_limit, max_primitives or grow_limit)
         out = grow(
@@ -331,6 +361,7 @@ def _refined(
             rounds=grow_rounds,
             dtype=torch.float32,
         )
+        stages.next()
     if prune_tolerance is not None:
         out = prune(
             points,
@@ -341,6 +372,7 @@ def _refined(
             iterations=prune_iterations,
             dtype=torch.float32,
         )
+        stages.next()
     return [out[k].cpu() for k in _PARAMS], out["active"].cpu(), out["chamfer_end"].cpu()
 
 
@@ -390,6 +422,7 @@ def decompose_objects(
     polish_iterations=30,
     polish_points=4096,
     select="after",
+    progress=False,
     seed=0,
 ):
     """Decompose many objects at once (batched network and batched LM).
@@ -445,6 +478,8 @@ def decompose_objects(
         With several starts: ``"after"`` refines them all and keeps each object's best fit;
         ``"before"`` keeps each object's best start (by the proxy of the unrefined primitives) and
         refines only that one, which costs one refinement instead of one per start.
+    progress : bool
+        Show a progress bar of the stages on stderr.
     seed : int
         Seed of the subsampling.
 
@@ -474,6 +509,12 @@ def decompose_objects(
     # With pruning, the cap is applied after refinement so LM starts from every candidate.
     pruning = refine and prune_tolerance is not None
     cap = None if pruning else max_primitives
+    compared = 1 if select == "before" else len(strategies)
+    extended = compared > 1 or grow_threshold is not None or prune_tolerance is not None
+    polishing = bool(refine and polish_iterations and extended)
+    names = ["starts"] + (["LM"] + ["growing"] * (grow_threshold is not None) if refine else [])
+    names += ["pruning"] * (refine and prune_tolerance is not None) + ["polish"] * polishing
+    stages = _StageBar(names, len(originals), progress)
     hypotheses = [_initial(s, batch, model, weights, device, cap, kmeans_k, seed) for s in strategies]
     pred = _stack_hypotheses(hypotheses)
     if select == "before" and len(strategies) > 1:
@@ -482,6 +523,7 @@ def decompose_objects(
         pick = _best_rows(start_chamfer, pred["active"], len(strategies))
         pred = _compact({k: v[pick] for k, v in pred.items()}, pred["active"][pick])
         strategies = ("best start",)
+    stages.next()
     points = batch.repeat(len(strategies), 1, 1)
     options = dict(
         iterations=iterations,
@@ -491,11 +533,11 @@ def decompose_objects(
         grow_threshold=grow_threshold,
         grow_limit=grow_limit,
         grow_rounds=grow_rounds,
+        stages=stages,
     )
     params, active, chamfer = _refined(points, pred, device, **options) if refine else _unrefined(points, pred)
     pred, params, active, chamfer = _best_hypothesis(pred, params, active, chamfer, len(strategies))
-    extended = len(strategies) > 1 or grow_threshold is not None or prune_tolerance is not None
-    if refine and polish_iterations and extended:
+    if polishing:
         # A last LM pass on each object's chosen fit only (growing and pruning end with short ones).
         lm_device = device if device.type == "cuda" else torch.device("cpu")
         dense = batch
@@ -510,6 +552,7 @@ def decompose_objects(
         )
         params = [out[k].cpu() for k in _PARAMS]
         active, chamfer = out["active"].cpu(), out["chamfer_end"].cpu()
+        stages.next()
     exist = pred["exist"]
     results = []
     arrays = [p.numpy().astype(np.float64) for p in params]
