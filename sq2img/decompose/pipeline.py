@@ -513,7 +513,7 @@ def decompose_objects(
     extended = compared > 1 or grow_threshold is not None or prune_tolerance is not None
     polishing = bool(refine and polish_iterations and extended)
     names = ["starts"] + (["LM"] + ["growing"] * (grow_threshold is not None) if refine else [])
-    names += ["pruning"] * (refine and prune_tolerance is not None) + ["polish"] * polishing
+    names += ["pruning"] * pruning + ["polish"] * polishing
     stages = _StageBar(names, len(originals), progress)
     hypotheses = [_initial(s, batch, model, weights, device, cap, kmeans_k, seed) for s in strategies]
     pred = _stack_hypotheses(hypotheses)
