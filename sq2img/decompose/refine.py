@@ -337,13 +337,18 @@ def _correspondences(samples, points, valid, active):
     return to_sample // k, to_sample % k, nearest
 
 
-def _primitive_distances(points, valid, samples, budget=2e7):
+def _primitive_distances(points, valid, samples, normals, budget=2e7):
     """Per object: each point's distance to each primitive (B, N, P) and each sample's to the cloud.
+
+    A point's distance to a primitive is its distance to the tangent plane (unit ``normals``
+    (B, P, K, 3)) of the primitive's nearest sample: exact on flat faces however sparse the
+    samples, where the distance to the nearest sample grows with their spacing and so favours
+    many small primitives over one large one (a flat object came out as 8 tiles).
 
     Returns
     -------
     point_to_prim : (B, N, P) torch.Tensor
-        Distance from every point to the nearest sample of every primitive.
+        Distance from every point to every primitive.
     sample_to_cloud : (B, P, K) torch.Tensor
         Distance from every sample to the nearest valid point.
     """
@@ -359,8 +364,12 @@ def _primitive_distances(points, valid, samples, budget=2e7):
             # x^2 is constant along the sample axis and y^2 along the point axis: add them after
             # the reductions; invalid points get +inf through the small x^2 vector.
             cross = torch.baddbmm((y * y).sum(-1)[:, None, :], x, y.transpose(1, 2), alpha=-2.0)
-            near = cross.reshape(-1, n, p, k).amin(-1) + x2[..., None]
-            to_prim.append(near.clamp_min(0).sqrt())
+            index = cross.reshape(-1, n, p, k).argmin(-1)  # nearest sample of each primitive, (b, N, P)
+            chunk = slice(start, start + step)
+            rows = torch.arange(index.shape[0], device=index.device)[:, None, None]
+            cols = torch.arange(p, device=index.device)[None, None, :]
+            offset = x[:, :, None, :] - samples[chunk].float()[rows, cols, index]
+            to_prim.append((offset * normals[chunk].float()[rows, cols, index]).sum(-1).abs())
             x_term = x2.masked_fill(~valid[start : start + step], float("inf"))
             far = torch.baddbmm(x_term[:, :, None], x, y.transpose(1, 2), alpha=-2.0).amin(1)
             to_cloud.append((far + (y * y).sum(-1)).clamp_min(0).sqrt().reshape(-1, p, k))
@@ -382,15 +391,25 @@ def _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active):
     return torch.nan_to_num(0.5 * (acc + comp), nan=float("inf"))
 
 
+def samples_and_normals(scale, exponents, rotation, translation, directions):
+    """World surface samples (B, P, K, 3) of every primitive and their unit outward normals (B, P, K, 3)."""
+    local = geometry.project_directions(directions, scale, exponents)
+    normals = geometry.surface_normals(local, scale[..., None, :], exponents[..., None, :])
+    normals = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    world_normals = torch.einsum("...pij,...pkj->...pki", rotation, normals)
+    return geometry.to_world(local, rotation, translation), world_normals
+
+
 def chamfer_proxy(points, valid, scale, exponents, rotation, translation, active, directions):
     """Two-sided L2 Chamfer proxy (B,) between points and the active primitives' samples.
 
-    Accuracy is the mean squared distance from the points to the nearest sample; completeness is
-    each primitive's mean squared sample-to-cloud distance weighted by its surface area, like the
-    evaluation protocol's area-uniform sampling of the primitives' meshes.
+    Accuracy is the mean squared distance from the points to the primitives (the tangent plane of
+    the nearest sample, see :func:`_primitive_distances`); completeness is each primitive's mean
+    squared sample-to-cloud distance weighted by its surface area, like the evaluation protocol's
+    area-uniform sampling of the primitives' meshes.
     """
-    samples = geometry.sample_surface(scale, exponents, rotation, translation, directions)
-    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples)
+    samples, normals = samples_and_normals(scale, exponents, rotation, translation, directions)
+    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples, normals)
     area = geometry.surface_area(scale, exponents)
     return _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active)
 

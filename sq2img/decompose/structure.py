@@ -8,7 +8,13 @@ proxy of :mod:`sq2img.decompose.refine`, so a round that makes an object worse i
 import torch
 
 from sq2img.decompose import geometry
-from sq2img.decompose.refine import _primitive_distances, _proxy_from_distances, chamfer_proxy, levenberg_marquardt
+from sq2img.decompose.refine import (
+    _primitive_distances,
+    _proxy_from_distances,
+    chamfer_proxy,
+    levenberg_marquardt,
+    samples_and_normals,
+)
 
 
 def removal_costs(points, valid, scale, exponents, rotation, translation, active, directions):
@@ -22,8 +28,8 @@ def removal_costs(points, valid, scale, exponents, rotation, translation, active
         Proxy after removing primitive ``j``; ``inf`` for inactive primitives and for the last
         primitive of an object.
     """
-    samples = geometry.sample_surface(scale, exponents, rotation, translation, directions)
-    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples)
+    samples, normals = samples_and_normals(scale, exponents, rotation, translation, directions)
+    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples, normals)
     area = geometry.surface_area(scale, exponents)
     current = _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active)
     p = active.shape[1]
@@ -204,8 +210,8 @@ def grow(
         if len(index) == 0:
             break
         sub = [t[index] for t in params]
-        samples = geometry.sample_surface(*sub, directions)
-        point_to_prim, _ = _primitive_distances(points[index], valid[index], samples)
+        samples, normals = samples_and_normals(*sub, directions)
+        point_to_prim, _ = _primitive_distances(points[index], valid[index], samples, normals)
         distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).min(-1).values
         added = False
         for row, k in enumerate(index.tolist()):
