@@ -204,3 +204,27 @@ def test_exact_pose_columns_match_finite_differences():
         scale = reference.abs().max()
         assert scale > 0
         np.testing.assert_allclose(jac[..., 5:].numpy(), reference[..., 5:].numpy(), atol=1e-5 * scale.item())
+
+
+def test_proxy_accuracy_on_a_flat_face_is_the_distance_to_the_face():
+    # Points 0.01 above the top face of a thin square slab. The tangent plane of the nearest
+    # sample gives their distance, 0.01, once the face carries samples, and far less than the
+    # distance to the nearest sample (which grows with the spacing) when it carries few.
+    grid = torch.linspace(-0.3, 0.3, 40, dtype=torch.float64)
+    xs, ys = torch.meshgrid(grid, grid, indexing="ij")
+    points = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.full((1600,), 0.03, dtype=torch.float64)], -1)[None]
+    shape = (
+        torch.tensor([[[0.4, 0.4, 0.02]]], dtype=torch.float64),
+        torch.full((1, 1, 2), 0.1, dtype=torch.float64),
+        torch.eye(3, dtype=torch.float64)[None, None],
+        torch.zeros(1, 1, 3, dtype=torch.float64),
+    )
+    valid = torch.ones(1, 1600, dtype=torch.bool)
+    results = {}
+    for count in (128, 1024):
+        samples, normals = refine.samples_and_normals(*shape, geometry.fibonacci_directions(count, dtype=torch.float64))
+        to_prim, _ = refine._primitive_distances(points, valid, samples, normals)
+        nearest = torch.cdist(points[0], samples[0, 0]).min(1).values
+        results[count] = ((to_prim[0, :, 0] ** 2).mean().item(), (nearest**2).mean().item())
+    assert results[1024][0] == pytest.approx(0.01**2, rel=0.05)
+    assert results[128][0] < 0.5 * results[128][1]
