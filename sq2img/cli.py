@@ -347,7 +347,7 @@ def _cmd_render(args):
 
     from tqdm.auto import tqdm
 
-    from .generate import save_image, scene_metadata
+    from .metadata import save_image, scene_metadata
     from .render import Renderer, control_image, file_stem, write_outputs
     from .scene import load_scene
 

@@ -4,11 +4,10 @@ A :class:`Generator` loads one ``StableDiffusionControlNetPipeline`` (or the SDX
 model's own config says SDXL) with the UniPC scheduler, moves it to the device once and reuses it for
 every control image. Each generated image carries its metadata in ``image.info``: an A1111-style
 ``parameters`` text and an ``sq2img`` JSON record (prompt, seed, every option, model ids, package
-version, and scene/camera when known); :func:`save_image` writes both as PNG text chunks and
-:func:`read_metadata` reads the record back, so an image can be regenerated from its file.
+version, and scene/camera when known), written and read back by :mod:`sq2img.metadata`, so an
+image can be regenerated from its file (:func:`reproduce`).
 """
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -18,16 +17,14 @@ import numpy as np
 from . import __version__
 from .devices import resolve_device, resolve_dtype
 from .errors import Sq2imgError
-from .io import atomic_path, atomic_write_bytes
+from .io import atomic_write_bytes
+from .metadata import attach_metadata, file_sha256, image_sha256, read_metadata, save_image, scene_metadata
 
 DEFAULT_MODEL = "stable-diffusion-v1-5/stable-diffusion-v1-5"
 DEFAULT_CONTROLNET = "lllyasviel/control_v11f1p_sd15_depth"
 DEFAULT_SDXL_CONTROLNET = "diffusers/controlnet-depth-sdxl-1.0"
 MODEL_ENV = "SQ2IMG_MODEL"
 CONTROLNET_ENV = "SQ2IMG_CONTROLNET"
-SAMPLER = "UniPC"
-METADATA_KEY = "sq2img"
-PARAMETERS_KEY = "parameters"
 
 # Generation options and their defaults (the CLI's defaults too).
 DEFAULTS = {
@@ -192,80 +189,6 @@ def as_control_image(control):
     if array.dtype != np.uint8 or array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] != 3):
         raise Sq2imgError(f"control image must be (H, W) or (H, W, 3) uint8, got {array.shape} {array.dtype}")
     return Image.fromarray(array).convert("RGB")
-
-
-def image_sha256(image):
-    """SHA-256 of an image's RGB pixels and size (independent of PNG compression)."""
-    array = np.asarray(image.convert("RGB"))
-    return hashlib.sha256(f"{array.shape}".encode() + array.tobytes()).hexdigest()
-
-
-def file_sha256(path):
-    """SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-# -- metadata ------------------------------------------------------------------------------------
-def parameters_text(record):
-    """The A1111-style ``parameters`` text of a metadata record."""
-    options, model = record["options"], record["model"]
-    fields = [
-        f"Steps: {options['steps']}",
-        f"Sampler: {SAMPLER}",
-        f"CFG scale: {options['guidance_scale']:g}",
-        f"Seed: {options['seed']}",
-        f"Size: {options['width']}x{options['height']}",
-        f"Model: {model['model']}",
-        f"ControlNet: {model['controlnet']}",
-        f"ControlNet scale: {options['controlnet_scale']:g}",
-        f"Control start: {options['control_start']:g}",
-        f"Control end: {options['control_end']:g}",
-        f"Version: sq2img {record['version']}",
-    ]
-    lines = [record["prompt"]]
-    if record["negative_prompt"]:
-        lines.append(f"Negative prompt: {record['negative_prompt']}")
-    lines.append(", ".join(fields))
-    return "\n".join(lines)
-
-
-def attach_metadata(image, record):
-    """Store ``record`` (dict) and its A1111 text in ``image.info``; returns ``image``."""
-    image.info[PARAMETERS_KEY] = parameters_text(record)
-    image.info[METADATA_KEY] = json.dumps(record, sort_keys=True)
-    return image
-
-
-def save_image(image, path):
-    """Write ``image`` as PNG atomically, with ``image.info``'s ``parameters`` and ``sq2img`` as text chunks."""
-    from PIL.PngImagePlugin import PngInfo
-
-    info = PngInfo()
-    for key in (PARAMETERS_KEY, METADATA_KEY):
-        if key in image.info:
-            info.add_itxt(key, image.info[key])
-    with atomic_path(path) as tmp:
-        image.save(tmp, format="PNG", pnginfo=info)
-    return Path(path)
-
-
-def read_metadata(path):
-    """The ``sq2img`` record (dict) stored in a PNG written by :func:`save_image`."""
-    from PIL import Image
-
-    try:
-        with Image.open(path) as image:
-            text = image.info.get(METADATA_KEY)
-    except FileNotFoundError:
-        raise Sq2imgError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise Sq2imgError(f"{path}: cannot read image ({exc})") from None
-    if text is None:
-        raise Sq2imgError(f"{path}: no sq2img metadata (not an image written by sq2img render, or it was re-saved)")
-    try:
-        return json.loads(text)
-    except ValueError as exc:
-        raise Sq2imgError(f"{path}: corrupt sq2img metadata ({exc})") from None
 
 
 def pipeline_arguments(prompt, negative_prompt, seed, options, bar=None):
@@ -555,21 +478,6 @@ class Generator:
         return self.generate(
             control, prompt, negative_prompt, seed=seed, width=width, height=height, extra_metadata=extra, **options
         )
-
-
-def scene_metadata(scene, camera, camera_name, scene_file, backend, encoding):
-    """The scene, camera and rendering part of an image's metadata record."""
-    from .scene import camera_to_dict, dumps_scene
-
-    if scene_file is not None:
-        scene_entry = {"file": str(Path(scene_file).resolve()), "sha256": file_sha256(scene_file)}
-    else:
-        scene_entry = {"file": None, "sha256": hashlib.sha256(dumps_scene(scene).encode()).hexdigest()}
-    return {
-        "scene": scene_entry,
-        "camera": {"name": camera_name, **camera_to_dict(camera)},
-        "render": {"backend": backend, "encoding": encoding},
-    }
 
 
 def check_options(steps, guidance_scale, controlnet_scale, control_start, control_end, num_images):

@@ -10,7 +10,7 @@ from PIL import Image
 from sq2img.camera import Camera
 from sq2img.cli import main
 from sq2img.edit.session import CONTACT_SHEET
-from sq2img.generate import read_metadata
+from sq2img.metadata import read_metadata
 from sq2img.scene import Primitive, Scene, SceneObject, load_scene, save_scene
 
 SCRIPT = """\

@@ -8,7 +8,8 @@ from PIL import Image
 
 from sq2img import generate
 from sq2img.errors import Sq2imgError
-from sq2img.generate import Generator, load_generator, model_family, read_metadata, reproduce, save_image
+from sq2img.generate import Generator, load_generator, model_family, reproduce
+from sq2img.metadata import read_metadata, save_image
 
 pytestmark = pytest.mark.usefixtures("single_torch_thread")
 FAST = {"steps": 2}

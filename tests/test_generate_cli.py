@@ -9,7 +9,7 @@ from PIL import Image
 
 from sq2img import generate
 from sq2img.cli import main
-from sq2img.generate import read_metadata
+from sq2img.metadata import read_metadata
 from sq2img.scene import load_scene, save_scene
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -10,8 +10,9 @@ from sq2img.camera import Camera
 from sq2img.cli import main
 from sq2img.edit import check_script
 from sq2img.edit.session import CONTACT_SHEET, resolve_cameras, write_edit_sequence
-from sq2img.generate import load_generator, read_metadata
+from sq2img.generate import load_generator
 from sq2img.lock import change_region, composite, feather, full_regeneration_reason, inpaint_pipeline
+from sq2img.metadata import read_metadata
 from sq2img.render import Renderer
 from sq2img.scene import Primitive, Scene, SceneObject, save_scene
 

@@ -140,7 +140,7 @@ def _save_png(image, path):
 
 
 def _step_metadata(step, camera, camera_name, renderer, encoding, scene_file):
-    from ..generate import scene_metadata
+    from ..metadata import scene_metadata
 
     extra = scene_metadata(step.scene, camera, camera_name, scene_file, renderer.backend, encoding)
     commands = [command.text for command in step.commands_since_previous]
@@ -185,7 +185,7 @@ def _reused(previous, extra):
     """Copies of the previous images (same pixels), their metadata updated to this step's."""
     import json
 
-    from ..generate import METADATA_KEY, attach_metadata
+    from ..metadata import METADATA_KEY, attach_metadata
 
     images = []
     for image in previous.images:
@@ -313,8 +313,8 @@ def write_edit_sequence(
             files = StepFiles(item, name, scene_path, control_path)
             images, tiles = [], []
             if generator is not None:
-                from ..generate import save_image
                 from ..lock import feather, mask_image
+                from ..metadata import save_image
 
                 extra = _step_metadata(item, camera, name, renderer, encoding, outdir / scene_path)
                 images, files.lock, region = _generate_step(
