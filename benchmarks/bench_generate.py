@@ -22,7 +22,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.conftest import _write_tiny_tokenizer, build_tiny_pipeline  # noqa: E402  (sets HF_HUB_OFFLINE=1)
+from tests.conftest import (  # noqa: E402  (sets HF_HUB_OFFLINE=1)
+    _write_tiny_tokenizer,
+    build_tiny_pipeline,
+    save_sd_with_controlnet,
+)
 
 
 def timed(function):
@@ -34,13 +38,7 @@ def timed(function):
 def build_full_size_pipeline(root):
     """SD 1.5 + depth ControlNet architecture (configs of the published models), random weights, saved to ``root``."""
     import torch
-    from diffusers import (
-        AutoencoderKL,
-        ControlNetModel,
-        StableDiffusionPipeline,
-        UNet2DConditionModel,
-        UniPCMultistepScheduler,
-    )
+    from diffusers import AutoencoderKL, ControlNetModel, UNet2DConditionModel
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
     torch.manual_seed(0)
@@ -62,19 +60,8 @@ def build_full_size_pipeline(root):
         sample_size=512,
     )
     text_config = CLIPTextConfig(hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12)
-    pipeline = StableDiffusionPipeline(
-        vae=vae,
-        text_encoder=CLIPTextModel(text_config),
-        tokenizer=CLIPTokenizer.from_pretrained(root / "vocab"),
-        unet=unet,
-        scheduler=UniPCMultistepScheduler(steps_offset=1),
-        safety_checker=None,
-        feature_extractor=None,
-        requires_safety_checker=False,
-    )
-    pipeline.save_pretrained(root / "model")
-    ControlNetModel.from_unet(unet).save_pretrained(root / "controlnet")
-    return root
+    text_encoder, tokenizer = CLIPTextModel(text_config), CLIPTokenizer.from_pretrained(root / "vocab")
+    return save_sd_with_controlnet(root, vae, text_encoder, tokenizer, unet, ControlNetModel.from_unet(unet))
 
 
 def peak_memory_gb(device):

@@ -38,13 +38,7 @@ def build_tiny_pipeline(root):
     Returns ``root``.
     """
     import torch
-    from diffusers import (
-        AutoencoderKL,
-        ControlNetModel,
-        StableDiffusionPipeline,
-        UNet2DConditionModel,
-        UniPCMultistepScheduler,
-    )
+    from diffusers import AutoencoderKL, ControlNetModel, UNet2DConditionModel
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
     torch.manual_seed(0)
@@ -89,6 +83,14 @@ def build_tiny_pipeline(root):
         latent_channels=4,
         norm_num_groups=2,
     )
+    return save_sd_with_controlnet(root, vae, text_encoder, tokenizer, unet, controlnet)
+
+
+def save_sd_with_controlnet(root, vae, text_encoder, tokenizer, unet, controlnet):
+    """Save an SD 1.5-style pipeline of these components (UniPC, no safety checker) to ``root/model``
+    and ``controlnet`` to ``root/controlnet``, both as safetensors; returns ``root``."""
+    from diffusers import StableDiffusionPipeline, UniPCMultistepScheduler
+
     pipeline = StableDiffusionPipeline(
         vae=vae,
         text_encoder=text_encoder,

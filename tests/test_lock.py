@@ -110,6 +110,25 @@ def _count_unet_calls(generator):
     return calls, generator.pipeline.unet.register_forward_hook(lambda *_: calls.append(1))
 
 
+def _write_front_sequence(scene, plan, out, generator, **options):
+    """``write_edit_sequence`` of ``plan`` from the scene's front camera (ray caster, 2 steps)."""
+    cameras, default = resolve_cameras(scene, ("front", scene.cameras["front"]), multiple=8)
+    generation = {"steps": 2, **options.pop("generation_options", {})}
+    with Renderer("raycast") as renderer:
+        return write_edit_sequence(
+            plan,
+            out,
+            renderer=renderer,
+            cameras=cameras,
+            default_camera=default,
+            generator=generator,
+            generation_options=generation,
+            progress=False,
+            lock_margin=MARGIN,
+            **options,
+        )
+
+
 def test_locked_sequence_keeps_every_pixel_outside_the_region(scene, tmp_path, tiny_pipeline_dir, single_torch_thread):
     generator = load_generator(tiny_pipeline_dir / "model", tiny_pipeline_dir / "controlnet", "cpu", progress=False)
     inpainting = inpaint_pipeline(generator.pipeline)
@@ -117,22 +136,9 @@ def test_locked_sequence_keeps_every_pixel_outside_the_region(scene, tmp_path, t
     assert inpainting.unet is generator.pipeline.unet and inpainting.controlnet is generator.pipeline.controlnet
     script = 'lock on\nrender original\nmove plant by 0.5 0 0\nrender moved\nrender same\nstyle "pink"\nrender pink\n'
     plan = check_script(scene, script, cameras=["front"])
-    cameras, default = resolve_cameras(scene, ("front", scene.cameras["front"]), multiple=8)
     calls, hook = _count_unet_calls(generator)
     try:
-        with Renderer("raycast") as renderer:
-            written = write_edit_sequence(
-                plan,
-                tmp_path,
-                renderer=renderer,
-                cameras=cameras,
-                default_camera=default,
-                generator=generator,
-                generation_options={"steps": 2},
-                tile_width=64,
-                progress=False,
-                lock_margin=MARGIN,
-            )
+        written = _write_front_sequence(scene, plan, tmp_path, generator, tile_width=64)
     finally:
         hook.remove()
     assert len(calls) == 3 * 2  # one UNet pass per denoising step of 3 generated steps; the unchanged one adds none
@@ -224,19 +230,7 @@ def test_each_of_several_images_is_locked_to_its_own_previous_image(
 ):
     generator = load_generator(tiny_pipeline_dir / "model", tiny_pipeline_dir / "controlnet", "cpu", progress=False)
     plan = check_script(scene, "render a\nmove plant by 0.5 0 0\nrender b\n", cameras=["front"], lock=True)
-    cameras, default = resolve_cameras(scene, ("front", scene.cameras["front"]), multiple=8)
-    with Renderer("raycast") as renderer:
-        written = write_edit_sequence(
-            plan,
-            tmp_path,
-            renderer=renderer,
-            cameras=cameras,
-            default_camera=default,
-            generator=generator,
-            generation_options={"steps": 2, "num_images": 2},
-            progress=False,
-            lock_margin=MARGIN,
-        )
+    written = _write_front_sequence(scene, plan, tmp_path, generator, generation_options={"num_images": 2})
     keep = np.asarray(Image.open(tmp_path / written[1].mask)) == 0
     first, second = ([np.asarray(Image.open(tmp_path / path)) for path in files.images] for files in written)
     assert not np.array_equal(first[0], first[1])  # seeds 3 and 4
