@@ -187,7 +187,7 @@ def test_exact_pose_columns_match_finite_differences():
     active = torch.ones(1, 2, dtype=torch.bool)
     valid = torch.ones(1, 300, dtype=torch.bool)
     directions = geometry.fibonacci_directions(32, dtype=torch.float64)
-    samples = refine._surface_points(state.theta(), state.rotation, state.translation, directions)
+    samples = geometry.sample_surface(*state.arrays(), directions)
     near_prim, near_dir, nearest = refine._correspondences(samples, points, valid, active)
     label = refine.radial_assignment(points, *state.arrays(), active)
     weights = (0.5, 1.0, torch.full((1, 2), 0.7, dtype=torch.float64))

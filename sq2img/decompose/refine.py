@@ -48,13 +48,6 @@ def _increment_rotation(omega):
     return geometry.quaternion_to_matrix(q)
 
 
-def _surface_points(theta, rotation, translation, directions):
-    """World surface samples (..., B, P, K, 3) of primitives with parameters ``theta`` (..., B, P, 11)."""
-    local = geometry.project_directions(directions, torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5]))
-    rot = rotation @ _increment_rotation(theta[..., 5:8])
-    return geometry.to_world(local, rot, translation + theta[..., 8:11])
-
-
 def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=2e7):
     """Nearest neighbours in both directions between points and samples, without gradients.
 
@@ -376,7 +369,7 @@ def _primitive_distances(points, valid, samples, normals, budget=2e7):
     return torch.cat(to_prim).to(points.dtype), torch.cat(to_cloud).to(points.dtype)
 
 
-def _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active):
+def _proxy_from_distances(point_to_prim, sample_to_cloud, area, valid, active):
     """Area-weighted two-sided squared-distance (L2) Chamfer proxy (B,) of the primitives in ``active`` (B, P).
 
     Squared distances, like the L2 Chamfer of the evaluation and the least squares LM minimises: a
@@ -400,6 +393,14 @@ def samples_and_normals(scale, exponents, rotation, translation, directions):
     return geometry.to_world(local, rotation, translation), world_normals
 
 
+def fit_distances(points, valid, scale, exponents, rotation, translation, directions):
+    """What the Chamfer proxy needs: point-to-primitive (B, N, P) and sample-to-cloud (B, P, K)
+    distances (:func:`_primitive_distances`) and each primitive's surface area (B, P)."""
+    samples, normals = samples_and_normals(scale, exponents, rotation, translation, directions)
+    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples, normals)
+    return point_to_prim, sample_to_cloud, geometry.surface_area(scale, exponents)
+
+
 def chamfer_proxy(points, valid, scale, exponents, rotation, translation, active, directions):
     """Two-sided L2 Chamfer proxy (B,) between points and the active primitives' samples.
 
@@ -408,10 +409,8 @@ def chamfer_proxy(points, valid, scale, exponents, rotation, translation, active
     squared sample-to-cloud distance weighted by its surface area, like the evaluation protocol's
     area-uniform sampling of the primitives' meshes.
     """
-    samples, normals = samples_and_normals(scale, exponents, rotation, translation, directions)
-    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples, normals)
-    area = geometry.surface_area(scale, exponents)
-    return _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active)
+    distances = fit_distances(points, valid, scale, exponents, rotation, translation, directions)
+    return _proxy_from_distances(*distances, valid, active)
 
 
 def levenberg_marquardt(
@@ -498,7 +497,7 @@ def levenberg_marquardt(
         if it > 0 and reassign_every and it % reassign_every == 0:
             label = radial_assignment(points, *state.arrays(), active)
         with torch.no_grad():
-            samples = _surface_points(state.theta(), state.rotation, state.translation, directions)
+            samples = geometry.sample_surface(*state.arrays(), directions)
             near_prim, near_dir, nearest = _correspondences(samples, points, valid, active)
             # Each sample stands for an equal share of its primitive's area, and all samples of an
             # object weigh as much as its points: the completeness half of the Chamfer distance.

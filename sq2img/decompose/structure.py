@@ -12,6 +12,7 @@ from sq2img.decompose.refine import (
     _primitive_distances,
     _proxy_from_distances,
     chamfer_proxy,
+    fit_distances,
     levenberg_marquardt,
     samples_and_normals,
 )
@@ -28,16 +29,14 @@ def removal_costs(points, valid, scale, exponents, rotation, translation, active
         Proxy after removing primitive ``j``; ``inf`` for inactive primitives and for the last
         primitive of an object.
     """
-    samples, normals = samples_and_normals(scale, exponents, rotation, translation, directions)
-    point_to_prim, sample_to_cloud = _primitive_distances(points, valid, samples, normals)
-    area = geometry.surface_area(scale, exponents)
-    current = _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, active)
+    distances = fit_distances(points, valid, scale, exponents, rotation, translation, directions)
+    current = _proxy_from_distances(*distances, valid, active)
     p = active.shape[1]
     without = []
     for j in range(p):
         trial = active.clone()
         trial[:, j] = False
-        cost = _proxy_from_distances(point_to_prim, sample_to_cloud, valid, area, trial)
+        cost = _proxy_from_distances(*distances, valid, trial)
         without.append(torch.where(active[:, j] & (trial.sum(1) > 0), cost, torch.full_like(cost, float("inf"))))
     return current, torch.stack(without, 1)
 
