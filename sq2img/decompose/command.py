@@ -1,4 +1,4 @@
-"""The ``sq2img decompose`` command (options are declared in :mod:`sq2img.cli`)."""
+"""The ``sq2img decompose`` command (options are declared in :mod:`sq2img.cli.scenes`)."""
 
 from sq2img.decompose.inputs import read_objects, usable_objects
 from sq2img.errors import Sq2imgError

@@ -1,0 +1,113 @@
+"""The ``sq2img`` command: a thin shell over the library.
+
+One module per command group (:mod:`.scenes`, :mod:`.generation`, :mod:`.edit`, :mod:`.batch`); each
+subcommand has an ``add_<name>_parser`` function that declares its options and a ``_cmd_<name>``
+function that calls the library. User errors (:class:`Sq2imgError`) become one line on stderr and
+exit status 2; ``--debug`` shows the traceback instead.
+"""
+
+import argparse
+import os
+import sys
+
+from .. import __version__
+from ..errors import Sq2imgError
+from ..text import terminal_safe
+from .batch import add_batch_parser
+from .common import in_flags
+from .edit import add_edit_parser
+from .generation import add_render_parser, add_reproduce_parser, add_styles_parser
+from .scenes import (
+    add_decompose_parser,
+    add_depth_parser,
+    add_export_parser,
+    add_import_superdec_parser,
+    add_info_parser,
+    add_validate_parser,
+)
+
+_PARSERS = (
+    add_info_parser,
+    add_validate_parser,
+    add_export_parser,
+    add_import_superdec_parser,
+    add_decompose_parser,
+    add_depth_parser,
+    add_render_parser,
+    add_styles_parser,
+    add_reproduce_parser,
+    add_edit_parser,
+    add_batch_parser,
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one escaped, bounded line (exit 2), like every other user error."""
+
+    def error(self, message):
+        text = terminal_safe(message)
+        text = text if len(text) <= 300 else text[:300] + "..."
+        self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
+def _command_of(add):
+    """The subcommand an ``add_<name>_parser`` function declares (``import_superdec`` -> ``import-superdec``)."""
+    return add.__name__.removeprefix("add_").removesuffix("_parser").replace("_", "-")
+
+
+def build_parser(argv=None):
+    """The argument parser: every subcommand, or only the one ``argv`` runs.
+
+    Declaring a subcommand's options imports what its defaults and choices come from (generation,
+    conditions, the edit language), so a run builds only its own subcommand: ``sq2img info``
+    starts without them. Without ``argv``, or when ``argv`` names no known subcommand (help,
+    typos), every subcommand is declared.
+    """
+    parser = _Parser(prog="sq2img", description="Superquadric scenes to images.")
+    parser.add_argument("--version", action="version", version=f"sq2img {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks for errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = next((a for a in argv or () if not a.startswith("-")), None)
+    commands = {_command_of(add) for add in _PARSERS}
+    for add in _PARSERS:
+        if chosen not in commands or _command_of(add) == chosen:
+            add(sub)
+    for command in sub.choices.values():  # --debug also after the command; SUPPRESS keeps the global value
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    return parser
+
+
+def main(argv=None):
+    """Run the CLI; returns the exit status (0 ok, 2 user error)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
+    try:
+        return args.func(args)
+    except Sq2imgError as exc:
+        if args.debug:
+            raise
+        print(f"sq2img: error: {terminal_safe(in_flags(str(exc)))}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sq2img: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # the reader (e.g. `| head`) stopped early: not an error; keep Python from complaining at exit
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115
+        return 0
+
+
+def _terminated(signum, frame):
+    # SIGTERM (kill, a timeout) unwinds like an error: temporary files are removed, the folder lock freed
+    raise SystemExit(128 + signum)
+
+
+def _entry():
+    import signal
+
+    signal.signal(signal.SIGTERM, _terminated)
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    _entry()

@@ -1,0 +1,72 @@
+"""The ``batch`` command: a job file run into a dataset folder, resumably, on a local or Ray engine."""
+
+import sys
+
+from ..text import terminal_safe
+from .common import WarningLines, add_gl_option, echo
+
+
+def add_batch_parser(sub):
+    from ..devices import DEVICES, DTYPES
+    from ..engines import ENGINES
+
+    p = sub.add_parser(
+        "batch",
+        help="run a job file (.jsonl jobs or a .toml sweep) into a dataset folder, resumably;"
+        " exit 1 when some jobs failed (OUT/failed.jsonl)",
+    )
+    p.add_argument("jobs", help="job file: .jsonl (one job per line) or .toml (a sweep); see docs/batch.md")
+    p.add_argument("-o", "--out", required=True, help="dataset folder (images/, conditions/, metadata.jsonl)")
+    p.add_argument("--dry-run", action="store_true", help="check the file, print the job count and the first jobs")
+    p.add_argument("--write-jobs", metavar="FILE", help="with --dry-run: write the expanded jobs as JSONL")
+    p.add_argument("--engine", choices=tuple(ENGINES), default="local", help="local (default) or ray")
+    p.add_argument("--workers", type=int, default=2, help="ray: pipelines in parallel, one per actor (default 2)")
+    p.add_argument("--gpus-per-worker", type=float, default=0.0, help="ray: GPUs per worker (default 0: CPU)")
+    p.add_argument("--ray-address", metavar="ADDR", help="ray: an existing cluster (default: start a local one)")
+    p.add_argument("--threads", type=int, help="torch threads per worker (default: torch's; ray CPU workers: 1)")
+    p.add_argument("--device", choices=DEVICES, default="auto", help="default: auto (cuda, mps, cpu)")
+    p.add_argument("--dtype", choices=DTYPES, default="auto", help="default: auto (fp16 on GPU, fp32 on CPU)")
+    p.add_argument("--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU to run")
+    p.add_argument("--offline", action="store_true", default=None, help="never download (as HF_HUB_OFFLINE=1)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_gl_option(p)
+    p.set_defaults(func=_cmd_batch)
+
+
+def _cmd_batch(args):
+    import json
+
+    from ..batch import JobFileError, read_jobs, run_batch, unique_jobs
+    from ..engines import EngineSettings
+
+    try:
+        jobs = unique_jobs(read_jobs(args.jobs))
+    except JobFileError as exc:
+        for problem in exc.problems:
+            print(f"sq2img: error: {terminal_safe(problem)}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        echo(f"{args.jobs}: {len(jobs)} jobs, {sum(job.num_images for _, job in jobs)} images")
+        for _, job in jobs[:5]:
+            echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}")
+        if args.write_jobs:
+            from ..io import atomic_write_text
+
+            atomic_write_text(args.write_jobs, "".join(json.dumps(job.to_dict()) + "\n" for _, job in jobs))
+            echo(f"wrote {args.write_jobs}")
+        return 0
+    settings = EngineSettings(
+        args.device,
+        args.dtype,
+        args.cpu_offload,
+        args.offline,
+        args.gl,
+        args.threads,
+        args.workers,
+        args.gpus_per_worker,
+        args.ray_address,
+    )
+    with WarningLines():
+        summary = run_batch(jobs, args.out, args.engine, settings, progress=not args.quiet, log=echo)
+    echo(f"{args.out}: {summary.line()}")
+    return 1 if summary.failed else 0

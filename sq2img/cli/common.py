@@ -1,0 +1,103 @@
+"""What every subcommand shares: printing, view and backend options, warnings, flag names in errors."""
+
+import sys
+
+from ..text import terminal_safe
+
+# Library parameters and the flags that set them, so library errors name the flag the user typed.
+FLAGS = {
+    key: "--" + key.replace("_", "-")
+    for key in ("steps", "guidance_scale", "controlnet_scale", "control_start", "control_end", "num_images", "seed")
+}
+
+
+def echo(*parts):
+    print(*(terminal_safe(part) for part in parts), flush=True)
+
+
+# -- depth ---------------------------------------------------------------------------------------
+def add_camera_options(p):
+    """View selection shared by every rendering command (see :func:`sq2img.render.select_cameras`)."""
+    g = p.add_argument_group("views")
+    g.add_argument("--camera", action="append", default=[], metavar="NAME", help="a scene camera (repeatable)")
+    g.add_argument("--all-cameras", action="store_true", help="every camera in the scene")
+    g.add_argument("--view", choices=("auto",), help="add a generated 3/4 view framing the whole scene")
+    g.add_argument("--orbit", type=int, default=0, metavar="N", help="add N views around the scene")
+    g.add_argument("--size", metavar="WxH", help="image size for every view (default: the camera's, or 512x512)")
+
+
+def add_gl_option(p):
+    """``--gl``: the rendering backend (default ``$SQ2IMG_GL``, else auto)."""
+    p.add_argument(
+        "--gl",
+        choices=("auto", "osmesa", "egl", "raycast"),
+        default=None,
+        help="auto (EGL on a GPU, else OSMesa), osmesa, egl or raycast (no OpenGL); default: $SQ2IMG_GL, else auto",
+    )
+
+
+def selected_cameras(args, scene):
+    """The ``(name, Camera)`` views chosen by the options of :func:`add_camera_options`."""
+    from ..render import select_cameras
+
+    return select_cameras(
+        scene, args.camera, args.all_cameras, args.view, args.orbit, args.size, source=getattr(args, "scene", None)
+    )
+
+
+def add_depth_encoding_option(parser):
+    """``--depth-encoding``, shared by every command that writes control images."""
+    parser.add_argument(
+        "--depth-encoding",
+        choices=("disparity", "linear"),
+        default="disparity",
+        help="control image: disparity (inverse depth, as MiDaS-trained ControlNets expect; default) or linear",
+    )
+
+
+class WarningLines:
+    """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once."""
+
+    def __enter__(self):
+        import warnings
+
+        from ..errors import Sq2imgWarning
+
+        self._context = warnings.catch_warnings()
+        self._context.__enter__()
+        warnings.simplefilter("always", Sq2imgWarning)
+        previous, shown = warnings.showwarning, set()
+
+        def show(message, category, *rest, **kwargs):
+            if not issubclass(category, Sq2imgWarning):
+                previous(message, category, *rest, **kwargs)
+            elif str(message) not in shown:  # e.g. the same unknown labels in every view: said once
+                shown.add(str(message))
+                from tqdm import tqdm
+
+                # tqdm.write clears and redraws a progress bar
+                tqdm.write(f"sq2img: warning: {terminal_safe(message)}", file=sys.stderr)
+
+        warnings.showwarning = show
+        return self
+
+    def __exit__(self, *exc):
+        return self._context.__exit__(*exc)
+
+
+def _flag(parameter):
+    """The CLI option for a library parameter named in an error (``controlnets['seg']`` -> ``--controlnet-seg``)."""
+    import re
+
+    unit = re.fullmatch(r"controlnets\['(\w+)'\]", parameter)
+    if unit:
+        return "--controlnet" if unit[1] == "depth" else f"--controlnet-{unit[1]}"
+    special = {"controlnets": "--condition", "out_dir": "-o", "scene_file": "--scene", "size": "--size"}
+    return FLAGS.get(parameter) or special.get(parameter) or "--" + parameter.replace("_", "-")
+
+
+def in_flags(message):
+    """An error message with the library parameters it names in backticks shown as CLI options."""
+    import re
+
+    return re.sub(r"`([A-Za-z_][\w\[\]']*)`", lambda match: _flag(match[1]), message)

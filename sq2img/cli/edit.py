@@ -1,0 +1,134 @@
+"""The ``edit`` command: an edit script applied to a scene, one rendered (and generated) view per step."""
+
+from ..errors import Sq2imgError
+from .common import (
+    FLAGS,
+    WarningLines,
+    add_camera_options,
+    add_depth_encoding_option,
+    add_gl_option,
+    echo,
+    selected_cameras,
+)
+from .generation import (
+    add_condition_option,
+    add_generation_options,
+    check_models,
+    control_units,
+    generator_from_args,
+    unit_flags,
+)
+
+
+def add_edit_parser(sub):
+    p = sub.add_parser("edit", help="apply an edit script (.sqe) to a scene; render and generate each 'render' step")
+    p.add_argument("scene", help="a .sq.json file (never modified)")
+    p.add_argument("script", help="edit script (.sqe); see docs/edit-language.md")
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    add_camera_options(p)
+    add_gl_option(p)
+    add_depth_encoding_option(p)
+    add_condition_option(p)
+    p.add_argument("--depth-only", action="store_true", help="write control images and scenes only; no model needed")
+    p.add_argument(
+        "--tile-width", type=int, default=256, help="contact sheet column width in pixels, 16 to 2048 (default 256)"
+    )
+    _add_lock_options(p)
+    add_generation_options(p)
+    p.set_defaults(func=_cmd_edit)
+
+
+def _add_lock_options(p):
+    from ..edit.lock import DEFAULT_MARGIN_PX
+
+    g = p.add_argument_group("region lock")
+    g.add_argument(
+        "--lock",
+        action="store_true",
+        help="regenerate only the pixels a geometric edit changed; the rest stay the previous image's"
+        " (as 'lock on' at the top of the script)",
+    )
+    g.add_argument(
+        "--lock-margin",
+        type=float,
+        default=DEFAULT_MARGIN_PX,
+        metavar="PX",
+        help="pixels added around the changed region and feathered (default %(default)s)",
+    )
+
+
+def _cmd_edit(args):
+    from ..edit import check_script, read_script
+    from ..edit.session import (
+        CONTACT_SHEET,
+        check_outputs,
+        check_prompts,
+        check_seeds,
+        resolve_cameras,
+        write_edit_sequence,
+    )
+    from ..generation import check_options, check_size
+    from ..limits import MAX_LOCK_MARGIN, MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_number, check_seed
+    from ..render import Renderer, parse_size
+    from ..scene import load_scene
+    from ..segmentation import resolve_seg_map
+
+    scene = load_scene(args.scene)
+    views = selected_cameras(args, scene)
+    if len(views) != 1:
+        raise Sq2imgError(
+            f"edit renders one view per step but {len(views)} were chosen; pass one --camera (or --view auto)"
+            " and switch views with 'camera NAME' lines in the script"
+        )
+    generating = not args.depth_only
+    if generating and args.size:
+        check_size(*parse_size(args.size))
+    cameras, default = resolve_cameras(scene, views[0], args.size, multiple=8 if generating else 1)
+    seed = None if args.seed is None else check_seed(args.seed, names=FLAGS)
+    settings = {"prompt": args.prompt, "negative": args.negative_prompt, "seed": seed, "style": args.style}
+    settings["lock"] = args.lock
+    check_number(args.lock_margin, "--lock-margin", 0, MAX_LOCK_MARGIN)
+    check_integer(args.tile_width, "--tile-width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
+    controlnets, scales = control_units(args)
+    seg_map = resolve_seg_map(args.seg_map) if "seg" in controlnets or args.seg_map else None
+    plan = check_script(scene, read_script(args.script), source=args.script, cameras=cameras, **settings)
+    options = {key: getattr(args, key) for key in ("steps", "guidance_scale", "control_start", "control_end")}
+    options.update(controlnet_scale=scales, num_images=args.num_images)
+    protected = [args.scene, args.script]
+    check_outputs(plan, args.out, protected, args.num_images if generating else 1, tuple(controlnets))
+    if generating:  # everything the script needs is checked before the (slow) model load
+        options.update(check_options(**options, names=unit_flags(args)))
+        check_prompts(plan, args.script)
+        check_seeds(plan, args.script, options["num_images"])
+        check_models(args, controlnets)
+    generator = generator_from_args(args, controlnets) if generating else None
+    with Renderer(args.gl) as renderer, WarningLines():
+        written = write_edit_sequence(
+            plan,
+            args.out,
+            renderer=renderer,
+            cameras=cameras,
+            default_camera=default,
+            encoding=args.depth_encoding,
+            conditions=tuple(controlnets),
+            seg_map=seg_map,
+            generator=generator,
+            generation_options=options,
+            tile_width=args.tile_width,
+            protected=[args.scene, args.script],
+            progress=not args.quiet,
+            lock_margin=args.lock_margin,
+        )
+    from ..edit.lock import describe
+
+    locking = any(files.step.lock for files in written)
+    for files in written:
+        images = "".join(f", {path}" for path in [*files.images, *([files.mask] if files.mask else [])])
+        echo(f"{files.step.stem} ({files.camera}): {files.control}{images}, {files.scene}")
+        if locking and files.lock is not None:
+            echo(describe(files.step, files.lock))
+    if written:
+        echo(f"wrote {len(written)} steps and {args.out}/{CONTACT_SHEET}")
+    else:
+        echo(f"{args.script}: no 'render' lines, so nothing was rendered")
+    return 0

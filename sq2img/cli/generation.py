@@ -1,0 +1,358 @@
+"""Image generation commands: ``render``, ``styles``, ``reproduce``, and the options ``edit`` shares."""
+
+from ..errors import Sq2imgError
+from ..text import terminal_safe
+from .common import (
+    FLAGS,
+    WarningLines,
+    add_camera_options,
+    add_depth_encoding_option,
+    add_gl_option,
+    echo,
+    selected_cameras,
+)
+
+
+def _add_model_options(p, recorded=False):
+    """``--model``, ``--controlnet[-NAME]``, ``--device``, ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
+
+    With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
+    """
+    from ..conditions import CONDITIONS
+    from ..devices import DEVICES, DTYPES
+    from ..generation import CONTROLNET_ENV, DEFAULT_CONTROLNETS, DEFAULT_MODEL, MODEL_ENV
+
+    model = "as recorded" if recorded else f"${MODEL_ENV}, else {DEFAULT_MODEL}"
+    g = p.add_argument_group("model")
+    g.add_argument("--model", metavar="ID|DIR", help=f"base model, hub id or diffusers folder (default: {model})")
+    for name in CONDITIONS:
+        default = DEFAULT_CONTROLNETS["sd"].get(name, "none")
+        if name == "depth":
+            default = f"${CONTROLNET_ENV}, else {default} (SDXL: a depth SDXL one)"
+        flags = ("--controlnet", "--controlnet-depth") if name == "depth" else (f"--controlnet-{name}",)
+        g.add_argument(
+            *flags,
+            dest=f"controlnet_{name}",
+            metavar="ID|DIR",
+            help=f"{name} ControlNet (default: {'as recorded' if recorded else default})",
+        )
+    g.add_argument(
+        "--device", choices=DEVICES, default=None if recorded else "auto", help="default: auto (cuda, mps, cpu)"
+    )
+    g.add_argument(
+        "--dtype", choices=DTYPES, default=None if recorded else "auto", help="default: auto (fp16 on GPU, fp32 on CPU)"
+    )
+    g.add_argument(
+        "--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU while it runs"
+    )
+    g.add_argument("--offline", action="store_true", default=None, help="never download (as HF_HUB_OFFLINE=1)")
+    g.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    g.add_argument(
+        "--record-paths",
+        action="store_true",
+        help="record absolute paths of the scene file and model folders in image metadata"
+        " (default: names and SHA-256 only, so shared images reveal no local paths)",
+    )
+
+
+def add_condition_option(p):
+    """``--condition NAME[=ID][:SCALE]``, repeatable: the ControlNet units of ``render`` and ``edit``."""
+    from ..conditions import CONDITIONS
+
+    p.add_argument(
+        "--condition",
+        action="append",
+        metavar="NAME[=ID][:SCALE]",
+        help=f"a ControlNet unit: condition ({', '.join(CONDITIONS)}), optionally its ControlNet and scale"
+        " (default scale: --controlnet-scale); repeat for several, e.g. --condition depth --condition seg:0.6"
+        " (default: depth)",
+    )
+    if "--seg-map" not in p._option_string_actions:
+        p.add_argument("--seg-map", metavar="FILE", help="JSON table of labels -> ADE20K classes for the seg condition")
+
+
+def _parse_condition(text):
+    """``(name, controlnet or None, scale or None)`` of a ``--condition``: ``seg``, ``seg:0.6``, ``seg=ID:0.6``."""
+    from ..conditions import get_condition
+
+    spec, scale = text, None
+    head, colon, tail = text.rpartition(":")
+    if colon:
+        try:
+            spec, scale = head, float(tail)
+        except ValueError:
+            pass  # part of a folder name, not a scale
+    name, equals, controlnet = spec.partition("=")
+    try:
+        get_condition(name)
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"--condition {text}: {exc}") from None
+    if equals and not controlnet:
+        raise Sq2imgError(f"--condition {text}: no ControlNet after '='; use NAME=ID[:SCALE]")
+    if scale is not None and not scale >= 0:
+        raise Sq2imgError(f"--condition {text}: the scale must be >= 0, got {tail}")
+    return name, controlnet or None, scale
+
+
+def control_units(args):
+    """``(controlnets, scales)`` of ``--condition`` and ``--controlnet-NAME``: dicts by condition, in unit order."""
+    controlnets, scales = {}, {}
+    for text in args.condition or ["depth"]:
+        name, controlnet, scale = _parse_condition(text)
+        if name in controlnets:
+            raise Sq2imgError(f"--condition {text}: {name} is given twice; give each condition once")
+        flag = getattr(args, f"controlnet_{name}", None)
+        if controlnet and flag and controlnet != flag:
+            option = "--controlnet" if name == "depth" else f"--controlnet-{name}"
+            raise Sq2imgError(f"--condition {text} and {option} {flag} name two ControlNets for {name}; give one")
+        controlnets[name] = controlnet or flag
+        scales[name] = args.controlnet_scale if scale is None else scale
+    return controlnets, scales
+
+
+def add_generation_options(p):
+    """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
+    from ..generation import DEFAULTS
+
+    g = p.add_argument_group("generation")
+    g.add_argument("--prompt", help="what to draw (default: the scene's prompt)")
+    g.add_argument("--negative-prompt", help="what to avoid (default: the scene's)")
+    g.add_argument("--style", metavar="NAME", help="a prompt preset from prompts/ (`sq2img styles` lists them)")
+    g.add_argument(
+        "--seed", type=int, help="seed of the first image; image i uses seed+i (default: the scene's, else 0)"
+    )
+    g.add_argument("--steps", type=int, default=DEFAULTS["steps"], help="denoising steps (default %(default)s)")
+    g.add_argument(
+        "--guidance-scale", type=float, default=DEFAULTS["guidance_scale"], help="CFG scale (default %(default)s)"
+    )
+    g.add_argument(
+        "--controlnet-scale",
+        type=float,
+        default=DEFAULTS["controlnet_scale"],
+        help="ControlNet strength (default %(default)s)",
+    )
+    g.add_argument(
+        "--control-start",
+        type=float,
+        default=DEFAULTS["control_start"],
+        help="fraction of the steps before the ControlNet acts (default %(default)s)",
+    )
+    g.add_argument(
+        "--control-end",
+        type=float,
+        default=DEFAULTS["control_end"],
+        help="fraction of the steps after which it stops (default %(default)s)",
+    )
+    g.add_argument(
+        "--num-images", type=int, default=DEFAULTS["num_images"], help="images per camera (default %(default)s)"
+    )
+    if "--size" not in p._option_string_actions:  # normally it comes with add_camera_options
+        g.add_argument("--size", metavar="WxH", help="image size, multiples of 8 (default: the camera's, rounded to 8)")
+    _add_model_options(p)
+
+
+def generator_from_args(args, controlnets):
+    """The process-wide :class:`sq2img.generation.Generator` for the model options in ``args``."""
+    from ..generation import load_generator
+
+    return load_generator(
+        args.model,
+        controlnets,
+        args.device,
+        args.dtype,
+        args.cpu_offload,
+        args.offline,
+        not args.quiet,
+        args.record_paths,
+    )
+
+
+def check_models(args, controlnets):
+    """Refuse ControlNets that do not fit the base (or have no default) before anything is written.
+
+    Reads configs only; a model that is not available yet is reported when it is loaded, after
+    the control images are written (they are useful without weights).
+    """
+    from ..errors import ModelUnavailable
+    from ..generation.models import base_model, resolve_controlnets
+
+    try:
+        resolve_controlnets(base_model(args.model), controlnets, args.offline)
+    except ModelUnavailable:
+        pass
+
+
+def unit_flags(args):
+    """:data:`FLAGS` with each unit's scale: ``--condition seg:SCALE`` where given so, else ``--controlnet-scale``."""
+    flags = {
+        f"controlnet_scale[{name!r}]": "--controlnet-scale" if scale is None else f"--condition {name}:SCALE"
+        for name, _, scale in map(_parse_condition, args.condition or ["depth"])
+    }
+    return {**FLAGS, **flags}
+
+
+def _generation_settings(args, scene, scales):
+    """Keyword arguments of :meth:`Generator.generate` from ``args``; the scene gives the default prompt and seed."""
+    from ..generation import check_options
+    from ..limits import check_seed
+    from ..styles import get_style
+
+    prompt = args.prompt if args.prompt is not None else scene.prompt
+    if not prompt:
+        raise Sq2imgError(f'no prompt: pass --prompt "..." or set "prompt" in {getattr(args, "scene", "the scene")}')
+    settings = {
+        "prompt": prompt,
+        "negative_prompt": args.negative_prompt if args.negative_prompt is not None else (scene.negative_prompt or ""),
+        "style": get_style(args.style) if args.style else None,
+        "seed": args.seed if args.seed is not None else (scene.seed if scene.seed is not None else 0),
+        "steps": args.steps,
+        "guidance_scale": args.guidance_scale,
+        "controlnet_scale": scales,
+        "control_start": args.control_start,
+        "control_end": args.control_end,
+        "num_images": args.num_images,
+    }
+    keys = ("steps", "guidance_scale", "controlnet_scale", "control_start", "control_end", "num_images")
+    settings.update(check_options(**{k: settings[k] for k in keys}, names=unit_flags(args)))
+    settings["seed"] = check_seed(settings["seed"], settings["num_images"], names=FLAGS)
+    return settings
+
+
+def _generation_cameras(args, scene):
+    """The selected views at generation size: ``--size`` (multiples of 8), else each camera's rounded to 8."""
+    from ..generation import check_size, round_size
+
+    cameras = selected_cameras(args, scene)
+    if args.size:
+        for _, camera in cameras[:1]:
+            check_size(camera.width, camera.height)
+        return cameras
+    return [(name, camera.with_size(*round_size(camera.width, camera.height))) for name, camera in cameras]
+
+
+def add_render_parser(sub):
+    p = sub.add_parser("render", help="render control images for the scene's cameras, then generate images")
+    p.add_argument("scene", help="a .sq.json file")
+    p.add_argument("-o", "--out", default="out", help="output folder (default: out)")
+    add_camera_options(p)
+    add_gl_option(p)
+    add_depth_encoding_option(p)
+    add_condition_option(p)
+    add_generation_options(p)
+    p.set_defaults(func=_cmd_render)
+
+
+def _cmd_render(args):
+    from ..io import output_folder
+    from ..render import view_stems
+    from ..scene import load_scene
+
+    scene = load_scene(args.scene)
+    controlnets, scales = control_units(args)
+    settings = _generation_settings(args, scene, scales)
+    check_models(args, controlnets)
+    cameras = _generation_cameras(args, scene)
+    stems = view_stems(args.scene, [name for name, _ in cameras])
+    with output_folder(args.out):
+        _render_and_generate(args, scene, settings, cameras, stems, controlnets)
+    return 0
+
+
+def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
+    """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images."""
+    from pathlib import Path
+
+    from tqdm.auto import tqdm
+
+    from ..generation import control_file_name
+    from ..render import Renderer
+    from ..segmentation import resolve_seg_map
+    from ..views import draw, prepare, save_images, view_jobs
+
+    conditions = tuple(controlnets)
+    seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None
+    seg_map_name = Path(args.seg_map).name if args.seg_map else None
+    jobs = view_jobs(
+        args.scene,
+        cameras,
+        stem=stems.get,
+        **{key: value for key, value in settings.items() if key not in ("style", "controlnet_scale")},
+        style=settings["style"].name if settings["style"] else None,
+        conditions=settings["controlnet_scale"],
+        controlnets={name: choice for name, choice in controlnets.items() if choice},
+        model=args.model,
+        encoding=args.depth_encoding,
+    )
+    views = []
+    # control images first: they are useful even without weights
+    with Renderer(args.gl) as renderer, WarningLines():
+        for job in jobs:
+            views.append(prepare(job, renderer, args.out, seg_map, seg_map_name, args.record_paths))
+            written = ", ".join(str(Path(args.out) / control_file_name(job.name, name)) for name in conditions)
+            size = f"{job.camera_record['width']}x{job.camera_record['height']}"
+            echo(f"{job.camera} ({size}, {renderer.backend}): wrote {written} and depth")
+    generator = generator_from_args(args, controlnets)
+    total = len(views) * settings["num_images"] * settings["steps"]
+    with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar:
+        for view in views:
+            bar.set_description(terminal_safe(f"generating {view.job.camera}"))
+            for path in save_images(draw(view, generator, progress=bar), view.job, args.out):
+                (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
+
+
+def add_styles_parser(sub):
+    p = sub.add_parser("styles", help="list the prompt style presets (prompts/, or $SQ2IMG_PROMPTS)")
+    p.add_argument("name", nargs="?", help="show this preset in full")
+    p.set_defaults(func=_cmd_styles)
+
+
+def _cmd_styles(args):
+    from ..styles import get_style, load_styles, prompts_folder
+
+    if args.name:
+        style = get_style(args.name)
+        echo(f"{style.name}: {style.description}\n  prompt:   {style.template}\n  negative: {style.negative_prompt}")
+        echo(f"  file:     {style.source}")
+        return 0
+    styles = load_styles()
+    width = max([len(name) for name in styles] + [4])
+    for name, style in styles.items():
+        echo(f"{name:<{width}}  {style.description}")
+    echo(f"({len(styles)} presets in {prompts_folder()}; use one with --style NAME)")
+    return 0
+
+
+def add_reproduce_parser(sub):
+    p = sub.add_parser("reproduce", help="regenerate an image from the metadata in its PNG")
+    p.add_argument("image", help="a PNG written by sq2img render, with its control image beside it")
+    p.add_argument("-o", "--out", required=True, help="output folder (not the image's own)")
+    p.add_argument(
+        "--scene",
+        metavar="FILE",
+        help="the unchanged scene file, to re-render a missing control image (default: the recorded name beside"
+        " the image)",
+    )
+    _add_model_options(p, recorded=True)
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args):
+    from ..conditions import CONDITIONS
+    from ..generation import reproduce
+
+    overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
+    path, identical = reproduce(
+        args.image,
+        args.out,
+        args.model,
+        {name: choice for name, choice in overrides.items() if choice},
+        args.device,
+        args.dtype,
+        args.cpu_offload,
+        args.offline,
+        not args.quiet,
+        scene_file=args.scene,
+        record_paths=args.record_paths,
+    )
+    echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
+    return 0
