@@ -40,6 +40,22 @@ def resolve_dtype(dtype, device):
     return dtype, {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}[dtype]
 
 
+def resolve_placement(device="auto", dtype="auto", cpu_offload=False):
+    """``(device, dtype name, torch.dtype)`` for a pipeline, refusing what this machine cannot do.
+
+    Cheap (no model is touched), so commands call it before writing anything: a ``cuda`` device, an
+    ``fp16`` dtype or ``cpu_offload`` on a machine without a GPU fail here, not after the control
+    images are written.
+    """
+    device = resolve_device(device)
+    name, torch_dtype = resolve_dtype(dtype, device)
+    if cpu_offload and device == "cpu":
+        raise Sq2imgError(
+            "`cpu_offload` moves models to a GPU while they run; it needs `device` cuda (or auto on a GPU)"
+        )
+    return device, name, torch_dtype
+
+
 THREADS_ENV = "SQ2IMG_THREADS"
 
 

@@ -56,3 +56,49 @@ def test_user_error_is_one_line_without_traceback(tmp_path):
     assert "Traceback" in debug.stderr
     after = subprocess.run([sys.executable, "-m", "sq2img", "info", missing, "--debug"], capture_output=True, text=True)
     assert "Traceback" in after.stderr
+
+
+def test_an_unknown_option_is_reported_by_its_subcommand_with_a_guess(tmp_path, capsys):
+    import pytest
+
+    scene = write(tmp_path / "a.sq.json", GOOD)
+    with pytest.raises(SystemExit) as exit:
+        main(["render", scene, "--stpes", "3"])
+    assert exit.value.code == 2
+    assert capsys.readouterr().err == (
+        "sq2img render: error: unrecognized arguments: --stpes 3 (did you mean --steps?)"
+        " (see sq2img render --help)\n"
+    )
+
+
+def test_edit_offers_only_the_view_options_it_accepts(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        main(["edit", "--help"])
+    usage = capsys.readouterr().out
+    assert "--camera" in usage and "--view" in usage
+    assert "--all-cameras" not in usage and "--orbit" not in usage
+    with pytest.raises(SystemExit) as exit:
+        main(["edit", write(tmp_path / "a.sq.json", GOOD), "s.sqe", "-o", str(tmp_path / "out"), "--orbit", "4"])
+    assert exit.value.code == 2 and "sq2img edit: error: unrecognized arguments: --orbit 4" in capsys.readouterr().err
+
+
+def test_gpu_options_on_a_cpu_machine_fail_before_anything_is_written(tmp_path, capsys, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.backends.mps, "is_available", lambda: False)
+    scene = write(tmp_path / "a.sq.json", GOOD)
+    (tmp_path / "s.sqe").write_text("render one\n")
+    expected = {
+        "--device cuda": "--device cuda: no CUDA GPU is visible to torch",
+        "--dtype fp16": "--dtype fp16 is not supported on the CPU",
+        "--cpu-offload": "--cpu-offload moves models to a GPU while they run; it needs --device cuda",
+    }
+    for option, message in expected.items():
+        for command in (["render", scene], ["edit", scene, str(tmp_path / "s.sqe")]):
+            out = tmp_path / "out"
+            assert main([*command, "-o", str(out), "--prompt", "a ball", "--gl", "raycast", *option.split()]) == 2
+            assert message in capsys.readouterr().err
+            assert not out.exists()

@@ -14,7 +14,7 @@ def test_unknown_devices_name_the_choices(name):
 
 
 def test_generation_and_decomposition_share_one_resolver():
-    assert generation.generator.resolve_device is devices.resolve_device
+    assert generation.generator.resolve_placement is devices.resolve_placement
     assert decompose.resolve_device("cpu") == torch.device("cpu")
     expected = "cuda" if torch.cuda.is_available() else "cpu"
     assert decompose.resolve_device("auto").type == expected

@@ -155,7 +155,7 @@ def test_missing_script_file(scene_file, tmp_path, capsys):
 def test_one_view_per_step_and_the_auto_camera(scene_file, tmp_path, capsys):
     script, out = _write(tmp_path, "render first\ncamera auto\nrender framed\n"), tmp_path / "views"
     base = ["edit", str(scene_file), str(script), "-o", str(out), "--depth-only", "--gl", "raycast", "-q"]
-    assert main([*base, "--all-cameras", "--view", "auto"]) == 2
+    assert main([*base, "--camera", "front", "--view", "auto"]) == 2
     assert "edit renders one view per step but 2 were chosen" in capsys.readouterr().err
     assert main([*base, "--size", "40x30"]) == 0
     assert Image.open(out / "01_first_control.png").size == (40, 30)

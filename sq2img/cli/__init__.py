@@ -77,10 +77,30 @@ def build_parser(argv=None):
     return parser
 
 
+def parse_arguments(parser, argv):
+    """``parser.parse_args(argv)``, with unknown options reported by the subcommand that got them.
+
+    argparse leaves options no subcommand knows to the top-level parser, whose error names
+    ``sq2img`` and its help; here they go to the subcommand's parser (``sq2img render: error:
+    unrecognized arguments: --stpes (did you mean --steps?)``).
+    """
+    import difflib
+
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        subcommands = next(action for action in parser._actions if isinstance(action, argparse._SubParsersAction))
+        command = subcommands.choices[args.command]
+        known = [option for option in command._option_string_actions if option.startswith("--")]
+        guesses = [difflib.get_close_matches(word.partition("=")[0], known, n=1, cutoff=0.8) for word in unknown]
+        hint = next((f" (did you mean {guess[0]}?)" for guess in guesses if guess), "")
+        command.error(f"unrecognized arguments: {' '.join(unknown)}{hint}")
+    return args
+
+
 def main(argv=None):
     """Run the CLI; returns the exit status (0 ok, 2 user error)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser(argv).parse_args(argv)
+    args = parse_arguments(build_parser(argv), argv)
     try:
         return args.func(args)
     except Sq2imgError as exc:

@@ -55,6 +55,10 @@ def _cmd_batch(args):
             atomic_write_text(args.write_jobs, "".join(json.dumps(job.to_dict()) + "\n" for _, job in jobs))
             echo(f"wrote {args.write_jobs}")
         return 0
+    if args.engine == "local":  # ray workers may have GPUs this machine lacks
+        from ..devices import resolve_placement
+
+        resolve_placement(args.device, args.dtype, args.cpu_offload)
     settings = EngineSettings(
         args.device,
         args.dtype,

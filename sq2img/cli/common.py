@@ -16,13 +16,18 @@ def echo(*parts):
 
 
 # -- depth ---------------------------------------------------------------------------------------
-def add_camera_options(p):
-    """View selection shared by every rendering command (see :func:`sq2img.render.select_cameras`)."""
+def add_camera_options(p, several=True):
+    """View selection shared by every rendering command (see :func:`sq2img.render.select_cameras`).
+
+    ``several`` False (``edit``, one view per step) leaves out ``--all-cameras`` and ``--orbit``.
+    """
     g = p.add_argument_group("views")
     g.add_argument("--camera", action="append", default=[], metavar="NAME", help="a scene camera (repeatable)")
-    g.add_argument("--all-cameras", action="store_true", help="every camera in the scene")
+    if several:
+        g.add_argument("--all-cameras", action="store_true", help="every camera in the scene")
     g.add_argument("--view", choices=("auto",), help="add a generated 3/4 view framing the whole scene")
-    g.add_argument("--orbit", type=int, default=0, metavar="N", help="add N views around the scene")
+    if several:
+        g.add_argument("--orbit", type=int, default=0, metavar="N", help="add N views around the scene")
     g.add_argument("--size", metavar="WxH", help="image size for every view (default: the camera's, or 512x512)")
 
 
@@ -41,7 +46,13 @@ def selected_cameras(args, scene):
     from ..render import select_cameras
 
     return select_cameras(
-        scene, args.camera, args.all_cameras, args.view, args.orbit, args.size, source=getattr(args, "scene", None)
+        scene,
+        args.camera,
+        getattr(args, "all_cameras", False),  # absent where one view is rendered (edit)
+        args.view,
+        getattr(args, "orbit", 0),
+        args.size,
+        source=getattr(args, "scene", None),
     )
 
 

@@ -25,7 +25,7 @@ def add_edit_parser(sub):
     p.add_argument("scene", help="a .sq.json file (never modified)")
     p.add_argument("script", help="edit script (.sqe); see docs/edit-language.md")
     p.add_argument("-o", "--out", required=True, help="output folder")
-    add_camera_options(p)
+    add_camera_options(p, several=False)
     add_gl_option(p)
     add_depth_encoding_option(p)
     add_condition_option(p)

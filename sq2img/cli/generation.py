@@ -168,14 +168,17 @@ def generator_from_args(args, controlnets):
 
 
 def check_models(args, controlnets):
-    """Refuse ControlNets that do not fit the base (or have no default) before anything is written.
+    """Refuse, before anything is written, a device, dtype or offload this machine lacks and
+    ControlNets that do not fit the base (or have no default).
 
     Reads configs only; a model that is not available yet is reported when it is loaded, after
     the control images are written (they are useful without weights).
     """
+    from ..devices import resolve_placement
     from ..errors import ModelUnavailable
     from ..generation.models import base_model, resolve_controlnets
 
+    resolve_placement(args.device, args.dtype, args.cpu_offload)
     try:
         resolve_controlnets(base_model(args.model), controlnets, args.offline)
     except ModelUnavailable:

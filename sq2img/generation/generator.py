@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, limits
-from ..devices import resolve_device, resolve_dtype
+from ..devices import resolve_placement
 from ..errors import Sq2imgError
 from ..metadata import attach_metadata, image_sha256, open_image, scene_metadata
 from . import models
@@ -215,12 +215,7 @@ class Generator:
         record_paths=False,
     ):
         self.model = models.base_model(model)
-        self.device = resolve_device(device)
-        self.dtype, torch_dtype = resolve_dtype(dtype, self.device)
-        if cpu_offload and self.device == "cpu":
-            raise Sq2imgError(
-                "`cpu_offload` moves models to a GPU while they run; it needs `device` cuda (or auto on a GPU)"
-            )
+        self.device, self.dtype, torch_dtype = resolve_placement(device, dtype, cpu_offload)
         self.cpu_offload = bool(cpu_offload)
         self.offline = models.is_offline(offline)
         self.progress = progress
@@ -546,12 +541,12 @@ def load_generator(
     the latest generator is kept, so switching models frees the previous one.
     """
     choices = models.controlnet_choices(controlnets)
+    placement = resolve_placement(device, dtype, cpu_offload)[:2]
     key = (
         models.model_record(models.base_model(model)),
         tuple((condition, models.model_record(choice or "")) for condition, choice in choices.items()),
         os.environ.get(models.CONTROLNET_ENV),
-        resolve_device(device),
-        resolve_dtype(dtype, resolve_device(device))[0],
+        *placement,
         bool(cpu_offload),
         models.is_offline(offline),
     )
