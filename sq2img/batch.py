@@ -34,6 +34,8 @@ OPTION_KEYS = (
     "controlnets",
     "model",
     "encoding",
+    "init_image",
+    "strength",
 )
 MAX_JOBS = 1_000_000
 
@@ -78,14 +80,7 @@ def _entry_jobs(entry, folder, source):
     entry = dict(entry)
     if not entry.get("scenes"):
         raise Sq2imgError("no `scene`: name the scene file (relative to the job file)")
-    scenes = []
-    for scene in entry.pop("scenes"):
-        if not isinstance(scene, str):
-            raise Sq2imgError(f"`scene` must be a file name, got {scene!r}")
-        path = Path(scene) if Path(scene).is_absolute() else folder / scene
-        if not path.is_file():
-            raise Sq2imgError(f"scene {scene}: no such file (paths are relative to the job file's folder)")
-        scenes.append(str(path.resolve()))  # written jobs (--write-jobs) then work from any folder
+    scenes = [_job_file_path(scene, folder, "scene") for scene in entry.pop("scenes")]
     grid = {key: entry.pop(key, [None]) for key in ("cameras", "prompts", "styles", "seeds")}
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
@@ -102,12 +97,25 @@ def _entry_jobs(entry, folder, source):
     # a list holds one unit set per entry (a table, a list of names or "depth:1.0,seg:0.5"); else one set
     units = [parse_conditions(value) for value in (conditions if isinstance(conditions, list) else [conditions])]
     size = entry.pop("size", None)
+    if entry.get("init_image") is not None:
+        entry["init_image"] = _job_file_path(entry["init_image"], folder, "init_image")
     unknown = sorted(set(entry) - set(OPTION_KEYS))
     if unknown:
         raise Sq2imgError(
             f"unknown key {unknown[0]!r}; known: {', '.join(sorted([*GRID_KEYS, 'conditions', 'size', *OPTION_KEYS]))}"
         )
     return plan(scenes, conditions=units, size=size, **grid, **entry)
+
+
+def _job_file_path(name, folder, key):
+    """A file named in a job file (relative to its folder) as an absolute path, so jobs written by
+    ``--write-jobs`` work from any folder."""
+    if not isinstance(name, str) or not name:
+        raise Sq2imgError(f"`{key}` must be a file name, got {name!r}")
+    path = Path(name) if Path(name).is_absolute() else folder / name
+    if not path.is_file():
+        raise Sq2imgError(f"{key} {name}: no such file (paths are relative to the job file's folder)")
+    return str(path.resolve())
 
 
 def _short_entry(data):
@@ -132,11 +140,18 @@ def _read_jsonl(path, text):
             data = json.loads(line)
             if isinstance(data, dict) and "camera_record" in data:
                 job = Job.from_dict(data, where)
-                if not Path(job.scene).is_absolute():
-                    job = Job.from_dict({**data, "scene": str(folder / job.scene)}, where)
-                from .views import load_job_scene
+                relative = {
+                    key: str(folder / value)
+                    for key in ("scene", "init_image")
+                    if (value := getattr(job, key)) and not Path(value).is_absolute()
+                }
+                if relative:
+                    job = Job.from_dict({**data, **relative}, where)
+                from .views import job_init_image, load_job_scene
 
                 load_job_scene(job)  # exists, parses, unchanged
+                if job.init_image is not None:
+                    job_init_image(job)
                 jobs.append((number, job))
             elif isinstance(data, dict):
                 jobs.extend((number, job) for job in _entry_jobs(_short_entry(data), folder, where))

@@ -27,23 +27,71 @@ def image_sha256(image):
 
 
 def file_sha256(path):
-    """SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """SHA-256 of a file's bytes (read in chunks: checkpoints are gigabytes)."""
+    with open(path, "rb") as handle:
+        return hashlib.file_digest(handle, "sha256").hexdigest()
+
+
+def infotext_value(text):
+    """A value as A1111 writes it in infotext: JSON-quoted when it holds a comma, colon, quote or newline."""
+    text = str(text)
+    return json.dumps(text, ensure_ascii=False) if any(c in text for c in ',:"\n') else text
+
+
+def _unit_field(text):
+    """A value inside a ControlNet unit, which the extension splits at commas and ``": "`` without quoting."""
+    return "".join("_" if c in ',:"\n' else c for c in str(text))
 
 
 def controlnet_unit_text(index, unit):
-    """One ControlNet unit in the A1111 ControlNet extension's infotext form.
+    """One ControlNet unit in the A1111 ControlNet extension's infotext form (what it pastes back).
 
-    ``ControlNet 0: "Module: depth, Model: lllyasviel/control_v11f1p_sd15_depth, Weight: 1,
-    Guidance Start: 0, Guidance End: 1"``; a folder is named by its last component.
+    ``ControlNet 0: "Module: none, Model: control_v11f1p_sd15_depth [cfd03158], Weight: 1, Resize Mode:
+    Crop and Resize, Low Vram: False, Guidance Start: 0, Guidance End: 1, Pixel Perfect: False, Control
+    Mode: Balanced"``. The module (the extension's preprocessor) is ``none``: sq2img renders the control
+    image itself. The model is named as the extension names its files: the hub repository's or the
+    folder's name, then the extension's short hash of the weights file where there is one file
+    (:func:`sq2img.generation.models.controlnet_hash`).
     """
-    model = unit["model"] if not Path(unit["model"]).is_absolute() else Path(unit["model"]).name
-    fields = f"Module: {unit['condition']}, Model: {model}, Weight: {unit['scale']:g}"
-    return f'ControlNet {index}: "{fields}, Guidance Start: {unit["start"]:g}, Guidance End: {unit["end"]:g}"'
+    name = _unit_field(Path(unit["model"]).name)  # a hub id's repository name, a folder's last component
+    model = f"{name} [{unit['model_hash']}]" if unit.get("model_hash") else name
+    fields = {
+        "Module": "none",
+        "Model": model,
+        "Weight": f"{unit['scale']:g}",
+        "Resize Mode": "Crop and Resize",
+        "Low Vram": "False",
+        "Guidance Start": f"{unit['start']:g}",
+        "Guidance End": f"{unit['end']:g}",
+        "Pixel Perfect": "False",
+        "Control Mode": "Balanced",
+    }
+    return f"ControlNet {index}: " + json.dumps(", ".join(f"{k}: {v}" for k, v in fields.items()), ensure_ascii=False)
+
+
+def region_lock_text(record):
+    """The ``Region lock`` infotext field of a region-locked edit step (empty list for other images).
+
+    ``Region lock: "Mode: locked, Regenerated: 4.2%, Margin: 16, Previous: 01_first.png, Mask:
+    02_moved_mask.png"``; ``Mode: unchanged`` for a step that reused the previous image.
+    """
+    lock = (record.get("edit") or {}).get("region_lock") or {}
+    if lock.get("mode") not in ("locked", "unchanged"):
+        return []
+    fields = {"Mode": lock["mode"], "Regenerated": f"{100 * lock.get('regenerated_fraction', 0):.1f}%"}
+    if lock["mode"] == "locked":
+        fields["Margin"] = f"{lock.get('margin_px', 0):g}"
+    previous = lock.get("previous_images") or []
+    fields["Previous"] = " ".join(Path(name).name for name in previous)
+    if lock.get("mask"):
+        fields["Mask"] = Path(lock["mask"]).name
+    text = ", ".join(f"{key}: {_unit_field(value)}" for key, value in fields.items())
+    return ["Region lock: " + json.dumps(text, ensure_ascii=False)]
 
 
 def parameters_text(record):
-    """The A1111-style ``parameters`` text of a metadata record (with one field per ControlNet unit)."""
+    """The A1111-style ``parameters`` text of a metadata record: A1111's fields in its order, one
+    ``ControlNet N`` field per unit (the ControlNet extension's form), the region lock of an edit step."""
     options, model = record["options"], record["model"]
     fields = [
         f"Steps: {options['steps']}",
@@ -51,8 +99,11 @@ def parameters_text(record):
         f"CFG scale: {options['guidance_scale']:g}",
         f"Seed: {options['seed']}",
         f"Size: {options['width']}x{options['height']}",
-        f"Model: {model['model']}",
+        *([f"Model hash: {model['model_hash']}"] if model.get("model_hash") else []),
+        f"Model: {infotext_value(model['model'])}",
+        *([f"Denoising strength: {options['strength']:g}"] if "strength" in options else []),
         *(controlnet_unit_text(index, unit) for index, unit in enumerate(record["controlnets"])),
+        *region_lock_text(record),
         f"Version: sq2img {record['version']}",
     ]
     lines = [record["prompt"]]
@@ -164,10 +215,19 @@ def checked_record(record, source):
         width, height = limits.check_size(options.get("width"), options.get("height"), names=_PREFIXED)
         for index, unit in enumerate(units or []):
             limits.check_number(unit["scale"], f"controlnets[{index}].scale", 0.0, limits.MAX_CONTROLNET_SCALE)
+        if "strength" in options or record.get("init_image") is not None:
+            from .generation.img2img import check_strength
+
+            strength = check_strength(options.get("strength"), checked["steps"], names=_PREFIXED)
     except Sq2imgError as exc:
         raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
     if units is not None:
         checked = {key: value for key, value in checked.items() if key in options}
+    if "strength" in options or record.get("init_image") is not None:
+        init = _field(record, "init_image", dict, source)
+        _field(init, "file", str, source, required=False)
+        _field(init, "image_sha256", str, source)
+        checked["strength"] = strength
     for key in ("model", "controlnet") if units is None else ("model",):
         _field(model, key, str, source)
     for key, allowed in (("device", DEVICES), ("dtype", DTYPES)):
@@ -217,7 +277,7 @@ def _check_regions(record, source):
 
 
 OPTION_KEYS = ("steps", "guidance_scale", "controlnet_scale", "control_start", "control_end", "num_images")
-_PREFIXED = {key: f"options.{key}" for key in (*OPTION_KEYS, "seed", "width", "height")}
+_PREFIXED = {key: f"options.{key}" for key in (*OPTION_KEYS, "seed", "width", "height", "strength")}
 
 
 def recorded_file(path, record_paths=False):

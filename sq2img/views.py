@@ -22,6 +22,7 @@ from .errors import Sq2imgError
 from .generation.generator import DEFAULTS
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
+UNHASHED_WHEN_UNSET = ("init_image_sha256", "strength")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,11 @@ class Job:
         The depth condition's encoding.
     stem : str or None
         Output file prefix; None: ``<scene>_<camera>_<hash[:12]>``.
+    init_image : str or None
+        An image to start from (ControlNet img2img, :mod:`sq2img.generation.img2img`); like the
+        scene, ``init_image_sha256`` is its file's hash when planned, checked when run.
+    strength : float or None
+        With ``init_image``, its denoising strength (None: the default, 0.75).
     """
 
     scene: str
@@ -68,6 +74,9 @@ class Job:
     model: str | None = None
     encoding: str = "disparity"
     stem: str | None = None
+    init_image: str | None = None
+    init_image_sha256: str | None = None
+    strength: float | None = None
 
     def to_dict(self):
         """The job as JSON-ready values (inverse of :meth:`from_dict`)."""
@@ -109,6 +118,11 @@ class Job:
             fail("controlnets", "must map conditions of `conditions` to ControlNet ids or folders")
         if self.encoding not in ("disparity", "linear"):
             fail("encoding", f"must be disparity or linear, got {self.encoding!r}")
+        if self.init_image is None and (self.strength is not None or self.init_image_sha256 is not None):
+            fail("strength" if self.strength is not None else "init_image_sha256", "needs an `init_image`")
+        for key in ("init_image", "init_image_sha256") if self.init_image is not None else ():
+            if not isinstance(getattr(self, key), str) or not getattr(self, key):
+                fail(key, "must be a non-empty string")
         try:
             for name in self.conditions:
                 get_condition(name)
@@ -121,6 +135,10 @@ class Job:
                 self.num_images,
             )
             check_seed(self.seed, self.num_images)
+            if self.init_image is not None:
+                from .generation.img2img import DEFAULT_STRENGTH, check_strength
+
+                check_strength(DEFAULT_STRENGTH if self.strength is None else self.strength, self.steps)
             self.camera_object()
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
@@ -131,6 +149,10 @@ class Job:
         """SHA-256 of the canonical JSON of everything that decides the pixels (not the scene's path)."""
         record = self.to_dict()
         record.pop("scene")  # the content hash stands for it: moving the scene folder keeps the names
+        record.pop("init_image")  # so does the init image's
+        for key in UNHASHED_WHEN_UNSET:  # later fields, so the jobs that leave them unset keep their hashes
+            if record[key] is None:
+                del record[key]
         canonical = json.dumps(record, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
         return hashlib.sha256(canonical.encode()).hexdigest()
 
@@ -278,6 +300,11 @@ def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
     seed = seed if seed is not None else (scene.seed if scene.seed is not None else 0)
     fields = {k: v for k, v in fields.items() if v is not None}
     fields.setdefault("negative_prompt", scene.negative_prompt or "")
+    if fields.get("init_image") is not None:
+        from .generation.img2img import InitImage
+
+        fields["init_image"] = str(fields["init_image"])
+        fields["init_image_sha256"] = InitImage.from_file(fields["init_image"]).sha256  # readable, and its hash
     jobs = []
     for name, camera in views:
         check_size(camera.width, camera.height)
@@ -392,6 +419,7 @@ def draw(view, generator, progress=None):
             f"the generator's ControlNets ({', '.join(generator.conditions)}) are not the job's"
             f" `conditions` ({', '.join(job.conditions)}); load one for them"
         )
+    init = job_init_image(job, generator.record_paths) if job.init_image is not None else None
     return generator.generate(
         view.controls,
         job.prompt,
@@ -409,7 +437,21 @@ def draw(view, generator, progress=None):
         progress=progress,
         extra_metadata=view.extra,
         regions=view.regions,
+        init_image=init,
+        strength=job.strength if init is not None else None,
     )
+
+
+def job_init_image(job, record_paths=False):
+    """The job's init image (:class:`~sq2img.generation.InitImage`), refusing a file changed since planning."""
+    from .generation.img2img import InitImage
+
+    init = InitImage.from_file(job.init_image, record_paths)
+    if init.sha256 != job.init_image_sha256:
+        raise Sq2imgError(
+            f"{job.init_image}: the init image changed since the job was planned (sha256 differs); plan the jobs again"
+        )
+    return init
 
 
 def save_images(images, job, out):

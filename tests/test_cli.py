@@ -66,8 +66,7 @@ def test_an_unknown_option_is_reported_by_its_subcommand_with_a_guess(tmp_path, 
         main(["render", scene, "--stpes", "3"])
     assert exit.value.code == 2
     assert capsys.readouterr().err == (
-        "sq2img render: error: unrecognized arguments: --stpes 3 (did you mean --steps?)"
-        " (see sq2img render --help)\n"
+        "sq2img render: error: unrecognized arguments: --stpes 3 (did you mean --steps?) (see sq2img render --help)\n"
     )
 
 

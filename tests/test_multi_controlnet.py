@@ -9,6 +9,7 @@ from PIL import Image
 
 from sq2img.cli import main
 from sq2img.generation import Generator, load_generator
+from sq2img.generation.models import WEIGHTS_NAMES, a1111_short_hash
 from sq2img.metadata import read_metadata
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -94,9 +95,15 @@ def test_cli_two_controlnets_record_a1111_units_and_reproduce_identically(render
     assert record["control_images"] == {"depth": "living_room_front_control.png", "seg": "living_room_front_seg.png"}
     assert Image.open(out / "living_room_front_seg.png").size == (64, 64)
     parameters = Image.open(image).info["parameters"]
-    window = "Guidance Start: 0, Guidance End: 1"
-    assert f'ControlNet 0: "Module: depth, Model: controlnet, Weight: 1, {window}"' in parameters
-    assert f'ControlNet 1: "Module: seg, Model: controlnet_seg, Weight: 0.6, {window}"' in parameters
+    # the ControlNet extension's unit form: no preprocessor (sq2img renders the control image), its model
+    # named by folder and the extension's short hash of the weights file
+    names = ("controlnet", "controlnet_seg")
+    short = {name: a1111_short_hash(tiny_pipeline_dir / name / WEIGHTS_NAMES[0]) for name in names}
+    rest = "Resize Mode: Crop and Resize, Low Vram: False, Guidance Start: 0, Guidance End: 1, Pixel Perfect: False"
+    for index, (name, weight) in enumerate((("controlnet", 1), ("controlnet_seg", 0.6))):
+        unit = f'ControlNet {index}: "Module: none, Model: {name} [{short[name]}], Weight: {weight}, {rest}'
+        assert unit + ', Control Mode: Balanced"' in parameters
+    assert [unit["model_hash"] for unit in record["controlnets"]] == list(short.values())
     _, depth_only = render("--seed", "3", out="depth_only")
     assert not np.array_equal(pixels(image), pixels(depth_only / "living_room_front_seed3.png"))
 

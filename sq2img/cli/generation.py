@@ -151,6 +151,38 @@ def add_generation_options(p):
     _add_model_options(p)
 
 
+def add_init_image_options(p):
+    """``--init-image`` and ``--strength``: ControlNet img2img from a given image."""
+    from ..generation import DEFAULT_STRENGTH
+
+    g = p.add_argument_group("image to image")
+    g.add_argument(
+        "--init-image",
+        metavar="IMG",
+        help="start from this image (a photo, a previous result) instead of noise and redraw it under the"
+        " scene's control images (ControlNet img2img); resized to the output size when it differs",
+    )
+    g.add_argument(
+        "--strength",
+        type=float,
+        help=f"with --init-image: how far it is noised before denoising, above 0 to 1 (1 keeps nothing of it;"
+        f" default {DEFAULT_STRENGTH}, A1111's denoising strength)",
+    )
+
+
+def init_image_strength(args):
+    """``(init image path or None, strength or None)`` of ``args``, checked before anything is written."""
+    from ..generation.img2img import DEFAULT_STRENGTH, InitImage, check_strength
+
+    if args.init_image is None:
+        if args.strength is not None:
+            raise Sq2imgError("--strength needs --init-image (the image to start from)")
+        return None, None
+    InitImage.from_file(args.init_image)  # readable, or one line saying why not
+    strength = DEFAULT_STRENGTH if args.strength is None else args.strength
+    return args.init_image, check_strength(strength, args.steps, names={"strength": "--strength"})
+
+
 def generator_from_args(args, controlnets):
     """The process-wide :class:`sq2img.generation.Generator` for the model options in ``args``."""
     from ..generation import load_generator
@@ -242,6 +274,7 @@ def add_render_parser(sub):
     add_depth_encoding_option(p)
     add_condition_option(p)
     add_generation_options(p)
+    add_init_image_options(p)
     p.set_defaults(func=_cmd_render)
 
 
@@ -253,6 +286,7 @@ def _cmd_render(args):
     scene = load_scene(args.scene)
     controlnets, scales = control_units(args)
     settings = _generation_settings(args, scene, scales)
+    settings["init_image"], settings["strength"] = init_image_strength(args)
     check_models(args, controlnets)
     cameras = _generation_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in cameras])
@@ -268,6 +302,7 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
     from tqdm.auto import tqdm
 
     from ..generation import control_file_name
+    from ..generation.img2img import denoising_steps
     from ..render import Renderer
     from ..segmentation import resolve_seg_map
     from ..views import draw, prepare, save_images, view_jobs
@@ -295,8 +330,8 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
             size = f"{job.camera_record['width']}x{job.camera_record['height']}"
             echo(f"{job.camera} ({size}, {renderer.backend}): wrote {written} and depth")
     generator = generator_from_args(args, controlnets)
-    total = len(views) * settings["num_images"] * settings["steps"]
-    with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar:
+    total = len(views) * settings["num_images"] * denoising_steps(settings["steps"], settings["strength"])
+    with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar, WarningLines():
         for view in views:
             bar.set_description(terminal_safe(f"generating {view.job.camera}"))
             for path in save_images(draw(view, generator, progress=bar), view.job, args.out):
@@ -335,6 +370,11 @@ def add_reproduce_parser(sub):
         help="the unchanged scene file, to re-render a missing control image (default: the recorded name beside"
         " the image)",
     )
+    p.add_argument(
+        "--init-image",
+        metavar="IMG",
+        help="the init image of an img2img image (default: the recorded name beside the image)",
+    )
     _add_model_options(p, recorded=True)
     p.set_defaults(func=_cmd_reproduce)
 
@@ -344,18 +384,20 @@ def _cmd_reproduce(args):
     from ..generation import reproduce
 
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
-    path, identical = reproduce(
-        args.image,
-        args.out,
-        args.model,
-        {name: choice for name, choice in overrides.items() if choice},
-        args.device,
-        args.dtype,
-        args.cpu_offload,
-        args.offline,
-        not args.quiet,
-        scene_file=args.scene,
-        record_paths=args.record_paths,
-    )
+    with WarningLines():
+        path, identical = reproduce(
+            args.image,
+            args.out,
+            args.model,
+            {name: choice for name, choice in overrides.items() if choice},
+            args.device,
+            args.dtype,
+            args.cpu_offload,
+            args.offline,
+            not args.quiet,
+            scene_file=args.scene,
+            record_paths=args.record_paths,
+            init_image=args.init_image,
+        )
     echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
     return 0

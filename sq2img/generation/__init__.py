@@ -3,6 +3,7 @@
 - :mod:`.models`: locating models (hub ids, folders), the base's family, loading the pipeline;
 - :mod:`.generator`: the :class:`Generator` (one pipeline per process, :func:`load_generator`);
 - :mod:`.inpainting`: the ControlNet inpainting pipeline over the same components;
+- :mod:`.img2img`: the ControlNet img2img pipeline over them too, and the :class:`InitImage`;
 - :mod:`.reproduce`: regenerating an image from its PNG metadata.
 
 >>> generator = load_generator(device="cuda")
@@ -21,6 +22,7 @@ from .generator import (
     render_controls,
     round_size,
 )
+from .img2img import DEFAULT_STRENGTH, InitImage, img2img_pipeline
 from .inpainting import Inpainting, inpaint_pipeline
 from .models import (
     CONTROLNET_ENV,
@@ -45,7 +47,9 @@ __all__ = [
     "DEFAULT_CONTROLNETS",
     "DEFAULT_MODEL",
     "DEFAULT_SDXL_CONTROLNET",
+    "DEFAULT_STRENGTH",
     "Generator",
+    "InitImage",
     "Inpainting",
     "MODEL_ENV",
     "RegionalPrompts",
@@ -58,6 +62,7 @@ __all__ = [
     "default_controlnet",
     "hub_cache_folder",
     "hub_revision",
+    "img2img_pipeline",
     "inpaint_pipeline",
     "load_generator",
     "model_family",

@@ -3,7 +3,8 @@
 It loads ``StableDiffusionControlNetPipeline`` (or the SDXL one when the base model's own config
 says SDXL) with the UniPC scheduler, moves it to the device once and reuses it for every control
 image. Each image carries its metadata in ``image.info`` (:mod:`sq2img.metadata`). A call is
-text-to-image, or inpainting when given an :class:`~sq2img.generation.inpainting.Inpainting`.
+text-to-image, inpainting when given an :class:`~sq2img.generation.inpainting.Inpainting`, or
+image-to-image when given an init image (:mod:`sq2img.generation.img2img`).
 """
 
 import os
@@ -18,6 +19,7 @@ from ..devices import resolve_placement
 from ..errors import Sq2imgError
 from ..metadata import attach_metadata, image_sha256, open_image, scene_metadata
 from . import models
+from .img2img import DEFAULT_STRENGTH, InitImage, check_strength, denoising_steps, img2img_pipeline
 from .inpainting import inpaint_pipeline
 from .regional import RegionalPrompts
 
@@ -239,12 +241,28 @@ class Generator:
         """The ControlNet inpainting pipeline over this generator's components (built on first use)."""
         return inpaint_pipeline(self.pipeline)
 
+    @cached_property
+    def img2img_pipeline(self):
+        """The ControlNet img2img pipeline over this generator's components (built on first use)."""
+        return img2img_pipeline(self.pipeline)
+
+    @cached_property
+    def model_hashes(self):
+        """A1111's hashes of the models' files: ``(base model hash or None, {condition: ControlNet hash or None})``.
+
+        See :func:`~sq2img.generation.models.model_hash` and :func:`~sq2img.generation.models.controlnet_hash`;
+        computed once (a checkpoint's hash reads the whole file).
+        """
+        controlnets = {condition: models.controlnet_hash(name) for condition, name in self.controlnets.items()}
+        return models.model_hash(self.model), controlnets
+
     @property
     def info(self):
         """What metadata records about the base model: hub id, or folder name with its config's SHA-256
-        (absolute path with ``record_paths``), revision, pipeline, device, dtype."""
+        (absolute path with ``record_paths``), revision, A1111 model hash (single files), pipeline, device, dtype."""
         return {
             "model": models.model_record(self.model, self.record_paths),
+            **({"model_hash": self.model_hashes[0]} if self.model_hashes[0] else {}),
             "model_config_sha256": models.folder_config_sha256(self.model, "model_index.json"),
             "model_revision": models.hub_revision(self.model, "model_index.json"),
             "family": self.family,
@@ -262,6 +280,7 @@ class Generator:
                 "model": models.model_record(controlnet, self.record_paths),
                 "config_sha256": models.folder_config_sha256(controlnet, "config.json"),
                 "revision": models.hub_revision(controlnet, "config.json"),
+                **({"model_hash": self.model_hashes[1][condition]} if self.model_hashes[1][condition] else {}),
                 "scale": float(scale),
                 "start": float(control_start),
                 "end": float(control_end),
@@ -290,6 +309,8 @@ class Generator:
         extra_metadata=None,
         inpaint=None,
         regions=None,
+        init_image=None,
+        strength=None,
     ):
         """Generate images guided by control images, one per ControlNet unit.
 
@@ -323,6 +344,15 @@ class Generator:
         regions : RegionalPrompts, optional
             Per-object prompts, each applied inside its region only, the (styled) global prompt
             elsewhere (:mod:`sq2img.generation.regional`); recorded under ``regions``.
+        init_image : InitImage, path, PIL.Image or (H, W, 3) uint8 array, optional
+            Start from this image instead of pure noise (ControlNet img2img), e.g. a photo or a
+            previous result to restyle with the scene's control images. Resized to the output
+            size when it differs (with a :class:`~sq2img.errors.Sq2imgWarning`); recorded under
+            ``init_image`` (file name and SHA-256, pixel hash, size).
+        strength : float, optional
+            With ``init_image``: how far it is noised before denoising, in (0, 1] (1 ignores its
+            content); default :data:`~sq2img.generation.img2img.DEFAULT_STRENGTH`. Only
+            ``int(steps * strength)`` denoising steps run. Recorded as ``options.strength``.
 
         Returns
         -------
@@ -352,6 +382,9 @@ class Generator:
         control_start, control_end = checked["control_start"], checked["control_end"]
         if inpaint is not None:
             inpaint.check(int(num_images))
+        init = self._init_image(init_image, strength, inpaint)
+        if init is not None:
+            strength = check_strength(DEFAULT_STRENGTH if strength is None else strength, int(steps))
         if regions is not None:
             regions.check(int(width), int(height))
         user_prompt, user_negative = prompt or "", negative_prompt or ""
@@ -368,6 +401,7 @@ class Generator:
             "height": int(height),
             "base_seed": int(seed),
             "num_images": int(num_images),
+            **({"strength": float(strength)} if init is not None else {}),
         }
         units = self.units(controls, scales, control_start, control_end)
         control = controls[0] if len(controls) == 1 else controls
@@ -375,15 +409,20 @@ class Generator:
         if inpaint is not None:
             info["pipeline"] = type(self.inpainting_pipeline).__name__
             mask = inpaint.mask(self.inpainting_pipeline.vae_scale_factor)
+        start = None
+        if init is not None:
+            info["pipeline"] = type(self.img2img_pipeline).__name__
+            start = (init.at_size(int(width), int(height)), strength)
         regional = self._regional(prompt, negative_prompt, regions, options)
-        bar = progress if progress is not None else _progress_bar(int(steps) * int(num_images), not self.progress)
+        total = denoising_steps(int(steps), strength if start else None) * int(num_images)
+        bar = progress if progress is not None else _progress_bar(total, not self.progress)
         images = []
         try:
             for index in range(int(num_images)):
                 bar.set_postfix_str(f"image {index + 1}/{num_images}", refresh=False)
                 arguments = pipeline_arguments(prompt, negative_prompt, int(seed) + index, options, units, bar)
                 with regional(arguments):
-                    image = self.draw(control, arguments, inpaint and (inpaint.images[index], mask))
+                    image = self.draw(control, arguments, inpaint and (inpaint.images[index], mask), start)
                 record = {
                     "version": __version__,
                     "prompt": prompt,
@@ -393,6 +432,7 @@ class Generator:
                     "controlnets": units,
                     **({"regions": regions.record()} if regions is not None else {}),
                     **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
+                    **({"init_image": init.record()} if init is not None else {}),
                     **(extra_metadata or {}),
                 }
                 images.append(attach_metadata(image, record))
@@ -400,6 +440,16 @@ class Generator:
             if progress is None:
                 bar.close()
         return images
+
+    def _init_image(self, init_image, strength, inpaint):
+        """The call's :class:`InitImage` (None for text-to-image), refusing options that do not go with it."""
+        if init_image is None:
+            if strength is not None:
+                raise Sq2imgError("`strength` needs an `init_image` to start from")
+            return None
+        if inpaint is not None:
+            raise Sq2imgError("`init_image` and `inpaint` do not combine: inpainting starts from the previous images")
+        return InitImage.of(init_image, self.record_paths)
 
     def _regional(self, prompt, negative_prompt, regions, options):
         """A context for each pipeline call: none without ``regions``, else masked cross-attention.
@@ -427,13 +477,17 @@ class Generator:
 
         return installed
 
-    def draw(self, control, arguments, inpaint=None):
-        """One pipeline call: text-to-image, or with ``inpaint = (previous, mask)`` the inpainting call.
+    def draw(self, control, arguments, inpaint=None, start=None):
+        """One pipeline call: text-to-image, with ``inpaint = (previous, mask)`` the inpainting call,
+        with ``start = (init image, strength)`` the img2img call.
 
         ``control`` is one image (one unit) or a list (several); ``arguments`` come from
         :func:`pipeline_arguments`. Inpainting runs at full strength, so the masked region is drawn
         from the seed's noise like a new image. Returns a PIL image.
         """
+        if start is not None:
+            image, strength = start
+            return self.img2img_pipeline(image=image, control_image=control, strength=strength, **arguments).images[0]
         if inpaint is None:
             return self.pipeline(image=control, **arguments).images[0]
         previous, mask = inpaint

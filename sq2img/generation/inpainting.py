@@ -65,19 +65,10 @@ def inpaint_pipeline(pipeline):
     ``StableDiffusionControlNetPipeline`` gives ``StableDiffusionControlNetInpaintPipeline``; no
     weights are loaded or copied, and device and dtype stay those of ``pipeline``.
     """
-    from diffusers import (
-        StableDiffusionControlNetInpaintPipeline,
-        StableDiffusionControlNetPipeline,
-        StableDiffusionXLControlNetInpaintPipeline,
-        StableDiffusionXLControlNetPipeline,
-    )
+    from diffusers import StableDiffusionControlNetInpaintPipeline, StableDiffusionXLControlNetInpaintPipeline
 
-    if isinstance(pipeline, StableDiffusionXLControlNetPipeline):
-        inpaint_class = StableDiffusionXLControlNetInpaintPipeline
-    elif isinstance(pipeline, StableDiffusionControlNetPipeline):
-        inpaint_class = StableDiffusionControlNetInpaintPipeline
-    else:
-        raise Sq2imgError(f"inpainting needs a ControlNet pipeline, not {type(pipeline).__name__}")
-    inpainting = inpaint_class.from_pipe(pipeline)
-    inpainting.set_progress_bar_config(disable=True)  # the generator's bar covers the steps
-    return inpainting
+    from .models import derived_pipeline
+
+    return derived_pipeline(
+        pipeline, StableDiffusionControlNetInpaintPipeline, StableDiffusionXLControlNetInpaintPipeline, "inpainting"
+    )

@@ -198,6 +198,58 @@ def folder_config_sha256(name, filename):
     return file_sha256(path) if path.is_file() else None
 
 
+# -- A1111's model hashes (for the infotext) ----------------------------------------------------
+WEIGHTS_NAMES = ("diffusion_pytorch_model.safetensors", "diffusion_pytorch_model.fp16.safetensors")
+
+
+def weights_file(name):
+    """The one safetensors weights file of a ControlNet: the file itself, the folder's, or the cached hub
+    snapshot's (``diffusion_pytorch_model[.fp16].safetensors``); None when sharded or not on disk."""
+    path = Path(name).expanduser()
+    if path.is_file():
+        return path
+    if path.is_dir():
+        found = [path / weights for weights in WEIGHTS_NAMES if (path / weights).is_file()]
+        return found[0] if found else None
+    from huggingface_hub import try_to_load_from_cache
+
+    for weights in WEIGHTS_NAMES:
+        cached = try_to_load_from_cache(str(name), weights)
+        if isinstance(cached, str):
+            return Path(cached)
+    return None
+
+
+def a1111_short_hash(path):
+    """The 8-hex-digit hash A1111's ControlNet extension names model files by (``name [hash]``):
+    SHA-256 of the 64 KiB at offset 1 MiB (A1111's original ``model_hash``); cheap for any size."""
+    import hashlib
+
+    with open(path, "rb") as handle:
+        handle.seek(0x100000)
+        return hashlib.sha256(handle.read(0x10000)).hexdigest()[:8]
+
+
+def a1111_model_hash(path):
+    """A1111's ``Model hash`` of a checkpoint file: the first 10 hex digits of its SHA-256 (what civitai matches)."""
+    from ..metadata import file_sha256
+
+    return file_sha256(path)[:10]
+
+
+def model_hash(name):
+    """A1111's ``Model hash`` of a base model: for a single checkpoint file; None for diffusers folders and
+    hub ids, which have no one file A1111 would hash (their record has the config SHA-256 or the revision)."""
+    path = Path(name).expanduser()
+    return a1111_model_hash(path) if path.is_file() else None
+
+
+def controlnet_hash(name):
+    """The ControlNet extension's short hash of a ControlNet's weights file (:func:`weights_file`), or None."""
+    path = weights_file(name)
+    return a1111_short_hash(path) if path is not None else None
+
+
 # What from_pretrained raises for a broken or foreign model folder (a model_index.json naming an
 # unknown library raises ValueError, missing classes AttributeError or ImportError).
 LOAD_ERRORS = (OSError, ValueError, ImportError, AttributeError, KeyError)
@@ -288,3 +340,22 @@ def load_pipeline(model, family, controlnets, torch_dtype, offline, progress=Tru
     pipeline.scheduler = UniPCMultistepScheduler.from_config(pipeline.scheduler.config)
     pipeline.set_progress_bar_config(disable=True)  # sq2img's own bar covers steps and images
     return pipeline
+
+
+def derived_pipeline(pipeline, sd_class, sdxl_class, purpose):
+    """``sd_class`` or ``sdxl_class`` (by ``pipeline``'s family) built on a loaded ControlNet ``pipeline``'s components.
+
+    diffusers' ``from_pipe``: no weights are loaded or copied, device and dtype stay ``pipeline``'s.
+    ``purpose`` (inpainting, img2img) names the use in the error for a pipeline of another kind.
+    """
+    from diffusers import StableDiffusionControlNetPipeline, StableDiffusionXLControlNetPipeline
+
+    if isinstance(pipeline, StableDiffusionXLControlNetPipeline):
+        derived_class = sdxl_class
+    elif isinstance(pipeline, StableDiffusionControlNetPipeline):
+        derived_class = sd_class
+    else:
+        raise Sq2imgError(f"{purpose} needs a ControlNet pipeline, not {type(pipeline).__name__}")
+    derived = derived_class.from_pipe(pipeline)
+    derived.set_progress_bar_config(disable=True)  # the generator's bar covers the steps
+    return derived

@@ -144,6 +144,38 @@ def _recorded_controls(record, image_path, scene_file=None):
     return controls
 
 
+def _recorded_init_image(record, image_path, init_image=None):
+    """The init image an img2img image started from (None for other images), its pixels checked.
+
+    ``init_image`` (a path) when given, else the recorded file name beside the image, else the
+    recorded absolute path (``record_paths``).
+    """
+    from .img2img import InitImage
+
+    recorded = record.get("init_image")
+    if recorded is None:
+        if init_image is not None:
+            raise Sq2imgError(f"{image_path}: was not made from an init image; leave out `init_image`")
+        return None
+    name = terminal_safe(recorded.get("file") or "(pixels, no file)")
+    candidates = [Path(init_image)] if init_image is not None else []
+    if init_image is None and recorded.get("file"):
+        candidates.append(contained(image_path.parent, recorded["file"], "recorded init image"))
+    if init_image is None and recorded.get("path") and Path(recorded["path"]).is_absolute():
+        candidates.append(Path(recorded["path"]))
+    for path in candidates:
+        if init_image is None and not path.is_file():
+            continue
+        init = InitImage.from_file(path)
+        if image_sha256(init.image) != recorded["image_sha256"]:
+            raise Sq2imgError(f"{path}: pixels differ from the init image {image_path.name} was made from ({name})")
+        return init
+    raise Sq2imgError(
+        f"{image_path}: made from the init image {name} (img2img), which is not beside it;"
+        " pass that image with `init_image`"
+    )
+
+
 def _recorded_model(name, digest, role, override, image_path, condition=None):
     """The model to load: ``override``, else the recorded hub id or folder (a folder only when recorded by
     absolute path and its config still has the recorded SHA-256)."""
@@ -176,6 +208,7 @@ def reproduce(
     progress=True,
     scene_file=None,
     record_paths=False,
+    init_image=None,
 ):
     """Regenerate an image written by ``sq2img render`` (or ``edit``) from the metadata in its PNG.
 
@@ -198,6 +231,9 @@ def reproduce(
         The unchanged scene file, to re-render missing control images.
     record_paths : bool
         Record absolute paths in the new image's metadata (see :class:`~sq2img.generation.Generator`).
+    init_image : path, optional
+        The init image of an img2img image, when it is not beside the image under its recorded
+        name; its pixels must be the recorded ones.
 
     Returns
     -------
@@ -225,6 +261,7 @@ def reproduce(
             raise Sq2imgError(f"{image_path}: its metadata names the image itself as a control image; it was altered")
     controls = _recorded_controls(record, image_path, scene_file)
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
+    init = _recorded_init_image(record, image_path, init_image)
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded, options = record["model"], record["options"]
     chosen = {
@@ -262,6 +299,8 @@ def reproduce(
             width=options["width"],
             height=options["height"],
             regions=regions,
+            init_image=init,
+            strength=options.get("strength") if init is not None else None,
         )[0]
         fresh = json.loads(image.info[METADATA_KEY])
         source = str(image_path.resolve()) if record_paths else image_path.name
