@@ -245,3 +245,55 @@ def test_unavailable_device_and_offload_on_cpu_are_clear_errors(tiny_pipeline_di
             devices.resolve_device("cuda")
     with pytest.raises(Sq2imgError, match="`cpu_offload` .* needs `device` cuda"):
         Generator(tiny_pipeline_dir / "model", tiny_pipeline_dir / "controlnet", device="cpu", cpu_offload=True)
+
+
+def a1111_fields(line):
+    """The fields of an A1111 infotext parameters line, as its parser reads them: ``Key: value`` items
+    separated by commas, a value JSON-quoted when it holds commas (then one string)."""
+    import re
+
+    pattern = re.compile(r'\s*(\w[\w \-/]+):\s*("(?:\\.|[^\\"])+"|[^,]*)(?:,|$)')
+    return {key: json.loads(value) if value.startswith('"') else value for key, value in pattern.findall(line)}
+
+
+def test_infotext_fields_parse_as_a1111_and_its_controlnet_extension_read_them(generator, control, tmp_path):
+    (image,) = generator.generate(control, "a room", seed=3, **FAST)
+    fields = a1111_fields(image.info["parameters"].splitlines()[-1])
+    assert fields["Steps"] == "2" and fields["Seed"] == "3" and fields["Model"] == "model"
+    assert "Model hash" not in fields  # a diffusers folder: no checkpoint file A1111 would hash
+    unit = dict(item.strip().split(": ") for item in fields["ControlNet 0"].split(","))  # the extension's split
+    short = generate.models.a1111_short_hash(generator.controlnets["depth"] + "/diffusion_pytorch_model.safetensors")
+    assert unit == {
+        "Module": "none",
+        "Model": f"controlnet [{short}]",
+        "Weight": "1",
+        "Resize Mode": "Crop and Resize",
+        "Low Vram": "False",
+        "Guidance Start": "0",
+        "Guidance End": "1",
+        "Pixel Perfect": "False",
+        "Control Mode": "Balanced",
+    }
+    record = json.loads(image.info["sq2img"])
+    record["model"] = {**record["model"], "model": "C:/models/my, model", "model_hash": "0123456789"}
+    fields = a1111_fields(generate.generator.attach_metadata(image, record).info["parameters"].splitlines()[-1])
+    assert fields["Model hash"] == "0123456789" and fields["Model"] == "C:/models/my, model"  # quoted, as A1111
+
+
+def test_a1111_model_hashes(tmp_path):
+    import hashlib
+
+    from sq2img.generation import models
+
+    data = np.random.RandomState(0).bytes(0x100000 + 0x20000)
+    (tmp_path / "model.safetensors").write_bytes(data)
+    checkpoint = tmp_path / "model.safetensors"
+    assert models.a1111_model_hash(checkpoint) == hashlib.sha256(data).hexdigest()[:10]  # A1111's Model hash
+    assert models.model_hash(checkpoint) == models.a1111_model_hash(checkpoint)
+    old = hashlib.sha256(data[0x100000 : 0x100000 + 0x10000]).hexdigest()[:8]  # the extension's name [hash]
+    assert models.a1111_short_hash(checkpoint) == old and models.controlnet_hash(checkpoint) == old
+    folder = tmp_path / "controlnet"
+    folder.mkdir()
+    (folder / "diffusion_pytorch_model.safetensors").write_bytes(data)
+    assert models.controlnet_hash(folder) == old and models.model_hash(folder) is None
+    assert models.model_hash("some/hub-id") is None and models.controlnet_hash("some/not-cached") is None

@@ -238,3 +238,33 @@ def test_each_of_several_images_is_locked_to_its_own_previous_image(
         assert np.array_equal(after[keep], before[keep]) and not np.array_equal(after, before)
     seeds = [read_metadata(tmp_path / path)["options"]["seed"] for path in written[1].images]
     assert seeds == [3, 4]
+
+
+def test_a_locked_step_records_its_lock_and_reproduces_identically(scene, tmp_path, tiny_pipeline_args, capsys):
+    scene_file = _scene_file(scene, tmp_path)
+    script = tmp_path / "moves.sqe"
+    script.write_text("render original\nmove plant by 0.5 0 0\nrender moved\nrender again\n")
+    out = tmp_path / "edit"
+    assert main(["edit", str(scene_file), str(script), "-o", str(out), "--lock", *FAST, *tiny_pipeline_args]) == 0
+    lock = read_metadata(out / "02_moved.png")["edit"]["region_lock"]
+    assert lock["previous_images"] == ["01_original.png"] and lock["mask"] == "02_moved_mask.png"
+    parameters = Image.open(out / "02_moved.png").info["parameters"]
+    share = f"{100 * lock['regenerated_fraction']:.1f}%"
+    expected = f"Mode: locked, Regenerated: {share}, Margin: 16, Previous: 01_original.png, Mask: 02_moved_mask.png"
+    assert f'Region lock: "{expected}"' in parameters
+    assert 'Region lock: "Mode: unchanged' in Image.open(out / "03_again.png").info["parameters"]
+    assert "Region lock" not in Image.open(out / "01_original.png").info["parameters"]
+    capsys.readouterr()
+
+    again = tmp_path / "again"
+    for name, note in (("02_moved", f"region-locked: {share} redrawn over 01_original.png"), ("03_again", "02_moved")):
+        argv = ["reproduce", str(out / f"{name}.png"), "-o", str(again), "--quiet", *tiny_pipeline_args]
+        assert main(argv) == 0
+        line = capsys.readouterr().out
+        assert "(identical pixels; " in line and note in line, line
+        assert np.array_equal(
+            np.asarray(Image.open(again / f"{name}.png")), np.asarray(Image.open(out / f"{name}.png"))
+        )
+    (out / "01_original.png").rename(tmp_path / "elsewhere.png")
+    assert main(["reproduce", str(out / "02_moved.png"), "-o", str(tmp_path / "third"), *tiny_pipeline_args]) == 2
+    assert "02_moved.png: a region-locked edit step (locked, " in capsys.readouterr().err

@@ -399,5 +399,9 @@ def _cmd_reproduce(args):
             record_paths=args.record_paths,
             init_image=args.init_image,
         )
-    echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
+    from ..edit.lock import lock_note
+    from ..metadata import read_metadata
+
+    state = "identical pixels" if identical else "pixels differ: another model, device or dtype"
+    echo(f"wrote {path} ({state}{lock_note(read_metadata(path))})")
     return 0

@@ -132,6 +132,13 @@ def mask_image(weights):
     return np.ceil(np.asarray(weights, dtype=np.float64) * 255).clip(0, 255).astype(np.uint8)
 
 
+def mask_picture(region, feather_px):
+    """A locked step's mask file picture (PIL "L"): its feathered blend weights, nonzero exactly on ``region``."""
+    from PIL import Image
+
+    return Image.fromarray(mask_image(feather(region, feather_px)))
+
+
 # -- when a step may be locked ------------------------------------------------------------------
 def full_regeneration_reason(previous, step, previous_camera=None, camera=None):
     """Why ``step`` must be regenerated in full, or None when it can be region-locked.
@@ -184,6 +191,68 @@ def describe(step, record):
     if record["mode"] == "unchanged":
         return f"{head}: unchanged, previous image reused (no pixel changed)"
     return f"{head}: full regeneration ({record['reason']})"
+
+
+# -- reproducing a locked step ------------------------------------------------------------------
+def locked_start(record, image_path):
+    """What reproducing a region-locked image starts from: ``(mode, previous image, region or None, files)``.
+
+    ``mode`` is the record's (``locked``: redraw ``region`` over the previous image; ``unchanged``:
+    the previous image's pixels as they are); None for an image that was not region-locked. The
+    previous image and the mask are read beside ``image_path`` under their recorded names, and
+    their pixels checked against the recorded hashes; ``files`` are their paths.
+
+    Raises
+    ------
+    Sq2imgError
+        When one of them is missing or changed, saying the image was region-locked and what it needs.
+    """
+    from ..errors import Sq2imgError
+    from ..io import contained
+    from ..metadata import image_sha256, open_image
+    from ..text import terminal_safe
+
+    lock = (record.get("edit") or {}).get("region_lock") or {}
+    mode = lock.get("mode")
+    if mode not in ("locked", "unchanged"):
+        return None
+    index = int(record["options"].get("image_index", 0))
+    names, hashes = lock.get("previous_images") or [], lock.get("previous_sha256") or []
+    step = f"{image_path}: a region-locked edit step ({mode}, {100 * lock.get('regenerated_fraction', 0):.1f}% redrawn)"
+    if index >= len(names) or (mode == "locked" and not (lock.get("mask") and lock.get("mask_sha256"))) or not hashes:
+        raise Sq2imgError(f"{step} whose record lacks its previous image or mask; rerun the edit script to redo it")
+
+    files = []
+
+    def beside(name, digest, what):
+        path = contained(image_path.parent, name, f"recorded {what}")
+        files.append(path)
+        if not path.is_file():
+            raise Sq2imgError(
+                f"{step}: reproducing it needs its {what} {terminal_safe(name)} beside it; restore it, or rerun"
+                " the edit script"
+            )
+        with open_image(path, what) as opened:
+            picture = opened.convert("RGB" if what == "previous image" else "L")
+        if image_sha256(picture) != digest:
+            raise Sq2imgError(f"{path}: pixels differ from the {what} {image_path.name} was locked on; restore it")
+        return picture
+
+    previous = beside(names[index], hashes[index], "previous image")
+    region = np.asarray(beside(lock["mask"], lock["mask_sha256"], "mask")) > 0 if mode == "locked" else None
+    return mode, previous, region, files
+
+
+def lock_note(record):
+    """How ``reproduce`` describes a region-locked image's start (empty for other images)."""
+    lock = (record.get("edit") or {}).get("region_lock") or {}
+    index = int(record["options"].get("image_index", 0))
+    previous = (lock.get("previous_images") or [None] * (index + 1))[index]
+    if lock.get("mode") == "locked":
+        return f"; region-locked: {100 * lock['regenerated_fraction']:.1f}% redrawn over {previous}"
+    if lock.get("mode") == "unchanged":
+        return f"; region-locked step that changed nothing: the pixels of {previous}"
+    return ""
 
 
 # -- regenerating a region -----------------------------------------------------------------------

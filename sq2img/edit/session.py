@@ -240,13 +240,17 @@ def _generate_step(generator, step, control, camera, render, previous, extra, st
         return _generate(generator, step, control, camera, extra, styles, options, regions), record, None
     objects = lock.edited_objects(previous.step.scene, step.scene)
     region = lock.change_region(previous.render, render, margin, objects=objects)
+    from ..metadata import image_sha256
+
     record = {"mode": "locked", "reason": None, "margin_px": margin, "feather_px": margin}
     record.update(regenerated_fraction=float(region.mean()), previous_images=[str(p) for p in previous.paths])
+    record["previous_sha256"] = [image_sha256(image) for image in previous.images]  # what reproduce starts from
     if not region.any():
         record["mode"] = "unchanged"
         extra["edit"]["region_lock"] = record
         return _reused(previous, extra), record, region
     record["mask"] = str(mask_path(step))
+    record["mask_sha256"] = image_sha256(lock.mask_picture(region, margin))
     extra["edit"]["region_lock"] = record
     images = lock.regenerate(
         generator,
@@ -377,7 +381,7 @@ def write_edit_sequence(
             images, tiles = [], []
             if generator is not None:
                 from ..metadata import save_image
-                from .lock import feather, mask_image
+                from .lock import mask_picture
 
                 extra = _step_metadata(item, view.extra, conditions, seg_map)
                 regions = view.regions
@@ -392,7 +396,7 @@ def write_edit_sequence(
                     files.images.append(path)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
-                    _save_png(mask_image(feather(region, lock_margin)), outdir / files.mask)
+                    _save_png(mask_picture(region, lock_margin), outdir / files.mask)
                     tiles = [outlined(image, region, tile_width) for image in images]
                 previous = _Rendered(item, camera, render, images, files.images)
             written.append(files)

@@ -196,6 +196,35 @@ def _recorded_model(name, digest, role, override, image_path, condition=None):
     )
 
 
+def _redrawn(generator, record, units, controls, regions, init, locked):
+    """The image made again: generated as recorded; for a region-locked edit step (``locked``, from
+    :func:`sq2img.edit.lock.locked_start`) its region redrawn over the previous image, or for an
+    unchanged step that image itself."""
+    options = record["options"]
+    settings = {
+        "seed": options["seed"],
+        "steps": options["steps"],
+        "guidance_scale": options["guidance_scale"],
+        "controlnet_scale": [unit["scale"] for unit in units],
+        "control_start": units[0]["start"],
+        "control_end": units[0]["end"],
+        "regions": regions,
+    }
+    pictures = {condition: control for condition, (control, _) in controls.items()}
+    prompt, negative = record["prompt"], record.get("negative_prompt") or ""
+    if locked is None:
+        strength = options.get("strength") if init is not None else None
+        size = {"width": options["width"], "height": options["height"]}
+        return generator.generate(pictures, prompt, negative, **size, init_image=init, strength=strength, **settings)[0]
+    mode, previous, region, _ = locked
+    if mode == "unchanged":
+        return attach_metadata(previous.copy(), record)
+    from ..edit.lock import regenerate
+
+    feather_px = record["edit"]["region_lock"]["feather_px"]
+    return regenerate(generator, [previous], pictures, region, prompt, negative, feather_px=feather_px, **settings)[0]
+
+
 def reproduce(
     image_path,
     out_dir,
@@ -263,46 +292,36 @@ def reproduce(
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
     init = _recorded_init_image(record, image_path, init_image)
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
-    recorded, options = record["model"], record["options"]
-    chosen = {
-        unit["condition"]: _recorded_model(
-            unit["model"],
-            unit.get("config_sha256"),
-            "controlnet",
-            overrides.get(unit["condition"]),
-            image_path,
-            unit["condition"],
+    recorded = record["model"]
+    from ..edit.lock import locked_start
+
+    locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
+    generator = None
+    if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
+        chosen = {
+            unit["condition"]: _recorded_model(
+                unit["model"],
+                unit.get("config_sha256"),
+                "controlnet",
+                overrides.get(unit["condition"]),
+                image_path,
+                unit["condition"],
+            )
+            for unit in units
+        }
+        generator = load_generator(
+            _recorded_model(recorded["model"], recorded.get("model_config_sha256"), "model", model, image_path),
+            chosen,
+            device or recorded["device"],
+            dtype or recorded["dtype"],
+            cpu_offload,
+            offline,
+            progress,
+            record_paths,
         )
-        for unit in units
-    }
-    generator = load_generator(
-        _recorded_model(recorded["model"], recorded.get("model_config_sha256"), "model", model, image_path),
-        chosen,
-        device or recorded["device"],
-        dtype or recorded["dtype"],
-        cpu_offload,
-        offline,
-        progress,
-        record_paths,
-    )
     with output_folder(out_dir):
-        image = generator.generate(
-            {condition: control for condition, (control, _) in controls.items()},
-            record["prompt"],
-            record.get("negative_prompt") or "",
-            seed=options["seed"],
-            steps=options["steps"],
-            guidance_scale=options["guidance_scale"],
-            controlnet_scale=[unit["scale"] for unit in units],
-            control_start=units[0]["start"],
-            control_end=units[0]["end"],
-            width=options["width"],
-            height=options["height"],
-            regions=regions,
-            init_image=init,
-            strength=options.get("strength") if init is not None else None,
-        )[0]
-        fresh = json.loads(image.info[METADATA_KEY])
+        image = _redrawn(generator, record, units, controls, regions, init, locked)
+        fresh = json.loads(image.info[METADATA_KEY]) if generator is not None else record
         source = str(image_path.resolve()) if record_paths else image_path.name
         attach_metadata(
             image, {**record, "model": fresh["model"], "controlnets": fresh["controlnets"], "reproduced_from": source}
@@ -313,6 +332,10 @@ def reproduce(
                 save_image(control, outputs[condition])
             elif outputs[condition].resolve() != path.resolve():
                 atomic_write_bytes(outputs[condition], path.read_bytes())
+        for path in locked[3] if locked else ():  # the previous image and the mask, so the copy reproduces too
+            target = contained(out_dir, path.name, "recorded file")
+            if target.resolve() != path.resolve():
+                atomic_write_bytes(target, path.read_bytes())
         if regions is not None:
             target = contained(out_dir, record.get("region_map") or region_map_name(image_path.stem), "region map")
             if regions_path is None:
