@@ -173,3 +173,20 @@ def test_batch_job_with_an_init_image(tiny_pipeline_dir, tmp_path, capsys):
     noise_image(init, (64, 64), seed=8)  # changed after planning: the job refuses it
     with pytest.raises(Sq2imgError, match="the init image changed since the job was planned"):
         job_init_image(planned)
+
+
+def test_edit_starts_full_steps_from_the_init_image(tmp_path, tiny_pipeline_args, capsys):
+    init = noise_image(tmp_path / "photo.png", (64, 64))
+    script = tmp_path / "moves.sqe"
+    script.write_text('render first\nprompt "a lounge"\nrender second\n')
+    out = tmp_path / "edit"
+    argv = ["edit", str(SCENE), str(script), "-o", str(out), *TINY, *tiny_pipeline_args, "--init-image", str(init)]
+    assert main(argv) == 0
+    for name in ("01_first", "02_second"):
+        record = read_metadata(out / f"{name}.png")
+        assert record["init_image"]["file"] == "photo.png" and record["options"]["strength"] == 0.75
+    capsys.readouterr()
+    again = ["reproduce", str(out / "02_second.png"), "-o", str(tmp_path / "again"), "--quiet", *tiny_pipeline_args]
+    assert main([*again, "--init-image", str(init)]) == 0 and "identical pixels" in capsys.readouterr().out
+    assert main([*argv[:5], "--depth-only", "--init-image", str(init)]) == 2
+    assert "--init-image and --strength are for generated images" in capsys.readouterr().err

@@ -13,9 +13,11 @@ from .common import (
 from .generation import (
     add_condition_option,
     add_generation_options,
+    add_init_image_options,
     check_models,
     control_units,
     generator_from_args,
+    init_image_strength,
     unit_flags,
 )
 
@@ -35,6 +37,7 @@ def add_edit_parser(sub):
     )
     _add_lock_options(p)
     add_generation_options(p)
+    add_init_image_options(p)
     p.set_defaults(func=_cmd_edit)
 
 
@@ -81,6 +84,8 @@ def _cmd_edit(args):
             " and switch views with 'camera NAME' lines in the script"
         )
     generating = not args.depth_only
+    if args.depth_only and (args.init_image or args.strength is not None):
+        raise Sq2imgError("--init-image and --strength are for generated images; drop them or --depth-only")
     if generating and args.size:
         check_size(*parse_size(args.size))
     cameras, default = resolve_cameras(scene, views[0], args.size, multiple=8 if generating else 1)
@@ -100,6 +105,11 @@ def _cmd_edit(args):
         options.update(check_options(**options, names=unit_flags(args)))
         check_prompts(plan, args.script)
         check_seeds(plan, args.script, options["num_images"])
+        init_image, strength = init_image_strength(args)
+        if init_image is not None:  # every fully generated step starts from it; locked steps inpaint as before
+            from ..generation import InitImage
+
+            options.update(init_image=InitImage.from_file(init_image, args.record_paths), strength=strength)
         check_models(args, controlnets)
     generator = generator_from_args(args, controlnets) if generating else None
     with Renderer(args.gl) as renderer, WarningLines():

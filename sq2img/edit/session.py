@@ -264,7 +264,7 @@ def _generate_step(generator, step, control, camera, render, previous, extra, st
         feather_px=margin,
         extra_metadata=extra,
         regions=regions,
-        **{key: value for key, value in options.items() if key != "num_images"},
+        **{key: value for key, value in options.items() if key not in ("num_images", "init_image", "strength")},
     )
     return images, record, region
 
@@ -315,7 +315,9 @@ def write_edit_sequence(
     generator : sq2img.generation.Generator or None
         None writes control images only (``--depth-only``).
     generation_options : dict, optional
-        Keyword options of :meth:`Generator.generate` (steps, guidance_scale, num_images, ...).
+        Keyword options of :meth:`Generator.generate` (steps, guidance_scale, num_images, ...);
+        ``init_image`` and ``strength`` apply to the fully generated steps (region-locked steps
+        inpaint over the previous images).
     styles : dict of str to Style, optional
     tile_width : int
         Column width of the contact sheet in pixels.
