@@ -190,3 +190,15 @@ def test_edit_starts_full_steps_from_the_init_image(tmp_path, tiny_pipeline_args
     assert main([*again, "--init-image", str(init)]) == 0 and "identical pixels" in capsys.readouterr().out
     assert main([*argv[:5], "--depth-only", "--init-image", str(init)]) == 2
     assert "--init-image and --strength are for generated images" in capsys.readouterr().err
+
+
+def test_sdxl_img2img_uses_the_sdxl_pipeline_and_repeats(tmp_path):
+    from conftest import build_tiny_sdxl_pipeline
+
+    root = build_tiny_sdxl_pipeline(tmp_path / "xl")
+    generator = load_generator(root / "model", root / "controlnet", "cpu", progress=False)
+    control = np.random.RandomState(0).randint(0, 255, (64, 64, 3)).astype(np.uint8)
+    init = noise_image(tmp_path / "init.png", (64, 64))
+    images = [generator.generate(control, "a room", seed=3, steps=4, init_image=init, strength=0.5)[0] for _ in "ab"]
+    assert np.array_equal(*map(pixels, images))
+    assert json.loads(images[0].info["sq2img"])["model"]["pipeline"] == "StableDiffusionXLControlNetImg2ImgPipeline"
