@@ -46,7 +46,7 @@ def _unit_field(text):
 def controlnet_unit_text(index, unit):
     """One ControlNet unit in the A1111 ControlNet extension's infotext form (what it pastes back).
 
-    ``ControlNet 0: "Module: none, Model: control_v11f1p_sd15_depth [cfd03158], Weight: 1, Resize Mode:
+    ``ControlNet 0: "Module: none, Model: control_v11f1p_sd15_depth [HASH], Weight: 1, Resize Mode:
     Crop and Resize, Low Vram: False, Guidance Start: 0, Guidance End: 1, Pixel Perfect: False, Control
     Mode: Balanced"``. The module (the extension's preprocessor) is ``none``: sq2img renders the control
     image itself. The model is named as the extension names its files: the hub repository's or the
@@ -203,6 +203,7 @@ def checked_record(record, source):
     options, model = _field(record, "options", dict, source), _field(record, "model", dict, source)
     _check_units(units, names, source)
     _check_regions(record, source)
+    _check_lock(record, source)
     window = (
         options
         if units is None
@@ -274,6 +275,27 @@ def _check_regions(record, source):
         raise Sq2imgError(f"{source}: sq2img metadata regions must be up to 254 objects with a prompt")
     _field(record, "region_map", str, source, required=False)
     _field(record, "region_map_sha256", str, source)
+
+
+def _check_lock(record, source):
+    """The region lock of a locked edit step's record: what ``reproduce`` reads of it, typed and in range."""
+    lock = _field(_field(record, "edit", dict, source, required=False) or {}, "region_lock", dict, source, False)
+    if not lock or lock.get("mode") not in ("locked", "unchanged"):
+        return
+    for key in ("previous_images", "previous_sha256"):
+        values = _field(lock, key, list, source, required=False) or []
+        if len(values) > limits.MAX_IMAGES or not all(isinstance(value, str) for value in values):
+            raise Sq2imgError(f"{source}: sq2img metadata edit.region_lock.{key} must list file names or hashes")
+    for key in ("mask", "mask_sha256"):
+        _field(lock, key, str, source, required=False)
+    try:
+        for key in ("feather_px", "margin_px"):
+            limits.check_number(lock.get(key), f"edit.region_lock.{key}", 0, limits.MAX_LOCK_MARGIN)
+        limits.check_number(lock.get("regenerated_fraction"), "edit.region_lock.regenerated_fraction", 0, 1)
+        index = record["options"].get("image_index", 0)
+        limits.check_integer(index, "options.image_index", 0, limits.MAX_IMAGES - 1)
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
 
 
 OPTION_KEYS = ("steps", "guidance_scale", "controlnet_scale", "control_start", "control_end", "num_images")

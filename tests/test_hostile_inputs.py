@@ -217,6 +217,41 @@ def test_3_metadata_options_are_bounded(gallery, tmp_path, capsys, tiny_pipeline
     assert message in line and not (tmp_path / "again").exists()
 
 
+LOCKED = {
+    "mode": "locked",
+    "feather_px": 16,
+    "margin_px": 16,
+    "regenerated_fraction": 0.1,
+    "previous_images": ["a.png"],
+    "previous_sha256": ["0"],
+    "mask": "m.png",
+    "mask_sha256": "0",
+}
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"init_image": "photo.png", "options": {"strength": 0.5}}, "field 'init_image' must be a dict"),
+        ({"init_image": {"file": "p.png", "image_sha256": "0"}, "options": {"strength": "x"}}, "options.strength"),
+        ({"init_image": {"file": "../p.png", "image_sha256": "0"}, "options": {"strength": 0.5}}, "not a plain file"),
+        ({"edit": {"region_lock": {**LOCKED, "feather_px": "wide"}}}, "edit.region_lock.feather_px must be"),
+        ({"edit": {"region_lock": {**LOCKED, "previous_images": [3]}}}, "region_lock.previous_images must list"),
+        ({"edit": {"region_lock": {**LOCKED, "previous_images": ["../victim.png"]}}}, "not a plain file name"),
+        ({"edit": {"region_lock": LOCKED}, "options": {"image_index": 10**9}}, "options.image_index must be"),
+    ],
+)
+def test_3_img2img_and_lock_fields_are_checked(gallery, tmp_path, capsys, tiny_pipeline_args, change, message):
+    def crafted_record(record):
+        record["options"].update(change.get("options", {}))
+        record.update({key: value for key, value in change.items() if key != "options"})
+        return json.dumps(record)
+
+    crafted = craft(gallery, gallery.parent / "crafted.png", crafted_record)
+    line = one_line_error(["reproduce", crafted, "-o", tmp_path / "again", *tiny_pipeline_args], capsys)
+    assert message in line and not (tmp_path / "again").exists()
+
+
 @pytest.mark.parametrize("width", ["30000", "0", "-5"])
 def test_3_tile_width_is_checked_before_any_step_is_written(tmp_path, capsys, width):
     script = tmp_path / "a.sqe"
