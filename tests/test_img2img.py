@@ -115,6 +115,7 @@ def test_cli_img2img_records_the_init_image_and_reproduces_identically(render, t
     assert missing in capsys.readouterr().err
     assert main([*again, "-o", str(tmp_path / "b"), "--init-image", str(tmp_path / "moved.png")]) == 0
     assert np.array_equal(pixels(tmp_path / "b" / image.name), pixels(image))
+    assert (tmp_path / "b" / "photo.png").read_bytes() == (tmp_path / "moved.png").read_bytes()  # copied beside
     noise_image(out / "photo.png", seed=2)  # beside the image, under its name, but other pixels
     assert main([*again, "-o", str(tmp_path / "c")]) == 2
     assert "pixels differ from the init image" in capsys.readouterr().err

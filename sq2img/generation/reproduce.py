@@ -145,7 +145,7 @@ def _recorded_controls(record, image_path, scene_file=None):
 
 
 def _recorded_init_image(record, image_path, init_image=None):
-    """The init image an img2img image started from (None for other images), its pixels checked.
+    """The init image an img2img image started from and its file (None, None for other images), its pixels checked.
 
     ``init_image`` (a path) when given, else the recorded file name beside the image, else the
     recorded absolute path (``record_paths``).
@@ -156,7 +156,7 @@ def _recorded_init_image(record, image_path, init_image=None):
     if recorded is None:
         if init_image is not None:
             raise Sq2imgError(f"{image_path}: was not made from an init image; leave out `init_image`")
-        return None
+        return None, None
     name = terminal_safe(recorded.get("file") or "(pixels, no file)")
     candidates = [Path(init_image)] if init_image is not None else []
     if init_image is None and recorded.get("file"):
@@ -169,7 +169,7 @@ def _recorded_init_image(record, image_path, init_image=None):
         init = InitImage.from_file(path)
         if image_sha256(init.image) != recorded["image_sha256"]:
             raise Sq2imgError(f"{path}: pixels differ from the init image {image_path.name} was made from ({name})")
-        return init
+        return init, path
     raise Sq2imgError(
         f"{image_path}: made from the init image {name} (img2img), which is not beside it;"
         " pass that image with `init_image`"
@@ -290,7 +290,7 @@ def reproduce(
             raise Sq2imgError(f"{image_path}: its metadata names the image itself as a control image; it was altered")
     controls = _recorded_controls(record, image_path, scene_file)
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
-    init = _recorded_init_image(record, image_path, init_image)
+    init, init_path = _recorded_init_image(record, image_path, init_image)
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record["model"]
     from ..edit.lock import locked_start
@@ -332,9 +332,12 @@ def reproduce(
                 save_image(control, outputs[condition])
             elif outputs[condition].resolve() != path.resolve():
                 atomic_write_bytes(outputs[condition], path.read_bytes())
-        for path in locked[3] if locked else ():  # the previous image and the mask, so the copy reproduces too
-            target = contained(out_dir, path.name, "recorded file")
-            if target.resolve() != path.resolve():
+        copies = {path.name: path for path in (locked[3] if locked else ())}  # a locked step's previous image, mask
+        if init_path is not None and record["init_image"].get("file"):
+            copies[record["init_image"]["file"]] = init_path
+        for name, path in copies.items():  # beside the copy too, so that it reproduces as well
+            target = contained(out_dir, name, "recorded file")
+            if name != image_path.name and target.resolve() != path.resolve():
                 atomic_write_bytes(target, path.read_bytes())
         if regions is not None:
             target = contained(out_dir, record.get("region_map") or region_map_name(image_path.stem), "region map")
