@@ -165,6 +165,7 @@ def add_init_image_options(p):
     g.add_argument(
         "--strength",
         type=float,
+        metavar="S",
         help=f"with --init-image: how far it is noised before denoising, above 0 to 1 (1 keeps nothing of it;"
         f" default {DEFAULT_STRENGTH}, A1111's denoising strength)",
     )
