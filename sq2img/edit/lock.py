@@ -219,7 +219,8 @@ def locked_start(record, image_path):
     index = int(record["options"].get("image_index", 0))
     names, hashes = lock.get("previous_images") or [], lock.get("previous_sha256") or []
     step = f"{image_path}: a region-locked edit step ({mode}, {100 * lock.get('regenerated_fraction', 0):.1f}% redrawn)"
-    if index >= len(names) or (mode == "locked" and not (lock.get("mask") and lock.get("mask_sha256"))) or not hashes:
+    mask_recorded = bool(lock.get("mask") and lock.get("mask_sha256"))
+    if index >= min(len(names), len(hashes)) or (mode == "locked" and not mask_recorded):
         raise Sq2imgError(f"{step} whose record lacks its previous image or mask; rerun the edit script to redo it")
 
     files = []
