@@ -101,3 +101,6 @@ def test_gpu_options_on_a_cpu_machine_fail_before_anything_is_written(tmp_path, 
             assert main([*command, "-o", str(out), "--prompt", "a ball", "--gl", "raycast", *option.split()]) == 2
             assert message in capsys.readouterr().err
             assert not out.exists()
+        (tmp_path / "jobs.jsonl").write_text(json.dumps({"scene": "a.sq.json", "prompt": "a ball"}) + "\n")
+        assert main(["batch", str(tmp_path / "jobs.jsonl"), "-o", str(out), "--gl", "raycast", *option.split()]) == 2
+        assert message in capsys.readouterr().err and not out.exists()
