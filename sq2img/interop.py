@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from . import limits
+from .camera import UP_VECTORS
 from .errors import Sq2imgError
 from .io import atomic_path
 from .scene import Primitive, Scene, SceneObject
@@ -148,6 +149,28 @@ def _orthonormal(rotation):
     return fixed
 
 
+def gltf_from_scene(up="z", metres_per_unit=1.0):
+    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
+
+    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
+    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
+    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
+    """
+    if up not in UP_VECTORS:
+        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
+    transform = np.eye(4)
+    if up == "z":
+        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    transform[:3, :3] *= metres_per_unit
+    return transform
+
+
+def srgb_to_linear(color):
+    """Linear RGB (3,) of an sRGB colour (3,) in [0, 1] (the IEC 61966-2-1 curve)."""
+    color = np.asarray(color, dtype=np.float64)
+    return np.where(color <= 0.04045, color / 12.92, ((color + 0.055) / 1.055) ** 2.4).tolist()
+
+
 def scene_meshes(scene, resolution=32):
     """One coloured trimesh per object, in scene order, as ``(object, mesh)`` pairs."""
     pairs = []
@@ -160,10 +183,80 @@ def scene_meshes(scene, resolution=32):
     return pairs
 
 
+def _gltf_scene(scene, pairs):
+    """The trimesh Scene of a glTF export: meshes in glTF's frame, each object's colour as its material."""
+    import trimesh
+
+    to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)
+    export = trimesh.Scene()
+    for index, (obj, mesh) in enumerate(pairs):
+        color = srgb_to_linear(object_color(scene, index))  # glTF colour factors are linear
+        material = trimesh.visual.material.PBRMaterial(
+            name=obj.id, baseColorFactor=[*color, 1.0], metallicFactor=0.0, roughnessFactor=0.9  # as the previews
+        )
+        mesh = mesh.copy()
+        mesh.apply_transform(to_gltf)
+        mesh.visual = trimesh.visual.TextureVisuals(material=material)
+        export.add_geometry(mesh, node_name=obj.id, geom_name=obj.id)
+    return export
+
+
+def gltf_cameras(scene):
+    """The scene's cameras as glTF ``cameras`` and the ``nodes`` that place them (glTF's frame).
+
+    A glTF camera looks down its node's -Z with +Y up, as :func:`sq2img.camera.camera_to_world`
+    places cameras, so a node's transform is that pose moved into glTF's frame. ``yfov`` is the
+    vertical field of view, ``aspectRatio`` the image's width / height; ``znear`` and ``zfar``
+    enclose the scene as the renderer's clipping planes do; ``extras`` keeps the image size.
+
+    Returns
+    -------
+    cameras, nodes : list of dict
+        In the scene's camera order; node ``k`` has ``"camera": k``.
+    """
+    from .camera import camera_to_world
+    from .render.renderer import clipping_planes
+    from .rotation import matrix_to_quaternion
+
+    to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)
+    bounds = scene.bounds() if scene.objects else np.zeros((2, 3))
+    cameras, nodes = [], []
+    for index, (name, camera) in enumerate(scene.cameras.items()):
+        pose = camera_to_world(camera, scene.up)
+        near, far = clipping_planes(bounds, pose)
+        perspective = {
+            "yfov": float(np.radians(camera.fov_deg)),
+            "aspectRatio": camera.width / camera.height,
+            "znear": near * scene.metres_per_unit,
+            "zfar": far * scene.metres_per_unit,
+        }
+        extras = {"width": camera.width, "height": camera.height}
+        cameras.append({"name": name, "type": "perspective", "perspective": perspective, "extras": extras})
+        placed = to_gltf @ pose
+        rotation = placed[:3, :3] / scene.metres_per_unit  # the unit scale applies to positions only
+        w, x, y, z = matrix_to_quaternion(rotation)
+        node = {"name": name, "camera": index, "rotation": [x, y, z, w], "translation": placed[:3, 3].tolist()}
+        nodes.append({key: [float(v) for v in value] if isinstance(value, list) else value for key, value in node.items()})
+    return cameras, nodes
+
+
+def _add_cameras(tree, cameras, nodes):
+    """Append camera ``nodes`` as scene roots of a glTF ``tree`` (trimesh's tree post-processor)."""
+    if not cameras:
+        return
+    first = len(tree.get("nodes", []))
+    tree["cameras"] = cameras
+    tree.setdefault("nodes", []).extend(nodes)
+    tree["scenes"][0]["nodes"] = list(tree["scenes"][0].get("nodes", [])) + list(range(first, first + len(nodes)))
+
+
 def export_scene(scene, path, resolution=32):
     """Write the meshed scene to ``.glb``/``.gltf``/``.obj`` (one named node per object) or ``.ply``.
 
-    PLY holds one mesh, so a PLY export is all objects concatenated with per-vertex colours.
+    glTF files are in glTF's frame, +Y up in metres (:func:`gltf_from_scene`), with each object's
+    colour as its material and the scene's cameras as glTF cameras; a ``.gltf`` embeds its buffers,
+    so it is one file. OBJ and PLY, whose formats fix no frame, keep the scene's coordinates and
+    carry per-vertex colours; PLY holds one mesh, so a PLY export is all objects concatenated.
     """
     import trimesh
 
@@ -175,12 +268,20 @@ def export_scene(scene, path, resolution=32):
         raise Sq2imgError(f"{path}: the scene has no objects to export")
     resolution = limits.check_integer(resolution, "resolution", limits.MIN_RESOLUTION, limits.MAX_RESOLUTION)
     pairs = scene_meshes(scene, resolution)
+    options = {}
     if suffix == ".ply":
         export = trimesh.util.concatenate([mesh for _, mesh in pairs])
-    else:
+    elif suffix == ".obj":
         export = trimesh.Scene()
         for obj, mesh in pairs:
             export.add_geometry(mesh, node_name=obj.id, geom_name=obj.id)
+    else:
+        export = _gltf_scene(scene, pairs)
+        cameras, nodes = gltf_cameras(scene)
+        options["tree_postprocessor"] = lambda tree: _add_cameras(tree, cameras, nodes)
+        options["include_normals"] = True  # smooth shading in viewers, as in the previews
+        if suffix == ".gltf":
+            options["embed_buffers"] = True
     with atomic_path(path) as tmp:
-        export.export(tmp, file_type=suffix[1:])
+        export.export(tmp, file_type=suffix[1:], **options)
     return path

@@ -53,6 +53,7 @@ def run(args, say=print):
         labels_path=args.labels,
         as_object=args.as_object or args.segment,
         label_names=args.label_names,
+        up=args.up,
     )
     runtime = dict(device=args.device, weights=args.weights, progress=True)
     if args.segment:

@@ -9,7 +9,8 @@ Supported inputs:
   area-uniformly with a fixed seed;
 * mesh scenes (``.glb``, ``.gltf``, multi-node ``.obj``): every node is one object, sampled
   area-uniformly with normals; its id is the node name, its label the mesh's glTF extras ``label``
-  where it has one (as ``sq2img export`` writes), else the node name without its number;
+  where it has one (as ``sq2img export`` writes), else the node name without its number; glTF's
+  +Y up is turned into the scene's up axis, so ``export`` then ``decompose`` keeps coordinates;
 * per-point instance labels (``--labels``): ``.npy``/``.txt`` with one integer per point, or a
   ``.ply`` with a vertex property such as ``label``, ``instance`` or ``object_id``;
 * instance names (:mod:`.label_names`): a string ``label`` property, or ``--label-names``.
@@ -401,7 +402,7 @@ def usable_objects(objects, source, say=print):
     return kept
 
 
-def read_objects(path, labels_path=None, as_object=False, total_points=65536, seed=0, label_names=None):
+def read_objects(path, labels_path=None, as_object=False, total_points=65536, seed=0, label_names=None, up="z"):
     """The objects of an input file, following the rules in the module docstring.
 
     Parameters
@@ -418,6 +419,10 @@ def read_objects(path, labels_path=None, as_object=False, total_points=65536, se
     label_names : str or Path, optional
         Instance id -> name file (:func:`sq2img.decompose.label_names.read_label_names`); names in
         the file itself (a string ``label`` property) are used too.
+    up : {"z", "y"}
+        Up axis of the scene to build. glTF files (+Y up, metres) are turned into that frame (the
+        inverse of :func:`sq2img.interop.gltf_from_scene`); other formats fix no frame and are read
+        as they are.
 
     Returns
     -------
@@ -425,7 +430,22 @@ def read_objects(path, labels_path=None, as_object=False, total_points=65536, se
     is_scene : bool
         Whether the input was split into several objects by labels or nodes.
     """
-    path = Path(path)
+    objects, is_scene = _read_objects(Path(path), labels_path, as_object, total_points, seed, label_names)
+    if Path(path).suffix.lower() in SCENE_SUFFIXES:
+        objects = [_from_gltf(obj, up) for obj in objects]
+    return objects, is_scene
+
+
+def _from_gltf(obj, up):
+    """``obj`` read from a glTF file (+Y up, metres) in the frame of a scene with up axis ``up``."""
+    from sq2img.interop import gltf_from_scene
+
+    rotation = gltf_from_scene(up)[:3, :3].T  # a rotation: its inverse is its transpose
+    normals = None if obj.normals is None else obj.normals @ rotation.T
+    return ObjectCloud(obj.id, obj.label, obj.points @ rotation.T, normals)
+
+
+def _read_objects(path, labels_path, as_object, total_points, seed, label_names):
     suffix = path.suffix.lower()
     if not path.is_file():
         _fail(path, "no such file", "check the path")
