@@ -192,7 +192,10 @@ def _gltf_scene(scene, pairs):
     for index, (obj, mesh) in enumerate(pairs):
         color = srgb_to_linear(object_color(scene, index))  # glTF colour factors are linear
         material = trimesh.visual.material.PBRMaterial(
-            name=obj.id, baseColorFactor=[*color, 1.0], metallicFactor=0.0, roughnessFactor=0.9  # as the previews
+            name=obj.id,
+            baseColorFactor=[*color, 1.0],
+            metallicFactor=0.0,
+            roughnessFactor=0.9,  # as the previews
         )
         mesh = mesh.copy()
         mesh.apply_transform(to_gltf)
@@ -234,9 +237,8 @@ def gltf_cameras(scene):
         cameras.append({"name": name, "type": "perspective", "perspective": perspective, "extras": extras})
         placed = to_gltf @ pose
         rotation = placed[:3, :3] / scene.metres_per_unit  # the unit scale applies to positions only
-        w, x, y, z = matrix_to_quaternion(rotation)
-        node = {"name": name, "camera": index, "rotation": [x, y, z, w], "translation": placed[:3, 3].tolist()}
-        nodes.append({key: [float(v) for v in value] if isinstance(value, list) else value for key, value in node.items()})
+        w, x, y, z = (float(v) for v in matrix_to_quaternion(rotation))
+        nodes.append({"name": name, "camera": index, "rotation": [x, y, z, w], "translation": placed[:3, 3].tolist()})
     return cameras, nodes
 
 

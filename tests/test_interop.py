@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from sq2img.cli import main
 from sq2img.camera import Camera, camera_to_world
+from sq2img.cli import main
 from sq2img.interop import export_scene, import_superdec, srgb_to_linear
 from sq2img.rotation import axis_angle_matrix, quaternion_to_matrix
 from sq2img.scene import load_scene, save_scene, scene_from_dict

@@ -71,7 +71,9 @@ def _cmd_validate(args):
 
 # -- export --------------------------------------------------------------------------------------
 def add_export_parser(sub):
-    p = sub.add_parser("export", help="write the meshed scene as .glb, .gltf, .obj or .ply")
+    p = sub.add_parser(
+        "export", help="write the meshed scene as .glb/.gltf (+Y up, materials, cameras), .obj or .ply (scene frame)"
+    )
     p.add_argument("scene", help="a .sq.json file")
     p.add_argument("output", help="output mesh file; format from the suffix")
     p.add_argument("--resolution", type=int, default=32, help="vertices around each primitive (default 32)")
@@ -129,7 +131,12 @@ def add_decompose_parser(sub):
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")
     p.add_argument("--max-primitives", type=int, default=None, help="at most this many primitives per object")
     p.add_argument("--as-object", action="store_true", help="treat a multi-node mesh file as a single object")
-    p.add_argument("--up", choices=("z", "y"), default="z", help="up axis of the input (default z)")
+    p.add_argument(
+        "--up",
+        choices=("z", "y"),
+        default="z",
+        help="up axis of the input and the scene (default z; glTF is turned from +Y)",
+    )
     p.add_argument("--weights", default=None, help="network weights (.safetensors); default: the shipped ones")
     p.add_argument(
         "--threads",
