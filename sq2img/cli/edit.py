@@ -57,8 +57,25 @@ def _add_lock_options(p):
     )
 
 
+def _checked_plan(args, scene, cameras, settings):
+    """The script's plan; with several problems, one line each on stderr (as a compiler), then the count."""
+    import sys
+    from pathlib import Path
+
+    from ..edit import EditErrors, check_script
+    from ..text import terminal_safe
+
+    try:
+        return check_script(scene, Path(args.script), cameras=cameras, **settings)
+    except EditErrors as exc:
+        if args.debug:
+            raise
+        for error in exc.errors:
+            print(f"sq2img: error: {terminal_safe(error)}", file=sys.stderr)
+        raise Sq2imgError(exc.summary) from None
+
+
 def _cmd_edit(args):
-    from ..edit import check_script, read_script
     from ..edit.session import (
         CONTACT_SHEET,
         check_outputs,
@@ -91,7 +108,7 @@ def _cmd_edit(args):
     check_integer(args.tile_width, "--tile-width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     controlnets, scales = control_units(args)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in controlnets or args.seg_map else None
-    plan = check_script(scene, read_script(args.script), source=args.script, cameras=cameras, **settings)
+    plan = _checked_plan(args, scene, cameras, settings)
     options = {key: getattr(args, key) for key in ("steps", "guidance_scale", "control_start", "control_end")}
     options.update(controlnet_scale=scales, num_images=args.num_images)
     protected = [args.scene, args.script]

@@ -8,7 +8,7 @@ The Python API for single edits is the :class:`~sq2img.scene.Scene` methods them
 (``scene.move("plant", by=(0.5, 0, 0))`` returns a new scene).
 """
 
-from .language import COMMANDS, Command, EditError, parse_script, read_script
+from .language import COMMANDS, Command, EditError, EditErrors, parse_script, read_script
 from .script import SaveAction, Step, check_script, run_script
 from .sheet import contact_sheet
 
@@ -16,6 +16,7 @@ __all__ = [
     "COMMANDS",
     "Command",
     "EditError",
+    "EditErrors",
     "SaveAction",
     "Step",
     "check_script",

@@ -19,12 +19,57 @@ from ..validate import EXPONENT_RANGE
 MAX_SEED = SEED_RANGE[1]
 
 
+MAX_ERRORS = 20
+"""Problems of one script reported together (as a compiler does); the checker stops after these."""
+
+
 class EditError(Sq2imgError):
     """A problem in an edit script, reported as ``<file>:<line>:<column>: <message>``."""
 
     def __init__(self, source, line, column, message):
         self.source, self.line, self.column, self.message = source, line, column, message
         super().__init__(f"{source}:{line}:{column}: {message}")
+
+    @property
+    def errors(self):
+        """Every problem found (this one alone; see :class:`EditErrors`)."""
+        return (self,)
+
+
+class EditErrors(EditError):
+    """Several problems of one script, in line order (at most :data:`MAX_ERRORS`).
+
+    Its location and message are the first problem's and its text one line, ``<first> (and N more
+    errors)``; ``errors`` holds every :class:`EditError`, each one line. ``more`` is True when the
+    checker stopped at :data:`MAX_ERRORS` and the script may hold further problems.
+    """
+
+    def __init__(self, errors, more=False):
+        self._errors, self.more = tuple(errors), bool(more)
+        first = self._errors[0]
+        super().__init__(first.source, first.line, first.column, first.message)
+        count = f"{len(self._errors) - 1}{' or more' if more else ''}"
+        self.args = (f"{first} (and {count} more errors)",)
+
+    @property
+    def errors(self):
+        return self._errors
+
+    @property
+    def summary(self):
+        """``<file>: N errors`` (``first N errors`` when the checker stopped early)."""
+        if self.more:
+            return f"{self.source}: stopped after the first {len(self._errors)} errors; fix these and run again"
+        return f"{self.source}: {len(self._errors)} errors; fix them and run again"
+
+
+def raise_errors(errors):
+    """Raise the problems found: nothing for none, the :class:`EditError` for one, else :class:`EditErrors`."""
+    errors = sorted(errors, key=lambda error: (error.line, error.column))
+    if len(errors) == 1:
+        raise errors[0]
+    if errors:
+        raise EditErrors(errors[:MAX_ERRORS], more=len(errors) > MAX_ERRORS)
 
 
 # -- commands ------------------------------------------------------------------------------------
@@ -140,6 +185,20 @@ class AddShape(Command):
 
 
 @dataclass(frozen=True)
+class AddImport(Command):
+    """``add FILE.sq.json#OBJECT [as ID] [at X Y Z]``: an object of another scene file.
+
+    ``path`` is as written (relative to the script's folder); ``new_id`` is None to keep the
+    object's id; ``at`` (or None to keep its place) is where its bounds centre goes.
+    """
+
+    path: str
+    object_id: str
+    new_id: str | None = None
+    at: tuple | None = None
+
+
+@dataclass(frozen=True)
 class Delete(Command):
     selection: Selection
 
@@ -173,6 +232,7 @@ _TERMINAL_NAMES = {
     "SELECTOR": "an object (id, glob or label:NAME)",
     "AXIS": "an axis (up, x, y or z)",
     "SWITCH": "on or off",
+    "SCENE_REF": "FILE.sq.json#OBJECT",
     "_NL": "end of line",
     "_COMMA": "','",
     "$END": "end of file",
@@ -348,6 +408,16 @@ class _Builder:
         scale = self.vector(scale_tree, positive=True, what="semi-axis")
         return AddShape(new_id, label, scale, tuple(exponents), self.vector(at_tree), rotation, **where)
 
+    def add_import(self, args, where):
+        token, rest = args[0], list(args[1:])
+        reference = _unquote(token, self.source) if token.type == "STRING" else str(token)
+        path, _, object_id = reference.rpartition("#")
+        if not path.endswith(".sq.json") or not object_id:
+            raise self.error(token, f'expected FILE.sq.json#OBJECT, got {reference!r}; e.g. add "room.sq.json#sofa"')
+        new_id = str(rest.pop(0)) if rest and not hasattr(rest[0], "data") else None
+        at = self.vector(rest[0]) if rest else None
+        return AddImport(path, object_id, new_id, at, **where)
+
     def delete(self, args, where):
         return Delete(self.selection(args[0]), **where)
 
@@ -375,6 +445,54 @@ def _strip_comment(text):
     return match.group(0)
 
 
+def _parse_lines(text, source, lines):
+    """Syntax errors of every line, and the parse tree of the text without those lines.
+
+    Commands never span lines, so a line that does not parse alone is the whole error: each is
+    reported, and the rest is parsed again with those lines blanked (line numbers kept).
+    """
+    import lark
+
+    errors = []
+    for number, line in enumerate(lines, start=1):
+        try:
+            _parser().parse(line + "\n")
+        except lark.UnexpectedInput as exc:
+            error = _syntax_error(exc, source, [line])
+            errors.append(EditError(source, number, error.column, error.message))
+            lines[number - 1] = ""
+            if len(errors) > MAX_ERRORS:
+                return errors, None
+    return errors, _parser().parse("\n".join(lines) + "\n")
+
+
+def parse_commands(text, source="<script>"):
+    """Every command that parses, and the problems of the others: ``(commands, errors)``.
+
+    What :func:`parse_script` raises is ``errors``; :func:`sq2img.edit.check_script` goes on to
+    check the commands, so one run reports a script's syntax errors and unknown names together.
+    """
+    import lark
+
+    if not isinstance(text, str):
+        raise TypeError(f"script text must be str, got {type(text).__name__}")
+    text = text.replace("\r\n", "\n")
+    lines = text.split("\n")
+    try:
+        tree, errors = _parser().parse(text + "\n"), []
+    except lark.UnexpectedInput:
+        errors, tree = _parse_lines(text, source, list(lines))
+    if tree is None:
+        return [], errors
+    builder, commands = _Builder(source, lines), []
+    for node in tree.children:
+        try:
+            commands.append(builder.build(node))
+        except EditError as exc:
+            errors.append(exc)
+    return commands, errors
+
+
 def parse_script(text, source="<script>"):
     """Parse edit-script text into commands.
 
@@ -393,20 +511,12 @@ def parse_script(text, source="<script>"):
     Raises
     ------
     EditError
-        For the first syntax error or out-of-range value, located by line and column.
+        For a syntax error or out-of-range value, located by line and column;
+        :class:`EditErrors` (a subclass) when there are several, each in ``errors``.
     """
-    import lark
-
-    if not isinstance(text, str):
-        raise TypeError(f"script text must be str, got {type(text).__name__}")
-    text = text.replace("\r\n", "\n")
-    lines = text.split("\n")
-    try:
-        tree = _parser().parse(text + "\n")
-    except lark.UnexpectedInput as exc:
-        raise _syntax_error(exc, source, lines) from None
-    builder = _Builder(source, lines)
-    return [builder.build(node) for node in tree.children]
+    commands, errors = parse_commands(text, source)
+    raise_errors(errors)
+    return commands
 
 
 def read_script(path):

@@ -2,10 +2,12 @@
 
 :func:`check_script` replays the whole script before anything is rendered, so every selection,
 camera, style and new id is resolved against the scene as it is at that line; a typo at line 30
-fails at once, with its line and column. :func:`run_script` then yields one :class:`Step` per
-``render`` command (and writes ``save`` files in order).
+fails at once, with its line and column, together with every other problem of the script (up to
+:data:`~sq2img.edit.language.MAX_ERRORS`, as a compiler reports them). :func:`run_script` then
+yields one :class:`Step` per ``render`` command (and writes ``save`` files in order).
 """
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath, PureWindowsPath
@@ -14,7 +16,7 @@ import numpy as np
 
 from ..errors import Sq2imgError
 from ..limits import MAX_PRIMITIVES
-from ..rotation import axis_angle_quaternion
+from ..rotation import axis_angle_quaternion, matrix_to_quaternion
 from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
 from ..validate import MAX_NAME_LENGTH, check_scene_document
 from . import language
@@ -115,11 +117,28 @@ def _is_inside(path_text):
     return True
 
 
+class _Skipped(Exception):
+    """A command that names an object whose ``add`` failed: its error is that ``add``'s, not another."""
+
+
+def _intended_id(line):
+    """The id a line that failed to parse meant to add (``add ID ...``, ``add F.sq.json#ID [as ID]``), or None."""
+    words = language._strip_comment(line).split()
+    if len(words) < 2 or words[0] != "add":
+        return None
+    if "as" in words[2:-1]:
+        return words[words.index("as", 2) + 1]
+    return words[1].rpartition("#")[2].strip('"') or None
+
+
 class _Checker:
     """Replays commands, keeping the evolving scene and settings, and locates every problem."""
 
-    def __init__(self, scene, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock=False):
-        self.scene, self.source = scene, source
+    def __init__(
+        self, scene, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock=False, folder="."
+    ):
+        self.scene, self.source, self.folder = scene, source, Path(folder)
+        self.failed_ids, self.imported = set(), {}
         self.cameras = list(scene.cameras) if cameras is None else list(cameras)
         self.styles = styles
         self.camera, self.prompt, self.negative = camera, prompt, negative
@@ -137,6 +156,8 @@ class _Checker:
             try:
                 self.scene.select(part.text)
             except SelectionError as exc:
+                if part.text in self.failed_ids:
+                    raise _Skipped from None
                 message = str(exc)
                 if part.text in self.deleted and part.text not in self.scene.ids:
                     message = f"object {part.text!r} was deleted at line {self.deleted[part.text]}"
@@ -174,16 +195,22 @@ class _Checker:
 
     # -- commands ------------------------------------------------------------------------------
     def apply(self, command):
+        """Replay ``command``; a problem is raised as an :class:`EditError` and leaves the state as it was."""
         handler = getattr(self, "do_" + type(command).__name__)
+        before = self.scene
         try:
-            before = self.scene
             with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported below, as a located error
                 handler(command)
             if self.scene is not before:
                 self.check_objects(command, before)
-        except EditError:
+        except (EditError, _Skipped):
+            self.scene = before
+            new_id = getattr(command, "new_id", None) or getattr(command, "object_id", None)
+            if new_id is not None and new_id not in before.ids:
+                self.failed_ids.add(new_id)  # later lines naming it are not errors of their own
             raise
         except Sq2imgError as exc:  # an edit the scene refused: report it at the command
+            self.scene = before
             raise self.error(command.line, command.column, str(exc)) from None
         if not isinstance(command, language.Render):
             self.pending.append(command)
@@ -274,6 +301,44 @@ class _Checker:
         self.scene = self.scene.add(SceneObject(command.new_id, command.label, (primitive,)))
         self.deleted.pop(command.new_id, None)
 
+    def do_AddImport(self, command):
+        source = self.imported_scene(command)
+        try:
+            obj = source.object(command.object_id)
+        except SelectionError as exc:
+            raise self.error(command.line, command.argument_column, f"{command.path}: {exc}") from None
+        new_id = command.new_id or obj.id
+        if new_id in self.scene.ids:
+            hint = "add 'as NEW_ID'" if command.new_id is None else "choose another id"
+            raise self.error(
+                command.line, command.argument_column, f"an object with id {new_id!r} already exists; {hint}"
+            )
+        obj = placed_object(obj, source, self.scene, command.at)
+        self.scene = self.scene.add(dataclasses.replace(obj, id=new_id))
+        self.deleted.pop(new_id, None)
+
+    def imported_scene(self, command):
+        """The scene file of an ``add FILE#OBJECT``: relative to the script's folder and inside it."""
+        from ..scene import load_scene
+
+        where = (command.line, command.argument_column)
+        if not _is_inside(command.path):
+            message = f"{command.path!r} must be relative to the script's folder ({self.folder}), without '..'"
+            raise self.error(*where, message)
+        path = self.folder / command.path
+        key = os.path.normpath(path)
+        if key not in self.imported:
+            try:
+                if not path.resolve().is_relative_to(self.folder.resolve()):
+                    raise Sq2imgError(f"{path}: resolves outside {self.folder} (a symbolic link?); refusing to read it")
+                self.imported[key] = load_scene(path)
+            except Sq2imgError as exc:
+                self.imported[key] = exc
+        found = self.imported[key]
+        if isinstance(found, Sq2imgError):
+            raise self.error(*where, str(found).splitlines()[0]) from None
+        return found
+
     def do_Delete(self, command):
         ids = self.select(command.selection)
         self.scene = self.scene.delete(command.selection.text)
@@ -305,12 +370,38 @@ class _Checker:
         self.items.append(SaveAction(Path(command.path), self.scene, command))
 
 
+def placed_object(obj, source, scene, at=None):
+    """``obj`` of the scene ``source`` in the frame and units of ``scene``, its bounds centre ``at`` a point.
+
+    With ``at`` None it stays where it is in its own scene (converted: a cm scene's object is scaled
+    to a m scene's units, a y-up scene's turned to z up).
+    """
+    from ..interop import gltf_from_scene
+
+    factor = source.metres_per_unit / scene.metres_per_unit
+    turn = gltf_from_scene(scene.up)[:3, :3].T @ gltf_from_scene(source.up)[:3, :3]  # source frame -> scene frame
+    rotation = tuple(float(v) for v in matrix_to_quaternion(turn))
+    origin = (0.0, 0.0, 0.0)
+    primitives = tuple(p.transformed(rotation, origin, (factor,) * 3) for p in obj.primitives)
+    moved = dataclasses.replace(obj, primitives=primitives)
+    if at is None:
+        return moved
+    offset = np.asarray(at, dtype=np.float64) - moved.bounds().mean(axis=0)
+    return dataclasses.replace(
+        moved, primitives=tuple(p.transformed((1.0, 0.0, 0.0, 0.0), origin, offset=offset) for p in primitives)
+    )
+
+
 def _commands(script, source):
+    """``(commands, parse errors, source, lines)`` of a script given as text, a path or commands."""
     if isinstance(script, os.PathLike):
-        return language.read_script(script)
+        from ..io import read_text
+
+        source, script = str(script), read_text(script, "edit script")
     if isinstance(script, str):
-        return language.parse_script(script, source)
-    return list(script)
+        lines = script.replace("\r\n", "\n").split("\n")
+        return (*language.parse_commands(script, source), source, lines)
+    return list(script), [], source, []
 
 
 def check_script(
@@ -327,6 +418,7 @@ def check_script(
     style=None,
     can_save=True,
     lock=False,
+    folder=None,
 ):
     """Replay a script on ``scene`` without rendering; return what running it will do.
 
@@ -349,6 +441,9 @@ def check_script(
         False rejects ``save`` commands (no output folder).
     lock : bool
         Region lock before the script's first ``lock on|off`` (``sq2img edit --lock``).
+    folder : path, optional
+        Folder that ``add FILE.sq.json#OBJECT`` files are relative to and must stay inside;
+        default the script file's folder, or the current one for text.
 
     Returns
     -------
@@ -358,21 +453,34 @@ def check_script(
     Raises
     ------
     EditError
-        At the first problem, with its line and column.
+        For a problem, with its line and column; :class:`~sq2img.edit.EditErrors` (a subclass) when
+        there are several: syntax errors and problems of the replay together, in line order, at
+        most :data:`~sq2img.edit.language.MAX_ERRORS`. A failing command changes nothing, so the
+        replay goes on; lines naming an object whose ``add`` failed are not reported again.
     """
-    commands = _commands(script, source)
-    if isinstance(script, os.PathLike):
-        source = str(script)
+    if folder is None:
+        folder = Path(script).parent if isinstance(script, os.PathLike) else Path(".")
+    commands, errors, source, lines = _commands(script, source)
     seed = seed if seed is not None else scene.seed if scene.seed is not None else 0
     prompt = prompt if prompt is not None else scene.prompt
     negative = negative if negative is not None else scene.negative_prompt
-    checker = _Checker(scene, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock)
+    settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
+    checker = _Checker(scene, source, cameras, styles, *settings)
     if style is not None and (styles is None or style not in styles):
         from ..styles import get_style
 
         get_style(style)  # an unknown preset fails before the script runs
+    checker.failed_ids |= {_intended_id(lines[e.line - 1]) for e in errors if 0 < e.line <= len(lines)} - {None}
     for command in commands:
-        checker.apply(command)
+        if len(errors) > language.MAX_ERRORS:
+            break
+        try:
+            checker.apply(command)
+        except EditError as exc:
+            errors.append(exc)
+        except _Skipped:
+            pass
+    language.raise_errors(errors)
     return checker.items
 
 
