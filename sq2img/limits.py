@@ -47,7 +47,8 @@ MIN_UP_ANGLE_DEG = 0.01
 """Smallest angle between a camera's explicit ``up`` and its view direction."""
 MIN_OBJECT_POINTS = 32
 """Fewest points an object needs to be decomposed."""
-MAX_LOCK_MARGIN = MAX_IMAGE_SIDE
+MAX_LOCK_MARGIN = 0.5
+"""Largest region-lock margin, as a fraction of the image's shorter side (half of it covers the image)."""
 
 
 def _name(parameter, names):

@@ -16,7 +16,8 @@ from sq2img.metadata import read_metadata
 from sq2img.render import Renderer
 from sq2img.scene import Primitive, Scene, SceneObject, save_scene
 
-MARGIN = 3
+MARGIN_PX = 3  # in the tests' 64x64 images
+MARGIN = MARGIN_PX / 64  # --lock-margin: a fraction of the image's shorter side
 FAST = ["--steps", "2", "--device", "cpu", "--gl", "raycast", "--size", "64x64", "-q"]
 
 
@@ -68,9 +69,9 @@ def test_move_region_is_both_silhouettes_plus_the_margin_and_nothing_else(render
     before, after = renders["before"], renders["moved"]
     old, new = _silhouette(before, "plant"), _silhouette(after, "plant")
     assert old.any() and new.any() and not (old & new).any()  # the move clears the old place
-    region = change_region(before, after, margin_px=MARGIN, objects=["plant"])
-    assert np.array_equal(region, _grown(old | new, MARGIN))
-    assert np.array_equal(change_region(before, after, margin_px=MARGIN), region)  # the pixels alone say as much
+    region = change_region(before, after, margin_px=MARGIN_PX, objects=["plant"])
+    assert np.array_equal(region, _grown(old | new, MARGIN_PX))
+    assert np.array_equal(change_region(before, after, margin_px=MARGIN_PX), region)  # the pixels alone say as much
     assert 0.02 < region.mean() < 0.5
 
 
@@ -149,7 +150,7 @@ def test_locked_sequence_keeps_every_pixel_outside_the_region(scene, tmp_path, t
     mask = np.asarray(Image.open(tmp_path / "02_moved_mask.png"))
     with Renderer("raycast") as renderer:
         before, after = (renderer.render(s.scene, scene.cameras["front"], preview=False) for s in plan[:2])
-    region = _grown(_silhouette(before, "plant") | _silhouette(after, "plant"), MARGIN)
+    region = _grown(_silhouette(before, "plant") | _silhouette(after, "plant"), MARGIN_PX)
     assert np.array_equal(mask > 0, region)
     assert np.array_equal(moved[mask == 0], original[mask == 0])  # bit for bit outside the region
     inside = np.any(moved != original, axis=-1)[mask == 255]
@@ -177,14 +178,15 @@ def test_cli_lock_flag_and_lock_on_in_a_script(scene, tmp_path, tiny_pipeline_ar
     script = tmp_path / "moves.sqe"
     script.write_text("render original\nmove plant by 0.5 0 0\nrender moved\n")
     out = tmp_path / "flag"
-    argv = ["edit", str(scene_file), str(script), "-o", str(out), "--lock", "--lock-margin", "2", *FAST]
+    argv = ["edit", str(scene_file), str(script), "-o", str(out), "--lock", "--lock-margin", "0.05", *FAST]
     assert main(argv + tiny_pipeline_args) == 0
     lines = capsys.readouterr().out.splitlines()
     assert "step 1 'original': full regeneration (first step)" in lines
     locked = [line for line in lines if line.startswith("step 2 'moved': locked, ")]
     assert locked and locked[0].endswith("% of pixels regenerated")
     assert (out / "02_moved_mask.png").is_file()
-    assert read_metadata(out / "02_moved.png")["edit"]["region_lock"]["margin_px"] == 2
+    record = read_metadata(out / "02_moved.png")["edit"]["region_lock"]
+    assert (record["margin"], record["margin_px"], record["feather_px"]) == (0.05, 3.2, 3.2)  # 5% of 64 px
 
     script.write_text("lock on\nrender original\ncamera auto\nmove plant by 0.5 0 0\nrender moved\n")
     out = tmp_path / "script"
@@ -194,14 +196,27 @@ def test_cli_lock_flag_and_lock_on_in_a_script(scene, tmp_path, tiny_pipeline_ar
     assert json.loads(Image.open(out / "02_moved.png").info["sq2img"])["edit"]["region_lock"]["mode"] == "full"
 
 
-def test_negative_lock_margin_is_a_user_error(scene, tmp_path, capsys):
+@pytest.mark.parametrize("margin", ["-1", "16"])  # 16: a margin in pixels, as before
+def test_lock_margin_out_of_range_is_a_user_error(scene, tmp_path, capsys, margin):
     scene_file = _scene_file(scene, tmp_path)
     script = tmp_path / "a.sqe"
     script.write_text("render a\n")
-    argv = ["edit", str(scene_file), str(script), "-o", str(tmp_path / "o"), "--lock-margin", "-1", "--depth-only"]
+    argv = ["edit", str(scene_file), str(script), "-o", str(tmp_path / "o"), "--lock-margin", margin, "--depth-only"]
     assert main(argv) == 2
-    expected = "sq2img: error: --lock-margin must be a finite number from 0 to 8192, got -1.0"
+    expected = (
+        f"sq2img: error: --lock-margin must be a finite number from 0 to 0.5, got {float(margin)}: the margin is a"
+        " fraction of the image's shorter side (default 0.03, 15 px at 512)"
+    )
     assert capsys.readouterr().err.strip() == expected
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_margin_scales_with_the_image():
+    from sq2img.edit.lock import DEFAULT_MARGIN, margin_pixels
+
+    assert margin_pixels(DEFAULT_MARGIN, 512, 512) == pytest.approx(15.36)
+    assert margin_pixels(DEFAULT_MARGIN, 128, 128) == pytest.approx(3.84)
+    assert margin_pixels(DEFAULT_MARGIN, 768, 512) == margin_pixels(DEFAULT_MARGIN, 512, 512)  # the shorter side
 
 
 def test_sdxl_base_inpaints_with_the_sdxl_controlnet_inpaint_pipeline(tmp_path, single_torch_thread):

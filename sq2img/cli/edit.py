@@ -39,7 +39,7 @@ def add_edit_parser(sub):
 
 
 def _add_lock_options(p):
-    from ..edit.lock import DEFAULT_MARGIN_PX
+    from ..edit.lock import DEFAULT_MARGIN
 
     g = p.add_argument_group("region lock")
     g.add_argument(
@@ -51,9 +51,10 @@ def _add_lock_options(p):
     g.add_argument(
         "--lock-margin",
         type=float,
-        default=DEFAULT_MARGIN_PX,
-        metavar="PX",
-        help="pixels added around the changed region and feathered (default %(default)s)",
+        default=DEFAULT_MARGIN,
+        metavar="F",
+        help="margin added around the changed region and feathered, as a fraction of the image's shorter side,"
+        " 0 to 0.5 (default %(default)s: 15 px at 512x512, 4 px at 128x128)",
     )
 
 
@@ -76,6 +77,7 @@ def _checked_plan(args, scene, cameras, settings):
 
 
 def _cmd_edit(args):
+    from ..edit.lock import check_margin
     from ..edit.session import (
         CONTACT_SHEET,
         check_outputs,
@@ -85,7 +87,7 @@ def _cmd_edit(args):
         write_edit_sequence,
     )
     from ..generation import check_options, check_size
-    from ..limits import MAX_LOCK_MARGIN, MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_number, check_seed
+    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
     from ..scene import load_scene
     from ..segmentation import resolve_seg_map
@@ -104,7 +106,7 @@ def _cmd_edit(args):
     seed = None if args.seed is None else check_seed(args.seed, names=FLAGS)
     settings = {"prompt": args.prompt, "negative": args.negative_prompt, "seed": seed, "style": args.style}
     settings["lock"] = args.lock
-    check_number(args.lock_margin, "--lock-margin", 0, MAX_LOCK_MARGIN)
+    check_margin(args.lock_margin, "--lock-margin")
     check_integer(args.tile_width, "--tile-width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     controlnets, scales = control_units(args)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in controlnets or args.seg_map else None

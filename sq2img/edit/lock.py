@@ -15,11 +15,31 @@ import json
 
 import numpy as np
 
-DEFAULT_MARGIN_PX = 16
+DEFAULT_MARGIN = 0.03
+"""Margin of ``sq2img edit --lock`` as a fraction of the image's shorter side: 15.4 px at 512, 3.8 at 128."""
+DEFAULT_MARGIN_PX = 16  # pixel-level default of change_region and regenerate (a 512-pixel image's margin)
 DEFAULT_DEPTH_TOLERANCE = 1e-3  # metres; renders of unchanged geometry agree far better than this
 
 
 # -- regions ------------------------------------------------------------------------------------
+def check_margin(margin, parameter="lock_margin", names=None):
+    """``margin`` as a float fraction in [0, :data:`sq2img.limits.MAX_LOCK_MARGIN`], else one line saying so."""
+    from ..errors import Sq2imgError
+    from ..limits import MAX_LOCK_MARGIN, check_number
+
+    try:
+        return check_number(margin, parameter, 0, MAX_LOCK_MARGIN, names)
+    except Sq2imgError as exc:
+        raise Sq2imgError(
+            f"{exc}: the margin is a fraction of the image's shorter side (default {DEFAULT_MARGIN:g}, 15 px at 512)"
+        ) from None
+
+
+def margin_pixels(margin, width, height):
+    """A lock margin given as a fraction of the image's shorter side, in pixels of a ``width`` x ``height`` image."""
+    return float(margin) * min(int(width), int(height))
+
+
 def _object_codes(result, names):
     """(H, W) int32: per pixel, 1 + the index of its object id in ``names``; 0 for the background."""
     lookup = np.zeros(len(result.instance_ids) + 1, dtype=np.int32)

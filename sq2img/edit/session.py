@@ -22,7 +22,7 @@ from pathlib import Path
 from ..errors import Sq2imgError
 from ..io import atomic_path, output_folder
 from ..scene import save_scene
-from .lock import DEFAULT_MARGIN_PX
+from .lock import DEFAULT_MARGIN
 from .script import Step
 from .sheet import contact_sheet
 
@@ -230,7 +230,10 @@ def _reused(previous, extra):
 
 
 def _generate_step(generator, step, control, camera, render, previous, extra, styles, options, margin, regions):
-    """A step's images: region-locked, reused or regenerated in full; with its lock record and region."""
+    """A step's images: region-locked, reused or regenerated in full; with its lock record and region.
+
+    ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
+    """
     from . import lock
 
     reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)
@@ -239,8 +242,9 @@ def _generate_step(generator, step, control, camera, render, previous, extra, st
         extra["edit"]["region_lock"] = record
         return _generate(generator, step, control, camera, extra, styles, options, regions), record, None
     objects = lock.edited_objects(previous.step.scene, step.scene)
-    region = lock.change_region(previous.render, render, margin, objects=objects)
-    record = {"mode": "locked", "reason": None, "margin_px": margin, "feather_px": margin}
+    pixels = lock.margin_pixels(margin, camera.width, camera.height)
+    region = lock.change_region(previous.render, render, pixels, objects=objects)
+    record = {"mode": "locked", "reason": None, "margin": margin, "margin_px": pixels, "feather_px": pixels}
     record.update(regenerated_fraction=float(region.mean()), previous_images=[str(p) for p in previous.paths])
     if not region.any():
         record["mode"] = "unchanged"
@@ -257,7 +261,7 @@ def _generate_step(generator, step, control, camera, render, previous, extra, st
         step.negative or "",
         style=_preset(step, styles),
         seed=step.seed,
-        feather_px=margin,
+        feather_px=pixels,
         extra_metadata=extra,
         regions=regions,
         **{key: value for key, value in options.items() if key != "num_images"},
@@ -281,7 +285,7 @@ def write_edit_sequence(
     tile_width=256,
     protected=(),
     progress=True,
-    lock_margin=DEFAULT_MARGIN_PX,
+    lock_margin=DEFAULT_MARGIN,
 ):
     """Render (and generate) every step of a checked plan and write the output folder.
 
@@ -320,7 +324,9 @@ def write_edit_sequence(
     progress : bool
         Show a tqdm bar over the steps.
     lock_margin : float
-        Pixels by which a locked step's change region is dilated (and feathered, inside it).
+        How far a locked step's change region is dilated (and feathered, inside it), as a fraction
+        of the image's shorter side (:data:`sq2img.edit.lock.DEFAULT_MARGIN`: 15 px at 512), in
+        [0, :data:`sq2img.limits.MAX_LOCK_MARGIN`].
 
     Returns
     -------
@@ -328,11 +334,12 @@ def write_edit_sequence(
     """
     from tqdm.auto import tqdm
 
-    from ..limits import MAX_LOCK_MARGIN, MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_number
+    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer
     from ..views import render_scene_view
+    from .lock import check_margin
     from .sheet import outlined
 
-    lock_margin = check_number(lock_margin, "lock_margin", 0, MAX_LOCK_MARGIN)
+    lock_margin = check_margin(lock_margin)
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
     options = dict(generation_options or {})
@@ -392,7 +399,7 @@ def write_edit_sequence(
                     files.images.append(path)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
-                    _save_png(mask_image(feather(region, lock_margin)), outdir / files.mask)
+                    _save_png(mask_image(feather(region, files.lock["feather_px"])), outdir / files.mask)
                     tiles = [outlined(image, region, tile_width) for image in images]
                 previous = _Rendered(item, camera, render, images, files.images)
             written.append(files)
