@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sq2img.camera import Camera
-from sq2img.edit import COMMANDS, EditError, check_script, parse_script, run_script
-from sq2img.edit.language import AddCopy, Move, SetStyle
-from sq2img.scene import Primitive, Scene, SceneObject, load_scene
+from sq2img.edit import COMMANDS, EditError, EditErrors, check_script, parse_script, run_script
+from sq2img.edit.language import MAX_ERRORS, AddCopy, AddImport, Move, SetStyle
+from sq2img.scene import Primitive, Scene, SceneObject, load_scene, save_scene
 from sq2img.styles import Style
 
 SOURCE = "edits.sqe"
@@ -335,6 +335,154 @@ def test_unknown_style_preset(scene):
 def test_save_without_output_folder(scene):
     with pytest.raises(EditError, match=r"^<script>:1:6: save needs an output folder"):
         run_script(scene, 'save "x.sq.json"')
+
+
+# -- every problem of a script at once -----------------------------------------------------------
+def test_every_problem_is_reported_in_line_order_one_line_each(scene):
+    script = (
+        "camera front\n"
+        "mvoe plant by 1 0 0\n"  # syntax: unknown command
+        "move plnt by 1 0 0\n"  # unknown object
+        "rotate plant by 30 abut up\n"  # syntax: wrong keyword
+        "add box superquadric scale 1 1 1 exponents 9 1 at 0 0 0\n"  # value out of range
+        "camera fornt\n"  # unknown camera
+        "render a\nrender a\n"  # name used twice
+    )
+    with pytest.raises(EditErrors) as caught:
+        check_script(scene, script, source=SOURCE)
+    assert [str(error) for error in caught.value.errors] == [
+        f"{SOURCE}:2:1: unknown command 'mvoe' (did you mean 'move'?)",
+        f"{SOURCE}:3:6: unknown object 'plnt' (did you mean 'plant'?)",
+        f"{SOURCE}:4:20: expected 'about', got 'abut'",
+        f"{SOURCE}:5:44: exponent must be in [0.02, 4], got 9",
+        f"{SOURCE}:6:8: unknown camera 'fornt' (did you mean 'front'?)",
+        f"{SOURCE}:8:8: render name 'a' already used at line 7; choose another name",
+    ]
+    error = caught.value  # an EditError located at the first problem, one line
+    assert isinstance(error, EditError) and (error.line, error.column) == (2, 1) and not error.more
+    assert str(error) == f"{SOURCE}:2:1: unknown command 'mvoe' (did you mean 'move'?) (and 5 more errors)"
+    assert error.summary == f"{SOURCE}: 6 errors; fix them and run again"
+    with pytest.raises(EditErrors) as parsed:  # parse_script alone: the syntax and value errors
+        parse_script(script, SOURCE)
+    assert [(e.line, e.column) for e in parsed.value.errors] == [(2, 1), (4, 20), (5, 44)]
+
+
+def test_a_failed_add_is_reported_once_not_at_every_line_naming_it(scene):
+    script = "add p2 copy plnt\nmove p2 by 1 0 0\nadd p3 cpy plant\ndelete p3\nrotate p2, p3 by 5 about up\nrender a\n"
+    with pytest.raises(EditErrors) as caught:
+        check_script(scene, script, source=SOURCE)
+    assert [(e.line, e.column) for e in caught.value.errors] == [(1, 13), (3, 8)]
+    with pytest.raises(EditError, match=r"^edits\.sqe:2:6: unknown object 'p4'"):  # one problem: the EditError itself
+        check_script(scene, "render a\nmove p4 by 1 0 0", source=SOURCE)
+
+
+def test_at_most_max_errors_are_reported(scene):
+    script = "".join(f"move plnt{k} by 1 0 0\n" for k in range(MAX_ERRORS + 5))
+    with pytest.raises(EditErrors) as caught:
+        check_script(scene, script, source=SOURCE)
+    assert len(caught.value.errors) == MAX_ERRORS and caught.value.more
+    assert caught.value.summary == f"{SOURCE}: stopped after the first {MAX_ERRORS} errors; fix these and run again"
+    syntax = "mvoe\n" * (MAX_ERRORS + 5)
+    with pytest.raises(EditErrors) as caught:
+        parse_script(syntax, SOURCE)
+    assert len(caught.value.errors) == MAX_ERRORS and caught.value.more
+
+
+# -- add FILE.sq.json#OBJECT --------------------------------------------------------------------
+@pytest.fixture
+def other_scene_folder(tmp_path):
+    """A folder with a script's neighbour scenes: a m z-up sofa, and a cm y-up lamp in a subfolder."""
+    sofa = SceneObject(
+        "sofa",
+        "sofa",
+        (
+            Primitive((1.0, 0.4, 0.2), (0.1, 0.1), translation=(3.0, 2.0, 0.2)),
+            Primitive((1.0, 0.1, 0.4), (0.1, 0.1), translation=(3.0, 2.4, 0.4)),
+        ),
+        color=(0.2, 0.5, 0.3),
+        prompt="green velvet sofa",
+    )
+    save_scene(Scene(objects=(sofa,)), tmp_path / "living.sq.json")
+    lamp = SceneObject("lamp", "lamp", (Primitive((10.0, 80.0, 10.0), (1.0, 1.0), translation=(50.0, 80.0, -100.0)),))
+    (tmp_path / "more scenes").mkdir()
+    save_scene(Scene(objects=(lamp,), units="cm", up="y"), tmp_path / "more scenes" / "hall.sq.json")
+    return tmp_path
+
+
+def test_add_an_object_of_another_scene_as_it_is_there_or_at_a_point(scene, other_scene_folder):
+    source = load_scene(other_scene_folder / "living.sq.json").object("sofa")
+    script = (
+        "add living.sq.json#sofa\n"
+        "add living.sq.json#sofa as sofa2 at 0 0 1   # a comment after it\n"
+        'add "more scenes/hall.sq.json#lamp" as lamp\n'
+        "move sofa2 by 0 0 1\nrender a"
+    )
+    (add, placed, lamp, *_) = parse_script(script)
+    assert add == AddImport("living.sq.json", "sofa", None, None, **_where(add))
+    assert (placed.new_id, placed.at, lamp.path) == ("sofa2", (0.0, 0.0, 1.0), "more scenes/hall.sq.json")
+    (step,) = run_script(scene, script, folder=other_scene_folder)
+    assert step.scene.ids[-3:] == ["sofa", "sofa2", "lamp"]
+    assert step.scene.object("sofa") == source  # its primitives, colour, label and prompt, where they were
+    assert np.allclose(step.scene.bounds(["sofa2"]).mean(0), (0.0, 0.0, 2.0))  # centre at the point, then moved
+    lamp = step.scene.object("lamp").primitives[0]  # cm, y up -> m, z up: scene (x, y, z) = hall's (x, -z, y) / 100
+    assert np.allclose(lamp.translation, (0.5, 1.0, 0.8)) and np.allclose(
+        step.scene.object("lamp").bounds()[1] - lamp.translation, (0.1, 0.1, 0.8)
+    )
+
+
+def _where(command):
+    return {key: getattr(command, key) for key in ("line", "column", "text", "argument_column")}
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        (
+            "add ../living.sq.json#sofa",
+            "1:5: '../living.sq.json' must be relative to the script's folder ({folder}), without '..'",
+        ),
+        (
+            "add /tmp/living.sq.json#sofa",
+            "1:5: '/tmp/living.sq.json' must be relative to the script's folder ({folder}), without '..'",
+        ),
+        ("add none.sq.json#sofa", "1:5: {folder}/none.sq.json: no such file"),
+        ("add living.sq.json#sfa", "1:5: living.sq.json: unknown object 'sfa' (did you mean 'sofa'?)"),
+        ("add living.sq.json#sofa as plant", "1:5: an object with id 'plant' already exists; choose another id"),
+        (
+            'add "living.json#sofa"',
+            "1:5: expected FILE.sq.json#OBJECT, got 'living.json#sofa'; e.g. add \"room.sq.json#sofa\"",
+        ),
+        ("add bad.sq.json#x", "1:5: {folder}/bad.sq.json:1:1: invalid JSON: Expecting value"),
+    ],
+)
+def test_add_from_a_file_errors(scene, other_scene_folder, line, message):
+    (other_scene_folder / "bad.sq.json").write_text("nope")
+    with pytest.raises(EditError) as caught:
+        check_script(scene, line, source=SOURCE, folder=other_scene_folder)
+    assert str(caught.value) == f"{SOURCE}:" + message.format(folder=other_scene_folder)
+
+
+def test_add_from_a_file_keeps_an_existing_id_out(scene, other_scene_folder):
+    clash = scene.add(SceneObject("sofa", "sofa", (Primitive((1, 1, 1), (1, 1)),)))
+    with pytest.raises(EditError, match="an object with id 'sofa' already exists; add 'as NEW_ID'"):
+        check_script(clash, "add living.sq.json#sofa", folder=other_scene_folder)
+
+
+def test_add_from_a_file_refuses_a_link_out_of_the_folder(scene, other_scene_folder, tmp_path_factory):
+    outside = tmp_path_factory.mktemp("outside")
+    save_scene(Scene(objects=(_object("x", "x", (0.0, 0.0, 0.0)),)), outside / "x.sq.json")
+    (other_scene_folder / "link.sq.json").symlink_to(outside / "x.sq.json")
+    with pytest.raises(
+        EditError, match=r"link.sq.json: resolves outside .* \(a symbolic link\?\); refusing to read it$"
+    ):
+        check_script(scene, "add link.sq.json#x", folder=other_scene_folder)
+
+
+def test_a_script_file_finds_scenes_beside_it(scene, other_scene_folder):
+    path = other_scene_folder / "edits.sqe"
+    path.write_text("add living.sq.json#sofa\nrender a\n")
+    (step,) = check_script(scene, path)
+    assert "sofa" in step.scene.ids
 
 
 # -- property: the parser only ever raises its own error -----------------------------------------

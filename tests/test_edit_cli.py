@@ -83,6 +83,37 @@ def test_failing_script_exits_2_with_the_location_and_writes_nothing(scene_file,
     assert not out.exists()
 
 
+def test_three_typos_are_three_lines_of_one_run(scene_file, tmp_path, capsys):
+    script = _write(tmp_path, "camera frnt\nrender original\nmvoe plant by 1 0 0\nmove plnt by 1 0 0\nrender moved\n")
+    out = tmp_path / "out"
+    assert main(["edit", str(scene_file), str(script), "-o", str(out), "--depth-only", "--gl", "raycast"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"sq2img: error: {script}:1:8: unknown camera 'frnt' (did you mean 'front'?)",
+        f"sq2img: error: {script}:3:1: unknown command 'mvoe' (did you mean 'move'?)",
+        f"sq2img: error: {script}:4:6: unknown object 'plnt' (did you mean 'plant'?)",
+        f"sq2img: error: {script}: 3 errors; fix them and run again",
+    ]
+    assert not out.exists()
+
+
+def test_add_brings_an_object_from_a_scene_beside_the_script(scene_file, tmp_path, capsys):
+    folder = tmp_path / "scripts"
+    folder.mkdir()
+    chair = SceneObject("chair", "chair", (Primitive((0.2, 0.2, 0.25), (0.1, 0.1), translation=(5.0, 5.0, 0.25)),))
+    save_scene(Scene(objects=(chair,)), folder / "furniture.sq.json")
+    script = _write(folder, "render original\nadd furniture.sq.json#chair as chair1 at 0.6 0 0.25\nrender added\n")
+    out = tmp_path / "out"
+    argv = ["edit", str(scene_file), str(script), "-o", str(out), "--depth-only", "--gl", "raycast", "-q"]
+    assert main(argv) == 0
+    added = load_scene(out / "steps" / "02_added.sq.json").object("chair1")
+    assert added.label == "chair" and np.allclose(added.primitives[0].translation, (0.6, 0.0, 0.25))
+    first, second = (np.asarray(Image.open(out / name)) for name in ("01_original_control.png", "02_added_control.png"))
+    assert not np.array_equal(first, second)  # the chair is in view
+    script.write_text("add ../scene.sq.json#plant as p\nrender a\n")
+    assert main(argv) == 2
+    assert "must be relative to the script's folder" in capsys.readouterr().err
+
+
 def test_save_onto_the_input_scene_is_refused(scene_file, tmp_path, capsys):
     script = _write(tmp_path, f'save "{scene_file.name}"\n')
     assert main(["edit", str(scene_file), str(script), "-o", str(tmp_path), "--depth-only", "--gl", "raycast"]) == 2
