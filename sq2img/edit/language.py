@@ -440,8 +440,8 @@ class _Builder:
 
 
 def _strip_comment(text):
-    """``text`` up to a ``#`` that is outside double quotes."""
-    match = re.match(r'(?:[^"#]|"(?:\\.|[^"\\])*")*', text)
+    """``text`` up to a ``#`` that is outside double quotes and not that of ``FILE.sq.json#OBJECT``."""
+    match = re.match(r'(?:[^"#]|"(?:\\.|[^"\\])*"|(?<=\.sq\.json)#)*', text)
     return match.group(0)
 
 
