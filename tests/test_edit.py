@@ -420,6 +420,7 @@ def test_add_an_object_of_another_scene_as_it_is_there_or_at_a_point(scene, othe
     (add, placed, lamp, *_) = parse_script(script)
     assert add == AddImport("living.sq.json", "sofa", None, None, **_where(add))
     assert (placed.new_id, placed.at, lamp.path) == ("sofa2", (0.0, 0.0, 1.0), "more scenes/hall.sq.json")
+    assert placed.text == "add living.sq.json#sofa as sofa2 at 0 0 1"  # its '#' is not a comment; the comment is gone
     (step,) = run_script(scene, script, folder=other_scene_folder)
     assert step.scene.ids[-3:] == ["sofa", "sofa2", "lamp"]
     assert step.scene.object("sofa") == source  # its primitives, colour, label and prompt, where they were
