@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sq2img.camera import Camera, camera_to_world
+from sq2img.camera import Camera, camera_to_world, intrinsics
 from sq2img.cli import main
 from sq2img.interop import export_scene, import_superdec, srgb_to_linear
 from sq2img.rotation import axis_angle_matrix, quaternion_to_matrix
@@ -171,6 +171,40 @@ def test_gltf_export_is_y_up_with_the_scene_cameras_and_colours(tmp_path, capsys
         looking = Z_TO_Y @ (np.subtract(camera.look_at, camera.position))
         assert np.allclose(rotation @ [0, 0, -1], looking / np.linalg.norm(looking))  # glTF cameras look down -Z
         assert np.allclose(rotation, Z_TO_Y @ camera_to_world(camera, "z")[:3, :3])  # image up kept too
+
+
+def _gltf_pixels(points, node, camera):
+    """Pixel coordinates (N, 2) of glTF-frame ``points`` seen by a glTF perspective camera on ``node``."""
+    x, y, z, w = node["rotation"]
+    rotation = quaternion_to_matrix((w, x, y, z))
+    local = (points - node["translation"]) @ rotation  # world -> camera: R^T (p - t)
+    assert np.all(local[:, 2] < 0)  # in front: glTF cameras look down -Z
+    tan = np.tan(camera["perspective"]["yfov"] / 2)
+    ndc_x = local[:, 0] / -local[:, 2] / (tan * camera["perspective"]["aspectRatio"])
+    ndc_y = local[:, 1] / -local[:, 2] / tan
+    width, height = camera["extras"]["width"], camera["extras"]["height"]
+    return np.stack([(ndc_x + 1) / 2 * width, (1 - ndc_y) / 2 * height], axis=1)
+
+
+def _sq2img_pixels(points, camera, up):
+    """Pixel coordinates (N, 2) of scene-frame ``points`` as sq2img renders them (OpenCV intrinsics)."""
+    pose = camera_to_world(camera, up)
+    local = (points - pose[:3, 3]) @ pose[:3, :3]
+    opencv = local * [1, -1, -1]
+    projected = opencv @ intrinsics(camera).T
+    return projected[:, :2] / projected[:, 2:]
+
+
+def test_a_viewer_on_a_gltf_camera_sees_what_sq2img_renders(tmp_path):
+    scene = scene_with_cameras()
+    path = export_scene(scene, tmp_path / "s.glb")
+    document = gltf_json(path)
+    points = np.concatenate([g.vertices for g in trimesh.load(path, force="scene").geometry.values()])
+    nodes = [n for n in document["nodes"] if "camera" in n]
+    for node, (name, camera) in zip(nodes, scene.cameras.items(), strict=True):
+        seen = _gltf_pixels(points, node, document["cameras"][node["camera"]])
+        rendered = _sq2img_pixels(points @ Z_TO_Y, camera, "z")  # glTF (x, z, -y) back to the scene's (x, y, z)
+        assert np.allclose(seen, rendered, atol=1e-3), name  # every vertex on the same pixel (640x480 and 256x256)
 
 
 def test_gltf_export_of_a_y_up_scene_keeps_its_axes_and_scales_to_metres(tmp_path):
