@@ -1,6 +1,7 @@
 """The scene-edit language: parsing, each edit's geometry, settings per step, and located errors."""
 
 import json
+import pickle
 
 import numpy as np
 import pytest
@@ -365,6 +366,8 @@ def test_every_problem_is_reported_in_line_order_one_line_each(scene):
     with pytest.raises(EditErrors) as parsed:  # parse_script alone: the syntax and value errors
         parse_script(script, SOURCE)
     assert [(e.line, e.column) for e in parsed.value.errors] == [(2, 1), (4, 20), (5, 44)]
+    again = pickle.loads(pickle.dumps(error))  # e.g. from a worker process
+    assert str(again) == str(error) and [str(e) for e in again.errors] == [str(e) for e in error.errors]
 
 
 def test_a_failed_add_is_reported_once_not_at_every_line_naming_it(scene):

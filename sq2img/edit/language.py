@@ -35,6 +35,9 @@ class EditError(Sq2imgError):
         """Every problem found (this one alone; see :class:`EditErrors`)."""
         return (self,)
 
+    def __reduce__(self):  # picklable (to cross process boundaries) despite its own constructor arguments
+        return type(self), (self.source, self.line, self.column, self.message)
+
 
 class EditErrors(EditError):
     """Several problems of one script, in line order (at most :data:`MAX_ERRORS`).
@@ -54,6 +57,9 @@ class EditErrors(EditError):
     @property
     def errors(self):
         return self._errors
+
+    def __reduce__(self):
+        return type(self), (self._errors, self.more)
 
     @property
     def summary(self):
