@@ -18,6 +18,7 @@ Supported inputs:
 Files are only read, never modified.
 """
 
+import dataclasses
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -442,7 +443,7 @@ def _from_gltf(obj, up):
 
     rotation = gltf_from_scene(up)[:3, :3].T  # a rotation: its inverse is its transpose
     normals = None if obj.normals is None else obj.normals @ rotation.T
-    return ObjectCloud(obj.id, obj.label, obj.points @ rotation.T, normals)
+    return dataclasses.replace(obj, points=obj.points @ rotation.T, normals=normals)  # the rest as read
 
 
 def _read_objects(path, labels_path, as_object, total_points, seed, label_names):
