@@ -14,7 +14,8 @@ from .common import (
 
 
 def _add_model_options(p, recorded=False):
-    """``--model``, ``--controlnet[-NAME]``, ``--device``, ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
+    """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
+    ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
@@ -24,7 +25,11 @@ def _add_model_options(p, recorded=False):
 
     model = "as recorded" if recorded else f"${MODEL_ENV}, else {DEFAULT_MODEL}"
     g = p.add_argument_group("model")
-    g.add_argument("--model", metavar="ID|DIR", help=f"base model, hub id or diffusers folder (default: {model})")
+    g.add_argument(
+        "--model",
+        metavar="ID|DIR|FILE",
+        help=f"base model: hub id, diffusers folder or single-file .safetensors checkpoint (default: {model})",
+    )
     for name in CONDITIONS:
         default = DEFAULT_CONTROLNETS["sd"].get(name, "none")
         if name == "depth":
@@ -33,9 +38,28 @@ def _add_model_options(p, recorded=False):
         g.add_argument(
             *flags,
             dest=f"controlnet_{name}",
-            metavar="ID|DIR",
+            metavar="ID|DIR|FILE",
             help=f"{name} ControlNet (default: {'as recorded' if recorded else default})",
         )
+    g.add_argument(
+        "--lora",
+        action="append",
+        metavar="PATH|ID[:WEIGHT]",
+        help="a LoRA on the base model, .safetensors file, folder or hub id (owner/repo[/FILE]), weight default 1;"
+        " repeatable" + (" (default: as recorded; any --lora replaces them all)" if recorded else ""),
+    )
+    g.add_argument(
+        "--model-config",
+        metavar="ID|DIR",
+        help="for a single-file --model: a diffusers folder or hub id with its configs"
+        f" (default: {'as recorded' if recorded else 'inferred from the file, e.g. the SD 1.5 or SDXL base repo'})",
+    )
+    g.add_argument(
+        "--controlnet-config",
+        metavar="ID|DIR",
+        help="for single-file ControlNets: a diffusers ControlNet folder or hub id with their config"
+        f" (default: {'as recorded' if recorded else 'inferred from the file'})",
+    )
     g.add_argument(
         "--device", choices=DEVICES, default=None if recorded else "auto", help="default: auto (cuda, mps, cpu)"
     )
@@ -164,7 +188,19 @@ def generator_from_args(args, controlnets):
         args.offline,
         not args.quiet,
         args.record_paths,
+        **model_settings(args),
     )
+
+
+def model_settings(args):
+    """The ``loras``, ``model_config`` and ``controlnet_config`` arguments of ``load_generator`` from ``args``."""
+    from ..generation.lora import as_loras
+
+    return {
+        "loras": as_loras(args.lora),
+        "model_config": args.model_config,
+        "controlnet_config": args.controlnet_config,
+    }
 
 
 def check_models(args, controlnets):
@@ -176,8 +212,11 @@ def check_models(args, controlnets):
     from ..errors import ModelUnavailable
     from ..generation.models import base_model, resolve_controlnets
 
+    settings = model_settings(args)
     try:
-        resolve_controlnets(base_model(args.model), controlnets, args.offline)
+        resolve_controlnets(
+            base_model(args.model), controlnets, args.offline, settings["model_config"], settings["controlnet_config"]
+        )
     except ModelUnavailable:
         pass
 
@@ -339,6 +378,7 @@ def add_reproduce_parser(sub):
 def _cmd_reproduce(args):
     from ..conditions import CONDITIONS
     from ..generation import reproduce
+    from ..generation.lora import as_loras
 
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     path, identical = reproduce(
@@ -353,6 +393,9 @@ def _cmd_reproduce(args):
         not args.quiet,
         scene_file=args.scene,
         record_paths=args.record_paths,
+        loras=as_loras(args.lora) if args.lora else None,
+        model_config=args.model_config,
+        controlnet_config=args.controlnet_config,
     )
     echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
     return 0

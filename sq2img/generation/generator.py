@@ -171,20 +171,23 @@ class Generator:
     Parameters
     ----------
     model : str or path, optional
-        Base model: hub id or local diffusers folder. Default ``$SQ2IMG_MODEL``, else
+        Base model: hub id, local diffusers folder or single-file ``.safetensors`` checkpoint
+        (:mod:`~sq2img.generation.checkpoints`). Default ``$SQ2IMG_MODEL``, else
         ``stable-diffusion-v1-5/stable-diffusion-v1-5``. An SDXL base (from its own config) selects
         ``StableDiffusionXLControlNetPipeline``.
     controlnets : str, path, or dict of str to (str, path or None), optional
         The ControlNet units: a dict from condition name (``depth``, ``seg``, ``normal``, see
-        :mod:`sq2img.conditions`) to a hub id or folder, None for the family's default
-        (:data:`~sq2img.generation.models.DEFAULT_CONTROLNETS`); the dict's order is the units'.
+        :mod:`sq2img.conditions`) to a hub id, folder or single file, None for the ControlNet saved
+        in the model folder at that unit's position (a saved ControlNet pipeline), else the family's
+        default (:data:`~sq2img.generation.models.DEFAULT_CONTROLNETS`); the dict's order is the units'.
         A single id or folder is the depth ControlNet; None is depth with its default
         (``$SQ2IMG_CONTROLNET``, else ``lllyasviel/control_v11f1p_sd15_depth``, for SDXL
         ``diffusers/controlnet-depth-sdxl-1.0``). Several units run through diffusers'
         ``MultiControlNetModel``.
     device : {"auto", "cuda", "mps", "cpu"}
     dtype : {"auto", "fp16", "bf16", "fp32"}
-        ``auto``: fp16 on GPUs, fp32 on the CPU.
+        ``auto``: fp16 on GPUs, fp32 on the CPU. In fp16, folders and hub repositories that have
+        fp16 weight files (``variant="fp16"``) load those.
     cpu_offload : bool
         Keep models on the CPU and move each to the GPU while it runs (less GPU memory, slower).
     offline : bool or None
@@ -194,6 +197,13 @@ class Generator:
     record_paths : bool
         Record local model folders (and scene files) in image metadata by absolute path; by default
         only their names and hashes are recorded, so shared images do not reveal local paths.
+    loras : sequence, optional
+        LoRA adapters on the base model, each ``PATH_OR_ID[:WEIGHT]``, ``(source, weight)`` or a
+        :class:`~sq2img.generation.lora.Lora` (needs peft).
+    model_config, controlnet_config : str or path, optional
+        For a single-file base model / single-file ControlNets: the diffusers folder or hub id
+        whose configs describe the file (default: inferred from its tensors, e.g.
+        ``stable-diffusion-v1-5/stable-diffusion-v1-5``, which must then be in the cache offline).
 
     Raises
     ------
@@ -213,7 +223,12 @@ class Generator:
         offline=None,
         progress=True,
         record_paths=False,
+        loras=None,
+        model_config=None,
+        controlnet_config=None,
     ):
+        from .lora import as_loras, load_loras
+
         self.model = models.base_model(model)
         self.device = resolve_device(device)
         self.dtype, torch_dtype = resolve_dtype(dtype, self.device)
@@ -225,10 +240,22 @@ class Generator:
         self.offline = models.is_offline(offline)
         self.progress = progress
         self.record_paths = bool(record_paths)
-        self.family, self.controlnets, _ = models.resolve_controlnets(self.model, controlnets, self.offline)
-        self.pipeline = models.load_pipeline(
-            self.model, self.family, self.controlnets, torch_dtype, self.offline, progress
+        self.model_config, self.controlnet_config = model_config, controlnet_config
+        loras = as_loras(loras)
+        self.family, self.controlnets, _ = models.resolve_controlnets(
+            self.model, controlnets, self.offline, model_config, controlnet_config
         )
+        self.pipeline = models.load_pipeline(
+            self.model,
+            self.family,
+            self.controlnets,
+            torch_dtype,
+            self.offline,
+            progress,
+            model_config,
+            controlnet_config,
+        )
+        self.loras = load_loras(self.pipeline, loras, self.offline)
         if self.cpu_offload:
             self.pipeline.enable_model_cpu_offload(device=self.device)
         else:
@@ -247,26 +274,57 @@ class Generator:
     @property
     def info(self):
         """What metadata records about the base model: hub id, or folder name with its config's SHA-256
-        (absolute path with ``record_paths``), revision, pipeline, device, dtype."""
+        (a single file: its own SHA-256 and config source; absolute paths with ``record_paths``),
+        revision, pipeline, device, dtype, and the LoRAs (:func:`~sq2img.generation.lora.lora_record`)."""
+        from .checkpoints import is_checkpoint_file
+        from .lora import lora_record
+
+        single_file = is_checkpoint_file(self.model)
         return {
             "model": models.model_record(self.model, self.record_paths),
-            "model_config_sha256": models.folder_config_sha256(self.model, "model_index.json"),
+            "model_config_sha256": None if single_file else models.local_sha256(self.model, "model_index.json"),
             "model_revision": models.hub_revision(self.model, "model_index.json"),
+            **(
+                self._single_file_record(self.model, self.model_config, "model", prefix="model_") if single_file else {}
+            ),
             "family": self.family,
             "pipeline": type(self.pipeline).__name__,
             "scheduler": type(self.pipeline.scheduler).__name__,
             "device": self.device,
             "dtype": self.dtype,
+            **(
+                {"loras": [lora_record(lora, file, self.record_paths) for lora, file in self.loras]}
+                if self.loras
+                else {}
+            ),
+        }
+
+    def _single_file_record(self, name, config, role, condition=None, prefix=""):
+        """``{prefix + "sha256": the file's SHA-256, prefix + "config": its config source}`` for a single file."""
+        source = models.config_source(name, config, role, condition)
+        return {
+            f"{prefix}sha256": models.local_sha256(name, None),
+            f"{prefix}config": models.model_record(source, self.record_paths),
         }
 
     def units(self, controls, scales, control_start, control_end):
-        """The metadata record of each ControlNet unit: condition, model, revision, scale, window, control hash."""
+        """The metadata record of each ControlNet unit: condition, model, revision, scale, window, control hash
+        (a single-file ControlNet: its SHA-256 and config source too)."""
+        from .checkpoints import is_checkpoint_file
+
         return [
             {
                 "condition": condition,
                 "model": models.model_record(controlnet, self.record_paths),
-                "config_sha256": models.folder_config_sha256(controlnet, "config.json"),
+                "config_sha256": None
+                if is_checkpoint_file(controlnet)
+                else models.local_sha256(controlnet, "config.json"),
                 "revision": models.hub_revision(controlnet, "config.json"),
+                **(
+                    self._single_file_record(controlnet, self.controlnet_config, "controlnet", condition)
+                    if is_checkpoint_file(controlnet)
+                    else {}
+                ),
                 "scale": float(scale),
                 "start": float(control_start),
                 "end": float(control_end),
@@ -539,13 +597,19 @@ def load_generator(
     offline=None,
     progress=True,
     record_paths=False,
+    loras=None,
+    model_config=None,
+    controlnet_config=None,
 ):
     """A :class:`Generator` shared within the process: the same arguments return the same object.
 
     The CLI, ``reproduce`` and ``edit`` go through here, so a process loads the weights once. Only
     the latest generator is kept, so switching models frees the previous one.
     """
+    from .lora import as_loras
+
     choices = models.controlnet_choices(controlnets)
+    loras = as_loras(loras)
     key = (
         models.model_record(models.base_model(model)),
         tuple((condition, models.model_record(choice or "")) for condition, choice in choices.items()),
@@ -554,11 +618,24 @@ def load_generator(
         resolve_dtype(dtype, resolve_device(device))[0],
         bool(cpu_offload),
         models.is_offline(offline),
+        tuple((models.model_record(lora.source), lora.weight) for lora in loras),
+        tuple(models.model_record(config) if config else None for config in (model_config, controlnet_config)),
     )
     generator = _SHARED.get(key)
     if generator is None:
         _SHARED.clear()
-        generator = Generator(model, choices, device, dtype, cpu_offload, offline, progress)
+        generator = Generator(
+            model,
+            choices,
+            device,
+            dtype,
+            cpu_offload,
+            offline,
+            progress,
+            loras=loras,
+            model_config=model_config,
+            controlnet_config=controlnet_config,
+        )
         _SHARED[key] = generator
     generator.progress = progress
     generator.record_paths = bool(record_paths)

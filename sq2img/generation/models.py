@@ -1,15 +1,19 @@
-"""Locating and loading models: hub ids or local folders, the base's family, ControlNet pairing.
+"""Locating and loading models: hub ids, local folders or single files, the base's family, ControlNet pairing.
 
-Hub ids are read through the Hugging Face cache (downloading when online); folders must be
-diffusers folders written by ``save_pretrained`` with safetensors weights. Errors name the model,
-where it was looked for and the way out.
+Hub ids are read through the Hugging Face cache (downloading when online; when the Hub cannot be
+reached the cache is used at once, :func:`local_files_only`); folders must be diffusers folders
+written by ``save_pretrained`` with safetensors weights; a ``.safetensors`` file is a single-file
+checkpoint (:mod:`.checkpoints`). Errors name the model, where it was looked for and the way out.
 """
 
 import json
 import os
+import re
+import time
 from pathlib import Path
 
 from ..errors import ModelUnavailable, Sq2imgError
+from . import checkpoints
 
 DEFAULT_MODEL = "stable-diffusion-v1-5/stable-diffusion-v1-5"
 DEFAULT_CONTROLNET = "lllyasviel/control_v11f1p_sd15_depth"
@@ -39,6 +43,81 @@ def is_offline(offline=None):
     return os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
 
 
+# -- reaching the hub -----------------------------------------------------------------------------
+HUB_PROBE_TIMEOUT = 1.5  # seconds; huggingface_hub itself retries an unreachable host for ~25 s
+HUB_PROBE_TTL = 60.0  # a long-running process asks again after this many seconds
+_HUB_PROBES = {}
+
+
+def _probe_address():
+    """``(host, port)`` a connection to the hub goes to: the HTTPS proxy's when one is set, else the endpoint's."""
+    from urllib.parse import urlsplit
+    from urllib.request import getproxies, proxy_bypass
+
+    from huggingface_hub import constants
+
+    endpoint = urlsplit(constants.ENDPOINT)
+    proxy = getproxies().get(endpoint.scheme)
+    if proxy and not proxy_bypass(endpoint.hostname or ""):
+        target = urlsplit(proxy if "://" in proxy else f"http://{proxy}")
+        return target.hostname, target.port or 8080
+    return endpoint.hostname, endpoint.port or (443 if endpoint.scheme == "https" else 80)
+
+
+def hub_reachable(timeout=HUB_PROBE_TIMEOUT):
+    """Whether a TCP connection to the Hugging Face hub (or the proxy to it) opens within ``timeout`` s.
+
+    Name resolution and the connection run in a thread, so a resolver that hangs costs at most
+    ``timeout``. The answer is kept for :data:`HUB_PROBE_TTL` seconds.
+    """
+    import socket
+    import threading
+
+    address = _probe_address()
+    known = _HUB_PROBES.get(address)
+    if known is not None and time.monotonic() - known[0] < HUB_PROBE_TTL:
+        return known[1]
+    answer = []
+
+    def probe():
+        try:
+            socket.create_connection(address, timeout=timeout).close()
+            answer.append(True)
+        except (OSError, ValueError):
+            answer.append(False)
+
+    thread = threading.Thread(target=probe, daemon=True, name="sq2img-hub-probe")
+    thread.start()
+    thread.join(timeout)
+    _HUB_PROBES[address] = (time.monotonic(), bool(answer and answer[0]))
+    return _HUB_PROBES[address][1]
+
+
+def is_local(name):
+    """Whether ``name`` is an existing folder or file (so loading it needs no hub)."""
+    return Path(str(name)).expanduser().exists()
+
+
+def local_files_only(offline=None, *names):
+    """Whether loads must stay in the cache: downloads are off, or the hub cannot be reached.
+
+    The hub is probed (at most :data:`HUB_PROBE_TIMEOUT` s, once a minute) only when downloads
+    are on and some of ``names`` is a hub id; with no ``names`` it always is.
+    """
+    if is_offline(offline):
+        return True
+    if names and all(is_local(name) for name in names):
+        return False
+    return not hub_reachable()
+
+
+def hub_state(offline):
+    """Why the hub was not asked: downloads off (``offline``/HF_HUB_OFFLINE), or the hub could not be reached."""
+    if is_offline(offline):
+        return "downloads are off (`offline` or HF_HUB_OFFLINE)"
+    return "the Hub could not be reached"
+
+
 def hub_cache_folder():
     """The Hugging Face hub cache folder that downloads go to and offline loads look in."""
     from huggingface_hub import constants
@@ -51,6 +130,11 @@ def parameter_for(condition=None):
     return "`model`" if condition is None else f"`controlnets[{condition!r}]`"
 
 
+def config_parameter(role):
+    """The parameter giving a single-file checkpoint's configs: ```model_config``` or ```controlnet_config```."""
+    return "`model_config`" if role == "model" else "`controlnet_config`"
+
+
 def unavailable(name, role, offline, reason=None, condition=None):
     """The one-line error for a model that is neither a local folder nor obtainable from the hub.
 
@@ -60,9 +144,8 @@ def unavailable(name, role, offline, reason=None, condition=None):
     where = f"the Hugging Face cache {hub_cache_folder()}"
     fix = f"set {parameter_for(condition)} to a local diffusers folder"
     if reason is None:
-        state = "downloads are off (`offline` or HF_HUB_OFFLINE)" if offline else "the Hub could not be reached"
         return ModelUnavailable(
-            f"{role} {name!r} is not in {where} and {state}; go online once to download it, or {fix}"
+            f"{role} {name!r} is not in {where} and {hub_state(offline)}; go online once to download it, or {fix}"
         )
     return ModelUnavailable(
         f"{role} {name!r} could not be had ({reason}) and is not in {where}; check the id (HF_TOKEN for gated"
@@ -79,33 +162,34 @@ def hub_failure_reason(exc):
     return f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
 
 
-def read_model_config(name, filename, role="model", offline=None, condition=None):
+def read_model_config(name, filename, role="model", offline=None, condition=None, parameter=None):
     """The JSON config ``filename`` of a model given as a local folder or a hub id.
 
     Hub ids are read through the hub cache (downloading only that small file when online);
-    ``condition`` names the ControlNet's condition in errors (None for the base model).
+    ``condition`` names the ControlNet's condition in errors (None for the base model),
+    ``parameter`` overrides the parameter errors name (a single file's config source).
 
     Raises
     ------
     Sq2imgError
         Naming the model, the cache folder checked and the ways out when it cannot be had.
     """
-    offline = is_offline(offline)
+    parameter = parameter or parameter_for(condition)
     folder = Path(name).expanduser()
     if folder.is_dir():
         path = folder / filename
         if not path.is_file():
             raise Sq2imgError(
                 f"{folder}: no {filename}, so this is not a diffusers {role} folder;"
-                f" set {parameter_for(condition)} to a folder written by save_pretrained() or a hub id"
+                f" set {parameter} to a folder written by save_pretrained() or a hub id"
             )
     elif folder.exists():
-        raise Sq2imgError(f"{folder}: {parameter_for(condition)} must be a folder or a hub id, not a file")
+        raise Sq2imgError(f"{folder}: {parameter} must be a diffusers folder or a hub id, not a file")
     else:
         from huggingface_hub import hf_hub_download
 
         try:
-            path = hf_hub_download(repo_id=str(name), filename=filename, local_files_only=offline)
+            path = hf_hub_download(repo_id=str(name), filename=filename, local_files_only=local_files_only(offline))
         except Exception as exc:  # hub errors have many types (HTTP, validation, cache); all mean "not available"
             raise unavailable(name, role, offline, hub_failure_reason(exc), condition) from exc
     try:
@@ -114,16 +198,47 @@ def read_model_config(name, filename, role="model", offline=None, condition=None
         raise Sq2imgError(f"{path}: unreadable {role} config ({exc}); re-download it or fix the folder") from None
 
 
-def model_family(model, offline=None):
-    """``"sdxl"`` or ``"sd"`` for a base model, from its own ``model_index.json`` and UNet config."""
-    index = read_model_config(model, "model_index.json", "model", offline)
+def config_source(name, config=None, role="model", condition=None):
+    """Where ``name``'s configs are read: ``name`` itself, or for a single-file checkpoint its config source."""
+    if not checkpoints.is_checkpoint_file(name):
+        return str(name)
+    return checkpoints.config_source(name, config, role, parameter_for(condition), config_parameter(role))
+
+
+def read_config(name, filename, role="model", offline=None, condition=None, config=None):
+    """:func:`read_model_config` of a folder or hub id, or of a single-file checkpoint's config source.
+
+    ``config`` is the folder or hub id with the configs of a checkpoint file (None: inferred from
+    its tensors, :func:`sq2img.generation.checkpoints.config_source`).
+    """
+    source = config_source(name, config, role, condition)
+    if source == str(name):
+        return read_model_config(name, filename, role, offline, condition)
+    try:
+        return read_model_config(source, filename, role, offline, condition, config_parameter(role))
+    except ModelUnavailable as exc:
+        cause = exc.__cause__
+        state = hub_state(offline) if cause is None or hub_failure_reason(cause) is None else hub_failure_reason(cause)
+        raise ModelUnavailable(
+            f"{name}: this single-file checkpoint takes its {role} configs from {source!r}, which is not in the Hugging"
+            f" Face cache {hub_cache_folder()} ({state}); set {config_parameter(role)} to a local diffusers folder"
+            " (or hub id) of the same architecture, e.g. one written by save_pretrained(), or go online once"
+        ) from None
+
+
+def model_family(model, offline=None, config=None):
+    """``"sdxl"`` or ``"sd"`` for a base model, from its own ``model_index.json`` and UNet config.
+
+    A single-file checkpoint's come from its config source (``config``, else inferred).
+    """
+    index = read_config(model, "model_index.json", "model", offline, config=config)
     class_name = str(index.get("_class_name", ""))
     if not class_name.startswith("StableDiffusion") or "unet" not in index:
         raise Sq2imgError(
             f"model {model!r} is a {class_name or 'non-diffusers'} pipeline; sq2img needs a Stable Diffusion"
             f" 1.x/2.x or SDXL base with a UNet, e.g. `model` = {DEFAULT_MODEL}"
         )
-    unet = read_model_config(model, "unet/config.json", "model", offline)
+    unet = read_config(model, "unet/config.json", "model", offline, config=config)
     is_xl = "XL" in class_name or "text_encoder_2" in index or unet.get("addition_embed_type") == "text_time"
     return ("sdxl" if is_xl else "sd"), unet
 
@@ -171,8 +286,8 @@ def dtype_keyword():
 
 
 def hub_revision(name, filename, cache_dir=None):
-    """The commit of the cached hub snapshot holding ``name``'s ``filename``; None for folders and uncached ids."""
-    if Path(name).expanduser().is_dir():
+    """The commit of the cached hub snapshot holding ``name``'s ``filename``; None for local models and uncached ids."""
+    if is_local(name):
         return None
     from huggingface_hub import try_to_load_from_cache
 
@@ -183,18 +298,21 @@ def hub_revision(name, filename, cache_dir=None):
 
 
 def model_record(name, record_paths=True):
-    """How a model is recorded: hub ids as given; folders by name (absolute path with ``record_paths``)."""
-    folder = Path(name).expanduser()
-    if not folder.is_dir():
+    """How a model is recorded: hub ids as given; folders and files by name (absolute path with ``record_paths``)."""
+    path = Path(str(name)).expanduser()
+    if not path.exists():
         return str(name)
-    return str(folder.resolve()) if record_paths else folder.resolve().name
+    return str(path.resolve()) if record_paths else path.resolve().name
 
 
-def folder_config_sha256(name, filename):
-    """SHA-256 of a local model folder's ``filename`` (what identifies it without its path); None for hub ids."""
+def local_sha256(name, filename):
+    """What identifies a local model without its path: SHA-256 of a folder's ``filename``, or of a
+    single-file checkpoint itself; None for hub ids."""
     from ..metadata import file_sha256
 
-    path = Path(name).expanduser() / filename
+    if checkpoints.is_checkpoint_file(name):
+        return checkpoints.file_sha256(name)
+    path = Path(str(name)).expanduser() / filename
     return file_sha256(path) if path.is_file() else None
 
 
@@ -206,17 +324,23 @@ LOAD_ERRORS = (OSError, ValueError, ImportError, AttributeError, KeyError)
 def load_error(role, name, exc, offline, condition=None):
     """The one-line error for a ``from_pretrained`` of ``name`` that raised ``exc`` (one of :data:`LOAD_ERRORS`)."""
     reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+    if checkpoints.is_checkpoint_file(name):
+        return Sq2imgError(
+            f"{name}: cannot load this single-file {role} checkpoint ({reason}); set {config_parameter(role)} to a"
+            " diffusers folder of the file's architecture"
+        )
     if Path(name).expanduser().is_dir():
         return Sq2imgError(f"{name}: cannot load {role} ({reason}); sq2img loads safetensors diffusers folders only")
     cause = exc.__cause__ or exc.__context__
-    if offline or "local cache" in reason or (cause is not None and hub_failure_reason(cause) is None):
+    unreached = cause is not None and hub_failure_reason(cause) is None
+    if local_files_only(offline) or "local cache" in reason or unreached:
         return unavailable(name, role, offline, condition=condition)
     return unavailable(name, role, offline, reason, condition)
 
 
-def check_pairing(model, family, unet_config, controlnet, offline, condition="depth"):
+def check_pairing(model, family, unet_config, controlnet, offline, condition="depth", controlnet_config=None):
     """Refuse a ControlNet built for another base (their cross-attention widths differ)."""
-    config = read_model_config(controlnet, "config.json", "controlnet", offline, condition)
+    config = read_config(controlnet, "config.json", "controlnet", offline, condition, controlnet_config)
     base_width, control_width = unet_config.get("cross_attention_dim"), config.get("cross_attention_dim")
     if base_width != control_width:
         raise Sq2imgError(
@@ -226,40 +350,127 @@ def check_pairing(model, family, unet_config, controlnet, offline, condition="de
         )
 
 
-def resolve_controlnets(model, controlnets=None, offline=None):
+def saved_controlnets(model):
+    """The ControlNets saved inside a base model folder (``controlnet/``, then ``controlnet_1/``, ...).
+
+    That is what ``save_pretrained`` of a ControlNet pipeline writes (one folder per unit of a
+    multi-ControlNet one); empty for hub ids, files and plain base folders.
+    """
+    folder = Path(str(model)).expanduser()
+    if not folder.is_dir():
+        return []
+    saved, index = [], 0
+    while (folder / (f"controlnet_{index}" if index else "controlnet") / "config.json").is_file():
+        saved.append(str(folder / (f"controlnet_{index}" if index else "controlnet")))
+        index += 1
+    return saved
+
+
+def resolve_controlnets(model, controlnets=None, offline=None, model_config=None, controlnet_config=None):
     """The base's family and the ControlNet of each condition, checked against the base.
 
     Reads configs only (no weights), so it is cheap enough to run before anything is written.
+    A unit given no ControlNet takes the one saved in the model folder at its position
+    (:func:`saved_controlnets`), else the family's default.
 
     Parameters
     ----------
     model : str or path
     controlnets : str, path, dict of str to (str, path or None), or None
         See :func:`controlnet_choices`.
+    model_config, controlnet_config : str or path, optional
+        Config sources of single-file checkpoints (see :func:`read_config`).
 
     Returns
     -------
     (str, dict of str to str, dict)
         Family, ``{condition: controlnet}`` in unit order, and the base's UNet config.
     """
-    family, unet_config = model_family(model, offline)
+    family, unet_config = model_family(model, offline, model_config)
+    saved = saved_controlnets(model)
     resolved = {}
-    for condition, controlnet in controlnet_choices(controlnets).items():
-        resolved[condition] = str(controlnet or default_controlnet(family, condition))
-        check_pairing(model, family, unet_config, resolved[condition], offline, condition)
+    for index, (condition, controlnet) in enumerate(controlnet_choices(controlnets).items()):
+        default = saved[index] if index < len(saved) else None
+        resolved[condition] = str(controlnet or default or default_controlnet(family, condition))
+        check_pairing(model, family, unet_config, resolved[condition], offline, condition, controlnet_config)
     return family, resolved, unet_config
 
 
-def load_pipeline(model, family, controlnets, torch_dtype, offline, progress=True):
+# -- fp16 weight files ----------------------------------------------------------------------------
+FP16_FILE = re.compile(r"\.fp16(-\d+-of-\d+)?\.safetensors$")  # diffusers' variant names, sharded too
+
+
+def hub_files(name, offline=None):
+    """The files of hub repository ``name``: listed by the hub when reachable, else the cached snapshot's."""
+    from huggingface_hub import list_repo_files, snapshot_download
+
+    if not local_files_only(offline, name):
+        try:
+            return list_repo_files(str(name))
+        except Exception:  # a listing is an optimisation; the cache below still answers
+            pass
+    try:
+        snapshot = Path(snapshot_download(str(name), local_files_only=True))
+    except Exception:  # not cached: nothing known
+        return []
+    return [path.relative_to(snapshot).as_posix() for path in snapshot.rglob("*") if path.is_file()]
+
+
+def weights_variant(name, torch_dtype, offline=None):
+    """``"fp16"`` when loading in float16 and the folder or hub repository ``name`` has fp16 weight files.
+
+    Those are half the download and load straight into fp16; without them (or in other dtypes,
+    or for single files) None: the full-precision files are loaded and cast.
+    """
+    import torch
+
+    if torch_dtype != torch.float16 or checkpoints.is_checkpoint_file(name):
+        return None
+    folder = Path(str(name)).expanduser()
+    files = [path.name for path in folder.rglob("*.safetensors")] if folder.is_dir() else hub_files(name, offline)
+    return "fp16" if any(FP16_FILE.search(file) for file in files) else None
+
+
+# -- loading -------------------------------------------------------------------------------------
+def load_errors(name):
+    """What loading ``name`` raises for a broken or foreign model: :data:`LOAD_ERRORS`, and for a single file
+    diffusers' missing-component error and RuntimeError (weights whose shapes do not fit the configs)."""
+    if not checkpoints.is_checkpoint_file(name):
+        return LOAD_ERRORS
+    from diffusers.loaders.single_file_utils import SingleFileComponentError
+
+    return (*LOAD_ERRORS, SingleFileComponentError, RuntimeError)
+
+
+def load_controlnet(controlnet, torch_dtype, offline, condition="depth", config=None):
+    """One ``ControlNetModel``: a diffusers folder or hub id (its fp16 variant where it has one), or a single file."""
+    from diffusers import ControlNetModel
+
+    options = {dtype_keyword(): torch_dtype, "local_files_only": local_files_only(offline, controlnet)}
+    try:
+        if checkpoints.is_checkpoint_file(controlnet):
+            source = config_source(controlnet, config, "controlnet", condition)
+            options["local_files_only"] = local_files_only(offline, source)
+            return ControlNetModel.from_single_file(str(controlnet), config=source, **options)
+        variant = weights_variant(controlnet, torch_dtype, offline)
+        return ControlNetModel.from_pretrained(controlnet, use_safetensors=True, variant=variant, **options)
+    except load_errors(controlnet) as exc:
+        raise load_error("controlnet", controlnet, exc, offline, condition) from exc
+
+
+def load_pipeline(
+    model, family, controlnets, torch_dtype, offline, progress=True, model_config=None, controlnet_config=None
+):
     """The ControlNet pipeline of ``family`` (SD or SDXL) for ``model`` and ``controlnets``, UniPC scheduler.
 
-    ``controlnets`` maps conditions to ids or folders: one gives a plain ``ControlNetModel``, several
-    diffusers' ``MultiControlNetModel`` (the pipeline then takes one control image, scale and
-    guidance window per ControlNet, in this order). Loaded on the CPU in ``torch_dtype``; the
-    caller moves it to its device.
+    ``controlnets`` maps conditions to ids, folders or single files: one gives a plain
+    ``ControlNetModel``, several diffusers' ``MultiControlNetModel`` (the pipeline then takes one
+    control image, scale and guidance window per ControlNet, in this order). A single-file base
+    goes through ``from_single_file`` with its config source (``model_config``, else inferred);
+    in fp16, folders and hub ids with fp16 files load those (:func:`weights_variant`). Loaded on
+    the CPU in ``torch_dtype``; the caller moves it to its device.
     """
     from diffusers import (
-        ControlNetModel,
         StableDiffusionControlNetPipeline,
         StableDiffusionXLControlNetPipeline,
         UniPCMultistepScheduler,
@@ -271,19 +482,22 @@ def load_pipeline(model, family, controlnets, torch_dtype, offline, progress=Tru
 
         diffusers_logging.disable_progress_bar()
         transformers_logging.disable_progress_bar()
-    options = {dtype_keyword(): torch_dtype, "use_safetensors": True, "local_files_only": offline}
     pipeline_class = StableDiffusionXLControlNetPipeline if family == "sdxl" else StableDiffusionControlNetPipeline
-    loaded = []
-    for condition, controlnet in controlnets.items():
-        try:
-            loaded.append(ControlNetModel.from_pretrained(controlnet, **options))
-        except LOAD_ERRORS as exc:
-            raise load_error("controlnet", controlnet, exc, offline, condition) from exc
+    loaded = [
+        load_controlnet(controlnet, torch_dtype, offline, condition, controlnet_config)
+        for condition, controlnet in controlnets.items()
+    ]
+    options = {dtype_keyword(): torch_dtype, "controlnet": loaded[0] if len(loaded) == 1 else loaded}
     try:
-        pipeline = pipeline_class.from_pretrained(
-            model, controlnet=loaded[0] if len(loaded) == 1 else loaded, **options
-        )
-    except LOAD_ERRORS as exc:
+        if checkpoints.is_checkpoint_file(model):
+            source = config_source(model, model_config)
+            options["local_files_only"] = local_files_only(offline, source)
+            pipeline = pipeline_class.from_single_file(str(model), config=source, **options)
+        else:
+            options["local_files_only"] = local_files_only(offline, model)
+            variant = weights_variant(model, torch_dtype, offline)
+            pipeline = pipeline_class.from_pretrained(model, use_safetensors=True, variant=variant, **options)
+    except load_errors(model) as exc:
         raise load_error("model", model, exc, offline) from exc
     pipeline.scheduler = UniPCMultistepScheduler.from_config(pipeline.scheduler.config)
     pipeline.set_progress_bar_config(disable=True)  # sq2img's own bar covers steps and images

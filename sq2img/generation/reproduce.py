@@ -23,7 +23,7 @@ from ..metadata import (
 )
 from ..text import terminal_safe
 from .generator import as_control_image, load_generator, render_controls
-from .models import folder_config_sha256
+from .models import local_sha256, saved_controlnets
 from .regional import RegionalPrompts
 
 
@@ -144,24 +144,69 @@ def _recorded_controls(record, image_path, scene_file=None):
     return controls
 
 
-def _recorded_model(name, digest, role, override, image_path, condition=None):
-    """The model to load: ``override``, else the recorded hub id or folder (a folder only when recorded by
-    absolute path and its config still has the recorded SHA-256)."""
+def _recorded_model(name, digest, role, override, image_path, condition=None, candidates=()):
+    """The model to load: ``override``, else the recorded hub id or local folder or file.
+
+    A local one is found by its recorded absolute path, else among ``candidates`` (the ControlNets
+    saved in the base model's folder), when its SHA-256 (a folder's config, a file's bytes) still
+    is the recorded one.
+    """
     if override:
         return override
     if digest is None:
         return name  # a hub id
-    folder = Path(name)
-    if (
-        folder.is_absolute()
-        and folder_config_sha256(folder, "model_index.json" if role == "model" else "config.json") == digest
-    ):
-        return str(folder)
+    filename = "model_index.json" if role == "model" else "config.json"
+    recorded = Path(name)
+    for candidate in [recorded] * recorded.is_absolute() + [Path(path) for path in candidates]:
+        if local_sha256(candidate, filename) == digest:
+            return str(candidate)
     parameter = "`model`" if condition is None else f"`controlnets[{condition!r}]`"
     raise Sq2imgError(
-        f"{image_path}: made with the local {role} folder {terminal_safe(folder.name)!r}, whose path is not recorded"
-        f" (or whose config changed); set {parameter} to that folder"
+        f"{image_path}: made with the local {role} {terminal_safe(recorded.name)!r}, whose path is not recorded"
+        f" (or which changed since); set {parameter} to it"
     )
+
+
+def _recorded_config(recorded, override):
+    """The config source of a single-file checkpoint: ``override``, else the recorded hub id or existing
+    absolute folder; None (inferred again) otherwise."""
+    if override or not isinstance(recorded, str):
+        return override or None
+    path = Path(recorded)
+    return recorded if not path.is_absolute() or path.is_dir() else None
+
+
+def _recorded_loras(record, override, image_path):
+    """The LoRAs to load: ``override`` (a list, possibly empty), else the recorded ones.
+
+    A local LoRA is found by its recorded absolute path when its file's SHA-256 is the recorded one;
+    hub ones (``owner/repo``) load by id.
+    """
+    from .checkpoints import file_sha256
+    from .lora import Lora, lora_file
+
+    if override is not None:
+        return list(override)
+    recorded = record["model"].get("loras") or []
+    if not isinstance(recorded, list):
+        raise Sq2imgError(f"{image_path}: sq2img metadata model.loras must be a list; the image was altered")
+    loras = []
+    for index, entry in enumerate(recorded):
+        fields = ("model", "sha256", "name")
+        if not isinstance(entry, dict) or not all(isinstance(entry.get(key), str) for key in fields):
+            raise Sq2imgError(f"{image_path}: sq2img metadata model.loras[{index}] is not a LoRA record; altered")
+        lora = Lora(entry["model"], entry.get("weight", 1.0))
+        path = Path(entry["model"])
+        if path.is_absolute() and path.exists() and file_sha256(lora_file(lora)) == entry["sha256"]:
+            loras.append(lora)
+        elif not path.is_absolute() and "/" in entry["model"]:
+            loras.append(lora)  # a hub id
+        else:
+            raise Sq2imgError(
+                f"{image_path}: made with the local LoRA {terminal_safe(entry['name'])!r}, whose path is not recorded"
+                " (or which changed since); set `loras` to it (and its weight)"
+            )
+    return loras
 
 
 def reproduce(
@@ -176,6 +221,9 @@ def reproduce(
     progress=True,
     scene_file=None,
     record_paths=False,
+    loras=None,
+    model_config=None,
+    controlnet_config=None,
 ):
     """Regenerate an image written by ``sq2img render`` (or ``edit``) from the metadata in its PNG.
 
@@ -198,6 +246,10 @@ def reproduce(
         The unchanged scene file, to re-render missing control images.
     record_paths : bool
         Record absolute paths in the new image's metadata (see :class:`~sq2img.generation.Generator`).
+    loras : sequence, optional
+        LoRAs to use instead of the recorded ones (an empty list: none).
+    model_config, controlnet_config : str or path, optional
+        Config sources of single-file checkpoints, instead of the recorded ones.
 
     Returns
     -------
@@ -227,19 +279,33 @@ def reproduce(
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded, options = record["model"], record["options"]
+    base = _recorded_model(
+        recorded["model"],
+        recorded.get("model_config_sha256") or recorded.get("model_sha256"),
+        "model",
+        model,
+        image_path,
+    )
     chosen = {
         unit["condition"]: _recorded_model(
             unit["model"],
-            unit.get("config_sha256"),
+            unit.get("config_sha256") or unit.get("sha256"),
             "controlnet",
             overrides.get(unit["condition"]),
             image_path,
             unit["condition"],
+            saved_controlnets(base),
         )
         for unit in units
     }
+    configs = {
+        "model_config": _recorded_config(recorded.get("model_config"), model_config),
+        "controlnet_config": _recorded_config(
+            next((u.get("config") for u in units if u.get("config")), None), controlnet_config
+        ),
+    }
     generator = load_generator(
-        _recorded_model(recorded["model"], recorded.get("model_config_sha256"), "model", model, image_path),
+        base,
         chosen,
         device or recorded["device"],
         dtype or recorded["dtype"],
@@ -247,6 +313,8 @@ def reproduce(
         offline,
         progress,
         record_paths,
+        loras=_recorded_loras(record, loras, image_path),
+        **configs,
     )
     with output_folder(out_dir):
         image = generator.generate(
