@@ -42,6 +42,11 @@ def controlnet_unit_text(index, unit):
     return f'ControlNet {index}: "{fields}, Guidance Start: {unit["start"]:g}, Guidance End: {unit["end"]:g}"'
 
 
+def lora_tags(loras):
+    """A1111's prompt tags for a record's LoRAs: ``<lora:detail:0.7> <lora:style:1>``."""
+    return " ".join(f"<lora:{lora['name']}:{lora['weight']:g}>" for lora in loras)
+
+
 def parameters_text(record):
     """The A1111-style ``parameters`` text of a metadata record (with one field per ControlNet unit)."""
     options, model = record["options"], record["model"]
@@ -55,7 +60,7 @@ def parameters_text(record):
         *(controlnet_unit_text(index, unit) for index, unit in enumerate(record["controlnets"])),
         f"Version: sq2img {record['version']}",
     ]
-    lines = [record["prompt"]]
+    lines = [" ".join(filter(None, [record["prompt"], lora_tags(model.get("loras") or [])]))]
     if record["negative_prompt"]:
         lines.append(f"Negative prompt: {record['negative_prompt']}")
     lines.append(", ".join(fields))

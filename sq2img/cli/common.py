@@ -92,7 +92,13 @@ def _flag(parameter):
     unit = re.fullmatch(r"controlnets\['(\w+)'\]", parameter)
     if unit:
         return "--controlnet" if unit[1] == "depth" else f"--controlnet-{unit[1]}"
-    special = {"controlnets": "--condition", "out_dir": "-o", "scene_file": "--scene", "size": "--size"}
+    special = {
+        "controlnets": "--condition",
+        "out_dir": "-o",
+        "scene_file": "--scene",
+        "size": "--size",
+        "loras": "--lora",
+    }
     return FLAGS.get(parameter) or special.get(parameter) or "--" + parameter.replace("_", "-")
 
 

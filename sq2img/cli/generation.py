@@ -196,8 +196,9 @@ def model_settings(args):
     """The ``loras``, ``model_config`` and ``controlnet_config`` arguments of ``load_generator`` from ``args``."""
     from ..generation.lora import as_loras
 
+    names = {f"loras[{index}].weight": f"the weight of --lora {text}" for index, text in enumerate(args.lora or [])}
     return {
-        "loras": as_loras(args.lora),
+        "loras": as_loras(args.lora, names),
         "model_config": args.model_config,
         "controlnet_config": args.controlnet_config,
     }
@@ -378,7 +379,6 @@ def add_reproduce_parser(sub):
 def _cmd_reproduce(args):
     from ..conditions import CONDITIONS
     from ..generation import reproduce
-    from ..generation.lora import as_loras
 
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     path, identical = reproduce(
@@ -393,7 +393,7 @@ def _cmd_reproduce(args):
         not args.quiet,
         scene_file=args.scene,
         record_paths=args.record_paths,
-        loras=as_loras(args.lora) if args.lora else None,
+        loras=model_settings(args)["loras"] if args.lora else None,
         model_config=args.model_config,
         controlnet_config=args.controlnet_config,
     )

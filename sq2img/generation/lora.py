@@ -6,6 +6,7 @@ active together, each scaled by its weight (A1111's ``<lora:name:weight>``). Eac
 them (name, file hash, weight), so ``reproduce`` loads the same ones.
 """
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,9 +46,10 @@ def parse_lora(text):
     return Lora(source, weight)
 
 
-def as_loras(loras):
+def as_loras(loras, names=None):
     """``loras`` as a tuple of checked :class:`Lora`: each a Lora, a ``PATH_OR_ID[:WEIGHT]`` string, a
-    ``(source, weight)`` pair or a ``{"model": ..., "weight": ...}`` record."""
+    ``(source, weight)`` pair or a ``{"model": ..., "weight": ...}`` record. ``names`` maps parameters
+    in errors (``loras[0].weight``) to what the caller calls them."""
     from ..limits import check_number
 
     checked = []
@@ -62,7 +64,7 @@ def as_loras(loras):
             lora = Lora(str(item[0]), item[1])
         else:
             raise Sq2imgError(f"`loras[{index}]` must be 'PATH_OR_ID[:WEIGHT]' or (path, weight), got {item!r}")
-        weight = check_number(lora.weight, f"loras[{index}].weight", -MAX_WEIGHT, MAX_WEIGHT)
+        weight = check_number(lora.weight, f"loras[{index}].weight", -MAX_WEIGHT, MAX_WEIGHT, names)
         checked.append(Lora(str(lora.source), weight))
     if len(checked) > MAX_LORAS:
         raise Sq2imgError(f"`loras` lists {len(checked)} LoRAs; at most {MAX_LORAS} can be active at once")
@@ -97,6 +99,9 @@ def lora_file(lora, offline=None):
             what = "no .safetensors file" if not found else f"{len(found)} .safetensors files"
             raise Sq2imgError(f"{path}: a LoRA folder with {what}; set `loras` to the LoRA's file itself")
         return found[0]
+    looks_local = path.is_absolute() or lora.source.startswith((".", "~"))
+    if looks_local or (path.suffix.lower() == ".safetensors" and len(path.parts) < 3):
+        raise Sq2imgError(f"{path}: no such LoRA file; set `loras` to a .safetensors file, a folder or a hub id")
     from huggingface_hub import hf_hub_download, list_repo_files
 
     repo, filename = _hub_parts(lora.source)
@@ -137,7 +142,8 @@ def load_loras(pipeline, loras, offline=None):
         file = lora_file(lora, offline)
         names.append(f"lora_{index}")
         try:
-            pipeline.load_lora_weights(str(file), adapter_name=names[-1])
+            with _quiet_diffusers():
+                pipeline.load_lora_weights(str(file), adapter_name=names[-1])
         except (ValueError, KeyError, OSError, RuntimeError) as exc:
             reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
             raise Sq2imgError(
@@ -147,6 +153,23 @@ def load_loras(pipeline, loras, offline=None):
         loaded.append((lora, file))
     pipeline.set_adapters(names, adapter_weights=[lora.weight for lora in loras])
     return loaded
+
+
+@contextmanager
+def _quiet_diffusers():
+    """No notes about what is expected here: a UNet-only LoRA, several adapters on one model (peft warns)."""
+    import warnings
+
+    from diffusers.utils import logging
+
+    level = logging.get_verbosity()
+    logging.set_verbosity_error()
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Already found a `peft_config`", category=UserWarning)
+            yield
+    finally:
+        logging.set_verbosity(level)
 
 
 def lora_record(lora, file, record_paths=False):
@@ -164,8 +187,3 @@ def lora_record(lora, file, record_paths=False):
         "revision": None if local else models.hub_revision(repo, filename or Path(file).name),
         "weight": float(lora.weight),
     }
-
-
-def infotext_tags(records):
-    """A1111's prompt tags for the recorded LoRAs: ``<lora:detail:0.7> <lora:style:1>``."""
-    return " ".join(f"<lora:{record['name']}:{record['weight']:g}>" for record in records)
