@@ -17,13 +17,14 @@ system-deps:
 	fi
 
 # torch first, pinned: it takes the CPU wheel from local disk instead of a multi-GB CUDA build.
-# The ray extra too: its test (a local 2-worker Ray) adds about a minute to the suite on 2 cores.
+# The ray extra too: its test (a local 2-worker Ray) adds about a minute to the suite on 2 cores;
+# the lora extra (peft) for --lora and its tests.
 # PyOpenGL 3.1.10 after pyrender, which pins 3.1.0 (broken with OSMesa); pip warns, that is expected.
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test,ray]'
+	$(PY) -m pip install -q -e '.[test,ray,lora]'
 	$(PY) -m pip install -q PyOpenGL==3.1.10
 	touch $@
 

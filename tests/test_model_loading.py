@@ -2,7 +2,6 @@
 failing fast without a hub. Real CLI and diffusers loaders on the tiny offline pipeline."""
 
 import shutil
-import socket
 from pathlib import Path
 
 import numpy as np
@@ -134,6 +133,15 @@ def test_single_file_dispatch_by_the_files_tensors(files, tmp_path):
     with pytest.raises(Sq2imgError, match=r"xl.safetensors: this single-file .* 'stabilityai/stable-diffusion-xl-base"):
         models.model_family(xl, offline=True)
     assert source("some/hub-id") == "some/hub-id" and source(files) == str(files)
+    original = tmp_path / "control_sd15_depth.safetensors"  # lllyasviel's own layout
+    save_file({"input_hint_block.0.weight": torch.zeros(1), "time_embed.0.weight": torch.zeros(1)}, str(original))
+    assert source(original, role="controlnet") == "lllyasviel/control_v11p_sd15_canny"
+    with pytest.raises(Sq2imgError, match="is a LoRA, not a model; give it as a LoRA"):
+        source(files / "detail" / "pytorch_lora_weights.safetensors")
+    unet_only = tmp_path / "unet.safetensors"
+    save_file({"conv_in.weight": torch.zeros(1)}, str(unet_only))
+    with pytest.raises(Sq2imgError, match="an unrecognised checkpoint, which sq2img does not load"):
+        source(unet_only)
 
 
 def checkpoints_key(kind):
@@ -259,8 +267,6 @@ def online_but_unreachable(monkeypatch):
 
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
     monkeypatch.setattr(constants, "ENDPOINT", "https://sq2img-no-such-hub.invalid")
-    for variable in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy"):
-        monkeypatch.delenv(variable, raising=False)
     monkeypatch.setattr(models, "_HUB_PROBES", {})
 
 
@@ -285,15 +291,17 @@ def test_unreachable_hub_means_the_cache_at_once(online_but_unreachable, monkeyp
 
 
 def test_hub_probe_gives_up_within_its_timeout(monkeypatch):
-    def hangs(address, timeout):
-        import time
+    import time
 
-        time.sleep(2)
-        raise OSError("timed out")
+    class Hanging:  # a resolver or connection that hangs
+        def head(self, url, timeout):
+            time.sleep(2)
+            raise OSError("timed out")
 
-    monkeypatch.setattr(socket, "create_connection", hangs)
+    monkeypatch.setattr("huggingface_hub.utils.get_session", lambda: Hanging())
     monkeypatch.setattr(models, "_HUB_PROBES", {})
-    assert models.hub_reachable(timeout=0.1) is False  # the resolver or connection hangs: unreachable after 0.1 s
+    assert models.hub_reachable(timeout=0.1) is False  # unreachable after 0.1 s, not 2
+    assert models.hub_reachable(timeout=0.1) is False  # kept: not asked again
 
 
 def test_local_models_never_probe_the_hub(online_but_unreachable, tiny_pipeline_dir, monkeypatch):

@@ -72,7 +72,16 @@ def checkpoint_kind(path, parameter):
         )
     try:
         with safe_open(str(path), framework="pt") as handle:
-            return infer_diffusers_model_type(_Shapes(handle))
+            shapes = _Shapes(handle)
+            keys = shapes.keys()
+            if any(".lora" in key or key.startswith("lora_") for key in keys):
+                return "lora"
+            if {"input_hint_block.0.weight", "control_model.input_hint_block.0.weight"} & keys:
+                return "controlnet"  # lllyasviel's original ControlNet layout, with or without its prefix
+            kind = infer_diffusers_model_type(shapes)
+            if kind == "v1" and not any(key.startswith("model.diffusion_model.") for key in keys):
+                return "unknown"  # diffusers' fallback answer: no UNet of the original layout in it
+            return kind
     except (SafetensorError, OSError, ValueError, KeyError) as exc:
         reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
         raise Sq2imgError(
@@ -96,12 +105,15 @@ def config_source(path, config, role, parameter, config_parameter):
     )
     if kind in other:
         raise Sq2imgError(f"{path}: is a {other[kind]} checkpoint, not a {role}; give it as {other_option}")
+    if kind == "lora":
+        raise Sq2imgError(f"{path}: is a LoRA, not a {role}; give it as a LoRA (`loras`) on a base model")
     if config:
         return str(config)
     if kind not in kinds:
         wanted = "an SD 1.x/2.x or SDXL base" if role == "model" else "an SD 1.x or SDXL ControlNet"
+        described = "an unrecognised" if kind == "unknown" else f"a {kind!r}"
         raise Sq2imgError(
-            f"{path}: a {kind!r} checkpoint, which sq2img does not load; it needs {wanted}, or set"
+            f"{path}: {described} checkpoint, which sq2img does not load; it needs {wanted}, or set"
             f" {config_parameter} to a diffusers folder of the file's architecture"
         )
     from diffusers.loaders.single_file_utils import DIFFUSERS_DEFAULT_PIPELINE_PATHS

@@ -44,53 +44,41 @@ def is_offline(offline=None):
 
 
 # -- reaching the hub -----------------------------------------------------------------------------
-HUB_PROBE_TIMEOUT = 1.5  # seconds; huggingface_hub itself retries an unreachable host for ~25 s
+HUB_PROBE_TIMEOUT = 1.5  # seconds; huggingface_hub itself retries an unreachable hub for ~25 s
 HUB_PROBE_TTL = 60.0  # a long-running process asks again after this many seconds
 _HUB_PROBES = {}
 
 
-def _probe_address():
-    """``(host, port)`` a connection to the hub goes to: the HTTPS proxy's when one is set, else the endpoint's."""
-    from urllib.parse import urlsplit
-    from urllib.request import getproxies, proxy_bypass
-
-    from huggingface_hub import constants
-
-    endpoint = urlsplit(constants.ENDPOINT)
-    proxy = getproxies().get(endpoint.scheme)
-    if proxy and not proxy_bypass(endpoint.hostname or ""):
-        target = urlsplit(proxy if "://" in proxy else f"http://{proxy}")
-        return target.hostname, target.port or 8080
-    return endpoint.hostname, endpoint.port or (443 if endpoint.scheme == "https" else 80)
-
-
 def hub_reachable(timeout=HUB_PROBE_TIMEOUT):
-    """Whether a TCP connection to the Hugging Face hub (or the proxy to it) opens within ``timeout`` s.
+    """Whether the Hugging Face hub answers an HTTP request within ``timeout`` s.
 
-    Name resolution and the connection run in a thread, so a resolver that hangs costs at most
-    ``timeout``. The answer is kept for :data:`HUB_PROBE_TTL` seconds.
+    Asked through huggingface_hub's own session (its endpoint, proxies and certificates), in a
+    thread, so that a resolver that hangs costs at most ``timeout`` too; a TCP connection alone is
+    not enough (middleboxes accept any). An answer of 500 or more counts as unreachable (the hub
+    is down). The answer is kept for :data:`HUB_PROBE_TTL` seconds.
     """
-    import socket
     import threading
 
-    address = _probe_address()
-    known = _HUB_PROBES.get(address)
+    from huggingface_hub import constants
+    from huggingface_hub.utils import get_session
+
+    endpoint = constants.ENDPOINT
+    known = _HUB_PROBES.get(endpoint)
     if known is not None and time.monotonic() - known[0] < HUB_PROBE_TTL:
         return known[1]
     answer = []
 
     def probe():
         try:
-            socket.create_connection(address, timeout=timeout).close()
-            answer.append(True)
-        except (OSError, ValueError):
+            answer.append(get_session().head(endpoint, timeout=timeout).status_code < 500)
+        except Exception:  # no network, DNS, TLS, proxy, timeout: all mean "cannot be reached"
             answer.append(False)
 
     thread = threading.Thread(target=probe, daemon=True, name="sq2img-hub-probe")
     thread.start()
     thread.join(timeout)
-    _HUB_PROBES[address] = (time.monotonic(), bool(answer and answer[0]))
-    return _HUB_PROBES[address][1]
+    _HUB_PROBES[endpoint] = (time.monotonic(), bool(answer and answer[0]))
+    return _HUB_PROBES[endpoint][1]
 
 
 def is_local(name):
