@@ -10,7 +10,7 @@ A job file is either
   ``conditions`` expand as a grid (scenes x cameras x prompts x styles x seeds x conditions,
   like A1111's X/Y/Z plot; ``conditions`` lists ControlNet unit sets, each a table
   ``{depth = 1.0, seg = 0.5}``, a list of names or a string ``"depth:1.0,seg:0.5"``); every
-  other key (``steps``, ``size``, ``model``, ``controlnets``, ...) is one value for all jobs.
+  other key (``steps``, ``size``, ``model``, ``controlnets``, ``loras``, ...) is one value for all jobs.
 
 Scene paths are relative to the job file's folder. Problems are collected for the whole file, each
 as ``FILE:LINE: problem`` (TOML: ``FILE: key: problem``), before anything renders.
@@ -34,6 +34,9 @@ OPTION_KEYS = (
     "controlnets",
     "model",
     "encoding",
+    "loras",
+    "model_config",
+    "controlnet_config",
 )
 MAX_JOBS = 1_000_000
 

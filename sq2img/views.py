@@ -22,6 +22,7 @@ from .errors import Sq2imgError
 from .generation.generator import DEFAULTS
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
+LATER_FIELDS = ("loras", "model_config", "controlnet_config")  # left out of a job's hash while unset
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,11 @@ class Job:
     controlnets : dict of str to str
         ControlNet hub id or folder by condition; a condition not named uses the default one.
     model : str or None
-        Base model, hub id or folder (None: the default).
+        Base model, hub id, folder or single-file checkpoint (None: the default).
+    loras : list of str
+        LoRAs on the base model, each ``PATH_OR_ID[:WEIGHT]`` (:mod:`sq2img.generation.lora`).
+    model_config, controlnet_config : str or None
+        Config sources of a single-file base model / single-file ControlNets (None: inferred).
     encoding : {"disparity", "linear"}
         The depth condition's encoding.
     stem : str or None
@@ -68,6 +73,9 @@ class Job:
     model: str | None = None
     encoding: str = "disparity"
     stem: str | None = None
+    loras: list = field(default_factory=list)
+    model_config: str | None = None
+    controlnet_config: str | None = None
 
     def to_dict(self):
         """The job as JSON-ready values (inverse of :meth:`from_dict`)."""
@@ -93,6 +101,7 @@ class Job:
         """Refuse values the runner cannot use, naming the key; returns the job."""
         from .conditions import get_condition
         from .generation import check_options
+        from .generation.lora import as_loras
         from .limits import check_seed
 
         def fail(key, problem):
@@ -109,6 +118,11 @@ class Job:
             fail("controlnets", "must map conditions of `conditions` to ControlNet ids or folders")
         if self.encoding not in ("disparity", "linear"):
             fail("encoding", f"must be disparity or linear, got {self.encoding!r}")
+        if not isinstance(self.loras, list) or not all(isinstance(lora, str) for lora in self.loras):
+            fail("loras", 'must be a list of "PATH_OR_ID[:WEIGHT]" strings')
+        for key in ("model_config", "controlnet_config"):
+            if getattr(self, key) is not None and not isinstance(getattr(self, key), str):
+                fail(key, "must be a hub id or folder (a string)")
         try:
             for name in self.conditions:
                 get_condition(name)
@@ -122,6 +136,7 @@ class Job:
             )
             check_seed(self.seed, self.num_images)
             self.camera_object()
+            as_loras(self.loras)
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
         return self
@@ -131,6 +146,9 @@ class Job:
         """SHA-256 of the canonical JSON of everything that decides the pixels (not the scene's path)."""
         record = self.to_dict()
         record.pop("scene")  # the content hash stands for it: moving the scene folder keeps the names
+        for key in LATER_FIELDS:  # fields added later count only when set, so earlier jobs keep their names
+            if not record[key]:
+                record.pop(key)
         canonical = json.dumps(record, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
         return hashlib.sha256(canonical.encode()).hexdigest()
 
@@ -156,7 +174,15 @@ class Job:
     @property
     def model_key(self):
         """What a worker must have loaded to run the job (jobs with one key share a pipeline)."""
-        return (self.model, tuple(self.conditions), tuple(sorted((k, v or "") for k, v in self.controlnets.items())))
+        controlnets = tuple(sorted((k, v or "") for k, v in self.controlnets.items()))
+        return (
+            self.model,
+            tuple(self.conditions),
+            controlnets,
+            tuple(self.loras),
+            self.model_config,
+            self.controlnet_config,
+        )
 
     def camera_object(self):
         from .camera import Camera
@@ -430,4 +456,15 @@ def job_generator(job, device="auto", dtype="auto", cpu_offload=False, offline=N
     from .generation import load_generator
 
     controlnets = {condition: job.controlnets.get(condition) for condition in job.conditions}
-    return load_generator(job.model, controlnets, device, dtype, cpu_offload, offline, progress)
+    return load_generator(
+        job.model,
+        controlnets,
+        device,
+        dtype,
+        cpu_offload,
+        offline,
+        progress,
+        loras=job.loras,
+        model_config=job.model_config,
+        controlnet_config=job.controlnet_config,
+    )

@@ -307,3 +307,43 @@ def test_hub_probe_gives_up_within_its_timeout(monkeypatch):
 def test_local_models_never_probe_the_hub(online_but_unreachable, tiny_pipeline_dir, monkeypatch):
     monkeypatch.setattr(models, "hub_reachable", lambda timeout=None: pytest.fail("probed the hub"))
     assert models.local_files_only(None, tiny_pipeline_dir / "model") is False
+
+
+# -- edit and batch take the same models ---------------------------------------------------------
+def test_edit_with_a_single_file_model_and_a_lora(files, tiny_pipeline_dir, tmp_path):
+    script = tmp_path / "edits.sqe"
+    script.write_text("camera front\nrender original\nmove label:sofa by 0.3 0 0\nrender moved\n")
+    out = tmp_path / "edit"
+    argv = ["edit", str(SCENE), str(script), "-o", str(out), "--gl", "raycast", "--size", "64x64", "--steps", "2"]
+    model = ["--model", str(files / "model.safetensors"), "--model-config", str(tiny_pipeline_dir / "model")]
+    model += ["--controlnet", str(tiny_pipeline_dir / "controlnet"), "--lora", f"{files / 'detail'}:0.6"]
+    assert main([*argv, *model, "--quiet"]) == 0
+    record = read_metadata(out / "02_moved.png")
+    assert record["model"]["model"] == "model.safetensors"
+    assert [(lora["name"], lora["weight"]) for lora in record["model"]["loras"]] == [("detail", 0.6)]
+
+
+def test_batch_jobs_carry_loras_and_old_job_names_stay(files, tiny_pipeline_dir, tmp_path, capsys):
+    from sq2img.views import Job, plan
+
+    (job,) = plan(SCENE, cameras=["front"], prompts=["a"], size="64x64", steps=2)
+    with_lora = Job.from_dict({**job.to_dict(), "loras": [f"{files / 'detail'}:0.5"]})
+    assert with_lora.hash != job.hash and with_lora.model_key != job.model_key
+    import hashlib
+    import json
+
+    before = {k: v for k, v in job.to_dict().items() if k not in ("scene", "loras", "model_config", "controlnet_config")}
+    canonical = json.dumps(before, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    assert job.hash == hashlib.sha256(canonical.encode()).hexdigest()  # unset new fields: the names jobs had before
+    with pytest.raises(Sq2imgError, match="`loras` must be a list"):
+        Job.from_dict({**job.to_dict(), "loras": "detail"})
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(
+        f'scenes = ["{SCENE}"]\ncameras = ["front"]\nprompts = ["a cosy room"]\nsize = "64x64"\nsteps = 2\n'
+        f'model = "{tiny_pipeline_dir / "model"}"\ncontrolnets = {{ depth = "{tiny_pipeline_dir / "controlnet"}" }}\n'
+        f'loras = ["{files / "detail"}:0.5"]\n'
+    )
+    out = tmp_path / "batch"
+    assert main(["batch", str(sweep), "-o", str(out), "--gl", "raycast", "--quiet", "--threads", "1"]) == 0
+    (image,) = (out / "images").glob("*.png")
+    assert read_metadata(image)["model"]["loras"][0]["weight"] == 0.5

@@ -64,7 +64,10 @@ def _add_model_options(p, recorded=False):
         "--device", choices=DEVICES, default=None if recorded else "auto", help="default: auto (cuda, mps, cpu)"
     )
     g.add_argument(
-        "--dtype", choices=DTYPES, default=None if recorded else "auto", help="default: auto (fp16 on GPU, fp32 on CPU)"
+        "--dtype",
+        choices=DTYPES,
+        default=None if recorded else "auto",
+        help="default: auto (fp16 on GPU, fp32 on CPU); fp16 loads a model's fp16 weight files where it has them",
     )
     g.add_argument(
         "--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU while it runs"
@@ -321,6 +324,9 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
         conditions=settings["controlnet_scale"],
         controlnets={name: choice for name, choice in controlnets.items() if choice},
         model=args.model,
+        loras=list(args.lora or []),
+        model_config=args.model_config,
+        controlnet_config=args.controlnet_config,
         encoding=args.depth_encoding,
     )
     views = []

@@ -205,12 +205,16 @@ def read_config(name, filename, role="model", offline=None, condition=None, conf
     try:
         return read_model_config(source, filename, role, offline, condition, config_parameter(role))
     except ModelUnavailable as exc:
-        cause = exc.__cause__
-        state = hub_state(offline) if cause is None or hub_failure_reason(cause) is None else hub_failure_reason(cause)
+        reason = None if exc.__cause__ is None else hub_failure_reason(exc.__cause__)
+        why = (
+            f"is not in the Hugging Face cache {hub_cache_folder()} and {hub_state(offline)}"
+            if reason is None
+            else f"could not be had ({reason})"
+        )
         raise ModelUnavailable(
-            f"{name}: this single-file checkpoint takes its {role} configs from {source!r}, which is not in the Hugging"
-            f" Face cache {hub_cache_folder()} ({state}); set {config_parameter(role)} to a local diffusers folder"
-            " (or hub id) of the same architecture, e.g. one written by save_pretrained(), or go online once"
+            f"{name}: this single-file checkpoint takes its {role} configs from {source!r}, which {why}; set"
+            f" {config_parameter(role)} to a local diffusers folder (or hub id) of the same architecture, e.g. one"
+            " written by save_pretrained(), or go online once"
         ) from None
 
 
