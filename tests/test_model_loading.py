@@ -332,7 +332,8 @@ def test_batch_jobs_carry_loras_and_old_job_names_stay(files, tiny_pipeline_dir,
     import hashlib
     import json
 
-    before = {k: v for k, v in job.to_dict().items() if k not in ("scene", "loras", "model_config", "controlnet_config")}
+    new = ("scene", "loras", "model_config", "controlnet_config")
+    before = {key: value for key, value in job.to_dict().items() if key not in new}
     canonical = json.dumps(before, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     assert job.hash == hashlib.sha256(canonical.encode()).hexdigest()  # unset new fields: the names jobs had before
     with pytest.raises(Sq2imgError, match="`loras` must be a list"):
