@@ -20,3 +20,10 @@ class ModelUnavailable(Sq2imgError):
 
 class Sq2imgWarning(UserWarning):
     """Something the user may want to fix that does not stop the work (one line, e.g. unknown seg labels)."""
+
+
+def reason(exc, length=160):
+    """The first line of ``exc``'s message, at most ``length`` characters (its type's name when it has none),
+    to quote a library's error inside a one-line message."""
+    text = str(exc)
+    return text.splitlines()[0][:length] if text.strip() else type(exc).__name__

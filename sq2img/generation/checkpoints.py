@@ -11,7 +11,7 @@ import functools
 import hashlib
 from pathlib import Path
 
-from ..errors import Sq2imgError
+from ..errors import Sq2imgError, reason
 
 SUFFIX = ".safetensors"
 PICKLE_SUFFIXES = (".ckpt", ".pt", ".pth", ".bin")
@@ -83,9 +83,8 @@ def checkpoint_kind(path, parameter):
                 return "unknown"  # diffusers' fallback answer: no UNet of the original layout in it
             return kind
     except (SafetensorError, OSError, ValueError, KeyError) as exc:
-        reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
         raise Sq2imgError(
-            f"{path}: not a readable safetensors checkpoint ({reason}); set {parameter} to a .safetensors"
+            f"{path}: not a readable safetensors checkpoint ({reason(exc)}); set {parameter} to a .safetensors"
             " checkpoint, a diffusers folder or a hub id"
         ) from None
 

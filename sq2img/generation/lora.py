@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import ModelUnavailable, Sq2imgError
+from ..errors import ModelUnavailable, Sq2imgError, reason
 
 LORA_FILE = "pytorch_lora_weights.safetensors"  # what diffusers' save_lora_weights writes
 MAX_LORAS = 16
@@ -112,8 +112,8 @@ def lora_file(lora, offline=None):
             filename = LORA_FILE if LORA_FILE in files or len(files) != 1 else files[0]
         return Path(hf_hub_download(repo, filename or LORA_FILE, local_files_only=local))
     except Exception as exc:  # hub errors have many types (HTTP, validation, cache); all mean "not available"
-        reason = models.hub_failure_reason(exc)
-        state = models.hub_state(offline) if reason is None else reason
+        failure = models.hub_failure_reason(exc)
+        state = models.hub_state(offline) if failure is None else failure
         raise ModelUnavailable(
             f"LoRA {lora.source!r} is neither a local file or folder nor in the Hugging Face cache"
             f" {models.hub_cache_folder()} ({state}); set `loras` to a .safetensors file, or go online once"
@@ -145,9 +145,8 @@ def load_loras(pipeline, loras, offline=None):
             with _quiet_diffusers():
                 pipeline.load_lora_weights(str(file), adapter_name=names[-1])
         except (ValueError, KeyError, OSError, RuntimeError) as exc:
-            reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
             raise Sq2imgError(
-                f"{lora.source}: cannot load this LoRA into the base model ({reason}); `loras` must be LoRAs"
+                f"{lora.source}: cannot load this LoRA into the base model ({reason(exc)}); `loras` must be LoRAs"
                 " trained for the base model's family (SD 1.x or SDXL)"
             ) from None
         loaded.append((lora, file))

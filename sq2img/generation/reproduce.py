@@ -157,7 +157,7 @@ def _recorded_model(name, digest, role, override, image_path, condition=None, ca
         return name  # a hub id
     filename = "model_index.json" if role == "model" else "config.json"
     recorded = Path(name)
-    for candidate in [recorded] * recorded.is_absolute() + [Path(path) for path in candidates]:
+    for candidate in ([recorded] if recorded.is_absolute() else []) + [Path(path) for path in candidates]:
         if local_sha256(candidate, filename) == digest:
             return str(candidate)
     parameter = "`model`" if condition is None else f"`controlnets[{condition!r}]`"
