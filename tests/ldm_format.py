@@ -1,9 +1,9 @@
-"""Write a diffusers SD 1.x pipeline folder as one original-format (LDM) ``.safetensors`` file.
+"""Write a diffusers SD 1.x or SDXL pipeline folder as one original-format (LDM) ``.safetensors`` file.
 
 The inverse of diffusers' single-file conversion (``convert_ldm_unet_checkpoint``,
-``convert_ldm_vae_checkpoint``, ``convert_ldm_clip_checkpoint``) for the UNet, VAE and CLIP text
-encoder of an SD 1.x pipeline, for any block count and ``layers_per_block``: the tests make the kind
-of file community checkpoints ship as from the tiny pipeline, then load it back through
+``convert_ldm_vae_checkpoint``, ``convert_ldm_clip_checkpoint``, ``convert_open_clip_checkpoint``) for
+the UNet, VAE and text encoders, for any block count and ``layers_per_block``: the tests make the kind
+of file community checkpoints ship as from the tiny pipelines, then load it back through
 ``from_single_file``. Test helper only; diffusers has no writer for this format.
 """
 
@@ -76,6 +76,55 @@ def unet_to_ldm(state, config):
     return out
 
 
+ADD_EMBEDDING = {"add_embedding.linear_1": "label_emb.0.0", "add_embedding.linear_2": "label_emb.0.2"}
+
+
+def _unet_state_to_ldm(state, config):
+    """:func:`unet_to_ldm` plus SDXL's size/time embedding (``add_embedding`` -> ``label_emb``)."""
+    extra = {}
+    for key in [key for key in state if key.startswith("add_embedding.")]:
+        head, _, leaf = key.rpartition(".")
+        extra[f"model.diffusion_model.{ADD_EMBEDDING[head]}.{leaf}"] = state.pop(key)
+    return {**unet_to_ldm(state, config), **extra}
+
+
+OPEN_CLIP_LAYER = (  # diffusers -> OpenCLIP names inside one encoder layer
+    ("layer_norm1", "ln_1"),
+    ("layer_norm2", "ln_2"),
+    ("mlp.fc1", "mlp.c_fc"),
+    ("mlp.fc2", "mlp.c_proj"),
+    ("self_attn.out_proj", "attn.out_proj"),
+)
+
+
+def open_clip_to_ldm(state, prefix):
+    """A diffusers ``CLIPTextModelWithProjection`` state dict in OpenCLIP's layout under ``prefix``
+    (SDXL's second text encoder): q/k/v fused into ``in_proj``, the projection transposed."""
+    import torch
+
+    state = {key.removeprefix("text_model."): value for key, value in state.items()}
+    out = {
+        f"{prefix}positional_embedding": state.pop("embeddings.position_embedding.weight"),
+        f"{prefix}token_embedding.weight": state.pop("embeddings.token_embedding.weight"),
+        f"{prefix}ln_final.weight": state.pop("final_layer_norm.weight"),
+        f"{prefix}ln_final.bias": state.pop("final_layer_norm.bias"),
+        f"{prefix}text_projection": state.pop("text_projection.weight").T.contiguous(),
+    }
+    state.pop("embeddings.position_ids", None)
+    layers = sorted({int(key.split(".")[2]) for key in state if key.startswith("encoder.layers.")})
+    for index in layers:
+        layer, block = f"encoder.layers.{index}.", f"{prefix}transformer.resblocks.{index}."
+        for leaf in ("weight", "bias"):
+            parts = [state.pop(f"{layer}self_attn.{name}_proj.{leaf}") for name in "qkv"]
+            out[f"{block}attn.in_proj_{leaf}"] = torch.cat(parts)
+        for key in [key for key in state if key.startswith(layer)]:
+            out[block + _renamed("." + key.removeprefix(layer), OPEN_CLIP_LAYER)[1:]] = state.pop(key)
+    if state:
+        raise ValueError(f"no OpenCLIP name for {sorted(state)[:3]}")
+    return out
+    return out
+
+
 def vae_to_ldm(state, config):
     """A diffusers VAE state dict under LDM names (``first_stage_model.`` prefix); attention as 1x1 convs."""
     blocks = len(config["up_block_types"])
@@ -108,17 +157,22 @@ def vae_to_ldm(state, config):
 
 
 def save_ldm_checkpoint(model_dir, path):
-    """Write the SD 1.x pipeline folder ``model_dir`` as one LDM-format safetensors file at ``path``."""
+    """Write the SD 1.x or SDXL pipeline folder ``model_dir`` as one LDM-format safetensors file at ``path``."""
     from safetensors.torch import load_file, save_file
 
     model_dir = Path(model_dir)
     state = {}
-    for part, convert in (("unet", unet_to_ldm), ("vae", vae_to_ldm)):
+    for part, convert in (("unet", _unet_state_to_ldm), ("vae", vae_to_ldm)):
         config = json.loads((model_dir / part / "config.json").read_text())
         state.update(convert(load_file(model_dir / part / "diffusion_pytorch_model.safetensors"), config))
+    xl = (model_dir / "text_encoder_2").is_dir()
+    first = "conditioner.embedders.0.transformer." if xl else "cond_stage_model.transformer."
     text = load_file(model_dir / "text_encoder" / "model.safetensors")
     for key, value in text.items():  # transformers >= 5.6 saves CLIPTextModel without the text_model. level
         name = key if key.startswith("text_model.") else f"text_model.{key}"
-        state[f"cond_stage_model.transformer.{name}"] = value
+        state[f"{first}{name}"] = value
+    if xl:
+        second = load_file(model_dir / "text_encoder_2" / "model.safetensors")
+        state.update(open_clip_to_ldm(second, "conditioner.embedders.1.model."))
     save_file({key: value.contiguous() for key, value in state.items()}, str(path))
     return Path(path)
