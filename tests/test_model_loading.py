@@ -271,12 +271,24 @@ def test_reproduce_asks_for_a_lora_whose_path_is_not_recorded(render, files, tin
 
 
 def test_bad_loras_are_one_line_errors(render, files, tiny_pipeline_args, tmp_path, capsys):
-    status, _ = render(*tiny_pipeline_args, "--lora", str(tmp_path / "missing.safetensors"))
+    status, image = render(*tiny_pipeline_args, "--lora", str(tmp_path / "missing.safetensors"))
     assert status == 2 and "missing.safetensors: no such LoRA file" in capsys.readouterr().err
+    assert not image.parent.exists()  # checked before anything is written
     status, _ = render(*tiny_pipeline_args, "--lora", f"{files / 'detail'}:99")
     assert status == 2 and "the weight of --lora" in capsys.readouterr().err
     status, _ = render(*tiny_pipeline_args, "--lora", str(files))
     assert status == 2 and "a LoRA folder with" in capsys.readouterr().err
+
+
+def test_loras_without_peft_say_how_to_get_it(tiny_pipeline_dir, files, monkeypatch):
+    import importlib.util
+
+    from sq2img.generation import Generator
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *rest: None if name == "peft" else real(name, *rest))
+    with pytest.raises(Sq2imgError, match=r"need the peft package: pip install 'sq2img\[lora\]'"):
+        Generator(tiny_pipeline_dir / "model", tiny_pipeline_dir / "controlnet", device="cpu", loras=[files / "detail"])
 
 
 # -- a saved ControlNet pipeline -----------------------------------------------------------------------

@@ -208,15 +208,19 @@ def model_settings(args):
 
 
 def check_models(args, controlnets):
-    """Refuse ControlNets that do not fit the base (or have no default) before anything is written.
+    """Refuse ControlNets that do not fit the base (or have no default), and missing local LoRAs, before
+    anything is written.
 
     Reads configs only; a model that is not available yet is reported when it is loaded, after
     the control images are written (they are useful without weights).
     """
     from ..errors import ModelUnavailable
+    from ..generation.lora import local_lora_file
     from ..generation.models import base_model, resolve_controlnets
 
     settings = model_settings(args)
+    for lora in settings["loras"]:
+        local_lora_file(lora)
     try:
         resolve_controlnets(
             base_model(args.model), controlnets, args.offline, settings["model_config"], settings["controlnet_config"]

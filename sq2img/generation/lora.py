@@ -77,17 +77,16 @@ def _hub_parts(source):
     return "/".join(parts[:2]), ("/".join(parts[2:]) or None)
 
 
-def lora_file(lora, offline=None):
-    """The local ``.safetensors`` file of ``lora``: itself, the one in its folder, or downloaded from the hub.
+def local_lora_file(lora):
+    """The ``.safetensors`` file of a local ``lora`` (itself, or the one in its folder); None for a hub id.
+
+    Touches no network, so callers check LoRAs with it before doing any work.
 
     Raises
     ------
     Sq2imgError
-        For pickled files, folders without one LoRA file, and LoRAs the hub cannot give
-        (:class:`~sq2img.errors.ModelUnavailable`).
+        For pickled files, folders without one LoRA file, and missing files.
     """
-    from . import models
-
     path = Path(lora.source).expanduser()
     if path.is_file():
         if path.suffix.lower() != ".safetensors":
@@ -102,6 +101,22 @@ def lora_file(lora, offline=None):
     looks_local = path.is_absolute() or lora.source.startswith((".", "~"))
     if looks_local or (path.suffix.lower() == ".safetensors" and len(path.parts) < 3):
         raise Sq2imgError(f"{path}: no such LoRA file; set `loras` to a .safetensors file, a folder or a hub id")
+    return None
+
+
+def lora_file(lora, offline=None):
+    """The local ``.safetensors`` file of ``lora``: :func:`local_lora_file`, or downloaded from the hub.
+
+    Raises
+    ------
+    Sq2imgError
+        As :func:`local_lora_file`, and for LoRAs the hub cannot give (:class:`~sq2img.errors.ModelUnavailable`).
+    """
+    from . import models
+
+    local_file = local_lora_file(lora)
+    if local_file is not None:
+        return local_file
     from huggingface_hub import hf_hub_download, list_repo_files
 
     repo, filename = _hub_parts(lora.source)
