@@ -43,7 +43,7 @@ def _renamed(key, pairs):
 def unet_to_ldm(state, config):
     """A diffusers UNet state dict under LDM names (``model.diffusion_model.`` prefix)."""
     per_block = config["layers_per_block"] + 1  # input blocks per down block (its resnets and the downsampler)
-    attention_up = ["CrossAttn" in kind for kind in config["up_block_types"]]
+    attention_up = ["CrossAttn" in kind for kind in config.get("up_block_types", ())]
     out = {}
     for key, value in state.items():
         parts = key.split(".")
@@ -86,6 +86,37 @@ def _unet_state_to_ldm(state, config):
         head, _, leaf = key.rpartition(".")
         extra[f"model.diffusion_model.{ADD_EMBEDDING[head]}.{leaf}"] = state.pop(key)
     return {**unet_to_ldm(state, config), **extra}
+
+
+def controlnet_to_ldm(state, config, prefix="control_model."):
+    """A diffusers ControlNet state dict in lllyasviel's original layout (``zero_convs``, ``input_hint_block``)."""
+    hint = {"conv_in": 0, "conv_out": 14}  # diffusers' conversion expects the output conv at index 14
+    out, trunk = {}, {}
+    for key, value in state.items():
+        parts = key.split(".")
+        if parts[0] == "controlnet_down_blocks":
+            out[f"{prefix}zero_convs.{parts[1]}.0.{parts[2]}"] = value
+        elif parts[0] == "controlnet_mid_block":
+            out[f"{prefix}middle_block_out.0.{parts[1]}"] = value
+        elif parts[0] == "controlnet_cond_embedding":
+            index = hint[parts[1]] if parts[1] in hint else 2 * (int(parts[2]) + 1)
+            out[f"{prefix}input_hint_block.{index}.{parts[-1]}"] = value
+        else:
+            trunk[key] = value
+    for key, value in unet_to_ldm(trunk, config).items():
+        out[prefix + key.removeprefix("model.diffusion_model.")] = value
+    return out
+
+
+def save_ldm_controlnet(controlnet_dir, path):
+    """Write the diffusers ControlNet folder ``controlnet_dir`` as one original-layout safetensors file."""
+    from safetensors.torch import load_file, save_file
+
+    controlnet_dir = Path(controlnet_dir)
+    config = json.loads((controlnet_dir / "config.json").read_text())
+    state = controlnet_to_ldm(load_file(controlnet_dir / "diffusion_pytorch_model.safetensors"), config)
+    save_file({key: value.contiguous() for key, value in state.items()}, str(path))
+    return Path(path)
 
 
 OPEN_CLIP_LAYER = (  # diffusers -> OpenCLIP names inside one encoder layer

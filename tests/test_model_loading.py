@@ -12,7 +12,7 @@ from sq2img.cli import main
 from sq2img.errors import Sq2imgError
 from sq2img.generation import checkpoints, models
 from sq2img.metadata import read_metadata
-from tests.ldm_format import save_ldm_checkpoint
+from tests.ldm_format import save_ldm_checkpoint, save_ldm_controlnet
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "examples" / "living_room.sq.json"
@@ -29,10 +29,12 @@ def pixels(path):
 @pytest.fixture(scope="module")
 def files(tiny_pipeline_dir, tmp_path_factory):
     """Single files of the tiny pipeline: ``model.safetensors`` (LDM layout, as community checkpoints ship),
-    ``depth.safetensors`` (the ControlNet as one file) and a tiny LoRA made with peft on the tiny UNet."""
+    the ControlNet as one file in diffusers' layout (``depth.safetensors``) and in the original one
+    (``control_depth.safetensors``), and two tiny LoRAs made with peft on the tiny UNet."""
     folder = tmp_path_factory.mktemp("single_files")
     save_ldm_checkpoint(tiny_pipeline_dir / "model", folder / "model.safetensors")
     shutil.copy(tiny_pipeline_dir / "controlnet" / "diffusion_pytorch_model.safetensors", folder / "depth.safetensors")
+    save_ldm_controlnet(tiny_pipeline_dir / "controlnet", folder / "control_depth.safetensors")  # lllyasviel's layout
     make_lora(tiny_pipeline_dir / "model", folder / "detail", seed=0)
     make_lora(tiny_pipeline_dir / "model", folder / "other", seed=1)
     return folder
@@ -97,6 +99,12 @@ def test_single_file_checkpoints_load_like_their_folders(render, files, tiny_pip
     unit = record["controlnets"][0]
     assert unit["model"] == "depth.safetensors" and unit["config"] == "controlnet"
     assert unit["sha256"] == checkpoints.file_sha256(files / "depth.safetensors")
+    config = ["--controlnet-config", str(tiny_pipeline_dir / "controlnet")]
+    status, image = render(
+        "--model", str(tiny_pipeline_dir / "model"), "--controlnet", str(files / "control_depth.safetensors"), *config,
+        out="original_layout",
+    )  # fmt: skip
+    assert status == 0 and np.array_equal(pixels(image), folders_image)
 
 
 @pytest.fixture(scope="module")
