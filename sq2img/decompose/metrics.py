@@ -3,9 +3,11 @@
 The proxy (:func:`chamfer_proxy`) is what LM, growing, pruning and the choice between starts use
 to judge a fit; it mirrors the evaluation protocol's L2 Chamfer distance (squared distances,
 completeness weighted by each primitive's area) at a fraction of the cost. Everything here is
-batched over objects, runs without gradients and works unchanged on a GPU.
+batched over objects, runs without gradients and works unchanged on a GPU: on a CPU the nearest
+neighbours come from k-d trees (scipy), on a GPU from dense distance matrices.
 """
 
+import numpy as np
 import torch
 
 from sq2img.decompose import geometry
@@ -16,9 +18,9 @@ PROXY_SAMPLES = 128
 def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=2e7):
     """Nearest neighbours in both directions between points and samples, without gradients.
 
-    One dense float32 distance matrix per chunk of objects (about ``budget`` pairs) serves both
-    directions; for the few thousand points per object used here this beats a k-d tree on a CPU
-    and runs unchanged on a GPU.
+    On a CPU, one k-d tree per object and direction (scipy); elsewhere one dense float32 distance
+    matrix per chunk of objects (about ``budget`` pairs) serves both directions. On a CPU the
+    dense matrix's arg-min reductions cost 7 times the trees (2048 points, 512 samples).
 
     Parameters
     ----------
@@ -40,6 +42,8 @@ def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=
     to_point_dist : (B, M) torch.Tensor
         (+inf for ignored samples)
     """
+    if points.device.type == "cpu":
+        return _mutual_nearest_trees(points, samples, point_valid, sample_valid)
     b, n, _ = points.shape
     m = samples.shape[1]
     step = max(1, int(budget // max(m * n, 1)))
@@ -62,6 +66,36 @@ def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=
     return to_sample, to_sample_dist.to(points.dtype), to_point, to_point_dist.to(points.dtype)
 
 
+def _mutual_nearest_trees(points, samples, point_valid, sample_valid):
+    """:func:`mutual_nearest` with scipy's k-d trees, object by object (CPU tensors)."""
+    from scipy.spatial import cKDTree
+
+    b, n, _ = points.shape
+    m = samples.shape[1]
+    x_all, y_all = _finite(points), _finite(samples)
+    to_sample = np.zeros((b, n), dtype=np.int64)
+    to_sample_dist = np.zeros((b, n))
+    to_point = np.zeros((b, m), dtype=np.int64)
+    to_point_dist = np.full((b, m), np.inf)
+    for k in range(b):
+        x, y = x_all[k], y_all[k]
+        keep_x = np.arange(n) if point_valid is None else np.flatnonzero(point_valid[k].numpy())
+        keep_y = np.arange(m) if sample_valid is None else np.flatnonzero(sample_valid[k].numpy())
+        if not len(keep_x) or not len(keep_y):
+            continue
+        dist, index = cKDTree(y[keep_y]).query(x)
+        to_sample[k], to_sample_dist[k] = keep_y[index], dist
+        dist, index = cKDTree(x[keep_x]).query(y[keep_y])
+        to_point[k, keep_y], to_point_dist[k, keep_y] = keep_x[index], dist
+    dtype = points.dtype
+    return (
+        torch.from_numpy(to_sample),
+        torch.from_numpy(to_sample_dist).to(dtype),
+        torch.from_numpy(to_point),
+        torch.from_numpy(to_point_dist).to(dtype),
+    )
+
+
 def primitive_distances(points, valid, samples, normals, budget=2e7):
     """Per object: each point's distance to each primitive (B, N, P) and each sample's to the cloud.
 
@@ -77,6 +111,8 @@ def primitive_distances(points, valid, samples, normals, budget=2e7):
     sample_to_cloud : (B, P, K) torch.Tensor
         Distance from every sample to the nearest valid point.
     """
+    if points.device.type == "cpu":
+        return _primitive_distances_trees(points, valid, samples, normals)
     b, p, k, _ = samples.shape
     n = points.shape[1]
     step = max(1, int(budget // max(n * p * k, 1)))
@@ -99,6 +135,24 @@ def primitive_distances(points, valid, samples, normals, budget=2e7):
             far = torch.baddbmm(x_term[:, :, None], x, y.transpose(1, 2), alpha=-2.0).amin(1)
             to_cloud.append((far + (y * y).sum(-1)).clamp_min(0).sqrt().reshape(-1, p, k))
     return torch.cat(to_prim).to(points.dtype), torch.cat(to_cloud).to(points.dtype)
+
+
+def _primitive_distances_trees(points, valid, samples, normals):
+    """:func:`primitive_distances` with scipy's k-d trees: one per primitive and one per cloud (CPU)."""
+    from scipy.spatial import cKDTree
+
+    b, p, k, _ = samples.shape
+    n = points.shape[1]
+    x_all, y_all, normals_all = _finite(points), _finite(samples), _finite(normals)
+    to_prim = np.zeros((b, n, p))
+    to_cloud = np.zeros((b, p * k))
+    for obj in range(b):
+        x, y = x_all[obj], y_all[obj]
+        for j in range(p):
+            _, index = cKDTree(y[j]).query(x)
+            to_prim[obj, :, j] = np.abs(((x - y[j, index]) * normals_all[obj, j, index]).sum(-1))
+        to_cloud[obj], _ = cKDTree(x[valid[obj].numpy()]).query(y.reshape(p * k, 3))
+    return torch.from_numpy(to_prim).to(points.dtype), torch.from_numpy(to_cloud.reshape(b, p, k)).to(points.dtype)
 
 
 def proxy_from_distances(point_to_prim, sample_to_cloud, area, valid, active):
@@ -167,6 +221,11 @@ def chamfer_proxy(points, primitives, valid=None, directions=None, active=None):
     valid = _valid(points, valid)
     distances = fit_distances(points, primitives, valid, directions)
     return proxy_from_distances(*distances, valid, primitives.active if active is None else active)
+
+
+def _finite(tensor):
+    """A float64 numpy copy with non-finite values (samples of degenerate primitives) moved far away."""
+    return np.nan_to_num(tensor.detach().double().numpy(), nan=1e6, posinf=1e6, neginf=-1e6)
 
 
 def _valid(points, valid):

@@ -53,10 +53,11 @@ class DecomposeSettings:
         pruned (0 to skip).
     polish_points : int or None
         Points of each object used by that polish; ``None`` uses ``points_per_object``.
-    select : {"after", "before"}
-        With several starts: refine them all and keep each object's best fit (``"after"``), or
-        keep each object's best start by the proxy of the unrefined primitives and refine only it
-        (``"before"``, one refinement instead of one per start).
+    select : {"after", "lm", "before"}
+        With several starts: refine them all (LM, growing, pruning) and keep each object's best
+        fit (``"after"``); refine them all with LM, keep each object's best and grow and prune
+        only it (``"lm"``); or keep each object's best start by the proxy of the unrefined
+        primitives and refine only it (``"before"``, one refinement instead of one per start).
     network_fallback : float or None
         Network first: refine only the network's start (LM, no growing or pruning) and keep it for
         the objects whose L2 Chamfer proxy (normalised frame, radius 0.5) is at most this; only
@@ -114,8 +115,8 @@ class DecomposeSettings:
                 _fail(name, value, "give a non-negative number or None to disable")
         if not (isinstance(self.coverage_weight, int | float) and self.coverage_weight >= 0):
             _fail("coverage_weight", self.coverage_weight, "give a non-negative number (0 turns the term off)")
-        if self.select not in ("after", "before"):
-            _fail("select", self.select, "use 'after' or 'before'")
+        if self.select not in ("after", "lm", "before"):
+            _fail("select", self.select, "use 'after', 'lm' or 'before'")
 
     def replace(self, **changes):
         """A copy with ``changes`` applied (and validated); unknown names are a clear error."""
