@@ -21,8 +21,16 @@ def _axis_rotation(axis, angle):
 
 
 def _extent(points, frame, low, high):
+    """``low``- and ``high``-percentiles (linear interpolation, as ``np.percentile``) of the points along
+    the columns of ``frame``: one partial sort for both, as the rotation search makes thousands."""
     local = points @ frame
-    return np.percentile(local, low, axis=0), np.percentile(local, high, axis=0)
+    where = np.array([low, high]) / 100.0 * (len(local) - 1)
+    below = np.floor(where).astype(int)
+    above = np.minimum(below + 1, len(local) - 1)
+    ranked = np.partition(local, np.unique(np.r_[below, above]), axis=0)
+    frac = (where - below)[:, None]
+    lo, hi = ranked[below] * (1 - frac) + ranked[above] * frac
+    return lo, hi
 
 
 def principal_box(points, low=0.5, high=99.5):

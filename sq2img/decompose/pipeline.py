@@ -213,17 +213,17 @@ def _lm_device(device):
     return device if device.type == "cuda" else torch.device("cpu")
 
 
-def _refined(points, start, device, settings, stages, choose=None):
-    """LM, then growing and pruning as ``settings`` ask: a :class:`Fit` on the CPU.
-
-    ``choose``, when given, maps the LM fit of the stacked starts and their points to each
-    object's chosen fit and its points (``select="lm"``): growing and pruning then see that fit only.
-    """
+def _refined(points, start, device, settings, stages):
+    """LM, then growing and pruning as ``settings`` ask: a :class:`Fit` on the CPU."""
     lm_device = _lm_device(device)
     points = points.to(lm_device)
-    fit = levenberg_marquardt(points, start.to(lm_device), iterations=settings.iterations, dtype=torch.float32)
-    if choose is not None:
-        fit, points = choose(fit, points)
+    fit = levenberg_marquardt(
+        points,
+        start.to(lm_device),
+        iterations=settings.iterations,
+        dtype=torch.float32,
+        tolerance=settings.lm_tolerance,
+    )
     stages.next()
     if settings.grow_threshold is not None:
         limit = min(settings.grow_limit, settings.max_primitives or settings.grow_limit)
@@ -235,6 +235,7 @@ def _refined(points, start, device, settings, stages, choose=None):
             iterations=settings.prune_iterations + 2,
             rounds=settings.grow_rounds,
             dtype=torch.float32,
+            lm_tolerance=settings.lm_tolerance,
         )
         stages.next()
     if settings.prune_tolerance is not None:
@@ -245,6 +246,7 @@ def _refined(points, start, device, settings, stages, choose=None):
             tolerance=settings.prune_tolerance,
             iterations=settings.prune_iterations,
             dtype=torch.float32,
+            lm_tolerance=settings.lm_tolerance,
         )
         stages.next()
     return Fit(fit.primitives.to("cpu"), fit.chamfer.cpu())
@@ -367,7 +369,7 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
     pruning = refine and settings.prune_tolerance is not None
     growing = settings.grow_threshold is not None
     cap = None if pruning else settings.max_primitives
-    compared = 1 if settings.select == "before" else len(strategies)  # "lm" compares after LM
+    compared = 1 if settings.select == "before" else len(strategies)
     polishing = bool(
         refine and settings.polish_iterations and (compared > 1 or growing or settings.prune_tolerance is not None)
     )
@@ -384,17 +386,7 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
         strategies = ("best start",)
     stages.next()
     points = batch.repeat(len(strategies), 1, 1)
-    choose = None
-    if refine and settings.select == "lm" and len(strategies) > 1:
-        count = len(strategies)
-
-        def choose(fit, stacked):  # each object's best start after LM goes on alone
-            tol = tolerance.to(stacked.device)
-            return _best_fit(fit, count, **_gaps(stacked, fit, tol, count, settings)), stacked[: len(originals)]
-
-        strategies = ("best start",)
-    fit = _refined(points, starts, device, settings, stages, choose) if refine else _unrefined(points, starts)
-    points = points[: len(originals) * len(strategies)]
+    fit = _refined(points, starts, device, settings, stages) if refine else _unrefined(points, starts)
     fit = _best_fit(fit, len(strategies), **_gaps(points, fit, tolerance, len(strategies), settings))
     if polishing:
         # A last LM pass on each object's chosen fit only (growing and pruning end with short ones).
@@ -407,6 +399,7 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
             fit.primitives.replace(assignment=None).to(lm_device),
             iterations=settings.polish_iterations,
             dtype=torch.float32,
+            tolerance=settings.lm_tolerance,
         )
         fit = Fit(fit.primitives.to("cpu"), fit.chamfer.cpu())
         stages.next()

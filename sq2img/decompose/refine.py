@@ -300,6 +300,7 @@ def levenberg_marquardt(
     plane_weight=1.0,
     surface_weight=1.0,
     dtype=torch.float64,
+    tolerance=0.0,
 ):
     """Refine superquadrics of a batch of objects with LM (see the module docstring).
 
@@ -327,6 +328,9 @@ def levenberg_marquardt(
     dtype : torch.dtype
         Working precision. float64 (default) gives accurate finite differences; float32 is about
         twice as fast and is used by the pipeline.
+    tolerance : float
+        Stop early once two iterations in a row lowered no object's cost by more than this
+        fraction (0: always run ``iterations``).
 
     Returns
     -------
@@ -355,6 +359,7 @@ def levenberg_marquardt(
     lam = torch.full((b, p), damping, dtype=dtype, device=device)
     validf = valid.to(dtype)
     eye = torch.eye(11, dtype=torch.float64, device=device)
+    stalled = 0
     for it in range(iterations):
         if it > 0 and reassign_every and it % reassign_every == 0:
             label = _radial_labels(points, *state.arrays(), active)
@@ -382,6 +387,12 @@ def levenberg_marquardt(
         accept = (new_cost < cost) & active & torch.isfinite(new_cost)
         state.apply(delta, accept)
         lam = torch.where(accept, lam * 0.3, lam * 8.0).clamp(1e-7, 1e7)
+        if tolerance > 0:
+            before = (cost * active).sum(-1)
+            gain = (before - (torch.where(accept, new_cost, cost) * active).sum(-1)) / before.clamp_min(1e-12)
+            stalled = stalled + 1 if bool((gain <= tolerance).all()) else 0
+            if stalled == 2:
+                break
     label = _radial_labels(points, *state.arrays(), active)
     counts = torch.zeros(b, p, dtype=dtype, device=device).scatter_add_(1, label, validf)
     keep = active & (counts > 0)

@@ -33,6 +33,10 @@ class DecomposeSettings:
         Clusters of ``"kmeans"``.
     iterations : int
         LM iterations.
+    lm_tolerance : float
+        Every LM run stops early once two iterations in a row lowered no object's cost by more
+        than this fraction (0 runs every iteration asked for). Off by default: 1e-3 made the
+        default 1.3x faster but raised the real objects' L2 x100 from 0.0445 to 0.0468.
     points_per_object : int
         Points of each object used by the network and LM (subsampled or repeated).
     prune_tolerance : float or None
@@ -53,11 +57,10 @@ class DecomposeSettings:
         pruned (0 to skip).
     polish_points : int or None
         Points of each object used by that polish; ``None`` uses ``points_per_object``.
-    select : {"after", "lm", "before"}
-        With several starts: refine them all (LM, growing, pruning) and keep each object's best
-        fit (``"after"``); refine them all with LM, keep each object's best and grow and prune
-        only it (``"lm"``); or keep each object's best start by the proxy of the unrefined
-        primitives and refine only it (``"before"``, one refinement instead of one per start).
+    select : {"after", "before"}
+        With several starts: refine them all and keep each object's best fit (``"after"``), or
+        keep each object's best start by the proxy of the unrefined primitives and refine only it
+        (``"before"``, one refinement instead of one per start).
     network_fallback : float or None
         Network first: refine only the network's start (LM, no growing or pruning) and keep it for
         the objects whose L2 Chamfer proxy (normalised frame, radius 0.5) is at most this; only
@@ -78,6 +81,7 @@ class DecomposeSettings:
     init: tuple = ("network", "kmeans4", "kmeans6", "kmeans8")
     kmeans_k: int = 8
     iterations: int = 10
+    lm_tolerance: float = 0.0
     points_per_object: int = 2048
     prune_tolerance: float | None = 0.02
     prune_iterations: int = 4
@@ -109,14 +113,16 @@ class DecomposeSettings:
         for name in ("grow_rounds", "polish_points"):
             if getattr(self, name) is not None:
                 _positive(name, getattr(self, name))
+        if not (isinstance(self.lm_tolerance, int | float) and 0 <= self.lm_tolerance < 1):
+            _fail("lm_tolerance", self.lm_tolerance, "give a fraction in [0, 1) (0 runs every iteration)")
         for name in ("prune_tolerance", "grow_threshold", "network_fallback"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, int | float) and value >= 0 and value == value):
                 _fail(name, value, "give a non-negative number or None to disable")
         if not (isinstance(self.coverage_weight, int | float) and self.coverage_weight >= 0):
             _fail("coverage_weight", self.coverage_weight, "give a non-negative number (0 turns the term off)")
-        if self.select not in ("after", "lm", "before"):
-            _fail("select", self.select, "use 'after', 'lm' or 'before'")
+        if self.select not in ("after", "before"):
+            _fail("select", self.select, "use 'after' or 'before'")
 
     def replace(self, **changes):
         """A copy with ``changes`` applied (and validated); unknown names are a clear error."""

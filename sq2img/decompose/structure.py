@@ -43,7 +43,16 @@ def removal_costs(points, primitives, valid, directions):
     return current, torch.stack(without, 1)
 
 
-def prune(points, primitives, valid=None, max_primitives=None, tolerance=0.02, iterations=4, dtype=torch.float64):
+def prune(
+    points,
+    primitives,
+    valid=None,
+    max_primitives=None,
+    tolerance=0.02,
+    iterations=4,
+    dtype=torch.float64,
+    lm_tolerance=0.0,
+):
     """Greedily remove primitives that the fit does not need, re-refining after each removal.
 
     At each round every object drops the primitive whose removal raises its Chamfer proxy least,
@@ -62,6 +71,8 @@ def prune(points, primitives, valid=None, max_primitives=None, tolerance=0.02, i
         LM iterations after each removal round.
     dtype : torch.dtype
         LM precision.
+    lm_tolerance : float
+        LM's early-stopping ``tolerance``.
 
     Returns
     -------
@@ -81,7 +92,12 @@ def prune(points, primitives, valid=None, max_primitives=None, tolerance=0.02, i
         active = primitives.active.clone()
         active[remove, index[remove]] = False
         fit = levenberg_marquardt(
-            points, primitives.replace(active=active), valid=valid, iterations=iterations, dtype=dtype
+            points,
+            primitives.replace(active=active),
+            valid=valid,
+            iterations=iterations,
+            dtype=dtype,
+            tolerance=lm_tolerance,
         )
         primitives = fit.primitives
     return fit if fit is not None else Fit(primitives, current)
@@ -167,6 +183,7 @@ def grow(
     iterations=6,
     rounds=None,
     dtype=torch.float64,
+    lm_tolerance=0.0,
 ):
     """Add primitives where the fit is poor, one round at a time, refining after each round.
 
@@ -189,6 +206,8 @@ def grow(
     rounds : int, optional
         At most this many rounds (default ``max_primitives``).
     dtype : torch.dtype
+    lm_tolerance : float
+        LM's early-stopping ``tolerance``.
 
     Returns
     -------
@@ -231,7 +250,12 @@ def grow(
             break
         current = primitives.with_params(*params, active=active)
         fit = levenberg_marquardt(
-            points[index], current.select(index), valid=valid[index], iterations=iterations, dtype=dtype
+            points[index],
+            current.select(index),
+            valid=valid[index],
+            iterations=iterations,
+            dtype=dtype,
+            tolerance=lm_tolerance,
         )
         improved = torch.zeros(b, dtype=torch.bool, device=points.device)
         improved[index] = fit.chamfer < best_chamfer[index]
