@@ -23,7 +23,7 @@ def coverage_tolerance(points, factor=2.0, floor=0.01):
         for cloud in points.float():  # one (N, N) distance matrix at a time
             d = torch.cdist(cloud, cloud)
             d[d < 1e-9] = float("inf")  # itself, and the repeats of a cloud smaller than the batch
-            spacing.append(d.min(1).values.median())
+            spacing.append(d.amin(-1).median())  # symmetric: the last axis reduces fastest
     spacing = torch.stack(spacing)
     spacing = torch.where(torch.isfinite(spacing), spacing, torch.zeros_like(spacing))  # all points identical
     return (factor * spacing).clamp_min(floor).to(points.dtype)

@@ -43,7 +43,7 @@ def _seed_centres(points, ks, generator):
         picks = torch.multinomial(weight, trials, replacement=True, generator=generator)  # (R, T)
         candidates = points[rows[:, None], picks]  # (R, T, 3)
         trial = torch.minimum(d2[:, None, :], torch.cdist(candidates, points).square())  # (R, T, N)
-        best = trial.sum(-1).argmin(1)
+        best = trial.sum(-1).min(1).indices
         centres[:, c] = candidates[rows, best]
         d2 = trial[rows, best]
     return centres
@@ -76,18 +76,18 @@ def kmeans_labels(points, ks, seed=0, iterations=30, restarts=3):
     penalty = torch.zeros(valid.shape, dtype=points.dtype, device=points.device).masked_fill(~valid, float("inf"))
     centres = _seed_centres(points, ks, generator)
     distances = _distances(points, centres, penalty)
-    labels = distances.argmin(-1)
+    labels = distances.min(-1).indices  # as argmin(-1), faster on a CPU
     ones = torch.ones(points.shape[:2], dtype=points.dtype, device=points.device)
     for _ in range(iterations):
         counts = points.new_zeros(valid.shape).scatter_add_(1, labels, ones)
         sums = points.new_zeros(centres.shape).scatter_add_(1, labels[..., None].expand(-1, -1, 3), points)
         centres = torch.where(counts[..., None] > 0, sums / counts.clamp_min(1)[..., None], centres)
         distances = _distances(points, centres, penalty)
-        new = distances.argmin(-1)
+        new = distances.min(-1).indices
         if torch.equal(new, labels):
             break
         labels = new
-    inertia = distances.min(-1).values.sum(-1).reshape(restarts, r)
+    inertia = distances.amin(-1).sum(-1).reshape(restarts, r)
     best = inertia.argmin(0) * r + torch.arange(r, device=points.device)
     return labels[best]
 

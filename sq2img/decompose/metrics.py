@@ -163,7 +163,7 @@ def proxy_from_distances(point_to_prim, sample_to_cloud, area, valid, active):
     everywhere, which is the wrong choice for L2.
     """
     validf = valid.to(point_to_prim.dtype)
-    acc = point_to_prim.masked_fill(~active[:, None, :], float("inf")).min(-1).values
+    acc = point_to_prim.masked_fill(~active[:, None, :], float("inf")).amin(-1)
     acc = (torch.nan_to_num(acc**2, posinf=1e3) * validf).sum(-1) / validf.sum(-1).clamp_min(1)
     weight = area * active
     comp = ((sample_to_cloud**2).mean(-1) * weight).sum(-1) / weight.sum(-1).clamp_min(1e-12)

@@ -232,7 +232,7 @@ def grow(
         sub = [t[index] for t in params]
         samples, normals = samples_and_normals(*sub, directions)
         point_to_prim, _ = primitive_distances(points[index], valid[index], samples, normals)
-        distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).min(-1).values
+        distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).amin(-1)
         added = False
         for row, k in enumerate(index.tolist()):
             pts = points[k][valid[k]]
