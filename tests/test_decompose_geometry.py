@@ -224,3 +224,42 @@ def test_density_clusters_find_blobs_and_noise():
     labels = structure.density_clusters(np.concatenate(blobs + [noise]), eps=0.05)
     assert labels[-2:].tolist() == [-1, -1]
     assert len(set(labels[:150])) == 1 and len(set(labels[150:300])) == 1 and labels[0] != labels[150]
+
+
+def test_k_d_tree_neighbours_match_the_dense_ones_used_on_a_gpu():
+    # The CPU path (scipy k-d trees) and the dense path (distance matrices) give the same answers,
+    # with ignored points and samples, and with the non-finite samples of a degenerate primitive.
+    rng = torch.Generator().manual_seed(0)
+    points = torch.rand(3, 200, 3, generator=rng) - 0.5
+    samples = torch.rand(3, 4, 16, 3, generator=rng) - 0.5
+    normals = torch.nn.functional.normalize(torch.randn(3, 4, 16, 3, generator=rng), dim=-1)
+    valid = torch.rand(3, 200, generator=rng) > 0.2
+    ok = torch.rand(3, 64, generator=rng) > 0.3
+    flat = samples.reshape(3, 64, 3)
+    trees = metrics.mutual_nearest(points, flat, valid, ok)
+    dense = metrics._mutual_nearest_dense(points, flat, valid, ok)
+    assert torch.equal(trees[0], dense[0]) and torch.equal(trees[2][ok], dense[2][ok])
+    torch.testing.assert_close(trees[1], dense[1], atol=1e-5, rtol=0)
+    torch.testing.assert_close(trees[3], dense[3], atol=1e-5, rtol=0)
+    for got, want in zip(
+        metrics.primitive_distances(points, valid, samples, normals),
+        metrics._primitive_distances_dense(points, valid, samples, normals),
+        strict=True,
+    ):
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+    broken = samples.clone()
+    broken[0, 1] = float("nan")
+    to_prim, to_cloud = metrics.primitive_distances(points, valid, broken, normals)
+    assert torch.isfinite(to_prim[:, :, 0]).all() and torch.isfinite(to_cloud[:, 0]).all()
+
+
+def test_lm_stops_early_once_no_object_improves():
+    rng = np.random.default_rng(3)
+    part = data._part((0.3, 0.15, 0.1), (0.4, 0.8), (0.05, -0.02, 0.03), axis_angle_matrix([0, 0, 1], 10))
+    points = torch.as_tensor(data.sample_object([part], 256, rng)[0])[None]
+    start = _batch(torch.full((1, 1, 3), 0.2), torch.ones(1, 1, 2), torch.eye(3)[None, None], points.mean(1)[:, None])
+    early = refine.levenberg_marquardt(points, start, iterations=16, tolerance=0.2)
+    assert early.chamfer.item() < early.start_chamfer.item()
+    # It is the fit of a shorter run: LM stopped after fewer than the 16 iterations asked for.
+    shorter = (refine.levenberg_marquardt(points, start, iterations=k).primitives.scale for k in range(1, 16))
+    assert any(torch.equal(scale, early.primitives.scale) for scale in shorter)

@@ -55,6 +55,7 @@ def test_settings_are_validated_once_and_errors_name_the_field():
         ({"select": "sideways"}, "select='sideways'"),
         ({"iterations": -1}, "iterations=-1"),
         ({"grow_threshold": -0.1}, "grow_threshold=-0.1"),
+        ({"lm_tolerance": 1.5}, "lm_tolerance=1.5"),
     ):
         with pytest.raises(Sq2imgError, match=field):
             DecomposeSettings(**changes)

@@ -20,7 +20,7 @@ def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=
 
     On a CPU, one k-d tree per object and direction (scipy); elsewhere one dense float32 distance
     matrix per chunk of objects (about ``budget`` pairs) serves both directions. On a CPU the
-    dense matrix's arg-min reductions cost 7 times the trees (2048 points, 512 samples).
+    dense matrix's reductions with indices cost 7 times the trees (2048 points, 512 samples).
 
     Parameters
     ----------
@@ -44,6 +44,11 @@ def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=
     """
     if points.device.type == "cpu":
         return _mutual_nearest_trees(points, samples, point_valid, sample_valid)
+    return _mutual_nearest_dense(points, samples, point_valid, sample_valid, budget)
+
+
+def _mutual_nearest_dense(points, samples, point_valid, sample_valid, budget=2e7):
+    """:func:`mutual_nearest` by dense distance matrices, ``budget`` pairs at a time (any device)."""
     b, n, _ = points.shape
     m = samples.shape[1]
     step = max(1, int(budget // max(m * n, 1)))
@@ -102,7 +107,9 @@ def primitive_distances(points, valid, samples, normals, budget=2e7):
     A point's distance to a primitive is its distance to the tangent plane (unit ``normals``
     (B, P, K, 3)) of the primitive's nearest sample: exact on flat faces however sparse the
     samples, where the distance to the nearest sample grows with their spacing and so favours
-    many small primitives over one large one (a flat object came out as 8 tiles).
+    many small primitives over one large one (a flat object came out as 8 tiles). On a CPU one k-d
+    tree per primitive (its samples) and one per cloud (1.6-2.7 times faster than the dense
+    matrices); elsewhere dense matrices of about ``budget`` pairs.
 
     Returns
     -------
@@ -113,6 +120,11 @@ def primitive_distances(points, valid, samples, normals, budget=2e7):
     """
     if points.device.type == "cpu":
         return _primitive_distances_trees(points, valid, samples, normals)
+    return _primitive_distances_dense(points, valid, samples, normals, budget)
+
+
+def _primitive_distances_dense(points, valid, samples, normals, budget=2e7):
+    """:func:`primitive_distances` by dense distance matrices, ``budget`` pairs at a time (any device)."""
     b, p, k, _ = samples.shape
     n = points.shape[1]
     step = max(1, int(budget // max(n * p * k, 1)))
@@ -125,7 +137,7 @@ def primitive_distances(points, valid, samples, normals, budget=2e7):
             # x^2 is constant along the sample axis and y^2 along the point axis: add them after
             # the reductions; invalid points get +inf through the small x^2 vector.
             cross = torch.baddbmm((y * y).sum(-1)[:, None, :], x, y.transpose(1, 2), alpha=-2.0)
-            index = cross.reshape(-1, n, p, k).argmin(-1)  # nearest sample of each primitive, (b, N, P)
+            index = cross.reshape(-1, n, p, k).min(-1).indices  # nearest sample of each primitive, (b, N, P)
             chunk = slice(start, start + step)
             rows = torch.arange(index.shape[0], device=index.device)[:, None, None]
             cols = torch.arange(p, device=index.device)[None, None, :]
