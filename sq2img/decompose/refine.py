@@ -137,41 +137,49 @@ def _increments(full, ctx):
     return rot, shift
 
 
-def _radial_residuals(full, rot, shift, ctx):
+def _radial_residuals(shape, rot, shift, ctx):
     """Radial distance of every point to its assigned primitive, (D, B, N) (paper, Sec. 3.1.2)."""
-    theta = full[:, ctx.rows, ctx.label]
     local = ctx.base_radial - shift[:, ctx.rows, ctx.label]
     local = torch.einsum("dbnji,dbnj->dbni", rot[:, ctx.rows, ctx.label], local)
-    scale, exps = torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5])
+    scale, exps = (part[:, ctx.rows, ctx.label] for part in shape)
     return geometry.radial_distance(local, scale, exps) * ctx.valid * ctx.radial_weight
 
 
-def _plane_samples(theta, ctx):
-    """Nearest surface sample of every point and its normal in the primitive's frame, (..., N, 3) each."""
-    scale, exps = torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5])
+def _shape(theta):
+    """Semi-axes and exponents of parameters ``theta`` (..., 11).
+
+    Taken per primitive, then gathered per point: the same values as per point, hundreds of
+    times fewer exponentials."""
+    return torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5])
+
+
+def _plane_samples(scale, exps, ctx):
+    """Nearest surface sample of every point and its normal in the primitive's frame, (..., N, 3) each.
+
+    ``scale`` and ``exps`` are those of each point's nearest primitive, (..., N, 3) and (..., N, 2)."""
     v = ctx.near_dir * scale
     log_f = geometry.log_inside_outside(v, scale, exps)
     local = v * torch.exp(-0.5 * exps[..., 0:1] * log_f[..., None])
     return local, geometry.surface_normals(local, scale, exps)
 
 
-def _plane_residuals(full, rot, shift, ctx):
+def _plane_residuals(shape, rot, shift, ctx):
     """Signed distance of every point to the tangent plane of its nearest surface sample, (D, B, N).
 
     The radial distance overestimates the true distance near flat faces of elongated primitives;
     this point-to-plane term is the linearised accuracy half of the Chamfer distance and corrects
     that bias. It is evaluated in the primitive's base frame (distances are frame invariant).
     """
-    local, normal = _plane_samples(full[:, ctx.rows, ctx.near_prim], ctx)
+    local, normal = _plane_samples(*(part[:, ctx.rows, ctx.near_prim] for part in shape), ctx)
     r = rot[:, ctx.rows, ctx.near_prim]
     sample = torch.einsum("dbnij,dbnj->dbni", r, local) + shift[:, ctx.rows, ctx.near_prim]
     normal = torch.einsum("dbnij,dbnj->dbni", r, normal)
     return ((ctx.base_plane - sample) * normal).sum(-1) * ctx.valid * ctx.plane_weight
 
 
-def _surface_residuals(full, rot, ctx):
+def _surface_residuals(full, shape, rot, ctx):
     """Distance of each surface sample to its nearest input point, (D, B, P, K) (paper)."""
-    local = geometry.project_directions(ctx.directions, torch.exp(full[..., 0:3]), _exponents(full[..., 3:5]))
+    local = geometry.project_directions(ctx.directions, *shape)
     samples = geometry.to_world(local, ctx.state.rotation @ rot, ctx.state.translation + full[..., 8:11])
     res = torch.sqrt(((samples - ctx.nearest) ** 2).sum(-1) + 1e-18)
     return res * (ctx.surface_weight * ctx.active)[..., None]
@@ -186,10 +194,11 @@ def _residuals(delta, ctx):
     full = ctx.theta + delta
     full = full.expand(full.shape[0], *ctx.theta.shape)
     rot, shift = _increments(full, ctx)
+    shape = _shape(full)
     return (
-        _radial_residuals(full, rot, shift, ctx),
-        _plane_residuals(full, rot, shift, ctx),
-        _surface_residuals(full, rot, ctx),
+        _radial_residuals(shape, rot, shift, ctx),
+        _plane_residuals(shape, rot, shift, ctx),
+        _surface_residuals(full, shape, rot, ctx),
     )
 
 
@@ -250,18 +259,18 @@ def _pose_columns(ctx):
     world) ``s x R0^T u`` and ``u``. Exact, and 6 fewer residual evaluations than differences.
     """
     rows, rotation = ctx.rows, ctx.state.rotation
-    theta = ctx.theta[rows, ctx.label]
+    scale, exps = _shape(ctx.theta)
     with torch.enable_grad():
         x = ctx.base_radial.detach().requires_grad_(True)
-        d = geometry.radial_distance(x, torch.exp(theta[..., 0:3]), _exponents(theta[..., 3:5]))
+        d = geometry.radial_distance(x, scale[rows, ctx.label], exps[rows, ctx.label])
         (g,) = torch.autograd.grad(d.sum(), x)
     g = torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
     r0 = rotation[rows, ctx.label]
     radial = torch.cat([torch.cross(g, ctx.base_radial, dim=-1), -torch.einsum("bnij,bnj->bni", r0, g)], -1)
-    _, normal = _plane_samples(ctx.theta[rows, ctx.near_prim], ctx)
+    _, normal = _plane_samples(scale[rows, ctx.near_prim], exps[rows, ctx.near_prim], ctx)
     r0 = rotation[rows, ctx.near_prim]
     plane = torch.cat([torch.cross(normal, ctx.base_plane, dim=-1), -torch.einsum("bnij,bnj->bni", r0, normal)], -1)
-    local = geometry.project_directions(ctx.directions, torch.exp(ctx.theta[..., 0:3]), _exponents(ctx.theta[..., 3:5]))
+    local = geometry.project_directions(ctx.directions, scale, exps)
     diff = geometry.to_world(local, rotation, ctx.state.translation) - ctx.nearest
     u = diff / torch.sqrt((diff * diff).sum(-1, keepdim=True) + 1e-18)
     surface = torch.cat([torch.cross(local, torch.einsum("bpji,bpkj->bpki", rotation, u), dim=-1), u], -1)
