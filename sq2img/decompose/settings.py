@@ -33,6 +33,10 @@ class DecomposeSettings:
         Clusters of ``"kmeans"``.
     iterations : int
         LM iterations.
+    lm_tolerance : float
+        Every LM run stops early once two iterations in a row lowered no object's cost by more
+        than this fraction (0 runs every iteration asked for). Off by default: 1e-3 made the
+        default 1.3x faster but raised the real objects' L2 x100 from 0.0445 to 0.0468.
     points_per_object : int
         Points of each object used by the network and LM (subsampled or repeated).
     prune_tolerance : float or None
@@ -77,6 +81,7 @@ class DecomposeSettings:
     init: tuple = ("network", "kmeans4", "kmeans6", "kmeans8")
     kmeans_k: int = 8
     iterations: int = 10
+    lm_tolerance: float = 0.0
     points_per_object: int = 2048
     prune_tolerance: float | None = 0.02
     prune_iterations: int = 4
@@ -108,6 +113,8 @@ class DecomposeSettings:
         for name in ("grow_rounds", "polish_points"):
             if getattr(self, name) is not None:
                 _positive(name, getattr(self, name))
+        if not (isinstance(self.lm_tolerance, int | float) and 0 <= self.lm_tolerance < 1):
+            _fail("lm_tolerance", self.lm_tolerance, "give a fraction in [0, 1) (0 runs every iteration)")
         for name in ("prune_tolerance", "grow_threshold", "network_fallback"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, int | float) and value >= 0 and value == value):
