@@ -38,6 +38,17 @@ def infotext_value(text):
     return json.dumps(text, ensure_ascii=False) if any(c in text for c in ',:"\n') else text
 
 
+CHECKPOINT_SUFFIXES = (".safetensors", ".ckpt", ".pt", ".pth", ".bin")
+
+
+def a1111_model_name(model):
+    """A recorded model as A1111 names it: a file by its name without the extension, an absolute path by
+    its last component, a hub id or folder name as given."""
+    path = Path(str(model))
+    name = path.name if path.is_absolute() else str(model)
+    return Path(name).stem if Path(name).suffix in CHECKPOINT_SUFFIXES else name
+
+
 def _unit_field(text):
     """A value inside a ControlNet unit, which the extension splits at commas and ``": "`` without quoting."""
     return "".join("_" if c in ',:"\n' else c for c in str(text))
@@ -53,7 +64,7 @@ def controlnet_unit_text(index, unit):
     folder's name, then the extension's short hash of the weights file where there is one file
     (:func:`sq2img.generation.models.controlnet_hash`).
     """
-    name = _unit_field(Path(unit["model"]).name)  # a hub id's repository name, a folder's last component
+    name = _unit_field(Path(a1111_model_name(unit["model"])).name)  # a hub id's repository name
     model = f"{name} [{unit['model_hash']}]" if unit.get("model_hash") else name
     fields = {
         "Module": "none",
@@ -89,6 +100,11 @@ def region_lock_text(record):
     return ["Region lock: " + json.dumps(text, ensure_ascii=False)]
 
 
+def lora_tags(loras):
+    """A1111's prompt tags for a record's LoRAs: ``<lora:detail:0.7> <lora:style:1>``."""
+    return " ".join(f"<lora:{lora['name']}:{lora['weight']:g}>" for lora in loras)
+
+
 def parameters_text(record):
     """The A1111-style ``parameters`` text of a metadata record: A1111's fields in its order, one
     ``ControlNet N`` field per unit (the ControlNet extension's form), the region lock of an edit step."""
@@ -100,13 +116,13 @@ def parameters_text(record):
         f"Seed: {options['seed']}",
         f"Size: {options['width']}x{options['height']}",
         *([f"Model hash: {model['model_hash']}"] if model.get("model_hash") else []),
-        f"Model: {infotext_value(model['model'])}",
+        f"Model: {infotext_value(a1111_model_name(model['model']))}",
         *([f"Denoising strength: {options['strength']:g}"] if "strength" in options else []),
         *(controlnet_unit_text(index, unit) for index, unit in enumerate(record["controlnets"])),
         *region_lock_text(record),
         f"Version: sq2img {record['version']}",
     ]
-    lines = [record["prompt"]]
+    lines = [" ".join(filter(None, [record["prompt"], lora_tags(model.get("loras") or [])]))]
     if record["negative_prompt"]:
         lines.append(f"Negative prompt: {record['negative_prompt']}")
     lines.append(", ".join(fields))

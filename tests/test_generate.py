@@ -275,9 +275,9 @@ def test_infotext_fields_parse_as_a1111_and_its_controlnet_extension_read_them(g
         "Control Mode": "Balanced",
     }
     record = json.loads(image.info["sq2img"])
-    record["model"] = {**record["model"], "model": "C:/models/my, model", "model_hash": "0123456789"}
+    record["model"] = {**record["model"], "model": "/models/my, model.safetensors", "model_hash": "0123456789"}
     fields = a1111_fields(generate.generator.attach_metadata(image, record).info["parameters"].splitlines()[-1])
-    assert fields["Model hash"] == "0123456789" and fields["Model"] == "C:/models/my, model"  # quoted, as A1111
+    assert fields["Model hash"] == "0123456789" and fields["Model"] == "my, model"  # its name, quoted as A1111
 
 
 def test_a1111_model_hashes(tmp_path):

@@ -13,7 +13,7 @@ from sq2img.cli import main
 from sq2img.errors import Sq2imgError
 from sq2img.generation import InitImage, load_generator
 from sq2img.metadata import read_metadata
-from sq2img.views import Job, job_init_image, plan
+from sq2img.views import LATER_FIELDS, Job, job_init_image, plan
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "examples" / "living_room.sq.json"
@@ -153,8 +153,8 @@ def test_batch_job_with_an_init_image(tiny_pipeline_dir, tmp_path, capsys):
     jobs = plan(SCENE, cameras=["front"], prompts=["a"], size="64x64", steps=4)
     with_init = plan(SCENE, cameras=["front"], prompts=["a"], size="64x64", steps=4, init_image=init, strength=0.5)
     assert with_init[0].init_image_sha256 and with_init[0].hash != jobs[0].hash
-    legacy = {k: v for k, v in jobs[0].to_dict().items() if k not in ("scene", "init_image", "init_image_sha256")}
-    legacy.pop("strength")
+    later = ("scene", "init_image", *LATER_FIELDS)  # fields added later: left out while unset
+    legacy = {k: v for k, v in jobs[0].to_dict().items() if k not in later}
     canonical = json.dumps(legacy, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     assert jobs[0].hash == hashlib.sha256(canonical.encode()).hexdigest()  # unchanged by the new fields
     with pytest.raises(Sq2imgError, match="`strength` needs an `init_image`"):
