@@ -306,7 +306,7 @@ def _check_lock(record, source):
         _field(lock, key, str, source, required=False)
     try:
         for key in ("feather_px", "margin_px"):
-            limits.check_number(lock.get(key), f"edit.region_lock.{key}", 0, limits.MAX_LOCK_MARGIN)
+            limits.check_number(lock.get(key), f"edit.region_lock.{key}", 0, limits.MAX_IMAGE_SIDE)  # pixels
         limits.check_number(lock.get("regenerated_fraction"), "edit.region_lock.regenerated_fraction", 0, 1)
         index = record["options"].get("image_index", 0)
         limits.check_integer(index, "options.image_index", 0, limits.MAX_IMAGES - 1)
