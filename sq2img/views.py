@@ -30,9 +30,11 @@ class Job:
 
     Parameters
     ----------
-    scene : str
+    scene : str or None
         The scene file (.sq.json); ``scene_sha256`` is its content's hash when planned, checked
         when run (a scene edited since planning fails the job instead of drawing something else).
+        None only for a job whose control images are given (``reproduce`` of an image made from
+        control images): it is drawn, never rendered, and ``camera_record`` is just its size.
     camera : str
         The view's name (a scene camera, ``auto`` or ``orbit_NN``); ``camera_record`` is the
         camera itself (as in a scene file's ``cameras``: position, look_at, fov_deg, width, height).
@@ -50,8 +52,8 @@ class Job:
         Output file prefix; None: ``<scene>_<camera>_<hash[:12]>``.
     """
 
-    scene: str
-    scene_sha256: str
+    scene: str | None  # None: a job whose control images are given (reproduce), never rendered
+    scene_sha256: str | None
     camera: str
     camera_record: dict
     prompt: str
@@ -82,7 +84,8 @@ class Job:
         unknown = sorted(set(data) - known)
         if unknown:
             raise Sq2imgError(f"{source}: unknown job key {unknown[0]!r}; known keys: {', '.join(sorted(known))}")
-        missing = [name for name in ("scene", "scene_sha256", "camera", "camera_record", "prompt") if name not in data]
+        required = ("scene", "scene_sha256", "camera", "camera_record", "prompt")
+        missing = [name for name in required if data.get(name) is None]  # a job file's jobs render a scene
         if missing:
             raise Sq2imgError(f"{source}: the job has no {missing[0]!r}")
         job = cls(**data)
@@ -99,10 +102,13 @@ class Job:
             raise Sq2imgError(f"{source}: `{key}` {problem}")
 
         for key in ("scene", "scene_sha256", "camera", "prompt"):
-            if not isinstance(getattr(self, key), str) or not getattr(self, key):
+            value = getattr(self, key)
+            if (value is not None or key in ("camera", "prompt")) and (not isinstance(value, str) or not value):
                 fail(key, "must be a non-empty string")
         if not isinstance(self.camera_record, dict) or set(self.camera_record) - set(CAMERA_KEYS):
             fail("camera_record", f"must be a camera object with keys among {', '.join(CAMERA_KEYS)}")
+        if self.scene is not None and "position" not in self.camera_record:
+            fail("camera_record", "needs a position and look_at to render the scene from")
         if not isinstance(self.conditions, dict) or not self.conditions:
             fail("conditions", 'must map condition names to scales, e.g. {"depth": 1.0}')
         if not isinstance(self.controlnets, dict) or set(self.controlnets) - set(self.conditions):
@@ -121,7 +127,12 @@ class Job:
                 self.num_images,
             )
             check_seed(self.seed, self.num_images)
-            self.camera_object()
+            if "position" in self.camera_record:
+                self.camera_object()
+            else:  # control images given (reproduce): a size only
+                from .generation import check_size
+
+                check_size(self.camera_record.get("width"), self.camera_record.get("height"))
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
         return self
@@ -329,6 +340,8 @@ def _parsed_scene(key, path):
 
 def load_job_scene(job):
     """The job's scene, refusing a file whose content changed since the job was planned."""
+    if job.scene is None or job.scene_sha256 is None:
+        raise Sq2imgError("the job has no scene file to render (its control images were given)")
     scene, digest = scene_and_hash(job.scene)
     if digest != job.scene_sha256:
         raise Sq2imgError(
@@ -349,7 +362,7 @@ def render_scene_view(
     )
 
 
-def render_view(job, renderer, seg_map=None, record_paths=False):
+def render_view(job, renderer, seg_map=None, record_paths=False, preview=True):
     """Render the job's view into its control images (nothing written): a :class:`View`."""
     scene = load_job_scene(job)
     view = render_scene_view(
@@ -362,30 +375,72 @@ def render_view(job, renderer, seg_map=None, record_paths=False):
         job.encoding,
         seg_map,
         record_paths=record_paths,
+        preview=preview,
     )
     view.job = job
     view.extra["job"] = {"sha256": job.hash, "name": job.name}
     return view
 
 
-def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=False):
-    """Render the job's view and write its files (``render``'s flat layout: ``OUT/<name>_*``); a :class:`View`."""
+def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=False, view_files=True):
+    """Render the job's view and write its files into ``out``: a :class:`View`.
+
+    ``view_files``: every file of the view (``render``'s flat layout, :func:`sq2img.render.write_outputs`:
+    depth, instances, camera, conditions); False: its control images and region map only (an edit step).
+    """
     from .generation import control_file_name, region_map_name
     from .metadata import save_image
     from .render import write_outputs
 
-    view = render_view(job, renderer, seg_map, record_paths)
-    write_outputs(view.result, out, job.name, job.encoding, tuple(job.conditions), seg_map)
+    view = render_view(job, renderer, seg_map, record_paths, preview=view_files)
+    if view_files:
+        write_outputs(view.result, out, job.name, job.encoding, tuple(job.conditions), seg_map)
+        view.extra["control_images"] = {
+            condition: control_file_name(job.name, condition) for condition in job.conditions
+        }
+    else:
+        write_controls(view, out, job.name)
     view.extra["render"]["seg_map"] = seg_map_name if "seg" in job.conditions else None
-    view.extra["control_images"] = {condition: control_file_name(job.name, condition) for condition in job.conditions}
     if view.regions is not None:  # per-object prompts: the label map goes beside the images
         view.extra["region_map"] = region_map_name(job.name)
         save_image(view.regions.image(), Path(out) / view.extra["region_map"])
     return view
 
 
-def draw(view, generator, progress=None):
-    """The diffusers call of a prepared view: its images (PIL, with metadata attached)."""
+def write_controls(view, out, stem):
+    """Write a view's control images as ``OUT/<stem>_control.png`` (depth), ``OUT/<stem>_<condition>.png``;
+    their names, also recorded in the view's metadata (``control_images``)."""
+    from .generation import control_file_name
+    from .metadata import save_image
+
+    names = {condition: control_file_name(stem, condition) for condition in view.controls}
+    for condition, name in names.items():
+        save_image(view.controls[condition], Path(out) / name)
+    view.extra["control_images"] = names
+    return names
+
+
+def generation_options(job):
+    """The job's keyword options of :meth:`sq2img.generation.Generator.generate` beside prompt and style."""
+    return {
+        "seed": job.seed,
+        "steps": job.steps,
+        "guidance_scale": job.guidance_scale,
+        "controlnet_scale": dict(job.conditions),
+        "control_start": job.control_start,
+        "control_end": job.control_end,
+        "width": int(job.camera_record["width"]),
+        "height": int(job.camera_record["height"]),
+        "num_images": job.num_images,
+    }
+
+
+def draw(view, generator, progress=None, style=None):
+    """The diffusers call of a prepared view: its images (PIL, with metadata attached).
+
+    ``style``: a :class:`~sq2img.styles.Style` to use for the job's ``style`` name (default: the preset
+    of that name in ``prompts/``).
+    """
     job = view.job
     if tuple(generator.conditions) != tuple(job.conditions):
         raise Sq2imgError(
@@ -396,27 +451,20 @@ def draw(view, generator, progress=None):
         view.controls,
         job.prompt,
         job.negative_prompt,
-        style=job.style,
-        seed=job.seed,
-        steps=job.steps,
-        guidance_scale=job.guidance_scale,
-        controlnet_scale=dict(job.conditions),
-        control_start=job.control_start,
-        control_end=job.control_end,
-        width=int(job.camera_record["width"]),
-        height=int(job.camera_record["height"]),
-        num_images=job.num_images,
+        style=style or job.style,
         progress=progress,
         extra_metadata=view.extra,
         regions=view.regions,
+        **generation_options(job),
     )
 
 
-def save_images(images, job, out):
-    """Write a job's images as ``OUT/<name>_seed<n>.png`` (atomically); their paths."""
+def save_images(images, job, out, names=None):
+    """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
     from .metadata import save_image
 
-    return [save_image(image, Path(out) / name) for image, name in zip(images, job.image_names(), strict=True)]
+    names = names or job.image_names()
+    return [save_image(image, Path(out) / name) for image, name in zip(images, names, strict=True)]
 
 
 def run(job, renderer, generator, out, progress=None, seg_map=None):

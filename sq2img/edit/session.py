@@ -171,38 +171,53 @@ def _save_png(image, path):
         (image if isinstance(image, Image.Image) else Image.fromarray(image)).save(tmp, format="PNG")
 
 
-def _step_metadata(step, extra, conditions, seg_map):
-    """A step's metadata: the view's (scene, camera, render) and the edit's."""
+PER_IMAGE = ("num_images", "seed", "width", "height")  # lock.regenerate takes them from the previous images
+JOB_OPTIONS = ("steps", "guidance_scale", "control_start", "control_end", "num_images")
+
+
+def step_job(step, scene_file, camera_name, camera, conditions, encoding, options):
+    """The step's view as a :class:`sq2img.views.Job` (the step's scene file, its prompt, style and seed).
+
+    ``options`` are keyword options of :meth:`Generator.generate` (steps, controlnet_scale, ...).
+    """
+    from ..generation.generator import DEFAULTS, by_unit
+    from ..views import view_jobs
+
+    unknown = sorted(set(options) - {*JOB_OPTIONS, "controlnet_scale"})
+    if unknown:
+        known = ", ".join([*JOB_OPTIONS, "controlnet_scale"])
+        raise Sq2imgError(f"`generation_options`: unknown option {unknown[0]!r}; known: {known}")
+    scale = options.get("controlnet_scale", DEFAULTS["controlnet_scale"])
+    scales = by_unit(scale, tuple(conditions), "controlnet_scale", True)
+    (job,) = view_jobs(
+        scene_file,
+        [(camera_name, camera)],
+        prompt=step.free_text_prompt(),
+        negative_prompt=step.negative or "",
+        style=step.style if step.style_preset else None,
+        seed=step.seed,
+        stem=lambda _: step.stem,
+        conditions=dict(zip(conditions, scales, strict=True)),
+        encoding=encoding,
+        **{key: options[key] for key in JOB_OPTIONS if key in options},
+    )
+    return job
+
+
+def _seg_map_name(seg_map, conditions):
+    """The seg map's file name for metadata when a custom one made the seg condition, else None."""
     from ..segmentation import SegMap
 
-    commands = [command.text for command in step.commands_since_previous]
-    extra["edit"] = {"step": step.index, "name": step.name, "commands": commands, "lock": step.lock}
-    extra["control_images"] = {condition: str(path) for condition, path in control_paths(step, conditions).items()}
     if seg_map is not None and "seg" in conditions and seg_map.source != SegMap().source:
-        extra["render"]["seg_map"] = Path(seg_map.source).name
-    return extra
+        return Path(seg_map.source).name
+    return None
 
 
 def _preset(step, styles):
-    """The step's preset style (a Style from ``styles`` or its name), None for free text or no style."""
-    if step.style is None or not step.style_preset:
+    """The step's preset style from ``styles`` (None: the ``prompts/`` preset of its name, or no preset)."""
+    if step.style is None or not step.style_preset or not styles:
         return None
-    return styles[step.style] if styles and step.style in styles else step.style
-
-
-def _generate(generator, step, control, camera, extra, styles, options, regions):
-    return generator.generate(
-        control,
-        step.free_text_prompt(),
-        step.negative or "",
-        style=_preset(step, styles),
-        seed=step.seed,
-        width=camera.width,
-        height=camera.height,
-        extra_metadata=extra,
-        regions=regions,
-        **options,
-    )
+    return styles.get(step.style)
 
 
 @dataclass
@@ -229,17 +244,20 @@ def _reused(previous, extra):
     return images
 
 
-def _generate_step(generator, step, control, camera, render, previous, extra, styles, options, margin, regions):
-    """A step's images: region-locked, reused or regenerated in full; with its lock record and region."""
+def _generate_step(generator, step, view, camera, previous, styles, margin):
+    """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked or reused),
+    its lock record and region."""
+    from ..views import draw, generation_options
     from . import lock
 
+    extra = view.extra
     reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
-        return _generate(generator, step, control, camera, extra, styles, options, regions), record, None
+        return draw(view, generator, style=_preset(step, styles)), record, None
     objects = lock.edited_objects(previous.step.scene, step.scene)
-    region = lock.change_region(previous.render, render, margin, objects=objects)
+    region = lock.change_region(previous.render, view.result, margin, objects=objects)
     record = {"mode": "locked", "reason": None, "margin_px": margin, "feather_px": margin}
     record.update(regenerated_fraction=float(region.mean()), previous_images=[str(p) for p in previous.paths])
     if not region.any():
@@ -248,19 +266,21 @@ def _generate_step(generator, step, control, camera, render, previous, extra, st
         return _reused(previous, extra), record, region
     record["mask"] = str(mask_path(step))
     extra["edit"]["region_lock"] = record
+    job = view.job
+    options = {key: value for key, value in generation_options(job).items() if key not in PER_IMAGE}
     images = lock.regenerate(
         generator,
         previous.images,
-        control,
+        view.controls,
         region,
-        step.free_text_prompt(),
-        step.negative or "",
-        style=_preset(step, styles),
-        seed=step.seed,
+        job.prompt,
+        job.negative_prompt,
+        style=_preset(step, styles) or job.style,
+        seed=job.seed,
         feather_px=margin,
         extra_metadata=extra,
-        regions=regions,
-        **{key: value for key, value in options.items() if key != "num_images"},
+        regions=view.regions,
+        **options,
     )
     return images, record, region
 
@@ -329,7 +349,7 @@ def write_edit_sequence(
     from tqdm.auto import tqdm
 
     from ..limits import MAX_LOCK_MARGIN, MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_number
-    from ..views import render_scene_view
+    from ..views import prepare, render_scene_view, save_images, write_controls
     from .sheet import outlined
 
     lock_margin = check_number(lock_margin, "lock_margin", 0, MAX_LOCK_MARGIN)
@@ -354,47 +374,44 @@ def write_edit_sequence(
             camera = cameras[name]
             scene_path, _, image_paths = step_paths(item, max(num_images, 1))
             save_scene(step_scene(item), outdir / scene_path)
-            record_paths = getattr(generator, "record_paths", False)
-            view = render_scene_view(
-                item.scene,
-                camera,
-                name,
-                outdir / scene_path,
-                renderer,
-                conditions,
-                encoding,
-                seg_map,
-                record_paths=record_paths,
-                preview=False,
-            )
-            render, controls = view.result, view.controls
+            if generator is None:  # control images only: any size, no prompt needed
+                view = render_scene_view(
+                    item.scene,
+                    camera,
+                    name,
+                    outdir / scene_path,
+                    renderer,
+                    conditions,
+                    encoding,
+                    seg_map,
+                    preview=False,
+                )
+                write_controls(view, outdir, item.stem)
+            else:  # the step's view as a job, through the view runner
+                job = step_job(item, outdir / scene_path, name, camera, conditions, encoding, options)
+                record_paths = getattr(generator, "record_paths", False)
+                seg_map_name = _seg_map_name(seg_map, conditions)
+                view = prepare(job, renderer, outdir, seg_map, seg_map_name, record_paths, view_files=False)
             paths = control_paths(item, conditions)
-            for condition, path in paths.items():
-                _save_png(controls[condition], outdir / path)
-            shown = "depth" if "depth" in controls else conditions[0]  # the control image on the contact sheet
-            control = controls[shown]
+            shown = "depth" if "depth" in view.controls else conditions[0]  # the control image on the contact sheet
+            control = view.controls[shown]
             files = StepFiles(item, name, scene_path, paths[shown])
             images, tiles = [], []
             if generator is not None:
-                from ..metadata import save_image
                 from .lock import feather, mask_image
 
-                extra = _step_metadata(item, view.extra, conditions, seg_map)
-                regions = view.regions
-                if regions is not None:
-                    extra["region_map"] = str(regions_path(item))
-                    _save_png(regions.image(), outdir / regions_path(item))
+                commands = [command.text for command in item.commands_since_previous]
+                view.extra["edit"] = {"step": item.index, "name": item.name, "commands": commands, "lock": item.lock}
                 images, files.lock, region = _generate_step(
-                    generator, item, controls, camera, render, previous, extra, styles, options, lock_margin, regions
+                    generator, item, view, camera, previous, styles, lock_margin
                 )
-                for image, path in zip(images, image_paths, strict=True):
-                    save_image(image, outdir / path)
-                    files.images.append(path)
+                save_images(images, job, outdir, names=image_paths)
+                files.images = list(image_paths)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
                     _save_png(mask_image(feather(region, lock_margin)), outdir / files.mask)
                     tiles = [outlined(image, region, tile_width) for image in images]
-                previous = _Rendered(item, camera, render, images, files.images)
+                previous = _Rendered(item, camera, view.result, images, files.images)
             written.append(files)
             columns.append((item.caption, [control, *(tiles or images)]))
             bar.update(1)

@@ -22,7 +22,7 @@ from ..metadata import (
     save_image,
 )
 from ..text import terminal_safe
-from .generator import as_control_image, load_generator, render_controls
+from .generator import as_control_image, load_generator
 from .models import folder_config_sha256
 from .regional import RegionalPrompts
 
@@ -83,6 +83,7 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
     from ..camera import Camera
     from ..render import Renderer
     from ..scene import load_scene
+    from ..views import render_scene_view
 
     view = record["camera"]
     up = tuple(view["up"]) if view.get("up") is not None else None
@@ -90,10 +91,10 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
     camera = Camera(tuple(view["position"]), tuple(view["look_at"]), view.get("fov_deg", 50.0), *size, up)
     scene, encoding = load_scene(scene_file), record["render"]["encoding"]
     with Renderer(record["render"]["backend"]) as renderer:
-        _, controls, _, regions = render_controls(
+        rendered = render_scene_view(
             scene, camera, view.get("name"), scene_file, renderer, conditions, encoding, preview=False
         )
-    return controls, regions
+    return rendered.controls, rendered.regions
 
 
 def _recorded_regions(record, image_path, scene_file=None):
@@ -164,6 +165,38 @@ def _recorded_model(name, digest, role, override, image_path, condition=None):
     )
 
 
+def recorded_job(record, units, generator, image_path):
+    """The recorded generation as a :class:`sq2img.views.Job` of the loaded models (one image).
+
+    The prompts are the recorded ones with any style already applied, so a changed style preset
+    cannot change the pixels. An image made from control images alone (no scene) has a job with
+    ``scene`` None and only a size for a camera.
+    """
+    from ..views import CAMERA_KEYS, Job
+
+    options, scene = record["options"], record.get("scene") or {}
+    camera = {key: value for key, value in (record.get("camera") or {}).items() if key in CAMERA_KEYS}
+    camera.update(width=options["width"], height=options["height"])
+    job = Job(
+        scene=scene.get("file"),
+        scene_sha256=scene.get("sha256"),
+        camera=(record.get("camera") or {}).get("name") or "recorded",
+        camera_record=camera,
+        prompt=record["prompt"],
+        negative_prompt=record.get("negative_prompt") or "",
+        seed=options["seed"],
+        steps=options["steps"],
+        guidance_scale=options["guidance_scale"],
+        control_start=units[0]["start"],
+        control_end=units[0]["end"],
+        conditions={unit["condition"]: unit["scale"] for unit in units},
+        controlnets={condition: str(choice) for condition, choice in generator.controlnets.items()},
+        model=str(generator.model),
+        encoding=record.get("render", {}).get("encoding", "disparity"),
+    )
+    return job.check(str(image_path))
+
+
 def reproduce(
     image_path,
     out_dir,
@@ -226,7 +259,7 @@ def reproduce(
     controls = _recorded_controls(record, image_path, scene_file)
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
-    recorded, options = record["model"], record["options"]
+    recorded = record["model"]
     chosen = {
         unit["condition"]: _recorded_model(
             unit["model"],
@@ -249,20 +282,11 @@ def reproduce(
         record_paths,
     )
     with output_folder(out_dir):
-        image = generator.generate(
-            {condition: control for condition, (control, _) in controls.items()},
-            record["prompt"],
-            record.get("negative_prompt") or "",
-            seed=options["seed"],
-            steps=options["steps"],
-            guidance_scale=options["guidance_scale"],
-            controlnet_scale=[unit["scale"] for unit in units],
-            control_start=units[0]["start"],
-            control_end=units[0]["end"],
-            width=options["width"],
-            height=options["height"],
-            regions=regions,
-        )[0]
+        from ..views import View, draw
+
+        job = recorded_job(record, units, generator, image_path)
+        given = {condition: control for condition, (control, _) in controls.items()}
+        (image,) = draw(View(job, None, given, {}, regions), generator)
         fresh = json.loads(image.info[METADATA_KEY])
         source = str(image_path.resolve()) if record_paths else image_path.name
         attach_metadata(
