@@ -133,13 +133,33 @@ def write_metadata(out, all_rows):
     atomic_write_text(Path(out) / "metadata.jsonl", "".join(line + "\n" for line in lines))
 
 
-def run_job(job, renderer, generator, out, progress=None):
-    """Run one job into the dataset layout; its metadata rows (also saved as its done record)."""
-    from .views import draw, render_view, save_images
+def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
+    """Run jobs into the dataset layout, up to ``batch_size`` images per diffusers call.
 
-    view = render_view(job, renderer)
-    condition_files = write_view(view, out)
-    images = save_images(draw(view, generator, progress), job, make_folder(Path(out) / "images"))
-    job_rows = rows(view, [path.name for path in images], condition_files)
-    save_record(out, job, job_rows)
-    return job_rows
+    Returns ``[(job, rows or the exception that stopped it)]``; each finished job's rows are also
+    saved as its done record. A failing view fails its job only; a failing batched call, its jobs.
+    """
+    from .views import draw_many, render_view, save_images
+
+    views, outcomes = [], {}
+    for job in jobs:
+        try:
+            view = render_view(job, renderer)
+            views.append((view, write_view(view, out)))
+        except Exception as exc:  # noqa: BLE001 - the job's failure, reported by the caller
+            outcomes[job.hash] = exc
+    try:
+        drawn = draw_many([view for view, _ in views], generator, batch_size, progress)
+    except Exception as exc:  # noqa: BLE001 - e.g. out of memory: every job of the call fails
+        drawn = [exc] * len(views)
+    for (view, condition_files), images in zip(views, drawn, strict=True):
+        job = view.job
+        try:
+            if isinstance(images, Exception):
+                raise images
+            paths = save_images(images, job, make_folder(Path(out) / "images"))
+            outcomes[job.hash] = rows(view, [path.name for path in paths], condition_files)
+            save_record(out, job, outcomes[job.hash])
+        except Exception as exc:  # noqa: BLE001
+            outcomes[job.hash] = exc
+    return [(job, outcomes[job.hash]) for job in jobs]

@@ -2,17 +2,21 @@
 
 An engine is a class registered in :data:`ENGINES` with ``__init__(out, settings)``,
 ``run(jobs) -> iterator of Outcome`` (in any order), ``warm_up(job)`` (load its pipeline in
-every worker) and ``close()``. Each worker holds one
-:class:`Worker`: a renderer and the loaded pipeline, kept across jobs.
+every worker) and ``close()``. Each worker holds one :class:`Worker`: a renderer and the loaded
+pipeline, kept across jobs; it runs jobs in chunks (:func:`chunks`) of up to ``batch_size``
+images, drawn in one diffusers call.
 
 * ``local``: this process, jobs in order, the pipeline loaded once per model.
 * ``ray``: a Ray actor pool (``pip install 'sq2img[ray]'``), one :class:`Worker` per actor, each
   with its own pipeline (``gpus_per_worker`` GPUs, or CPU); a local Ray is started unless
-  ``ray_address`` names a cluster. Workers write into ``out`` themselves, so on a cluster ``out``
-  and the scene files must be on a file system every node sees at the same path.
+  ``ray_address`` names a cluster (or this process is already connected to one). Workers write
+  into ``out`` themselves, so on a cluster ``out`` and the scene files must be on a file system
+  every node sees at the same path.
 
-The same job gives the same pixels on every engine: a job fixes everything that decides them, the
-seeds are per image (CPU ``torch.Generator``), and workers run the same :func:`sq2img.dataset.run_job`.
+The same job gives the same pixels on every engine with the same settings: a job fixes everything
+that decides them, the seeds are per image (CPU ``torch.Generator``), every worker runs the same
+:func:`sq2img.dataset.run_jobs` on ``threads`` torch threads (CPU sums depend on the thread count)
+over the same chunks (CPU sums also depend on the batch).
 """
 
 from dataclasses import asdict, dataclass
@@ -20,20 +24,42 @@ from dataclasses import asdict, dataclass
 from .errors import Sq2imgError
 from .text import terminal_safe
 
+RAY_WORKERS = 2  # the ray engine's default pool
+
 
 @dataclass(frozen=True)
 class EngineSettings:
-    """How workers load models and render (none of it changes a job's pixels on one device kind)."""
+    """How workers load models and run jobs.
+
+    ``threads`` (torch threads per worker) and ``batch_size`` (images per diffusers call) are part of
+    what decides CPU pixels, so every worker of every engine uses the same values; the rest does not
+    change a job's pixels on one device kind. ``workers`` (default 1 local, 2 ray), ``gpus_per_worker``
+    and ``ray_address`` are the ray engine's.
+    """
 
     device: str = "auto"
     dtype: str = "auto"
     cpu_offload: bool = False
     offline: bool | None = None
     gl: str | None = None
-    threads: int | None = None  # torch threads per worker (None: torch's default)
-    workers: int = 1
+    threads: int = 1
+    workers: int | None = None
     gpus_per_worker: float = 0.0
     ray_address: str | None = None
+    batch_size: int = 1
+
+    def __post_init__(self):
+        def whole(name, value, low):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise Sq2imgError(f"`{name}` must be a whole number of at least {low}, got {value!r}")
+
+        whole("threads", self.threads, 1)
+        whole("batch_size", self.batch_size, 1)
+        if self.workers is not None:
+            whole("workers", self.workers, 1)
+        gpus = self.gpus_per_worker
+        if isinstance(gpus, bool) or not isinstance(gpus, (int, float)) or not 0 <= gpus <= 64:
+            raise Sq2imgError(f"`gpus_per_worker` must be a number from 0 to 64 (0: CPU workers), got {gpus!r}")
 
 
 @dataclass(frozen=True)
@@ -53,15 +79,30 @@ def error_line(exc):
     return terminal_safe(f"{type(exc).__name__}: {first}" if first else type(exc).__name__)
 
 
+def chunks(jobs, batch_size):
+    """Jobs in run order (by model, then as given), cut into chunks of one model and at most
+    ``batch_size`` images (a job of more images is a chunk alone)."""
+    ordered = sorted(jobs, key=lambda job: repr(job.model_key))  # stable: file order within a model
+    out, images = [], 0
+    for job in ordered:
+        if out and (out[-1].model_key != job.model_key or images + job.num_images > batch_size):
+            yield out
+            out, images = [], 0
+        out.append(job)
+        images += job.num_images
+    if out:
+        yield out
+
+
 class Worker:
     """Runs jobs into ``out`` with one renderer and the pipeline the jobs need, kept between jobs."""
 
     def __init__(self, out, settings):
-        self.out, self.settings, self._renderer = str(out), settings, None
-        if settings.threads:
-            import torch
+        import torch
 
-            torch.set_num_threads(int(settings.threads))
+        self.out, self.settings, self._renderer = str(out), settings, None
+        self._threads = torch.get_num_threads()  # restored by close (the local engine shares its process)
+        torch.set_num_threads(settings.threads)
 
     def load(self, job_dict):
         """Start the renderer and load the pipeline ``job_dict`` needs, without running it."""
@@ -77,36 +118,49 @@ class Worker:
         s = self.settings
         return job_generator(job, s.device, s.dtype, s.cpu_offload, s.offline, progress=False)
 
-    def run(self, job_dict):
-        from .dataset import run_job
+    def run(self, job_dicts):
+        """Run a chunk of jobs of one model (:func:`chunks`); an :class:`Outcome` per job."""
+        from .dataset import run_jobs
         from .views import Job
 
-        job = Job.from_dict(job_dict)
+        jobs = [Job.from_dict(job_dict) for job_dict in job_dicts]
         try:
-            generator = self._generator(job_dict)
-            return Outcome(job.hash, rows=run_job(job, self._renderer, generator, self.out))
-        except Exception as exc:  # noqa: BLE001 - any failure (bad scene, out of memory) is the job's, not the batch's
-            return Outcome(job.hash, error=error_line(exc))
+            generator = self._generator(job_dicts[0])
+        except Exception as exc:  # noqa: BLE001 - any failure (a model missing, out of memory) is the jobs', not the batch's
+            return [Outcome(job.hash, error=error_line(exc)) for job in jobs]
+        results = run_jobs(jobs, self._renderer, generator, self.out, self.settings.batch_size)
+        return [
+            Outcome(job.hash, error=error_line(result)) if isinstance(result, Exception) else Outcome(job.hash, result)
+            for job, result in results
+        ]
 
     def close(self):
+        import torch
+
         if self._renderer is not None:
             self._renderer.__exit__(None, None, None)
             self._renderer = None
+        torch.set_num_threads(self._threads)
 
 
 class LocalEngine:
-    """Jobs one after another in this process; jobs that share a model are run together."""
+    """Jobs one chunk after another in this process; jobs that share a model are run together."""
 
     def __init__(self, out, settings):
-        self.worker = Worker(out, settings)
+        for name, value in (("ray_address", settings.ray_address), ("gpus_per_worker", settings.gpus_per_worker)):
+            if value:
+                raise Sq2imgError(f"`{name}` is a setting of the ray engine; the local engine runs in this process")
+        if settings.workers not in (None, 1):
+            raise Sq2imgError(f"the local engine is one worker, got `workers` {settings.workers}; use the ray engine")
+        self.worker, self.batch_size = Worker(out, settings), settings.batch_size
 
     def warm_up(self, job):
         """Load the pipeline ``job`` needs (for timing runs without the load)."""
         self.worker.load(job.to_dict())
 
     def run(self, jobs):
-        for job in sorted(jobs, key=lambda job: repr(job.model_key)):  # stable: file order within a model
-            yield self.worker.run(job.to_dict())
+        for chunk in chunks(jobs, self.batch_size):
+            yield from self.worker.run([job.to_dict() for job in chunk])
 
     def close(self):
         self.worker.close()
@@ -123,59 +177,81 @@ class RayEngine:
             import ray
         except ImportError:
             raise Sq2imgError(RAY_MISSING) from None
+
+        workers = settings.workers or RAY_WORKERS
+        self._ray, self._started, self.batch_size = ray, False, settings.batch_size
+        if not ray.is_initialized():
+            self._connect(settings, workers)
+        self._check_resources(workers, settings.gpus_per_worker)
+        actor = ray.remote(num_cpus=1, num_gpus=settings.gpus_per_worker or 0)(Worker)
+        worker_settings = EngineSettings(**{**asdict(settings), "workers": workers})
+        self._new_actor = lambda: actor.remote(str(out), worker_settings)
+        self._actors = [self._new_actor() for _ in range(workers)]
+
+    def _connect(self, settings, workers):
         import os
 
-        if settings.workers < 1:
-            raise Sq2imgError(f"`workers` must be at least 1, got {settings.workers}")
-        self._ray, self._started = ray, False
-        if not ray.is_initialized():
-            passed = ("HF_HUB_OFFLINE", "PYOPENGL_PLATFORM", "SQ2IMG_GL", "SQ2IMG_PROMPTS")
-            passed += () if settings.ray_address else ("PYTHONPATH",)  # this machine's paths: a local Ray only
-            env = {key: os.environ[key] for key in passed if key in os.environ}
-            options = {"runtime_env": {"env_vars": env}, "log_to_driver": False, "logging_level": "ERROR"}
+        ray = self._ray
+        passed = ("HF_HUB_OFFLINE", "PYOPENGL_PLATFORM", "SQ2IMG_GL", "SQ2IMG_PROMPTS")
+        passed += () if settings.ray_address else ("PYTHONPATH",)  # this machine's paths: a local Ray only
+        env = {key: os.environ[key] for key in passed if key in os.environ}
+        options = {"runtime_env": {"env_vars": env}, "log_to_driver": False, "logging_level": "ERROR"}
+        try:
             if settings.ray_address:
                 ray.init(address=settings.ray_address, **options)
-            else:  # a local cluster just big enough for the pool
-                ray.init(num_cpus=settings.workers, include_dashboard=False, **options)
-            self._started = True
-        actor = ray.remote(num_cpus=1, num_gpus=settings.gpus_per_worker or 0)(Worker)
-        threads = settings.threads or (1 if not settings.gpus_per_worker else None)
-        worker_settings = EngineSettings(**{**asdict(settings), "threads": threads})
-        self._new_actor = lambda: actor.remote(str(out), worker_settings)
-        self._actors = [self._new_actor() for _ in range(settings.workers)]
+            else:  # a local cluster just big enough for the pool (Ray finds this machine's GPUs)
+                ray.init(num_cpus=workers, include_dashboard=False, **options)
+        except ConnectionError as exc:
+            raise Sq2imgError(
+                f"`ray_address` {settings.ray_address!r}: no Ray cluster there ({error_line(exc)})"
+            ) from None
+        self._started = True
+
+    def _check_resources(self, workers, gpus_per_worker):
+        """Refuse a pool the cluster cannot place (its actors would wait forever)."""
+        resources = self._ray.cluster_resources()
+        needs = {"CPU": workers, "GPU": workers * gpus_per_worker}
+        for kind, needed in needs.items():
+            if needed > resources.get(kind, 0):
+                self.close()
+                raise Sq2imgError(
+                    f"{workers} workers need {needed:g} {kind}s (1 CPU each, `gpus_per_worker` {gpus_per_worker:g}"
+                    f" GPUs each); the Ray cluster has {resources.get(kind, 0):g}: lower `workers` or add nodes"
+                )
 
     def warm_up(self, job):
         """Load the pipeline ``job`` needs in every worker (for timing runs without the load)."""
         self._ray.get([actor.load.remote(job.to_dict()) for actor in self._actors])
 
     def run(self, jobs):
-        """Each idle worker takes the next job; a worker that dies (killed, out of host memory) fails its
-        job and is replaced, so the batch goes on."""
+        """Each idle worker takes the next chunk; a worker that dies (killed, out of host memory) fails its
+        chunk's jobs and is replaced, so the batch goes on."""
         ray = self._ray
-        pending = sorted(jobs, key=lambda job: repr(job.model_key))[::-1]  # popped from the end: in order
+        pending = list(chunks(jobs, self.batch_size))[::-1]  # popped from the end: in order
         running, idle = {}, list(self._actors)
         while pending or running:
             while idle and pending:
-                actor, job = idle.pop(), pending.pop()
-                running[actor.run.remote(job.to_dict())] = (actor, job)
+                actor, chunk = idle.pop(), pending.pop()
+                running[actor.run.remote([job.to_dict() for job in chunk])] = (actor, chunk)
             (ready,), _ = ray.wait(list(running), num_returns=1)
-            actor, job = running.pop(ready)
+            actor, chunk = running.pop(ready)
             try:
-                outcome = ray.get(ready)
+                outcomes = ray.get(ready)
             except ray.exceptions.RayError as exc:
-                outcome = Outcome(job.hash, error=f"the worker died: {error_line(exc)}")
+                outcomes = [Outcome(job.hash, error=f"the worker died: {error_line(exc)}") for job in chunk]
                 self._actors.remove(actor)
                 actor = self._new_actor()
                 self._actors.append(actor)
             idle.append(actor)
-            yield outcome
+            yield from outcomes
 
     def close(self):
-        for actor in self._actors:
+        for actor in getattr(self, "_actors", []):
             self._ray.kill(actor)
         self._actors = []
         if self._started:
             self._ray.shutdown()
+            self._started = False
 
 
 ENGINES = {"local": LocalEngine, "ray": RayEngine}

@@ -435,28 +435,40 @@ def generation_options(job):
     }
 
 
-def draw(view, generator, progress=None, style=None):
-    """The diffusers call of a prepared view: its images (PIL, with metadata attached).
-
-    ``style``: a :class:`~sq2img.styles.Style` to use for the job's ``style`` name (default: the preset
-    of that name in ``prompts/``).
-    """
+def _generate_arguments(view, generator, style=None):
+    """:meth:`sq2img.generation.Generator.generate`'s arguments for a prepared view (progress aside)."""
     job = view.job
     if tuple(generator.conditions) != tuple(job.conditions):
         raise Sq2imgError(
             f"the generator's ControlNets ({', '.join(generator.conditions)}) are not the job's"
             f" `conditions` ({', '.join(job.conditions)}); load one for them"
         )
-    return generator.generate(
-        view.controls,
-        job.prompt,
-        job.negative_prompt,
-        style=style or job.style,
-        progress=progress,
-        extra_metadata=view.extra,
-        regions=view.regions,
+    return {
+        "control_image": view.controls,
+        "prompt": job.prompt,
+        "negative_prompt": job.negative_prompt,
+        "style": style or job.style,
+        "extra_metadata": view.extra,
+        "regions": view.regions,
         **generation_options(job),
-    )
+    }
+
+
+def draw(view, generator, progress=None, style=None):
+    """The diffusers call of a prepared view: its images (PIL, with metadata attached).
+
+    ``style``: a :class:`~sq2img.styles.Style` to use for the job's ``style`` name (default: the preset
+    of that name in ``prompts/``).
+    """
+    return generator.generate(progress=progress, **_generate_arguments(view, generator, style))
+
+
+def draw_many(views, generator, batch_size=1, progress=None):
+    """The images of several prepared views (a list per view), up to ``batch_size`` images per diffusers
+    call (:meth:`sq2img.generation.Generator.draw_calls`: same pixels as one at a time only at 1)."""
+    calls = [generator.image_calls(**_generate_arguments(view, generator)) for view in views]
+    images = iter(generator.draw_calls([call for view_calls in calls for call in view_calls], progress, batch_size))
+    return [[next(images) for _ in view_calls] for view_calls in calls]
 
 
 def save_images(images, job, out, names=None):

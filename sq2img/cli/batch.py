@@ -20,10 +20,23 @@ def add_batch_parser(sub):
     p.add_argument("--dry-run", action="store_true", help="check the file, print the job count and the first jobs")
     p.add_argument("--write-jobs", metavar="FILE", help="with --dry-run: write the expanded jobs as JSONL")
     p.add_argument("--engine", choices=tuple(ENGINES), default="local", help="local (default) or ray")
-    p.add_argument("--workers", type=int, default=2, help="ray: pipelines in parallel, one per actor (default 2)")
+    p.add_argument("--workers", type=int, help="ray: pipelines in parallel, one per actor (default 2)")
     p.add_argument("--gpus-per-worker", type=float, default=0.0, help="ray: GPUs per worker (default 0: CPU)")
-    p.add_argument("--ray-address", metavar="ADDR", help="ray: an existing cluster (default: start a local one)")
-    p.add_argument("--threads", type=int, help="torch threads per worker (default: torch's; ray CPU workers: 1)")
+    p.add_argument(
+        "--ray-address", metavar="ADDR", help="ray: an existing cluster, auto or HOST:6379 (default: start one here)"
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads per worker of either engine (default 1; CPU pixels depend on it)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=1,
+        help="images per diffusers call (default 1; above 1, CPU pixels can differ by one level from one at a time)",
+    )
     p.add_argument("--device", choices=DEVICES, default="auto", help="default: auto (cuda, mps, cpu)")
     p.add_argument("--dtype", choices=DTYPES, default="auto", help="default: auto (fp16 on GPU, fp32 on CPU)")
     p.add_argument("--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU to run")
@@ -65,6 +78,7 @@ def _cmd_batch(args):
         args.workers,
         args.gpus_per_worker,
         args.ray_address,
+        args.batch_size,
     )
     with WarningLines():
         summary = run_batch(jobs, args.out, args.engine, settings, progress=not args.quiet, log=echo)

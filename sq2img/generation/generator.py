@@ -8,6 +8,7 @@ text-to-image, or inpainting when given an :class:`~sq2img.generation.inpainting
 
 import os
 from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
@@ -164,6 +165,49 @@ def _progress_bar(total, disable):
     return tqdm(total=total, desc="generating", unit="step", disable=disable, leave=False)
 
 
+@dataclass
+class ImageCall:
+    """One image's pipeline call, checked and not yet run (:meth:`Generator.image_calls`)."""
+
+    control: object  # PIL.Image, or a list of them in unit order
+    prompt: str  # styled
+    negative_prompt: str
+    seed: int
+    options: dict  # as recorded: steps, guidance_scale, width, height, ...
+    units: list  # as recorded: scale, start, end, ... of each ControlNet unit
+    regional: object  # context for the call (per-object prompts)
+    inpaint: tuple | None  # (previous image, mask)
+    record: dict  # the image's metadata
+    label: str  # "image i/n", for the progress bar
+    batchable: bool  # no per-object prompts, no inpainting
+
+    def batch_key(self):
+        """Calls with one key can share a pipeline call: everything but prompts, seed and control images."""
+        if not self.batchable:
+            return None
+        shared = sorted((key, value) for key, value in self.options.items() if key not in PER_REQUEST_OPTIONS)
+        units = [(unit["condition"], unit["scale"], unit["start"], unit["end"]) for unit in self.units]
+        return repr((shared, units))
+
+
+PER_REQUEST_OPTIONS = ("prompt", "negative_prompt", "style", "base_seed", "num_images")
+
+
+def _batches(calls, batch_size):
+    """Consecutive runs of calls with one batch key, at most ``batch_size`` each (unbatchable ones alone)."""
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise Sq2imgError(f"`batch_size` must be a whole number of at least 1, got {batch_size!r}")
+    group = []
+    for call in calls:
+        key = call.batch_key()
+        if group and (key is None or key != group[0].batch_key() or len(group) == batch_size):
+            yield group
+            group = []
+        group.append(call)
+    if group:
+        yield group
+
+
 # -- the generator -------------------------------------------------------------------------------
 class Generator:
     """A ControlNet + Stable Diffusion pipeline, loaded once and reused for every image.
@@ -275,27 +319,7 @@ class Generator:
             for (condition, controlnet), control, scale in zip(self.controlnets.items(), controls, scales, strict=True)
         ]
 
-    def generate(
-        self,
-        control_image,
-        prompt,
-        negative_prompt="",
-        *,
-        style=None,
-        seed=0,
-        steps=DEFAULTS["steps"],
-        guidance_scale=DEFAULTS["guidance_scale"],
-        controlnet_scale=DEFAULTS["controlnet_scale"],
-        control_start=DEFAULTS["control_start"],
-        control_end=DEFAULTS["control_end"],
-        width=None,
-        height=None,
-        num_images=DEFAULTS["num_images"],
-        progress=None,
-        extra_metadata=None,
-        inpaint=None,
-        regions=None,
-    ):
+    def generate(self, control_image, prompt, negative_prompt="", *, progress=None, **options):
         """Generate images guided by control images, one per ControlNet unit.
 
         Parameters
@@ -335,6 +359,30 @@ class Generator:
             RGB images of ``width`` x ``height``; ``image.info`` holds their metadata, with one
             entry per unit in its ``controlnets`` list.
         """
+        return self.draw_calls(self.image_calls(control_image, prompt, negative_prompt, **options), progress)
+
+    def image_calls(
+        self,
+        control_image,
+        prompt,
+        negative_prompt="",
+        *,
+        style=None,
+        seed=0,
+        steps=DEFAULTS["steps"],
+        guidance_scale=DEFAULTS["guidance_scale"],
+        controlnet_scale=DEFAULTS["controlnet_scale"],
+        control_start=DEFAULTS["control_start"],
+        control_end=DEFAULTS["control_end"],
+        width=None,
+        height=None,
+        num_images=DEFAULTS["num_images"],
+        extra_metadata=None,
+        inpaint=None,
+        regions=None,
+    ):
+        """The checked pipeline calls of :meth:`generate` (same parameters), one :class:`ImageCall` per
+        image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
         from ..styles import Style, get_style
 
         controls = [
@@ -381,30 +429,87 @@ class Generator:
             info["pipeline"] = type(self.inpainting_pipeline).__name__
             mask = inpaint.mask(self.inpainting_pipeline.vae_scale_factor)
         regional = self._regional(prompt, negative_prompt, regions, options)
-        bar = progress if progress is not None else _progress_bar(int(steps) * int(num_images), not self.progress)
+        records = [
+            {
+                "version": __version__,
+                "prompt": prompt,
+                "negative_prompt": negative_prompt or "",
+                "options": {**options, "seed": int(seed) + index, "image_index": index},
+                "model": info,
+                "controlnets": units,
+                **({"regions": regions.record()} if regions is not None else {}),
+                **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
+                **(extra_metadata or {}),
+            }
+            for index in range(int(num_images))
+        ]
+        return [
+            ImageCall(
+                control,
+                prompt,
+                negative_prompt,
+                int(seed) + index,
+                options,
+                units,
+                regional,
+                inpaint and (inpaint.images[index], mask),
+                record,
+                f"image {index + 1}/{num_images}",
+                regions is None and inpaint is None,
+            )
+            for index, record in enumerate(records)
+        ]
+
+    def draw_calls(self, calls, progress=None, batch_size=1):
+        """Run :meth:`image_calls`' calls in order; their images, with metadata attached.
+
+        Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
+        (no per-object prompts, no inpainting) run as one pipeline call, each image from its own
+        seed's noise. On a CPU, a batched call's float sums can differ in the last bits from one
+        image at a time, enough to move a few pixel values by one; a batched image records
+        ``batch`` (its call's size and its place in it). ``progress`` as for :meth:`generate`.
+        """
+        total = sum(call.options["steps"] for call in calls)
+        bar = progress if progress is not None else _progress_bar(total, not self.progress)
         images = []
         try:
-            for index in range(int(num_images)):
-                bar.set_postfix_str(f"image {index + 1}/{num_images}", refresh=False)
-                arguments = pipeline_arguments(prompt, negative_prompt, int(seed) + index, options, units, bar)
-                with regional(arguments):
-                    image = self.draw(control, arguments, inpaint and (inpaint.images[index], mask))
-                record = {
-                    "version": __version__,
-                    "prompt": prompt,
-                    "negative_prompt": negative_prompt or "",
-                    "options": {**options, "seed": int(seed) + index, "image_index": index},
-                    "model": info,
-                    "controlnets": units,
-                    **({"regions": regions.record()} if regions is not None else {}),
-                    **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
-                    **(extra_metadata or {}),
-                }
-                images.append(attach_metadata(image, record))
+            for group in _batches(calls, batch_size):
+                first = group[0]
+                bar.set_postfix_str(f"{len(group)} images" if len(group) > 1 else first.label, refresh=False)
+                arguments = [
+                    pipeline_arguments(c.prompt, c.negative_prompt, c.seed, c.options, c.units, bar) for c in group
+                ]
+                if len(group) == 1:
+                    with first.regional(arguments[0]):
+                        drawn = [self.draw(first.control, arguments[0], first.inpaint)]
+                else:
+                    drawn = self._draw_batch(group, arguments, bar)
+                for index, (image, call) in enumerate(zip(drawn, group, strict=True)):
+                    batch = {"batch": {"images": len(group), "index": index}} if len(group) > 1 else {}
+                    images.append(attach_metadata(image, {**call.record, **batch}))
         finally:
             if progress is None:
                 bar.close()
         return images
+
+    def _draw_batch(self, group, arguments, bar):
+        """One pipeline call for several compatible calls (prompts, seeds and control images as lists)."""
+
+        def advance(pipeline, step, timestep, tensors):
+            bar.update(len(group))
+            return tensors
+
+        batched = {
+            **arguments[0],
+            "prompt": [a["prompt"] for a in arguments],
+            "negative_prompt": [a["negative_prompt"] or "" for a in arguments],  # "" and None encode alike
+            "generator": [a["generator"] for a in arguments],
+            "callback_on_step_end": advance,
+        }
+        controls = [call.control for call in group]
+        if isinstance(controls[0], list):  # several ControlNets: per unit, the batch's images
+            controls = [list(unit) for unit in zip(*controls, strict=True)]
+        return self.pipeline(image=controls, **batched).images
 
     def _regional(self, prompt, negative_prompt, regions, options):
         """A context for each pipeline call: none without ``regions``, else masked cross-attention.
