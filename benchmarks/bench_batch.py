@@ -1,18 +1,22 @@
-"""Batch throughput: images per minute on the local engine vs Ray workers, and the runner's per-job overhead.
+"""Batch throughput: images per minute on the local engine (one image per call, then batched) vs Ray
+workers, and the runner's per-job overhead.
 
 One run, the tiny random pipeline of the tests (CPU, offline), a sweep of the living room:
 ``--jobs`` orbit views at ``--size`` with ``--steps`` denoising steps, one image each.
 
-* local engine: one process with ``--threads`` torch threads (default 2);
-* ray engine: ``--workers`` actors (default 2) with one torch thread each, on a local Ray;
-  its start (Ray itself, then every worker loading the pipeline) is timed apart from the run.
+* local engine: this process, ``--threads`` torch threads (default 1, the engines' default), one
+  image per diffusers call, then ``--batch-size`` images per call;
+* ray engine: ``--workers`` actors (default 2) of ``--threads`` threads each, on a local Ray; its
+  start (Ray itself, then every worker loading the pipeline) is timed apart from the run.
 
 Per job of the local run it splits the time into the diffusers pipeline call, the depth/instance
 render, and the rest (the runner: job check, scene lookup, condition images, PNG + metadata writes,
-resume records) and prints the rest as a fraction of the job. It also checks that both engines
-wrote identical pixels.
+resume records) and prints the rest as a fraction of the job. It checks that both engines wrote
+identical pixels, and how far the batched images are from one at a time. The load average is
+printed before and after (the machine is shared: figures are only comparable within one run).
 
-    python benchmarks/bench_batch.py [--jobs 12] [--size 128] [--steps 8] [--workers 2] [--threads 2]
+    python benchmarks/bench_batch.py [--jobs 12] [--size 128] [--steps 8] [--workers 2] [--threads 1]
+        [--batch-size 4]
 """
 
 import argparse
@@ -61,26 +65,40 @@ def run_engine(name, jobs, out, settings):
     return started - start, time.perf_counter() - started, outcomes
 
 
+def load():
+    import os
+
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def images(folder):
+    import numpy as np
+    from PIL import Image
+
+    return {path.name: np.asarray(Image.open(path)).astype(int) for path in sorted(Path(folder).glob("*.png"))}
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=12)
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--steps", type=int, default=8)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads of the local engine")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per worker, both engines")
+    parser.add_argument("--batch-size", type=int, default=4, help="images per diffusers call, local batched run")
     args = parser.parse_args()
 
+    import datetime
     import os
 
-    import numpy as np
-    from PIL import Image
-
-    from sq2img.engines import EngineSettings
+    from sq2img.engines import EngineSettings, get_engine
     from sq2img.generation import Generator
     from sq2img.render import Renderer
     from sq2img.views import plan
 
-    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; {os.cpu_count()} CPUs")
+    cpus = os.cpu_count()
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    print(f"{now}; load average {load()}; {cpus} CPUs")
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         tiny = build_tiny_pipeline(folder / "tiny")
@@ -102,13 +120,11 @@ def main():
         diffusers_call.calls.clear()
         rendering.calls.clear()
         job_times = []
-        from sq2img.engines import get_engine
-
         engine = get_engine("local", folder / "local", local)
         start = time.perf_counter()
         for job in jobs:
             begin = time.perf_counter()
-            outcome = engine.worker.run(job.to_dict())
+            (outcome,) = engine.worker.run([job.to_dict()])
             job_times.append(time.perf_counter() - begin)
             assert outcome.error is None, outcome.error
         local_seconds = time.perf_counter() - start
@@ -117,11 +133,27 @@ def main():
         job_ms, diffusers_ms = statistics.median(job_times) * 1e3, statistics.median(diffusers_call.calls) * 1e3
         render_ms, rest_ms = statistics.median(rendering.calls) * 1e3, statistics.median(rest) * 1e3
         local_rate = 60 * len(jobs) / local_seconds
-        print(f"local ({args.threads} torch threads): {local_rate:.1f} images/minute ({local_seconds:.2f} s)")
+        print(
+            f"local ({args.threads} torch threads, 1 image per call): {local_rate:.1f} images/minute"
+            f" ({local_seconds:.2f} s)"
+        )
         print(
             f"  per job (median): {job_ms:.1f} ms = diffusers call {diffusers_ms:.1f} ms + render {render_ms:.1f} ms"
             f" + runner {rest_ms:.1f} ms; runner overhead {100 * rest_ms / job_ms:.1f} % of the job"
             f" ({100 * (rest_ms + render_ms) / job_ms:.1f} % with the render)"
+        )
+
+        batched = EngineSettings(gl="raycast", threads=args.threads, batch_size=args.batch_size)
+        _, batched_seconds, outcomes = run_engine("local", jobs, folder / "batched", batched)
+        assert all(outcome.error is None for outcome in outcomes), [o.error for o in outcomes if o.error]
+        batched_rate = 60 * len(jobs) / batched_seconds
+        one, many = images(folder / "local" / "images"), images(folder / "batched" / "images")
+        worst = max(abs(one[name] - many[name]).max() for name in one)
+        moved = sum((one[name] != many[name]).sum() for name in one) / sum(one[name].size for name in one)
+        print(
+            f"local, {args.batch_size} images per call: {batched_rate:.1f} images/minute ({batched_seconds:.2f} s;"
+            f" {batched_rate / local_rate:.2f} x one per call); against one per call: max |difference| {worst}"
+            f" levels, {100 * moved:.3f} % of values differ"
         )
 
         try:
@@ -129,20 +161,23 @@ def main():
         except ImportError:
             print("ray: not installed (pip install -e '.[ray]'); skipped")
             return
-        ray_settings = EngineSettings(gl="raycast", threads=1, workers=args.workers)
+        ray_settings = EngineSettings(gl="raycast", threads=args.threads, workers=args.workers)
         startup, ray_seconds, outcomes = run_engine("ray", jobs, folder / "ray", ray_settings)
         assert all(outcome.error is None for outcome in outcomes), [o.error for o in outcomes if o.error]
         ray_rate = 60 * len(jobs) / ray_seconds
         print(
-            f"ray ({args.workers} workers x 1 thread): {ray_rate:.1f} images/minute ({ray_seconds:.2f} s;"
-            f" start {startup:.1f} s not counted; {60 * len(jobs) / (ray_seconds + startup):.1f} with it)"
+            f"ray ({args.workers} workers x {args.threads} threads, 1 image per call): {ray_rate:.1f} images/minute"
+            f" ({ray_seconds:.2f} s; start {startup:.1f} s not counted; {60 * len(jobs) / (ray_seconds + startup):.1f}"
+            " with it)"
         )
-        print(f"ratio ray / local: {ray_rate / local_rate:.2f}")
-        same = all(
-            np.array_equal(np.asarray(Image.open(path)), np.asarray(Image.open(folder / "ray" / "images" / path.name)))
-            for path in (folder / "local" / "images").glob("*.png")
+        ideal = min(args.workers, max(cpus // args.threads, 1))
+        print(
+            f"ratio ray / local: {ray_rate / local_rate:.2f} (at best {ideal} on {cpus} CPUs: {args.workers} workers x"
+            f" {args.threads} threads, minus what other processes take: load average now {load()})"
         )
-        print(f"identical pixels on both engines: {same}")
+        ray_images = images(folder / "ray" / "images")
+        same = all((one[name] == ray_images[name]).all() for name in one)
+        print(f"identical pixels on both engines (1 image per call, {args.threads} threads): {same}")
 
 
 if __name__ == "__main__":

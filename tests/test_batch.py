@@ -167,17 +167,41 @@ def test_toml_sweep_problems_name_the_key(tmp_path):
         read_jobs(path)
 
 
-def test_ray_engine_gives_the_local_pixels(tiny_pipeline_dir, tmp_path, capsys):
-    pytest.importorskip("ray", reason="Ray is optional: pip install -e '.[ray]' to test the ray engine")
-    jobs_file = sweep(tmp_path, tiny_pipeline_dir, cameras=["front"], seeds=[0, 1])
-    assert main(["batch", str(jobs_file), "-o", str(tmp_path / "local"), *RUN]) == 0
-    ray_run = ["--engine", "ray", "--workers", "2"]
-    assert main(["batch", str(jobs_file), "-o", str(tmp_path / "ray"), *RUN, *ray_run]) == 0
-    assert "2 done, 0 skipped, 0 failed" in capsys.readouterr().out
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """One local 2-CPU Ray for the module's Ray tests (starting one costs seconds on a busy machine)."""
+    ray = pytest.importorskip("ray", reason="Ray is optional: pip install -e '.[ray]' to test the ray engine")
+    env = {"HF_HUB_OFFLINE": "1", "PYTHONPATH": str(ROOT)}
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+    try:
+        yield ray.get_runtime_context().gcs_address
+    finally:
+        ray.shutdown()
+
+
+def test_ray_on_an_existing_cluster_gives_the_local_pixels(ray_cluster, tiny_pipeline_dir, tmp_path, capsys):
+    """A second driver (the CLI in its own process) joins the running Ray with --ray-address; 2 chunks of 2."""
+    jobs_file = sweep(tmp_path, tiny_pipeline_dir, cameras=["front"], seeds=[0, 1, 2, 3])
+    batched = ["--batch-size", "2"]
+    assert main(["batch", str(jobs_file), "-o", str(tmp_path / "local"), *RUN, *batched]) == 0
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "HF_HUB_OFFLINE": "1"}
+    ray_run = ["--engine", "ray", "--workers", "2", "--ray-address", ray_cluster, *batched]
+    command = [sys.executable, "-m", "sq2img", "batch", str(jobs_file), "-o", str(tmp_path / "ray"), *RUN, *ray_run]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and "4 done, 0 skipped, 0 failed" in done.stdout, done.stderr[-2000:]
     local = sorted((tmp_path / "local" / "images").glob("*.png"))
-    assert len(local) == 2
+    assert len(local) == 4
     for path in local:
         assert np.array_equal(pixels(path), pixels(tmp_path / "ray" / "images" / path.name))
+
+
+def test_ray_pool_the_cluster_cannot_place_is_refused(ray_cluster, tmp_path):
+    from sq2img.engines import EngineSettings, get_engine
+
+    with pytest.raises(Exception, match="need 1 GPUs .* the Ray cluster has 0"):
+        get_engine("ray", tmp_path, EngineSettings(workers=1, gpus_per_worker=1))
+    with pytest.raises(Exception, match="3 workers need 3 CPUs"):
+        get_engine("ray", tmp_path, EngineSettings(workers=3))
 
 
 def test_ray_missing_says_how_to_install(tiny_pipeline_dir, tmp_path, capsys, monkeypatch):
@@ -200,17 +224,51 @@ def test_written_jobs_read_back_as_the_same_jobs(tiny_pipeline_dir, tmp_path, ca
         read_jobs(written)
 
 
-def test_ray_worker_that_dies_fails_its_job_only(tiny_pipeline_dir, tmp_path):
-    ray = pytest.importorskip("ray", reason="Ray is optional: pip install -e '.[ray]' to test the ray engine")
+def test_ray_worker_that_dies_fails_its_job_only(ray_cluster, tiny_pipeline_dir, tmp_path):
+    import ray
+
     from sq2img.engines import EngineSettings, get_engine
 
     jobs = [job for _, job in read_jobs(sweep(tmp_path, tiny_pipeline_dir, cameras=["front"], seeds=[0, 1, 2]))]
-    engine = get_engine("ray", tmp_path / "out", EngineSettings(gl="raycast", threads=1, workers=2))
+    engine = get_engine("ray", tmp_path / "out", EngineSettings(gl="raycast", threads=1, workers=1))
     try:
-        ray.kill(engine._actors[-1])  # the first job goes to it: as if the machine ran out of memory
+        ray.kill(engine._actors[-1])  # the first job goes to it: as if the machine ran out of memory; replaced
         outcomes = list(engine.run(jobs))
     finally:
         engine.close()
     errors = [outcome.error for outcome in outcomes if outcome.error]
     assert len(outcomes) == 3 and len(errors) == 1 and "the worker died" in errors[0]
     assert len(list((tmp_path / "out" / "images").glob("*.png"))) == 2
+
+
+def test_batch_size_draws_several_images_per_call(tiny_pipeline_dir, tmp_path, capsys):
+    """6 jobs in 2 diffusers calls of 3: each image from its own seed, within one level of one at a time."""
+    from sq2img.metadata import read_metadata
+
+    jobs_file = sweep(tmp_path, tiny_pipeline_dir)
+    assert main(["batch", str(jobs_file), "-o", str(tmp_path / "one"), *RUN]) == 0
+    assert main(["batch", str(jobs_file), "-o", str(tmp_path / "three"), *RUN, "--batch-size", "3"]) == 0
+    assert "6 done, 0 skipped, 0 failed" in capsys.readouterr().out
+    singles = sorted((tmp_path / "one" / "images").glob("*.png"))
+    assert len(singles) == 6
+    batches = []
+    for path in singles:
+        one, three = pixels(path).astype(int), pixels(tmp_path / "three" / "images" / path.name).astype(int)
+        assert np.abs(one - three).max() <= 1 and (one != three).mean() < 1e-3  # CPU float sums, last bits
+        assert "batch" not in read_metadata(path)
+        batches.append(read_metadata(tmp_path / "three" / "images" / path.name)["batch"])
+    assert sorted(batch["index"] for batch in batches) == [0, 0, 1, 1, 2, 2] and {b["images"] for b in batches} == {3}
+    assert len({pixels(path).tobytes() for path in singles}) == 6  # 3 views x 2 seeds: all different
+
+
+def test_engine_settings_are_checked(tiny_pipeline_dir, tmp_path, capsys):
+    jobs_file = sweep(tmp_path, tiny_pipeline_dir, cameras=["front"], seeds=[0])
+    for flags, words in (
+        (["--batch-size", "0"], "--batch-size must be a whole number of at least 1"),
+        (["--ray-address", "auto"], "--ray-address is a setting of the ray engine"),
+        (["--gpus-per-worker", "1"], "--gpus-per-worker is a setting of the ray engine"),
+        (["--workers", "2"], "the local engine is one worker"),
+    ):
+        assert main(["batch", str(jobs_file), "-o", str(tmp_path / "out"), *RUN, *flags]) == 2
+        assert words in capsys.readouterr().err
+    assert not (tmp_path / "out" / "images").exists()
