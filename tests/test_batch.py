@@ -104,7 +104,7 @@ def test_killed_run_resumes(tiny_pipeline_dir, tmp_path, capsys):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "HF_HUB_OFFLINE": "1"}
     command = [sys.executable, "-m", "sq2img", "batch", str(jobs_file), "-o", str(out), *RUN]
     process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300  # a busy machine can take minutes to start the run
     while time.monotonic() < deadline and not list((out / ".jobs").glob("*.json")) and process.poll() is None:
         time.sleep(0.02)
     process.send_signal(signal.SIGKILL)
