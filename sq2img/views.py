@@ -3,7 +3,8 @@
 Every command that turns a scene view into images goes through here: ``render`` plans jobs from
 its options, ``batch`` reads them from a job file, engines (:mod:`sq2img.engines`) ship them to
 workers as dicts, ``edit`` makes one per step (of the step's scene file; the region lock is its
-own) and ``reproduce`` one from an image's metadata (its control images given, not rendered). A job is named by its hash (:attr:`Job.hash`, SHA-256 of its canonical JSON),
+own) and ``reproduce`` one from an image's metadata (its control images given, not rendered).
+A job is named by its hash (:attr:`Job.hash`, SHA-256 of its canonical JSON),
 so reruns find their outputs and know whether they are still the job's.
 
 >>> jobs = plan("room.sq.json", cameras=["front", "orbit 4"], prompts=["a cosy room"], seeds=[0, 1])

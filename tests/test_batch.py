@@ -272,3 +272,25 @@ def test_engine_settings_are_checked(tiny_pipeline_dir, tmp_path, capsys):
         assert main(["batch", str(jobs_file), "-o", str(tmp_path / "out"), *RUN, *flags]) == 2
         assert words in capsys.readouterr().err
     assert not (tmp_path / "out" / "images").exists()
+
+
+def test_two_controlnets_batch_like_one(tiny_pipeline_dir):
+    """Several ControlNet units: per unit, the batch's control images; each image within one level of its own call."""
+    from sq2img.generation import load_generator
+
+    units = {"depth": tiny_pipeline_dir / "controlnet", "seg": tiny_pipeline_dir / "controlnet_seg"}
+    generator = load_generator(tiny_pipeline_dir / "model", units, device="cpu", progress=False)
+    rng = np.random.default_rng(0)
+    controls = [{name: rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for name in units} for _ in range(3)]
+    options = {"steps": 2, "controlnet_scale": {"depth": 1.0, "seg": 0.6}}
+    calls = [call for i, c in enumerate(controls) for call in generator.image_calls(c, "a room", seed=i, **options)]
+    batched = generator.draw_calls(calls, batch_size=3)
+    for i, image in enumerate(batched):
+        (alone,) = generator.generate(controls[i], "a room", seed=i, **options)
+        assert np.abs(pixels_of(image) - pixels_of(alone)).max() <= 1
+        assert json.loads(image.info["sq2img"])["batch"] == {"images": 3, "index": i}
+    assert not np.array_equal(pixels_of(batched[0]), pixels_of(batched[1]))
+
+
+def pixels_of(image):
+    return np.asarray(image.convert("RGB")).astype(int)

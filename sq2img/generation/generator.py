@@ -506,10 +506,8 @@ class Generator:
             "generator": [a["generator"] for a in arguments],
             "callback_on_step_end": advance,
         }
-        controls = [call.control for call in group]
-        if isinstance(controls[0], list):  # several ControlNets: per unit, the batch's images
-            controls = [list(unit) for unit in zip(*controls, strict=True)]
-        return self.pipeline(image=controls, **batched).images
+        # one image per call; several ControlNets: a list per call, in unit order (diffusers' nested lists)
+        return self.pipeline(image=[call.control for call in group], **batched).images
 
     def _regional(self, prompt, negative_prompt, regions, options):
         """A context for each pipeline call: none without ``regions``, else masked cross-attention.
