@@ -179,7 +179,7 @@ class ImageCall:
     inpaint: tuple | None  # (previous image, mask)
     record: dict  # the image's metadata
     label: str  # "image i/n", for the progress bar
-    batchable: bool  # no per-object prompts, no inpainting
+    batchable: bool  # no per-object prompts, no inpainting, not SDXL with several ControlNets (diffusers)
 
     def batch_key(self):
         """Calls with one key can share a pipeline call: everything but prompts, seed and control images."""
@@ -455,7 +455,7 @@ class Generator:
                 inpaint and (inpaint.images[index], mask),
                 record,
                 f"image {index + 1}/{num_images}",
-                regions is None and inpaint is None,
+                regions is None and inpaint is None and (self.family != "sdxl" or len(units) == 1),
             )
             for index, record in enumerate(records)
         ]
@@ -464,7 +464,8 @@ class Generator:
         """Run :meth:`image_calls`' calls in order; their images, with metadata attached.
 
         Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
-        (no per-object prompts, no inpainting) run as one pipeline call, each image from its own
+        (no per-object prompts, no inpainting; for SDXL one ControlNet, as diffusers' SDXL pipeline
+        takes a batch of one image per unit only) run as one pipeline call, each image from its own
         seed's noise. On a CPU, a batched call's float sums can differ in the last bits from one
         image at a time, enough to move a few pixel values by one; a batched image records
         ``batch`` (its call's size and its place in it). ``progress`` as for :meth:`generate`.
