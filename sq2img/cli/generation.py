@@ -354,5 +354,9 @@ def _cmd_reproduce(args):
         scene_file=args.scene,
         record_paths=args.record_paths,
     )
-    echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
+    from ..metadata import read_metadata
+
+    batch = read_metadata(args.image).get("batch")
+    why = f"it was drawn in a batch of {batch['images']}" if batch else "another model, device or dtype"
+    echo(f"wrote {path} ({'identical pixels' if identical else f'pixels differ: {why}'})")
     return 0
