@@ -467,7 +467,7 @@ def draw(view, generator, progress=None, style=None):
 
 def draw_many(views, generator, batch_size=1, progress=None):
     """The images of several prepared views (a list per view), up to ``batch_size`` images per diffusers
-    call (:meth:`sq2img.generation.Generator.draw_calls`: same pixels as one at a time only at 1)."""
+    call (:meth:`sq2img.generation.Generator.draw_calls`)."""
     calls = [generator.image_calls(**_generate_arguments(view, generator)) for view in views]
     images = iter(generator.draw_calls([call for view_calls in calls for call in view_calls], progress, batch_size))
     return [[next(images) for _ in view_calls] for view_calls in calls]

@@ -35,7 +35,7 @@ def add_batch_parser(sub):
         "--batch-size",
         type=int,
         default=1,
-        help="images per diffusers call (default 1; above 1, CPU pixels can differ by one level from one at a time)",
+        help="images per diffusers call (default 1); SD pixels as one at a time (measured on the CPU)",
     )
     p.add_argument("--device", choices=DEVICES, default="auto", help="default: auto (cuda, mps, cpu)")
     p.add_argument("--dtype", choices=DTYPES, default="auto", help="default: auto (fp16 on GPU, fp32 on CPU)")

@@ -465,10 +465,10 @@ class Generator:
 
         Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
         (no per-object prompts, no inpainting; for SDXL one ControlNet, as diffusers' SDXL pipeline
-        takes a batch of one image per unit only) run as one pipeline call, each image from its own
-        seed's noise. On a CPU, a batched call's float sums can differ in the last bits from one
-        image at a time, enough to move a few pixel values by one; a batched image records
-        ``batch`` (its call's size and its place in it). ``progress`` as for :meth:`generate`.
+        takes a batch of one image per unit only) share one denoising loop, each image from its own
+        seed's noise (:meth:`_draw_batch`: SD images equal one-at-a-time calls on the CPU; SDXL's
+        batched VAE decode can move a few pixel values by one). A batched image records ``batch``
+        (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
         """
         total = sum(call.options["steps"] for call in calls)
         bar = progress if progress is not None else _progress_bar(total, not self.progress)
@@ -494,21 +494,67 @@ class Generator:
         return images
 
     def _draw_batch(self, group, arguments, bar):
-        """One pipeline call for several compatible calls (prompts, seeds and control images as lists)."""
+        """One denoising loop for several compatible calls (seeds, prompts and control images as lists).
+
+        Each prompt is encoded alone and (SD 1.x/2.x) each image decoded alone, as in its own call:
+        a batched text-encoder or VAE pass changes float sums in the last bits, the batched UNet and
+        ControlNets (on the CPU, measured) do not, so the images equal one-at-a-time calls.
+        """
 
         def advance(pipeline, step, timestep, tensors):
             bar.update(len(group))
             return tensors
 
         batched = {
-            **arguments[0],
-            "prompt": [a["prompt"] for a in arguments],
-            "negative_prompt": [a["negative_prompt"] or "" for a in arguments],  # "" and None encode alike
+            **{key: value for key, value in arguments[0].items() if key not in ("prompt", "negative_prompt")},
+            **self._prompt_embeddings(arguments),
             "generator": [a["generator"] for a in arguments],
             "callback_on_step_end": advance,
         }
         # one image per call; several ControlNets: a list per call, in unit order (diffusers' nested lists)
-        return self.pipeline(image=[call.control for call in group], **batched).images
+        controls = [call.control for call in group]
+        if self.family == "sdxl":  # its decode (VAE upcasting, latent statistics) stays diffusers' own
+            return self.pipeline(image=controls, **batched).images
+        latents = self.pipeline(image=controls, output_type="latent", **batched).images
+        return [self._decode(latent[None]) for latent in latents]
+
+    def _prompt_embeddings(self, arguments):
+        """``prompt_embeds`` (and negative, pooled) of each call's prompts, encoded one call at a time."""
+        import torch
+
+        cfg = arguments[0]["guidance_scale"] > 1.0
+        device = self.pipeline._execution_device
+        encoded = []
+        with torch.no_grad():
+            for a in arguments:
+                if self.family == "sdxl":
+                    encoded.append(
+                        self.pipeline.encode_prompt(
+                            a["prompt"],
+                            device=device,
+                            do_classifier_free_guidance=cfg,
+                            negative_prompt=a["negative_prompt"],
+                        )
+                    )
+                else:
+                    encoded.append(self.pipeline.encode_prompt(a["prompt"], device, 1, cfg, a["negative_prompt"]))
+        keys = ("prompt_embeds", "negative_prompt_embeds", "pooled_prompt_embeds", "negative_pooled_prompt_embeds")
+        return {
+            key: torch.cat([parts[index] for parts in encoded])
+            for index, key in enumerate(keys[: len(encoded[0])])
+            if encoded[0][index] is not None
+        }
+
+    def _decode(self, latents):
+        """One image from its latents, as the SD ControlNet pipeline decodes (VAE, safety checker if any)."""
+        import torch
+
+        pipeline = self.pipeline
+        with torch.no_grad():
+            image = pipeline.vae.decode(latents / pipeline.vae.config.scaling_factor, return_dict=False)[0]
+            image, flagged = pipeline.run_safety_checker(image, pipeline._execution_device, latents.dtype)
+        denormalize = [True] * image.shape[0] if flagged is None else [not nsfw for nsfw in flagged]
+        return pipeline.image_processor.postprocess(image, output_type="pil", do_denormalize=denormalize)[0]
 
     def _regional(self, prompt, negative_prompt, regions, options):
         """A context for each pipeline call: none without ``regions``, else masked cross-attention.
