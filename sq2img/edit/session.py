@@ -22,7 +22,7 @@ from pathlib import Path
 from ..errors import Sq2imgError
 from ..io import atomic_path, output_folder
 from ..scene import save_scene
-from .lock import DEFAULT_MARGIN_PX
+from .lock import DEFAULT_MARGIN
 from .script import Step
 from .sheet import contact_sheet
 
@@ -246,7 +246,10 @@ def _reused(previous, extra):
 
 def _generate_step(generator, step, view, camera, previous, styles, margin):
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked or reused),
-    its lock record and region."""
+    its lock record and region.
+
+    ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
+    """
     from ..views import draw, generation_options
     from . import lock
 
@@ -257,8 +260,9 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
         extra["edit"]["region_lock"] = record
         return draw(view, generator, style=_preset(step, styles)), record, None
     objects = lock.edited_objects(previous.step.scene, step.scene)
-    region = lock.change_region(previous.render, view.result, margin, objects=objects)
-    record = {"mode": "locked", "reason": None, "margin_px": margin, "feather_px": margin}
+    pixels = lock.margin_pixels(margin, camera.width, camera.height)
+    region = lock.change_region(previous.render, view.result, pixels, objects=objects)
+    record = {"mode": "locked", "reason": None, "margin": margin, "margin_px": pixels, "feather_px": pixels}
     record.update(regenerated_fraction=float(region.mean()), previous_images=[str(p) for p in previous.paths])
     if not region.any():
         record["mode"] = "unchanged"
@@ -277,7 +281,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
         job.negative_prompt,
         style=_preset(step, styles) or job.style,
         seed=job.seed,
-        feather_px=margin,
+        feather_px=pixels,
         extra_metadata=extra,
         regions=view.regions,
         **options,
@@ -301,7 +305,7 @@ def write_edit_sequence(
     tile_width=256,
     protected=(),
     progress=True,
-    lock_margin=DEFAULT_MARGIN_PX,
+    lock_margin=DEFAULT_MARGIN,
 ):
     """Render (and generate) every step of a checked plan and write the output folder.
 
@@ -340,7 +344,9 @@ def write_edit_sequence(
     progress : bool
         Show a tqdm bar over the steps.
     lock_margin : float
-        Pixels by which a locked step's change region is dilated (and feathered, inside it).
+        How far a locked step's change region is dilated (and feathered, inside it), as a fraction
+        of the image's shorter side (:data:`sq2img.edit.lock.DEFAULT_MARGIN`: 15 px at 512), in
+        [0, :data:`sq2img.limits.MAX_LOCK_MARGIN`].
 
     Returns
     -------
@@ -348,11 +354,12 @@ def write_edit_sequence(
     """
     from tqdm.auto import tqdm
 
-    from ..limits import MAX_LOCK_MARGIN, MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_number
+    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer
     from ..views import prepare, render_scene_view, save_images, write_controls
+    from .lock import check_margin
     from .sheet import outlined
 
-    lock_margin = check_number(lock_margin, "lock_margin", 0, MAX_LOCK_MARGIN)
+    lock_margin = check_margin(lock_margin)
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
     options = dict(generation_options or {})
@@ -409,7 +416,7 @@ def write_edit_sequence(
                 files.images = list(image_paths)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
-                    _save_png(mask_image(feather(region, lock_margin)), outdir / files.mask)
+                    _save_png(mask_image(feather(region, files.lock["feather_px"])), outdir / files.mask)
                     tiles = [outlined(image, region, tile_width) for image in images]
                 previous = _Rendered(item, camera, view.result, images, files.images)
             written.append(files)
