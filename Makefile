@@ -17,7 +17,7 @@ system-deps:
 	fi
 
 # torch first, pinned: it takes the CPU wheel from local disk instead of a multi-GB CUDA build.
-# The ray extra too: its test (a local 2-worker Ray) adds about a minute to the suite on 2 cores;
+# The ray extra too: its tests (one local 2-CPU Ray for the module) add about 2 minutes on 2 busy cores;
 # the lora extra (peft) for --lora and its tests.
 # PyOpenGL 3.1.10 after pyrender, which pins 3.1.0 (broken with OSMesa); pip warns, that is expected.
 $(VENV)/.installed: pyproject.toml
