@@ -126,9 +126,7 @@ def _cmd_edit(args):
         check_seeds(plan, args.script, options["num_images"])
         init_image, strength = init_image_strength(args)
         if init_image is not None:  # every fully generated step starts from it; locked steps inpaint as before
-            from ..generation import InitImage
-
-            options.update(init_image=InitImage.from_file(init_image, args.record_paths), strength=strength)
+            options.update(init_image=init_image, strength=strength)
         check_models(args, controlnets)
     generator = generator_from_args(args, controlnets) if generating else None
     with Renderer(args.gl) as renderer, WarningLines():

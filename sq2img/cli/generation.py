@@ -455,6 +455,8 @@ def _cmd_reproduce(args):
     from ..edit.lock import lock_note
     from ..metadata import read_metadata
 
-    state = "identical pixels" if identical else "pixels differ: another model, device or dtype"
+    batch = read_metadata(args.image).get("batch")
+    why = f"it was drawn in a batch of {batch['images']}" if batch else "another model, device or dtype"
+    state = "identical pixels" if identical else f"pixels differ: {why}"
     echo(f"wrote {path} ({state}{lock_note(read_metadata(path))})")
     return 0

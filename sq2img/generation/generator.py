@@ -9,6 +9,7 @@ image-to-image when given an init image (:mod:`sq2img.generation.img2img`).
 
 import os
 from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
@@ -164,6 +165,50 @@ def _progress_bar(total, disable):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, desc="generating", unit="step", disable=disable, leave=False)
+
+
+@dataclass
+class ImageCall:
+    """One image's pipeline call, checked and not yet run (:meth:`Generator.image_calls`)."""
+
+    control: object  # PIL.Image, or a list of them in unit order
+    prompt: str  # styled
+    negative_prompt: str
+    seed: int
+    options: dict  # as recorded: steps, guidance_scale, width, height, ...
+    units: list  # as recorded: scale, start, end, ... of each ControlNet unit
+    regional: object  # context for the call (per-object prompts)
+    inpaint: tuple | None  # (previous image, mask)
+    record: dict  # the image's metadata
+    label: str  # "image i/n", for the progress bar
+    batchable: bool  # no per-object prompts, no inpainting, no init image, not SDXL with several ControlNets
+    start: tuple | None = None  # img2img: (init image at the output size, strength)
+
+    def batch_key(self):
+        """Calls with one key can share a pipeline call: everything but prompts, seed and control images."""
+        if not self.batchable:
+            return None
+        shared = sorted((key, value) for key, value in self.options.items() if key not in PER_REQUEST_OPTIONS)
+        units = [(unit["condition"], unit["scale"], unit["start"], unit["end"]) for unit in self.units]
+        return repr((shared, units))
+
+
+PER_REQUEST_OPTIONS = ("prompt", "negative_prompt", "style", "base_seed", "num_images")
+
+
+def _batches(calls, batch_size):
+    """Consecutive runs of calls with one batch key, at most ``batch_size`` each (unbatchable ones alone)."""
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise Sq2imgError(f"`batch_size` must be a whole number of at least 1, got {batch_size!r}")
+    group = []
+    for call in calls:
+        key = call.batch_key()
+        if group and (key is None or key != group[0].batch_key() or len(group) == batch_size):
+            yield group
+            group = []
+        group.append(call)
+    if group:
+        yield group
 
 
 # -- the generator -------------------------------------------------------------------------------
@@ -348,29 +393,7 @@ class Generator:
             for (condition, controlnet), control, scale in zip(self.controlnets.items(), controls, scales, strict=True)
         ]
 
-    def generate(
-        self,
-        control_image,
-        prompt,
-        negative_prompt="",
-        *,
-        style=None,
-        seed=0,
-        steps=DEFAULTS["steps"],
-        guidance_scale=DEFAULTS["guidance_scale"],
-        controlnet_scale=DEFAULTS["controlnet_scale"],
-        control_start=DEFAULTS["control_start"],
-        control_end=DEFAULTS["control_end"],
-        width=None,
-        height=None,
-        num_images=DEFAULTS["num_images"],
-        progress=None,
-        extra_metadata=None,
-        inpaint=None,
-        regions=None,
-        init_image=None,
-        strength=None,
-    ):
+    def generate(self, control_image, prompt, negative_prompt="", *, progress=None, **options):
         """Generate images guided by control images, one per ControlNet unit.
 
         Parameters
@@ -419,6 +442,32 @@ class Generator:
             RGB images of ``width`` x ``height``; ``image.info`` holds their metadata, with one
             entry per unit in its ``controlnets`` list.
         """
+        return self.draw_calls(self.image_calls(control_image, prompt, negative_prompt, **options), progress)
+
+    def image_calls(
+        self,
+        control_image,
+        prompt,
+        negative_prompt="",
+        *,
+        style=None,
+        seed=0,
+        steps=DEFAULTS["steps"],
+        guidance_scale=DEFAULTS["guidance_scale"],
+        controlnet_scale=DEFAULTS["controlnet_scale"],
+        control_start=DEFAULTS["control_start"],
+        control_end=DEFAULTS["control_end"],
+        width=None,
+        height=None,
+        num_images=DEFAULTS["num_images"],
+        extra_metadata=None,
+        inpaint=None,
+        regions=None,
+        init_image=None,
+        strength=None,
+    ):
+        """The checked pipeline calls of :meth:`generate` (same parameters), one :class:`ImageCall` per
+        image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
         from ..styles import Style, get_style
 
         controls = [
@@ -473,28 +522,67 @@ class Generator:
             info["pipeline"] = type(self.img2img_pipeline).__name__
             start = (init.at_size(int(width), int(height)), strength)
         regional = self._regional(prompt, negative_prompt, regions, options)
-        total = denoising_steps(int(steps), strength if start else None) * int(num_images)
+        records = [
+            {
+                "version": __version__,
+                "prompt": prompt,
+                "negative_prompt": negative_prompt or "",
+                "options": {**options, "seed": int(seed) + index, "image_index": index},
+                "model": info,
+                "controlnets": units,
+                **({"regions": regions.record()} if regions is not None else {}),
+                **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
+                **({"init_image": init.record()} if init is not None else {}),
+                **(extra_metadata or {}),
+            }
+            for index in range(int(num_images))
+        ]
+        return [
+            ImageCall(
+                control,
+                prompt,
+                negative_prompt,
+                int(seed) + index,
+                options,
+                units,
+                regional,
+                inpaint and (inpaint.images[index], mask),
+                record,
+                f"image {index + 1}/{num_images}",
+                regions is None and inpaint is None and init is None and (self.family != "sdxl" or len(units) == 1),
+                start,
+            )
+            for index, record in enumerate(records)
+        ]
+
+    def draw_calls(self, calls, progress=None, batch_size=1):
+        """Run :meth:`image_calls`' calls in order; their images, with metadata attached.
+
+        Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
+        (no per-object prompts, no inpainting; for SDXL one ControlNet, as diffusers' SDXL pipeline
+        takes a batch of one image per unit only) share one denoising loop, each image from its own
+        seed's noise (:meth:`_draw_batch`: SD images equal one-at-a-time calls on the CPU; SDXL's
+        batched VAE decode can move a few pixel values by one). A batched image records ``batch``
+        (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
+        """
+        total = sum(denoising_steps(call.options["steps"], call.options.get("strength")) for call in calls)
         bar = progress if progress is not None else _progress_bar(total, not self.progress)
         images = []
         try:
-            for index in range(int(num_images)):
-                bar.set_postfix_str(f"image {index + 1}/{num_images}", refresh=False)
-                arguments = pipeline_arguments(prompt, negative_prompt, int(seed) + index, options, units, bar)
-                with regional(arguments):
-                    image = self.draw(control, arguments, inpaint and (inpaint.images[index], mask), start)
-                record = {
-                    "version": __version__,
-                    "prompt": prompt,
-                    "negative_prompt": negative_prompt or "",
-                    "options": {**options, "seed": int(seed) + index, "image_index": index},
-                    "model": info,
-                    "controlnets": units,
-                    **({"regions": regions.record()} if regions is not None else {}),
-                    **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
-                    **({"init_image": init.record()} if init is not None else {}),
-                    **(extra_metadata or {}),
-                }
-                images.append(attach_metadata(image, record))
+            for group in _batches(calls, batch_size):
+                first = group[0]
+                bar.set_postfix_str(f"{len(group)} images" if len(group) > 1 else first.label, refresh=False)
+                arguments = [
+                    pipeline_arguments(c.prompt, c.negative_prompt, c.seed, c.options, c.units, bar) for c in group
+                ]
+                if len(group) == 1:
+                    with first.regional(arguments[0]):
+                        drawn = [self.draw(first.control, arguments[0], first.inpaint, first.start)]
+                else:
+                    drawn = self._draw_batch(group, arguments, bar)
+                for index, (image, call) in enumerate(zip(drawn, group, strict=True)):
+                    batch = {"batch": {"images": len(group), "index": index}} if len(group) > 1 else {}
+                    images.append(attach_metadata(image, {**call.record, **batch}))
         finally:
             if progress is None:
                 bar.close()
@@ -509,6 +597,69 @@ class Generator:
         if inpaint is not None:
             raise Sq2imgError("`init_image` and `inpaint` do not combine: inpainting starts from the previous images")
         return InitImage.of(init_image, self.record_paths)
+
+    def _draw_batch(self, group, arguments, bar):
+        """One denoising loop for several compatible calls (seeds, prompts and control images as lists).
+
+        Each prompt is encoded alone and (SD 1.x/2.x) each image decoded alone, as in its own call:
+        a batched text-encoder or VAE pass changes float sums in the last bits, the batched UNet and
+        ControlNets (on the CPU, measured) do not, so the images equal one-at-a-time calls.
+        """
+
+        def advance(pipeline, step, timestep, tensors):
+            bar.update(len(group))
+            return tensors
+
+        batched = {
+            **{key: value for key, value in arguments[0].items() if key not in ("prompt", "negative_prompt")},
+            **self._prompt_embeddings(arguments),
+            "generator": [a["generator"] for a in arguments],
+            "callback_on_step_end": advance,
+        }
+        # one image per call; several ControlNets: a list per call, in unit order (diffusers' nested lists)
+        controls = [call.control for call in group]
+        if self.family == "sdxl":  # its decode (VAE upcasting, latent statistics) stays diffusers' own
+            return self.pipeline(image=controls, **batched).images
+        latents = self.pipeline(image=controls, output_type="latent", **batched).images
+        return [self._decode(latent[None]) for latent in latents]
+
+    def _prompt_embeddings(self, arguments):
+        """``prompt_embeds`` (and negative, pooled) of each call's prompts, encoded one call at a time."""
+        import torch
+
+        cfg = arguments[0]["guidance_scale"] > 1.0
+        device = self.pipeline._execution_device
+        encoded = []
+        with torch.no_grad():
+            for a in arguments:
+                if self.family == "sdxl":
+                    encoded.append(
+                        self.pipeline.encode_prompt(
+                            a["prompt"],
+                            device=device,
+                            do_classifier_free_guidance=cfg,
+                            negative_prompt=a["negative_prompt"],
+                        )
+                    )
+                else:
+                    encoded.append(self.pipeline.encode_prompt(a["prompt"], device, 1, cfg, a["negative_prompt"]))
+        keys = ("prompt_embeds", "negative_prompt_embeds", "pooled_prompt_embeds", "negative_pooled_prompt_embeds")
+        return {
+            key: torch.cat([parts[index] for parts in encoded])
+            for index, key in enumerate(keys[: len(encoded[0])])
+            if encoded[0][index] is not None
+        }
+
+    def _decode(self, latents):
+        """One image from its latents, as the SD ControlNet pipeline decodes (VAE, safety checker if any)."""
+        import torch
+
+        pipeline = self.pipeline
+        with torch.no_grad():
+            image = pipeline.vae.decode(latents / pipeline.vae.config.scaling_factor, return_dict=False)[0]
+            image, flagged = pipeline.run_safety_checker(image, pipeline._execution_device, latents.dtype)
+        denormalize = [True] * image.shape[0] if flagged is None else [not nsfw for nsfw in flagged]
+        return pipeline.image_processor.postprocess(image, output_type="pil", do_denormalize=denormalize)[0]
 
     def _regional(self, prompt, negative_prompt, regions, options):
         """A context for each pipeline call: none without ``regions``, else masked cross-attention.

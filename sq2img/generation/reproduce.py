@@ -22,7 +22,7 @@ from ..metadata import (
     save_image,
 )
 from ..text import terminal_safe
-from .generator import as_control_image, load_generator, render_controls
+from .generator import as_control_image, load_generator
 from .models import local_sha256, saved_controlnets
 from .regional import RegionalPrompts
 
@@ -83,6 +83,7 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
     from ..camera import Camera
     from ..render import Renderer
     from ..scene import load_scene
+    from ..views import render_scene_view
 
     view = record["camera"]
     up = tuple(view["up"]) if view.get("up") is not None else None
@@ -90,10 +91,10 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
     camera = Camera(tuple(view["position"]), tuple(view["look_at"]), view.get("fov_deg", 50.0), *size, up)
     scene, encoding = load_scene(scene_file), record["render"]["encoding"]
     with Renderer(record["render"]["backend"]) as renderer:
-        _, controls, _, regions = render_controls(
+        rendered = render_scene_view(
             scene, camera, view.get("name"), scene_file, renderer, conditions, encoding, preview=False
         )
-    return controls, regions
+    return rendered.controls, rendered.regions
 
 
 def _recorded_regions(record, image_path, scene_file=None):
@@ -199,6 +200,43 @@ def _recorded_model(name, digest, role, override, image_path, condition=None, ca
     )
 
 
+def recorded_job(record, units, generator, image_path, init_path=None):
+    """The recorded generation as a :class:`sq2img.views.Job` of the loaded models (one image).
+
+    The prompts are the recorded ones with any style already applied, so a changed style preset
+    cannot change the pixels. An image made from control images alone (no scene) has a job with
+    ``scene`` None and only a size for a camera; an img2img image's job starts from ``init_path``.
+    """
+    from ..views import CAMERA_KEYS, Job
+
+    options, scene = record["options"], record.get("scene") or {}
+    camera = {key: value for key, value in (record.get("camera") or {}).items() if key in CAMERA_KEYS}
+    camera.update(width=options["width"], height=options["height"])
+    job = Job(
+        scene=scene.get("file"),
+        scene_sha256=scene.get("sha256"),
+        camera=(record.get("camera") or {}).get("name") or "recorded",
+        camera_record=camera,
+        prompt=record["prompt"],
+        negative_prompt=record.get("negative_prompt") or "",
+        seed=options["seed"],
+        steps=options["steps"],
+        guidance_scale=options["guidance_scale"],
+        control_start=units[0]["start"],
+        control_end=units[0]["end"],
+        conditions={unit["condition"]: unit["scale"] for unit in units},
+        controlnets={condition: str(choice) for condition, choice in generator.controlnets.items()},
+        model=str(generator.model),
+        encoding=record.get("render", {}).get("encoding", "disparity"),
+        **(
+            dict(init_image=str(init_path), init_image_sha256=file_sha256(init_path), strength=options["strength"])
+            if init_path is not None
+            else {}
+        ),
+    )
+    return job.check(str(image_path))
+
+
 def _recorded_config(recorded, override):
     """The config source of a single-file checkpoint: ``override``, else the recorded hub id or existing
     absolute folder; None (inferred again) otherwise."""
@@ -241,10 +279,14 @@ def _recorded_loras(record, override, image_path):
     return loras
 
 
-def _redrawn(generator, record, units, controls, regions, init, locked):
-    """The image made again: generated as recorded; for a region-locked edit step (``locked``, from
-    :func:`sq2img.edit.lock.locked_start`) its region redrawn over the previous image, or for an
-    unchanged step that image itself."""
+def _relocked(generator, record, units, controls, regions, locked):
+    """A region-locked edit step made again (``locked`` from :func:`sq2img.edit.lock.locked_start`): its
+    region redrawn over the previous image, or for an unchanged step that image itself."""
+    mode, previous, region, _ = locked
+    if mode == "unchanged":
+        return attach_metadata(previous.copy(), record)
+    from ..edit.lock import regenerate
+
     options = record["options"]
     settings = {
         "seed": options["seed"],
@@ -257,15 +299,6 @@ def _redrawn(generator, record, units, controls, regions, init, locked):
     }
     pictures = {condition: control for condition, (control, _) in controls.items()}
     prompt, negative = record["prompt"], record.get("negative_prompt") or ""
-    if locked is None:
-        strength = options.get("strength") if init is not None else None
-        size = {"width": options["width"], "height": options["height"]}
-        return generator.generate(pictures, prompt, negative, **size, init_image=init, strength=strength, **settings)[0]
-    mode, previous, region, _ = locked
-    if mode == "unchanged":
-        return attach_metadata(previous.copy(), record)
-    from ..edit.lock import regenerate
-
     feather_px = record["edit"]["region_lock"]["feather_px"]
     return regenerate(generator, [previous], pictures, region, prompt, negative, feather_px=feather_px, **settings)[0]
 
@@ -342,7 +375,7 @@ def reproduce(
             raise Sq2imgError(f"{image_path}: its metadata names the image itself as a control image; it was altered")
     controls = _recorded_controls(record, image_path, scene_file)
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
-    init, init_path = _recorded_init_image(record, image_path, init_image)
+    _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record["model"]
     from ..edit.lock import locked_start
@@ -388,7 +421,14 @@ def reproduce(
             **configs,
         )
     with output_folder(out_dir):
-        image = _redrawn(generator, record, units, controls, regions, init, locked)
+        if locked is None:
+            from ..views import View, draw
+
+            job = recorded_job(record, units, generator, image_path, init_path)
+            given = {condition: control for condition, (control, _) in controls.items()}
+            (image,) = draw(View(job, None, given, {}, regions), generator)
+        else:
+            image = _relocked(generator, record, units, controls, regions, locked)
         fresh = json.loads(image.info[METADATA_KEY]) if generator is not None else record
         source = str(image_path.resolve()) if record_paths else image_path.name
         attach_metadata(
