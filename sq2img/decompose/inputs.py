@@ -9,7 +9,9 @@ Supported inputs:
   area-uniformly with a fixed seed;
 * mesh scenes (``.glb``, ``.gltf``, multi-node ``.obj``): every node is one object, sampled
   area-uniformly with normals; its id is the node name, its label the mesh's glTF extras ``label``
-  where it has one (as ``sq2img export`` writes), else the node name without its number;
+  where it has one (as ``sq2img export`` writes), else the node name without its number. A node
+  made of 2 to :data:`MAX_PARTS` separate surfaces (a table's top and legs, as modelled) keeps
+  them as parts (:attr:`ObjectCloud.parts`), which the decomposer fits one by one;
 * per-point instance labels (``--labels``): ``.npy``/``.txt`` with one integer per point, or a
   ``.ply`` with a vertex property such as ``label``, ``instance`` or ``object_id``;
 * instance names (:mod:`.label_names`): a string ``label`` property, or ``--label-names``.
@@ -26,6 +28,11 @@ import numpy as np
 from sq2img.errors import Sq2imgError
 from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS
 
+# A mesh node of more separate surfaces than this is sampled as one surface (a scanned mesh in
+# fragments, a model of many tiny pieces): fitting each one would cost more than it tells.
+MAX_PARTS = 32
+# Fewest samples of one part of a mesh node (a chair leg is a small share of the chair's area).
+MIN_PART_POINTS = 64
 POINT_SUFFIXES = {".xyz", ".txt", ".pts", ".npy", ".npz"}
 SCENE_SUFFIXES = {".glb", ".gltf"}
 LABEL_PROPERTIES = (
@@ -55,12 +62,16 @@ class ObjectCloud:
         World coordinates, in the input's units.
     normals : (N, 3) float64 ndarray or None
         Unit normals when the input carries them.
+    parts : (N,) int ndarray or None
+        Part of each point (``0..K-1``) where the input tells them apart (the connected surfaces
+        of a mesh node); None when it does not.
     """
 
     id: str
     label: str
     points: np.ndarray
     normals: np.ndarray | None = None
+    parts: np.ndarray | None = None
 
 
 def _fail(path, what, fix):
@@ -127,6 +138,41 @@ def sample_mesh(mesh, count, seed=0):
         return np.asarray(mesh.vertices, dtype=np.float64), None
     points, faces = trimesh.sample.sample_surface(mesh, int(count), seed=seed)
     return np.asarray(points, dtype=np.float64), np.asarray(mesh.face_normals[faces], dtype=np.float64)
+
+
+def mesh_parts(mesh):
+    """Part (F,) int of every face of a trimesh mesh: its connected surfaces, vertices merged by position."""
+    import trimesh
+
+    merged = mesh.copy()
+    merged.merge_vertices()
+    return trimesh.graph.connected_component_labels(merged.face_adjacency, node_count=len(merged.faces))
+
+
+def sample_parts(mesh, count, seed=0, max_parts=MAX_PARTS, min_points=MIN_PART_POINTS):
+    """Area-uniform samples of each connected surface of ``mesh``, at least ``min_points`` per part.
+
+    Returns
+    -------
+    points, normals : (M, 3) float64 ndarray
+    parts : (M,) int ndarray or None
+        Part of each sample; None (and plain :func:`sample_mesh` samples) when the mesh is one
+        surface or more than ``max_parts``.
+    """
+    faces = mesh_parts(mesh) if len(mesh.faces) else np.zeros(0, dtype=int)
+    found = int(faces.max()) + 1 if len(faces) else 0
+    if not 2 <= found <= max_parts:
+        return (*sample_mesh(mesh, count, seed), None)
+    area = np.bincount(faces, weights=mesh.area_faces, minlength=found)
+    points, normals, parts = [], [], []
+    for k in range(found):
+        part = mesh.submesh([np.flatnonzero(faces == k)], append=True)
+        share = max(min_points, int(round(count * area[k] / max(area.sum(), 1e-12))))
+        p, n = sample_mesh(part, share, seed + k)
+        points.append(p)
+        normals.append(n if n is not None else np.zeros_like(p))
+        parts.append(np.full(len(p), k))
+    return np.concatenate(points), np.concatenate(normals), np.concatenate(parts)
 
 
 def _text_points(path):
@@ -332,10 +378,12 @@ def _mesh_scene_objects(path, scene, total_points, seed):
     objects = []
     for k, (node, mesh) in enumerate(nodes):
         count = max(256, int(total_points * share[k]))
-        points, normals = sample_mesh(mesh, min(count, 4096), seed + k)
+        points, normals, parts = sample_parts(mesh, min(count, 4096), seed + k)
+        if parts is not None:  # as _check_points drops the non-finite rows
+            parts = parts[np.isfinite(points).all(1)]
         points, normals = _check_points(path, points, normals)
         label = _node_label(mesh) or _label_name(str(node))
-        objects.append(ObjectCloud(_unique_id(str(node), taken), label, points, normals))
+        objects.append(ObjectCloud(_unique_id(str(node), taken), label, points, normals, parts))
     return objects
 
 

@@ -471,7 +471,10 @@ def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
     settings : DecomposeSettings, optional
         Default: the preset for the number of objects (:func:`sq2img.decompose.settings.preset_for`):
         ``"default"`` for one object, else ``"large-scene"`` (LM from one 12-way k-means start per
-        object on 1024 points; no growing, pruning or polish).
+        object on 1024 points; no growing, pruning or polish). An object whose input tells its parts
+        apart (``ObjectCloud.parts``: the separate surfaces of a mesh node) is fitted part by part
+        with the ``"part"`` preset instead (with ``settings``' ``refine`` and ``max_primitives``, per
+        part), its primitives the union of its parts'.
     **options
         As for :func:`decompose_objects` (``device``, ``model``, ``weights``, ``progress``) and
         :class:`DecomposeSettings` fields, applied over ``settings``.
@@ -485,13 +488,28 @@ def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
 
     objects = list(objects)
     runtime = {k: options.pop(k) for k in ("model", "weights", "device", "progress") if k in options}
-    settings = _settings(settings, options, len(objects))
-    clouds = [(o.points, o.normals) for o in objects]
-    results = decompose_objects(clouds, settings, **runtime)
-    scene_objects = tuple(
-        SceneObject(o.id, o.label, tuple(r.primitives)) for o, r in zip(objects, results, strict=True) if r.primitives
-    )
+    whole = _settings(settings, options, len(objects))
+    part = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives, **options)
+    primitives = _fitted_objects(objects, whole, part, runtime)
+    scene_objects = tuple(SceneObject(o.id, o.label, tuple(p)) for o, p in zip(objects, primitives, strict=True) if p)
     return framed(Scene(objects=scene_objects, up=up), camera_count)
+
+
+def _fitted_objects(objects, whole, part, runtime):
+    """Primitives (list per object) of ``objects``: with ``whole`` settings, or part by part with
+    ``part`` settings where an object's input tells its parts apart (``ObjectCloud.parts``)."""
+    primitives = [[] for _ in objects]
+    wholes = [k for k, o in enumerate(objects) if getattr(o, "parts", None) is None]
+    pieces = [(k, v) for k, o in enumerate(objects) if k not in wholes for v in np.unique(o.parts)]
+    if wholes:
+        clouds = [(objects[k].points, objects[k].normals) for k in wholes]
+        for k, result in zip(wholes, decompose_objects(clouds, whole, **runtime), strict=True):
+            primitives[k] = list(result.primitives)
+    if pieces:
+        clouds = [objects[k].points[objects[k].parts == v] for k, v in pieces]
+        for (k, _), result in zip(pieces, decompose_objects(clouds, part, **runtime), strict=True):
+            primitives[k] += result.primitives
+    return primitives
 
 
 def framed(scene, camera_count=4):

@@ -168,6 +168,20 @@ PRESETS = {
         points_per_object=1024,
         polish_iterations=0,
     ),
+    # One part of an object (a connected surface of a mesh node: a table top, a leg, a cushion):
+    # most are one superquadric, so one principal box refined by LM (20 iterations), grown only
+    # where points are left far (5 % of the radius: a part that is not convex). On the example
+    # scenes' GLBs this took the mesh path's wrong depth from 6.6 % to 1.1 %
+    # (benchmarks/eval_scene_fidelity.py); pruning and a polish changed nothing there.
+    "part": DecomposeSettings(
+        init=("box",),
+        iterations=20,
+        points_per_object=512,
+        grow_threshold=0.05,
+        grow_limit=4,
+        prune_tolerance=None,
+        polish_iterations=0,
+    ),
 }
 
 
