@@ -55,6 +55,7 @@ def test_settings_are_validated_once_and_errors_name_the_field():
         ({"select": "sideways"}, "select='sideways'"),
         ({"iterations": -1}, "iterations=-1"),
         ({"grow_threshold": -0.1}, "grow_threshold=-0.1"),
+        ({"kmeans_frame": "world"}, "kmeans_frame='world'"),
     ):
         with pytest.raises(Sq2imgError, match=field):
             DecomposeSettings(**changes)
@@ -77,3 +78,21 @@ def test_batched_kmeans_starts_find_separated_clusters_and_cap_k_by_distinct_poi
     torch.testing.assert_close(found, centres[[0, 1, 2]], atol=0.02, rtol=0)
     assert torch.isfinite(eight.scale).all() and eight.assignment.shape == (2, 300, 8)
     assert (eight.assignment.sum(-1) == 1).all()
+
+
+def test_kmeans_starts_on_the_objects_axes_are_boxes_in_that_frame():
+    """kmeans_frame="object": every cluster's box on the given axes, with the given exponent."""
+    from sq2img.decompose.kmeans import kmeans_starts
+
+    generator = torch.Generator().manual_seed(0)
+    turn = torch.tensor([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]])
+    slab = torch.rand(1, 400, 3, generator=generator) * torch.tensor([0.8, 0.3, 0.05]) - torch.tensor([0.4, 0.15, 0.0])
+    legs = slab.clone()
+    legs[..., 2] -= 1.0
+    points = torch.cat([slab, legs], 1) @ turn.T
+    (start,) = kmeans_starts(points, [2], frames=turn[None], exponent=0.2)
+    assert torch.equal(start.rotation[0, 0], turn) and torch.equal(start.rotation[0, 1], turn)
+    assert (start.exponents == 0.2).all()
+    heights = sorted(start.translation[0, :, 2].tolist())
+    assert abs(heights[0] + 0.975) < 0.02 and abs(heights[1] - 0.025) < 0.02
+    torch.testing.assert_close(start.scale[0, :, 0], torch.full((2,), 0.38), atol=0.03, rtol=0)

@@ -92,8 +92,12 @@ def kmeans_labels(points, ks, seed=0, iterations=30, restarts=3):
     return labels[best]
 
 
-def _cluster_primitives(points, labels, width):
-    """Principal-box superquadrics of the clusters: PrimitiveBatch (R, width), active where non-empty."""
+def _cluster_primitives(points, labels, width, frames=None, exponent=0.5):
+    """Principal-box superquadrics of the clusters: PrimitiveBatch (R, width), active where non-empty.
+
+    ``frames`` (R, 3, 3), when given, are the axes of every cluster of a row (the object's own box
+    frame) instead of each cluster's principal axes; ``exponent`` is the starts' shape exponent.
+    """
     r, n, _ = points.shape
     dtype = points.dtype
     one_hot = torch.nn.functional.one_hot(labels, width).to(dtype)  # (R, N, K)
@@ -101,13 +105,17 @@ def _cluster_primitives(points, labels, width):
     mean = torch.einsum("rnk,rnd->rkd", one_hot, points) / counts.clamp_min(1)[..., None]
     centred = points[:, None, :, :] - mean[:, :, None, :]  # (R, K, N, 3)
     member = one_hot.transpose(1, 2)  # (R, K, N)
-    covariance = torch.einsum("rkn,rkni,rknj->rkij", member, centred, centred)
-    _, vectors = torch.linalg.eigh(covariance.double())  # ascending eigenvalues
-    rotation = vectors.flip(-1).to(dtype)  # principal axis first, like the SVD's V
-    # Clusters of at most two points have no stable axes.
-    rotation = torch.where((counts > 2)[..., None, None], rotation, torch.eye(3, dtype=dtype, device=points.device))
-    flip = (torch.linalg.det(rotation) < 0)[..., None, None]
-    rotation = torch.cat([rotation[..., :2], torch.where(flip, -rotation[..., 2:], rotation[..., 2:])], -1)
+    if frames is None:
+        covariance = torch.einsum("rkn,rkni,rknj->rkij", member, centred, centred)
+        _, vectors = torch.linalg.eigh(covariance.double())  # ascending eigenvalues
+        rotation = vectors.flip(-1).to(dtype)  # principal axis first, like the SVD's V
+        # Clusters of at most two points have no stable axes.
+        eye = torch.eye(3, dtype=dtype, device=points.device)
+        rotation = torch.where((counts > 2)[..., None, None], rotation, eye)
+        flip = (torch.linalg.det(rotation) < 0)[..., None, None]
+        rotation = torch.cat([rotation[..., :2], torch.where(flip, -rotation[..., 2:], rotation[..., 2:])], -1)
+    else:
+        rotation = frames.to(dtype)[:, None].expand(-1, width, -1, -1).contiguous()
     local = torch.einsum("rkni,rkij->rknj", centred, rotation)
     local = local.masked_fill(member[..., None] == 0, float("nan"))
     q = torch.tensor([0.02, 0.98], dtype=dtype, device=points.device)
@@ -118,7 +126,7 @@ def _cluster_primitives(points, labels, width):
     translation = mean + torch.einsum("rkij,rkj->rki", rotation, 0.5 * (high + low))
     return PrimitiveBatch(
         scale,
-        torch.full((r, width, 2), 0.5, dtype=dtype, device=points.device),
+        torch.full((r, width, 2), exponent, dtype=dtype, device=points.device),
         rotation,
         translation,
         active,
@@ -136,7 +144,7 @@ def _distinct_points(points, decimals=6):
     return 1 + (key[:, 1:] != key[:, :-1]).sum(1)
 
 
-def kmeans_starts(batch, ks, seed=0):
+def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5):
     """k-means starts of every object of ``batch`` for every cluster count in ``ks``.
 
     Parameters
@@ -146,6 +154,10 @@ def kmeans_starts(batch, ks, seed=0):
     ks : sequence of int
         Cluster counts (each capped by the object's number of distinct points).
     seed : int
+    frames : (B, 3, 3) torch.Tensor, optional
+        Axes of every cluster of each object (default: each cluster's principal axes).
+    exponent : float
+        Shape exponents of the starts.
 
     Returns
     -------
@@ -160,7 +172,9 @@ def kmeans_starts(batch, ks, seed=0):
     points = batch.repeat(len(ks), 1, 1)
     labels = kmeans_labels(points, row_k, seed)
     width = max(ks)
-    starts = _cluster_primitives(points, labels, width)
+    if frames is not None:
+        frames = frames.repeat(len(ks), 1, 1)
+    starts = _cluster_primitives(points, labels, width, frames, exponent)
     out = []
     for index, k in enumerate(ks):
         rows = torch.arange(index * b, (index + 1) * b)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits
+from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_box
 from sq2img.decompose.coverage import coverage_tolerance, uncovered_share
 from sq2img.decompose.kmeans import kmeans_starts
 from sq2img.decompose.metrics import chamfer_proxy
@@ -21,6 +21,9 @@ from sq2img.decompose.weights_io import DEFAULT_WEIGHTS, load_model
 from sq2img.errors import Sq2imgError
 
 _MODEL_CACHE = {}
+# Shape exponent of k-means starts on the object's box axes (kmeans_frame="object"): furniture
+# parts are mostly boxes.
+_OBJECT_FRAME_EXPONENT = 0.2
 
 
 @dataclass
@@ -205,7 +208,13 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
     """Every start of every object, stacked start by start: a PrimitiveBatch (len(strategies) * B, P)."""
     clustered = [s for s in strategies if s not in ("network", "network-all")]
     ks = [_kmeans_clusters(s, settings.kmeans_k) for s in clustered]
-    kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed), strict=True)) if clustered else {}
+    kmeans = {}
+    if clustered:
+        frames = None
+        if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
+            frames = torch.stack([torch.as_tensor(principal_box(p.double().numpy())[0]) for p in batch])
+        exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
+        kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed, frames, exponent), strict=True))
     return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans) for s in strategies])
 
 

@@ -64,6 +64,11 @@ class DecomposeSettings:
     one_box : bool
         First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
+    kmeans_frame : {"cluster", "object"}
+        Axes of the k-means starts' primitives: each cluster's principal axes with exponents 0.5
+        (``"cluster"``), or the object's own smallest box (:func:`sq2img.decompose.boxfit.principal_box`)
+        for all of them with box-like exponents 0.2 (``"object"``: the parts of furniture are
+        boxes aligned with the piece, and a start tilted per cluster stays tilted).
     coverage_weight : float
         The choice between starts raises each proxy by this factor times the share of points no
         primitive comes near (:mod:`sq2img.decompose.coverage`), so a fit with gaps loses; 0 turns
@@ -88,6 +93,7 @@ class DecomposeSettings:
     select: str = "after"
     network_fallback: float | None = None
     one_box: bool = True
+    kmeans_frame: str = "cluster"
     coverage_weight: float = 2.0
     seed: int = 0
 
@@ -114,6 +120,8 @@ class DecomposeSettings:
                 _fail(name, value, "give a non-negative number or None to disable")
         if not (isinstance(self.coverage_weight, int | float) and self.coverage_weight >= 0):
             _fail("coverage_weight", self.coverage_weight, "give a non-negative number (0 turns the term off)")
+        if self.kmeans_frame not in ("cluster", "object"):
+            _fail("kmeans_frame", self.kmeans_frame, "use 'cluster' or 'object'")
         if self.select not in ("after", "before"):
             _fail("select", self.select, "use 'after' or 'before'")
 
@@ -158,7 +166,9 @@ def _count(name, value):
 # On the real test objects this gave L2 x100 0.054 (12 primitives) against 0.076 for an 8-way start
 # and 0.108 for the better of the network's and a 6-way k-means (the previous preset): the shipped
 # network never won that choice, so large scenes do not run (or load) it. Flat parts are boxes by
-# the one-box test whatever the preset.
+# the one-box test whatever the preset. The k-means starts lie on the object's own box axes with
+# box-like exponents (kmeans_frame="object"): on the example scenes' labelled scans that took the
+# wrong depth from 6.2 % to 4.8 % (segmented scans: 8.2 %, unchanged) at the same cost.
 PRESETS = {
     "default": DecomposeSettings(),
     "large-scene": DecomposeSettings(
@@ -167,6 +177,7 @@ PRESETS = {
         prune_tolerance=None,
         points_per_object=1024,
         polish_iterations=0,
+        kmeans_frame="object",
     ),
     # One part of an object (a connected surface of a mesh node: a table top, a leg, a cushion):
     # most are one superquadric, so one principal box refined by LM (20 iterations), grown only
