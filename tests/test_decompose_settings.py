@@ -56,6 +56,7 @@ def test_settings_are_validated_once_and_errors_name_the_field():
         ({"iterations": -1}, "iterations=-1"),
         ({"grow_threshold": -0.1}, "grow_threshold=-0.1"),
         ({"kmeans_frame": "world"}, "kmeans_frame='world'"),
+        ({"lm_tolerance": 1.5}, "lm_tolerance=1.5"),
     ):
         with pytest.raises(Sq2imgError, match=field):
             DecomposeSettings(**changes)
