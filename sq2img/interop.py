@@ -215,7 +215,8 @@ def gltf_cameras(scene):
     Returns
     -------
     cameras, nodes : list of dict
-        In the scene's camera order; node ``k`` has ``"camera": k``.
+        In the scene's camera order; node ``k`` has ``"camera": k``; both are named as the camera,
+        or ``camera_<name>`` where an object has that id (trimesh names a camera's node after it).
     """
     from .camera import camera_to_world
     from .render.renderer import clipping_planes
@@ -224,7 +225,14 @@ def gltf_cameras(scene):
     to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)
     bounds = scene.bounds() if scene.objects else np.zeros((2, 3))
     cameras, nodes = [], []
+    # trimesh reads nodes by name (a camera's node by the camera's): a camera named as an object
+    # (a "desk" view of a desk) would take that object's place and pose.
+    taken = {obj.id for obj in scene.objects}
     for index, (name, camera) in enumerate(scene.cameras.items()):
+        node_name = name
+        while node_name in taken:
+            node_name = f"camera_{node_name}"
+        taken.add(node_name)
         pose = camera_to_world(camera, scene.up)
         near, far = clipping_planes(bounds, pose)
         perspective = {
@@ -234,11 +242,13 @@ def gltf_cameras(scene):
             "zfar": far * scene.metres_per_unit,
         }
         extras = {"width": camera.width, "height": camera.height}
-        cameras.append({"name": name, "type": "perspective", "perspective": perspective, "extras": extras})
+        cameras.append({"name": node_name, "type": "perspective", "perspective": perspective, "extras": extras})
         placed = to_gltf @ pose
         rotation = placed[:3, :3] / scene.metres_per_unit  # the unit scale applies to positions only
         w, x, y, z = (float(v) for v in matrix_to_quaternion(rotation))
-        nodes.append({"name": name, "camera": index, "rotation": [x, y, z, w], "translation": placed[:3, 3].tolist()})
+        nodes.append(
+            {"name": node_name, "camera": index, "rotation": [x, y, z, w], "translation": placed[:3, 3].tolist()}
+        )
     return cameras, nodes
 
 

@@ -57,3 +57,17 @@ def test_glb_node_of_parts_becomes_one_box_per_part(tmp_path):
     leg, top = sorted(table.primitives, key=lambda p: max(p.scale))  # semi-axes in the box's own frame
     assert np.allclose(sorted(top.scale), [0.02, 0.4, 0.6], atol=0.015)
     assert np.allclose(sorted(leg.scale), [0.03, 0.03, 0.35], atol=0.015)
+
+
+def test_exported_scene_with_a_camera_named_as_an_object_reads_back_in_place(tmp_path):
+    """The bedroom's "desk" view and its desk: the object keeps its place through export and decompose."""
+    from sq2img.interop import export_scene
+    from sq2img.scene import load_scene
+
+    scene = load_scene("examples/bedroom.sq.json")
+    assert "desk" in scene.cameras and any(o.id == "desk" for o in scene.objects)
+    path = export_scene(scene, tmp_path / "bedroom.glb")
+    desk = next(o for o in read_objects(path)[0] if o.id == "desk")
+    truth = next(o for o in scene.objects if o.id == "desk")
+    centres = np.array([p.translation for p in truth.primitives])
+    assert np.all(desk.points.min(0) > centres.min(0) - 0.6) and np.all(desk.points.max(0) < centres.max(0) + 0.6)
