@@ -185,6 +185,15 @@ def test_reproduce_of_a_single_file_image(render, files, tiny_pipeline_dir, tmp_
     assert status == 0
     assert main(["reproduce", str(image), "-o", str(tmp_path / "again"), "--quiet"]) == 0
     assert "identical pixels" in capsys.readouterr().out
+    status, image = render(
+        "--model", str(files / "model.safetensors"), *config, "--controlnet", str(tiny_pipeline_dir / "controlnet"),
+        out="by_name",
+    )  # fmt: skip
+    again = ["reproduce", str(image), "-o", str(tmp_path / "again2"), "--quiet"]
+    again += ["--model", str(files / "model.safetensors"), "--controlnet", str(tiny_pipeline_dir / "controlnet")]
+    assert main(again) == 2  # the config folder was recorded by name only: inferred again, not cached here
+    assert "--model-config" in capsys.readouterr().err
+    assert main([*again, *config]) == 0 and "identical pixels" in capsys.readouterr().out
 
 
 def test_offline_single_file_without_its_config_names_the_config_and_the_flag(render, files, tmp_path, capsys):

@@ -168,12 +168,13 @@ def _recorded_model(name, digest, role, override, image_path, condition=None, ca
 
 
 def _recorded_config(recorded, override):
-    """The config source of a single-file checkpoint: ``override``, else the recorded hub id or existing
-    absolute folder; None (inferred again) otherwise."""
+    """The config source of a single-file checkpoint: ``override``, else the recorded hub id (``owner/name``)
+    or existing absolute folder; None (inferred again) for a folder recorded by name only."""
     if override or not isinstance(recorded, str):
         return override or None
     path = Path(recorded)
-    return recorded if not path.is_absolute() or path.is_dir() else None
+    usable = path.is_dir() if path.is_absolute() else "/" in recorded
+    return recorded if usable else None
 
 
 def _recorded_loras(record, override, image_path):
