@@ -1,13 +1,14 @@
 """The :class:`Generator`: one ControlNet + Stable Diffusion pipeline, loaded once, many images.
 
 It loads ``StableDiffusionControlNetPipeline`` (or the SDXL one when the base model's own config
-says SDXL) with the UniPC scheduler, moves it to the device once and reuses it for every control
-image. Each image carries its metadata in ``image.info`` (:mod:`sq2img.metadata`). A call is
+says SDXL), moves it to the device once and reuses it for every control image; each call picks its
+sampler (:mod:`.samplers`, UniPC by default) and encodes its prompts once, of any length and with
+A1111 weights (:mod:`.prompts`). Each image carries its metadata in ``image.info`` (:mod:`sq2img.metadata`). A call is
 text-to-image, or inpainting when given an :class:`~sq2img.generation.inpainting.Inpainting`.
 """
 
 import os
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from functools import cached_property
 from pathlib import Path
 
@@ -94,10 +95,11 @@ def as_control_image(control):
     return Image.fromarray(array).convert("RGB")
 
 
-def pipeline_arguments(prompt, negative_prompt, seed, options, units, bar=None):
+def pipeline_arguments(embeddings, seed, options, units, bar=None):
     """Keyword arguments shared by every ControlNet pipeline call (text-to-image and inpainting).
 
-    ``options`` is the dict recorded in the metadata (steps, guidance, size), ``units`` the
+    ``embeddings`` are the prompts' (:func:`sq2img.generation.prompts.prompt_embeddings`: ``prompt_embeds``
+    and the rest), ``options`` the dict recorded in the metadata (steps, guidance, size), ``units`` the
     recorded ControlNet units (scale and guidance window each): one unit gives scalars, several
     give lists in unit order (diffusers' multi-ControlNet call). The seed drives a CPU
     ``torch.Generator`` so pixels repeat across devices' runs of the same model; ``bar`` (tqdm)
@@ -111,8 +113,7 @@ def pipeline_arguments(prompt, negative_prompt, seed, options, units, bar=None):
         return tensors
 
     return {
-        "prompt": prompt,
-        "negative_prompt": negative_prompt or None,
+        **embeddings,
         "width": options["width"],
         "height": options["height"],
         "num_inference_steps": options["steps"],
@@ -229,6 +230,7 @@ class Generator:
         self.pipeline = models.load_pipeline(
             self.model, self.family, self.controlnets, torch_dtype, self.offline, progress
         )
+        self.scheduler_config = self.pipeline.scheduler.config  # what each call's sampler is built from
         if self.cpu_offload:
             self.pipeline.enable_model_cpu_offload(device=self.device)
         else:
@@ -295,6 +297,7 @@ class Generator:
         extra_metadata=None,
         inpaint=None,
         regions=None,
+        sampler=None,
     ):
         """Generate images guided by control images, one per ControlNet unit.
 
@@ -304,6 +307,8 @@ class Generator:
             The control image of each unit (see :mod:`sq2img.conditions`): a dict by condition, a
             list in unit order, or one image when there is one unit. All of one size.
         prompt, negative_prompt : str
+            Of any length (chunks of 75 tokens) with A1111 weights, ``(word:1.2)``, ``(word)``,
+            ``[word]`` (:mod:`sq2img.generation.prompts`).
         style : str or Style, optional
             A preset from ``prompts/`` applied to the prompt pair (see :mod:`sq2img.styles`).
         seed : int
@@ -328,6 +333,10 @@ class Generator:
         regions : RegionalPrompts, optional
             Per-object prompts, each applied inside its region only, the (styled) global prompt
             elsewhere (:mod:`sq2img.generation.regional`); recorded under ``regions``.
+        sampler : str, optional
+            An A1111 sampler name (:data:`sq2img.generation.samplers.SAMPLERS`: ``unipc``, ``dpm++ 2m``,
+            ``dpm++ 2m karras``, ``euler``, ``euler a``, ``ddim``, ``lcm``); default UniPC. Recorded
+            as ``options.sampler`` and in the infotext's ``Sampler:``.
 
         Returns
         -------
@@ -336,7 +345,9 @@ class Generator:
             entry per unit in its ``controlnets`` list.
         """
         from ..styles import Style, get_style
+        from .samplers import sampler_key, sampler_name, scheduler_for
 
+        sampler = sampler_key(sampler)
         controls = [
             as_control_image(image) for image in by_unit(control_image, self.conditions, "control_image", False)
         ]
@@ -373,21 +384,26 @@ class Generator:
             "height": int(height),
             "base_seed": int(seed),
             "num_images": int(num_images),
+            "sampler": sampler_name(sampler),
         }
         units = self.units(controls, scales, control_start, control_end)
         control = controls[0] if len(controls) == 1 else controls
         info, mask = self.info, None
+        drawing = self.pipeline
         if inpaint is not None:
-            info["pipeline"] = type(self.inpainting_pipeline).__name__
-            mask = inpaint.mask(self.inpainting_pipeline.vae_scale_factor)
-        regional = self._regional(prompt, negative_prompt, regions, options)
+            drawing = self.inpainting_pipeline
+            info["pipeline"] = type(drawing).__name__
+            mask = inpaint.mask(drawing.vae_scale_factor)
+        embeddings, regional = self._prompts(prompt, negative_prompt, regions, options)
+        info["scheduler"] = type(scheduler_for(sampler, self.scheduler_config)).__name__
         bar = progress if progress is not None else _progress_bar(int(steps) * int(num_images), not self.progress)
         images = []
         try:
             for index in range(int(num_images)):
                 bar.set_postfix_str(f"image {index + 1}/{num_images}", refresh=False)
-                arguments = pipeline_arguments(prompt, negative_prompt, int(seed) + index, options, units, bar)
-                with regional(arguments):
+                arguments = pipeline_arguments(embeddings, int(seed) + index, options, units, bar)
+                drawing.scheduler = scheduler_for(sampler, self.scheduler_config)  # fresh: schedulers keep state
+                with regional():
                     image = self.draw(control, arguments, inpaint and (inpaint.images[index], mask))
                 record = {
                     "version": __version__,
@@ -406,31 +422,23 @@ class Generator:
                 bar.close()
         return images
 
-    def _regional(self, prompt, negative_prompt, regions, options):
-        """A context for each pipeline call: none without ``regions``, else masked cross-attention.
+    def _prompts(self, prompt, negative_prompt, regions, options):
+        """The prompts' embeddings (encoded once per :meth:`generate`) and a context for each pipeline call.
 
-        Entering it replaces the call's prompts in ``arguments`` by the concatenated embeddings
-        (encoded once per :meth:`generate`) and installs the regional attention processors.
+        Without ``regions`` the context does nothing; with them the embeddings are the global and
+        regional prompts' concatenated, and the context installs masked cross-attention.
         """
         if regions is None:
-            return lambda arguments: nullcontext()
+            from .prompts import prompt_embeddings
+
+            return prompt_embeddings(self.pipeline, self.family, [prompt], negative_prompt)[0], nullcontext
         from .regional import regional_attention, regional_embeddings
 
-        embeddings, tokens = regional_embeddings(
-            self.pipeline, self.family, prompt, negative_prompt, regions, options["guidance_scale"]
-        )
+        embeddings, tokens = regional_embeddings(self.pipeline, self.family, prompt, negative_prompt, regions)
         scale = self.pipeline.vae_scale_factor
         latent = (options["height"] // scale, options["width"] // scale)
         segments = regions.query_segments(*latent, self.pipeline._execution_device)
-
-        @contextmanager
-        def installed(arguments):
-            del arguments["prompt"], arguments["negative_prompt"]
-            arguments.update(embeddings)
-            with regional_attention(self.pipeline, segments, tokens):
-                yield
-
-        return installed
+        return embeddings, lambda: regional_attention(self.pipeline, segments, tokens)
 
     def draw(self, control, arguments, inpaint=None):
         """One pipeline call: text-to-image, or with ``inpaint = (previous, mask)`` the inpainting call.

@@ -1,7 +1,8 @@
 """Per-object prompts: each described object's prompt acts inside its instance mask only.
 
 Regional prompting by masked cross-attention. The text conditioning is the global prompt's
-tokens followed by each region's (``77`` tokens per prompt, one segment each); a custom attention
+tokens followed by each region's (one segment each, ``77`` tokens per chunk, every prompt padded to
+the longest one's chunks); a custom attention
 processor (:class:`RegionalAttnProcessor`) on every cross-attention layer of the UNet and the
 ControlNets gives each pixel's query access to one segment only: its region's, or the global
 prompt's where no described object is. Attention weights to any other segment are exactly zero:
@@ -184,31 +185,25 @@ def regional_attention(pipeline, segments, tokens):
             model.set_attn_processor(processors)
 
 
-def regional_embeddings(pipeline, family, prompt, negative_prompt, regions, guidance):
+def regional_embeddings(pipeline, family, prompt, negative_prompt, regions):
     """Pipeline keyword arguments carrying the global and regional prompts as concatenated embeddings.
 
-    Returns ``prompt_embeds`` (1, T * (1 + K), D) and ``negative_prompt_embeds`` (the negative
-    prompt in every segment), plus SDXL's pooled embeddings (the global prompt's), in place of
-    ``prompt`` and ``negative_prompt``; and the tokens per segment.
+    Every prompt is encoded as :func:`sq2img.generation.prompts.prompt_embeddings` does (chunks of
+    77 tokens, A1111 weights), all padded to one length ``T``. Returns ``prompt_embeds``
+    (1, T * (1 + K), D) and ``negative_prompt_embeds`` (the negative prompt in every segment), plus
+    SDXL's pooled embeddings (the global prompt's), in place of ``prompt`` and ``negative_prompt``;
+    and ``T``, the tokens per segment.
     """
-    import torch
+    from .prompts import prompt_embeddings
 
-    device = pipeline._execution_device
     texts = [prompt, *regions.prompts]
-    cfg = guidance > 1.0
-    negative = negative_prompt or None
-    with torch.no_grad():  # one batched text-encoder pass for all prompts
-        if family == "sdxl":
-            encoded = pipeline.encode_prompt(
-                texts, device=device, do_classifier_free_guidance=cfg, negative_prompt=negative
-            )
-            positive, negatives = encoded[0], encoded[1]
-            pooled = {"pooled_prompt_embeds": encoded[2][:1], "negative_pooled_prompt_embeds": encoded[3][:1]}
-        else:
-            positive, negatives = pipeline.encode_prompt(texts, device, 1, cfg, negative and [negative] * len(texts))
-            pooled = {}
-    segments, tokens = len(texts), positive.shape[1]
-    arguments = {"prompt_embeds": positive.reshape(1, segments * tokens, -1), **pooled}
-    if negatives is not None:
-        arguments["negative_prompt_embeds"] = negatives[:1].repeat(1, segments, 1)
+    encoded, tokens = prompt_embeddings(pipeline, family, texts, negative_prompt)
+    positive, negative = encoded["prompt_embeds"], encoded["negative_prompt_embeds"]
+    arguments = {
+        "prompt_embeds": positive.reshape(1, len(texts) * tokens, -1),
+        "negative_prompt_embeds": negative.repeat(1, len(texts), 1),
+    }
+    if "pooled_prompt_embeds" in encoded:
+        arguments["pooled_prompt_embeds"] = encoded["pooled_prompt_embeds"][:1]
+        arguments["negative_pooled_prompt_embeds"] = encoded["negative_pooled_prompt_embeds"]
     return arguments, tokens
