@@ -34,6 +34,7 @@ OPTION_KEYS = (
     "controlnets",
     "model",
     "encoding",
+    "sampler",
 )
 MAX_JOBS = 1_000_000
 

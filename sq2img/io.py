@@ -8,6 +8,7 @@
   run, as a scan costs a folder's size), and live ones are left alone.
 * :func:`output_folder` creates an output folder and holds ``OUT/.sq2img.lock`` for a run, so two
   runs into one folder cannot mix their files; the second gets one line naming the first's pid.
+* :func:`refuse_existing` keeps a second run from replacing the images of a first (unless asked).
 * :func:`contained` joins a name read from a file (metadata) to a folder, refusing anything that
   is not a plain file name or that resolves outside the folder.
 
@@ -82,6 +83,21 @@ def check_not_an_input(out, inputs):
     for what, given in inputs.items():
         if given is not None and Path(given).resolve() == target:
             raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another -o")
+
+
+def refuse_existing(paths, folder_parameter="out"):
+    """Refuse to replace images an earlier run wrote: raise unless none of ``paths`` exists.
+
+    Generated images are never replaced silently; the caller's ``overwrite`` parameter says
+    otherwise. ``folder_parameter`` is how the error names the output folder's parameter.
+    """
+    existing = [Path(path) for path in paths if Path(path).exists()]
+    if existing:
+        more = f" and {len(existing) - 1} more" if len(existing) > 1 else ""
+        raise Sq2imgError(
+            f"{terminal_safe(existing[0])}{more}: written by an earlier run; pass `overwrite` to replace,"
+            f" or choose another `{folder_parameter}`"
+        )
 
 
 def remove_stale_temporaries(folder):

@@ -120,6 +120,14 @@ def check_seed(seed, count=1, names=None):
     return seed
 
 
+def random_seed(count=1):
+    """A random seed (A1111's seed -1) such that ``seed .. seed + count - 1`` all lie in :data:`SEED_RANGE`."""
+    import secrets
+
+    low, high = SEED_RANGE
+    return low + secrets.randbelow(high - low - count + 2)
+
+
 def check_generation(
     steps, guidance_scale, controlnet_scale, control_start, control_end, num_images, seed=None, names=None
 ):

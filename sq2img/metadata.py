@@ -17,7 +17,7 @@ from .io import atomic_path
 
 METADATA_KEY = "sq2img"
 PARAMETERS_KEY = "parameters"
-SAMPLER = "UniPC"
+SAMPLER = "UniPC"  # what records written before options.sampler existed were made with
 
 
 def image_sha256(image):
@@ -47,7 +47,7 @@ def parameters_text(record):
     options, model = record["options"], record["model"]
     fields = [
         f"Steps: {options['steps']}",
-        f"Sampler: {SAMPLER}",
+        f"Sampler: {options.get('sampler') or SAMPLER}",
         f"CFG scale: {options['guidance_scale']:g}",
         f"Seed: {options['seed']}",
         f"Size: {options['width']}x{options['height']}",
@@ -161,6 +161,10 @@ def checked_record(record, source):
         values = {**options, **window}
         checked = limits.check_generation(*(values.get(key) for key in OPTION_KEYS), names=_PREFIXED)
         checked["seed"] = limits.check_seed(options.get("seed"), 1, names=_PREFIXED)
+        if options.get("sampler") is not None:
+            from .generation.samplers import sampler_name
+
+            checked["sampler"] = sampler_name(_field(options, "sampler", str, source))
         width, height = limits.check_size(options.get("width"), options.get("height"), names=_PREFIXED)
         for index, unit in enumerate(units or []):
             limits.check_number(unit["scale"], f"controlnets[{index}].scale", 0.0, limits.MAX_CONTROLNET_SCALE)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from .errors import Sq2imgError
 from .generation.generator import DEFAULTS
+from .generation.samplers import DEFAULT_SAMPLER
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 
@@ -36,7 +37,7 @@ class Job:
     camera : str
         The view's name (a scene camera, ``auto`` or ``orbit_NN``); ``camera_record`` is the
         camera itself (as in a scene file's ``cameras``: position, look_at, fov_deg, width, height).
-    prompt, negative_prompt, style, seed, num_images, steps, guidance_scale, control_start, control_end
+    prompt, negative_prompt, style, seed, num_images, steps, guidance_scale, control_start, control_end, sampler
         As :meth:`sq2img.generation.Generator.generate`; image ``i`` uses seed ``seed + i``.
     conditions : dict of str to float
         ControlNet units in order: condition name (:mod:`sq2img.conditions`) -> scale.
@@ -68,6 +69,7 @@ class Job:
     model: str | None = None
     encoding: str = "disparity"
     stem: str | None = None
+    sampler: str = DEFAULT_SAMPLER
 
     def to_dict(self):
         """The job as JSON-ready values (inverse of :meth:`from_dict`)."""
@@ -93,6 +95,7 @@ class Job:
         """Refuse values the runner cannot use, naming the key; returns the job."""
         from .conditions import get_condition
         from .generation import check_options
+        from .generation.samplers import sampler_key
         from .limits import check_seed
 
         def fail(key, problem):
@@ -121,6 +124,7 @@ class Job:
                 self.num_images,
             )
             check_seed(self.seed, self.num_images)
+            sampler_key(self.sampler)
             self.camera_object()
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
@@ -131,6 +135,8 @@ class Job:
         """SHA-256 of the canonical JSON of everything that decides the pixels (not the scene's path)."""
         record = self.to_dict()
         record.pop("scene")  # the content hash stands for it: moving the scene folder keeps the names
+        if record["sampler"] == DEFAULT_SAMPLER:
+            record.pop("sampler")  # jobs planned before samplers could be chosen keep their names
         canonical = json.dumps(record, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
         return hashlib.sha256(canonical.encode()).hexdigest()
 
@@ -409,7 +415,15 @@ def draw(view, generator, progress=None):
         progress=progress,
         extra_metadata=view.extra,
         regions=view.regions,
+        sampler=job.sampler,
     )
+
+
+def check_new_images(jobs, out):
+    """Refuse jobs whose images (``OUT/<name>_seed<n>.png``) an earlier run wrote: they are not replaced silently."""
+    from .io import refuse_existing
+
+    refuse_existing([Path(out) / name for job in jobs for name in job.image_names()])
 
 
 def save_images(images, job, out):

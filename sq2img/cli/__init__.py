@@ -14,7 +14,7 @@ from .. import __version__
 from ..errors import Sq2imgError
 from ..text import terminal_safe
 from .batch import add_batch_parser
-from .common import in_flags
+from .common import in_flags, library_noise
 from .edit import add_edit_parser
 from .generation import add_render_parser, add_reproduce_parser, add_styles_parser
 from .scenes import (
@@ -82,7 +82,8 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(argv).parse_args(argv)
     try:
-        return args.func(args)
+        with library_noise(args.debug):
+            return args.func(args)
     except Sq2imgError as exc:
         if args.debug:
             raise

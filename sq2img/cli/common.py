@@ -1,5 +1,6 @@
 """What every subcommand shares: printing, view and backend options, warnings, flag names in errors."""
 
+import contextlib
 import sys
 
 from ..text import terminal_safe
@@ -85,6 +86,48 @@ class WarningLines:
         return self._context.__exit__(*exc)
 
 
+# Libraries whose log lines and Python warnings are advice to their own developers (deprecations,
+# "torchvision not installed", fp32 casting notes), not to someone running sq2img: shown with --debug only.
+LIBRARIES = ("torch", "torchvision", "transformers", "diffusers", "huggingface_hub", "accelerate", "peft")
+
+
+@contextlib.contextmanager
+def library_noise(debug=False):
+    """Within the block, third-party libraries log errors only and their Python warnings are hidden.
+
+    sq2img's own warnings (:class:`~sq2img.errors.Sq2imgWarning`) and every error still show;
+    ``debug`` changes nothing. Libraries imported later read their level from the environment
+    (``TRANSFORMERS_VERBOSITY``, ``DIFFUSERS_VERBOSITY``; a value the user set is kept).
+    """
+    import os
+    import warnings
+
+    if debug:
+        yield
+        return
+    variables = {"TRANSFORMERS_VERBOSITY": "transformers", "DIFFUSERS_VERBOSITY": "diffusers"}
+    saved_env = {name: os.environ.get(name) for name in variables}
+    levels = {}
+    for name, library in variables.items():
+        os.environ.setdefault(name, "error")
+        if f"{library}.utils.logging" in sys.modules:  # already configured: set it directly
+            logging = sys.modules[f"{library}.utils.logging"]
+            levels[logging] = logging.get_verbosity()
+            logging.set_verbosity(logging.ERROR)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", module=rf"({'|'.join(LIBRARIES)})(\.|$)")
+        try:
+            yield
+        finally:
+            for name, value in saved_env.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
+            for logging, level in levels.items():
+                logging.set_verbosity(level)
+
+
 def _flag(parameter):
     """The CLI option for a library parameter named in an error (``controlnets['seg']`` -> ``--controlnet-seg``)."""
     import re
@@ -93,6 +136,7 @@ def _flag(parameter):
     if unit:
         return "--controlnet" if unit[1] == "depth" else f"--controlnet-{unit[1]}"
     special = {"controlnets": "--condition", "out_dir": "-o", "scene_file": "--scene", "size": "--size"}
+    special.update(sampler="--scheduler", out="-o", outdir="-o")
     return FLAGS.get(parameter) or special.get(parameter) or "--" + parameter.replace("_", "-")
 
 

@@ -14,6 +14,7 @@ from .generation import (
     add_condition_option,
     add_generation_options,
     check_models,
+    chosen_seed,
     control_units,
     generator_from_args,
     unit_flags,
@@ -61,6 +62,7 @@ def _cmd_edit(args):
     from ..edit import check_script, read_script
     from ..edit.session import (
         CONTACT_SHEET,
+        check_new_images,
         check_outputs,
         check_prompts,
         check_seeds,
@@ -68,6 +70,7 @@ def _cmd_edit(args):
         write_edit_sequence,
     )
     from ..generation import check_options, check_size
+    from ..generation.samplers import sampler_key
     from ..limits import MAX_LOCK_MARGIN, MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_number, check_seed
     from ..render import Renderer, parse_size
     from ..scene import load_scene
@@ -84,7 +87,10 @@ def _cmd_edit(args):
     if generating and args.size:
         check_size(*parse_size(args.size))
     cameras, default = resolve_cameras(scene, views[0], args.size, multiple=8 if generating else 1)
-    seed = None if args.seed is None else check_seed(args.seed, names=FLAGS)
+    if generating:
+        seed = chosen_seed(args.seed, scene.seed, args.num_images)
+    else:  # the step scenes record it; no images depend on it
+        seed = None if args.seed in (None, -1) else check_seed(args.seed, names=FLAGS)
     settings = {"prompt": args.prompt, "negative": args.negative_prompt, "seed": seed, "style": args.style}
     settings["lock"] = args.lock
     check_number(args.lock_margin, "--lock-margin", 0, MAX_LOCK_MARGIN)
@@ -94,13 +100,18 @@ def _cmd_edit(args):
     plan = check_script(scene, read_script(args.script), source=args.script, cameras=cameras, **settings)
     options = {key: getattr(args, key) for key in ("steps", "guidance_scale", "control_start", "control_end")}
     options.update(controlnet_scale=scales, num_images=args.num_images)
+    sampler = sampler_key(args.sampler)
     protected = [args.scene, args.script]
-    check_outputs(plan, args.out, protected, args.num_images if generating else 1, tuple(controlnets))
+    count = args.num_images if generating else 1
+    check_outputs(plan, args.out, protected, count, tuple(controlnets))
+    if generating and not args.overwrite:
+        check_new_images(plan, args.out, count)
     if generating:  # everything the script needs is checked before the (slow) model load
         options.update(check_options(**options, names=unit_flags(args)))
         check_prompts(plan, args.script)
         check_seeds(plan, args.script, options["num_images"])
         check_models(args, controlnets)
+    options["sampler"] = sampler
     generator = generator_from_args(args, controlnets) if generating else None
     with Renderer(args.gl) as renderer, WarningLines():
         written = write_edit_sequence(
@@ -118,6 +129,7 @@ def _cmd_edit(args):
             protected=[args.scene, args.script],
             progress=not args.quiet,
             lock_margin=args.lock_margin,
+            overwrite=args.overwrite,
         )
     from ..edit.lock import describe
 

@@ -113,13 +113,24 @@ def control_units(args):
 def add_generation_options(p):
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
     from ..generation import DEFAULTS
+    from ..generation.samplers import SAMPLERS
 
     g = p.add_argument_group("generation")
     g.add_argument("--prompt", help="what to draw (default: the scene's prompt)")
     g.add_argument("--negative-prompt", help="what to avoid (default: the scene's)")
     g.add_argument("--style", metavar="NAME", help="a prompt preset from prompts/ (`sq2img styles` lists them)")
     g.add_argument(
-        "--seed", type=int, help="seed of the first image; image i uses seed+i (default: the scene's, else 0)"
+        "--seed",
+        type=int,
+        help="seed of the first image; image i uses seed+i; -1: a random one, printed and recorded"
+        " (default: the scene's, else random)",
+    )
+    g.add_argument(
+        "--scheduler",
+        "--sampler",
+        dest="sampler",
+        metavar="NAME",
+        help=f"sampler by its A1111 name, quoted or with _ for spaces: {', '.join(SAMPLERS)} (default: unipc)",
     )
     g.add_argument("--steps", type=int, default=DEFAULTS["steps"], help="denoising steps (default %(default)s)")
     g.add_argument(
@@ -146,9 +157,18 @@ def add_generation_options(p):
     g.add_argument(
         "--num-images", type=int, default=DEFAULTS["num_images"], help="images per camera (default %(default)s)"
     )
+    _add_overwrite_option(g)
     if "--size" not in p._option_string_actions:  # normally it comes with add_camera_options
         g.add_argument("--size", metavar="WxH", help="image size, multiples of 8 (default: the camera's, rounded to 8)")
     _add_model_options(p)
+
+
+def _add_overwrite_option(group):
+    group.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace images an earlier run wrote into the output folder (default: refuse, naming them)",
+    )
 
 
 def generator_from_args(args, controlnets):
@@ -194,7 +214,7 @@ def unit_flags(args):
 def _generation_settings(args, scene, scales):
     """Keyword arguments of :meth:`Generator.generate` from ``args``; the scene gives the default prompt and seed."""
     from ..generation import check_options
-    from ..limits import check_seed
+    from ..generation.samplers import sampler_key
     from ..styles import get_style
 
     prompt = args.prompt if args.prompt is not None else scene.prompt
@@ -204,18 +224,32 @@ def _generation_settings(args, scene, scales):
         "prompt": prompt,
         "negative_prompt": args.negative_prompt if args.negative_prompt is not None else (scene.negative_prompt or ""),
         "style": get_style(args.style) if args.style else None,
-        "seed": args.seed if args.seed is not None else (scene.seed if scene.seed is not None else 0),
         "steps": args.steps,
         "guidance_scale": args.guidance_scale,
         "controlnet_scale": scales,
         "control_start": args.control_start,
         "control_end": args.control_end,
         "num_images": args.num_images,
+        "sampler": sampler_key(args.sampler),
     }
     keys = ("steps", "guidance_scale", "controlnet_scale", "control_start", "control_end", "num_images")
     settings.update(check_options(**{k: settings[k] for k in keys}, names=unit_flags(args)))
-    settings["seed"] = check_seed(settings["seed"], settings["num_images"], names=FLAGS)
+    settings["seed"] = chosen_seed(args.seed, scene.seed, settings["num_images"])
     return settings
+
+
+def chosen_seed(seed, scene_seed, count=1):
+    """The first image's seed: ``--seed``, else the scene's; -1 or neither is a random one (A1111), printed.
+
+    Checked so that the ``count`` images' seeds ``seed .. seed + count - 1`` are all valid.
+    """
+    from ..limits import check_seed, random_seed
+
+    seed = seed if seed is not None else scene_seed
+    if seed is None or seed == -1:
+        seed = random_seed(count)
+        echo(f"seed {seed} (random; --seed {seed} draws these images again)")
+    return check_seed(seed, count, names=FLAGS)
 
 
 def _generation_cameras(args, scene):
@@ -267,7 +301,7 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
     from ..generation import control_file_name
     from ..render import Renderer
     from ..segmentation import resolve_seg_map
-    from ..views import draw, prepare, save_images, view_jobs
+    from ..views import check_new_images, draw, prepare, save_images, view_jobs
 
     conditions = tuple(controlnets)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None
@@ -283,6 +317,8 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
         model=args.model,
         encoding=args.depth_encoding,
     )
+    if not args.overwrite:
+        check_new_images(jobs, args.out)
     views = []
     # control images first: they are useful even without weights
     with Renderer(args.gl) as renderer, WarningLines():
@@ -332,6 +368,7 @@ def add_reproduce_parser(sub):
         help="the unchanged scene file, to re-render a missing control image (default: the recorded name beside"
         " the image)",
     )
+    _add_overwrite_option(p)
     _add_model_options(p, recorded=True)
     p.set_defaults(func=_cmd_reproduce)
 
@@ -353,6 +390,7 @@ def _cmd_reproduce(args):
         not args.quiet,
         scene_file=args.scene,
         record_paths=args.record_paths,
+        overwrite=args.overwrite,
     )
     echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
     return 0

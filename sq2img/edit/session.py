@@ -142,6 +142,18 @@ def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",
         seen[target] = relative
 
 
+def check_new_images(plan, outdir, num_images=1):
+    """Refuse a plan whose step images (``NN_<name>.png``) an earlier run wrote into ``outdir``.
+
+    Control images, step scenes and the contact sheet are rewritten; images are kept unless the
+    caller passes ``overwrite`` (as ``sq2img render`` keeps its ``_seed<n>.png``).
+    """
+    from ..io import refuse_existing
+
+    steps = [item for item in plan if isinstance(item, Step)]
+    refuse_existing([Path(outdir) / path for step in steps for path in step_paths(step, num_images)[2]], "outdir")
+
+
 def check_prompts(plan, source="<script>"):
     """Refuse a plan with a step that has nothing to generate from (no prompt and no free-text style)."""
     for item in plan:
@@ -282,6 +294,7 @@ def write_edit_sequence(
     protected=(),
     progress=True,
     lock_margin=DEFAULT_MARGIN_PX,
+    overwrite=False,
 ):
     """Render (and generate) every step of a checked plan and write the output folder.
 
@@ -321,6 +334,9 @@ def write_edit_sequence(
         Show a tqdm bar over the steps.
     lock_margin : float
         Pixels by which a locked step's change region is dilated (and feathered, inside it).
+    overwrite : bool
+        Replace step images an earlier run wrote into ``outdir``; by default they are refused
+        (:func:`check_new_images`) before anything is written.
 
     Returns
     -------
@@ -342,6 +358,8 @@ def write_edit_sequence(
     check_outputs(plan, outdir, protected, max(num_images, 1), conditions)
     if generator is not None:
         check_prompts(plan)
+        if not overwrite:
+            check_new_images(plan, outdir, num_images)
     steps = [item for item in plan if isinstance(item, Step)]
     written, columns, previous = [], [], None
     bar = tqdm(total=len(steps), desc="edit steps", unit="step", disable=not progress)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import Sq2imgError
-from ..io import atomic_write_bytes, contained, output_folder
+from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
 from ..metadata import (
     METADATA_KEY,
     attach_metadata,
@@ -176,6 +176,7 @@ def reproduce(
     progress=True,
     scene_file=None,
     record_paths=False,
+    overwrite=False,
 ):
     """Regenerate an image written by ``sq2img render`` (or ``edit``) from the metadata in its PNG.
 
@@ -198,6 +199,8 @@ def reproduce(
         The unchanged scene file, to re-render missing control images.
     record_paths : bool
         Record absolute paths in the new image's metadata (see :class:`~sq2img.generation.Generator`).
+    overwrite : bool
+        Replace an image of that name already in ``out_dir`` (by default it is refused).
 
     Returns
     -------
@@ -216,6 +219,8 @@ def reproduce(
         raise Sq2imgError(
             f"{out_dir}: is the folder of {image_path.name}; pass another `out_dir` so the original is kept"
         )
+    if not overwrite:
+        refuse_existing([out_dir / image_path.name], "out_dir")
     units, names = recorded_units(record)
     outputs = {}
     for unit in units:
@@ -262,6 +267,7 @@ def reproduce(
             width=options["width"],
             height=options["height"],
             regions=regions,
+            sampler=options.get("sampler"),
         )[0]
         fresh = json.loads(image.info[METADATA_KEY])
         source = str(image_path.resolve()) if record_paths else image_path.name
