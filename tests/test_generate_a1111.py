@@ -60,6 +60,7 @@ def test_weight_syntax_is_parsed_as_a1111_does():
     assert parse_weights("one BREAK two") == [("one", 1.0), ("BREAK", -1.0), ("two", 1.0)]
     assert parse_weights("unclosed (warm") == [("unclosed ", 1.0), ("warm", pytest.approx(1.1))]
     assert parse_weights("") == [("", 1.0)]
+    assert parse_weights("BREAK") == [("BREAK", -1.0)]
     with pytest.raises(Sq2imgError, match="prompt weight '500' .* from 0 to 100"):
         parse_weights("(word:500)")
 
@@ -68,6 +69,7 @@ def test_short_prompts_get_exactly_the_pipelines_own_embeddings(generator):
     pipeline = generator.pipeline
     ours, tokens = prompt_embeddings(pipeline, "sd", ["a living room"], "blurry")
     theirs = pipeline.encode_prompt("a living room", "cpu", 1, True, "blurry")
+    assert prompt_embeddings(pipeline, "sd", ["BREAK"], "")[1] == 77  # nothing to encode: one empty chunk
     assert tokens == 77
     assert torch.equal(ours["prompt_embeds"], theirs[0]) and torch.equal(ours["negative_prompt_embeds"], theirs[1])
 

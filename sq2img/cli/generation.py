@@ -46,7 +46,12 @@ def _add_model_options(p, recorded=False):
         "--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU while it runs"
     )
     g.add_argument("--offline", action="store_true", default=None, help="never download (as HF_HUB_OFFLINE=1)")
-    g.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    g.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress bars: only the lines saying what was written (third-party warnings: --debug only)",
+    )
     g.add_argument(
         "--record-paths",
         action="store_true",

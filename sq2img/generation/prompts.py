@@ -115,7 +115,8 @@ def token_chunks(tokenizer, text):
     fragments = parse_weights(text)
     texts = [piece for piece, weight in fragments if weight >= 0]
     # verbose=False: no "sequence is longer than 77" warning, the chunks are what is encoded
-    encoded = iter(tokenizer(texts, add_special_tokens=False, truncation=False, verbose=False).input_ids)
+    ids_of = tokenizer(texts, add_special_tokens=False, truncation=False, verbose=False).input_ids if texts else []
+    encoded = iter(ids_of)
     comma = tokenizer.get_vocab().get(",</w>")
     chunks, ids, weights = [], [], []
 
