@@ -3,8 +3,9 @@
 It loads ``StableDiffusionControlNetPipeline`` (or the SDXL one when the base model's own config
 says SDXL), moves it to the device once and reuses it for every control image; each call picks its
 sampler (:mod:`.samplers`, UniPC by default) and encodes its prompts once, of any length and with
-A1111 weights (:mod:`.prompts`). Each image carries its metadata in ``image.info`` (:mod:`sq2img.metadata`). A call is
-text-to-image, or inpainting when given an :class:`~sq2img.generation.inpainting.Inpainting`.
+A1111 weights (:mod:`.prompts`). Each image carries its metadata in ``image.info``
+(:mod:`sq2img.metadata`). A call is text-to-image, or inpainting when given an
+:class:`~sq2img.generation.inpainting.Inpainting`.
 """
 
 import os
