@@ -224,8 +224,17 @@ def test_a_second_render_into_the_folder_is_refused_unless_overwrite(render, cap
 def test_edit_and_reproduce_refuse_to_replace_images_too(render, tiny_pipeline_args, tmp_path, capsys):
     script = tmp_path / "edit.sqe"
     script.write_text("render first\nmove sofa by 0.2 0 0\nrender moved\n")
-    edit = ["edit", str(SCENE), str(script), "-o", str(tmp_path / "edit"), *TINY, *tiny_pipeline_args]
+    save_scene(load_scene(SCENE).replace(seed=None), tmp_path / "free.sq.json")
+    edit = ["edit", str(tmp_path / "free.sq.json"), str(script), "-o", str(tmp_path / "edit"), *TINY]
+    edit += tiny_pipeline_args
     assert main(edit) == 0
+    seed = int(capsys.readouterr().out.split("seed ", 1)[1].split()[0])  # no seed anywhere: a random one
+    assert [
+        read_metadata(tmp_path / "edit" / f"{name}.png")["options"]["seed"] for name in ("01_first", "02_moved")
+    ] == [
+        seed,
+        seed,
+    ]
     assert main(edit) == 2 and "01_first.png and 1 more: written by an earlier run" in capsys.readouterr().err
     assert main([*edit, "--overwrite"]) == 0
     _, out = render("--seed", "2")
