@@ -229,12 +229,8 @@ def test_edit_and_reproduce_refuse_to_replace_images_too(render, tiny_pipeline_a
     edit += tiny_pipeline_args
     assert main(edit) == 0
     seed = int(capsys.readouterr().out.split("seed ", 1)[1].split()[0])  # no seed anywhere: a random one
-    assert [
-        read_metadata(tmp_path / "edit" / f"{name}.png")["options"]["seed"] for name in ("01_first", "02_moved")
-    ] == [
-        seed,
-        seed,
-    ]
+    seeds = [read_metadata(tmp_path / "edit" / f"{name}.png")["options"]["seed"] for name in ("01_first", "02_moved")]
+    assert seeds == [seed, seed]
     assert main(edit) == 2 and "01_first.png and 1 more: written by an earlier run" in capsys.readouterr().err
     assert main([*edit, "--overwrite"]) == 0
     _, out = render("--seed", "2")
