@@ -256,6 +256,16 @@ def test_library_noise_hides_third_party_warnings_only():
     assert [str(w.message) for w in caught] == ["unknown labels", "deprecated"]
 
 
+def test_the_inpainting_pipeline_keeps_the_dtype_and_says_nothing(tiny_pipeline_dir, capfd):
+    from sq2img.generation import Generator
+
+    bf16 = Generator(tiny_pipeline_dir / "model", tiny_pipeline_dir / "controlnet", "cpu", "bf16", progress=False)
+    capfd.readouterr()
+    assert bf16.inpainting_pipeline.unet.dtype == torch.bfloat16  # from_pipe used to cast all to float32
+    assert bf16.pipeline.unet.dtype == bf16.pipeline.controlnet.dtype == torch.bfloat16
+    assert "float32" not in capfd.readouterr().err
+
+
 def test_quiet_render_prints_nothing_on_stderr_in_a_fresh_process(tiny_pipeline_args, tmp_path):
     argv = [sys.executable, "-m", "sq2img", "render", str(SCENE), "-o", str(tmp_path / "out"), *TINY]
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}

@@ -78,6 +78,18 @@ def inpaint_pipeline(pipeline):
         inpaint_class = StableDiffusionControlNetInpaintPipeline
     else:
         raise Sq2imgError(f"inpainting needs a ControlNet pipeline, not {type(pipeline).__name__}")
-    inpainting = inpaint_class.from_pipe(pipeline)
+    from diffusers.utils import logging
+
+    from .models import dtype_keyword
+
+    # from_pipe casts every shared model to its dtype argument (float32 when none is given, which
+    # turned an fp16 pipeline into fp32); given the pipeline's own the cast is a no-op, about which
+    # diffusers still logs "modules ... should be kept in float32: []" once per model
+    verbosity = logging.get_verbosity()
+    logging.set_verbosity_error()
+    try:
+        inpainting = inpaint_class.from_pipe(pipeline, **{dtype_keyword(): pipeline.dtype})
+    finally:
+        logging.set_verbosity(verbosity)
     inpainting.set_progress_bar_config(disable=True)  # the generator's bar covers the steps
     return inpainting
