@@ -33,6 +33,8 @@ MIN_RESOLUTION, MAX_RESOLUTION = 8, 512
 """Mesh vertices around each primitive's equator."""
 SEED_RANGE = (0, 2**32 - 1)
 """Seeds torch.Generator and A1111 both take; image ``i`` of a call uses ``seed + i``, which must fit too."""
+MAX_PROMPT_CHUNKS = 16
+"""Most 75-token chunks of a prompt (1200 tokens): keeps a pasted document from a huge text-encoder pass."""
 MAX_GUIDANCE_SCALE = 100.0
 MAX_CONTROLNET_SCALE = 10.0
 MAX_COORDINATE = 1e6

@@ -84,6 +84,8 @@ def test_long_prompts_are_chunked_not_cut_and_weights_change_embeddings(generato
     assert not torch.equal(long["prompt_embeds"][:, :77], cut)  # a 75-token chunk, its own EOS
     empty = prompt_embeddings(pipeline, "sd", [""], "")[0]["prompt_embeds"]
     assert not torch.allclose(long["prompt_embeds"][:, 77:], empty)  # the words after token 75 are there
+    with pytest.raises(Sq2imgError, match="is 17 chunks of 75 tokens, more than the 16 sq2img encodes"):
+        prompt_embeddings(pipeline, "sd", ["x" * 75 * 17], "")
     plain = prompt_embeddings(pipeline, "sd", ["a living room"], "")[0]["prompt_embeds"]
     weighted = prompt_embeddings(pipeline, "sd", ["a (living:1.5) room"], "")[0]["prompt_embeds"]
     assert not torch.equal(plain, weighted)

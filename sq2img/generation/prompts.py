@@ -19,6 +19,7 @@ the embeddings diffusers' own ``encode_prompt`` gives it. Nothing is ever evalua
 import re
 
 from ..errors import Sq2imgError
+from ..limits import MAX_PROMPT_CHUNKS
 
 CHUNK_TOKENS = 75  # each chunk is BOS + 75 tokens + EOS = CLIP's 77 (a tokenizer's model_max_length - 2)
 COMMA_BACKTRACK = 20  # a chunk ends at its last comma when that is within its last 20 tokens
@@ -218,6 +219,12 @@ def prompt_embeddings(pipeline, family, prompts, negative_prompt=""):
         pairs = [(pipeline.tokenizer, pipeline.text_encoder)]
     chunked = [[token_chunks(tokenizer, text) for text in texts] for tokenizer, _ in pairs]
     count = max(len(chunks) for per_encoder in chunked for chunks in per_encoder)
+    if count > MAX_PROMPT_CHUNKS:
+        longest = max(texts, key=len)
+        raise Sq2imgError(
+            f"prompt {longest[:40]!r}... is {count} chunks of {CHUNK_TOKENS} tokens, more than the"
+            f" {MAX_PROMPT_CHUNKS} sq2img encodes; shorten it"
+        )
     hidden_states, pooled = [], None
     for (tokenizer, encoder), per_text in zip(pairs, chunked, strict=True):
         inputs = [chunk_inputs(tokenizer, chunks, count) for chunks in per_text]
