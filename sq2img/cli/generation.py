@@ -450,5 +450,9 @@ def _cmd_reproduce(args):
         model_config=args.model_config,
         controlnet_config=args.controlnet_config,
     )
-    echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
+    from ..metadata import read_metadata
+
+    batch = read_metadata(args.image).get("batch")
+    why = f"it was drawn in a batch of {batch['images']}" if batch else "another model, device or dtype"
+    echo(f"wrote {path} ({'identical pixels' if identical else f'pixels differ: {why}'})")
     return 0
