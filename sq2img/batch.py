@@ -37,6 +37,7 @@ OPTION_KEYS = (
     "loras",
     "model_config",
     "controlnet_config",
+    "sampler",
     "init_image",
     "strength",
 )

@@ -560,6 +560,16 @@ def derived_pipeline(pipeline, sd_class, sdxl_class, purpose):
         derived_class = sd_class
     else:
         raise Sq2imgError(f"{purpose} needs a ControlNet pipeline, not {type(pipeline).__name__}")
-    derived = derived_class.from_pipe(pipeline)
+    from diffusers.utils import logging
+
+    # from_pipe casts every shared model to its dtype argument (float32 when none is given, which
+    # turned an fp16 pipeline into fp32); given the pipeline's own the cast is a no-op, about which
+    # diffusers still logs "modules ... should be kept in float32: []" once per model
+    verbosity = logging.get_verbosity()
+    logging.set_verbosity_error()
+    try:
+        derived = derived_class.from_pipe(pipeline, **{dtype_keyword(): pipeline.dtype})
+    finally:
+        logging.set_verbosity(verbosity)
     derived.set_progress_bar_config(disable=True)  # the generator's bar covers the steps
     return derived
