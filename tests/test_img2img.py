@@ -153,7 +153,7 @@ def test_batch_job_with_an_init_image(tiny_pipeline_dir, tmp_path, capsys):
     jobs = plan(SCENE, cameras=["front"], prompts=["a"], size="64x64", steps=4)
     with_init = plan(SCENE, cameras=["front"], prompts=["a"], size="64x64", steps=4, init_image=init, strength=0.5)
     assert with_init[0].init_image_sha256 and with_init[0].hash != jobs[0].hash
-    later = ("scene", "init_image", *LATER_FIELDS)  # fields added later: left out while unset
+    later = ("scene", "init_image", "sampler", *LATER_FIELDS)  # fields added later: left out while unset
     legacy = {k: v for k, v in jobs[0].to_dict().items() if k not in later}
     canonical = json.dumps(legacy, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     assert jobs[0].hash == hashlib.sha256(canonical.encode()).hexdigest()  # unchanged by the new fields
