@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits
+from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_box
 from sq2img.decompose.coverage import coverage_tolerance, uncovered_share
 from sq2img.decompose.kmeans import kmeans_starts
 from sq2img.decompose.metrics import chamfer_proxy
@@ -21,6 +21,9 @@ from sq2img.decompose.weights_io import DEFAULT_WEIGHTS, load_model
 from sq2img.errors import Sq2imgError
 
 _MODEL_CACHE = {}
+# Shape exponent of k-means starts on the object's box axes (kmeans_frame="object"): furniture
+# parts are mostly boxes.
+_OBJECT_FRAME_EXPONENT = 0.2
 
 
 @dataclass
@@ -205,7 +208,13 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
     """Every start of every object, stacked start by start: a PrimitiveBatch (len(strategies) * B, P)."""
     clustered = [s for s in strategies if s not in ("network", "network-all")]
     ks = [_kmeans_clusters(s, settings.kmeans_k) for s in clustered]
-    kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed), strict=True)) if clustered else {}
+    kmeans = {}
+    if clustered:
+        frames = None
+        if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
+            frames = torch.stack([torch.as_tensor(principal_box(p.double().numpy())[0]) for p in batch])
+        exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
+        kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed, frames, exponent), strict=True))
     return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans) for s in strategies])
 
 
@@ -480,7 +489,10 @@ def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
     settings : DecomposeSettings, optional
         Default: the preset for the number of objects (:func:`sq2img.decompose.settings.preset_for`):
         ``"default"`` for one object, else ``"large-scene"`` (LM from one 12-way k-means start per
-        object on 1024 points; no growing, pruning or polish).
+        object on 1024 points; no growing, pruning or polish). An object whose input tells its parts
+        apart (``ObjectCloud.parts``: the separate surfaces of a mesh node) is fitted part by part
+        with the ``"part"`` preset instead (with ``settings``' ``refine`` and ``max_primitives``, per
+        part), its primitives the union of its parts'.
     **options
         As for :func:`decompose_objects` (``device``, ``model``, ``weights``, ``progress``) and
         :class:`DecomposeSettings` fields, applied over ``settings``.
@@ -494,13 +506,28 @@ def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
 
     objects = list(objects)
     runtime = {k: options.pop(k) for k in ("model", "weights", "device", "progress") if k in options}
-    settings = _settings(settings, options, len(objects))
-    clouds = [(o.points, o.normals) for o in objects]
-    results = decompose_objects(clouds, settings, **runtime)
-    scene_objects = tuple(
-        SceneObject(o.id, o.label, tuple(r.primitives)) for o, r in zip(objects, results, strict=True) if r.primitives
-    )
+    whole = _settings(settings, options, len(objects))
+    part = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives, **options)
+    primitives = _fitted_objects(objects, whole, part, runtime)
+    scene_objects = tuple(SceneObject(o.id, o.label, tuple(p)) for o, p in zip(objects, primitives, strict=True) if p)
     return framed(Scene(objects=scene_objects, up=up), camera_count)
+
+
+def _fitted_objects(objects, whole, part, runtime):
+    """Primitives (list per object) of ``objects``: with ``whole`` settings, or part by part with
+    ``part`` settings where an object's input tells its parts apart (``ObjectCloud.parts``)."""
+    primitives = [[] for _ in objects]
+    wholes = [k for k, o in enumerate(objects) if getattr(o, "parts", None) is None]
+    pieces = [(k, v) for k, o in enumerate(objects) if k not in wholes for v in np.unique(o.parts)]
+    if wholes:
+        clouds = [(objects[k].points, objects[k].normals) for k in wholes]
+        for k, result in zip(wholes, decompose_objects(clouds, whole, **runtime), strict=True):
+            primitives[k] = list(result.primitives)
+    if pieces:
+        clouds = [objects[k].points[objects[k].parts == v] for k, v in pieces]
+        for (k, _), result in zip(pieces, decompose_objects(clouds, part, **runtime), strict=True):
+            primitives[k] += result.primitives
+    return primitives
 
 
 def framed(scene, camera_count=4):
