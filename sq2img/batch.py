@@ -37,6 +37,7 @@ OPTION_KEYS = (
     "loras",
     "model_config",
     "controlnet_config",
+    "sampler",
 )
 MAX_JOBS = 1_000_000
 

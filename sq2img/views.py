@@ -22,6 +22,7 @@ from pathlib import Path
 
 from .errors import Sq2imgError
 from .generation.generator import DEFAULTS
+from .generation.samplers import DEFAULT_SAMPLER
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config")  # left out of a job's hash while unset
@@ -41,7 +42,7 @@ class Job:
     camera : str
         The view's name (a scene camera, ``auto`` or ``orbit_NN``); ``camera_record`` is the
         camera itself (as in a scene file's ``cameras``: position, look_at, fov_deg, width, height).
-    prompt, negative_prompt, style, seed, num_images, steps, guidance_scale, control_start, control_end
+    prompt, negative_prompt, style, seed, num_images, steps, guidance_scale, control_start, control_end, sampler
         As :meth:`sq2img.generation.Generator.generate`; image ``i`` uses seed ``seed + i``.
     conditions : dict of str to float
         ControlNet units in order: condition name (:mod:`sq2img.conditions`) -> scale.
@@ -80,6 +81,7 @@ class Job:
     loras: list = field(default_factory=list)
     model_config: str | None = None
     controlnet_config: str | None = None
+    sampler: str = DEFAULT_SAMPLER
 
     def to_dict(self):
         """The job as JSON-ready values (inverse of :meth:`from_dict`)."""
@@ -107,6 +109,7 @@ class Job:
         from .conditions import get_condition
         from .generation import check_options
         from .generation.lora import as_loras
+        from .generation.samplers import sampler_key
         from .limits import check_seed
 
         def fail(key, problem):
@@ -143,6 +146,7 @@ class Job:
                 self.num_images,
             )
             check_seed(self.seed, self.num_images)
+            sampler_key(self.sampler)
             if "position" in self.camera_record:
                 self.camera_object()
             else:  # control images given (reproduce): a size only
@@ -162,6 +166,8 @@ class Job:
         for key in LATER_FIELDS:  # fields added later count only when set, so earlier jobs keep their names
             if not record[key]:
                 record.pop(key)
+        if record["sampler"] == DEFAULT_SAMPLER:
+            record.pop("sampler")  # jobs planned before samplers could be chosen keep their names
         canonical = json.dumps(record, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
         return hashlib.sha256(canonical.encode()).hexdigest()
 
@@ -460,6 +466,7 @@ def generation_options(job):
         "width": int(job.camera_record["width"]),
         "height": int(job.camera_record["height"]),
         "num_images": job.num_images,
+        "sampler": job.sampler,
     }
 
 
@@ -497,6 +504,13 @@ def draw_many(views, generator, batch_size=1, progress=None):
     calls = [generator.image_calls(**_generate_arguments(view, generator)) for view in views]
     images = iter(generator.draw_calls([call for view_calls in calls for call in view_calls], progress, batch_size))
     return [[next(images) for _ in view_calls] for view_calls in calls]
+
+
+def check_new_images(jobs, out):
+    """Refuse jobs whose images (``OUT/<name>_seed<n>.png``) an earlier run wrote: they are not replaced silently."""
+    from .io import refuse_existing
+
+    refuse_existing([Path(out) / name for job in jobs for name in job.image_names()])
 
 
 def save_images(images, job, out, names=None):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import Sq2imgError
-from ..io import atomic_write_bytes, contained, output_folder
+from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
 from ..metadata import (
     METADATA_KEY,
     attach_metadata,
@@ -176,6 +176,7 @@ def recorded_job(record, units, generator, image_path):
     ``scene`` None and only a size for a camera.
     """
     from ..views import CAMERA_KEYS, Job
+    from .samplers import sampler_key
 
     options, scene = record["options"], record.get("scene") or {}
     camera = {key: value for key, value in (record.get("camera") or {}).items() if key in CAMERA_KEYS}
@@ -196,6 +197,7 @@ def recorded_job(record, units, generator, image_path):
         controlnets={condition: str(choice) for condition, choice in generator.controlnets.items()},
         model=str(generator.model),
         encoding=record.get("render", {}).get("encoding", "disparity"),
+        sampler=sampler_key(options.get("sampler")),  # None (records before samplers): UniPC
     )
     return job.check(str(image_path))
 
@@ -258,6 +260,7 @@ def reproduce(
     loras=None,
     model_config=None,
     controlnet_config=None,
+    overwrite=False,
 ):
     """Regenerate an image written by ``sq2img render`` (or ``edit``) from the metadata in its PNG.
 
@@ -284,6 +287,8 @@ def reproduce(
         LoRAs to use instead of the recorded ones (an empty list: none).
     model_config, controlnet_config : str or path, optional
         Config sources of single-file checkpoints, instead of the recorded ones.
+    overwrite : bool
+        Replace an image of that name already in ``out_dir`` (by default it is refused).
 
     Returns
     -------
@@ -302,6 +307,8 @@ def reproduce(
         raise Sq2imgError(
             f"{out_dir}: is the folder of {image_path.name}; pass another `out_dir` so the original is kept"
         )
+    if not overwrite:
+        refuse_existing([out_dir / image_path.name], "out_dir")
     units, names = recorded_units(record)
     outputs = {}
     for unit in units:
