@@ -13,6 +13,7 @@ import sys
 from .. import __version__
 from ..errors import Sq2imgError
 from ..text import terminal_safe
+from .app import add_app_parser
 from .batch import add_batch_parser
 from .common import in_flags
 from .edit import add_edit_parser
@@ -38,6 +39,7 @@ _PARSERS = (
     add_reproduce_parser,
     add_edit_parser,
     add_batch_parser,
+    add_app_parser,
 )
 
 

@@ -9,7 +9,7 @@ The Python API for single edits is the :class:`~sq2img.scene.Scene` methods them
 """
 
 from .language import COMMANDS, Command, EditError, parse_script, read_script
-from .script import SaveAction, Step, check_script, run_script
+from .script import SaveAction, Step, apply_script, check_script, run_script
 from .sheet import contact_sheet
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "EditError",
     "SaveAction",
     "Step",
+    "apply_script",
     "check_script",
     "contact_sheet",
     "parse_script",

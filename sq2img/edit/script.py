@@ -360,6 +360,29 @@ def check_script(
     EditError
         At the first problem, with its line and column.
     """
+    return _replay(scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock).items
+
+
+def apply_script(scene, script, *, source="<script>", cameras=None, styles=None, can_save=False):
+    """The scene after every command of a script, checked as :func:`check_script` does (nothing is written).
+
+    What an editor that records its edits as script lines shows: replaying the lines on the
+    starting scene gives this scene exactly.
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    EditError
+        At the first problem, with its line and column.
+    """
+    return _replay(scene, script, source, cameras, styles, None, None, None, None, None, can_save, False).scene
+
+
+def _replay(scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock):
+    """The :class:`_Checker` after every command of ``script`` (see :func:`check_script`)."""
     commands = _commands(script, source)
     if isinstance(script, os.PathLike):
         source = str(script)
@@ -373,7 +396,7 @@ def check_script(
         get_style(style)  # an unknown preset fails before the script runs
     for command in commands:
         checker.apply(command)
-    return checker.items
+    return checker
 
 
 def run_script(scene, script, *, outdir=None, **settings):

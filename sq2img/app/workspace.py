@@ -1,0 +1,393 @@
+"""What the app does beside editing: loading scenes, views, control images, GLB, downloads, rendering.
+
+A :class:`Workspace` is the app's server side: the folder it lists scenes from, the one output
+folder it writes (renders, downloads, the GLB shown, and Gradio's own uploads and cache, see
+:mod:`sq2img.app.ui`), the model options it was started with, one renderer and the process-wide
+generator. Its methods are the functions behind the page's widgets, over :class:`AppState`
+values, and need no browser.
+"""
+
+import json
+import secrets
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import Sq2imgError
+from .state import AppState, selector
+
+PREVIEW_CONDITIONS = ("depth", "normal", "seg")
+ORBIT = "orbit"
+"""The camera choice of the azimuth / elevation / distance / fov sliders (beside the scene's cameras)."""
+MAX_APP_SIDE = 2048
+"""Largest image side the page renders (an interactive view; bigger ones are for ``sq2img render``)."""
+SCENE_SUFFIX = ".sq.json"
+
+
+@dataclass(frozen=True)
+class View:
+    """Where the page looks from: a scene camera's name or :data:`ORBIT` with its angles."""
+
+    camera: str = ORBIT
+    azimuth: float = -60.0
+    elevation: float = 30.0
+    distance: float = 1.05
+    fov: float = 50.0
+    size: str = "512x512"
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """The render panel: what :class:`sq2img.views.Job` gets beside the scene and camera."""
+
+    prompt: str = ""
+    negative_prompt: str = ""
+    style: str | None = None
+    seed: int | None = None  # None: a random one, shown after the render
+    steps: int = 20
+    guidance_scale: float = 7.5
+    conditions: dict = field(default_factory=lambda: {"depth": 1.0})
+    lock: bool = False
+
+
+@dataclass
+class Preview:
+    """One view of the current scene: the shaded preview, control images and the instance map (for picking)."""
+
+    camera_name: str
+    camera: object
+    preview: object  # PIL.Image
+    controls: dict  # condition -> PIL.Image
+    instances: object  # (H, W) uint16, 0 background, k: instance_ids[k - 1]
+    instance_ids: list
+
+
+def _random_seed():
+    from ..limits import SEED_RANGE
+
+    return secrets.randbelow(SEED_RANGE[1] - 64)
+
+
+class Workspace:
+    """The app's folders, model options, renderer and generator.
+
+    Parameters
+    ----------
+    scenes : path
+        Folder whose ``*.sq.json`` files the page offers as examples.
+    out : path
+        The only folder the app writes (one subfolder per page session).
+    model, controlnets, device, dtype, cpu_offload, offline
+        As :func:`sq2img.generation.load_generator` (``controlnets``: condition -> id or folder).
+    gl : str or None
+        The renderer's backend (:class:`sq2img.render.Renderer`).
+    """
+
+    def __init__(
+        self,
+        scenes,
+        out,
+        model=None,
+        controlnets=None,
+        device="auto",
+        dtype="auto",
+        cpu_offload=False,
+        offline=None,
+        gl=None,
+    ):
+        self.scenes = Path(scenes).resolve()
+        self.out = Path(out).resolve()
+        self.model, self.controlnets = model, dict(controlnets or {})
+        self.device, self.dtype, self.cpu_offload, self.offline, self.gl = device, dtype, cpu_offload, offline, gl
+        self._renderer = None
+        self._lock = threading.Lock()  # one GL context, used by one page callback at a time
+        self.generator = None  # the last one used (the process-wide one of load_generator)
+        self._previous = {}  # session folder -> Rendered
+
+    # -- files -------------------------------------------------------------------------------
+    def examples(self):
+        """The scene files offered, by file name."""
+        if not self.scenes.is_dir():
+            return []
+        return sorted(p.name for p in self.scenes.iterdir() if p.name.endswith(SCENE_SUFFIX) and p.is_file())
+
+    def session_folder(self, token):
+        """The output subfolder of one page session (``token``: hex from :meth:`new_token`)."""
+        if not (isinstance(token, str) and len(token) == 16 and all(c in "0123456789abcdef" for c in token)):
+            raise Sq2imgError("this page's session expired; reload the page")
+        return self.out / token
+
+    @staticmethod
+    def new_token():
+        return secrets.token_hex(8)
+
+    # -- loading -----------------------------------------------------------------------------
+    def load_example(self, name):
+        """The state of a scene of :meth:`examples` (``name`` must be one of them: nothing else is read)."""
+        from ..scene import load_scene
+
+        if name not in self.examples():
+            raise Sq2imgError(f"unknown example {str(name)[:80]!r}; choose one of {', '.join(self.examples())}")
+        return AppState.loaded(load_scene(self.scenes / name), name)
+
+    def load_upload(self, path, original_name=None, up="z"):
+        """The state of an uploaded file: a ``.sq.json`` scene, or a point cloud / mesh decomposed into one.
+
+        Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis.
+        """
+        from ..scene import load_scene
+
+        if not path:
+            raise Sq2imgError("no file uploaded")
+        path = Path(path)
+        name = Path(original_name or path.name).name
+        if name.endswith(SCENE_SUFFIX) or path.name.endswith(SCENE_SUFFIX):
+            scene = load_scene(path)
+            return AppState.loaded(scene, name if name.endswith(SCENE_SUFFIX) else path.name)
+        return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
+
+    # -- views -------------------------------------------------------------------------------
+    def renderer(self):
+        if self._renderer is None:
+            from ..render import Renderer
+
+            self._renderer = Renderer(self.gl)
+        return self._renderer
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def camera(self, state, view):
+        """``(name, Camera)`` of ``view`` for the current scene, at the view's size (multiples of 8)."""
+        from ..camera import view_from_angles
+        from ..generation import check_size
+        from ..limits import check_number
+        from ..render import parse_size
+
+        scene = state.require_scene()
+        width, height = parse_size(view.size)
+        if max(width, height) > MAX_APP_SIDE:
+            raise Sq2imgError(f"image size {width}x{height}: the app renders at most {MAX_APP_SIDE} pixels a side")
+        check_size(width, height)
+        if view.camera in scene.cameras:
+            return view.camera, scene.cameras[view.camera].with_size(width, height)
+        if view.camera != ORBIT:
+            raise Sq2imgError(f"unknown camera {str(view.camera)[:80]!r}; use {ORBIT} or one of the scene's cameras")
+        frame = state.base if state.base is not None and state.base.objects else scene
+        if not frame.objects:
+            raise Sq2imgError("the scene has no objects to look at: add one, or choose a scene camera")
+        azimuth = check_number(view.azimuth, "azimuth", -360, 360)
+        elevation = check_number(view.elevation, "elevation", -89, 89)
+        distance = check_number(view.distance, "distance", 0.2, 10)
+        fov = check_number(view.fov, "fov", 5, 120)
+        camera = view_from_angles(frame.bounds(), scene.up, azimuth, elevation, width, height, fov, distance)
+        return ORBIT, camera
+
+    def preview(self, state, view):
+        """A :class:`Preview` of the current scene from ``view``."""
+        from PIL import Image
+
+        from ..generation import condition_images
+
+        name, camera = self.camera(state, view)
+        with self._lock:
+            result = self.renderer().render(state.scene, camera)
+        controls = condition_images(result, PREVIEW_CONDITIONS)
+        ids = [entry["id"] for entry in result.instance_ids]
+        return Preview(name, camera, Image.fromarray(result.color), controls, result.instances, ids)
+
+    @staticmethod
+    def object_at(preview, x, y):
+        """The id of the object drawn at pixel ``(x, y)`` of a preview, or None for the background."""
+        if preview is None:
+            return None
+        height, width = preview.instances.shape
+        x, y = int(x), int(y)
+        if not (0 <= x < width and 0 <= y < height):
+            return None
+        index = int(preview.instances[y, x])
+        return preview.instance_ids[index - 1] if index else None
+
+    def export_glb(self, state, token):
+        """The current scene as a GLB in the session folder (for the 3D view); None for an empty scene."""
+        from ..interop import export_scene
+
+        scene = state.require_scene()
+        if not scene.objects:
+            return None
+        return export_scene(scene, self.session_folder(token) / "scene.glb", resolution=24)
+
+    def downloads(self, state, token):
+        """``(script.sqe, scene.sq.json)`` of the current state, written into the session folder."""
+        from ..io import atomic_path
+        from ..scene import save_scene
+
+        folder = self.session_folder(token)
+        state.require_scene()
+        stem = state.name.removesuffix(SCENE_SUFFIX) or "scene"
+        script, edited = folder / f"{stem}_edits.sqe", folder / f"{stem}_edited{SCENE_SUFFIX}"
+        with atomic_path(script) as tmp:
+            tmp.write_text(state.script, encoding="utf-8")
+        save_scene(state.scene, edited)
+        return script, edited
+
+    # -- rendering ---------------------------------------------------------------------------
+    def render(self, state, view, settings, token, progress=None):
+        """Generate images of the current scene from ``view`` with the one view runner (:mod:`sq2img.views`).
+
+        The scene is written to the session folder and planned as a :class:`~sq2img.views.Job`;
+        control images and images are written beside it. With ``settings.lock`` a render whose camera,
+        prompt, style and seed equal the previous render's redraws only what the edits since changed
+        (:mod:`sq2img.edit.lock`).
+
+        Returns
+        -------
+        (list of Path, dict, int)
+            The images, the first one's metadata and the seed used.
+        """
+        from ..scene import save_scene
+        from ..views import draw, job_generator, prepare, save_images, view_jobs
+
+        scene = state.require_scene()
+        name, camera = self.camera(state, view)
+        seed = _random_seed() if settings.seed is None else settings.seed
+        folder = self.session_folder(token)
+        scene_file = folder / (state.name if state.name.endswith(SCENE_SUFFIX) else "scene.sq.json")
+        conditions = dict(settings.conditions)
+        if not conditions:
+            raise Sq2imgError("choose at least one condition (depth, normal, seg, ...)")
+        prompt = settings.prompt.strip() or scene.prompt
+        if not prompt:
+            raise Sq2imgError("no prompt: write what to draw in the prompt box")
+        from ..generation import check_options, round_size
+        from ..limits import check_seed
+
+        check_options(settings.steps, settings.guidance_scale, conditions, 0.0, 1.0, 1)
+        check_seed(seed)
+        if settings.style:
+            from ..styles import get_style
+
+            get_style(settings.style)
+        camera = camera.with_size(*round_size(camera.width, camera.height))
+        save_scene(scene, scene_file)
+        (job,) = view_jobs(
+            scene_file,
+            [(name, camera)],
+            prompt=prompt,
+            negative_prompt=settings.negative_prompt,
+            style=settings.style or None,
+            seed=seed,
+            steps=int(settings.steps),
+            guidance_scale=float(settings.guidance_scale),
+            conditions=conditions,
+            controlnets={c: self.controlnets[c] for c in conditions if self.controlnets.get(c)},
+            model=self.model,
+        )
+        generator = job_generator(job, self.device, self.dtype, self.cpu_offload, self.offline, progress=False)
+        self.generator = generator
+        with self._lock:
+            view_files = prepare(job, self.renderer(), folder)
+        if settings.lock:
+            images, record = self._locked(state, job, camera, view_files, generator, token, progress)
+        else:
+            images, record = draw(view_files, generator, progress), None
+        paths = save_images(images, job, folder)
+        from ..edit.session import _Rendered
+
+        self._previous[token] = _Rendered(self._step(state, job), camera, view_files.result, images, paths)
+        from ..metadata import METADATA_KEY
+
+        metadata = json.loads(images[0].info[METADATA_KEY])
+        if record is not None:
+            metadata["region_lock"] = record
+        return paths, metadata, seed
+
+    @staticmethod
+    def _step(state, job):
+        """The render as an edit :class:`~sq2img.edit.Step`: what the region lock compares."""
+        from ..edit import Step
+
+        return Step(
+            1,
+            "app",
+            state.scene,
+            job.camera,
+            job.prompt,
+            job.negative_prompt,
+            job.style,
+            job.style is not None,
+            job.seed,
+            True,
+            (),
+            0,
+        )
+
+    def _locked(self, state, job, camera, view_files, generator, token, progress):
+        """Images of a render with the region lock on (as ``sq2img edit --lock`` draws a step)."""
+        from ..edit.lock import DEFAULT_MARGIN_PX
+        from ..edit.session import _generate_step
+
+        previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
+        step = self._step(state, job)
+        extra = dict(view_files.extra)
+        extra["edit"] = {"step": 1, "name": "app", "commands": list(state.lines), "lock": True}
+        options = {
+            "steps": job.steps,
+            "guidance_scale": job.guidance_scale,
+            "controlnet_scale": dict(job.conditions),
+            "control_start": job.control_start,
+            "control_end": job.control_end,
+            "num_images": job.num_images,
+        }
+        images, record, _ = _generate_step(
+            generator,
+            step,
+            view_files.controls,
+            camera,
+            view_files.result,
+            previous,
+            extra,
+            None,
+            options,
+            DEFAULT_MARGIN_PX,
+            view_files.regions,
+        )
+        return images, record
+
+
+def decompose_file(path, up="z"):
+    """A scene decomposed from a point cloud or mesh file (as ``sq2img decompose`` does), with progress."""
+    from ..decompose.inputs import read_objects, usable_objects
+    from ..decompose.pipeline import decompose_scene
+    from ..decompose.settings import DecomposeSettings, preset_for
+
+    if up not in ("z", "y"):
+        raise Sq2imgError(f"up axis must be z or y, got {str(up)[:10]!r}")
+    objects, _ = read_objects(path)
+    objects = usable_objects(objects, Path(path).name, say=lambda line: None)
+    settings = DecomposeSettings.preset(preset_for(len(objects)))
+    scene = decompose_scene(objects, up=up, settings=settings, progress=True)
+    if not scene.objects:
+        raise Sq2imgError(f"{Path(path).name}: no primitives could be fitted: check the file holds surface points")
+    return scene
+
+
+def metadata_text(metadata):
+    """The images' metadata as indented JSON for the page."""
+    return json.dumps(metadata, indent=1, sort_keys=True)
+
+
+def picked_fields(state):
+    """``(x, y, z, prompt)`` of the picked object, for the edit fields."""
+    from .state import object_centre
+
+    centre = object_centre(state)
+    if centre is None:
+        return None
+    obj = state.scene.object(state.selected)
+    return (*(round(value, 6) for value in centre), getattr(obj, "prompt", None) or "")
+
+
+__all__ = ["ORBIT", "Preview", "RenderSettings", "View", "Workspace", "selector"]
