@@ -4,12 +4,14 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 GL_PACKAGES := libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1
+# the app's browser test drives Debian's chromium through its driver (selenium)
+BROWSER_PACKAGES := chromium chromium-driver
 DEMO_OUT ?= out/demo
 
 .PHONY: setup system-deps test demo lint clean
 
 system-deps:
-	@missing=$$(for p in $(GL_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	@missing=$$(for p in $(GL_PACKAGES) $(BROWSER_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	python3 -m venv --help >/dev/null 2>&1 || missing="$$missing python3-venv"; \
 	if [ -n "$$missing" ]; then \
 		echo "installing system packages:$$missing"; \
@@ -17,13 +19,14 @@ system-deps:
 	fi
 
 # torch first, pinned: it takes the CPU wheel from local disk instead of a multi-GB CUDA build.
-# The ray extra too: its test (a local 2-worker Ray) adds about a minute to the suite on 2 cores.
+# The ray extra too: its test (a local 2-worker Ray) adds about a minute to the suite on 2 cores;
+# and the app extra (Gradio), for the app's tests.
 # PyOpenGL 3.1.10 after pyrender, which pins 3.1.0 (broken with OSMesa); pip warns, that is expected.
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test,ray]'
+	$(PY) -m pip install -q -e '.[test,ray,app]'
 	$(PY) -m pip install -q PyOpenGL==3.1.10
 	touch $@
 

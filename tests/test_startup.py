@@ -54,7 +54,7 @@ def scene_file(tmp_path):
 )
 def test_scene_commands_import_no_torch_and_no_model_stack(argv, scene_file, tmp_path):
     modules = _imported([scene_file if a == "SCENE" else a for a in argv], tmp_path)
-    assert not modules & (MODEL_STACK | {"torch", "safetensors"})
+    assert not modules & (MODEL_STACK | {"torch", "safetensors", "gradio"})
     assert not any(m.startswith("sq2img.decompose") for m in modules)
 
 
