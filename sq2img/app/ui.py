@@ -340,7 +340,7 @@ def launch(workspace, scene_name=None, host="127.0.0.1", port=None, block=True, 
     app, url, _ = page.launch(
         server_name=host,
         server_port=port,
-        prevent_thread_lock=not block,
+        prevent_thread_lock=True,
         allowed_paths=[str(workspace.out)],
         blocked_paths=[str(workspace.out / name) for name in (".sq2img.lock",)],
         show_error=False,
@@ -350,6 +350,17 @@ def launch(workspace, scene_name=None, host="127.0.0.1", port=None, block=True, 
         theme=theme(),
         max_file_size="200mb",
     )
+    if block:  # until interrupted (Ctrl-C, or SIGTERM: SystemExit); then the server stops at once
+        import time
+
+        try:
+            while True:
+                time.sleep(0.5)
+        finally:
+            page.close()
+            import gc
+
+            gc.freeze()  # the exit's collection of Gradio's and torch's objects took 12 s; the process ends anyway
     return page, url
 
 

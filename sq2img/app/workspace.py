@@ -102,6 +102,7 @@ class Workspace:
         self._renderer = None
         self._lock = threading.Lock()  # one GL context, used by one page callback at a time
         self.generator = None  # the last one used (the process-wide one of load_generator)
+        self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
         self._previous = {}  # session folder -> Rendered
 
     # -- files -------------------------------------------------------------------------------
@@ -234,6 +235,35 @@ class Workspace:
         return script, edited
 
     # -- rendering ---------------------------------------------------------------------------
+    def warm_up(self):
+        """Load the depth pipeline in a background thread, so the first render does not wait for it.
+
+        A model that cannot be loaded is reported by the render that needs it, in the page.
+        """
+
+        def load():
+            try:
+                self._generator()
+            except Exception:  # noqa: BLE001 (said by the first render instead)
+                pass
+
+        thread = threading.Thread(target=load, name="sq2img-app-warm-up", daemon=True)
+        thread.start()
+        return thread
+
+    def _generator(self, job=None):
+        """The process-wide generator of ``job`` (:func:`sq2img.views.job_generator`); None: the depth one."""
+        from ..generation import load_generator
+        from ..views import job_generator
+
+        options = (self.device, self.dtype, self.cpu_offload, self.offline)
+        with self._loading:
+            if job is None:
+                self.generator = load_generator(self.model, {"depth": self.controlnets.get("depth")}, *options, False)
+            else:
+                self.generator = job_generator(job, *options, progress=False)
+        return self.generator
+
     def render(self, state, view, settings, token, progress=None):
         """Generate images of the current scene from ``view`` with the one view runner (:mod:`sq2img.views`).
 
@@ -248,7 +278,7 @@ class Workspace:
             The images, the first one's metadata and the seed used.
         """
         from ..scene import save_scene
-        from ..views import draw, job_generator, prepare, save_images, view_jobs
+        from ..views import draw, prepare, save_images, view_jobs
 
         scene = state.require_scene()
         name, camera = self.camera(state, view)
@@ -285,8 +315,7 @@ class Workspace:
             controlnets={c: self.controlnets[c] for c in conditions if self.controlnets.get(c)},
             model=self.model,
         )
-        generator = job_generator(job, self.device, self.dtype, self.cpu_offload, self.offline, progress=False)
-        self.generator = generator
+        generator = self._generator(job)
         with self._lock:
             view_files = prepare(job, self.renderer(), folder)
         if settings.lock:

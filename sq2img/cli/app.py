@@ -71,6 +71,7 @@ def _cmd_app(args):
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         echo(f"sq2img: warning: serving on {args.host}: anyone who can reach it can use the app")
     echo(f"sq2img app: scenes from {scenes}, writing {workspace.out}")
+    workspace.warm_up()
     try:
         launch(workspace, scene_name, args.host, args.port, quiet=args.quiet)
     except OSError as exc:
