@@ -113,6 +113,8 @@ def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     wait.until(lambda d: _status(d).startswith("loaded corner.sq.json"))
     _type(browser, "size", "64x64", enter=True)
     wait.until(lambda d: _status(d) == "camera orbit")
+    browser.find_element(By.CSS_SELECTOR, "#preview img").click()  # the centre: an object or the background
+    wait.until(lambda d: _status(d).startswith(("picked ", "background")))
     picker = browser.find_element(By.CSS_SELECTOR, "#object input")
     picker.click()
     picker.send_keys(Keys.CONTROL, "a")

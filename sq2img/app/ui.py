@@ -70,13 +70,17 @@ def build(workspace, scene_name=None):
             with gr.Column(scale=2):
                 with gr.Row():
                     preview = gr.Image(
-                        label="preview (click an object to pick it)", type="pil", interactive=False, elem_id="preview"
+                        label="preview (click an object to pick it)",
+                        type="pil",
+                        interactive=False,
+                        elem_id="preview",
+                        height=380,
                     )
-                    model3d = gr.Model3D(label="3D view", elem_id="model3d", height=320)
+                    model3d = gr.Model3D(label="3D view (drag to orbit)", elem_id="model3d", height=380)
                 with gr.Row():
-                    depth = gr.Image(label="depth", type="pil", interactive=False)
-                    normal = gr.Image(label="normal", type="pil", interactive=False)
-                    seg = gr.Image(label="seg", type="pil", interactive=False)
+                    depth = gr.Image(label="depth", type="pil", interactive=False, height=230)
+                    normal = gr.Image(label="normal", type="pil", interactive=False, height=230)
+                    seg = gr.Image(label="seg", type="pil", interactive=False, height=230)
         with gr.Row():
             with gr.Column():
                 gr.Markdown("### Edit")
