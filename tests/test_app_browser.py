@@ -164,3 +164,20 @@ def test_only_the_output_folder_is_served(server, browser):
     with urllib.request.urlopen(request, timeout=30) as response:
         (uploaded,) = __import__("json").loads(response.read())
     assert Path(uploaded).resolve().is_relative_to(out.resolve())
+
+
+def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_path):
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    half = np.array([0.5, 0.3, 0.2])
+    points = rng.uniform(-1, 1, size=(2000, 3)) * half
+    axis = rng.integers(0, 3, size=len(points))
+    points[np.arange(len(points)), axis] = np.where(rng.uniform(size=len(points)) < 0.5, -1, 1) * half[axis]
+    np.save(tmp_path / "crate.npy", points)
+    _type(browser, "size", "64x64", enter=True)
+    WebDriverWait(browser, 60).until(lambda d: _status(d) == "camera orbit")
+    browser.find_element(By.CSS_SELECTOR, "#upload input[type=file]").send_keys(str(tmp_path / "crate.npy"))
+    WebDriverWait(browser, 120).until(lambda d: _status(d) != "camera orbit")
+    assert _status(browser).startswith("loaded crate.sq.json: 1 objects"), _status(browser)
+    assert "# sq2img app: edits of crate.sq.json" in browser.find_element(By.ID, "script").text

@@ -10,6 +10,7 @@ values, and need no browser.
 import json
 import secrets
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +23,8 @@ ORBIT = "orbit"
 MAX_APP_SIDE = 2048
 """Largest image side the page renders (an interactive view; bigger ones are for ``sq2img render``)."""
 SCENE_SUFFIX = ".sq.json"
+MAX_SESSIONS = 16
+"""Pages whose last render is kept for the region lock."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +106,7 @@ class Workspace:
         self._lock = threading.Lock()  # one GL context, used by one page callback at a time
         self.generator = None  # the last one used (the process-wide one of load_generator)
         self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
-        self._previous = {}  # session folder -> Rendered
+        self._previous = OrderedDict()  # session token -> the last render (edit.session._Rendered), latest last
 
     # -- files -------------------------------------------------------------------------------
     def examples(self):
@@ -326,6 +329,9 @@ class Workspace:
         from ..edit.session import _Rendered
 
         self._previous[token] = _Rendered(self._step(state, job), camera, view_files.result, images, paths)
+        self._previous.move_to_end(token)
+        while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
+            self._previous.popitem(last=False)
         from ..metadata import METADATA_KEY
 
         metadata = json.loads(images[0].info[METADATA_KEY])
