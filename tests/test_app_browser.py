@@ -29,6 +29,21 @@ from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.common.keys import Keys  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
+SERVER_LOG = []  # the app's output, shown when a page wait times out
+
+
+class _Wait(WebDriverWait):
+    """WebDriverWait whose timeout says the page's status and the app's last output lines."""
+
+    def until(self, method, message=""):
+        from selenium.common.exceptions import TimeoutException
+
+        try:
+            return super().until(method, message)
+        except TimeoutException:
+            log = SERVER_LOG[-1].read_text()[-3000:] if SERVER_LOG else ""
+            raise AssertionError(f"page status {_status(self._driver)!r}; app output:\n{log}") from None
+
 
 def _free_port():
     with socket.socket() as probe:
@@ -73,6 +88,7 @@ def server(tiny_pipeline_dir, tmp_path_factory):
                 pass
             assert time.monotonic() < deadline, "the app did not start in 180 s"
             time.sleep(0.5)
+        SERVER_LOG.append(root / "app.log")
         yield url, scenes, out, secret
     finally:
         process.terminate()
@@ -108,7 +124,7 @@ def _type(driver, element_id, text, enter=False):
 
 def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     url, *_ = server
-    wait = WebDriverWait(browser, 120)
+    wait = _Wait(browser, 120)
     browser.get(url)
     wait.until(lambda d: _status(d).startswith("loaded corner.sq.json"))
     _type(browser, "size", "64x64", enter=True)
@@ -134,7 +150,7 @@ def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
 
 
 def test_bad_input_in_the_page_is_one_line_and_keeps_the_scene(server, browser):
-    wait = WebDriverWait(browser, 60)
+    wait = _Wait(browser, 60)
     script = browser.find_element(By.ID, "script").text
     _type(browser, "new_id", "bad id")
     browser.find_element(By.ID, "copy").click()
@@ -176,8 +192,8 @@ def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_
     points[np.arange(len(points)), axis] = np.where(rng.uniform(size=len(points)) < 0.5, -1, 1) * half[axis]
     np.save(tmp_path / "crate.npy", points)
     _type(browser, "size", "64x64", enter=True)
-    WebDriverWait(browser, 60).until(lambda d: _status(d) == "camera orbit")
+    _Wait(browser, 60).until(lambda d: _status(d) == "camera orbit")
     browser.find_element(By.CSS_SELECTOR, "#upload input[type=file]").send_keys(str(tmp_path / "crate.npy"))
-    WebDriverWait(browser, 120).until(lambda d: _status(d) != "camera orbit")
+    _Wait(browser, 120).until(lambda d: _status(d) != "camera orbit")
     assert _status(browser).startswith("loaded crate.sq.json: 1 objects"), _status(browser)
     assert "# sq2img app: edits of crate.sq.json" in browser.find_element(By.ID, "script").text
