@@ -205,12 +205,13 @@ def test_region_lock_redraws_only_what_an_edit_changed(tiny_workspace, corner):
     from PIL import Image
 
     settings = RenderSettings(prompt="a corner", steps=2, seed=3, lock=True)
-    (first,), record, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    view = TINY_VIEW
+    (first,), record, _ = tiny_workspace.render(corner, view, settings, TOKEN)
     assert record["region_lock"] == {"mode": "full", "reason": "first step"}
     moved = edits.move(corner, "plant", 0.2, 0.1, 0.45)
-    (second,), record, _ = tiny_workspace.render(moved, TINY_VIEW, settings, TOKEN)
+    (second,), record, _ = tiny_workspace.render(moved, view, settings, TOKEN)
     lock = record["region_lock"]
-    assert lock["mode"] == "locked" and 0 < lock["regenerated_fraction"] < 1
+    assert lock["mode"] == "locked" and 0 < lock["regenerated_fraction"] < 0.5
     before, after = (np.asarray(Image.open(p).convert("RGB")) for p in (first, second))
     assert 0 < (before != after).any(axis=2).mean() <= lock["regenerated_fraction"]
 

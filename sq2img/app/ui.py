@@ -20,7 +20,7 @@ def _message(exc):
     from ..cli.common import in_flags
     from ..text import terminal_safe
 
-    text = terminal_safe(in_flags(str(exc)))
+    text = terminal_safe(in_flags(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__))
     return "error: " + (text if len(text) <= 400 else text[:400] + "...")
 
 

@@ -361,7 +361,7 @@ class Workspace:
 
     def _locked(self, state, job, camera, view_files, generator, token, progress):
         """Images of a render with the region lock on (as ``sq2img edit --lock`` draws a step)."""
-        from ..edit.lock import DEFAULT_MARGIN_PX
+        from ..edit.lock import DEFAULT_MARGIN
         from ..edit.session import _generate_step
 
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
@@ -386,7 +386,7 @@ class Workspace:
             extra,
             None,
             options,
-            DEFAULT_MARGIN_PX,
+            DEFAULT_MARGIN,
             view_files.regions,
         )
         return images, record

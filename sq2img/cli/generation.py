@@ -14,7 +14,8 @@ from .common import (
 
 
 def _add_model_options(p, recorded=False):
-    """``--model``, ``--controlnet[-NAME]``, ``--device``, ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
+    """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
+    ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
@@ -24,7 +25,11 @@ def _add_model_options(p, recorded=False):
 
     model = "as recorded" if recorded else f"${MODEL_ENV}, else {DEFAULT_MODEL}"
     g = p.add_argument_group("model")
-    g.add_argument("--model", metavar="ID|DIR", help=f"base model, hub id or diffusers folder (default: {model})")
+    g.add_argument(
+        "--model",
+        metavar="ID|DIR|FILE",
+        help=f"base model: hub id, diffusers folder or single-file .safetensors checkpoint (default: {model})",
+    )
     for name in CONDITIONS:
         default = DEFAULT_CONTROLNETS["sd"].get(name, "none")
         if name == "depth":
@@ -33,14 +38,36 @@ def _add_model_options(p, recorded=False):
         g.add_argument(
             *flags,
             dest=f"controlnet_{name}",
-            metavar="ID|DIR",
+            metavar="ID|DIR|FILE",
             help=f"{name} ControlNet (default: {'as recorded' if recorded else default})",
         )
+    g.add_argument(
+        "--lora",
+        action="append",
+        metavar="PATH|ID[:WEIGHT]",
+        help="a LoRA on the base model, .safetensors file, folder or hub id (owner/repo[/FILE]), weight default 1;"
+        " repeatable" + (" (default: as recorded; any --lora replaces them all)" if recorded else ""),
+    )
+    g.add_argument(
+        "--model-config",
+        metavar="ID|DIR",
+        help="for a single-file --model: a diffusers folder or hub id with its configs"
+        f" (default: {'as recorded' if recorded else 'inferred from the file, e.g. the SD 1.5 or SDXL base repo'})",
+    )
+    g.add_argument(
+        "--controlnet-config",
+        metavar="ID|DIR",
+        help="for single-file ControlNets: a diffusers ControlNet folder or hub id with their config"
+        f" (default: {'as recorded' if recorded else 'inferred from the file'})",
+    )
     g.add_argument(
         "--device", choices=DEVICES, default=None if recorded else "auto", help="default: auto (cuda, mps, cpu)"
     )
     g.add_argument(
-        "--dtype", choices=DTYPES, default=None if recorded else "auto", help="default: auto (fp16 on GPU, fp32 on CPU)"
+        "--dtype",
+        choices=DTYPES,
+        default=None if recorded else "auto",
+        help="default: auto (fp16 on GPU, fp32 on CPU); fp16 loads a model's fp16 weight files where it has them",
     )
     g.add_argument(
         "--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU while it runs"
@@ -164,20 +191,40 @@ def generator_from_args(args, controlnets):
         args.offline,
         not args.quiet,
         args.record_paths,
+        **model_settings(args),
     )
 
 
+def model_settings(args):
+    """The ``loras``, ``model_config`` and ``controlnet_config`` arguments of ``load_generator`` from ``args``."""
+    from ..generation.lora import as_loras
+
+    names = {f"loras[{index}].weight": f"the weight of --lora {text}" for index, text in enumerate(args.lora or [])}
+    return {
+        "loras": as_loras(args.lora, names),
+        "model_config": args.model_config,
+        "controlnet_config": args.controlnet_config,
+    }
+
+
 def check_models(args, controlnets):
-    """Refuse ControlNets that do not fit the base (or have no default) before anything is written.
+    """Refuse ControlNets that do not fit the base (or have no default), and missing local LoRAs, before
+    anything is written.
 
     Reads configs only; a model that is not available yet is reported when it is loaded, after
     the control images are written (they are useful without weights).
     """
     from ..errors import ModelUnavailable
+    from ..generation.lora import local_lora_file
     from ..generation.models import base_model, resolve_controlnets
 
+    settings = model_settings(args)
+    for lora in settings["loras"]:
+        local_lora_file(lora)
     try:
-        resolve_controlnets(base_model(args.model), controlnets, args.offline)
+        resolve_controlnets(
+            base_model(args.model), controlnets, args.offline, settings["model_config"], settings["controlnet_config"]
+        )
     except ModelUnavailable:
         pass
 
@@ -281,6 +328,9 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
         conditions=settings["controlnet_scale"],
         controlnets={name: choice for name, choice in controlnets.items() if choice},
         model=args.model,
+        loras=list(args.lora or []),
+        model_config=args.model_config,
+        controlnet_config=args.controlnet_config,
         encoding=args.depth_encoding,
     )
     views = []
@@ -353,6 +403,9 @@ def _cmd_reproduce(args):
         not args.quiet,
         scene_file=args.scene,
         record_paths=args.record_paths,
+        loras=model_settings(args)["loras"] if args.lora else None,
+        model_config=args.model_config,
+        controlnet_config=args.controlnet_config,
     )
     echo(f"wrote {path} ({'identical pixels' if identical else 'pixels differ: another model, device or dtype'})")
     return 0
