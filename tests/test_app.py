@@ -135,8 +135,9 @@ def test_malformed_uploads_are_refused(workspace, tmp_path):
         workspace.load_upload(bad, "bad.sq.json")
     broken = tmp_path / "broken.sq.json"
     broken.write_text("{not json")
-    with pytest.raises(Sq2imgError, match="broken.sq.json"):
+    with pytest.raises(Sq2imgError, match="^broken.sq.json") as caught:
         workspace.load_upload(broken, "broken.sq.json")
+    assert str(tmp_path) not in str(caught.value)  # the server's paths stay out of the page
 
 
 def test_an_uploaded_point_cloud_is_decomposed(workspace, tmp_path):

@@ -180,6 +180,9 @@ def test_only_the_output_folder_is_served(server, browser):
     with urllib.request.urlopen(request, timeout=30) as response:
         (uploaded,) = __import__("json").loads(response.read())
     assert Path(uploaded).resolve().is_relative_to(out.resolve())
+    # nothing was written beside it: the app's working folder and the scene folder are as they were
+    assert {p.name for p in secret.parent.iterdir()} == {"scenes", "out", "secret.txt", "app.log"}
+    assert [p.name for p in scenes.iterdir()] == ["corner.sq.json"]
 
 
 def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_path):

@@ -145,10 +145,13 @@ class Workspace:
             raise Sq2imgError("no file uploaded")
         path = Path(path)
         name = Path(original_name or path.name).name
-        if name.endswith(SCENE_SUFFIX) or path.name.endswith(SCENE_SUFFIX):
-            scene = load_scene(path)
-            return AppState.loaded(scene, name if name.endswith(SCENE_SUFFIX) else path.name)
-        return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
+        try:
+            if name.endswith(SCENE_SUFFIX) or path.name.endswith(SCENE_SUFFIX):
+                scene = load_scene(path)
+                return AppState.loaded(scene, name if name.endswith(SCENE_SUFFIX) else path.name)
+            return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
+        except Sq2imgError as exc:  # said with the file's name, not the server's upload path
+            raise Sq2imgError(str(exc).replace(str(path), name)) from None
 
     # -- views -------------------------------------------------------------------------------
     def renderer(self):
