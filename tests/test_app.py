@@ -213,6 +213,7 @@ def test_region_lock_redraws_only_what_an_edit_changed(tiny_workspace, corner):
     (second,), record, _ = tiny_workspace.render(moved, view, settings, TOKEN)
     lock = record["region_lock"]
     assert lock["mode"] == "locked" and 0 < lock["regenerated_fraction"] < 0.5
+    assert (tiny_workspace.out / TOKEN / lock["mask"]).is_file()
     before, after = (np.asarray(Image.open(p).convert("RGB")) for p in (first, second))
     assert 0 < (before != after).any(axis=2).mean() <= lock["regenerated_fraction"]
 

@@ -349,7 +349,7 @@ class Workspace:
 
         return Step(
             1,
-            "app",
+            job.name,
             state.scene,
             job.camera,
             job.prompt,
@@ -363,35 +363,23 @@ class Workspace:
         )
 
     def _locked(self, state, job, camera, view_files, generator, token, progress):
-        """Images of a render with the region lock on (as ``sq2img edit --lock`` draws a step)."""
-        from ..edit.lock import DEFAULT_MARGIN
+        """Images of a render with the region lock on, drawn as ``sq2img edit --lock`` draws a step.
+
+        A locked render's blend mask is written beside its images (``01_<name>_mask.png``).
+        """
+        from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
         from ..edit.session import _generate_step
+        from ..metadata import save_image
 
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job)
-        extra = dict(view_files.extra)
-        extra["edit"] = {"step": 1, "name": "app", "commands": list(state.lines), "lock": True}
-        options = {
-            "steps": job.steps,
-            "guidance_scale": job.guidance_scale,
-            "controlnet_scale": dict(job.conditions),
-            "control_start": job.control_start,
-            "control_end": job.control_end,
-            "num_images": job.num_images,
-        }
-        images, record, _ = _generate_step(
-            generator,
-            step,
-            view_files.controls,
-            camera,
-            view_files.result,
-            previous,
-            extra,
-            None,
-            options,
-            DEFAULT_MARGIN,
-            view_files.regions,
-        )
+        view_files.extra["edit"] = {"step": 1, "name": step.name, "commands": list(state.lines), "lock": True}
+        images, record, region = _generate_step(generator, step, view_files, camera, previous, None, DEFAULT_MARGIN)
+        if record["mode"] == "locked":
+            from PIL import Image
+
+            weights = feather(region, margin_pixels(DEFAULT_MARGIN, camera.width, camera.height))
+            save_image(Image.fromarray(mask_image(weights)), self.session_folder(token) / record["mask"])
         return images, record
 
 

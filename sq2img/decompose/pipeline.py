@@ -217,7 +217,13 @@ def _refined(points, start, device, settings, stages):
     """LM, then growing and pruning as ``settings`` ask: a :class:`Fit` on the CPU."""
     lm_device = _lm_device(device)
     points = points.to(lm_device)
-    fit = levenberg_marquardt(points, start.to(lm_device), iterations=settings.iterations, dtype=torch.float32)
+    fit = levenberg_marquardt(
+        points,
+        start.to(lm_device),
+        iterations=settings.iterations,
+        dtype=torch.float32,
+        tolerance=settings.lm_tolerance,
+    )
     stages.next()
     if settings.grow_threshold is not None:
         limit = min(settings.grow_limit, settings.max_primitives or settings.grow_limit)
@@ -229,6 +235,7 @@ def _refined(points, start, device, settings, stages):
             iterations=settings.prune_iterations + 2,
             rounds=settings.grow_rounds,
             dtype=torch.float32,
+            lm_tolerance=settings.lm_tolerance,
         )
         stages.next()
     if settings.prune_tolerance is not None:
@@ -239,6 +246,7 @@ def _refined(points, start, device, settings, stages):
             tolerance=settings.prune_tolerance,
             iterations=settings.prune_iterations,
             dtype=torch.float32,
+            lm_tolerance=settings.lm_tolerance,
         )
         stages.next()
     return Fit(fit.primitives.to("cpu"), fit.chamfer.cpu())
@@ -391,6 +399,7 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
             fit.primitives.replace(assignment=None).to(lm_device),
             iterations=settings.polish_iterations,
             dtype=torch.float32,
+            tolerance=settings.lm_tolerance,
         )
         fit = Fit(fit.primitives.to("cpu"), fit.chamfer.cpu())
         stages.next()
