@@ -11,6 +11,7 @@ import json
 import secrets
 import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -103,7 +104,8 @@ class Workspace:
         self.model, self.controlnets = model, dict(controlnets or {})
         self.device, self.dtype, self.cpu_offload, self.offline, self.gl = device, dtype, cpu_offload, offline, gl
         self._renderer = None
-        self._lock = threading.Lock()  # one GL context, used by one page callback at a time
+        # GL contexts belong to a thread: every render runs in this one thread, one at a time
+        self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
         self.generator = None  # the last one used (the process-wide one of load_generator)
         self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
         self._previous = OrderedDict()  # session token -> the last render (edit.session._Rendered), latest last
@@ -155,16 +157,25 @@ class Workspace:
 
     # -- views -------------------------------------------------------------------------------
     def renderer(self):
+        """The app's renderer; only for functions run by :meth:`on_gl_thread`."""
         if self._renderer is None:
             from ..render import Renderer
 
             self._renderer = Renderer(self.gl)
         return self._renderer
 
+    def on_gl_thread(self, function, *args):
+        """``function(renderer, *args)`` run in the app's GL thread; its result (or its exception)."""
+        return self._gl.submit(lambda: function(self.renderer(), *args)).result()
+
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
+        def release(renderer):
+            renderer.close()
             self._renderer = None
+
+        if self._renderer is not None:
+            self.on_gl_thread(release)
+        self._gl.shutdown()
 
     def camera(self, state, view):
         """``(name, Camera)`` of ``view`` for the current scene, at the view's size (multiples of 8)."""
@@ -199,8 +210,7 @@ class Workspace:
         from ..generation import condition_images
 
         name, camera = self.camera(state, view)
-        with self._lock:
-            result = self.renderer().render(state.scene, camera)
+        result = self.on_gl_thread(lambda renderer: renderer.render(state.scene, camera))
         controls = condition_images(result, PREVIEW_CONDITIONS)
         ids = [entry["id"] for entry in result.instance_ids]
         return Preview(name, camera, Image.fromarray(result.color), controls, result.instances, ids)
@@ -322,8 +332,7 @@ class Workspace:
             model=self.model,
         )
         generator = self._generator(job)
-        with self._lock:
-            view_files = prepare(job, self.renderer(), folder)
+        view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
         if settings.lock:
             images, record = self._locked(state, job, camera, view_files, generator, token, progress)
         else:

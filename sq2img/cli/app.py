@@ -70,6 +70,9 @@ def _cmd_app(args):
     )
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         echo(f"sq2img: warning: serving on {args.host}: anyone who can reach it can use the app")
+    import faulthandler
+
+    faulthandler.enable()  # a crash in a native library (GL, torch) says where, not only that the page stopped
     echo(f"sq2img app: scenes from {scenes}, writing {workspace.out}")
     workspace.warm_up()
     try:
