@@ -1,13 +1,15 @@
 """The :class:`Generator`: one ControlNet + Stable Diffusion pipeline, loaded once, many images.
 
 It loads ``StableDiffusionControlNetPipeline`` (or the SDXL one when the base model's own config
-says SDXL) with the UniPC scheduler, moves it to the device once and reuses it for every control
-image. Each image carries its metadata in ``image.info`` (:mod:`sq2img.metadata`). A call is
-text-to-image, or inpainting when given an :class:`~sq2img.generation.inpainting.Inpainting`.
+says SDXL), moves it to the device once and reuses it for every control image; each call picks its
+sampler (:mod:`.samplers`, UniPC by default) and encodes its prompts once, of any length and with
+A1111 weights (:mod:`.prompts`). Each image carries its metadata in ``image.info``
+(:mod:`sq2img.metadata`). A call is text-to-image, or inpainting when given an
+:class:`~sq2img.generation.inpainting.Inpainting`.
 """
 
 import os
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -95,10 +97,12 @@ def as_control_image(control):
     return Image.fromarray(array).convert("RGB")
 
 
-def pipeline_arguments(prompt, negative_prompt, seed, options, units, bar=None):
+def pipeline_arguments(embeddings, seed, options, units, bar=None):
     """Keyword arguments shared by every ControlNet pipeline call (text-to-image and inpainting).
 
-    ``options`` is the dict recorded in the metadata (steps, guidance, size), ``units`` the
+    ``embeddings`` are the prompts' (:func:`sq2img.generation.prompts.prompt_embeddings`:
+    ``prompt_embeds`` and the rest), ``options`` the dict recorded in the metadata (steps, guidance,
+    size), ``units`` the
     recorded ControlNet units (scale and guidance window each): one unit gives scalars, several
     give lists in unit order (diffusers' multi-ControlNet call). The seed drives a CPU
     ``torch.Generator`` so pixels repeat across devices' runs of the same model; ``bar`` (tqdm)
@@ -112,8 +116,7 @@ def pipeline_arguments(prompt, negative_prompt, seed, options, units, bar=None):
         return tensors
 
     return {
-        "prompt": prompt,
-        "negative_prompt": negative_prompt or None,
+        **embeddings,
         "width": options["width"],
         "height": options["height"],
         "num_inference_steps": options["steps"],
@@ -180,6 +183,8 @@ class ImageCall:
     record: dict  # the image's metadata
     label: str  # "image i/n", for the progress bar
     batchable: bool  # no per-object prompts, no inpainting, not SDXL with several ControlNets (diffusers)
+    embeddings: dict  # prompt_embeds and the rest (:mod:`.prompts`), shared by one request's calls
+    sampler: str  # a :data:`.samplers.SAMPLERS` key
 
     def batch_key(self):
         """Calls with one key can share a pipeline call: everything but prompts, seed and control images."""
@@ -187,7 +192,8 @@ class ImageCall:
             return None
         shared = sorted((key, value) for key, value in self.options.items() if key not in PER_REQUEST_OPTIONS)
         units = [(unit["condition"], unit["scale"], unit["start"], unit["end"]) for unit in self.units]
-        return repr((shared, units))
+        tokens = self.embeddings["prompt_embeds"].shape[1]  # prompts of another chunk count: another call
+        return repr((shared, units, tokens))
 
 
 PER_REQUEST_OPTIONS = ("prompt", "negative_prompt", "style", "base_seed", "num_images")
@@ -300,6 +306,7 @@ class Generator:
             controlnet_config,
         )
         self.loras = load_loras(self.pipeline, loras, self.offline)
+        self.scheduler_config = self.pipeline.scheduler.config  # what each call's sampler is built from
         if self.cpu_offload:
             self.pipeline.enable_model_cpu_offload(device=self.device)
         else:
@@ -386,6 +393,8 @@ class Generator:
             The control image of each unit (see :mod:`sq2img.conditions`): a dict by condition, a
             list in unit order, or one image when there is one unit. All of one size.
         prompt, negative_prompt : str
+            Of any length (chunks of 75 tokens) with A1111 weights, ``(word:1.2)``, ``(word)``,
+            ``[word]`` (:mod:`sq2img.generation.prompts`).
         style : str or Style, optional
             A preset from ``prompts/`` applied to the prompt pair (see :mod:`sq2img.styles`).
         seed : int
@@ -410,6 +419,10 @@ class Generator:
         regions : RegionalPrompts, optional
             Per-object prompts, each applied inside its region only, the (styled) global prompt
             elsewhere (:mod:`sq2img.generation.regional`); recorded under ``regions``.
+        sampler : str, optional
+            An A1111 sampler name (:data:`sq2img.generation.samplers.SAMPLERS`: ``unipc``, ``dpm++ 2m``,
+            ``dpm++ 2m karras``, ``euler``, ``euler a``, ``ddim``, ``lcm``); default UniPC. Recorded
+            as ``options.sampler`` and in the infotext's ``Sampler:``.
 
         Returns
         -------
@@ -438,11 +451,14 @@ class Generator:
         extra_metadata=None,
         inpaint=None,
         regions=None,
+        sampler=None,
     ):
         """The checked pipeline calls of :meth:`generate` (same parameters), one :class:`ImageCall` per
         image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
         from ..styles import Style, get_style
+        from .samplers import sampler_key, sampler_name, scheduler_for
 
+        sampler = sampler_key(sampler)
         controls = [
             as_control_image(image) for image in by_unit(control_image, self.conditions, "control_image", False)
         ]
@@ -479,6 +495,7 @@ class Generator:
             "height": int(height),
             "base_seed": int(seed),
             "num_images": int(num_images),
+            "sampler": sampler_name(sampler),
         }
         units = self.units(controls, scales, control_start, control_end)
         control = controls[0] if len(controls) == 1 else controls
@@ -486,7 +503,8 @@ class Generator:
         if inpaint is not None:
             info["pipeline"] = type(self.inpainting_pipeline).__name__
             mask = inpaint.mask(self.inpainting_pipeline.vae_scale_factor)
-        regional = self._regional(prompt, negative_prompt, regions, options)
+        embeddings, regional = self._prompts(prompt, negative_prompt, regions, options)
+        info["scheduler"] = type(scheduler_for(sampler, self.scheduler_config)).__name__
         records = [
             {
                 "version": __version__,
@@ -514,6 +532,8 @@ class Generator:
                 record,
                 f"image {index + 1}/{num_images}",
                 regions is None and inpaint is None and (self.family != "sdxl" or len(units) == 1),
+                embeddings,
+                sampler,
             )
             for index, record in enumerate(records)
         ]
@@ -528,6 +548,8 @@ class Generator:
         batched VAE decode can move a few pixel values by one). A batched image records ``batch``
         (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
         """
+        from .samplers import scheduler_for
+
         total = sum(call.options["steps"] for call in calls)
         bar = progress if progress is not None else _progress_bar(total, not self.progress)
         images = []
@@ -535,11 +557,11 @@ class Generator:
             for group in _batches(calls, batch_size):
                 first = group[0]
                 bar.set_postfix_str(f"{len(group)} images" if len(group) > 1 else first.label, refresh=False)
-                arguments = [
-                    pipeline_arguments(c.prompt, c.negative_prompt, c.seed, c.options, c.units, bar) for c in group
-                ]
+                arguments = [pipeline_arguments(c.embeddings, c.seed, c.options, c.units, bar) for c in group]
+                drawing = self.inpainting_pipeline if first.inpaint else self.pipeline
+                drawing.scheduler = scheduler_for(first.sampler, self.scheduler_config)  # fresh: schedulers keep state
                 if len(group) == 1:
-                    with first.regional(arguments[0]):
+                    with first.regional():
                         drawn = [self.draw(first.control, arguments[0], first.inpaint)]
                 else:
                     drawn = self._draw_batch(group, arguments, bar)
@@ -563,9 +585,12 @@ class Generator:
             bar.update(len(group))
             return tensors
 
+        import torch
+
+        embedded = [key for key in arguments[0] if key.endswith("prompt_embeds")]
         batched = {
-            **{key: value for key, value in arguments[0].items() if key not in ("prompt", "negative_prompt")},
-            **self._prompt_embeddings(arguments),
+            **{key: value for key, value in arguments[0].items() if key not in embedded},
+            **{key: torch.cat([a[key] for a in arguments]) for key in embedded},  # each prompt encoded alone
             "generator": [a["generator"] for a in arguments],
             "callback_on_step_end": advance,
         }
@@ -575,33 +600,6 @@ class Generator:
             return self.pipeline(image=controls, **batched).images
         latents = self.pipeline(image=controls, output_type="latent", **batched).images
         return [self._decode(latent[None]) for latent in latents]
-
-    def _prompt_embeddings(self, arguments):
-        """``prompt_embeds`` (and negative, pooled) of each call's prompts, encoded one call at a time."""
-        import torch
-
-        cfg = arguments[0]["guidance_scale"] > 1.0
-        device = self.pipeline._execution_device
-        encoded = []
-        with torch.no_grad():
-            for a in arguments:
-                if self.family == "sdxl":
-                    encoded.append(
-                        self.pipeline.encode_prompt(
-                            a["prompt"],
-                            device=device,
-                            do_classifier_free_guidance=cfg,
-                            negative_prompt=a["negative_prompt"],
-                        )
-                    )
-                else:
-                    encoded.append(self.pipeline.encode_prompt(a["prompt"], device, 1, cfg, a["negative_prompt"]))
-        keys = ("prompt_embeds", "negative_prompt_embeds", "pooled_prompt_embeds", "negative_pooled_prompt_embeds")
-        return {
-            key: torch.cat([parts[index] for parts in encoded])
-            for index, key in enumerate(keys[: len(encoded[0])])
-            if encoded[0][index] is not None
-        }
 
     def _decode(self, latents):
         """One image from its latents, as the SD ControlNet pipeline decodes (VAE, safety checker if any)."""
@@ -614,31 +612,23 @@ class Generator:
         denormalize = [True] * image.shape[0] if flagged is None else [not nsfw for nsfw in flagged]
         return pipeline.image_processor.postprocess(image, output_type="pil", do_denormalize=denormalize)[0]
 
-    def _regional(self, prompt, negative_prompt, regions, options):
-        """A context for each pipeline call: none without ``regions``, else masked cross-attention.
+    def _prompts(self, prompt, negative_prompt, regions, options):
+        """The prompts' embeddings (encoded once per request) and a context for each pipeline call.
 
-        Entering it replaces the call's prompts in ``arguments`` by the concatenated embeddings
-        (encoded once per :meth:`generate`) and installs the regional attention processors.
+        Without ``regions`` the context does nothing; with them the embeddings are the global and
+        regional prompts' concatenated, and the context installs masked cross-attention.
         """
         if regions is None:
-            return lambda arguments: nullcontext()
+            from .prompts import prompt_embeddings
+
+            return prompt_embeddings(self.pipeline, self.family, [prompt], negative_prompt)[0], nullcontext
         from .regional import regional_attention, regional_embeddings
 
-        embeddings, tokens = regional_embeddings(
-            self.pipeline, self.family, prompt, negative_prompt, regions, options["guidance_scale"]
-        )
+        embeddings, tokens = regional_embeddings(self.pipeline, self.family, prompt, negative_prompt, regions)
         scale = self.pipeline.vae_scale_factor
         latent = (options["height"] // scale, options["width"] // scale)
         segments = regions.query_segments(*latent, self.pipeline._execution_device)
-
-        @contextmanager
-        def installed(arguments):
-            del arguments["prompt"], arguments["negative_prompt"]
-            arguments.update(embeddings)
-            with regional_attention(self.pipeline, segments, tokens):
-                yield
-
-        return installed
+        return embeddings, lambda: regional_attention(self.pipeline, segments, tokens)
 
     def draw(self, control, arguments, inpaint=None):
         """One pipeline call: text-to-image, or with ``inpaint = (previous, mask)`` the inpainting call.
