@@ -458,6 +458,31 @@ def check_script(
         most :data:`~sq2img.edit.language.MAX_ERRORS`. A failing command changes nothing, so the
         replay goes on; lines naming an object whose ``add`` failed are not reported again.
     """
+    settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
+    return _replay(scene, script, source, cameras, styles, *settings).items
+
+
+def apply_script(scene, script, *, source="<script>", cameras=None, styles=None, can_save=False, folder=None):
+    """The scene after every command of a script, checked as :func:`check_script` does (nothing is written).
+
+    What an editor that records its edits as script lines shows: replaying the lines on the
+    starting scene gives this scene exactly.
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    EditError
+        As :func:`check_script`.
+    """
+    settings = (None, None, None, None, None, can_save, False, folder)
+    return _replay(scene, script, source, cameras, styles, *settings).scene
+
+
+def _replay(scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock, folder):
+    """The :class:`_Checker` after every command of ``script`` (see :func:`check_script`)."""
     if folder is None:
         folder = Path(script).parent if isinstance(script, os.PathLike) else Path(".")
     commands, errors, source, lines = _commands(script, source)
@@ -481,7 +506,7 @@ def check_script(
         except _Skipped:
             pass
     language.raise_errors(errors)
-    return checker.items
+    return checker
 
 
 def run_script(scene, script, *, outdir=None, **settings):
