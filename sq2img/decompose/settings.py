@@ -173,9 +173,10 @@ def _count(name, value):
 # On the real test objects this gave L2 x100 0.054 (12 primitives) against 0.076 for an 8-way start
 # and 0.108 for the better of the network's and a 6-way k-means (the previous preset): the shipped
 # network never won that choice, so large scenes do not run (or load) it. Flat parts are boxes by
-# the one-box test whatever the preset. The k-means starts lie on the object's own box axes with
-# box-like exponents (kmeans_frame="object"): on the example scenes' labelled scans that took the
-# wrong depth from 6.2 % to 4.8 % (segmented scans: 8.2 %, unchanged) at the same cost.
+# the one-box test whatever the preset. Starts on the object's own box axes (kmeans_frame="object")
+# took the example scenes' labelled scans from 6.6 % to 5.1 % wrong depth but the real objects from
+# L2 x100 0.054 to 0.065 (over the 0.06 of issue 13), and changed neither the mesh nor the segmented
+# path: so they stay a setting, not the preset.
 PRESETS = {
     "default": DecomposeSettings(),
     "large-scene": DecomposeSettings(
@@ -184,7 +185,7 @@ PRESETS = {
         prune_tolerance=None,
         points_per_object=1024,
         polish_iterations=0,
-        kmeans_frame="object",
+        kmeans_frame="cluster",
     ),
     # One part of an object (a connected surface of a mesh node: a table top, a leg, a cushion):
     # most are one superquadric, so one principal box refined by LM (20 iterations), grown only
