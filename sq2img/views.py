@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import Sq2imgError
-from .generation.generator import DEFAULTS
+from .generation.options import DEFAULTS
 from .generation.samplers import DEFAULT_SAMPLER
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")

@@ -202,7 +202,7 @@ def step_job(step, scene_file, camera_name, camera, conditions, encoding, option
 
     ``options`` are keyword options of :meth:`Generator.generate` (steps, controlnet_scale, ...).
     """
-    from ..generation.generator import DEFAULTS, by_unit
+    from ..generation.options import DEFAULTS, by_unit
     from ..views import view_jobs
 
     unknown = sorted(set(options) - {*JOB_OPTIONS, "controlnet_scale"})

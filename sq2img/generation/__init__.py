@@ -1,6 +1,8 @@
 """Image generation: ControlNet + Stable Diffusion (diffusers) driven by rendered control images.
 
 - :mod:`.models`: locating models (hub ids, folders), the base's family, loading the pipeline;
+- :mod:`.options`: defaults and checks of the generation options, the pipeline calls' arguments;
+- :mod:`.controls`: a view rendered into control images (:func:`render_controls`);
 - :mod:`.generator`: the :class:`Generator` (one pipeline per process, :func:`load_generator`);
 - :mod:`.inpainting`: the ControlNet inpainting pipeline over the same components;
 - :mod:`.img2img`: the ControlNet img2img pipeline over them too, and the :class:`InitImage`;
@@ -10,18 +12,8 @@
 >>> (image,) = generator.generate(control_image, "a living room", seed=1)
 """
 
-from .generator import (
-    DEFAULTS,
-    Generator,
-    as_control_image,
-    check_options,
-    check_size,
-    clear_generators,
-    condition_images,
-    load_generator,
-    render_controls,
-    round_size,
-)
+from .controls import as_control_image, condition_images, render_controls
+from .generator import Generator, clear_generators, load_generator
 from .img2img import DEFAULT_STRENGTH, InitImage, img2img_pipeline
 from .inpainting import Inpainting, inpaint_pipeline
 from .models import (
@@ -37,6 +29,7 @@ from .models import (
     model_family,
     resolve_controlnets,
 )
+from .options import DEFAULTS, check_options, check_size, round_size
 from .regional import RegionalPrompts
 from .reproduce import control_file_name, region_map_name, reproduce
 

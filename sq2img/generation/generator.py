@@ -13,155 +13,23 @@ import os
 from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
-
-import numpy as np
 
 from .. import __version__, limits
 from ..devices import resolve_placement
 from ..errors import Sq2imgError
-from ..metadata import attach_metadata, image_sha256, open_image, scene_metadata
+from ..metadata import attach_metadata, image_sha256
 from . import models
+from .controls import as_control_image, render_controls
 from .img2img import DEFAULT_STRENGTH, InitImage, check_strength, denoising_steps, img2img_pipeline
 from .inpainting import inpaint_pipeline
-from .regional import RegionalPrompts
-
-# Generation options and their defaults (the CLI's defaults too).
-DEFAULTS = {
-    "steps": 30,
-    "guidance_scale": 7.5,
-    "controlnet_scale": 1.0,
-    "control_start": 0.0,
-    "control_end": 1.0,
-    "num_images": 1,
-}
-
-
-# -- sizes and options ----------------------------------------------------------------------------
-def round_size(width, height, multiple=8):
-    """``(width, height)`` rounded to the nearest multiple of ``multiple`` (at least one multiple)."""
-    return tuple(max(multiple, int(round(v / multiple)) * multiple) for v in (width, height))
-
-
-def check_size(width, height):
-    """``(width, height)`` as ints: positive multiples of 8 (what the VAE needs) within :mod:`sq2img.limits`."""
-    if isinstance(width, int) and isinstance(height, int) and (width <= 0 or height <= 0 or width % 8 or height % 8):
-        fixed = "x".join(str(v) for v in round_size(max(width, 8), max(height, 8)))
-        raise Sq2imgError(f"image size {width}x{height} must be positive multiples of 8; use e.g. --size {fixed}")
-    return limits.check_size(width, height)
-
-
-def check_options(steps, guidance_scale, controlnet_scale, control_start, control_end, num_images, names=None):
-    """The options as checked ints and floats (a dict); :class:`Sq2imgError` naming the parameter (or
-    its entry in ``names``, e.g. a CLI flag) for values outside :mod:`sq2img.limits`.
-
-    ``controlnet_scale`` is one scale, or one per ControlNet: a list, or a dict by condition (its
-    entries named ``controlnet_scale['seg']``); it is returned in the same form.
-    """
-    per_unit = isinstance(controlnet_scale, (dict, list, tuple))
-    checked = limits.check_generation(  # one scale for all units here; per-unit scales are checked below
-        steps,
-        guidance_scale,
-        1.0 if per_unit else controlnet_scale,
-        control_start,
-        control_end,
-        num_images,
-        names=names,
-    )
-    if per_unit:
-        keys = controlnet_scale if isinstance(controlnet_scale, dict) else range(len(controlnet_scale))
-        scales = {
-            key: limits.check_number(
-                controlnet_scale[key], f"controlnet_scale[{key!r}]", 0.0, limits.MAX_CONTROLNET_SCALE, names
-            )
-            for key in keys
-        }
-        checked["controlnet_scale"] = scales if isinstance(controlnet_scale, dict) else list(scales.values())
-    return checked
-
-
-# -- control images and pipeline arguments ------------------------------------------------------
-def as_control_image(control):
-    """An RGB ``PIL.Image`` from a PIL image, a path, or a (H, W) / (H, W, 3) uint8 array."""
-    from PIL import Image
-
-    if isinstance(control, (str, Path)):
-        try:
-            with open_image(control, "control image") as opened:
-                return opened.convert("RGB")
-        except (OSError, ValueError) as exc:
-            raise Sq2imgError(f"{control}: cannot read control image ({exc})") from None
-    if isinstance(control, Image.Image):
-        return control.convert("RGB")
-    array = np.asarray(control)
-    if array.dtype != np.uint8 or array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] != 3):
-        raise Sq2imgError(f"control image must be (H, W) or (H, W, 3) uint8, got {array.shape} {array.dtype}")
-    return Image.fromarray(array).convert("RGB")
-
-
-def pipeline_arguments(embeddings, seed, options, units, bar=None):
-    """Keyword arguments shared by every ControlNet pipeline call (text-to-image and inpainting).
-
-    ``embeddings`` are the prompts' (:func:`sq2img.generation.prompts.prompt_embeddings`:
-    ``prompt_embeds`` and the rest), ``options`` the dict recorded in the metadata (steps, guidance,
-    size), ``units`` the
-    recorded ControlNet units (scale and guidance window each): one unit gives scalars, several
-    give lists in unit order (diffusers' multi-ControlNet call). The seed drives a CPU
-    ``torch.Generator`` so pixels repeat across devices' runs of the same model; ``bar`` (tqdm)
-    advances once per denoising step.
-    """
-    import torch
-
-    def advance(pipeline, step, timestep, tensors):
-        if bar is not None:
-            bar.update(1)
-        return tensors
-
-    return {
-        **embeddings,
-        "width": options["width"],
-        "height": options["height"],
-        "num_inference_steps": options["steps"],
-        "guidance_scale": options["guidance_scale"],
-        **unit_arguments(units),
-        "generator": torch.Generator(device="cpu").manual_seed(seed),
-        "callback_on_step_end": advance,
-    }
-
-
-def unit_arguments(units):
-    """``controlnet_conditioning_scale`` and the guidance window: scalars for one unit, lists for several."""
-    values = {
-        "controlnet_conditioning_scale": [unit["scale"] for unit in units],
-        "control_guidance_start": [unit["start"] for unit in units],
-        "control_guidance_end": [unit["end"] for unit in units],
-    }
-    return {key: value[0] if len(units) == 1 else value for key, value in values.items()}
-
-
-def by_unit(value, conditions, what, broadcast):
-    """``value`` as a list in unit order, from a dict by condition, a list in order, or one value.
-
-    One value is used for every unit when ``broadcast`` (a scale), else only when there is one
-    unit (a control image). ``what`` is the parameter's name, for errors.
-    """
-    if isinstance(value, dict):
-        unknown = sorted(set(value) - set(conditions))
-        missing = [name for name in conditions if name not in value]
-        if unknown or missing:
-            wrong = f"names {unknown[0]!r}, not" if unknown else f"has nothing for {missing[0]!r}, one"
-            raise Sq2imgError(f"`{what}` {wrong} of this generator's conditions ({', '.join(conditions)})")
-        return [value[name] for name in conditions]
-    if isinstance(value, (list, tuple)):
-        if len(value) != len(conditions):
-            raise Sq2imgError(f"`{what}` has {len(value)} entries for {len(conditions)} ControlNets")
-        return list(value)
-    if not broadcast and len(conditions) != 1:
-        raise Sq2imgError(
-            f"`{what}` is one value for {len(conditions)} ControlNets ({', '.join(conditions)});"
-            " give a dict by condition or a list in that order"
-        )
-    return [value] * len(conditions)
+from .options import (
+    DEFAULTS,
+    by_unit,
+    check_options,
+    check_size,
+    pipeline_arguments,
+    round_size,
+)
 
 
 def _progress_bar(total, disable):
@@ -739,41 +607,6 @@ class Generator:
         return self.generate(
             controls, prompt, negative_prompt, seed=seed, **size, extra_metadata=extra, regions=regions, **options
         )
-
-
-def render_controls(
-    scene, camera, camera_name, scene_file, renderer, conditions, encoding="disparity", seg_map=None, **options
-):
-    """Render one view into what generating it needs: ``(result, controls, extra, regions)``.
-
-    The one place a view becomes control images (``{condition: PIL.Image}``, :func:`condition_images`),
-    the scene/camera/render part of the images' metadata and the per-object prompt regions
-    (:class:`RegionalPrompts` or None); :meth:`Generator.generate_scene`, the view runner
-    (:mod:`sq2img.views`), edit steps and ``reproduce`` go through it. ``options``: ``record_paths``
-    (metadata) and ``preview`` (:meth:`sq2img.render.Renderer.render`).
-    """
-    result = renderer.render(scene, camera, preview=options.get("preview", True))
-    controls = condition_images(result, tuple(conditions), encoding, seg_map)
-    record_paths = options.get("record_paths", False)
-    extra = scene_metadata(scene, camera, camera_name, scene_file, renderer.backend, encoding, record_paths)
-    return result, controls, extra, RegionalPrompts.from_render(scene, result)
-
-
-def condition_images(result, conditions, encoding="disparity", seg_map=None):
-    """``{condition: PIL.Image}`` of a render result for each of ``conditions`` (:mod:`sq2img.conditions`).
-
-    ``encoding`` is the depth condition's, ``seg_map`` the seg condition's label table (None: the
-    built-in one); each condition gets the options it takes.
-    """
-    from ..conditions import condition_image, get_condition
-
-    given = {"encoding": encoding, "seg_map": seg_map}
-    images = {}
-    for name in conditions:
-        accepted = get_condition(name).options
-        options = {key: value for key, value in given.items() if key in accepted and value is not None}
-        images[name] = condition_image(result, name, **options)
-    return images
 
 
 # -- one pipeline per process --------------------------------------------------------------------

@@ -61,7 +61,7 @@ class InitImage:
     @classmethod
     def of(cls, source, record_paths=False):
         """An :class:`InitImage` from one, a path, a PIL image or an (H, W, 3) uint8 array."""
-        from .generator import as_control_image
+        from .controls import as_control_image
 
         if isinstance(source, cls):
             return source

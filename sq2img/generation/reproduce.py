@@ -22,7 +22,8 @@ from ..metadata import (
     save_image,
 )
 from ..text import terminal_safe
-from .generator import as_control_image, load_generator
+from .controls import as_control_image
+from .generator import load_generator
 from .models import local_sha256, saved_controlnets
 from .regional import RegionalPrompts
 
