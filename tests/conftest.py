@@ -120,8 +120,12 @@ def save_sd_with_controlnet(root, vae, text_encoder, tokenizer, unet, controlnet
     return root
 
 
-def build_tiny_sdxl_pipeline(root):
-    """Like :func:`build_tiny_pipeline`, for SDXL: two text encoders and a ``text_time`` UNet (diffusers' tests)."""
+def build_tiny_sdxl_pipeline(root, second_width=32):
+    """Like :func:`build_tiny_pipeline`, for SDXL: two text encoders and a ``text_time`` UNet (diffusers' tests).
+
+    ``second_width`` is the second text encoder's hidden size (SDXL's differ in width, which diffusers'
+    single-file conversion tells them apart by); the UNet attends to both, concatenated.
+    """
     import torch
     from diffusers import (
         AutoencoderKL,
@@ -135,7 +139,7 @@ def build_tiny_sdxl_pipeline(root):
     torch.manual_seed(0)
     vocab_size = _write_tiny_tokenizer(root / "vocab")
     tokenizer = CLIPTokenizer.from_pretrained(root / "vocab")
-    text = {"bos_token_id": 0, "eos_token_id": 1, "pad_token_id": 1, "hidden_size": 32, "intermediate_size": 37}
+    text = {"bos_token_id": 0, "eos_token_id": 1, "pad_token_id": 1, "intermediate_size": 37}
     text.update(num_attention_heads=4, num_hidden_layers=2, vocab_size=vocab_size, max_position_embeddings=77)
     unet = UNet2DConditionModel(
         block_out_channels=(4, 8),
@@ -149,7 +153,7 @@ def build_tiny_sdxl_pipeline(root):
         addition_embed_type="text_time",
         addition_time_embed_dim=8,
         projection_class_embeddings_input_dim=6 * 8 + 32,  # six size/crop numbers, then the pooled text embedding
-        cross_attention_dim=64,  # both encoders' hidden states, concatenated
+        cross_attention_dim=32 + second_width,  # both encoders' hidden states, concatenated
     )
     vae = AutoencoderKL(
         block_out_channels=[4, 8],
@@ -160,8 +164,8 @@ def build_tiny_sdxl_pipeline(root):
     )
     pipeline = StableDiffusionXLPipeline(
         vae=vae,
-        text_encoder=CLIPTextModel(CLIPTextConfig(**text)),
-        text_encoder_2=CLIPTextModelWithProjection(CLIPTextConfig(**text, projection_dim=32)),
+        text_encoder=CLIPTextModel(CLIPTextConfig(**text, hidden_size=32)),
+        text_encoder_2=CLIPTextModelWithProjection(CLIPTextConfig(**text, hidden_size=second_width, projection_dim=32)),
         tokenizer=tokenizer,
         tokenizer_2=tokenizer,
         unet=unet,

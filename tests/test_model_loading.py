@@ -115,56 +115,9 @@ def test_single_file_checkpoints_load_like_their_folders(render, files, tiny_pip
 def tiny_sdxl(tmp_path_factory):
     """A tiny SDXL pipeline whose two text encoders differ in width (as SDXL's do: diffusers' conversion tells
     them apart by it), its ControlNet, and the pipeline as one LDM-layout file ``xl.safetensors``."""
-    import torch
-    from diffusers import (
-        AutoencoderKL,
-        ControlNetModel,
-        StableDiffusionXLPipeline,
-        UNet2DConditionModel,
-        UniPCMultistepScheduler,
-    )
-    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTextModelWithProjection, CLIPTokenizer
+    from tests.conftest import build_tiny_sdxl_pipeline
 
-    from tests.conftest import _write_tiny_tokenizer
-
-    root = tmp_path_factory.mktemp("tiny_sdxl")
-    torch.manual_seed(0)
-    vocab_size = _write_tiny_tokenizer(root / "vocab")
-    tokenizer = CLIPTokenizer.from_pretrained(root / "vocab")
-    text = {"bos_token_id": 0, "eos_token_id": 1, "pad_token_id": 1, "intermediate_size": 37}
-    text.update(num_attention_heads=4, num_hidden_layers=2, vocab_size=vocab_size, max_position_embeddings=77)
-    unet = UNet2DConditionModel(
-        block_out_channels=(4, 8),
-        layers_per_block=1,
-        sample_size=32,
-        down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
-        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
-        attention_head_dim=2,
-        norm_num_groups=1,
-        use_linear_projection=True,
-        addition_embed_type="text_time",
-        addition_time_embed_dim=8,
-        projection_class_embeddings_input_dim=6 * 8 + 32,  # six size/crop numbers, then the pooled projection
-        cross_attention_dim=32 + 48,  # both encoders' hidden states, concatenated
-    )
-    vae = AutoencoderKL(
-        block_out_channels=[4, 8],
-        down_block_types=["DownEncoderBlock2D"] * 2,
-        up_block_types=["UpDecoderBlock2D"] * 2,
-        latent_channels=4,
-        norm_num_groups=2,
-    )
-    StableDiffusionXLPipeline(
-        vae=vae,
-        text_encoder=CLIPTextModel(CLIPTextConfig(**text, hidden_size=32)),
-        text_encoder_2=CLIPTextModelWithProjection(CLIPTextConfig(**text, hidden_size=48, projection_dim=32)),
-        tokenizer=tokenizer,
-        tokenizer_2=tokenizer,
-        unet=unet,
-        scheduler=UniPCMultistepScheduler(steps_offset=1),
-    ).save_pretrained(root / "model", safe_serialization=True)
-    controlnet = ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(16, 32))
-    controlnet.save_pretrained(root / "controlnet", safe_serialization=True)
+    root = build_tiny_sdxl_pipeline(tmp_path_factory.mktemp("tiny_sdxl"), second_width=48)
     save_ldm_checkpoint(root / "model", root / "xl.safetensors")
     return root
 
