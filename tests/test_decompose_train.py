@@ -102,3 +102,28 @@ def test_supervised_training_from_targets_runs_and_resumes(tmp_path, tiny_run):
     records = [json.loads(line) for line in (tmp_path / "train_log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records] == [1, 2, 3]
     assert all(np.isfinite(r["sup_params"]) and r["views"] == 3 for r in records)
+
+
+def test_generator_targets_are_exact_decompositions():
+    """The generator's parts explain every point of their object, also in partial, noisy views."""
+    from sq2img.decompose import geometry, targets
+
+    pool = targets.generator_targets(6, 512, seed=3)
+    assert pool["active"].any(1).all() and (pool["active"].sum(1) <= targets.WIDTH).all()
+    assert np.abs(pool["points"]).max() <= 0.5 + 1e-5
+    batch = targets.augmented_batch(pool, 6, 256, np.random.default_rng(2), partial_prob=1.0)
+    for b in range(6):
+        active = batch["active"][b]
+        assert active[batch["labels"][b]].all()  # no point belongs to a dropped primitive
+        local = geometry.to_local(batch["points"][b], batch["rotation"][b], batch["translation"][b])
+        d = geometry.radial_distance(local, batch["scale"][b][:, None], batch["exponents"][b][:, None])
+        own = d.gather(0, batch["labels"][b][None])[0]  # distance to the point's own part
+        assert own.max() < 0.01
+
+
+def test_training_on_generator_targets_runs(tmp_path, tiny_run):
+    train.main([*tiny_run, "--generator-targets", "3", "--steps", "2", "--init-weights", str(DEFAULT_WEIGHTS)])
+    records = [json.loads(line) for line in (tmp_path / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [1, 2] and all(np.isfinite(r["sup_assign"]) for r in records)
+    with pytest.raises(SystemExit, match="choose one"):
+        train.main([*tiny_run, "--generator-targets", "3", "--targets", str(tmp_path), "--steps", "3"])

@@ -281,6 +281,19 @@ def sample_object(parts, count, rng, oversample=3.0):
     normals : (count, 3) float32 ndarray
         Outward unit normals.
     """
+    points, normals, _ = sample_labelled(parts, count, rng, oversample)
+    return points, normals
+
+
+def sample_labelled(parts, count, rng, oversample=3.0):
+    """:func:`sample_object` that also says which part each point lies on.
+
+    Returns
+    -------
+    points, normals : (count, 3) float32 ndarray
+    part : (count,) int64 ndarray
+        Index into ``parts`` of the primitive each point was sampled on.
+    """
     scale, exponents, rotation, translation = _stack(parts)
     verts, faces = _grid_mesh(scale, exponents, 24)
     tri = verts[:, faces]  # (P, F, 3, 3)
@@ -311,7 +324,7 @@ def sample_object(parts, count, rng, oversample=3.0):
     if keep.size == 0:
         keep = np.arange(total)
     idx = rng.choice(keep, size=count, replace=keep.size < count)
-    return world[idx].numpy().astype(np.float32), normals[idx].numpy().astype(np.float32)
+    return world[idx].numpy().astype(np.float32), normals[idx].numpy().astype(np.float32), prim[idx].numpy()
 
 
 def normalise(points):

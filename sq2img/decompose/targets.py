@@ -126,10 +126,6 @@ def main(argv=None):
         )
 
 
-if __name__ == "__main__":
-    main()
-
-
 def _rotation(rng, max_tilt_deg=7.5):
     """A random rotation about z (any angle) after a small tilt, (3, 3)."""
     tilt = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg))
@@ -140,19 +136,37 @@ def _rotation(rng, max_tilt_deg=7.5):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ tilt_x
 
 
-def augmented_batch(targets, size, count, rng):
+def _view_mask(targets, index, rng, partial_prob):
+    """Points kept in one view: all, or (with probability ``partial_prob``) the side facing a
+    random viewpoint, when the targets carry normals (see :func:`generator_targets`)."""
+    keep = np.ones(len(targets["points"][index]), bool)
+    if "normals" in targets and rng.random() < partial_prob:
+        view = rng.normal(size=3)
+        view[2] = abs(view[2])
+        facing = targets["normals"][index] @ (view / np.linalg.norm(view)) > -0.05
+        if facing.sum() > len(keep) // 4:
+            keep = facing
+    return keep
+
+
+def augmented_batch(targets, size, count, rng, partial_prob=0.0, noise_max=0.0):
     """A training batch of target views, each rotated (exactly: points and primitives alike),
     renormalised as the pipeline does (bounding-box centre, radius 0.5) and subsampled.
 
     Parameters
     ----------
     targets : dict of ndarray
-        As :func:`load_targets` returns.
+        As :func:`load_targets` or :func:`generator_targets` returns.
     size : int
         Views in the batch.
     count : int
         Points per view.
     rng : numpy.random.Generator
+    partial_prob : float
+        Probability of a partial view (needs ``normals`` in ``targets``); a primitive left with
+        under 2 % of the view's points is no longer a target, and its points are dropped.
+    noise_max : float
+        Upper bound of the Gaussian noise sigma added to the points (normalised units).
 
     Returns
     -------
@@ -164,19 +178,80 @@ def augmented_batch(targets, size, count, rng):
 
     out = {key: [] for key in ("points", "labels", "scale", "exponents", "rotation", "translation", "active")}
     for index in rng.integers(0, len(targets["points"]), size=size):
+        keep = _view_mask(targets, index, rng, partial_prob)
+        labels = targets["labels"][index].astype(np.int64)
+        share = np.bincount(labels[keep], minlength=WIDTH) / keep.sum()
+        active = targets["active"][index] & (share >= 0.02)
+        keep &= active[labels]
         rot = _rotation(rng)
-        points = targets["points"][index].astype(np.float64) @ rot.T
+        points = targets["points"][index][keep].astype(np.float64) @ rot.T
         centre = 0.5 * (points.min(0) + points.max(0))
         factor = 0.5 / max(float(np.linalg.norm(points - centre, axis=1).max()), 1e-9)
         pick = rng.choice(len(points), size=count, replace=len(points) < count)
-        out["points"].append((points[pick] - centre) * factor)
-        out["labels"].append(targets["labels"][index][pick].astype(np.int64))
+        noise = rng.normal(scale=rng.uniform(0.0, noise_max), size=(count, 3)) if noise_max else 0.0
+        out["points"].append((points[pick] - centre) * factor + noise)
+        out["labels"].append(labels[keep][pick])
         out["scale"].append(targets["scale"][index] * factor)
         out["exponents"].append(targets["exponents"][index])
         out["rotation"].append(rot @ targets["rotation"][index])
         out["translation"].append((targets["translation"][index] @ rot.T - centre) * factor)
-        out["active"].append(targets["active"][index])
+        out["active"].append(active)
     tensors = {key: torch.as_tensor(np.stack(values)) for key, values in out.items()}
     for key in ("points", "scale", "exponents", "rotation", "translation"):
         tensors[key] = tensors[key].float()
     return tensors
+
+
+def generator_targets(count, points, seed):
+    """Targets (as :func:`load_targets`) of procedural objects whose primitives are the generator's own.
+
+    A procedural object is a union of superquadrics (:func:`sq2img.decompose.data.random_parts`),
+    so its parts are an exact decomposition of its points, better than any fit and free to
+    compute. Each object is sampled area-uniformly on its outer surface with every point's part,
+    normalised as the pipeline does; parts with under 1 % of the points (buried) are dropped with
+    their points. The arrays also hold ``normals`` (S, N, 3), for partial views.
+
+    Parameters
+    ----------
+    count : int
+        Objects.
+    points : int
+        Points per object.
+    seed : int
+        Generator seed (the real evaluation objects are never read).
+    """
+    from sq2img.decompose import data
+
+    rng = np.random.default_rng(seed)
+    out = {
+        "points": np.zeros((count, points, 3), np.float32),
+        "normals": np.zeros((count, points, 3), np.float32),
+        "scale": np.zeros((count, WIDTH, 3), np.float32),
+        "exponents": np.zeros((count, WIDTH, 2), np.float32),
+        "rotation": np.zeros((count, WIDTH, 3, 3), np.float32),
+        "translation": np.zeros((count, WIDTH, 3), np.float32),
+        "active": np.zeros((count, WIDTH), bool),
+        "labels": np.zeros((count, points), np.int16),
+        "chamfer": np.zeros(count, np.float32),
+    }
+    for b in range(count):
+        parts = data.random_parts(rng)[:WIDTH]
+        dense, normals, part = data.sample_labelled(parts, 2 * points, rng)
+        visible = np.bincount(part, minlength=len(parts)) >= 0.01 * len(part)
+        keep = np.nonzero(visible[part])[0]
+        pick = rng.choice(keep, size=points, replace=keep.size < points)
+        _, centre, factor = data.normalise(dense[keep].astype(np.float64))
+        out["points"][b] = (dense[pick] - centre) * factor
+        out["normals"][b] = normals[pick]
+        out["labels"][b] = part[pick]
+        for j, prim in enumerate(parts):
+            out["scale"][b, j] = prim["scale"] * factor
+            out["exponents"][b, j] = prim["exponents"]
+            out["rotation"][b, j] = prim["rotation"]
+            out["translation"][b, j] = (prim["translation"] - centre) * factor
+            out["active"][b, j] = visible[j]
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -51,6 +51,12 @@ def _parse(argv):
     parser.add_argument("--log-every", type=int, default=25)
     parser.add_argument("--export", default=None, help="write the weights to this .safetensors file and exit")
     parser.add_argument("--targets", default=None, help="folder of target shards (python -m sq2img.decompose.targets)")
+    parser.add_argument(
+        "--generator-targets",
+        type=int,
+        default=0,
+        help="supervise with the generator's own parts of this many procedural objects (instead of --targets)",
+    )
     parser.add_argument("--supervised-weight", type=float, default=1.0, help="weight of the supervised term")
     parser.add_argument("--init-weights", default=None, help="weights (.safetensors) a fresh run starts from")
     return parser.parse_args(argv)
@@ -77,6 +83,19 @@ def _pool(out, count, points, seed):
     pts, nrm, _ = data.make_pool(count, points, seed=seed)
     np.savez(path, points=pts, normals=nrm)
     return pts, nrm
+
+
+def _generator_pool(out, count, seed):
+    """:func:`targets.generator_targets` of ``count`` objects, cached in ``out`` for resumed runs."""
+    path = out / f"generator_targets_{count}_{seed}.npz"
+    if path.exists():
+        return dict(np.load(path))
+    print(f"sampling {count} procedural objects with their parts", flush=True)
+    pool = targets.generator_targets(count, 2048, seed)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez(handle, **pool)
+    return pool
 
 
 def _batch(pool_points, pool_normals, size, count, rng):
@@ -121,6 +140,8 @@ def _load_checkpoint(path, model, optimiser, rng, device):
 
 def train(args):
     """Run (or resume) training as configured by the parsed command-line ``args``."""
+    if args.targets and args.generator_targets:
+        raise SystemExit("--targets and --generator-targets: choose one source of targets")
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -143,6 +164,8 @@ def train(args):
     supervision = targets.load_targets(args.targets) if args.targets else None
     if args.targets and supervision is None:
         raise SystemExit(f"--targets {args.targets}: no targets_*.npz shards there")
+    if args.generator_targets:
+        supervision = _generator_pool(out, args.generator_targets, args.seed + 1000)
     pool_points, pool_normals = (None, None) if supervision else _pool(out, args.pool, 4096, args.seed + 1000)
     directions = geometry.fibonacci_directions(args.samples, device=args.device)
     before, after = (float(x) for x in args.parsimony.split(","))
@@ -165,7 +188,9 @@ def train(args):
         else:
             target = {
                 k: v.to(args.device)
-                for k, v in targets.augmented_batch(supervision, args.batch, args.points, rng).items()
+                for k, v in targets.augmented_batch(
+                    supervision, args.batch, args.points, rng, *((0.3, 0.01) if args.generator_targets else (0, 0))
+                ).items()
             }
             prediction = model(target["points"])
             loss, parts = losses.total_loss(prediction, target["points"], directions, None, parsimony_weight=weight)
@@ -194,7 +219,7 @@ def train(args):
         done = args.minutes is not None and time.time() - start > 60 * args.minutes
         if step % args.checkpoint_every == 0 or step == args.steps or done:
             _save_checkpoint(ckpt_path, model, optimiser, step, rng, time.time() - start)
-            if supervision is not None:  # shards written since the start join the training set
+            if args.targets:  # shards written since the start join the training set
                 supervision = targets.load_targets(args.targets)
         if done:
             print(f"time budget reached at step {step}", flush=True)
