@@ -1,7 +1,7 @@
-"""Start-up time of the CLI: ``sq2img info`` and the decomposer's imports + weights, in fresh Pythons.
+"""Start-up time of the CLI: ``sq2img info``, the decomposer's imports + weights, and ``decompose --no-refine``.
 
-Prints the median wall-clock seconds of ``--repeats`` runs of each, with the load average (the
-machine's other work shows in these figures).
+Prints the median wall-clock seconds of ``--repeats`` runs of each and their CPU seconds, with the
+load average (the machine's other work shows in these figures, less in the CPU seconds).
 
 Usage::
 
@@ -10,31 +10,44 @@ Usage::
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The decomposer's start-up: what `sq2img decompose` imports, then the shipped weights.
+# The decomposer's start-up: what `sq2img decompose` imports, reading the example scan (a point-only
+# PLY, read by numpy) and loading the shipped weights; then the whole command with the network only.
+_ARMCHAIR = "examples/point_clouds/armchair.ply"
 _DECOMPOSE_STARTUP = (
-    "import torch; from sq2img.decompose import command, pipeline; from sq2img.decompose.inputs import read_points;"
-    " import trimesh; pipeline._cached_model(None, torch.device('cpu'))"
+    "import torch; torch.set_num_threads(1); from sq2img.decompose import command, pipeline;"
+    f" command.read_objects({_ARMCHAIR!r}); pipeline._cached_model(None, torch.device('cpu'))"
 )
 
-COMMANDS = {
-    "python alone": [sys.executable, "-c", "pass"],
-    "sq2img info": [sys.executable, "-m", "sq2img", "info", "examples/living_room.sq.json"],
-    "decompose start-up (imports + weights)": [sys.executable, "-c", _DECOMPOSE_STARTUP],
-}
+
+def commands(folder):
+    """Name -> command line of every timed command (outputs go to ``folder``)."""
+    network_only = ["decompose", _ARMCHAIR, "-o", str(Path(folder) / "armchair.sq.json"), "--no-refine"]
+    return {
+        "python alone": [sys.executable, "-c", "pass"],
+        "sq2img info": [sys.executable, "-m", "sq2img", "info", "examples/living_room.sq.json"],
+        "decompose start-up (imports + weights)": [sys.executable, "-c", _DECOMPOSE_STARTUP],
+        "decompose --no-refine (end to end)": [sys.executable, "-m", "sq2img", *network_only, "--threads", "1"],
+    }
 
 
 def timed(command):
+    """Wall-clock and CPU (user + system) seconds of ``command``; CPU time is what a busy machine inflates least."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(command, check=True, cwd=ROOT, capture_output=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main(argv=None):
@@ -42,12 +55,18 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=5)
     options = parser.parse_args(argv)
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, {os.cpu_count()} CPUs")
-    times = {name: [] for name in COMMANDS}
-    for _ in range(options.repeats):  # interleaved, so a burst of load hits every command alike
-        for name, command in COMMANDS.items():
-            times[name].append(timed(command))
+    with tempfile.TemporaryDirectory() as folder:
+        timed_commands = commands(folder)
+        times = {name: [] for name in timed_commands}
+        for _ in range(options.repeats):  # interleaved, so a burst of load hits every command alike
+            for name, command in timed_commands.items():
+                times[name].append(timed(command))
     for name, values in times.items():
-        print(f"  {name:<40} median {statistics.median(values):6.3f} s  (min {min(values):.3f}, {len(values)} runs)")
+        wall, cpu = zip(*values, strict=True)
+        print(
+            f"  {name:<40} median {statistics.median(wall):6.3f} s  (min {min(wall):.3f}, {len(wall)} runs;"
+            f" CPU median {statistics.median(cpu):.3f} s)"
+        )
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

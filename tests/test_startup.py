@@ -72,3 +72,16 @@ def test_decompose_imports_no_diffusion_stack(tmp_path):
     modules = _imported(["decompose", "cloud.npy", "-o", "cloud.sq.json", "--no-refine"], tmp_path)
     assert not modules & {"diffusers", "transformers", "accelerate"}
     assert "sklearn" not in modules  # network only: no k-means starts
+
+
+def test_decompose_of_a_ply_point_cloud_imports_no_trimesh(tmp_path):
+    import numpy as np
+
+    # A point-only binary PLY (as scanners write) is read by numpy: trimesh + scipy cost 0.6 s to import.
+    points = np.random.default_rng(0).normal(size=(500, 3)).astype("<f4")
+    header = "ply\nformat binary_little_endian 1.0\nelement vertex 500\n"
+    header += "property float x\nproperty float y\nproperty float z\nend_header\n"
+    (tmp_path / "cloud.ply").write_bytes(header.encode() + points.tobytes())
+    modules = _imported(["decompose", "cloud.ply", "-o", "cloud.sq.json", "--no-refine"], tmp_path)
+    assert "trimesh" not in modules
+    assert not modules & {"diffusers", "transformers", "accelerate", "sklearn"}

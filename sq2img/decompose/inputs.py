@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sq2img.decompose.ply import read_vertex_ply
 from sq2img.errors import Sq2imgError
 from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS
 
@@ -266,6 +267,11 @@ def _read_cloud(path, count=4096, seed=0):
         names = labels if labels is not None and labels.dtype.kind in "US" else None
         if points.ndim == 2 and points.shape[1] >= 6 and normals is None:
             normals = points[:, 3:6]
+    elif suffix == ".ply" and (props := read_vertex_ply(path)) is not None:
+        points = np.stack([props["x"], props["y"], props["z"]], -1).astype(np.float64)
+        if all(k in props for k in ("nx", "ny", "nz")):
+            normals = np.stack([props["nx"], props["ny"], props["nz"]], -1)
+        labels, names = _point_labels(props)
     else:
         import trimesh
 
@@ -319,7 +325,8 @@ def read_labels(path, expected):
         points, _, labels = _array_points(path)
         labels = points if labels is None else labels
     elif suffix == ".ply":
-        labels, _ = _point_labels(_ply_vertex_properties(_load_trimesh(path)))
+        props = read_vertex_ply(path)
+        labels, _ = _point_labels(_ply_vertex_properties(_load_trimesh(path)) if props is None else props)
         if labels is None:
             _fail(
                 path,
