@@ -189,6 +189,9 @@ def test_exact_pose_columns_match_finite_differences():
         scale = reference.abs().max()
         assert scale > 0
         np.testing.assert_allclose(jac[..., 5:].numpy(), reference[..., 5:].numpy(), atol=1e-5 * scale.item())
+    # Shape-only moves skip the identity pose increments (pose=False) and give the same residuals.
+    for fast, full in zip(refine._residuals(eye[:5], ctx, pose=False), refine._residuals(eye[:5], ctx), strict=True):
+        torch.testing.assert_close(fast, full, rtol=1e-12, atol=1e-15)
 
 
 def test_proxy_accuracy_on_a_flat_face_is_the_distance_to_the_face():

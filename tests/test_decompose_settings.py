@@ -57,6 +57,7 @@ def test_settings_are_validated_once_and_errors_name_the_field():
         ({"grow_threshold": -0.1}, "grow_threshold=-0.1"),
         ({"kmeans_frame": "world"}, "kmeans_frame='world'"),
         ({"lm_tolerance": 1.5}, "lm_tolerance=1.5"),
+        ({"kmeans_restarts": 0}, "kmeans_restarts=0"),
     ):
         with pytest.raises(Sq2imgError, match=field):
             DecomposeSettings(**changes)
@@ -79,6 +80,9 @@ def test_batched_kmeans_starts_find_separated_clusters_and_cap_k_by_distinct_poi
     torch.testing.assert_close(found, centres[[0, 1, 2]], atol=0.02, rtol=0)
     assert torch.isfinite(eight.scale).all() and eight.assignment.shape == (2, 300, 8)
     assert (eight.assignment.sum(-1) == 1).all()
+    (once,) = kmeans_starts(blobs, [3], restarts=1)  # one seeding finds well separated blobs too
+    found = once.translation[0][torch.argsort(once.translation[0, :, 0] + 2 * once.translation[0, :, 1])]
+    torch.testing.assert_close(found, centres[[0, 1, 2]], atol=0.02, rtol=0)
 
 
 def test_kmeans_starts_on_the_objects_axes_are_boxes_in_that_frame():

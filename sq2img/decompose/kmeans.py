@@ -144,7 +144,7 @@ def _distinct_points(points, decimals=6):
     return 1 + (key[:, 1:] != key[:, :-1]).sum(1)
 
 
-def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5):
+def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5, restarts=3):
     """k-means starts of every object of ``batch`` for every cluster count in ``ks``.
 
     Parameters
@@ -158,6 +158,8 @@ def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5):
         Axes of every cluster of each object (default: each cluster's principal axes).
     exponent : float
         Shape exponents of the starts.
+    restarts : int
+        Independent k-means seedings per object and ``k`` (the best is kept).
 
     Returns
     -------
@@ -170,7 +172,7 @@ def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5):
     distinct = _distinct_points(batch)
     row_k = torch.cat([torch.minimum(distinct, torch.full_like(distinct, k)) for k in ks])
     points = batch.repeat(len(ks), 1, 1)
-    labels = kmeans_labels(points, row_k, seed)
+    labels = kmeans_labels(points, row_k, seed, restarts=restarts)
     width = max(ks)
     if frames is not None:
         frames = frames.repeat(len(ks), 1, 1)

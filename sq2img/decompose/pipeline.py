@@ -4,7 +4,8 @@ The public functions are re-exported by :mod:`sq2img.decompose`; see its docstri
 """
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -35,7 +36,10 @@ class DecompositionResult:
     primitives : list of sq2img.scene.Primitive
         In the input's frame and units.
     assignment : (N,) int ndarray
-        Index into ``primitives`` of the primitive nearest (radially) to each input point.
+        Index into ``primitives`` of the primitive nearest (radially) to each input point,
+        computed on first use (a scene does not need it: it was 5 % of a 50-object decomposition).
+    points : (N, 3) ndarray
+        The object's finite input points (input frame).
     existence : (K,) float ndarray
         Network existence probability of each primitive (1 for the k-means baseline).
     chamfer : float
@@ -48,11 +52,15 @@ class DecompositionResult:
     """
 
     primitives: list
-    assignment: np.ndarray
+    points: np.ndarray = field(repr=False)
     existence: np.ndarray
     chamfer: float
     centre: np.ndarray
     factor: float
+
+    @cached_property
+    def assignment(self):
+        return _assign_points(self.points, self.primitives)
 
 
 class _StageBar:
@@ -214,7 +222,7 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
         if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
             frames = torch.stack([torch.as_tensor(principal_box(p.double().numpy())[0]) for p in batch])
         exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
-        kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed, frames, exponent), strict=True))
+        kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts), strict=True))
     return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans) for s in strategies])
 
 
@@ -299,8 +307,7 @@ def _box_result(box, normalised, points, frame):
     proxy = chamfer_proxy(normalised[None].double(), batch)
     exps = np.full((1, 2), BOX_EXPONENT)
     prims = _to_primitives(box[0][None], exps, box[1][None], box[2][None], [True], centre, factor)
-    assignment = np.zeros(len(points), dtype=int)
-    return DecompositionResult(prims, assignment, np.ones(1), float(proxy[0]), centre, float(factor))
+    return DecompositionResult(prims, points, np.ones(1), float(proxy[0]), centre, float(factor))
 
 
 def _settings(settings, overrides, objects=1):
@@ -441,7 +448,7 @@ def _results(originals, frames, fit):
         results.append(
             DecompositionResult(
                 primitives=prims,
-                assignment=_assign_points(points, prims),
+                points=points,
                 existence=batch.existence[b].numpy()[act].astype(np.float64),
                 chamfer=float(fit.chamfer[b]),
                 centre=centre,

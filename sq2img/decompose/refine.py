@@ -138,9 +138,12 @@ def _increments(full, ctx):
 
 
 def _radial_residuals(shape, rot, shift, ctx):
-    """Radial distance of every point to its assigned primitive, (D, B, N) (paper, Sec. 3.1.2)."""
-    local = ctx.base_radial - shift[:, ctx.rows, ctx.label]
-    local = torch.einsum("dbnji,dbnj->dbni", rot[:, ctx.rows, ctx.label], local)
+    """Radial distance of every point to its assigned primitive, (D, B, N) (paper, Sec. 3.1.2).
+
+    ``rot`` and ``shift`` None: the pose at the base (no increment)."""
+    local = ctx.base_radial
+    if rot is not None:
+        local = torch.einsum("dbnji,dbnj->dbni", rot[:, ctx.rows, ctx.label], local - shift[:, ctx.rows, ctx.label])
     scale, exps = (part[:, ctx.rows, ctx.label] for part in shape)
     return geometry.radial_distance(local, scale, exps) * ctx.valid * ctx.radial_weight
 
@@ -170,30 +173,36 @@ def _plane_residuals(shape, rot, shift, ctx):
     this point-to-plane term is the linearised accuracy half of the Chamfer distance and corrects
     that bias. It is evaluated in the primitive's base frame (distances are frame invariant).
     """
-    local, normal = _plane_samples(*(part[:, ctx.rows, ctx.near_prim] for part in shape), ctx)
-    r = rot[:, ctx.rows, ctx.near_prim]
-    sample = torch.einsum("dbnij,dbnj->dbni", r, local) + shift[:, ctx.rows, ctx.near_prim]
-    normal = torch.einsum("dbnij,dbnj->dbni", r, normal)
+    sample, normal = _plane_samples(*(part[:, ctx.rows, ctx.near_prim] for part in shape), ctx)
+    if rot is not None:
+        r = rot[:, ctx.rows, ctx.near_prim]
+        sample = torch.einsum("dbnij,dbnj->dbni", r, sample) + shift[:, ctx.rows, ctx.near_prim]
+        normal = torch.einsum("dbnij,dbnj->dbni", r, normal)
     return ((ctx.base_plane - sample) * normal).sum(-1) * ctx.valid * ctx.plane_weight
 
 
 def _surface_residuals(full, shape, rot, ctx):
     """Distance of each surface sample to its nearest input point, (D, B, P, K) (paper)."""
     local = geometry.project_directions(ctx.directions, *shape)
-    samples = geometry.to_world(local, ctx.state.rotation @ rot, ctx.state.translation + full[..., 8:11])
+    if rot is None:
+        samples = geometry.to_world(local, ctx.state.rotation, ctx.state.translation)
+    else:
+        samples = geometry.to_world(local, ctx.state.rotation @ rot, ctx.state.translation + full[..., 8:11])
     res = torch.sqrt(((samples - ctx.nearest) ** 2).sum(-1) + 1e-18)
     return res * (ctx.surface_weight * ctx.active)[..., None]
 
 
-def _residuals(delta, ctx):
+def _residuals(delta, ctx, pose=True):
     """Residual groups at ``theta + delta``: radial (D,B,N), plane (D,B,N), surface (D,B,P,K).
 
     ``delta`` is (D, B, P, 11), or (D, 1, 1, 11) to move every primitive the same way (the finite
-    difference Jacobian evaluates all 11 directions in one broadcast call).
+    difference Jacobian evaluates all 5 shape directions in one broadcast call). ``pose=False``
+    when ``delta`` moves no pose parameter (the base residuals, the shape columns): the identity
+    increments are skipped, which leaves the values unchanged and saves a third of the work.
     """
     full = ctx.theta + delta
     full = full.expand(full.shape[0], *ctx.theta.shape)
-    rot, shift = _increments(full, ctx)
+    rot, shift = _increments(full, ctx) if pose else (None, None)
     shape = _shape(full)
     return (
         _radial_residuals(shape, rot, shift, ctx),
@@ -244,7 +253,7 @@ def _jacobian(ctx, base, step=1e-6):
     """
     dtype, device = base[0].dtype, base[0].device
     delta = (torch.eye(11, dtype=dtype, device=device)[:5] * step).reshape(5, 1, 1, 11)
-    moved = _residuals(delta, ctx)
+    moved = _residuals(delta, ctx, pose=False)
     shape = [torch.movedim((m - r) / step, 0, -1) for m, r in zip(moved, base, strict=True)]
     return [torch.cat([s, p], -1) for s, p in zip(shape, _pose_columns(ctx), strict=True)]
 
@@ -383,7 +392,7 @@ def levenberg_marquardt(
         weights = (radial_weight, plane_weight, surface_weight * sample_weight)
         ctx = _Context(state, points, validf, active, directions, label, near_prim, near_dir, nearest, weights)
         labels = (label, near_prim)
-        base = [r[0] for r in _residuals(torch.zeros(1, 1, 1, 11, dtype=dtype, device=device), ctx)]
+        base = [r[0] for r in _residuals(torch.zeros(1, 1, 1, 11, dtype=dtype, device=device), ctx, pose=False)]
         cost, jtj, jtr = _normal_equations(base, _jacobian(ctx, base, step), labels, p)
         jtj, jtr = jtj.double(), jtr.double()  # the 11x11 solves are cheap in float64
         diag = torch.diagonal(jtj, dim1=-2, dim2=-1)

@@ -31,6 +31,8 @@ class DecomposeSettings:
         each object keeps the fit with the lowest L2 Chamfer proxy (raised by 1% per primitive).
     kmeans_k : int
         Clusters of ``"kmeans"``.
+    kmeans_restarts : int
+        k-means seedings per object and start, the best (lowest sum of squared distances) kept.
     iterations : int
         LM iterations.
     lm_tolerance : float
@@ -85,6 +87,7 @@ class DecomposeSettings:
     max_primitives: int | None = None
     init: tuple = ("network", "kmeans4", "kmeans6", "kmeans8")
     kmeans_k: int = 8
+    kmeans_restarts: int = 3
     iterations: int = 10
     lm_tolerance: float = 0.0
     points_per_object: int = 2048
@@ -112,7 +115,7 @@ class DecomposeSettings:
                 _fail("init", name, "use network, network-all, kmeans, kmeansN (N >= 1) or box")
         if self.max_primitives is not None:
             _positive("max_primitives", self.max_primitives)
-        for name in ("kmeans_k", "points_per_object", "grow_limit"):
+        for name in ("kmeans_k", "kmeans_restarts", "points_per_object", "grow_limit"):
             _positive(name, getattr(self, name))
         for name in ("iterations", "prune_iterations", "polish_iterations"):
             _count(name, getattr(self, name))
