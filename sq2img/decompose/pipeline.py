@@ -222,7 +222,8 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
         if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
             frames = torch.stack([torch.as_tensor(principal_box(p.double().numpy())[0]) for p in batch])
         exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
-        kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts), strict=True))
+        found = kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts)
+        kmeans = dict(zip(clustered, found, strict=True))
     return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans) for s in strategies])
 
 
