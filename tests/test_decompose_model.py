@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from sq2img.decompose import DEFAULT_WEIGHTS, data, decompose_object, geometry, load_model, losses
+from sq2img.decompose import DEFAULT_WEIGHTS, data, decompose_object, decompose_objects, geometry, load_model, losses
 from sq2img.decompose.model import SuperDec
 from sq2img.decompose.weights_io import save_weights
 from sq2img.errors import Sq2imgError
@@ -167,21 +167,30 @@ def test_selecting_the_start_before_refining_keeps_the_better_start():
         decompose_object(points, select="sideways", **options)
 
 
-def test_network_first_keeps_good_network_fits_and_falls_back_on_poor_ones():
+def test_network_gate_keeps_good_network_fits_and_falls_back_on_poor_ones():
+    """The gate with the shipped weights, both branches in one batch: the object whose network + LM
+    fit has the lower proxy keeps it, the other gets the full search, exactly as without the gate."""
     rng = np.random.default_rng(6)
-    points = rng.normal(size=(600, 3)) * [0.5, 0.2, 0.1]
+    objects = [data.sample_object(data.random_parts(rng, name), 600, rng)[0] for name in ("lamp", "chair")]
     common = dict(device="cpu", points_per_object=256, iterations=3, polish_iterations=3, grow_threshold=None)
-    network = decompose_object(
-        points,
-        init="network",
-        prune_tolerance=None,
-        polish_iterations=0,
-        **{k: v for k, v in common.items() if k != "polish_iterations"},
-    )
-    kept = decompose_object(points, network_fallback=1.0, **common)  # every fit is good enough
-    assert len(kept.primitives) == len(network.primitives) and kept.chamfer == pytest.approx(network.chamfer)
-    full = decompose_object(points, **common)
-    fallback = decompose_object(points, network_fallback=0.0, **common)  # no fit is good enough
-    assert len(fallback.primitives) == len(full.primitives) and fallback.chamfer == pytest.approx(full.chamfer)
-    with pytest.raises(Sq2imgError, match="network_fallback"):
-        decompose_object(points, network_fallback=-1.0)
+    network = decompose_objects(
+        objects, init="network", iterations=2, prune_tolerance=None, polish_iterations=0, device="cpu",
+        points_per_object=256, grow_threshold=None,
+    )  # fmt: skip
+    gate = dict(network_fallback_iterations=2, **common)
+    kept_all = decompose_objects(objects, network_fallback=1.0, **gate)  # every fit is good enough
+    for gated, alone in zip(kept_all, network, strict=True):
+        assert gated.fallback is False and gated.chamfer == pytest.approx(alone.chamfer)
+        assert len(gated.primitives) == len(alone.primitives)
+    proxies = [r.chamfer for r in network]
+    assert proxies[0] != proxies[1]
+    good, poor = int(np.argmin(proxies)), int(np.argmax(proxies))
+    mixed = decompose_objects(objects, network_fallback=float(np.mean(proxies)), **gate)
+    assert mixed[good].fallback is False and mixed[good].chamfer == pytest.approx(proxies[good])
+    full = decompose_object(objects[poor], **common)  # the default search, no gate
+    assert mixed[poor].fallback is True and mixed[poor].chamfer == pytest.approx(full.chamfer)
+    assert len(mixed[poor].primitives) == len(full.primitives) and full.fallback is None
+    assert [r.fallback for r in decompose_objects(objects, network_fallback=0.0, **gate)] == [True, True]
+    for name, value in (("network_fallback", -1.0), ("network_fallback_iterations", -1)):
+        with pytest.raises(Sq2imgError, match=name):
+            decompose_object(objects[0], **{name: value})

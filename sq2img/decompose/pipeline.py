@@ -4,7 +4,7 @@ The public functions are re-exported by :mod:`sq2img.decompose`; see its docstri
 """
 
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -49,6 +49,10 @@ class DecompositionResult:
         Normalisation centre (input units).
     factor : float
         Normalisation scale (normalised = (x - centre) * factor).
+    fallback : bool or None
+        With the network gate (``DecomposeSettings.network_fallback``): False where the network's
+        refined fit was kept, True where its proxy was too high and every start was searched;
+        None without the gate.
     """
 
     primitives: list
@@ -57,6 +61,7 @@ class DecompositionResult:
     chamfer: float
     centre: np.ndarray
     factor: float
+    fallback: bool | None = None
 
     @cached_property
     def assignment(self):
@@ -424,17 +429,24 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
 
 
 def _network_first(clouds, settings, runtime):
-    """The network's start refined alone; every start of ``settings.init`` only where its fit is poor."""
+    """The network gate: the network's start refined alone, kept where its proxy is at most
+    ``settings.network_fallback``; every start of ``settings.init`` (the fallback) elsewhere."""
     clouds = list(clouds)
     alone = settings.replace(
-        init=("network",), grow_threshold=None, prune_tolerance=None, polish_iterations=0, network_fallback=None
+        init=("network",),
+        iterations=settings.network_fallback_iterations,
+        refine=settings.refine and settings.network_fallback_iterations > 0,
+        grow_threshold=None,
+        prune_tolerance=None,
+        polish_iterations=0,
+        network_fallback=None,
     )
-    results = decompose_objects(clouds, alone, **runtime)
+    results = [replace(r, fallback=False) for r in decompose_objects(clouds, alone, **runtime)]
     poor = [k for k, r in enumerate(results) if not r.chamfer <= settings.network_fallback]
     if poor:
         fallback = decompose_objects([clouds[k] for k in poor], settings.replace(network_fallback=None), **runtime)
         for k, result in zip(poor, fallback, strict=True):
-            results[k] = result
+            results[k] = replace(result, fallback=True)
     return results
 
 

@@ -64,9 +64,13 @@ class DecomposeSettings:
         keep each object's best start by the proxy of the unrefined primitives and refine only it
         (``"before"``, one refinement instead of one per start).
     network_fallback : float or None
-        Network first: refine only the network's start (LM, no growing or pruning) and keep it for
-        the objects whose L2 Chamfer proxy (normalised frame, radius 0.5) is at most this; only
-        the others get every start of ``init``. ``None`` (default) always uses every start.
+        The network gate: first refine only the network's start (``network_fallback_iterations``
+        of LM, no growing, pruning or polish) and keep it for the objects whose L2 Chamfer proxy
+        (normalised frame, radius 0.5) is at most this; only the others (the fallback) get every
+        start of ``init`` as without the gate. Needs ``"network"`` and another start in ``init``.
+        ``None`` (default) always uses every start: the shipped network is not good enough.
+    network_fallback_iterations : int
+        LM iterations of the network's fit that the gate judges (0: the network's prediction as it is).
     one_box : bool
         First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
@@ -100,6 +104,7 @@ class DecomposeSettings:
     polish_points: int | None = 4096
     select: str = "after"
     network_fallback: float | None = None
+    network_fallback_iterations: int = 10
     one_box: bool = True
     kmeans_frame: str = "cluster"
     coverage_weight: float = 2.0
@@ -117,7 +122,7 @@ class DecomposeSettings:
             _positive("max_primitives", self.max_primitives)
         for name in ("kmeans_k", "kmeans_restarts", "points_per_object", "grow_limit"):
             _positive(name, getattr(self, name))
-        for name in ("iterations", "prune_iterations", "polish_iterations"):
+        for name in ("iterations", "prune_iterations", "polish_iterations", "network_fallback_iterations"):
             _count(name, getattr(self, name))
         for name in ("grow_rounds", "polish_points"):
             if getattr(self, name) is not None:
