@@ -8,19 +8,23 @@ each ``0.5 * (accuracy + completeness)``, the number of primitives and the secon
 Methods: ``net`` (network only), ``net+lm`` (network then Levenberg-Marquardt, the paper's
 pipeline), ``kmeans+lm`` (LM from an 8-way k-means split, no network), ``full`` (the library
 default: network and 4-, 6- and 8-way k-means starts refined together with growing and pruning,
-the best L2 Chamfer proxy kept per object and polished on 4096 points) and ``scene`` (what
-``decompose_scene`` uses for more than one object: the better start of the network's and a 6-way
-k-means, refined on 1024 points). Sets: a held-out procedural set (a seed never used in
-training) and the real objects of ``--objects`` (evaluation only, never used to train). Then
-``sq2img decompose`` is timed end to end (fresh Python, imports, model load, writing) on one
+the best L2 Chamfer proxy kept per object and polished on 4096 points), ``gated`` (the default
+behind the network gate: network + ``--gate-iterations`` LM iterations first, kept where its L2
+proxy is at most ``--gate``, the full search only for the others; the summary gives the share of
+objects that fell back) and ``scene`` (the ``"large-scene"`` preset that ``decompose_scene`` uses
+for more than one object: one 12-way k-means start refined on 1024 points). Per object the rows
+show the fit's L2 proxy (what the gate compares). Sets: a held-out procedural set (a seed never
+used in training) and the real objects of ``--objects`` (evaluation only, never used to train).
+Then ``sq2img decompose`` is timed end to end (fresh Python, imports, model load, writing) on one
 object (the armchair example) and on scenes of 8 and 50 procedural objects of 4096 points (the
-large-scene preset applies above 8). Every figure is printed with the date, the load average and
-the torch thread count.
+large-scene preset). Every figure is printed with the date, the load average and the torch
+thread count.
 
 Usage::
 
     python benchmarks/eval_decompose.py [--objects ../shared/data/objects] [--procedural 24]
-        [--methods net,net+lm,kmeans+lm,full,scene] [--cli 1,8,50] [--threads N] [--device cpu] [--weights FILE]
+        [--methods net,net+lm,kmeans+lm,full,gated,scene] [--gate 0.0004] [--gate-iterations 10]
+        [--cli 1,8,50] [--threads N] [--device cpu] [--weights FILE]
 """
 
 import argparse
@@ -118,6 +122,8 @@ METHODS = {
     "kmeans+lm": DEFAULT.replace(init="kmeans", kmeans_k=8, **PLAIN),
     # the library default: network and k-means starts, LM, growing, pruning, best proxy kept
     "full": DEFAULT,
+    # the default behind the network gate (threshold and iterations from the command line)
+    "gated": DEFAULT,
     # what decompose_scene uses for scenes of several objects, one object at a time
     "scene": PRESETS["large-scene"],
 }
@@ -130,11 +136,15 @@ def method_settings(method, options):
         tuning["iterations"] = options.iterations
     if method != "scene":
         tuning["points_per_object"] = options.points
+    if method == "gated":
+        tuning.update(network_fallback=options.gate, network_fallback_iterations=options.gate_iterations)
     return METHODS[method].replace(**tuning)
 
 
 def evaluate(items, methods, options):
-    """Print per-object rows and per-method means; return {method: (l1, l2, prims, seconds)}."""
+    """Print per-object rows and per-method means; return {method: (l1, l2, prims, seconds, finite,
+    fallback)}, ``fallback`` the share of objects the network gate sent to the full search (None
+    for methods without the gate)."""
     summary = {}
     for method in methods:
         rows = []
@@ -146,18 +156,22 @@ def evaluate(items, methods, options):
             normalised = (points - result.centre) * result.factor
             l1, l2 = chamfer(normalised, normalised_primitives(result))
             finite = all(np.isfinite(np.r_[p.scale, p.rotation, p.translation]).all() for p in result.primitives)
-            rows.append((l1, l2, len(result.primitives), seconds, finite))
+            rows.append((l1, l2, len(result.primitives), seconds, finite, result.fallback))
             flag = "" if finite else "  NON-FINITE"
+            flag += {None: "", False: "  network kept", True: "  fell back"}[result.fallback]
             print(
                 f"  {method:<10} {name:<24} L1x100 {100 * l1:7.3f}  L2x100 {100 * l2:7.4f}"
-                f"  prims {len(result.primitives):2d}  {seconds:6.2f} s{flag}"
+                f"  prims {len(result.primitives):2d}  proxy {result.chamfer:.6f}  {seconds:6.2f} s{flag}"
             )
         arr = np.array([r[:4] for r in rows], dtype=np.float64)
         mean = arr.mean(0)
-        summary[method] = (mean[0], mean[1], mean[2], mean[3], all(r[4] for r in rows))
-    print(f"  {'method':<10} {'mean L1x100':>12} {'mean L2x100':>12} {'prims':>6} {'s/object':>9} finite")
-    for method, (l1, l2, prims, sec, finite) in summary.items():
-        print(f"  {method:<10} {100 * l1:12.3f} {100 * l2:12.4f} {prims:6.2f} {sec:9.2f} {finite}")
+        gated = [r[5] for r in rows if r[5] is not None]
+        fallback = float(np.mean(gated)) if gated else None
+        summary[method] = (mean[0], mean[1], mean[2], mean[3], all(r[4] for r in rows), fallback)
+    print(f"  {'method':<10} {'mean L1x100':>12} {'mean L2x100':>12} {'prims':>6} {'s/object':>9} finite fallback")
+    for method, (l1, l2, prims, sec, finite, fallback) in summary.items():
+        share = "-" if fallback is None else f"{100 * fallback:.0f}%"
+        print(f"  {method:<10} {100 * l1:12.3f} {100 * l2:12.4f} {prims:6.2f} {sec:9.2f} {finite!s:<6} {share}")
     return summary
 
 
@@ -217,13 +231,20 @@ def main(argv=None):
     )
     parser.add_argument("--procedural", type=int, default=18, help="held-out procedural objects (0 to skip)")
     parser.add_argument(
-        "--methods", default="net,net+lm,kmeans+lm,full,scene", help="comma list of " + ",".join(METHODS)
+        "--methods", default="net,net+lm,kmeans+lm,full,gated,scene", help="comma list of " + ",".join(METHODS)
     )
     parser.add_argument(
         "--points", type=int, default=2048, help="points per object given to the network and LM (scene: 1024)"
     )
     parser.add_argument("--iterations", type=int, default=None, help="LM iterations (default: the library's)")
     parser.add_argument("--max-primitives", type=int, default=None)
+    parser.add_argument(
+        "--gate",
+        type=float,
+        default=4e-4,
+        help="gated: largest L2 proxy of the network's fit that is kept (the default's fits: 1.4e-4 to 5.9e-4)",
+    )
+    parser.add_argument("--gate-iterations", type=int, default=10, help="gated: LM iterations of the network's fit")
     parser.add_argument(
         "--cli", default="1,8,50", help="object counts timed end to end through the CLI (empty to skip)"
     )
