@@ -26,6 +26,8 @@ primitives on poorly fitted clusters and prunes unneeded ones (:mod:`.structure`
 with the best L2 Chamfer proxy (raised by the share of points it leaves uncovered,
 :mod:`.coverage`) and polishes it on a denser sample of the points; scenes of
 several objects refine one 12-way k-means start per object (the ``"large-scene"`` preset), to stay within seconds.
+The network gate (``DecomposeSettings.network_fallback``, off by default) first refines the
+network's start alone and keeps it where its proxy is low enough, searching the others only.
 k-means starts are batched in torch over all objects and cluster counts (:mod:`.kmeans`); fit
 quality is the L2 Chamfer proxy of :mod:`.metrics`; primitives travel as a typed
 :class:`PrimitiveBatch` (:mod:`.primitives`).
