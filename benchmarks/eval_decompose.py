@@ -176,16 +176,22 @@ def evaluate(items, methods, options):
 
 
 def cli_seconds(arguments, options, folder):
-    """Wall-clock seconds of ``sq2img decompose ARGUMENTS`` in a fresh Python, and its summary line."""
+    """Wall-clock and CPU (user + system) seconds of ``sq2img decompose ARGUMENTS`` in a fresh Python,
+    and its summary line; on a busy machine the CPU seconds are the steadier figure."""
+    import resource
     import subprocess
 
     command = [sys.executable, "-m", "sq2img", "decompose", *arguments, "-o", str(folder / "out.sq.json")]
     command += ["--device", options.device, "--threads", str(options.threads)]
     if options.weights:
         command += ["--weights", options.weights]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     run = subprocess.run(command, check=True, cwd=ROOT, capture_output=True, text=True)
-    return time.perf_counter() - start, run.stdout.strip().splitlines()[0]
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, run.stdout.strip().splitlines()[0]
 
 
 def cli_timings(counts, options):
@@ -207,10 +213,10 @@ def cli_timings(counts, options):
                 np.save(folder / "scene.npy", (pts.astype(np.float64) + offsets[:, None]).reshape(-1, 3))
                 np.save(folder / "labels.npy", np.repeat(np.arange(count), EVAL_POINTS))
                 arguments = [str(folder / "scene.npy"), "--labels", str(folder / "labels.npy")]
-            seconds, summary = cli_seconds(arguments, options, folder)
+            seconds, cpu, summary = cli_seconds(arguments, options, folder)
         load = " ".join(f"{x:.2f}" for x in os.getloadavg())
         print(
-            f"cli: {count:3d} objects  {seconds:6.2f} s end to end  ({summary.split(': ', 1)[-1]};"
+            f"cli: {count:3d} objects  {seconds:6.2f} s end to end, CPU {cpu:.2f} s  ({summary.split(': ', 1)[-1]};"
             f" load average {load}, threads {options.threads})"
         )
 

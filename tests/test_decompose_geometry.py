@@ -266,3 +266,22 @@ def test_lm_stops_early_once_no_object_improves():
     # It is the fit of a shorter run: LM stopped after fewer than the 16 iterations asked for.
     shorter = (refine.levenberg_marquardt(points, start, iterations=k).primitives.scale for k in range(1, 16))
     assert any(torch.equal(scale, early.primitives.scale) for scale in shorter)
+
+
+def test_principal_boxes_search_every_cloud_at_once_as_one_by_one():
+    from sq2img.decompose import boxfit
+
+    rng = np.random.default_rng(3)
+    half = np.array([0.4, 0.2, 0.05])
+    turn = axis_angle_matrix([1, 2, 0.5], 35)
+    box, _ = boxfit.box_surface_samples(half, 800, rng)
+    clouds = np.stack([box @ turn.T, rng.normal(size=(800, 3)) * [0.3, 0.2, 0.1]])
+    frames, lo, hi = boxfit.principal_boxes(clouds)
+    for k, cloud in enumerate(clouds):
+        one = boxfit.principal_box(cloud)
+        np.testing.assert_allclose(frames[k], one[0], atol=1e-12)
+        np.testing.assert_allclose(np.c_[lo[k], hi[k]], np.c_[one[1], one[2]], atol=1e-12)
+    np.testing.assert_allclose(np.abs(frames[0].T @ turn), np.eye(3), atol=0.02)  # the box's own axes
+    np.testing.assert_allclose(0.5 * (hi[0] - lo[0]), half, atol=0.01)
+    fits = boxfit.one_box_fits(clouds, [0.03, 0.03])  # about the spacing of 800 points on that box
+    assert fits[0] is not None and fits[1] is None

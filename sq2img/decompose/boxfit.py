@@ -14,23 +14,65 @@ import numpy as np
 BOX_EXPONENT = 0.1
 
 
-def _axis_rotation(axis, angle):
+def _axis_rotations(axes, angle):
+    """Rotations (B, 3, 3) by ``angle`` about each unit axis of ``axes`` (B, 3) (Rodrigues)."""
     c, s = np.cos(angle), np.sin(angle)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    zero = np.zeros(len(axes))
+    x, y, z = axes.T
+    k = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], 1)
     return np.eye(3) + s * k + (1 - c) * (k @ k)
 
 
-def _extent(points, frame, low, high):
-    """``low``- and ``high``-percentiles (linear interpolation, as ``np.percentile``) of the points along
-    the columns of ``frame``: one partial sort for both, as the rotation search makes thousands."""
-    local = points @ frame
-    where = np.array([low, high]) / 100.0 * (len(local) - 1)
+def _extent(points, frames, low, high):
+    """``low``- and ``high``-percentiles (linear interpolation, as ``np.percentile``) of each cloud of
+    ``points`` (B, N, 3) along the columns of its frame (B, 3, 3): (B, 3) each. One partial sort
+    for both, as the rotation search makes thousands."""
+    local = np.swapaxes(frames, -1, -2) @ np.swapaxes(points, -1, -2)  # (B, 3, N): each axis contiguous
+    n = local.shape[-1]
+    where = np.array([low, high]) / 100.0 * (n - 1)
     below = np.floor(where).astype(int)
-    above = np.minimum(below + 1, len(local) - 1)
-    ranked = np.partition(local, np.unique(np.r_[below, above]), axis=0)
-    frac = (where - below)[:, None]
-    lo, hi = ranked[below] * (1 - frac) + ranked[above] * frac
-    return lo, hi
+    above = np.minimum(below + 1, n - 1)
+    ranked = np.partition(local, np.unique(np.r_[below, above]), axis=-1)
+    frac = where - below
+    bounds = ranked[..., below] * (1 - frac) + ranked[..., above] * frac  # (B, 3, 2)
+    return bounds[..., 0], bounds[..., 1]
+
+
+def principal_boxes(points, low=0.5, high=99.5):
+    """:func:`principal_box` of every cloud of ``points`` (B, N, 3), searched for all at once.
+
+    Every cloud makes the same sequence of trial turns, each from its own frame kept so far, so
+    the search is the one-by-one search of each cloud, in one array operation per turn (it was
+    most of a 50-object decomposition's one-box tests).
+
+    Returns
+    -------
+    frames : (B, 3, 3) ndarray
+    lo, hi : (B, 3) ndarray
+    """
+    points = np.asarray(points, dtype=np.float64)
+    centred = points - points.mean(1, keepdims=True)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    frames = np.swapaxes(vt, -1, -2).copy()
+    frames[np.linalg.det(frames) < 0, :, 2] *= -1
+
+    def volume(f):
+        lo, hi = _extent(points, f, low, high)
+        return np.prod(np.maximum(hi - lo, 1e-6), axis=-1)
+
+    best = volume(frames)
+    coarse = np.radians(np.arange(5, 90, 5))
+    fine = np.radians(np.r_[-4:0, 1:5])
+    for angles in (coarse, fine, fine):
+        for k in range(3):
+            for angle in angles:
+                trials = _axis_rotations(frames[:, :, k], angle) @ frames
+                volumes = volume(trials)
+                shrinks = volumes < best * 0.999
+                best = np.where(shrinks, volumes, best)
+                frames = np.where(shrinks[:, None, None], trials, frames)
+    lo, hi = _extent(points, frames, low, high)
+    return frames, lo, hi
 
 
 def principal_box(points, low=0.5, high=99.5):
@@ -46,28 +88,8 @@ def principal_box(points, low=0.5, high=99.5):
     lo, hi : (3,) ndarray
         ``low``- and ``high``-percentile coordinates of the points along the axes.
     """
-    centred = points - points.mean(0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    frame = vt.T.copy()
-    if np.linalg.det(frame) < 0:
-        frame[:, 2] = -frame[:, 2]
-
-    def volume(f):
-        lo, hi = _extent(points, f, low, high)
-        return float(np.prod(np.maximum(hi - lo, 1e-6)))
-
-    best = volume(frame)
-    coarse = np.radians(np.arange(5, 90, 5))
-    fine = np.radians(np.r_[-4:0, 1:5])
-    for angles in (coarse, fine, fine):
-        for k in range(3):
-            for angle in angles:
-                trial = _axis_rotation(frame[:, k], angle) @ frame
-                v = volume(trial)
-                if v < best * 0.999:
-                    best, frame = v, trial
-    lo, hi = _extent(points, frame, low, high)
-    return frame, lo, hi
+    frames, lo, hi = principal_boxes(np.asarray(points, dtype=np.float64)[None], low, high)
+    return frames[0], lo[0], hi[0]
 
 
 def box_surface_distance(local, half):
@@ -90,7 +112,7 @@ def box_surface_samples(half, count, rng):
     return samples, face
 
 
-def one_box(points, tolerance, max_outliers=0.02, max_unseen=0.1, min_half=None, seed=0):
+def one_box(points, tolerance, max_outliers=0.02, max_unseen=0.1, min_half=None, seed=0, box=None):
     """The box of ``points`` when it fits them, else None.
 
     Parameters
@@ -107,6 +129,8 @@ def one_box(points, tolerance, max_outliers=0.02, max_unseen=0.1, min_half=None,
     min_half : float, optional
         Thinnest half extent (default a quarter of ``tolerance``): a slab seen from one side.
     seed : int
+    box : (frame, lo, hi), optional
+        The points' :func:`principal_box`, when already computed.
 
     Returns
     -------
@@ -116,7 +140,7 @@ def one_box(points, tolerance, max_outliers=0.02, max_unseen=0.1, min_half=None,
 
     if not np.isfinite(tolerance) or len(np.unique(points, axis=0)) < 4:
         return None
-    frame, lo, hi = principal_box(points)
+    frame, lo, hi = principal_box(points) if box is None else box
     half = np.maximum(0.5 * (hi - lo), 0.25 * tolerance if min_half is None else min_half)
     centre = frame @ (0.5 * (lo + hi))
     local = (points - centre) @ frame
@@ -146,4 +170,5 @@ def one_box_fits(batch, tolerance, **options):
     list of (scale, rotation, translation) or None
     """
     points = np.asarray(batch, dtype=np.float64)
-    return [one_box(p, float(t), **options) for p, t in zip(points, tolerance, strict=True)]
+    boxes = zip(*principal_boxes(points), strict=True)
+    return [one_box(p, float(t), box=box, **options) for p, t, box in zip(points, tolerance, boxes, strict=True)]

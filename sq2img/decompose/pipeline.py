@@ -10,7 +10,7 @@ from functools import cached_property
 import numpy as np
 import torch
 
-from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_box
+from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_boxes
 from sq2img.decompose.coverage import coverage_tolerance, uncovered_share
 from sq2img.decompose.kmeans import kmeans_starts
 from sq2img.decompose.metrics import chamfer_proxy
@@ -225,7 +225,7 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
     if clustered:
         frames = None
         if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
-            frames = torch.stack([torch.as_tensor(principal_box(p.double().numpy())[0]) for p in batch])
+            frames = torch.as_tensor(principal_boxes(batch.double().numpy())[0])
         exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
         found = kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts)
         kmeans = dict(zip(clustered, found, strict=True))
