@@ -194,26 +194,29 @@ def cli_seconds(arguments, options, folder):
     return wall, cpu, run.stdout.strip().splitlines()[0]
 
 
-def cli_timings(counts, options):
-    """End-to-end CLI seconds (Python start, imports, model load, decomposition, writing) per scene size.
+def cli_input(count, folder):
+    """``sq2img decompose`` input arguments of the timed runs: ``examples/point_clouds/armchair.ply``
+    for one object; else ``count`` procedural objects of 4096 points each, side by side, written to
+    ``folder`` as points + labels files."""
+    folder = Path(folder)
+    if count == 1:
+        return [str(ROOT / "examples" / "point_clouds" / "armchair.ply")]
+    pts, _, _ = data.make_pool(count, EVAL_POINTS, seed=777)
+    offsets = np.array([[2.5 * (k % 10), 2.5 * (k // 10), 0.0] for k in range(count)])
+    np.save(folder / "scene.npy", (pts.astype(np.float64) + offsets[:, None]).reshape(-1, 3))
+    np.save(folder / "labels.npy", np.repeat(np.arange(count), EVAL_POINTS))
+    return [str(folder / "scene.npy"), "--labels", str(folder / "labels.npy")]
 
-    One object is ``examples/point_clouds/armchair.ply``; ``n`` objects are procedural objects of
-    4096 points each, side by side, given as points + labels files.
-    """
+
+def cli_timings(counts, options):
+    """End-to-end CLI seconds (Python start, imports, model load, decomposition, writing) per scene
+    size (inputs: :func:`cli_input`)."""
     import tempfile
 
     for count in counts:
         with tempfile.TemporaryDirectory() as folder:
             folder = Path(folder)
-            if count == 1:
-                arguments = [str(ROOT / "examples" / "point_clouds" / "armchair.ply")]
-            else:
-                pts, _, _ = data.make_pool(count, EVAL_POINTS, seed=777)
-                offsets = np.array([[2.5 * (k % 10), 2.5 * (k // 10), 0.0] for k in range(count)])
-                np.save(folder / "scene.npy", (pts.astype(np.float64) + offsets[:, None]).reshape(-1, 3))
-                np.save(folder / "labels.npy", np.repeat(np.arange(count), EVAL_POINTS))
-                arguments = [str(folder / "scene.npy"), "--labels", str(folder / "labels.npy")]
-            seconds, cpu, summary = cli_seconds(arguments, options, folder)
+            seconds, cpu, summary = cli_seconds(cli_input(count, folder), options, folder)
         load = " ".join(f"{x:.2f}" for x in os.getloadavg())
         print(
             f"cli: {count:3d} objects  {seconds:6.2f} s end to end, CPU {cpu:.2f} s  ({summary.split(': ', 1)[-1]};"
