@@ -10,15 +10,13 @@ Usage::
 
 import argparse
 import os
-import resource
-import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+from timing import medians, run_timed  # noqa: E402  (benchmarks/ is the script's folder, first on the path)
 
 # The decomposer's start-up: what `sq2img decompose` imports, reading the example scan (a point-only
 # PLY, read by numpy) and loading the shipped weights; then the whole command with the network only.
@@ -41,13 +39,9 @@ def commands(folder):
 
 
 def timed(command):
-    """Wall-clock and CPU (user + system) seconds of ``command``; CPU time is what a busy machine inflates least."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    subprocess.run(command, check=True, cwd=ROOT, capture_output=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    """Wall-clock and CPU seconds of ``command`` (:func:`timing.run_timed`)."""
+    wall, cpu, _ = run_timed(command, cwd=ROOT, capture_output=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return wall, cpu
 
 
 def main(argv=None):
@@ -62,11 +56,8 @@ def main(argv=None):
             for name, command in timed_commands.items():
                 times[name].append(timed(command))
     for name, values in times.items():
-        wall, cpu = zip(*values, strict=True)
-        print(
-            f"  {name:<40} median {statistics.median(wall):6.3f} s  (min {min(wall):.3f}, {len(wall)} runs;"
-            f" CPU median {statistics.median(cpu):.3f} s)"
-        )
+        wall, cpu, fastest = medians(values)
+        print(f"  {name:<40} median {wall:6.3f} s  (min {fastest:.3f}, {len(values)} runs; CPU median {cpu:.3f} s)")
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

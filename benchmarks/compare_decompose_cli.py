@@ -14,8 +14,6 @@ Usage::
 
 import argparse
 import os
-import resource
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -23,9 +21,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 from eval_decompose import cli_input  # noqa: E402
+from timing import medians, run_timed  # noqa: E402
 
 
 def export(revision, folder):
@@ -38,12 +35,8 @@ def export(revision, folder):
 def timed(tree, arguments, out, threads):
     """Wall-clock and CPU seconds of ``sq2img decompose ARGUMENTS`` run from ``tree``."""
     command = [sys.executable, "-m", "sq2img", "decompose", *arguments, "-o", str(out), "--threads", str(threads)]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    subprocess.run(command, check=True, cwd=tree, capture_output=True, env={**os.environ, "PYTHONPATH": str(tree)})
-    wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    wall, cpu, _ = run_timed(command, cwd=tree, capture_output=True, env={**os.environ, "PYTHONPATH": str(tree)})
+    return wall, cpu
 
 
 def load():
@@ -71,11 +64,9 @@ def main(argv=None):
                 for name, tree in trees.items():
                     times[(count, name)].append(timed(tree, arguments, Path(work) / "out.sq.json", options.threads))
     for (count, name), values in times.items():
-        wall, cpu = zip(*values, strict=True)
-        print(
-            f"  {count:3d} objects  {name:<12} wall median {statistics.median(wall):6.2f} s"
-            f"  CPU median {statistics.median(cpu):6.2f} s  ({len(values)} runs)"
-        )
+        wall, cpu, _ = medians(values)
+        runs = len(values)
+        print(f"  {count:3d} objects  {name:<12} wall median {wall:6.2f} s  CPU median {cpu:6.2f} s  ({runs} runs)")
     print(f"load average {load()}")
 
 

@@ -38,6 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from timing import run_timed  # noqa: E402  (benchmarks/ is the script's folder, first on the path)
+
 from sq2img.decompose import PRESETS, data, decompose_object  # noqa: E402
 from sq2img.decompose.inputs import read_points  # noqa: E402
 from sq2img.devices import set_threads  # noqa: E402
@@ -176,21 +178,12 @@ def evaluate(items, methods, options):
 
 
 def cli_seconds(arguments, options, folder):
-    """Wall-clock and CPU (user + system) seconds of ``sq2img decompose ARGUMENTS`` in a fresh Python,
-    and its summary line; on a busy machine the CPU seconds are the steadier figure."""
-    import resource
-    import subprocess
-
+    """Wall-clock and CPU seconds of ``sq2img decompose ARGUMENTS`` in a fresh Python, and its summary line."""
     command = [sys.executable, "-m", "sq2img", "decompose", *arguments, "-o", str(folder / "out.sq.json")]
     command += ["--device", options.device, "--threads", str(options.threads)]
     if options.weights:
         command += ["--weights", options.weights]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    run = subprocess.run(command, check=True, cwd=ROOT, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    wall, cpu, run = run_timed(command, cwd=ROOT, capture_output=True, text=True)
     return wall, cpu, run.stdout.strip().splitlines()[0]
 
 
