@@ -184,18 +184,18 @@ def _count(name, value):
 # the one-box test whatever the preset. Starts on the object's own box axes (kmeans_frame="object")
 # took the example scenes' labelled scans from 6.6 % to 5.1 % wrong depth but the real objects from
 # L2 x100 0.054 to 0.065 (over the 0.06 of issue 13), and changed neither the mesh nor the segmented
-# path: so they stay a setting, not the preset. Issue 13 (50 objects in 8 s): 6 LM iterations
-# instead of 10 and one k-means seeding instead of 3 made the 50-object decomposition 1.56x faster
-# (LM was 3/4 of it; 7.6 -> 4.8 s in one process at load 2.6) for L2 x100 0.0536 -> 0.0553 on the
-# real objects (0.0516 -> 0.0526 on the held-out procedural set; 7 iterations: 0.0550) and the same
-# depth error on the example scenes' labelled and segmented scans (eval_scene_fidelity.py: 3.98 ->
-# 4.02 % and 5.34 -> 5.31 % wrong).
+# path: so they stay a setting, not the preset. Issue 13 (50 objects in 8 s): LM was 3/4 of the
+# 50-object decomposition; 6 LM iterations instead of 10 gave real objects L2 x100 0.0536 -> 0.0548
+# (7: 0.0550 and 5: 0.0557 with one k-means seeding), the held-out procedural set 0.0516 -> 0.0531
+# and the example scenes' scans about the same depth error (eval_scene_fidelity.py: labelled 3.98 ->
+# 4.08 %, segmented 5.34 -> 5.37 % wrong) and the same look. One k-means seeding instead of 3 was
+# faster still and scored as well (0.0553, 4.02 %) but split the labelled coffee table into round
+# blobs without legs, and 2 seedings raised the labelled scans' error to 4.33 %: so 3 stay.
 PRESETS = {
     "default": DecomposeSettings(),
     "large-scene": DecomposeSettings(
         init=("kmeans12",),
         iterations=6,
-        kmeans_restarts=1,
         grow_threshold=None,
         prune_tolerance=None,
         points_per_object=1024,
