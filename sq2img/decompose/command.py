@@ -57,16 +57,14 @@ def run(args, say=print):
     )
     runtime = dict(device=args.device, weights=args.weights, progress=True)
     if args.segment:
-        from sq2img.decompose.scan import segment_scan, with_shell
-        from sq2img.scene import Scene
+        from sq2img.decompose.scan import decompose_clusters, segment_scan, with_shell
 
         found = segment_scan(objects[0].points, objects[0].normals, up=args.up, shell=not args.no_shell)
         _say_segmentation(found, say)
         objects = usable_objects(found.objects, args.input, say) if found.objects else []
         # A scan's clusters are a scene even when one is found (see decompose_scan).
         settings = settings_from_args(args, max(2, len(objects)))
-        scene = decompose_scene(objects, up=args.up, settings=settings, **runtime) if objects else Scene(up=args.up)
-        scene = with_shell(scene, found.shell)
+        scene = with_shell(decompose_clusters(objects, up=args.up, settings=settings, **runtime), found.shell)
     else:
         objects = usable_objects(objects, args.input, say)
         scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)

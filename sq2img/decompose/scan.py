@@ -74,6 +74,60 @@ def segment_scan(points, normals=None, up="z", shell=True, min_points=30, seed=0
     return ScanSegmentation(found, room, planes)
 
 
+def decompose_clusters(objects, up="z", settings=None, parts=True, part_tolerance=1.25, **options):
+    """The scene (no cameras) of a scan's clusters, each fitted whole and, with ``parts``, as box parts.
+
+    A cluster is fitted whole with ``settings`` and also cut into box-like parts
+    (:func:`sq2img.decompose.boxparts.box_parts`, upright, within ``part_tolerance`` point spacings)
+    fitted part by part with the ``"part"`` preset (as a mesh node's surfaces are); each keeps the
+    fit whose depth, seen from its four sides and from above, disagrees with its points' less
+    (:func:`sq2img.decompose.viewcheck.view_disagreement`; the Chamfer proxy prefers a pile of
+    rounded tiles that a depth image shows wrong): parts for furniture (a bed's frame, mattress
+    and headboard), the whole fit for a round cluster (a plant) that no cut makes boxes.
+
+    Parameters
+    ----------
+    objects : list of sq2img.decompose.inputs.ObjectCloud
+    up : {"z", "y"}
+    settings : sq2img.decompose.settings.DecomposeSettings, optional
+        For the whole fits (default the ``"large-scene"`` preset).
+    parts : bool
+    part_tolerance : float
+        Distance (in point spacings of the cluster) within which a point lies on its part's box.
+    **options
+        As for :func:`sq2img.decompose.decompose_scene` (``device``, ``progress``...).
+
+    Returns
+    -------
+    sq2img.scene.Scene
+        One object per cluster that kept a primitive (its id and label), no cameras.
+    """
+    from dataclasses import replace
+
+    from sq2img.decompose.boxparts import box_parts
+    from sq2img.decompose.pipeline import _fitted_objects, _settings
+    from sq2img.decompose.segment import point_spacing
+    from sq2img.decompose.settings import PRESETS
+    from sq2img.decompose.viewcheck import view_disagreement
+    from sq2img.scene import Scene, SceneObject
+
+    runtime = {k: options.pop(k) for k in ("model", "weights", "device", "progress") if k in options}
+    whole = _settings(PRESETS["large-scene"] if settings is None else settings, options)
+    part = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives)
+    fits = _fitted_objects(objects, whole, part, runtime) if objects else []
+    pieces = []
+    for o in objects if parts else []:
+        labels = box_parts(o.points, part_tolerance * point_spacing(o.points), up=UP_VECTORS[up])
+        pieces.append(replace(o, parts=labels) if labels.max() > 0 else None)
+    cut = [k for k, o in enumerate(pieces) if o is not None]
+    for k, fit in zip(cut, _fitted_objects([pieces[k] for k in cut], whole, part, runtime), strict=True):
+        score = [view_disagreement(objects[k].points, f, UP_VECTORS[up]) for f in (fit, fits[k])]
+        if fit and score[0] < score[1]:
+            fits[k] = fit
+    kept = [SceneObject(o.id, o.label, tuple(f)) for o, f in zip(objects, fits, strict=True) if f]
+    return Scene(objects=tuple(kept), up=up)
+
+
 def with_shell(scene, shell, camera_count=4):
     """``scene`` with the ``shell`` objects first and cameras framing the whole room."""
     from sq2img.decompose.pipeline import framed
@@ -81,7 +135,7 @@ def with_shell(scene, shell, camera_count=4):
     return framed(scene.replace(objects=tuple(shell) + tuple(scene.objects)), camera_count)
 
 
-def decompose_scan(points, normals=None, up="z", shell=True, camera_count=4, settings=None, **options):
+def decompose_scan(points, normals=None, up="z", shell=True, camera_count=4, settings=None, parts=True, **options):
     """Segment and decompose a scene cloud without instance labels.
 
     Parameters
@@ -91,10 +145,11 @@ def decompose_scan(points, normals=None, up="z", shell=True, camera_count=4, set
     camera_count : int
         Orbit cameras added besides ``"auto"``.
     settings : sq2img.decompose.settings.DecomposeSettings, optional
-        For the clusters; default the preset of a scene of their number
-        (:func:`sq2img.decompose.settings.preset_for`, never the single-object one): a scan's
-        clusters are partial, noisy views for which the multi-start search costs minutes and buys
-        little in the rendered depth.
+        For the clusters' whole fits; default the ``"large-scene"`` preset (never the
+        single-object one): a scan's clusters are partial, noisy views for which the multi-start
+        search costs minutes and buys little in the rendered depth.
+    parts : bool
+        Also fit each cluster as box parts and keep what agrees better (:func:`decompose_clusters`).
     **options
         As for :func:`sq2img.decompose.decompose_scene`.
 
@@ -103,11 +158,6 @@ def decompose_scan(points, normals=None, up="z", shell=True, camera_count=4, set
     scene : sq2img.scene.Scene
     segmentation : ScanSegmentation
     """
-    from sq2img.decompose.pipeline import decompose_scene
-    from sq2img.decompose.settings import PRESETS, preset_for
-    from sq2img.scene import Scene
-
     found = segment_scan(points, normals, up=up, shell=shell)
-    settings = PRESETS[preset_for(max(2, len(found.objects)))] if settings is None else settings
-    scene = decompose_scene(found.objects, up=up, settings=settings, **options) if found.objects else Scene(up=up)
+    scene = decompose_clusters(found.objects, up=up, settings=settings, parts=parts, **options)
     return with_shell(scene, found.shell, camera_count), found

@@ -67,6 +67,27 @@ def ransac_plane(points, threshold, iterations=200, rng=None):
     return normal, offset, inliers
 
 
+def core_plane(members, normal, offset, rounds=2):
+    """The plane (unit normal (3,), offset) refitted by least squares to the ``members`` (M, 3)
+    within 2 robust sigmas of the plane ``normal . x = offset``, ``rounds`` times.
+
+    RANSAC's inlier band is a few point spacings wide, so it also holds what stands against a wall
+    or lies on a floor (a headboard, a rug) and tilts or shifts the plane; the core does not.
+    """
+    for _ in range(rounds):
+        distance = members @ normal - offset
+        centre = np.median(distance)
+        sigma = 1.4826 * np.median(np.abs(distance - centre)) + 1e-12
+        core = members[np.abs(distance - centre) <= 2.0 * sigma]
+        if len(core) < 3:
+            break
+        mean = core.mean(0)
+        fitted = np.linalg.svd(core - mean, full_matrices=False)[2][-1]
+        fitted = fitted if fitted @ normal >= 0 else -fitted
+        normal, offset = fitted, float(fitted @ mean)
+    return normal, offset
+
+
 @dataclass
 class Plane:
     """A structural plane of a scene cloud (floor, ceiling or wall).
@@ -100,7 +121,15 @@ def _in_plane_extents(points, normal):
 
 
 def remove_structure(
-    points, up=(0.0, 0.0, 1.0), max_planes=6, min_share=0.03, min_extent=1.0, max_behind=0.1, spacing=None, seed=0
+    points,
+    up=(0.0, 0.0, 1.0),
+    max_planes=6,
+    min_share=0.03,
+    min_extent=1.0,
+    max_behind=0.1,
+    spacing=None,
+    reclaim=1.0,
+    seed=0,
 ):
     """Mask of points that do not belong to the floor, the ceiling or the walls, and those planes.
 
@@ -125,6 +154,11 @@ def remove_structure(
         Minimum in-plane extent (2-98 % of its inliers) on both axes, input units.
     spacing : float, optional
         Point spacing (computed when omitted).
+    reclaim : float or None
+        Thickness (in point spacings) of a structural plane's own layer, the back of its RANSAC
+        band, to which the plane is refitted (see :func:`_plane_layer`); the layer's points are
+        structure, a wall's inliers in front of it object points. ``None`` keeps RANSAC's plane
+        and band.
     seed : int
 
     Returns
@@ -165,15 +199,56 @@ def remove_structure(
             continue
         if normal @ inward < 0:
             normal, offset = -normal, -offset
-        if label != "wall" and any(p.label == label for p in planes):
-            keep[members] = False  # the rest of a (slightly tilted) floor or ceiling: structure, not a second box
+        same = [p for p in planes if p.label == label] if label != "wall" else []
+        if same:
+            # The rest of a (slightly tilted) floor or ceiling is structure, not a second box; a
+            # table's shelf or a bed's top a few centimetres above the floor is not the floor.
+            if np.median(np.abs(points[members] @ same[0].normal - same[0].offset)) < 2.0 * spacing:
+                keep[members] = False
             continue
         behind = np.mean(points @ normal - offset < -2.0 * spacing)
         if behind > max_behind or _in_plane_extents(points[members], normal).min() < min_extent:
             continue
+        if reclaim is not None:
+            normal, offset, front = _plane_layer(points[members], normal, offset, reclaim * spacing)
+            distance = points @ normal - offset
+            layer = np.flatnonzero(keep & (distance > -2.0 * spacing) & (distance < front))
+            # A wall gives what stands in front of it back to the objects; a floor keeps its band
+            # too (what lies a centimetre above it, a rug, would join the furniture on it).
+            members = layer if label == "wall" else np.union1d(members, layer)
+            searched[members] = False
         planes.append(Plane(label, normal, float(offset), members))
         keep[members] = False
     return keep, planes
+
+
+def _plane_layer(members, normal, offset, width, rounds=3):
+    """The plane of a structural plane's own layer: the back-most ``width`` of its RANSAC band.
+
+    RANSAC's band is a few point spacings wide, and its plane the one that holds the most points,
+    so it can lean to take in the back of a headboard 2 cm from its wall, a painting's face, a rug
+    and a bed's underside over a floor. The wall or floor itself is the layer farthest back: nothing
+    of the room lies behind it. Each round takes the ``members`` (M, 3) within ``width`` of the
+    band's back (its 1st percentile, robust to stray points) and refits the plane to them.
+
+    Returns
+    -------
+    normal : (3,) ndarray
+        Unit normal (same side as ``normal``: into the room).
+    offset : float
+    front : float
+        Distance from that plane of the layer's front: points of the layer lie below it.
+    """
+    for _ in range(rounds):
+        distance = members @ normal - offset
+        layer = distance < np.percentile(distance, 1) + width
+        if layer.sum() < 3:
+            break
+        mean = members[layer].mean(0)
+        fitted = np.linalg.svd(members[layer] - mean, full_matrices=False)[2][-1]
+        normal = fitted if fitted @ normal >= 0 else -fitted
+        offset = float(normal @ mean)
+    return normal, offset, float(np.percentile(members @ normal - offset, 1) + width)
 
 
 def cluster(points, spacing=None, eps_factor=4.0, min_points=30):

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sq2img.decompose.segment import core_plane
+
 SHELL_LABELS = ("floor", "ceiling", "wall")
 # Near-sharp edges: with 0.1 the rounding of a 2.5 m wall's ends (power 2 / 0.1) still cut the corner of a joint.
 SHELL_EXPONENT = 0.05
@@ -93,7 +95,7 @@ def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, hi
     ShellBox
     """
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    normal, offset = _core_plane(points[plane.inliers], np.asarray(plane.normal, dtype=np.float64), plane.offset)
+    normal, offset = core_plane(points[plane.inliers], np.asarray(plane.normal, dtype=np.float64), plane.offset)
     members = points[plane.inliers]
     origin = members.mean(0)
     origin = origin - (normal @ origin - offset) * normal
@@ -103,26 +105,6 @@ def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, hi
     distance = members @ normal - offset
     noise = 1.4826 * float(np.median(np.abs(distance - np.median(distance))))
     return ShellBox(plane.label, normal, axes, origin, extents, max(min_thickness, 3.0 * noise))
-
-
-def _core_plane(members, normal, offset, rounds=2):
-    """The plane refitted (least squares) to the inliers within 2 robust sigmas of it.
-
-    RANSAC's inlier band is a few point spacings wide, so it also holds what stands against a wall
-    or lies on a floor (a headboard, a rug) and tilts or shifts the plane; the core does not.
-    """
-    for _ in range(rounds):
-        distance = members @ normal - offset
-        centre = np.median(distance)
-        sigma = 1.4826 * np.median(np.abs(distance - centre)) + 1e-12
-        core = members[np.abs(distance - centre) <= 2.0 * sigma]
-        if len(core) < 3:
-            break
-        mean = core.mean(0)
-        fitted = np.linalg.svd(core - mean, full_matrices=False)[2][-1]
-        fitted = fitted if fitted @ normal >= 0 else -fitted
-        normal, offset = fitted, float(fitted @ mean)
-    return normal, offset
 
 
 def close_joints(boxes, max_gap=0.5, max_cosine=0.3):

@@ -1,0 +1,160 @@
+"""Box-like parts of a scan cluster: split it by planes until every piece lies on one box.
+
+A mesh node's connected surfaces tell its parts apart (a table top, a leg), and the ``"part"``
+preset fits each of them well. A scan's cluster tells nothing apart: the whole bed, mattress,
+headboard and pillows, comes as one cloud, and a k-means start splits it into blobs that LM turns
+into piles of tilted boxes. :func:`box_parts` splits the cluster the way its geometry asks: the
+piece whose points lie least on its own box (principal axes, robust extent) is cut in two by the
+plane across one of its box axes that leaves the fewest points off the two halves' boxes, until
+every piece is a box within the tolerance, or a cut no longer helps, or the pieces are too small.
+The union of the pieces' boxes is what a depth image sees; cutting a box in two costs a primitive,
+not depth.
+"""
+
+import numpy as np
+
+from sq2img.decompose.boxfit import box_surface_distance, principal_box
+
+# Turns about the up axis tried for an upright piece's box (1 degree steps over a quarter turn).
+_TURNS = np.radians(np.arange(0, 90))
+
+# Cut positions tried along each axis: quantiles of the points' coordinates.
+_CUTS = np.linspace(0.05, 0.95, 19)
+
+
+def _off_box(local, tolerance, low=0.5, high=99.5):
+    """How far box-frame points ``local`` (M, 3) lie off their box (robust extent).
+
+    Returns
+    -------
+    excess : float
+        Sum of the distances beyond ``tolerance`` (input units).
+    share : float
+        Share of the points farther than ``tolerance``.
+    """
+    if len(local) < 4:
+        return 0.0, 0.0
+    lo, hi = np.percentile(local, [low, high], axis=0)
+    half = np.maximum(0.5 * (hi - lo), 1e-6)
+    beyond = box_surface_distance(local - 0.5 * (lo + hi), half) - tolerance
+    return float(np.maximum(beyond, 0.0).sum()), float(np.mean(beyond > 0))
+
+
+def upright_frame(points, up):
+    """Box axes (3, 3) (columns; the last one ``up``) turned about ``up`` to the smallest robust footprint.
+
+    Furniture stands upright: a box tilted to the smallest volume of a whole cluster (a bed with a
+    nightstand beside it) is tilted for every part cut from it.
+    """
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    u = np.cross(up, seed)
+    u /= np.linalg.norm(u)
+    v = np.cross(up, u)
+    flat = np.stack([points @ u, points @ v], 1)
+    c, s = np.cos(_TURNS), np.sin(_TURNS)
+    # (M, T) coordinates along every turned u and v axis.
+    along_u, along_v = flat[:, :1] * c + flat[:, 1:] * s, flat[:, 1:] * c - flat[:, :1] * s
+    width = np.subtract(*np.percentile(along_u, [99.5, 0.5], axis=0))
+    depth = np.subtract(*np.percentile(along_v, [99.5, 0.5], axis=0))
+    t = int(np.argmin(width * depth))
+    turned_u = c[t] * u + s[t] * v
+    return np.stack([turned_u, np.cross(up, turned_u), up], 1)
+
+
+def _best_cut(points, tolerance, min_points, up=None, seam_weight=1.0):
+    """The cut of ``points`` (M, 3) that brings the points closest to the halves' boxes.
+
+    Returns
+    -------
+    off : float
+        Sum of the distances beyond ``tolerance`` of the points to the piece's box (principal axes).
+    share : float
+        Share of the points farther than ``tolerance`` from that box.
+    cut : (M,) bool ndarray or None
+        The side of every point of the best cut (None when no cut leaves both halves ``min_points``).
+    cut_off : float
+        ``off`` of the two halves' boxes (in the piece's box frame) for that cut.
+    """
+    frame = principal_box(points)[0] if up is None else upright_frame(points, up)
+    local = points @ frame
+    off, share = _off_box(local, tolerance)
+    best, side = off, None
+    for axis in range(3):
+        along = local[:, axis]
+        for position in np.unique(np.quantile(along, _CUTS)):
+            below = along < position
+            count = int(below.sum())
+            if min(count, len(points) - count) < min_points:
+                continue
+            total = _off_box(local[below], tolerance)[0] + _off_box(local[~below], tolerance)[0]
+            total += seam_weight * tolerance * np.count_nonzero(np.abs(along - position) < tolerance)
+            if total < best:
+                best, side = total, below
+    return off, share, side, best
+
+
+def box_parts(
+    points, tolerance, up=None, max_parts=12, min_points=60, max_outliers=0.03, min_gain=0.2, seam_weight=1.0
+):
+    """Part id (N,) of every point of ``points``: pieces that each lie on one box.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        One object's points (input units).
+    tolerance : float
+        Distance within which a point lies on its piece's box (input units).
+    up : (3,) sequence, optional
+        Up direction: boxes stand upright (turned about it only); default the principal axes.
+    max_parts : int
+        Most pieces.
+    min_points : int
+        Fewest points of a piece.
+    max_outliers : float
+        A piece with at most this share of its points off its box is not cut.
+    min_gain : float
+        A cut is made only when it lowers the piece's cost by at least this share (a round piece,
+        which no cut makes a box, stays whole).
+    seam_weight : float
+        Cost of a cut: each point within ``tolerance`` of its plane counts as this many
+        tolerances off a box, so that cuts go through gaps and thin joints (between a bed and its
+        nightstand, under a table top) rather than through the middle of a surface.
+
+    Returns
+    -------
+    (N,) int ndarray
+        Ids ``0..K-1``, by decreasing size.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    pieces = [np.arange(len(points))]
+    # Per piece: (points off its box, a worthwhile cut or None); cut the worst piece first.
+    plans = [None]
+    while len(pieces) < max_parts:
+        for k, piece in enumerate(pieces):
+            if plans[k] is None:
+                off, share, side, cut_off = _best_cut(points[piece], tolerance, min_points, up, seam_weight)
+                worth = share > max_outliers and side is not None and cut_off <= (1 - min_gain) * off
+                plans[k] = (off, side if worth else None)
+        open_ = [k for k, (_, side) in enumerate(plans) if side is not None]
+        if not open_:
+            break
+        k = max(open_, key=lambda j: plans[j][0])
+        piece, side = pieces[k], plans[k][1]
+        pieces[k : k + 1] = [piece[side], piece[~side]]
+        plans[k : k + 1] = [None, None]
+    labels = np.zeros(len(points), dtype=int)
+    for k, piece in enumerate(sorted(pieces, key=len, reverse=True)):
+        labels[piece] = k
+    return labels
+
+
+def off_box_share(points, labels, tolerance, up=None):
+    """Share of ``points`` (N, 3) farther than ``tolerance`` from the box of their part (``labels`` (N,))."""
+    points = np.asarray(points, dtype=np.float64)
+    off = 0.0
+    for k in np.unique(labels):
+        piece = points[labels == k]
+        frame = principal_box(piece)[0] if up is None else upright_frame(piece, up)
+        off += _off_box(piece @ frame, tolerance)[1] * len(piece)
+    return off / max(len(points), 1)

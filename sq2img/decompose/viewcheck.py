@@ -1,0 +1,103 @@
+"""How well a fit's depth agrees with its points' depth, seen from around the object.
+
+The Chamfer proxy scores a fit by distances in 3-D, and counts the faces no scanner sees (the
+bottom of a bed, the back of a wardrobe against a wall) as much as the ones a camera in the room
+sees; a pile of rounded tiles can score better than the boxes a depth image would show right.
+:func:`view_disagreement` instead compares orthographic depth maps, seen from the four sides and
+from above (the views a room's cameras have): the points' nearest depth per pixel against the
+fit's (its surface samples' nearest), counting the pixels that one of them covers and the other
+does not, or where their depths differ by more than a tolerance. No renderer: both are z-buffers
+of points, pixels a few point spacings wide so that the scan's own gaps do not show.
+"""
+
+import numpy as np
+
+# Surface samples per pixel area of the fit's z-buffer (dense enough to leave no sampling holes).
+_SAMPLES_PER_PIXEL = 6.0
+_MAX_SAMPLES = 20000
+
+
+def _views(up):
+    """Unit viewing directions (5, 3): four horizontal ones and straight down."""
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    u = np.cross(up, seed)
+    u /= np.linalg.norm(u)
+    v = np.cross(up, u)
+    return np.stack([u, -u, v, -v, -up])
+
+
+def fit_samples(primitives, pixel, seed=0):
+    """Surface samples (M, 3) of ``primitives`` (sq2img.scene.Primitive), about ``_SAMPLES_PER_PIXEL``
+    per ``pixel`` x ``pixel`` of their area (input units)."""
+    from sq2img import superquadric
+
+    rng = np.random.default_rng(seed)
+    samples = []
+    for prim in primitives:
+        area = prim.mesh(16).area
+        count = int(np.clip(_SAMPLES_PER_PIXEL * area / pixel**2, 64, _MAX_SAMPLES))
+        local = superquadric.sample_surface(prim.scale, prim.exponents, count, seed=rng, resolution=48)
+        samples.append(local @ prim.rotation_matrix.T + np.asarray(prim.translation))
+    return np.concatenate(samples) if samples else np.zeros((0, 3))
+
+
+def _zbuffer(points, direction, axes, origin, pixel, shape):
+    """Nearest depth along ``direction`` per pixel (``shape``), ``inf`` where no point falls."""
+    cells = np.floor(((points - origin) @ axes.T) / pixel).astype(int)
+    inside = (cells >= 0).all(1) & (cells[:, 0] < shape[0]) & (cells[:, 1] < shape[1])
+    depth = np.full(shape, np.inf)
+    np.minimum.at(depth, (cells[inside, 0], cells[inside, 1]), (points[inside] @ direction))
+    return depth
+
+
+def view_disagreement(points, primitives, up=(0.0, 0.0, 1.0), pixel=None, tolerance=None, seed=0):
+    """Share of the covered pixels where the fit's depth and the points' disagree, over five views.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        The object's points (input units).
+    primitives : list of sq2img.scene.Primitive
+        The fit.
+    up : (3,) sequence
+        Up direction (the views are its four sides and from above).
+    pixel : float, optional
+        Pixel size (input units); default 4 point spacings (a few points fall in each pixel).
+    tolerance : float, optional
+        Largest depth difference that agrees; default 2 pixels.
+    seed : int
+
+    Returns
+    -------
+    float
+        Disagreeing pixels (one covered, the other not, or depths more than ``tolerance`` apart)
+        over the pixels either covers, summed over the views; 1.0 for an empty fit.
+    """
+    from sq2img.decompose.segment import point_spacing
+
+    points = np.asarray(points, dtype=np.float64)
+    if not primitives:
+        return 1.0
+    pixel = pixel or 4.0 * point_spacing(points, seed=seed)
+    tolerance = tolerance or 2.0 * pixel
+    samples = fit_samples(primitives, pixel, seed)
+    both = np.concatenate([points, samples])
+    wrong = covered = 0
+    for direction in _views(up):
+        seed_axis = np.eye(3)[int(np.argmin(np.abs(direction)))]
+        a = np.cross(direction, seed_axis)
+        a /= np.linalg.norm(a)
+        axes = np.stack([a, np.cross(direction, a)])
+        flat = both @ axes.T
+        origin = flat.min(0) @ axes
+        shape = tuple(np.floor((flat.max(0) - flat.min(0)) / pixel).astype(int) + 1)
+        seen = _zbuffer(points, direction, axes, origin, pixel, shape)
+        fit = _zbuffer(samples, direction, axes, origin, pixel, shape)
+        hit, got = np.isfinite(seen), np.isfinite(fit)
+        union = hit | got
+        gap = np.abs(np.where(hit & got, seen, 0.0) - np.where(hit & got, fit, 0.0))
+        differ = (hit != got) | (gap > tolerance)
+        wrong += int(differ[union].sum())
+        covered += int(union.sum())
+    return wrong / max(covered, 1)
