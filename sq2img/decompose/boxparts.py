@@ -18,8 +18,8 @@ from sq2img.decompose.boxfit import box_surface_distance, principal_box
 # Turns about the up axis tried for an upright piece's box (1 degree steps over a quarter turn).
 _TURNS = np.radians(np.arange(0, 90))
 
-# Cut positions tried along each axis: quantiles of the points' coordinates.
-_CUTS = np.linspace(0.05, 0.95, 19)
+# Most cut positions tried along each axis (evenly spaced, at least a tolerance apart).
+_CUTS = 40
 
 
 def _off_box(local, tolerance, low=0.5, high=99.5):
@@ -62,36 +62,57 @@ def upright_frame(points, up):
     return np.stack([turned_u, np.cross(up, turned_u), up], 1)
 
 
-def _best_cut(points, tolerance, min_points, up=None, seam_weight=1.0):
+def _best_cut(points, tolerance, min_points, up=None, seam_weight=1.0, max_outliers=0.03, sample=2000, seed=0):
     """The cut of ``points`` (M, 3) that brings the points closest to the halves' boxes.
+
+    Cuts are scored on at most ``sample`` of the points (sums scaled to all of them).
 
     Returns
     -------
     off : float
-        Sum of the distances beyond ``tolerance`` of the points to the piece's box (principal axes).
+        Sum of the distances beyond ``tolerance`` of the points to the piece's box (its axes:
+        principal, or upright with ``up``).
     share : float
         Share of the points farther than ``tolerance`` from that box.
     cut : (M,) bool ndarray or None
         The side of every point of the best cut (None when no cut leaves both halves ``min_points``).
     cut_off : float
-        ``off`` of the two halves' boxes (in the piece's box frame) for that cut.
+        ``off`` of the two halves' boxes (in the piece's box frame) plus the seam cost, for that cut.
+    peel : (M,) bool ndarray or None
+        The side of every point of the best cut that leaves one half a box (at most
+        ``max_outliers`` of its points off it, and a tenth of the points) and the other no worse
+        than the piece: a table top cut from its legs and shelf, which no single cut makes boxes.
     """
-    frame = principal_box(points)[0] if up is None else upright_frame(points, up)
-    local = points @ frame
+    pick = points
+    if len(points) > sample:
+        pick = points[np.random.default_rng(seed).choice(len(points), sample, replace=False)]
+    weight = len(points) / len(pick)
+    frame = principal_box(pick)[0] if up is None else upright_frame(pick, up)
+    local = pick @ frame
     off, share = _off_box(local, tolerance)
-    best, side = off, None
+    best, plane, best_peel, peel = off, None, np.inf, None
     for axis in range(3):
         along = local[:, axis]
-        for position in np.unique(np.quantile(along, _CUTS)):
+        low, high = along.min(), along.max()
+        steps = int(min(_CUTS, (high - low) / tolerance))
+        for position in low + (high - low) * np.arange(1, steps) / steps:
             below = along < position
             count = int(below.sum())
-            if min(count, len(points) - count) < min_points:
+            if min(count, len(pick) - count) * weight < min_points:
                 continue
-            total = _off_box(local[below], tolerance)[0] + _off_box(local[~below], tolerance)[0]
-            total += seam_weight * tolerance * np.count_nonzero(np.abs(along - position) < tolerance)
+            halves = [_off_box(local[below], tolerance), _off_box(local[~below], tolerance)]
+            seam = seam_weight * tolerance * np.count_nonzero(np.abs(along - position) < tolerance)
+            total = halves[0][0] + halves[1][0] + seam
             if total < best:
-                best, side = total, below
-    return off, share, side, best
+                best, plane = total, (frame[:, axis], position)
+            sizes = (count, len(pick) - count)
+            for k in (0, 1):
+                boxed = halves[k][1] <= max_outliers and sizes[k] >= 0.1 * len(pick)
+                if boxed and halves[1 - k][0] <= off and total < best_peel:
+                    best_peel, peel = total, (frame[:, axis], position)
+    side = None if plane is None else points @ plane[0] < plane[1]
+    peeled = None if peel is None else points @ peel[0] < peel[1]
+    return off * weight, share, side, best * weight, peeled
 
 
 def box_parts(
@@ -133,9 +154,14 @@ def box_parts(
     while len(pieces) < max_parts:
         for k, piece in enumerate(pieces):
             if plans[k] is None:
-                off, share, side, cut_off = _best_cut(points[piece], tolerance, min_points, up, seam_weight)
-                worth = share > max_outliers and side is not None and cut_off <= (1 - min_gain) * off
-                plans[k] = (off, side if worth else None)
+                off, share, side, cut_off, peel = _best_cut(
+                    points[piece], tolerance, min_points, up, seam_weight, max_outliers
+                )
+                if share <= max_outliers:
+                    side = None
+                elif side is None or cut_off > (1 - min_gain) * off:
+                    side = peel
+                plans[k] = (off, side)
         open_ = [k for k, (_, side) in enumerate(plans) if side is not None]
         if not open_:
             break
