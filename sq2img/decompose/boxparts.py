@@ -18,6 +18,9 @@ from sq2img.decompose.boxfit import box_surface_distance, principal_box
 # Turns about the up axis tried for an upright piece's box (1 degree steps over a quarter turn).
 _TURNS = np.radians(np.arange(0, 90))
 
+# Seam cost of a point on a face along the cut (one crossing it costs 1): cutting where two boxes'
+# faces touch is right, cutting through one box's face splits it.
+_PARALLEL_SEAM = 0.5
 # Most cut positions tried along each axis (evenly spaced, at least a tolerance apart).
 _CUTS = 40
 
@@ -62,10 +65,26 @@ def upright_frame(points, up):
     return np.stack([turned_u, np.cross(up, turned_u), up], 1)
 
 
-def _best_cut(points, tolerance, min_points, up=None, seam_weight=1.0, max_outliers=0.03, sample=2000, seed=0):
+def point_normals(points, neighbours=12):
+    """Unit normals (N, 3) of ``points`` (N, 3), up to sign: the least principal axis of each
+    point's ``neighbours`` nearest points."""
+    from scipy.spatial import cKDTree
+
+    count = min(neighbours, len(points))
+    _, near = cKDTree(points).query(points, k=count)
+    local = points[near] - points[near].mean(1, keepdims=True)
+    return np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))[1][:, :, 0]
+
+
+def _best_cut(
+    points, tolerance, min_points, up=None, seam_weight=1.0, max_outliers=0.03, normals=None, sample=2000, seed=0
+):
     """The cut of ``points`` (M, 3) that brings the points closest to the halves' boxes.
 
-    Cuts are scored on at most ``sample`` of the points (sums scaled to all of them).
+    Cuts are scored on at most ``sample`` of the points (sums scaled to all of them). The seam of
+    a cut is its points within ``tolerance`` of the plane on a surface that crosses it (``normals``
+    (M, 3) more than 60 degrees from the cut's axis; every point near it without normals): a face
+    lying in the plane, where two boxes touch, is where the cut belongs.
 
     Returns
     -------
@@ -83,36 +102,50 @@ def _best_cut(points, tolerance, min_points, up=None, seam_weight=1.0, max_outli
         ``max_outliers`` of its points off it, and a tenth of the points) and the other no worse
         than the piece: a table top cut from its legs and shelf, which no single cut makes boxes.
     """
-    pick = points
+    pick, crossing = points, normals
     if len(points) > sample:
-        pick = points[np.random.default_rng(seed).choice(len(points), sample, replace=False)]
+        index = np.random.default_rng(seed).choice(len(points), sample, replace=False)
+        pick, crossing = points[index], None if normals is None else normals[index]
     weight = len(points) / len(pick)
     frame = principal_box(pick)[0] if up is None else upright_frame(pick, up)
     local = pick @ frame
+    # Seam cost per point and cut axis: 1 on a surface crossing the cut, PARALLEL_SEAM on one along it.
+    crossing = (
+        np.ones((len(pick), 3)) if crossing is None else np.where(np.abs(crossing @ frame) < 0.5, 1.0, _PARALLEL_SEAM)
+    )
     off, share = _off_box(local, tolerance)
-    best, plane, best_peel, peel = off, None, np.inf, None
-    for axis in range(3):
+    found = {"cut": [off, None], "peel": [np.inf, None]}  # cost and (axis, position) of each kind
+
+    def trial(axis, position):
         along = local[:, axis]
-        low, high = along.min(), along.max()
-        steps = int(min(_CUTS, (high - low) / tolerance))
-        for position in low + (high - low) * np.arange(1, steps) / steps:
-            below = along < position
-            count = int(below.sum())
-            if min(count, len(pick) - count) * weight < min_points:
-                continue
-            halves = [_off_box(local[below], tolerance), _off_box(local[~below], tolerance)]
-            seam = seam_weight * tolerance * np.count_nonzero(np.abs(along - position) < tolerance)
-            total = halves[0][0] + halves[1][0] + seam
-            if total < best:
-                best, plane = total, (frame[:, axis], position)
-            sizes = (count, len(pick) - count)
-            for k in (0, 1):
-                boxed = halves[k][1] <= max_outliers and sizes[k] >= 0.1 * len(pick)
-                if boxed and halves[1 - k][0] <= off and total < best_peel:
-                    best_peel, peel = total, (frame[:, axis], position)
-    side = None if plane is None else points @ plane[0] < plane[1]
-    peeled = None if peel is None else points @ peel[0] < peel[1]
-    return off * weight, share, side, best * weight, peeled
+        below = along < position
+        sizes = (int(below.sum()), len(pick) - int(below.sum()))
+        if min(sizes) * weight < min_points:
+            return
+        halves = [_off_box(local[below], tolerance), _off_box(local[~below], tolerance)]
+        seam = seam_weight * tolerance * crossing[np.abs(along - position) < tolerance, axis].sum()
+        total = halves[0][0] + halves[1][0] + seam
+        if total < found["cut"][0]:
+            found["cut"] = [total, (axis, position)]
+        for k in (0, 1):
+            boxed = halves[k][1] <= max_outliers and sizes[k] >= 0.1 * len(pick)
+            if boxed and halves[1 - k][0] <= off and total < found["peel"][0]:
+                found["peel"] = [total, (axis, position)]
+
+    step = {}
+    for axis in range(3):
+        low, high = local[:, axis].min(), local[:, axis].max()
+        steps = max(int(min(_CUTS, (high - low) / tolerance)), 1)
+        step[axis] = (high - low) / steps
+        for position in low + step[axis] * np.arange(1, steps):
+            trial(axis, position)
+    for kind in ("cut", "peel"):  # then around the best of each, in quarter steps
+        if found[kind][1] is not None:
+            axis, position = found[kind][1]
+            for shift in np.r_[-3:0, 1:4] * 0.25 * step[axis]:
+                trial(axis, position + shift)
+    sides = {k: None if v[1] is None else points @ frame[:, v[1][0]] < v[1][1] for k, v in found.items()}
+    return off * weight, share, sides["cut"], found["cut"][0] * weight, sides["peel"]
 
 
 def box_parts(
@@ -138,9 +171,10 @@ def box_parts(
         A cut is made only when it lowers the piece's cost by at least this share (a round piece,
         which no cut makes a box, stays whole).
     seam_weight : float
-        Cost of a cut: each point within ``tolerance`` of its plane counts as this many
-        tolerances off a box, so that cuts go through gaps and thin joints (between a bed and its
-        nightstand, under a table top) rather than through the middle of a surface.
+        Cost of a cut: each point within ``tolerance`` of its plane on a surface crossing it counts
+        as this many tolerances off a box, so that cuts go through gaps, thin joints (between a bed
+        and its nightstand, under a table top) and faces that touch, rather than through the middle
+        of a surface.
 
     Returns
     -------
@@ -148,6 +182,7 @@ def box_parts(
         Ids ``0..K-1``, by decreasing size.
     """
     points = np.asarray(points, dtype=np.float64)
+    normals = point_normals(points) if seam_weight else None
     pieces = [np.arange(len(points))]
     # Per piece: (points off its box, a worthwhile cut or None); cut the worst piece first.
     plans = [None]
@@ -155,7 +190,7 @@ def box_parts(
         for k, piece in enumerate(pieces):
             if plans[k] is None:
                 off, share, side, cut_off, peel = _best_cut(
-                    points[piece], tolerance, min_points, up, seam_weight, max_outliers
+                    points[piece], tolerance, min_points, up, seam_weight, max_outliers, normals[piece]
                 )
                 if share <= max_outliers:
                     side = None

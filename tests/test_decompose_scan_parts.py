@@ -1,0 +1,116 @@
+"""Scan clusters as box parts (boxparts.py), the depth check between fits (viewcheck.py), and the
+structural planes' own layer (a headboard before a wall, a shelf above the floor stay objects)."""
+
+import numpy as np
+import torch
+import trimesh
+
+from sq2img.decompose.boxparts import box_parts, upright_frame
+from sq2img.decompose.inputs import ObjectCloud
+from sq2img.decompose.scan import decompose_clusters
+from sq2img.decompose.segment import remove_structure
+from sq2img.decompose.viewcheck import view_disagreement
+from sq2img.scene import Primitive
+
+torch.set_num_threads(1)
+
+NOISE = 0.003  # metres
+UP = (0.0, 0.0, 1.0)
+
+
+def _box_points(size, centre, density, rng, others=()):
+    """Noisy surface points (M, 3) of an axis-aligned box, ``density`` per m^2, without those inside ``others``."""
+    box = trimesh.creation.box(size)
+    points, _ = trimesh.sample.sample_surface(box, int(density * box.area), seed=int(rng.integers(2**31)))
+    points = points + centre
+    for other_size, other_centre in others:  # buried in another box of the union: not on the surface
+        inside = (np.abs(points - other_centre) < 0.5 * np.asarray(other_size)).all(1)
+        points = points[~inside]
+    return points + rng.normal(0.0, NOISE, points.shape)
+
+
+SEAT = ((0.6, 0.6, 0.12), (0.0, 0.0, 0.45))
+BACK = ((0.6, 0.1, 0.6), (0.0, 0.35, 0.8))
+
+
+def _chair(rng, density=2500):
+    """An L of two boxes (a seat and a back) and the box (0 or 1) each point came from."""
+    seat = _box_points(*SEAT, density, rng, others=[BACK])
+    back = _box_points(*BACK, density, rng, others=[SEAT])
+    return np.vstack([seat, back]), np.repeat([0, 1], [len(seat), len(back)])
+
+
+def test_box_parts_cuts_an_l_of_two_boxes_into_them():
+    points, source = _chair(np.random.default_rng(0))
+    parts = box_parts(points, 0.02, up=UP)
+    assert 2 <= parts.max() + 1 <= 4
+    for k in range(parts.max() + 1):  # every part lies on one of the two boxes
+        assert np.bincount(source[parts == k], minlength=2).max() >= 0.95 * np.sum(parts == k)
+
+
+def test_box_parts_leaves_one_box_whole():
+    points = _box_points((0.8, 0.4, 0.5), (0.0, 0.0, 0.25), 2500, np.random.default_rng(1))
+    assert (box_parts(points, 0.02, up=UP) == 0).all()
+
+
+def test_upright_frame_turns_about_up_only():
+    turn = np.radians(30.0)
+    rotation = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    points = _box_points((1.0, 0.3, 0.5), (0.0, 0.0, 0.0), 2500, np.random.default_rng(2)) @ rotation.T
+    frame = upright_frame(points, UP)
+    assert np.allclose(frame[:, 2], UP)
+    assert abs(abs(frame[:, 0] @ rotation[:, 0]) - 1.0) < 1e-3 or abs(abs(frame[:, 0] @ rotation[:, 1]) - 1.0) < 1e-3
+
+
+def test_view_disagreement_prefers_the_box_a_camera_sees_right():
+    size, centre = (0.8, 0.5, 0.4), np.array([0.0, 0.0, 0.2])
+    points = _box_points(size, centre, 2500, np.random.default_rng(3))
+    half = 0.5 * np.asarray(size)
+    tilt = np.radians(20.0)
+    tilted = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    right = Primitive.from_arrays(half, (0.1, 0.1), None, centre)
+    wrong = Primitive.from_arrays(half, (0.1, 0.1), tilted, centre)
+    assert view_disagreement(points, [right], UP) < 0.1 < view_disagreement(points, [wrong], UP)
+    assert view_disagreement(points, [], UP) == 1.0
+
+
+def test_a_chair_cluster_keeps_the_fit_that_agrees_with_its_points():
+    points, _ = _chair(np.random.default_rng(4), density=1500)
+    cloud = ObjectCloud("object_0", "object", points)
+    with_parts = decompose_clusters([cloud], up="z", device="cpu")
+    whole = decompose_clusters([cloud], up="z", parts=False, device="cpu")
+    (obj,) = with_parts.objects
+    assert obj.id == "object_0" and with_parts.cameras == {}
+    chosen = view_disagreement(points, list(obj.primitives), UP)
+    assert chosen <= view_disagreement(points, list(whole.objects[0].primitives), UP)
+    assert chosen < 0.15
+
+
+def _floor_and_wall(rng):
+    """Floor z=0 over [0, 4]^2 and a wall x=0 (2.5 m high), seen from inside."""
+    u, v = rng.uniform(0, 4, (2, 6000))
+    floor = np.c_[u, v, rng.normal(0, NOISE, 6000)]
+    u, v = rng.uniform(0, 4, 4000), rng.uniform(0, 2.5, 4000)
+    wall = np.c_[rng.normal(0, NOISE, 4000), u, v]
+    return floor, wall
+
+
+def test_a_headboard_two_centimetres_before_a_wall_is_not_the_wall():
+    rng = np.random.default_rng(5)
+    floor, wall = _floor_and_wall(rng)
+    headboard = _box_points((0.04, 1.6, 0.9), (0.04, 2.0, 0.6), 1500, rng)  # back face 2 cm from the wall
+    points = np.vstack([floor, wall, headboard])
+    keep, planes = remove_structure(points, up=UP)
+    (plane,) = [p for p in planes if p.label == "wall"]
+    assert np.mean(keep[-len(headboard) :]) > 0.95  # the headboard's points stay object points
+    assert np.mean(keep[len(floor) : -len(headboard)]) < 0.02  # the wall's are the wall
+    assert abs(np.median(wall @ plane.normal) - 0.0) < 0.005 or abs(plane.offset) < 0.005
+
+
+def test_a_shelf_a_hand_above_the_floor_is_not_the_floor():
+    rng = np.random.default_rng(6)
+    floor, wall = _floor_and_wall(rng)
+    shelf = _box_points((1.2, 0.8, 0.02), (2.0, 2.0, 0.12), 1500, rng)
+    keep, planes = remove_structure(np.vstack([floor, wall, shelf]), up=UP)
+    assert [p.label for p in planes].count("floor") == 1
+    assert np.mean(keep[-len(shelf) :]) > 0.95
