@@ -19,7 +19,7 @@ is written for a person to look at.
 Usage::
 
     python benchmarks/eval_scene_fidelity.py [--scenes living_room,corner,bedroom] [--paths mesh,labelled,segment]
-        [--gl raycast|osmesa] [--size 256] [--out fidelity] [--threads 2]
+        [--gl raycast|osmesa] [--size 256] [--out fidelity] [--threads 2] [--scan-seed 2026]
 """
 
 import argparse
@@ -124,6 +124,7 @@ def main(argv=None):
     parser.add_argument("--size", type=int, default=256, help="rendered image side (pixels)")
     parser.add_argument("--out", default="fidelity", help="folder for the sheet, the scenes and results.json")
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the decomposer and the renderer")
+    parser.add_argument("--scan-seed", type=int, default=2026, help="seed of the scans' sampling and noise")
     options = parser.parse_args(argv)
     import torch
 
@@ -148,7 +149,7 @@ def main(argv=None):
                 capture_output=True,
                 env=dict(os.environ, PYTHONPATH=str(ROOT)),
             )
-            write_scan(original, scan)
+            write_scan(original, scan, seed=options.scan_seed)
             inputs = {"mesh": (glb, []), "labelled": (scan, []), "segment": (scan, ["--segment"])}
             cameras = [(c, cam.with_size(options.size, options.size)) for c, cam in original.cameras.items()]
             truth = {c: renderer.render(original, cam, preview=False).depth for c, cam in cameras}

@@ -74,12 +74,12 @@ def segment_scan(points, normals=None, up="z", shell=True, min_points=30, seed=0
     return ScanSegmentation(found, room, planes)
 
 
-def decompose_clusters(objects, up="z", settings=None, parts=True, part_tolerance=1.25, **options):
+def decompose_clusters(objects, up="z", settings=None, parts=True, part_tolerance=1.25, part_settings=None, **options):
     """The scene (no cameras) of a scan's clusters, each fitted whole and, with ``parts``, as box parts.
 
     A cluster is fitted whole with ``settings`` and also cut into box-like parts
     (:func:`sq2img.decompose.boxparts.box_parts`, upright, within ``part_tolerance`` point spacings)
-    fitted part by part with the ``"part"`` preset (as a mesh node's surfaces are); each keeps the
+    fitted part by part (``part_settings``, as a mesh node's surfaces are); each keeps the
     fit whose depth, seen from its four sides and from above, disagrees with its points' less
     (:func:`sq2img.decompose.viewcheck.view_disagreement`; the Chamfer proxy prefers a pile of
     rounded tiles that a depth image shows wrong): parts for furniture (a bed's frame, mattress
@@ -94,6 +94,9 @@ def decompose_clusters(objects, up="z", settings=None, parts=True, part_toleranc
     parts : bool
     part_tolerance : float
         Distance (in point spacings of the cluster) within which a point lies on its part's box.
+    part_settings : sq2img.decompose.settings.DecomposeSettings, optional
+        For the parts (default the ``"scan-part"`` preset: one box and 5 LM iterations, grown
+        where points stay far), with ``settings``' ``refine`` and ``max_primitives``.
     **options
         As for :func:`sq2img.decompose.decompose_scene` (``device``, ``progress``...).
 
@@ -113,7 +116,8 @@ def decompose_clusters(objects, up="z", settings=None, parts=True, part_toleranc
 
     runtime = {k: options.pop(k) for k in ("model", "weights", "device", "progress") if k in options}
     whole = _settings(PRESETS["large-scene"] if settings is None else settings, options)
-    part = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives)
+    part = PRESETS["scan-part"] if part_settings is None else part_settings
+    part = part.replace(refine=whole.refine, max_primitives=whole.max_primitives)
     fits = _fitted_objects(objects, whole, part, runtime) if objects else []
     pieces = []
     for o in objects if parts else []:
