@@ -202,9 +202,10 @@ PRESETS = {
         polish_iterations=0,
     ),
     # One box-like part cut from a scan's cluster (sq2img.decompose.boxparts): the "part" preset with
-    # 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7)
-    # 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave 3.63 / 4.09 % and
-    # cost a quarter more time (the parts start on boxes that already lie on their points).
+    # 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7,
+    # benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
+    # in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
+    # 3.63 / 4.09 % and cost a quarter more time (the parts start on boxes on their points).
     "scan-part": DecomposeSettings(
         init=("box",),
         iterations=5,
