@@ -201,21 +201,13 @@ PRESETS = {
         prune_tolerance=None,
         polish_iterations=0,
     ),
-    # One box-like part cut from a scan's cluster (sq2img.decompose.boxparts): the "part" preset with
-    # 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7,
-    # benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
-    # in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
-    # 3.63 / 4.09 % and cost a quarter more time (the parts start on boxes on their points).
-    "scan-part": DecomposeSettings(
-        init=("box",),
-        iterations=5,
-        points_per_object=512,
-        grow_threshold=0.05,
-        grow_limit=4,
-        prune_tolerance=None,
-        polish_iterations=0,
-    ),
 }
+# One box-like part cut from a scan's cluster (sq2img.decompose.boxparts): the "part" preset with
+# 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7,
+# benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
+# in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
+# 3.63 / 4.09 % and cost a quarter more time (the parts start on boxes on their points).
+PRESETS["scan-part"] = PRESETS["part"].replace(iterations=5)
 
 
 def preset_for(objects):
