@@ -1,0 +1,221 @@
+"""Box-like parts of a scan cluster: split it by planes until every piece lies on one box.
+
+A mesh node's connected surfaces tell its parts apart (a table top, a leg), and the ``"part"``
+preset fits each of them well. A scan's cluster tells nothing apart: the whole bed, mattress,
+headboard and pillows, comes as one cloud, and a k-means start splits it into blobs that LM turns
+into piles of tilted boxes. :func:`box_parts` splits the cluster the way its geometry asks: the
+piece whose points lie least on its own box (principal axes, robust extent) is cut in two by the
+plane across one of its box axes that leaves the fewest points off the two halves' boxes, until
+every piece is a box within the tolerance, or a cut no longer helps, or the pieces are too small.
+The union of the pieces' boxes is what a depth image sees; cutting a box in two costs a primitive,
+not depth.
+"""
+
+import numpy as np
+
+from sq2img.decompose.boxfit import box_surface_distance, principal_box
+
+# Turns about the up axis tried for an upright piece's box (1 degree steps over a quarter turn).
+_TURNS = np.radians(np.arange(0, 90))
+
+# Seam cost of a point on a face along the cut (one crossing it costs 1): cutting where two boxes'
+# faces touch is right, cutting through one box's face splits it.
+_PARALLEL_SEAM = 0.5
+# Most cut positions tried along each axis (evenly spaced, at least a tolerance apart).
+_CUTS = 40
+
+
+def _off_box(local, tolerance, low=0.5, high=99.5):
+    """How far box-frame points ``local`` (M, 3) lie off their box (robust extent).
+
+    Returns
+    -------
+    excess : float
+        Sum of the distances beyond ``tolerance`` (input units).
+    share : float
+        Share of the points farther than ``tolerance``.
+    """
+    if len(local) < 4:
+        return 0.0, 0.0
+    lo, hi = np.percentile(local, [low, high], axis=0)
+    half = np.maximum(0.5 * (hi - lo), 1e-6)
+    beyond = box_surface_distance(local - 0.5 * (lo + hi), half) - tolerance
+    return float(np.maximum(beyond, 0.0).sum()), float(np.mean(beyond > 0))
+
+
+def upright_frame(points, up):
+    """Box axes (3, 3) (columns; the last one ``up``) turned about ``up`` to the smallest robust footprint.
+
+    Furniture stands upright: a box tilted to the smallest volume of a whole cluster (a bed with a
+    nightstand beside it) is tilted for every part cut from it.
+    """
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    u = np.cross(up, seed)
+    u /= np.linalg.norm(u)
+    v = np.cross(up, u)
+    flat = np.stack([points @ u, points @ v], 1)
+    c, s = np.cos(_TURNS), np.sin(_TURNS)
+    # (M, T) coordinates along every turned u and v axis.
+    along_u, along_v = flat[:, :1] * c + flat[:, 1:] * s, flat[:, 1:] * c - flat[:, :1] * s
+    width = np.subtract(*np.percentile(along_u, [99.5, 0.5], axis=0))
+    depth = np.subtract(*np.percentile(along_v, [99.5, 0.5], axis=0))
+    t = int(np.argmin(width * depth))
+    turned_u = c[t] * u + s[t] * v
+    return np.stack([turned_u, np.cross(up, turned_u), up], 1)
+
+
+def point_normals(points, neighbours=12):
+    """Unit normals (N, 3) of ``points`` (N, 3), up to sign: the least principal axis of each
+    point's ``neighbours`` nearest points."""
+    from scipy.spatial import cKDTree
+
+    count = min(neighbours, len(points))
+    _, near = cKDTree(points).query(points, k=count)
+    local = points[near] - points[near].mean(1, keepdims=True)
+    return np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))[1][:, :, 0]
+
+
+def _best_cut(
+    points, tolerance, min_points, up=None, seam_weight=1.0, max_outliers=0.03, normals=None, sample=2000, seed=0
+):
+    """The cut of ``points`` (M, 3) that brings the points closest to the halves' boxes.
+
+    Cuts are scored on at most ``sample`` of the points (sums scaled to all of them). The seam of
+    a cut is its points within ``tolerance`` of the plane on a surface that crosses it (``normals``
+    (M, 3) more than 60 degrees from the cut's axis; every point near it without normals): a face
+    lying in the plane, where two boxes touch, is where the cut belongs.
+
+    Returns
+    -------
+    off : float
+        Sum of the distances beyond ``tolerance`` of the points to the piece's box (its axes:
+        principal, or upright with ``up``).
+    share : float
+        Share of the points farther than ``tolerance`` from that box.
+    cut : (M,) bool ndarray or None
+        The side of every point of the best cut (None when no cut leaves both halves ``min_points``).
+    cut_off : float
+        ``off`` of the two halves' boxes (in the piece's box frame) plus the seam cost, for that cut.
+    peel : (M,) bool ndarray or None
+        The side of every point of the best cut that leaves one half a box (at most
+        ``max_outliers`` of its points off it, and a tenth of the points) and the other no worse
+        than the piece: a table top cut from its legs and shelf, which no single cut makes boxes.
+    """
+    pick, crossing = points, normals
+    if len(points) > sample:
+        index = np.random.default_rng(seed).choice(len(points), sample, replace=False)
+        pick, crossing = points[index], None if normals is None else normals[index]
+    weight = len(points) / len(pick)
+    frame = principal_box(pick)[0] if up is None else upright_frame(pick, up)
+    local = pick @ frame
+    # Seam cost per point and cut axis: 1 on a surface crossing the cut, PARALLEL_SEAM on one along it.
+    crossing = (
+        np.ones((len(pick), 3)) if crossing is None else np.where(np.abs(crossing @ frame) < 0.5, 1.0, _PARALLEL_SEAM)
+    )
+    off, share = _off_box(local, tolerance)
+    found = {"cut": [off, None], "peel": [np.inf, None]}  # cost and (axis, position) of each kind
+
+    def trial(axis, position):
+        along = local[:, axis]
+        below = along < position
+        sizes = (int(below.sum()), len(pick) - int(below.sum()))
+        if min(sizes) * weight < min_points:
+            return
+        halves = [_off_box(local[below], tolerance), _off_box(local[~below], tolerance)]
+        seam = seam_weight * tolerance * crossing[np.abs(along - position) < tolerance, axis].sum()
+        total = halves[0][0] + halves[1][0] + seam
+        if total < found["cut"][0]:
+            found["cut"] = [total, (axis, position)]
+        for k in (0, 1):
+            boxed = halves[k][1] <= max_outliers and sizes[k] >= 0.1 * len(pick)
+            if boxed and halves[1 - k][0] <= off and total < found["peel"][0]:
+                found["peel"] = [total, (axis, position)]
+
+    step = {}
+    for axis in range(3):
+        low, high = local[:, axis].min(), local[:, axis].max()
+        steps = max(int(min(_CUTS, (high - low) / tolerance)), 1)
+        step[axis] = (high - low) / steps
+        for position in low + step[axis] * np.arange(1, steps):
+            trial(axis, position)
+    for kind in ("cut", "peel"):  # then around the best of each, in quarter steps
+        if found[kind][1] is not None:
+            axis, position = found[kind][1]
+            for shift in np.r_[-3:0, 1:4] * 0.25 * step[axis]:
+                trial(axis, position + shift)
+    sides = {k: None if v[1] is None else points @ frame[:, v[1][0]] < v[1][1] for k, v in found.items()}
+    return off * weight, share, sides["cut"], found["cut"][0] * weight, sides["peel"]
+
+
+def box_parts(
+    points, tolerance, up=None, max_parts=12, min_points=60, max_outliers=0.03, min_gain=0.2, seam_weight=1.0
+):
+    """Part id (N,) of every point of ``points``: pieces that each lie on one box.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        One object's points (input units).
+    tolerance : float
+        Distance within which a point lies on its piece's box (input units).
+    up : (3,) sequence, optional
+        Up direction: boxes stand upright (turned about it only); default the principal axes.
+    max_parts : int
+        Most pieces.
+    min_points : int
+        Fewest points of a piece.
+    max_outliers : float
+        A piece with at most this share of its points off its box is not cut.
+    min_gain : float
+        A cut is made only when it lowers the piece's cost by at least this share (a round piece,
+        which no cut makes a box, stays whole).
+    seam_weight : float
+        Cost of a cut: each point within ``tolerance`` of its plane on a surface crossing it counts
+        as this many tolerances off a box, so that cuts go through gaps, thin joints (between a bed
+        and its nightstand, under a table top) and faces that touch, rather than through the middle
+        of a surface.
+
+    Returns
+    -------
+    (N,) int ndarray
+        Ids ``0..K-1``, by decreasing size.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    normals = point_normals(points) if seam_weight else None
+    pieces = [np.arange(len(points))]
+    # Per piece: (points off its box, a worthwhile cut or None); cut the worst piece first.
+    plans = [None]
+    while len(pieces) < max_parts:
+        for k, piece in enumerate(pieces):
+            if plans[k] is None:
+                off, share, side, cut_off, peel = _best_cut(
+                    points[piece], tolerance, min_points, up, seam_weight, max_outliers, normals[piece]
+                )
+                if share <= max_outliers:
+                    side = None
+                elif side is None or cut_off > (1 - min_gain) * off:
+                    side = peel
+                plans[k] = (off, side)
+        open_ = [k for k, (_, side) in enumerate(plans) if side is not None]
+        if not open_:
+            break
+        k = max(open_, key=lambda j: plans[j][0])
+        piece, side = pieces[k], plans[k][1]
+        pieces[k : k + 1] = [piece[side], piece[~side]]
+        plans[k : k + 1] = [None, None]
+    labels = np.zeros(len(points), dtype=int)
+    for k, piece in enumerate(sorted(pieces, key=len, reverse=True)):
+        labels[piece] = k
+    return labels
+
+
+def off_box_share(points, labels, tolerance, up=None):
+    """Share of ``points`` (N, 3) farther than ``tolerance`` from the box of their part (``labels`` (N,))."""
+    points = np.asarray(points, dtype=np.float64)
+    off = 0.0
+    for k in np.unique(labels):
+        piece = points[labels == k]
+        frame = principal_box(piece)[0] if up is None else upright_frame(piece, up)
+        off += _off_box(piece @ frame, tolerance)[1] * len(piece)
+    return off / max(len(points), 1)
