@@ -4,12 +4,13 @@ The public functions are re-exported by :mod:`sq2img.decompose`; see its docstri
 """
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 import torch
 
-from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_box
+from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_boxes
 from sq2img.decompose.coverage import coverage_tolerance, uncovered_share
 from sq2img.decompose.kmeans import kmeans_starts
 from sq2img.decompose.metrics import chamfer_proxy
@@ -35,7 +36,10 @@ class DecompositionResult:
     primitives : list of sq2img.scene.Primitive
         In the input's frame and units.
     assignment : (N,) int ndarray
-        Index into ``primitives`` of the primitive nearest (radially) to each input point.
+        Index into ``primitives`` of the primitive nearest (radially) to each input point,
+        computed on first use (a scene does not need it: it was 5 % of a 50-object decomposition).
+    points : (N, 3) ndarray
+        The object's finite input points (input frame).
     existence : (K,) float ndarray
         Network existence probability of each primitive (1 for the k-means baseline).
     chamfer : float
@@ -45,14 +49,23 @@ class DecompositionResult:
         Normalisation centre (input units).
     factor : float
         Normalisation scale (normalised = (x - centre) * factor).
+    fallback : bool or None
+        With the network gate (``DecomposeSettings.network_fallback``): False where the network's
+        refined fit was kept, True where its proxy was too high and every start was searched;
+        None without the gate.
     """
 
     primitives: list
-    assignment: np.ndarray
+    points: np.ndarray = field(repr=False)
     existence: np.ndarray
     chamfer: float
     centre: np.ndarray
     factor: float
+    fallback: bool | None = None
+
+    @cached_property
+    def assignment(self):
+        return _assign_points(self.points, self.primitives)
 
 
 class _StageBar:
@@ -212,9 +225,10 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
     if clustered:
         frames = None
         if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
-            frames = torch.stack([torch.as_tensor(principal_box(p.double().numpy())[0]) for p in batch])
+            frames = torch.as_tensor(principal_boxes(batch.double().numpy())[0])
         exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
-        kmeans = dict(zip(clustered, kmeans_starts(batch, ks, settings.seed, frames, exponent), strict=True))
+        found = kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts)
+        kmeans = dict(zip(clustered, found, strict=True))
     return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans) for s in strategies])
 
 
@@ -299,8 +313,7 @@ def _box_result(box, normalised, points, frame):
     proxy = chamfer_proxy(normalised[None].double(), batch)
     exps = np.full((1, 2), BOX_EXPONENT)
     prims = _to_primitives(box[0][None], exps, box[1][None], box[2][None], [True], centre, factor)
-    assignment = np.zeros(len(points), dtype=int)
-    return DecompositionResult(prims, assignment, np.ones(1), float(proxy[0]), centre, float(factor))
+    return DecompositionResult(prims, points, np.ones(1), float(proxy[0]), centre, float(factor))
 
 
 def _settings(settings, overrides, objects=1):
@@ -416,17 +429,24 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
 
 
 def _network_first(clouds, settings, runtime):
-    """The network's start refined alone; every start of ``settings.init`` only where its fit is poor."""
+    """The network gate: the network's start refined alone, kept where its proxy is at most
+    ``settings.network_fallback``; every start of ``settings.init`` (the fallback) elsewhere."""
     clouds = list(clouds)
     alone = settings.replace(
-        init=("network",), grow_threshold=None, prune_tolerance=None, polish_iterations=0, network_fallback=None
+        init=("network",),
+        iterations=settings.network_fallback_iterations,
+        refine=settings.refine and settings.network_fallback_iterations > 0,
+        grow_threshold=None,
+        prune_tolerance=None,
+        polish_iterations=0,
+        network_fallback=None,
     )
-    results = decompose_objects(clouds, alone, **runtime)
+    results = [replace(r, fallback=False) for r in decompose_objects(clouds, alone, **runtime)]
     poor = [k for k, r in enumerate(results) if not r.chamfer <= settings.network_fallback]
     if poor:
         fallback = decompose_objects([clouds[k] for k in poor], settings.replace(network_fallback=None), **runtime)
         for k, result in zip(poor, fallback, strict=True):
-            results[k] = result
+            results[k] = replace(result, fallback=True)
     return results
 
 
@@ -441,7 +461,7 @@ def _results(originals, frames, fit):
         results.append(
             DecompositionResult(
                 primitives=prims,
-                assignment=_assign_points(points, prims),
+                points=points,
                 existence=batch.existence[b].numpy()[act].astype(np.float64),
                 chamfer=float(fit.chamfer[b]),
                 centre=centre,

@@ -31,6 +31,8 @@ class DecomposeSettings:
         each object keeps the fit with the lowest L2 Chamfer proxy (raised by 1% per primitive).
     kmeans_k : int
         Clusters of ``"kmeans"``.
+    kmeans_restarts : int
+        k-means seedings per object and start, the best (lowest sum of squared distances) kept.
     iterations : int
         LM iterations.
     lm_tolerance : float
@@ -62,9 +64,13 @@ class DecomposeSettings:
         keep each object's best start by the proxy of the unrefined primitives and refine only it
         (``"before"``, one refinement instead of one per start).
     network_fallback : float or None
-        Network first: refine only the network's start (LM, no growing or pruning) and keep it for
-        the objects whose L2 Chamfer proxy (normalised frame, radius 0.5) is at most this; only
-        the others get every start of ``init``. ``None`` (default) always uses every start.
+        The network gate: first refine only the network's start (``network_fallback_iterations``
+        of LM, no growing, pruning or polish) and keep it for the objects whose L2 Chamfer proxy
+        (normalised frame, radius 0.5) is at most this; only the others (the fallback) get every
+        start of ``init`` as without the gate. Needs ``"network"`` and another start in ``init``.
+        ``None`` (default) always uses every start: the shipped network is not good enough.
+    network_fallback_iterations : int
+        LM iterations of the network's fit that the gate judges (0: the network's prediction as it is).
     one_box : bool
         First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
@@ -85,6 +91,7 @@ class DecomposeSettings:
     max_primitives: int | None = None
     init: tuple = ("network", "kmeans4", "kmeans6", "kmeans8")
     kmeans_k: int = 8
+    kmeans_restarts: int = 3
     iterations: int = 10
     lm_tolerance: float = 0.0
     points_per_object: int = 2048
@@ -97,6 +104,7 @@ class DecomposeSettings:
     polish_points: int | None = 4096
     select: str = "after"
     network_fallback: float | None = None
+    network_fallback_iterations: int = 10
     one_box: bool = True
     kmeans_frame: str = "cluster"
     coverage_weight: float = 2.0
@@ -112,9 +120,9 @@ class DecomposeSettings:
                 _fail("init", name, "use network, network-all, kmeans, kmeansN (N >= 1) or box")
         if self.max_primitives is not None:
             _positive("max_primitives", self.max_primitives)
-        for name in ("kmeans_k", "points_per_object", "grow_limit"):
+        for name in ("kmeans_k", "kmeans_restarts", "points_per_object", "grow_limit"):
             _positive(name, getattr(self, name))
-        for name in ("iterations", "prune_iterations", "polish_iterations"):
+        for name in ("iterations", "prune_iterations", "polish_iterations", "network_fallback_iterations"):
             _count(name, getattr(self, name))
         for name in ("grow_rounds", "polish_points"):
             if getattr(self, name) is not None:
@@ -176,11 +184,18 @@ def _count(name, value):
 # the one-box test whatever the preset. Starts on the object's own box axes (kmeans_frame="object")
 # took the example scenes' labelled scans from 6.6 % to 5.1 % wrong depth but the real objects from
 # L2 x100 0.054 to 0.065 (over the 0.06 of issue 13), and changed neither the mesh nor the segmented
-# path: so they stay a setting, not the preset.
+# path: so they stay a setting, not the preset. Issue 13 (50 objects in 8 s): LM was 3/4 of the
+# 50-object decomposition; 6 LM iterations instead of 10 gave real objects L2 x100 0.0536 -> 0.0548
+# (7: 0.0550 and 5: 0.0557 with one k-means seeding), the held-out procedural set 0.0516 -> 0.0531
+# and the example scenes' scans about the same depth error (eval_scene_fidelity.py: labelled 3.98 ->
+# 4.08 %, segmented 5.34 -> 5.37 % wrong) and the same look. One k-means seeding instead of 3 was
+# faster still and scored as well (0.0553, 4.02 %) but split the labelled coffee table into round
+# blobs without legs, and 2 seedings raised the labelled scans' error to 4.33 %: so 3 stay.
 PRESETS = {
     "default": DecomposeSettings(),
     "large-scene": DecomposeSettings(
         init=("kmeans12",),
+        iterations=6,
         grow_threshold=None,
         prune_tolerance=None,
         points_per_object=1024,
@@ -202,6 +217,12 @@ PRESETS = {
         polish_iterations=0,
     ),
 }
+# One box-like part cut from a scan's cluster (sq2img.decompose.boxparts): the "part" preset with
+# 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7,
+# benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
+# in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
+# 3.63 / 4.09 % and cost a quarter more time (the parts start on boxes on their points).
+PRESETS["scan-part"] = PRESETS["part"].replace(iterations=5)
 
 
 def preset_for(objects):
