@@ -29,6 +29,20 @@ from sq2img.io import atomic_path
 WIDTH = 8
 
 
+def _empty_targets(count, n):
+    """Zeroed target arrays (see the module docstring) for ``count`` views of ``n`` points."""
+    return {
+        "points": np.zeros((count, n, 3), np.float32),
+        "scale": np.zeros((count, WIDTH, 3), np.float32),
+        "exponents": np.zeros((count, WIDTH, 2), np.float32),
+        "rotation": np.zeros((count, WIDTH, 3, 3), np.float32),
+        "translation": np.zeros((count, WIDTH, 3), np.float32),
+        "active": np.zeros((count, WIDTH), bool),
+        "labels": np.zeros((count, n), np.int16),
+        "chamfer": np.zeros(count, np.float32),
+    }
+
+
 def fit_views(points_list, seed=0, **settings):
     """Target arrays (see the module docstring) of the given views, decomposed in one batch.
 
@@ -48,16 +62,7 @@ def fit_views(points_list, seed=0, **settings):
 
     results = decompose_objects([np.asarray(p, np.float64) for p in points_list], seed=seed, **settings)
     count, n = len(points_list), len(points_list[0])
-    out = {
-        "points": np.zeros((count, n, 3), np.float32),
-        "scale": np.zeros((count, WIDTH, 3), np.float32),
-        "exponents": np.zeros((count, WIDTH, 2), np.float32),
-        "rotation": np.zeros((count, WIDTH, 3, 3), np.float32),
-        "translation": np.zeros((count, WIDTH, 3), np.float32),
-        "active": np.zeros((count, WIDTH), bool),
-        "labels": np.zeros((count, n), np.int16),
-        "chamfer": np.zeros(count, np.float32),
-    }
+    out = _empty_targets(count, n)
     for b, (points, result) in enumerate(zip(points_list, results, strict=True)):
         out["points"][b] = (np.asarray(points) - result.centre) * result.factor
         for j, prim in enumerate(result.primitives[:WIDTH]):
@@ -223,17 +228,7 @@ def generator_targets(count, points, seed):
     from sq2img.decompose import data
 
     rng = np.random.default_rng(seed)
-    out = {
-        "points": np.zeros((count, points, 3), np.float32),
-        "normals": np.zeros((count, points, 3), np.float32),
-        "scale": np.zeros((count, WIDTH, 3), np.float32),
-        "exponents": np.zeros((count, WIDTH, 2), np.float32),
-        "rotation": np.zeros((count, WIDTH, 3, 3), np.float32),
-        "translation": np.zeros((count, WIDTH, 3), np.float32),
-        "active": np.zeros((count, WIDTH), bool),
-        "labels": np.zeros((count, points), np.int16),
-        "chamfer": np.zeros(count, np.float32),
-    }
+    out = {**_empty_targets(count, points), "normals": np.zeros((count, points, 3), np.float32)}
     for b in range(count):
         parts = data.random_parts(rng)[:WIDTH]
         dense, normals, part = data.sample_labelled(parts, 2 * points, rng)
