@@ -38,7 +38,8 @@ class DecomposeSettings:
     lm_tolerance : float
         Every LM run stops early once two iterations in a row lowered no object's cost by more
         than this fraction (0 runs every iteration asked for). Off by default: 1e-3 made the
-        default 1.3x faster but raised the real objects' L2 x100 from 0.0445 to 0.0468.
+        default 1.3x faster but raised the real objects' L2 x100 from 0.0445 to 0.0468 (with the
+        weights shipped before 2026-12-15 13:16).
     points_per_object : int
         Points of each object used by the network and LM (subsampled or repeated).
     prune_tolerance : float or None
