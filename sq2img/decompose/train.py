@@ -10,7 +10,10 @@ procedural views) every batch is made of those views, exactly rotated and renorm
 loss adds the supervised term of :func:`sq2img.decompose.losses.supervised_loss` (Hungarian-matched
 primitive parameters, the point-to-primitive assignment, existence) to the paper's losses; new
 shards are picked up at every checkpoint, so the targets can be generated while training runs.
-``--init-weights`` starts a fresh run from a weights file (e.g. the shipped ones).
+``--generator-targets N`` supervises the same way with the procedural generator's own parts of
+``N`` objects (exact decompositions, free to compute; partial and noisy views), which is how the
+shipped weights were fine-tuned. ``--init-weights`` starts a fresh run from a weights file (e.g.
+the shipped ones).
 """
 
 import argparse
