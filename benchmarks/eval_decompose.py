@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -41,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 from timing import run_timed  # noqa: E402  (benchmarks/ is the script's folder, first on the path)
 
 from sq2img.decompose import PRESETS, data, decompose_object  # noqa: E402
+from sq2img.decompose.geometry import axis_aligned_rotations  # noqa: E402
 from sq2img.decompose.inputs import read_points  # noqa: E402
 from sq2img.devices import set_threads  # noqa: E402
 
@@ -103,14 +105,19 @@ def real_objects(folder):
     return items
 
 
-def procedural_objects(count, seed=12345):
-    """(name, 4096 points) of held-out procedural objects (training uses seed 1000)."""
+def procedural_objects(count, seed=12345, turned=False):
+    """(name, 4096 points) of held-out procedural objects (training uses seed 1000); ``turned``: each
+    in a random axis-aligned orientation (upright is what training sees; meshes often come y-up)."""
     pts, nrm, labels = data.make_pool(count, 2 * EVAL_POINTS, seed=seed, categories=list(data.CATEGORIES))
     rng = np.random.default_rng(seed)
+    turns = axis_aligned_rotations(24, torch.float64).numpy()
     items = []
     for k in range(count):
         view, _ = data.augment(pts[k], nrm[k], EVAL_POINTS, rng, partial_prob=0.0, noise_max=0.0)
-        items.append((f"{labels[k]}_{k}", view.astype(np.float64)))
+        view = view.astype(np.float64)
+        if turned:
+            view = view @ turns[rng.integers(len(turns))].T
+        items.append((f"{labels[k]}_{k}", view))
     return items
 
 
@@ -138,6 +145,8 @@ def method_settings(method, options):
         tuning["iterations"] = options.iterations
     if method != "scene":
         tuning["points_per_object"] = options.points
+    if options.network_views:
+        tuning["network_views"] = options.network_views
     if method == "gated":
         tuning.update(network_fallback=options.gate, network_fallback_iterations=options.gate_iterations)
     return METHODS[method].replace(**tuning)
@@ -239,6 +248,15 @@ def main(argv=None):
         "--points", type=int, default=2048, help="points per object given to the network and LM (scene: 1024)"
     )
     parser.add_argument("--iterations", type=int, default=None, help="LM iterations (default: the library's)")
+    parser.add_argument(
+        "--network-views",
+        type=int,
+        default=None,
+        help="orientations the network sees: 1, 6 or 24",
+    )
+    parser.add_argument(
+        "--turned", action="store_true", help="procedural objects in random axis-aligned orientations, not upright"
+    )
     parser.add_argument("--max-primitives", type=int, default=None)
     parser.add_argument(
         "--gate",
@@ -260,8 +278,9 @@ def main(argv=None):
     print(f"{conditions(options)}; settings per method: {', '.join(options.methods.split(','))}")
     methods = [m for m in options.methods.split(",") if m]
     if options.procedural:
-        print(f"held-out procedural set ({options.procedural} objects)")
-        evaluate(procedural_objects(options.procedural), methods, options)
+        pose = "in random axis-aligned orientations" if options.turned else "upright"
+        print(f"held-out procedural set ({options.procedural} objects, {pose})")
+        evaluate(procedural_objects(options.procedural, turned=options.turned), methods, options)
     folder = Path(options.objects)
     if folder.is_dir():
         items = real_objects(folder)

@@ -285,3 +285,34 @@ def test_principal_boxes_search_every_cloud_at_once_as_one_by_one():
     np.testing.assert_allclose(0.5 * (hi[0] - lo[0]), half, atol=0.01)
     fits = boxfit.one_box_fits(clouds, [0.03, 0.03])  # about the spacing of 800 points on that box
     assert fits[0] is not None and fits[1] is None
+
+
+def test_axis_aligned_rotations_are_the_cube_group_with_the_identity_first():
+    for count in (1, 6, 24):
+        turns = geometry.axis_aligned_rotations(count, torch.float64)
+        assert turns.shape == (count, 3, 3)
+        torch.testing.assert_close(turns[0], torch.eye(3, dtype=torch.float64))
+        torch.testing.assert_close(turns @ turns.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(count, 3, 3))
+        assert torch.allclose(torch.linalg.det(turns), torch.ones(count, dtype=torch.float64))
+        assert len({tuple(t.flatten().tolist()) for t in turns}) == count
+    ups = geometry.axis_aligned_rotations(6, torch.float64)[:, 2]  # the axis each one turns onto +z
+    assert sorted(map(tuple, ups.abs().tolist())) == sorted(map(tuple, torch.eye(3).repeat(2, 1).tolist()))
+    with pytest.raises(ValueError, match="count=5"):
+        geometry.axis_aligned_rotations(5)
+
+
+def test_rotated_primitives_move_with_their_points():
+    rng = np.random.default_rng(3)
+    batch = PrimitiveBatch(
+        torch.tensor(rng.uniform(0.1, 0.3, (2, 3, 3))),
+        torch.tensor(rng.uniform(0.3, 1.5, (2, 3, 2))),
+        torch.tensor(np.stack([[axis_angle_matrix(rng.normal(size=3), 30.0 * k) for k in range(3)]] * 2)),
+        torch.tensor(rng.normal(scale=0.2, size=(2, 3, 3))),
+        torch.ones(2, 3, dtype=torch.bool),
+        torch.ones(2, 3, dtype=torch.float64),
+    )
+    turns = geometry.axis_aligned_rotations(24, torch.float64)[[5, 17]]
+    directions = geometry.fibonacci_directions(16, dtype=torch.float64)
+    before = geometry.sample_surface(*batch.params, directions)
+    after = geometry.sample_surface(*batch.rotated(turns).params, directions)
+    torch.testing.assert_close(after, torch.einsum("bij,bpkj->bpki", turns, before))

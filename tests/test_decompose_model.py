@@ -194,3 +194,25 @@ def test_network_gate_keeps_good_network_fits_and_falls_back_on_poor_ones():
     for name, value in (("network_fallback", -1.0), ("network_fallback_iterations", -1)):
         with pytest.raises(Sq2imgError, match=name):
             decompose_object(objects[0], **{name: value})
+
+
+def test_network_views_see_a_turned_object_as_it_stands():
+    """A chair lying on its side: among its 24 axis-aligned views is the upright one (the network's
+    training pose), so the chosen prediction fits at least as well as the upright chair's; the
+    primitives come back in the input's frame."""
+    rng = np.random.default_rng(7)
+    chair, _ = data.sample_object(data.random_parts(rng, "chair"), 1500, rng)
+    turns = geometry.axis_aligned_rotations(24, torch.float64).numpy()
+    lying = chair @ turns[4].T
+    assert abs(turns[4][2, 2]) < 0.5  # the chair's up axis is not up any more
+    network = dict(device="cpu", init="network", refine=False, points_per_object=512)
+    upright = decompose_object(chair, **network)
+    as_given = decompose_object(lying, **network)
+    viewed = decompose_object(lying, network_views=24, **network)
+    assert viewed.chamfer <= min(upright.chamfer, as_given.chamfer) * (1 + 1e-4)
+    low, high = lying.min(0) - 0.05, lying.max(0) + 0.05
+    assert all(np.all((low <= p.translation) & (p.translation <= high)) for p in viewed.primitives)
+    six = decompose_object(lying, network_views=6, **network)
+    assert six.chamfer <= as_given.chamfer * (1 + 1e-4)
+    with pytest.raises(Sq2imgError, match="network_views=5"):
+        decompose_object(lying, network_views=5, **network)

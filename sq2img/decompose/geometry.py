@@ -228,6 +228,38 @@ def surface_points(eta, omega, scale, exponents):
     )
 
 
+def axis_aligned_rotations(count, dtype=torch.float32):
+    """Rotations that turn an object into axis-aligned orientations, the identity first.
+
+    Parameters
+    ----------
+    count : {1, 6, 24}
+        1: the identity; 6: one rotation per axis turned up (each of +-x, +-y, +-z onto +z);
+        24: all rotations of the cube.
+
+    Returns
+    -------
+    (count, 3, 3) torch.Tensor
+    """
+    import itertools
+
+    cube = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            turn = torch.zeros(3, 3, dtype=torch.float64)
+            turn[range(3), perm] = torch.tensor(signs, dtype=torch.float64)
+            if torch.linalg.det(turn) > 0:
+                cube.append(turn)
+    if count == 6:  # the first of the cube's rotations that takes each axis onto +z (row 2)
+        ups = {}
+        for turn in cube:
+            ups.setdefault(tuple(turn[2].tolist()), turn)
+        cube = list(ups.values())
+    elif count not in (1, 24):
+        raise ValueError(f"axis_aligned_rotations: count={count!r}: use 1, 6 or 24")
+    return torch.stack(cube[:count]).to(dtype)
+
+
 def fibonacci_directions(count, device=None, dtype=torch.float32):
     """``count`` near-uniform unit vectors on the sphere (Fibonacci lattice), shape (count, 3)."""
     i = torch.arange(count, device=device, dtype=torch.float64) + 0.5

@@ -12,6 +12,7 @@ import torch
 
 from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_boxes
 from sq2img.decompose.coverage import coverage_tolerance, uncovered_share
+from sq2img.decompose.geometry import axis_aligned_rotations
 from sq2img.decompose.kmeans import kmeans_starts
 from sq2img.decompose.metrics import chamfer_proxy
 from sq2img.decompose.primitives import Fit, PrimitiveBatch
@@ -197,19 +198,40 @@ def _kmeans_clusters(strategy, kmeans_k):
     return 1 if strategy == "box" else int(strategy[6:] or kmeans_k)
 
 
-def _initial(strategy, batch, model, weights, device, cap, kmeans):
-    """Initial primitives (compacted) of one start (a validated name) for a batch of objects.
+def _network_start(strategy, batch, model, device, cap, views):
+    """The network's start (compacted) for a batch of objects, seen in ``views`` orientations.
 
-    ``kmeans`` maps the k-means (and box) start names to their batched starts.
+    With ``views`` > 1 the network sees every object turned into each axis-aligned orientation
+    (:func:`~sq2img.decompose.geometry.axis_aligned_rotations`, one batch), and each object keeps
+    the orientation whose prediction, turned back, has the lowest L2 Chamfer proxy: the network
+    was trained on upright objects, and meshes often come y-up or lying on a side.
     """
-    if strategy in ("network", "network-all"):
-        start = _network_predictions(model or _cached_model(weights, device), batch, device)
-        if strategy == "network":
-            return start.compact(_select(start, cap))
+    turns = axis_aligned_rotations(views, batch.dtype)
+    v, b = len(turns), batch.shape[0]
+    seen = torch.einsum("vij,bnj->vbni", turns, batch).reshape(v * b, *batch.shape[1:])
+    start = _network_predictions(model, seen, device)
+    if strategy == "network":
+        start = start.compact(_select(start, cap))
+    else:
         # Every query as a candidate (pruning removes the unneeded ones); points go to the
         # radially nearest primitive instead of the network's assignment.
-        label = radial_assignment(batch, start)
-        return start.replace(assignment=torch.nn.functional.one_hot(label, start.width).to(batch.dtype)).compact()
+        label = radial_assignment(seen, start)
+        start = start.replace(assignment=torch.nn.functional.one_hot(label, start.width).to(batch.dtype)).compact()
+    start = start.rotated(turns.transpose(1, 2).repeat_interleave(b, 0))
+    if v == 1:
+        return start
+    proxy = chamfer_proxy(batch.repeat(v, 1, 1).double(), start.to(dtype=torch.float64)).reshape(v, b)
+    return start.select(proxy.argmin(0) * b + torch.arange(b)).compact()
+
+
+def _initial(strategy, batch, model, weights, device, cap, kmeans, views=1):
+    """Initial primitives (compacted) of one start (a validated name) for a batch of objects.
+
+    ``kmeans`` maps the k-means (and box) start names to their batched starts; ``views`` is the
+    network's orientations (:func:`_network_start`).
+    """
+    if strategy in ("network", "network-all"):
+        return _network_start(strategy, batch, model or _cached_model(weights, device), device, cap, views)
     start = kmeans[strategy]  # "box" is a single principal box (growing adds the rest)
     active = start.active.clone()
     if cap is not None:
@@ -229,7 +251,8 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
         exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
         found = kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts)
         kmeans = dict(zip(clustered, found, strict=True))
-    return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans) for s in strategies])
+    views = settings.network_views
+    return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans, views) for s in strategies])
 
 
 def _lm_device(device):

@@ -113,6 +113,15 @@ class PrimitiveBatch:
 
         return replace(self, **{f.name: move(getattr(self, f.name)) for f in fields(self)})
 
+    def rotated(self, rotation):
+        """Every object's primitives turned about the origin by its rotation, (B, 3, 3)."""
+        rotation = rotation.to(self.rotation)
+        return replace(
+            self,
+            rotation=rotation[:, None] @ self.rotation,
+            translation=torch.einsum("bij,bpj->bpi", rotation, self.translation),
+        )
+
     def select(self, rows):
         """The objects ``rows`` (an index tensor, a list or a (B,) bool mask) of the batch."""
         return replace(

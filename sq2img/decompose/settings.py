@@ -72,6 +72,10 @@ class DecomposeSettings:
         ``None`` (default) always uses every start: the shipped network is not good enough.
     network_fallback_iterations : int
         LM iterations of the network's fit that the gate judges (0: the network's prediction as it is).
+    network_views : {1, 6, 24}
+        Orientations the network sees each object in (one batch): 1 as given; 6 with each axis
+        turned up; 24 all axis-aligned ones. Each object keeps the orientation whose prediction
+        has the lowest L2 Chamfer proxy (the network was trained on upright objects).
     one_box : bool
         First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
@@ -106,6 +110,7 @@ class DecomposeSettings:
     select: str = "after"
     network_fallback: float | None = None
     network_fallback_iterations: int = 10
+    network_views: int = 1
     one_box: bool = True
     kmeans_frame: str = "cluster"
     coverage_weight: float = 2.0
@@ -136,6 +141,8 @@ class DecomposeSettings:
                 _fail(name, value, "give a non-negative number or None to disable")
         if not (isinstance(self.coverage_weight, int | float) and self.coverage_weight >= 0):
             _fail("coverage_weight", self.coverage_weight, "give a non-negative number (0 turns the term off)")
+        if isinstance(self.network_views, bool) or self.network_views not in (1, 6, 24):
+            _fail("network_views", self.network_views, "use 1 (as given), 6 (each axis up) or 24 (all axis-aligned)")
         if self.kmeans_frame not in ("cluster", "object"):
             _fail("kmeans_frame", self.kmeans_frame, "use 'cluster' or 'object'")
         if self.select not in ("after", "before"):
