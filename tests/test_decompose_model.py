@@ -206,8 +206,8 @@ def test_network_views_see_a_turned_object_as_it_stands():
     lying = chair @ turns[4].T
     assert abs(turns[4][2, 2]) < 0.5  # the chair's up axis is not up any more
     network = dict(device="cpu", init="network", refine=False, points_per_object=512)
-    upright = decompose_object(chair, **network)
-    as_given = decompose_object(lying, **network)
+    upright = decompose_object(chair, network_views=1, **network)
+    as_given = decompose_object(lying, network_views=1, **network)
     viewed = decompose_object(lying, network_views=24, **network)
     assert viewed.chamfer <= min(upright.chamfer, as_given.chamfer) * (1 + 1e-4)
     low, high = lying.min(0) - 0.05, lying.max(0) + 0.05

@@ -47,7 +47,7 @@ def test_pad_cat_select_and_to_keep_fields_consistent():
 
 
 def test_settings_are_validated_once_and_errors_name_the_field():
-    assert DecomposeSettings().init == ("network", "kmeans4", "kmeans6", "kmeans8")
+    assert DecomposeSettings().init == ("network", "kmeans8") and DecomposeSettings().network_views == 6
     assert DecomposeSettings(init="kmeans5").init == ("kmeans5",)
     for changes, field in (
         ({"max_primitives": 0}, "max_primitives=0"),
@@ -58,6 +58,7 @@ def test_settings_are_validated_once_and_errors_name_the_field():
         ({"kmeans_frame": "world"}, "kmeans_frame='world'"),
         ({"lm_tolerance": 1.5}, "lm_tolerance=1.5"),
         ({"kmeans_restarts": 0}, "kmeans_restarts=0"),
+        ({"network_views": 4}, "network_views=4"),
     ):
         with pytest.raises(Sq2imgError, match=field):
             DecomposeSettings(**changes)

@@ -130,6 +130,13 @@ def add_decompose_parser(sub):
     p.add_argument("--no-refine", action="store_true", help="network only, skip the Levenberg-Marquardt refinement")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device (default auto)")
     p.add_argument("--max-primitives", type=int, default=None, help="at most this many primitives per object")
+    p.add_argument(
+        "--network-views",
+        type=int,
+        choices=(1, 6, 24),
+        default=None,
+        help="orientations the network sees each object in, the best kept (default 6: each axis up)",
+    )
     p.add_argument("--as-object", action="store_true", help="treat a multi-node mesh file as a single object")
     p.add_argument(
         "--up",

@@ -21,6 +21,8 @@ def settings_from_args(args, objects, preset=None):
     from sq2img.decompose.settings import DecomposeSettings, preset_for
 
     changes = {"max_primitives": args.max_primitives}
+    if args.network_views is not None:
+        changes["network_views"] = args.network_views
     if args.no_refine:  # the network's prediction as it is: no k-means starts, no LM
         changes.update(refine=False, init=("network",))
     preset = preset or preset_for(objects)

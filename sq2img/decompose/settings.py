@@ -75,7 +75,9 @@ class DecomposeSettings:
     network_views : {1, 6, 24}
         Orientations the network sees each object in (one batch): 1 as given; 6 with each axis
         turned up; 24 all axis-aligned ones. Each object keeps the orientation whose prediction
-        has the lowest L2 Chamfer proxy (the network was trained on upright objects).
+        has the lowest L2 Chamfer proxy (the network was trained on upright objects; meshes often
+        come y-up or lying on a side). 6 took the network alone from L2 x100 0.40 to 0.12 on
+        procedural objects in random axis-aligned orientations (0.10 with 24, at 4x its cost).
     one_box : bool
         First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
@@ -94,7 +96,7 @@ class DecomposeSettings:
 
     refine: bool = True
     max_primitives: int | None = None
-    init: tuple = ("network", "kmeans4", "kmeans6", "kmeans8")
+    init: tuple = ("network", "kmeans8")
     kmeans_k: int = 8
     kmeans_restarts: int = 3
     iterations: int = 10
@@ -105,12 +107,12 @@ class DecomposeSettings:
     grow_threshold: float | None = 0.02
     grow_limit: int = 8
     grow_rounds: int | None = None
-    polish_iterations: int = 30
+    polish_iterations: int = 15
     polish_points: int | None = 4096
     select: str = "after"
     network_fallback: float | None = None
     network_fallback_iterations: int = 10
-    network_views: int = 1
+    network_views: int = 6
     one_box: bool = True
     kmeans_frame: str = "cluster"
     coverage_weight: float = 2.0
@@ -200,6 +202,11 @@ def _count(name, value):
 # faster still and scored as well (0.0553, 4.02 %) but split the labelled coffee table into round
 # blobs without legs, and 2 seedings raised the labelled scans' error to 4.33 %: so 3 stay.
 PRESETS = {
+    # Issue 13 (one object in 3 s): with the network's 6 views it is a start worth keeping, so two
+    # of the three k-means starts went and the polish takes 15 LM iterations instead of 30. Measured
+    # 2026-12-15 (L2 x100; real objects / held-out procedural upright / turned): the previous default
+    # 0.0417 / 0.0273 / 0.0347 at 2.7 s per object, with 6 views 0.0403 / 0.0281 / 0.0261, this one
+    # 0.0424 / 0.0303 / 0.0273 at 1.4 s per object (network + 6-way k-means: 0.0419 / 0.0300 / 0.0263).
     "default": DecomposeSettings(),
     "large-scene": DecomposeSettings(
         init=("kmeans12",),
