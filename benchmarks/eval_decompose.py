@@ -105,10 +105,12 @@ def real_objects(folder):
     return items
 
 
-def procedural_objects(count, seed=12345, turned=False):
-    """(name, 4096 points) of held-out procedural objects (training uses seed 1000); ``turned``: each
-    in a random axis-aligned orientation (upright is what training sees; meshes often come y-up)."""
-    pts, nrm, labels = data.make_pool(count, 2 * EVAL_POINTS, seed=seed, categories=list(data.CATEGORIES))
+def procedural_objects(count, seed=12345, turned=False, organic=False):
+    """(name, 4096 points) of held-out procedural objects (training uses seed 1000): furniture and
+    random compositions, or ``organic`` ones (animals, vessels); ``turned``: each in a random
+    axis-aligned orientation (upright is what training sees; meshes often come y-up)."""
+    categories = data.ORGANIC if organic else (*data.FURNITURE, "random")
+    pts, nrm, labels = data.make_pool(count, 2 * EVAL_POINTS, seed=seed, categories=list(categories))
     rng = np.random.default_rng(seed)
     turns = axis_aligned_rotations(24, torch.float64).numpy()
     items = []
@@ -257,6 +259,7 @@ def main(argv=None):
     parser.add_argument(
         "--turned", action="store_true", help="procedural objects in random axis-aligned orientations, not upright"
     )
+    parser.add_argument("--organic", action="store_true", help="procedural animals and vessels, not furniture")
     parser.add_argument("--max-primitives", type=int, default=None)
     parser.add_argument(
         "--gate",
@@ -279,8 +282,10 @@ def main(argv=None):
     methods = [m for m in options.methods.split(",") if m]
     if options.procedural:
         pose = "in random axis-aligned orientations" if options.turned else "upright"
-        print(f"held-out procedural set ({options.procedural} objects, {pose})")
-        evaluate(procedural_objects(options.procedural, turned=options.turned), methods, options)
+        kind = "animals and vessels" if options.organic else "furniture and random compositions"
+        print(f"held-out procedural set ({options.procedural} {kind}, {pose})")
+        items = procedural_objects(options.procedural, turned=options.turned, organic=options.organic)
+        evaluate(items, methods, options)
     folder = Path(options.objects)
     if folder.is_dir():
         items = real_objects(folder)

@@ -216,3 +216,18 @@ def test_network_views_see_a_turned_object_as_it_stands():
     assert six.chamfer <= as_given.chamfer * (1 + 1e-4)
     with pytest.raises(Sq2imgError, match="network_views=5"):
         decompose_object(lying, network_views=5, **network)
+
+
+@pytest.mark.parametrize("category", data.CATEGORIES)
+def test_every_procedural_category_is_a_connected_upright_object(category):
+    """Each generator category gives finite parts, sampled into finite points labelled by part, and
+    (but for the freely rotated random compositions) stands upright on the floor."""
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        parts = data.random_parts(rng, category)
+        assert 1 <= len(parts) and all(np.isfinite(np.r_[p["scale"], p["translation"]]).all() for p in parts)
+        points, part = data.sample_labelled(parts, 800, rng)[0::2]
+        assert np.isfinite(points).all() and set(np.unique(part)) <= set(range(len(parts)))
+        if category != "random":  # random compositions are rotated freely
+            assert points[:, 2].min() > -0.05 and np.ptp(points[:, 2]) > 0.05
+    assert set(data.ORGANIC) <= set(data.CATEGORIES) and "random" in data.CATEGORIES

@@ -2,7 +2,7 @@
 
 No labelled or pretrained data can be downloaded here, so the self-supervised network is trained
 on synthetic objects. :func:`random_parts` builds the primitives of one object (tables, chairs,
-sofas, shelves, lamps, plants, beds, cabinets, and random compositions) with z up and sizes in
+sofas, shelves, lamps, plants, beds, cabinets, animals, vessels and random compositions) with z up and sizes in
 metres; :func:`sample_object` turns them into an area-uniform cloud of the *outer* surface (points
 buried inside another part are dropped) with normals. :func:`augment` applies the training-time
 perturbations: rotation about up, small tilts, noise, uneven density and partial views.
@@ -15,17 +15,10 @@ import torch
 
 from sq2img.decompose import geometry
 
-CATEGORIES = (
-    "table",
-    "chair",
-    "sofa",
-    "shelf",
-    "lamp",
-    "plant",
-    "bed",
-    "cabinet",
-    "random",
-)
+FURNITURE = ("table", "chair", "sofa", "shelf", "lamp", "plant", "bed", "cabinet")
+# Rounded, organic objects (issue 13: the network under-segmented animals and vessels it never saw).
+ORGANIC = ("animal", "vessel")
+CATEGORIES = (*FURNITURE, *ORGANIC, "random")
 
 _Z_TO_X = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 _Z_TO_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -188,6 +181,65 @@ def _cabinet(rng):
     return parts
 
 
+def _round(rng, low=0.5, high=1.2):
+    """Exponents of a rounded part (ellipsoid-like, from squarish to slightly pinched)."""
+    return rng.uniform(low, high, size=2)
+
+
+def _animal(rng):
+    """A four-legged animal: body, head (on a neck or not), legs, tail and ears, all rounded."""
+    bl, bw, bh = rng.uniform(0.15, 0.55), rng.uniform(0.06, 0.22), rng.uniform(0.06, 0.2)
+    leg = rng.uniform(0.03, 0.3)  # half length of a leg
+    z = 2 * leg + 0.6 * bh
+    parts = [_part((bl, bw, bh), _round(rng), (0, 0, z))]
+    radius = rng.uniform(0.2, 0.45) * min(bw, bh)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            splay = _rotation_x(sy * rng.uniform(-10, 10))
+            centre = (sx * bl * rng.uniform(0.5, 0.8), sy * bw * rng.uniform(0.3, 0.7), leg + 0.15 * bh)
+            parts.append(_part((radius, radius, leg + 0.2 * bh), _round(rng, 0.6, 1.1), centre, splay))
+    head = rng.uniform(0.5, 1.1) * max(bw, bh) * rng.uniform(0.8, 1.25, size=3)
+    lift = rng.uniform(0.0, 0.25)
+    centre = np.array([bl * rng.uniform(0.8, 1.1) + 0.5 * head[0], 0.0, z + 0.5 * bh + lift])
+    parts.append(_part(head, _round(rng), centre))
+    if lift > 0.08:  # a neck from the body's front to the head, tilted forward
+        neck = (0.4 * head[1], 0.4 * head[1], 0.5 * (lift + bh))
+        tilt = _rotation_z(90) @ _rotation_x(rng.uniform(15, 40)) @ _rotation_z(-90)
+        parts.append(_part(neck, _round(rng), (bl * 0.85, 0, z + 0.5 * (bh + lift)), tilt))
+    if rng.random() < 0.8:
+        tail = rng.uniform(0.05, 0.3)
+        tilt = _rotation_z(90) @ _rotation_x(-rng.uniform(20, 80)) @ _rotation_z(-90)
+        base = (-bl - 0.4 * tail, 0, z + 0.4 * bh)
+        parts.append(_part((0.35 * radius, 0.35 * radius, tail), _round(rng), base, tilt))
+    for sy in (-1, 1)[: int(rng.integers(0, 3))]:
+        ear = rng.uniform(0.02, 0.12)
+        top = centre + (0.0, sy * 0.5 * head[1], head[2] + 0.7 * ear)
+        parts.append(_part((0.3 * ear, 0.15 * ear, ear), _round(rng), top, _rotation_x(sy * rng.uniform(0, 25))))
+    return parts
+
+
+def _vessel(rng):
+    """A bottle, vase, jug or pot: coaxial rounded sections, maybe a spout and a handle."""
+    parts, z = [], 0.0
+    radius = rng.uniform(0.05, 0.25)
+    for _ in range(int(rng.integers(1, 4))):
+        half = rng.uniform(0.03, 0.25)
+        parts.append(
+            _part((radius, radius * rng.uniform(0.9, 1.1), half), (rng.uniform(0.2, 1.2), 1.0), (0, 0, z + half))
+        )
+        z += 2 * half * rng.uniform(0.75, 1.0)
+        radius *= rng.uniform(0.3, 1.2)
+    widest = max(p["scale"][0] for p in parts)
+    if rng.random() < 0.5:
+        spout = rng.uniform(0.03, 0.12)
+        tilt = _rotation_z(90) @ _rotation_x(-rng.uniform(30, 70)) @ _rotation_z(-90)
+        parts.append(_part((0.2 * spout, 0.2 * spout, spout), _round(rng), (widest + 0.5 * spout, 0, 0.5 * z), tilt))
+    if rng.random() < 0.5:
+        grip = rng.uniform(0.2, 0.4) * z
+        parts.append(_part((0.15 * grip, 0.08 * grip, grip), _round(rng), (-widest - 0.1 * grip, 0, 0.55 * z)))
+    return parts
+
+
 def _random(rng):
     count = int(rng.integers(1, 9))
     parts = []
@@ -216,6 +268,8 @@ _BUILDERS = {
     "plant": _plant,
     "bed": _bed,
     "cabinet": _cabinet,
+    "animal": _animal,
+    "vessel": _vessel,
     "random": _random,
 }
 
@@ -236,10 +290,14 @@ def random_parts(rng, category=None):
         metres, z up.
     """
     if category is None:
-        weights = np.ones(len(CATEGORIES))
-        weights[-1] = 2.0
-        category = CATEGORIES[int(rng.choice(len(CATEGORIES), p=weights / weights.sum()))]
+        category = _random_category(rng)
     return _BUILDERS[category](rng)
+
+
+def _random_category(rng):
+    """A category of :data:`CATEGORIES`, random compositions twice as often as each other one."""
+    weights = np.array([2.0 if name == "random" else 1.0 for name in CATEGORIES])
+    return CATEGORIES[int(rng.choice(len(CATEGORIES), p=weights / weights.sum()))]
 
 
 def _stack(parts):
@@ -428,11 +486,7 @@ def make_pool(count, points_per_object, seed, categories=None):
     nrm = np.empty_like(pts)
     labels = []
     for k in range(count):
-        cat = None if categories is None else categories[k % len(categories)]
-        if cat is None:
-            weights = np.ones(len(CATEGORIES))
-            weights[-1] = 2.0
-            cat = CATEGORIES[int(rng.choice(len(CATEGORIES), p=weights / weights.sum()))]
+        cat = _random_category(rng) if categories is None else categories[k % len(categories)]
         pts[k], nrm[k] = sample_object(random_parts(rng, cat), points_per_object, rng)
         labels.append(cat)
     return pts, nrm, labels
