@@ -7,14 +7,16 @@ each ``0.5 * (accuracy + completeness)``, the number of primitives and the secon
 
 Methods: ``net`` (network only), ``net+lm`` (network then Levenberg-Marquardt, the paper's
 pipeline), ``kmeans+lm`` (LM from an 8-way k-means split, no network), ``full`` (the library
-default: network and 4-, 6- and 8-way k-means starts refined together with growing and pruning,
-the best L2 Chamfer proxy kept per object and polished on 4096 points), ``gated`` (the default
+default: the network's start (its best of 6 views) and an 8-way k-means start refined together with
+growing and pruning, the best L2 Chamfer proxy kept per object and polished on 4096 points), ``gated`` (the default
 behind the network gate: network + ``--gate-iterations`` LM iterations first, kept where its L2
 proxy is at most ``--gate``, the full search only for the others; the summary gives the share of
 objects that fell back) and ``scene`` (the ``"large-scene"`` preset that ``decompose_scene`` uses
 for more than one object: one 12-way k-means start refined on 1024 points). Per object the rows
 show the fit's L2 proxy (what the gate compares). Sets: a held-out procedural set (a seed never
-used in training) and the real objects of ``--objects`` (evaluation only, never used to train).
+used in training: furniture and random compositions, or with ``--organic`` animals and vessels;
+upright, or with ``--turned`` each in a random axis-aligned orientation) and the real objects of
+``--objects`` (evaluation only, never used to train).
 Then ``sq2img decompose`` is timed end to end (fresh Python, imports, model load, writing) on one
 object (the armchair example) and on scenes of 8 and 50 procedural objects of 4096 points (the
 large-scene preset). Every figure is printed with the date, the load average and the torch
@@ -24,6 +26,7 @@ Usage::
 
     python benchmarks/eval_decompose.py [--objects ../shared/data/objects] [--procedural 24]
         [--methods net,net+lm,kmeans+lm,full,gated,scene] [--gate 0.0004] [--gate-iterations 10]
+        [--network-views 1|6|24] [--turned] [--organic]
         [--cli 1,8,50] [--threads N] [--device cpu] [--weights FILE]
 """
 

@@ -20,8 +20,9 @@ frame the network was trained in); results are mapped back to the input's frame 
 
 Pipeline (:mod:`.pipeline`): an object whose points lie on one box or slab within the noise
 becomes that box (:mod:`.boxfit`); for the others the network (:mod:`.model`) predicts up to 16
-primitives and a soft segmentation and Levenberg-Marquardt (:mod:`.refine`) refines them. For a
-single object the default also refines 4-, 6- and 8-way k-means starts in the same batch, grows
+primitives and a soft segmentation, seeing the object with each axis turned up and keeping the
+best view (``network_views``), and Levenberg-Marquardt (:mod:`.refine`) refines them. For a
+single object the default also refines an 8-way k-means start in the same batch, grows
 primitives on poorly fitted clusters and prunes unneeded ones (:mod:`.structure`), keeps the fit
 with the best L2 Chamfer proxy (raised by the share of points it leaves uncovered,
 :mod:`.coverage`) and polishes it on a denser sample of the points; scenes of
