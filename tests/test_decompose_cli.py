@@ -201,3 +201,22 @@ def test_example_point_clouds_read_as_documented():
     assert not split and len(armchair.points) > 4000
     scan, _ = read_objects(folder / "living_room_scan.ply")
     assert len(scan) == 1 and len(scan[0].points) > 70000
+
+
+def test_network_views_flag_reaches_the_settings(tmp_path, capsys):
+    from argparse import Namespace
+
+    from sq2img.decompose.command import settings_from_args
+
+    flags = dict(max_primitives=None, no_refine=True, network_views=None)
+    assert settings_from_args(Namespace(**flags), 1).network_views == 6  # the default
+    assert settings_from_args(Namespace(**{**flags, "network_views": 24}), 1).network_views == 24
+    points, _ = _object_points()
+    np.save(tmp_path / "p.npy", points)
+    out = tmp_path / "o.sq.json"
+    argv = ["decompose", str(tmp_path / "p.npy"), "-o", str(out), "--no-refine", "--device", "cpu"]
+    assert _run(argv + ["--network-views", "1"], capsys)[0] == 0
+    _check_scene(out, 1)
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own one-line error for a bad choice
+        main(argv + ["--network-views", "5"])
+    assert exit_info.value.code == 2 and "invalid choice: 5" in capsys.readouterr().err
