@@ -76,8 +76,9 @@ class DecomposeSettings:
         Orientations the network sees each object in (one batch): 1 as given; 6 with each axis
         turned up; 24 all axis-aligned ones. Each object keeps the orientation whose prediction
         has the lowest L2 Chamfer proxy (the network was trained on upright objects; meshes often
-        come y-up or lying on a side). 6 took the network alone from L2 x100 0.40 to 0.12 on
-        procedural objects in random axis-aligned orientations (0.10 with 24, at 4x its cost).
+        come y-up or lying on a side). With session 5's weights 6 took the network alone from L2
+        x100 0.40 to 0.12 on procedural objects in random axis-aligned orientations (0.10 with
+        24, at 4x its cost).
     one_box : bool
         First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
@@ -206,7 +207,8 @@ PRESETS = {
     # of the three k-means starts went and the polish takes 15 LM iterations instead of 30. Measured
     # 2026-12-15 (L2 x100; real objects / held-out procedural upright / turned): the previous default
     # 0.0417 / 0.0273 / 0.0347 at 2.7 s per object, with 6 views 0.0403 / 0.0281 / 0.0261, this one
-    # 0.0424 / 0.0303 / 0.0273 at 1.4 s per object (network + 6-way k-means: 0.0419 / 0.0300 / 0.0263).
+    # 0.0424 / 0.0303 / 0.0273 at 1.4 s per object (network + 6-way k-means: 0.0419 / 0.0300 / 0.0263),
+    # all with session 5's weights; with the weights fine-tuned after (organic shapes) 0.0414 / 0.0294 / 0.0285.
     "default": DecomposeSettings(),
     "large-scene": DecomposeSettings(
         init=("kmeans12",),
