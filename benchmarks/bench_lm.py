@@ -41,7 +41,7 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=2)
     options = parser.parse_args(argv)
     torch.set_num_threads(options.threads)
-    pts, _, _ = data.make_pool(options.objects, options.points, seed=777)
+    pts, _, _ = data.make_pool(options.objects, options.points, seed=777, mix=data.FURNITURE_MIX)
     batch = torch.as_tensor(pts, dtype=torch.float32)
     (start,) = kmeans_starts(batch, [6])
     exact = refine._jacobian

@@ -29,7 +29,7 @@ import numpy as np
 from sq2img.decompose import data, decompose_objects
 from sq2img.devices import set_threads
 threads = set_threads(None if sys.argv[1] == "auto" else int(sys.argv[1]))
-pts, _, _ = data.make_pool(int(sys.argv[2]), 2048, seed=777)
+pts, _, _ = data.make_pool(int(sys.argv[2]), 2048, seed=777, mix=data.FURNITURE_MIX)
 clouds = [p.astype(np.float64) for p in pts]
 decompose_objects(clouds[:1], device="cpu", iterations=1, polish_iterations=0)  # model load, warm-up
 start = time.perf_counter()

@@ -112,7 +112,7 @@ def procedural_objects(count, seed=12345, turned=False, organic=False):
     """(name, 4096 points) of held-out procedural objects (training uses seed 1000): furniture and
     random compositions, or ``organic`` ones (animals, vessels); ``turned``: each in a random
     axis-aligned orientation (upright is what training sees; meshes often come y-up)."""
-    categories = data.ORGANIC if organic else (*data.FURNITURE, "random")
+    categories = data.ORGANIC if organic else data.FURNITURE_MIX
     pts, nrm, labels = data.make_pool(count, 2 * EVAL_POINTS, seed=seed, categories=list(categories))
     rng = np.random.default_rng(seed)
     turns = axis_aligned_rotations(24, torch.float64).numpy()
@@ -208,7 +208,7 @@ def cli_input(count, folder):
     folder = Path(folder)
     if count == 1:
         return [str(ROOT / "examples" / "point_clouds" / "armchair.ply")]
-    pts, _, _ = data.make_pool(count, EVAL_POINTS, seed=777)
+    pts, _, _ = data.make_pool(count, EVAL_POINTS, seed=777, mix=data.FURNITURE_MIX)
     offsets = np.array([[2.5 * (k % 10), 2.5 * (k // 10), 0.0] for k in range(count)])
     np.save(folder / "scene.npy", (pts.astype(np.float64) + offsets[:, None]).reshape(-1, 3))
     np.save(folder / "labels.npy", np.repeat(np.arange(count), EVAL_POINTS))

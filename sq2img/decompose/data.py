@@ -294,10 +294,10 @@ def random_parts(rng, category=None):
     return _BUILDERS[category](rng)
 
 
-def _random_category(rng):
-    """A category of :data:`CATEGORIES`, random compositions twice as often as each other one."""
-    weights = np.array([2.0 if name == "random" else 1.0 for name in CATEGORIES])
-    return CATEGORIES[int(rng.choice(len(CATEGORIES), p=weights / weights.sum()))]
+def _random_category(rng, mix=CATEGORIES):
+    """A category of ``mix``, random compositions twice as often as each other one."""
+    weights = np.array([2.0 if name == "random" else 1.0 for name in mix])
+    return mix[int(rng.choice(len(mix), p=weights / weights.sum()))]
 
 
 def _stack(parts):
@@ -461,7 +461,11 @@ def augment(points, normals, count, rng, partial_prob=0.3, noise_max=0.01):
     return p.astype(np.float32), n.astype(np.float32)
 
 
-def make_pool(count, points_per_object, seed, categories=None):
+# What the generator drew from before animals and vessels: benchmarks keep their scenes with it.
+FURNITURE_MIX = (*FURNITURE, "random")
+
+
+def make_pool(count, points_per_object, seed, categories=None, mix=CATEGORIES):
     """Dense samples of ``count`` procedural objects for training or evaluation.
 
     Parameters
@@ -473,7 +477,10 @@ def make_pool(count, points_per_object, seed, categories=None):
     seed : int
         Seed of the generator (training and held-out sets use different seeds).
     categories : sequence of str, optional
-        Restrict to these categories.
+        These categories in turn; otherwise each object's is drawn at random from ``mix``.
+    mix : sequence of str
+        Categories drawn from (random compositions twice as often); :data:`FURNITURE_MIX` gives
+        the objects of the benchmarks' seeds as they were before the organic categories.
 
     Returns
     -------
@@ -486,7 +493,7 @@ def make_pool(count, points_per_object, seed, categories=None):
     nrm = np.empty_like(pts)
     labels = []
     for k in range(count):
-        cat = _random_category(rng) if categories is None else categories[k % len(categories)]
+        cat = _random_category(rng, tuple(mix)) if categories is None else categories[k % len(categories)]
         pts[k], nrm[k] = sample_object(random_parts(rng, cat), points_per_object, rng)
         labels.append(cat)
     return pts, nrm, labels
