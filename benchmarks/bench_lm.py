@@ -1,6 +1,6 @@
 """Time batched Levenberg-Marquardt with exact pose columns against all-finite-difference Jacobians.
 
-LM in ``sq2img.decompose.refine`` differentiates the 5 shape parameters by forward differences and
+LM in ``sq2img.decompose.fit.refine`` differentiates the 5 shape parameters by forward differences and
 the 6 pose parameters (rotation increment, shift) in closed form. This script times it against the
 previous Jacobian (11 forward differences) on the same batch, in one run, interleaved, and prints
 the medians, their ratio and the Chamfer proxy each reaches (the fits should agree).
@@ -21,8 +21,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sq2img.decompose import data, refine  # noqa: E402
-from sq2img.decompose.kmeans import kmeans_starts  # noqa: E402
+from sq2img.decompose.fit import refine  # noqa: E402
+from sq2img.decompose.fit.kmeans import kmeans_starts  # noqa: E402
+from sq2img.decompose.network import data  # noqa: E402
 
 
 def differences_only(ctx, base, step=1e-6):

@@ -23,7 +23,7 @@ from timing import medians, run_timed  # noqa: E402  (benchmarks/ is the script'
 _ARMCHAIR = "examples/point_clouds/armchair.ply"
 _DECOMPOSE_STARTUP = (
     "import torch; torch.set_num_threads(1); from sq2img.decompose import command, pipeline;"
-    f" command.read_objects({_ARMCHAIR!r}); pipeline._cached_model(None, torch.device('cpu'))"
+    f" command.read_objects({_ARMCHAIR!r}); pipeline.cached_model(None, torch.device('cpu'))"
 )
 
 

@@ -26,7 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 _WORKLOAD = """
 import json, sys, time
 import numpy as np
-from sq2img.decompose import data, decompose_objects
+from sq2img.decompose import decompose_objects
+from sq2img.decompose.network import data
 from sq2img.devices import set_threads
 threads = set_threads(None if sys.argv[1] == "auto" else int(sys.argv[1]))
 pts, _, _ = data.make_pool(int(sys.argv[2]), 2048, seed=777, mix=data.FURNITURE_MIX)

@@ -44,9 +44,10 @@ sys.path.insert(0, str(ROOT))
 
 from timing import run_timed  # noqa: E402  (benchmarks/ is the script's folder, first on the path)
 
-from sq2img.decompose import PRESETS, data, decompose_object  # noqa: E402
-from sq2img.decompose.geometry import axis_aligned_rotations  # noqa: E402
-from sq2img.decompose.inputs import read_points  # noqa: E402
+from sq2img.decompose import PRESETS, decompose_object  # noqa: E402
+from sq2img.decompose.fit.geometry import axis_aligned_rotations  # noqa: E402
+from sq2img.decompose.inputs.read import read_points  # noqa: E402
+from sq2img.decompose.network import data  # noqa: E402
 from sq2img.devices import set_threads  # noqa: E402
 
 EVAL_POINTS = 4096

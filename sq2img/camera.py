@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import Sq2imgError
+
 UP_VECTORS = {"z": (0.0, 0.0, 1.0), "y": (0.0, 1.0, 0.0)}
 
 
@@ -45,6 +47,22 @@ class Camera:
 def up_vector(up_axis):
     """Unit up vector (3,) of a scene up axis name, ``"z"`` or ``"y"``."""
     return np.array(UP_VECTORS[up_axis])
+
+
+def gltf_from_scene(up="z", metres_per_unit=1.0):
+    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
+
+    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
+    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
+    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
+    """
+    if up not in UP_VECTORS:
+        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
+    transform = np.eye(4)
+    if up == "z":
+        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    transform[:3, :3] *= metres_per_unit
+    return transform
 
 
 def camera_to_world(camera, up_axis="z"):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from . import limits
-from .camera import UP_VECTORS
+from .camera import gltf_from_scene
 from .errors import Sq2imgError
 from .io import atomic_path
 from .scene import Primitive, Scene, SceneObject
@@ -147,22 +147,6 @@ def _orthonormal(rotation):
         u[:, -1] *= -1
         fixed = u @ vt
     return fixed
-
-
-def gltf_from_scene(up="z", metres_per_unit=1.0):
-    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
-
-    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
-    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
-    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
-    """
-    if up not in UP_VECTORS:
-        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
-    transform = np.eye(4)
-    if up == "z":
-        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
-    transform[:3, :3] *= metres_per_unit
-    return transform
 
 
 def srgb_to_linear(color):

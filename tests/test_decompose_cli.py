@@ -8,7 +8,7 @@ import torch
 import trimesh
 
 from sq2img.cli import main
-from sq2img.decompose import data
+from sq2img.decompose.network import data
 from sq2img.scene import load_scene
 
 torch.set_num_threads(1)
@@ -192,7 +192,7 @@ def test_conflicting_options(tmp_path, capsys):
 
 
 def test_example_point_clouds_read_as_documented():
-    from sq2img.decompose.inputs import read_objects
+    from sq2img.decompose.inputs.read import read_objects
 
     folder = Path(__file__).resolve().parents[1] / "examples" / "point_clouds"
     labelled, split = read_objects(folder / "living_room_labelled.ply")

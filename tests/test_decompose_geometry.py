@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from sq2img import superquadric
-from sq2img.decompose import data, geometry, metrics, refine, structure
-from sq2img.decompose.primitives import PrimitiveBatch
+from sq2img.decompose.fit import geometry, metrics, refine, structure
+from sq2img.decompose.fit.primitives import PrimitiveBatch
+from sq2img.decompose.network import data
 from sq2img.rotation import axis_angle_matrix
 
 torch.set_num_threads(1)
@@ -269,7 +270,7 @@ def test_lm_stops_early_once_no_object_improves():
 
 
 def test_principal_boxes_search_every_cloud_at_once_as_one_by_one():
-    from sq2img.decompose import boxfit
+    from sq2img.decompose.fit import boxfit
 
     rng = np.random.default_rng(3)
     half = np.array([0.4, 0.2, 0.05])

@@ -8,7 +8,7 @@ import torch
 import trimesh
 
 from sq2img.cli import main
-from sq2img.decompose.inputs import read_objects
+from sq2img.decompose.inputs.read import read_objects
 from sq2img.interop import export_scene
 from sq2img.scene import Primitive, Scene, SceneObject, load_scene
 

@@ -4,9 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from sq2img.decompose import DEFAULT_WEIGHTS, data, decompose_object, decompose_objects, geometry, load_model, losses
-from sq2img.decompose.model import SuperDec
-from sq2img.decompose.weights_io import save_weights
+from sq2img.decompose import DEFAULT_WEIGHTS, decompose_object, decompose_objects, load_model
+from sq2img.decompose.fit import geometry
+from sq2img.decompose.network import data, losses
+from sq2img.decompose.network.model import SuperDec
+from sq2img.decompose.network.weights_io import save_weights
 from sq2img.errors import Sq2imgError
 
 torch.set_num_threads(1)

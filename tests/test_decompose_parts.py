@@ -3,7 +3,7 @@
 import numpy as np
 import trimesh
 
-from sq2img.decompose.inputs import MIN_PART_POINTS, read_objects, sample_parts
+from sq2img.decompose.inputs.read import MIN_PART_POINTS, read_objects, sample_parts
 from sq2img.decompose.pipeline import decompose_scene
 
 

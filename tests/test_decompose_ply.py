@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from sq2img.decompose.inputs import _load_trimesh, read_labels, read_points
-from sq2img.decompose.ply import read_vertex_ply
+from sq2img.decompose.inputs.ply import read_vertex_ply
+from sq2img.decompose.inputs.read import _load_trimesh, read_labels, read_points
 
 _BINARY = {"binary_little_endian": "<", "binary_big_endian": ">"}
 

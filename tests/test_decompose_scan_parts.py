@@ -5,11 +5,11 @@ import numpy as np
 import torch
 import trimesh
 
-from sq2img.decompose.boxparts import box_parts, upright_frame
-from sq2img.decompose.inputs import ObjectCloud
-from sq2img.decompose.scan import decompose_clusters
-from sq2img.decompose.segment import remove_structure
-from sq2img.decompose.viewcheck import view_disagreement
+from sq2img.decompose.inputs.read import ObjectCloud
+from sq2img.decompose.scenes.boxparts import box_parts, upright_frame
+from sq2img.decompose.scenes.scan import decompose_clusters
+from sq2img.decompose.scenes.segment import remove_structure
+from sq2img.decompose.scenes.viewcheck import view_disagreement
 from sq2img.scene import Primitive
 
 torch.set_num_threads(1)

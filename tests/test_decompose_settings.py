@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from sq2img.decompose.primitives import PrimitiveBatch
+from sq2img.decompose.fit.primitives import PrimitiveBatch
 from sq2img.decompose.settings import PRESETS, DecomposeSettings
 from sq2img.errors import Sq2imgError
 
@@ -69,7 +69,7 @@ def test_settings_are_validated_once_and_errors_name_the_field():
 
 
 def test_batched_kmeans_starts_find_separated_clusters_and_cap_k_by_distinct_points():
-    from sq2img.decompose.kmeans import kmeans_starts
+    from sq2img.decompose.fit.kmeans import kmeans_starts
 
     generator = torch.Generator().manual_seed(0)
     centres = torch.tensor([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.3, 0.0]])
@@ -88,7 +88,7 @@ def test_batched_kmeans_starts_find_separated_clusters_and_cap_k_by_distinct_poi
 
 def test_kmeans_starts_on_the_objects_axes_are_boxes_in_that_frame():
     """kmeans_frame="object": every cluster's box on the given axes, with the given exponent."""
-    from sq2img.decompose.kmeans import kmeans_starts
+    from sq2img.decompose.fit.kmeans import kmeans_starts
 
     generator = torch.Generator().manual_seed(0)
     turn = torch.tensor([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]])

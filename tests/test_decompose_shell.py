@@ -8,7 +8,7 @@ import trimesh
 from sq2img import superquadric
 from sq2img.cli import main
 from sq2img.decompose import decompose_object
-from sq2img.decompose.segment import remove_structure
+from sq2img.decompose.scenes.segment import remove_structure
 from sq2img.scene import load_scene
 
 torch.set_num_threads(1)
@@ -141,9 +141,9 @@ def test_flat_slab_is_one_primitive():
 
 
 def test_coverage_counts_the_gap_between_two_tiles():
-    from sq2img.decompose.coverage import uncovered_share
+    from sq2img.decompose.fit.coverage import uncovered_share
+    from sq2img.decompose.fit.primitives import PrimitiveBatch
     from sq2img.decompose.pipeline import _best_rows
-    from sq2img.decompose.primitives import PrimitiveBatch
 
     rng = np.random.default_rng(3)
     points = torch.as_tensor(np.c_[rng.uniform(-0.45, 0.45, (2000, 2)), np.zeros(2000)])[None]

@@ -7,8 +7,8 @@ import pytest
 import torch
 from safetensors import safe_open
 
-from sq2img.decompose import train
-from sq2img.decompose.weights_io import DEFAULT_WEIGHTS, load_model
+from sq2img.decompose.network import train
+from sq2img.decompose.network.weights_io import DEFAULT_WEIGHTS, load_model
 
 
 @pytest.fixture
@@ -51,7 +51,7 @@ def test_training_resumes_and_exports(tmp_path, tiny_run, capsys):
 
 def _target_shard(folder, rng):
     """A shard like targets.py writes: views of one or two known superquadrics (no pipeline run)."""
-    from sq2img.decompose import data
+    from sq2img.decompose.network import data
 
     count, n = 3, 256
     shard = {
@@ -80,7 +80,8 @@ def _target_shard(folder, rng):
 
 
 def test_target_views_rotate_points_and_primitives_together(tmp_path):
-    from sq2img.decompose import geometry, targets
+    from sq2img.decompose.fit import geometry
+    from sq2img.decompose.network import targets
 
     _target_shard(tmp_path, np.random.default_rng(0))
     batch = targets.augmented_batch(targets.load_targets(tmp_path), 4, 128, np.random.default_rng(1))
@@ -106,7 +107,8 @@ def test_supervised_training_from_targets_runs_and_resumes(tmp_path, tiny_run):
 
 def test_generator_targets_are_exact_decompositions():
     """The generator's parts explain every point of their object, also in partial, noisy views."""
-    from sq2img.decompose import geometry, targets
+    from sq2img.decompose.fit import geometry
+    from sq2img.decompose.network import targets
 
     pool = targets.generator_targets(6, 512, seed=3)
     assert pool["active"].any(1).all() and (pool["active"].sum(1) <= targets.WIDTH).all()

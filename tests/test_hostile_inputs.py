@@ -43,7 +43,7 @@ def one_line_error(argv, capsys):
 
 
 def cloud(count=600, seed=0):
-    from sq2img.decompose import data
+    from sq2img.decompose.network import data
 
     rng = np.random.default_rng(seed)
     return data.sample_object(data.random_parts(rng, "table"), count, rng)[0]

@@ -122,7 +122,7 @@ def test_gl_converges_to_the_ray_caster_on_rotated_primitives(ray):
 
 
 def test_ray_caster_gauge_matches_the_inside_outside_function():
-    from sq2img.decompose.geometry import log_inside_outside
+    from sq2img.decompose.fit.geometry import log_inside_outside
     from sq2img.render.raycast import _gauge_log
 
     generator = torch.Generator().manual_seed(0)

@@ -394,9 +394,8 @@ class Workspace:
 
 def decompose_file(path, up="z"):
     """A scene decomposed from a point cloud or mesh file (as ``sq2img decompose`` does), with progress."""
-    from ..decompose.inputs import read_objects, usable_objects
-    from ..decompose.pipeline import decompose_scene
-    from ..decompose.settings import DecomposeSettings, preset_for
+    from ..decompose import DecomposeSettings, decompose_scene, read_objects, usable_objects
+    from ..decompose.settings import preset_for
 
     if up not in ("z", "y"):
         raise Sq2imgError(f"up axis must be z or y, got {str(up)[:10]!r}")

@@ -1,11 +1,18 @@
 """The ``sq2img decompose`` command (options are declared in :mod:`sq2img.cli.scenes`)."""
 
-from sq2img.decompose.inputs import read_objects, usable_objects
+import argparse
+from collections.abc import Callable
+
+from sq2img.decompose.inputs.read import read_objects, usable_objects
+from sq2img.decompose.scenes.scan import ScanSegmentation, decompose_clusters, segment_scan, with_shell
+from sq2img.decompose.settings import DecomposeSettings, preset_for
+from sq2img.devices import set_threads
 from sq2img.errors import Sq2imgError
 from sq2img.io import check_not_an_input, check_writable
+from sq2img.scene import save_scene
 
 
-def _say_segmentation(found, say):
+def _say_segmentation(found: ScanSegmentation, say: Callable[[str], object]) -> None:
     """One line on what ``--segment`` found: objects, and the shell planes or their absence."""
     names = [p.label for p in found.planes]
     if names:
@@ -15,11 +22,9 @@ def _say_segmentation(found, say):
     say(f"--segment: found {len(found.objects)} objects{planes}")
 
 
-def settings_from_args(args, objects, preset=None):
+def settings_from_args(args: argparse.Namespace, objects: int, preset: str | None = None) -> DecomposeSettings:
     """The :class:`DecomposeSettings` the flags ask for, for a run on ``objects`` objects (the one place
     flags map to settings); ``preset`` overrides the choice by the number of objects."""
-    from sq2img.decompose.settings import DecomposeSettings, preset_for
-
     changes = {"max_primitives": args.max_primitives}
     if args.network_views is not None:
         changes["network_views"] = args.network_views
@@ -29,7 +34,7 @@ def settings_from_args(args, objects, preset=None):
     return DecomposeSettings.preset(preset, **changes)
 
 
-def run(args, say=print):
+def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
     """Execute ``sq2img decompose`` for parsed ``args``; ``say`` prints one progress line.
 
     Returns
@@ -37,9 +42,7 @@ def run(args, say=print):
     int
         Exit status (0).
     """
-    from sq2img.decompose.pipeline import decompose_scene
-    from sq2img.devices import set_threads
-    from sq2img.scene import save_scene
+    from sq2img.decompose.pipeline import decompose_scene  # torch
 
     if args.segment and args.labels:
         raise Sq2imgError("--segment and --labels both given: use --labels when instances are known, else --segment")
@@ -59,8 +62,6 @@ def run(args, say=print):
     )
     runtime = dict(device=args.device, weights=args.weights, progress=True)
     if args.segment:
-        from sq2img.decompose.scan import decompose_clusters, segment_scan, with_shell
-
         found = segment_scan(objects[0].points, objects[0].normals, up=args.up, shell=not args.no_shell)
         _say_segmentation(found, say)
         objects = usable_objects(found.objects, args.input, say) if found.objects else []

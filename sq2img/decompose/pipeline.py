@@ -4,25 +4,36 @@ The public functions are re-exported by :mod:`sq2img.decompose`; see its docstri
 """
 
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
-from sq2img.decompose.boxfit import BOX_EXPONENT, one_box_fits, principal_boxes
-from sq2img.decompose.coverage import coverage_tolerance, uncovered_share
-from sq2img.decompose.geometry import axis_aligned_rotations
-from sq2img.decompose.kmeans import kmeans_starts
-from sq2img.decompose.metrics import chamfer_proxy
-from sq2img.decompose.primitives import Fit, PrimitiveBatch
-from sq2img.decompose.refine import levenberg_marquardt, radial_assignment
-from sq2img.decompose.settings import PRESETS, DecomposeSettings, preset_for
-from sq2img.decompose.structure import grow, prune
-from sq2img.decompose.weights_io import DEFAULT_WEIGHTS, load_model
+from sq2img import devices, superquadric
+from sq2img.camera import auto_camera, orbit_cameras
+from sq2img.decompose.fit.boxfit import BOX_EXPONENT, one_box_fits, principal_boxes
+from sq2img.decompose.fit.coverage import coverage_tolerance, uncovered_share
+from sq2img.decompose.fit.geometry import axis_aligned_rotations
+from sq2img.decompose.fit.kmeans import kmeans_starts
+from sq2img.decompose.fit.metrics import chamfer_proxy
+from sq2img.decompose.fit.primitives import Fit, PrimitiveBatch
+from sq2img.decompose.fit.refine import levenberg_marquardt, radial_assignment
+from sq2img.decompose.fit.structure import grow, prune
+from sq2img.decompose.inputs.read import ObjectCloud
+from sq2img.decompose.network.model import SuperDec
+from sq2img.decompose.network.weights_io import DEFAULT_WEIGHTS, load_model
+from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
+from sq2img.scene import Primitive, Scene, SceneObject
 
-_MODEL_CACHE = {}
+# How to run (not what to do: that is DecomposeSettings): the keyword arguments of decompose_objects
+# that decompose_scene and decompose_scan pass through.
+RUNTIME_OPTIONS = ("model", "weights", "device", "progress")
+_MODEL_CACHE: dict[tuple[str, str], SuperDec] = {}
 # Shape exponent of k-means starts on the object's box axes (kmeans_frame="object"): furniture
 # parts are mostly boxes.
 _OBJECT_FRAME_EXPONENT = 0.2
@@ -102,14 +113,13 @@ def resolve_device(device="auto"):
     ``"auto"`` (or ``None``) is cuda when available, else cpu: the decomposer is not tested on
     Apple MPS, so it is used only when asked for.
     """
-    from sq2img import devices
-
     if device in (None, "auto"):
         device = "cuda" if torch.cuda.is_available() else "cpu"
     return torch.device(devices.resolve_device(device))
 
 
-def _cached_model(weights, device):
+def cached_model(weights: str | Path | None, device: torch.device | str) -> SuperDec:
+    """The network of ``weights`` (default the shipped ones) on ``device``, loaded once per process."""
     key = (str(weights or DEFAULT_WEIGHTS), str(device))
     if key not in _MODEL_CACHE:
         _MODEL_CACHE[key] = load_model(weights, device)
@@ -161,8 +171,6 @@ def _network_predictions(model, batch, device, chunk=32):
 
 
 def _to_primitives(scale, exponents, rotation, translation, active, centre, factor):
-    from sq2img.scene import Primitive
-
     prims = []
     for j in np.flatnonzero(active):
         prims.append(
@@ -178,8 +186,6 @@ def _to_primitives(scale, exponents, rotation, translation, active, centre, fact
 
 def _assign_points(points, prims):
     """Index of the radially nearest primitive for every input point, (N,) int."""
-    from sq2img import superquadric
-
     if len(prims) == 1:
         return np.zeros(len(points), dtype=int)
     best = np.full(len(points), np.inf)
@@ -202,7 +208,7 @@ def _network_start(strategy, batch, model, device, cap, views):
     """The network's start (compacted) for a batch of objects, seen in ``views`` orientations.
 
     With ``views`` > 1 the network sees every object turned into each axis-aligned orientation
-    (:func:`~sq2img.decompose.geometry.axis_aligned_rotations`, one batch), and each object keeps
+    (:func:`~sq2img.decompose.fit.geometry.axis_aligned_rotations`, one batch), and each object keeps
     the orientation whose prediction, turned back, has the lowest L2 Chamfer proxy: the network
     was trained on upright objects, and meshes often come y-up or lying on a side.
     """
@@ -231,7 +237,7 @@ def _initial(strategy, batch, model, weights, device, cap, kmeans, views=1):
     network's orientations (:func:`_network_start`).
     """
     if strategy in ("network", "network-all"):
-        return _network_start(strategy, batch, model or _cached_model(weights, device), device, cap, views)
+        return _network_start(strategy, batch, model or cached_model(weights, device), device, cap, views)
     start = kmeans[strategy]  # "box" is a single principal box (growing adds the rest)
     active = start.active.clone()
     if cap is not None:
@@ -339,15 +345,6 @@ def _box_result(box, normalised, points, frame):
     return DecompositionResult(prims, points, np.ones(1), float(proxy[0]), centre, float(factor))
 
 
-def _settings(settings, overrides, objects=1):
-    """``settings`` (default: the preset for ``objects`` objects) with ``overrides`` applied."""
-    if settings is None:
-        settings = PRESETS[preset_for(objects)]
-    elif not isinstance(settings, DecomposeSettings):
-        raise Sq2imgError(f"decompose: settings={settings!r}: pass a DecomposeSettings (or keyword overrides)")
-    return settings.replace(**overrides) if overrides else settings
-
-
 def _clouds(clouds):
     """Finite (N, 3) float64 points of every cloud and its normalisation frame."""
     originals, frames = [], []
@@ -388,7 +385,7 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
     -------
     list of DecompositionResult
     """
-    settings = _settings(settings, overrides)
+    settings = resolve_settings(settings, overrides)
     runtime = dict(model=model, weights=weights, device=device, progress=progress)
     if settings.network_fallback is not None and len(settings.init) > 1 and "network" in settings.init:
         return _network_first(clouds, settings, runtime)
@@ -524,7 +521,7 @@ def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
 
     Parameters
     ----------
-    objects : sequence of sq2img.decompose.inputs.ObjectCloud
+    objects : sequence of sq2img.decompose.inputs.read.ObjectCloud
     up : {"z", "y"}
         Up axis of the data (used for the cameras).
     camera_count : int
@@ -545,20 +542,45 @@ def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
     sq2img.scene.Scene
         One SceneObject per input object that kept at least one primitive.
     """
-    from sq2img.scene import Scene, SceneObject
-
     objects = list(objects)
-    runtime = {k: options.pop(k) for k in ("model", "weights", "device", "progress") if k in options}
-    whole = _settings(settings, options, len(objects))
-    part = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives, **options)
-    primitives = _fitted_objects(objects, whole, part, runtime)
+    runtime, overrides = runtime_options(options)
+    whole = resolve_settings(settings, overrides, len(objects))
+    part = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives, **overrides)
+    primitives = fit_objects(objects, whole, part, **runtime)
     scene_objects = tuple(SceneObject(o.id, o.label, tuple(p)) for o, p in zip(objects, primitives, strict=True) if p)
     return framed(Scene(objects=scene_objects, up=up), camera_count)
 
 
-def _fitted_objects(objects, whole, part, runtime):
-    """Primitives (list per object) of ``objects``: with ``whole`` settings, or part by part with
-    ``part`` settings where an object's input tells its parts apart (``ObjectCloud.parts``)."""
+def runtime_options(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``options`` split into the runtime ones (:data:`RUNTIME_OPTIONS`: how to run, for
+    :func:`decompose_objects`) and the rest (:class:`DecomposeSettings` field overrides)."""
+    runtime = {k: v for k, v in options.items() if k in RUNTIME_OPTIONS}
+    return runtime, {k: v for k, v in options.items() if k not in RUNTIME_OPTIONS}
+
+
+def fit_objects(
+    objects: Sequence[ObjectCloud], whole: DecomposeSettings, part: DecomposeSettings, **runtime: Any
+) -> list[list[Primitive]]:
+    """The primitives of each object, fitted whole or part by part.
+
+    Parameters
+    ----------
+    objects : sequence of sq2img.decompose.inputs.read.ObjectCloud
+    whole : DecomposeSettings
+        For objects fitted whole.
+    part : DecomposeSettings
+        For each part of an object whose input tells its parts apart (``ObjectCloud.parts``: the
+        separate surfaces of a mesh node, or box parts of a scan's cluster); its primitives are the
+        union of its parts'.
+    **runtime
+        :data:`RUNTIME_OPTIONS` of :func:`decompose_objects` (``model``, ``weights``, ``device``,
+        ``progress``).
+
+    Returns
+    -------
+    list of list of sq2img.scene.Primitive
+        One list per object, in order (empty where nothing was kept).
+    """
     primitives = [[] for _ in objects]
     wholes = [k for k, o in enumerate(objects) if getattr(o, "parts", None) is None]
     pieces = [(k, v) for k, o in enumerate(objects) if k not in wholes for v in np.unique(o.parts)]
@@ -575,8 +597,6 @@ def _fitted_objects(objects, whole, part, runtime):
 
 def framed(scene, camera_count=4):
     """``scene`` with an ``"auto"`` camera and ``camera_count`` orbit cameras framing all its objects."""
-    from sq2img.camera import auto_camera, orbit_cameras
-
     if not scene.objects:
         return scene
     bounds = scene.bounds()

@@ -6,6 +6,7 @@ in one place (:mod:`sq2img.decompose.command`).
 
 import re
 from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
 
 from sq2img.errors import Sq2imgError
 
@@ -80,16 +81,16 @@ class DecomposeSettings:
         x100 0.40 to 0.12 on procedural objects in random axis-aligned orientations (0.10 with
         24, at 4x its cost).
     one_box : bool
-        First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
+        First test the one-box hypothesis (:func:`sq2img.decompose.fit.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
     kmeans_frame : {"cluster", "object"}
         Axes of the k-means starts' primitives: each cluster's principal axes with exponents 0.5
-        (``"cluster"``), or the object's own smallest box (:func:`sq2img.decompose.boxfit.principal_box`)
+        (``"cluster"``), or the object's own smallest box (:func:`sq2img.decompose.fit.boxfit.principal_box`)
         for all of them with box-like exponents 0.2 (``"object"``: the parts of furniture are
         boxes aligned with the piece, and a start tilted per cluster stays tilted).
     coverage_weight : float
         The choice between starts raises each proxy by this factor times the share of points no
-        primitive comes near (:mod:`sq2img.decompose.coverage`), so a fit with gaps loses; 0 turns
+        primitive comes near (:mod:`sq2img.decompose.fit.coverage`), so a fit with gaps loses; 0 turns
         it off. Tuned on the procedural set only (``benchmarks/tune_coverage.py``).
     seed : int
         Seed of the subsampling and of k-means.
@@ -234,7 +235,7 @@ PRESETS = {
         polish_iterations=0,
     ),
 }
-# One box-like part cut from a scan's cluster (sq2img.decompose.boxparts): the "part" preset with
+# One box-like part cut from a scan's cluster (sq2img.decompose.scenes.boxparts): the "part" preset with
 # 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7,
 # benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
 # in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
@@ -242,6 +243,23 @@ PRESETS = {
 PRESETS["scan-part"] = PRESETS["part"].replace(iterations=5)
 
 
-def preset_for(objects):
+def preset_for(objects: int) -> str:
     """The preset's name for a run on ``objects`` objects: ``"default"`` for one, else ``"large-scene"``."""
     return "default" if objects <= 1 else "large-scene"
+
+
+def resolve_settings(
+    settings: DecomposeSettings | None, overrides: dict[str, Any] | None = None, objects: int = 1
+) -> DecomposeSettings:
+    """``settings`` (default: the preset for ``objects`` objects) with the field ``overrides`` applied.
+
+    Raises
+    ------
+    Sq2imgError
+        When ``settings`` is not a :class:`DecomposeSettings` (or an override is not a field).
+    """
+    if settings is None:
+        settings = PRESETS[preset_for(objects)]
+    elif not isinstance(settings, DecomposeSettings):
+        raise Sq2imgError(f"decompose: settings={settings!r}: pass a DecomposeSettings (or keyword overrides)")
+    return settings.replace(**overrides) if overrides else settings

@@ -21,13 +21,13 @@ GOLDEN_STEPS = 24
 ROOT_STEPS = 12  # Illinois steps: float32 depths equal those of 40 steps
 CHUNK = 1 << 17  # ray-primitive pairs per batch
 _INV_PHI = (5**0.5 - 1) / 2
-_TINY = 1e-12  # floor of |x| / scale before the log, as in sq2img.decompose.geometry
+_TINY = 1e-12  # floor of |x| / scale before the log, as in sq2img.decompose.fit.geometry
 
 
 def _gauge_log(points, scale, exponents):
     """``(e1 / 2) log F``: negative inside, 0 on the surface, positive outside; (..., 3) -> (...).
 
-    F as in :func:`sq2img.decompose.geometry.log_inside_outside` (Eq. 1, in log space so small
+    F as in :func:`sq2img.decompose.fit.geometry.log_inside_outside` (Eq. 1, in log space so small
     exponents cannot overflow), written with pairwise ``logaddexp``: this is the ray caster's inner
     loop, and that is about twice as fast as stacking for ``logsumexp``.
     """

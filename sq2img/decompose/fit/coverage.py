@@ -1,13 +1,13 @@
 """Coverage of a cloud by a fit: the share of points no primitive comes near (the gaps of a fit).
 
-The Chamfer proxy (:func:`sq2img.decompose.metrics.chamfer_proxy`) averages squared distances, so a
+The Chamfer proxy (:func:`sq2img.decompose.fit.metrics.chamfer_proxy`) averages squared distances, so a
 fit of six tiles with thin gaps between them can score as well as one slab. The gaps are what a
 depth image shows (holes), so the choice between fits also counts the points left uncovered.
 """
 
 import torch
 
-from sq2img.decompose import geometry
+from sq2img.decompose.fit import geometry
 
 
 def coverage_tolerance(points, factor=2.0, floor=0.01):
@@ -38,7 +38,7 @@ def uncovered_share(points, primitives, tolerance):
     Parameters
     ----------
     points : (B, N, 3) torch.Tensor
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
     tolerance : (B,) torch.Tensor
 
     Returns

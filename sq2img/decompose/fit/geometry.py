@@ -9,6 +9,7 @@ The inside-outside function is evaluated in log space: with exponents down to 0.
 ``2 / 0.1 = 20``, which overflows float32 for points a few scales away from the primitive.
 """
 
+import itertools
 import math
 
 import torch
@@ -241,8 +242,6 @@ def axis_aligned_rotations(count, dtype=torch.float32):
     -------
     (count, 3, 3) torch.Tensor
     """
-    import itertools
-
     cube = []
     for perm in itertools.permutations(range(3)):
         for signs in itertools.product((1.0, -1.0), repeat=3):

@@ -7,7 +7,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-from sq2img.decompose.model import SuperDec
+from sq2img.decompose.network.model import SuperDec
 from sq2img.errors import Sq2imgError
 from sq2img.io import atomic_path
 
@@ -53,7 +53,7 @@ def load_model(path=None, device="cpu"):
     if not path.is_file():
         raise Sq2imgError(
             f"decomposer weights not found: {path}: reinstall sq2img or train them"
-            " with python -m sq2img.decompose.train"
+            " with python -m sq2img.decompose.network.train"
         )
     try:
         with safe_open(str(path), framework="pt", device="cpu") as handle:

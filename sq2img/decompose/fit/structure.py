@@ -1,23 +1,23 @@
 """Changing how many primitives a fit has: growing them where the fit is poor, pruning unneeded ones.
 
 Both alternate structural changes with short batched Levenberg-Marquardt runs
-(:func:`sq2img.decompose.refine.levenberg_marquardt`) and judge every change with the L2 Chamfer
-proxy of :mod:`sq2img.decompose.metrics`, so a round that makes an object worse is not kept.
+(:func:`sq2img.decompose.fit.refine.levenberg_marquardt`) and judge every change with the L2 Chamfer
+proxy of :mod:`sq2img.decompose.fit.metrics`, so a round that makes an object worse is not kept.
 """
 
 import numpy as np
 import torch
 
-from sq2img.decompose import geometry
-from sq2img.decompose.metrics import (
+from sq2img.decompose.fit import geometry
+from sq2img.decompose.fit.metrics import (
     chamfer_proxy,
     fit_distances,
     primitive_distances,
     proxy_from_distances,
     samples_and_normals,
 )
-from sq2img.decompose.primitives import Fit
-from sq2img.decompose.refine import levenberg_marquardt
+from sq2img.decompose.fit.primitives import Fit
+from sq2img.decompose.fit.refine import levenberg_marquardt
 
 
 def removal_costs(points, primitives, valid, directions):
@@ -76,7 +76,7 @@ def prune(
 
     Returns
     -------
-    sq2img.decompose.primitives.Fit
+    sq2img.decompose.fit.primitives.Fit
     """
     b, n, _ = points.shape
     valid = torch.ones(b, n, dtype=torch.bool, device=points.device) if valid is None else valid
@@ -211,7 +211,7 @@ def grow(
 
     Returns
     -------
-    sq2img.decompose.primitives.Fit
+    sq2img.decompose.fit.primitives.Fit
     """
     b, n, _ = points.shape
     valid = torch.ones(b, n, dtype=torch.bool, device=points.device) if valid is None else valid

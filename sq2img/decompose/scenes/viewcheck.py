@@ -12,6 +12,9 @@ of points, pixels a few point spacings wide so that the scan's own gaps do not s
 
 import numpy as np
 
+from sq2img import superquadric
+from sq2img.decompose.scenes.segment import point_spacing
+
 # Surface samples per pixel area of the fit's z-buffer (dense enough to leave no sampling holes).
 _SAMPLES_PER_PIXEL = 6.0
 _MAX_SAMPLES = 20000
@@ -30,8 +33,6 @@ def _views(up):
 def fit_samples(primitives, pixel, seed=0):
     """Surface samples (M, 3) of ``primitives`` (sq2img.scene.Primitive), about ``_SAMPLES_PER_PIXEL``
     per ``pixel`` x ``pixel`` of their area (input units)."""
-    from sq2img import superquadric
-
     rng = np.random.default_rng(seed)
     samples = []
     for prim in primitives:
@@ -74,8 +75,6 @@ def view_disagreement(points, primitives, up=(0.0, 0.0, 1.0), pixel=None, tolera
         Disagreeing pixels (one covered, the other not, or depths more than ``tolerance`` apart)
         over the pixels either covers, summed over the views; 1.0 for an empty fit.
     """
-    from sq2img.decompose.segment import point_spacing
-
     points = np.asarray(points, dtype=np.float64)
     if not primitives:
         return 1.0

@@ -12,7 +12,7 @@ import math
 
 import torch
 
-from sq2img.decompose.primitives import PrimitiveBatch
+from sq2img.decompose.fit.primitives import PrimitiveBatch
 
 _MIN_SCALE = 0.01
 

@@ -9,11 +9,12 @@ Distances scale with the cloud's own point spacing; only the smallest extent of 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def point_spacing(points, sample=2000, seed=0):
     """Median distance from a point to its nearest neighbour (input units), on a subsample."""
+    from scipy.spatial import cKDTree
+
     rng = np.random.default_rng(seed)
     pick = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
     dist, _ = cKDTree(points).query(pick, k=2)

@@ -1,18 +1,27 @@
 """A scene from an unlabelled scan: the room shell from its planes, objects from its clusters.
 
-:func:`segment_scan` splits the cloud with :func:`sq2img.decompose.segment.segment_scene` and,
+:func:`segment_scan` splits the cloud with :func:`sq2img.decompose.scenes.segment.segment_scene` and,
 with ``shell=True``, turns the floor, ceiling and walls into thin boxes (:mod:`.shell`), so that a
 depth image rendered from inside the room sees a room, not objects floating in a void;
 :func:`decompose_scan` also decomposes the clusters and assembles the scene.
 """
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from sq2img.camera import UP_VECTORS
+from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
+from sq2img.decompose.scenes.boxparts import box_parts
+from sq2img.decompose.scenes.segment import Plane, point_spacing, segment_scene
+from sq2img.decompose.scenes.shell import shell_objects
+from sq2img.decompose.scenes.viewcheck import view_disagreement
+from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
-
-UP_VECTORS = {"z": (0.0, 0.0, 1.0), "y": (0.0, 1.0, 0.0)}
+from sq2img.scene import Scene, SceneObject
 
 
 @dataclass
@@ -21,20 +30,27 @@ class ScanSegmentation:
 
     Attributes
     ----------
-    objects : list of sq2img.decompose.inputs.ObjectCloud
+    objects : list of sq2img.decompose.inputs.read.ObjectCloud
         One per cluster (``object_0``, ``object_1``... by decreasing size), to decompose.
     shell : list of sq2img.scene.SceneObject
         ``floor``, ``ceiling``, ``wall_0``... boxes (empty with ``shell=False``).
-    planes : list of sq2img.decompose.segment.Plane
+    planes : list of sq2img.decompose.scenes.segment.Plane
         The structural planes found (also when the shell is not kept).
     """
 
-    objects: list
-    shell: list
-    planes: list
+    objects: list[ObjectCloud]
+    shell: list[SceneObject]
+    planes: list[Plane]
 
 
-def segment_scan(points, normals=None, up="z", shell=True, min_points=30, seed=0):
+def segment_scan(
+    points: ArrayLike,
+    normals: ArrayLike | None = None,
+    up: str = "z",
+    shell: bool = True,
+    min_points: int = 30,
+    seed: int = 0,
+) -> ScanSegmentation:
     """Split a scene cloud without instance labels into the room shell and object clouds.
 
     Parameters
@@ -58,10 +74,6 @@ def segment_scan(points, normals=None, up="z", shell=True, min_points=30, seed=0
     Sq2imgError
         When neither a shell plane nor an object is found.
     """
-    from sq2img.decompose.inputs import split_by_labels
-    from sq2img.decompose.segment import segment_scene
-    from sq2img.decompose.shell import shell_objects
-
     if up not in UP_VECTORS:
         raise Sq2imgError(f"segment_scan: up={up!r}: use 'z' or 'y'")
     points = np.asarray(points, dtype=np.float64)
@@ -74,20 +86,28 @@ def segment_scan(points, normals=None, up="z", shell=True, min_points=30, seed=0
     return ScanSegmentation(found, room, planes)
 
 
-def decompose_clusters(objects, up="z", settings=None, parts=True, part_tolerance=1.25, part_settings=None, **options):
+def decompose_clusters(
+    objects: list[ObjectCloud],
+    up: str = "z",
+    settings: DecomposeSettings | None = None,
+    parts: bool = True,
+    part_tolerance: float = 1.25,
+    part_settings: DecomposeSettings | None = None,
+    **options: Any,
+) -> Scene:
     """The scene (no cameras) of a scan's clusters, each fitted whole and, with ``parts``, as box parts.
 
     A cluster is fitted whole with ``settings`` and also cut into box-like parts
-    (:func:`sq2img.decompose.boxparts.box_parts`, upright, within ``part_tolerance`` point spacings)
+    (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point spacings)
     fitted part by part (``part_settings``, as a mesh node's surfaces are); each keeps the
     fit whose depth, seen from its four sides and from above, disagrees with its points' less
-    (:func:`sq2img.decompose.viewcheck.view_disagreement`; the Chamfer proxy prefers a pile of
+    (:func:`sq2img.decompose.scenes.viewcheck.view_disagreement`; the Chamfer proxy prefers a pile of
     rounded tiles that a depth image shows wrong): parts for furniture (a bed's frame, mattress
     and headboard), the whole fit for a round cluster (a plant) that no cut makes boxes.
 
     Parameters
     ----------
-    objects : list of sq2img.decompose.inputs.ObjectCloud
+    objects : list of sq2img.decompose.inputs.read.ObjectCloud
     up : {"z", "y"}
     settings : sq2img.decompose.settings.DecomposeSettings, optional
         For the whole fits (default the ``"large-scene"`` preset).
@@ -105,26 +125,19 @@ def decompose_clusters(objects, up="z", settings=None, parts=True, part_toleranc
     sq2img.scene.Scene
         One object per cluster that kept a primitive (its id and label), no cameras.
     """
-    from dataclasses import replace
+    from sq2img.decompose.pipeline import fit_objects, runtime_options  # torch
 
-    from sq2img.decompose.boxparts import box_parts
-    from sq2img.decompose.pipeline import _fitted_objects, _settings
-    from sq2img.decompose.segment import point_spacing
-    from sq2img.decompose.settings import PRESETS
-    from sq2img.decompose.viewcheck import view_disagreement
-    from sq2img.scene import Scene, SceneObject
-
-    runtime = {k: options.pop(k) for k in ("model", "weights", "device", "progress") if k in options}
-    whole = _settings(PRESETS["large-scene"] if settings is None else settings, options)
+    runtime, overrides = runtime_options(options)
+    whole = resolve_settings(PRESETS["large-scene"] if settings is None else settings, overrides)
     part = PRESETS["scan-part"] if part_settings is None else part_settings
     part = part.replace(refine=whole.refine, max_primitives=whole.max_primitives)
-    fits = _fitted_objects(objects, whole, part, runtime) if objects else []
-    pieces = []
+    fits = fit_objects(objects, whole, part, **runtime) if objects else []
+    pieces: list[ObjectCloud | None] = []
     for o in objects if parts else []:
         labels = box_parts(o.points, part_tolerance * point_spacing(o.points), up=UP_VECTORS[up])
         pieces.append(replace(o, parts=labels) if labels.max() > 0 else None)
     cut = [k for k, o in enumerate(pieces) if o is not None]
-    for k, fit in zip(cut, _fitted_objects([pieces[k] for k in cut], whole, part, runtime), strict=True):
+    for k, fit in zip(cut, fit_objects([p for p in pieces if p is not None], whole, part, **runtime), strict=True):
         score = [view_disagreement(objects[k].points, f, UP_VECTORS[up]) for f in (fit, fits[k])]
         if fit and score[0] < score[1]:
             fits[k] = fit
@@ -132,14 +145,23 @@ def decompose_clusters(objects, up="z", settings=None, parts=True, part_toleranc
     return Scene(objects=tuple(kept), up=up)
 
 
-def with_shell(scene, shell, camera_count=4):
+def with_shell(scene: Scene, shell: Sequence[SceneObject], camera_count: int = 4) -> Scene:
     """``scene`` with the ``shell`` objects first and cameras framing the whole room."""
-    from sq2img.decompose.pipeline import framed
+    from sq2img.decompose.pipeline import framed  # torch
 
     return framed(scene.replace(objects=tuple(shell) + tuple(scene.objects)), camera_count)
 
 
-def decompose_scan(points, normals=None, up="z", shell=True, camera_count=4, settings=None, parts=True, **options):
+def decompose_scan(
+    points: ArrayLike,
+    normals: ArrayLike | None = None,
+    up: str = "z",
+    shell: bool = True,
+    camera_count: int = 4,
+    settings: DecomposeSettings | None = None,
+    parts: bool = True,
+    **options: Any,
+) -> tuple[Scene, ScanSegmentation]:
     """Segment and decompose a scene cloud without instance labels.
 
     Parameters

@@ -1,7 +1,7 @@
 """Training targets for the network: the full pipeline's best fits of procedural objects.
 
-``python -m sq2img.decompose.targets --out DIR --count N`` draws procedural objects
-(:mod:`sq2img.decompose.data`), takes one augmented view of each (rotation, tilt, noise, uneven
+``python -m sq2img.decompose.network.targets --out DIR --count N`` draws procedural objects
+(:mod:`sq2img.decompose.network.data`), takes one augmented view of each (rotation, tilt, noise, uneven
 density, partial views), decomposes it with the library default (network and k-means starts, LM,
 growing, pruning, the best L2 Chamfer proxy kept, polish) and writes shards
 ``DIR/targets_<index>.npz`` of
@@ -78,7 +78,7 @@ def fit_views(points_list, seed=0, **settings):
 
 def make_shard(index, size, points, seed):
     """Targets of ``size`` procedural views; shard ``index`` always draws the same objects."""
-    from sq2img.decompose import data
+    from sq2img.decompose.network import data
 
     rng = np.random.default_rng([seed, index])
     views = []
@@ -99,7 +99,9 @@ def load_targets(folder):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sq2img.decompose.targets", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m sq2img.decompose.network.targets", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", required=True, help="folder of the shards")
     parser.add_argument("--count", type=int, default=2000, help="views in all")
     parser.add_argument("--shard", type=int, default=8, help="views per shard (decomposed in one batch)")
@@ -210,7 +212,7 @@ def augmented_batch(targets, size, count, rng, partial_prob=0.0, noise_max=0.0):
 def generator_targets(count, points, seed):
     """Targets (as :func:`load_targets`) of procedural objects whose primitives are the generator's own.
 
-    A procedural object is a union of superquadrics (:func:`sq2img.decompose.data.random_parts`),
+    A procedural object is a union of superquadrics (:func:`sq2img.decompose.network.data.random_parts`),
     so its parts are an exact decomposition of its points, better than any fit and free to
     compute. Each object is sampled area-uniformly on its outer surface with every point's part,
     normalised as the pipeline does; parts with under 1 % of the points (buried) are dropped with
@@ -225,7 +227,7 @@ def generator_targets(count, points, seed):
     seed : int
         Generator seed (the real evaluation objects are never read).
     """
-    from sq2img.decompose import data
+    from sq2img.decompose.network import data
 
     rng = np.random.default_rng(seed)
     out = {**_empty_targets(count, points), "normals": np.zeros((count, points, 3), np.float32)}

@@ -1,13 +1,13 @@
 """Training of the SuperDec network on procedural objects: self-supervised, optionally supervised by the optimiser.
 
-Run ``python -m sq2img.decompose.train --out DIR``. Training resumes from
+Run ``python -m sq2img.decompose.network.train --out DIR``. Training resumes from
 ``DIR/checkpoint.safetensors`` when it exists, logs every term of the loss, and ``--export
 FILE.safetensors`` writes the weights that :func:`sq2img.decompose.load_model` reads.
 ``--minutes`` stops (with a checkpoint) once a wall-clock budget is spent.
 
-With ``--targets DIR`` (shards of :mod:`sq2img.decompose.targets`: the full pipeline's fits of
+With ``--targets DIR`` (shards of :mod:`sq2img.decompose.network.targets`: the full pipeline's fits of
 procedural views) every batch is made of those views, exactly rotated and renormalised, and the
-loss adds the supervised term of :func:`sq2img.decompose.losses.supervised_loss` (Hungarian-matched
+loss adds the supervised term of :func:`sq2img.decompose.network.losses.supervised_loss` (Hungarian-matched
 primitive parameters, the point-to-primitive assignment, existence) to the paper's losses; new
 shards are picked up at every checkpoint, so the targets can be generated while training runs.
 ``--generator-targets N`` supervises the same way with the procedural generator's own parts of
@@ -29,14 +29,17 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from tqdm import tqdm
 
-from sq2img.decompose import data, geometry, losses, targets
-from sq2img.decompose.model import SuperDec
-from sq2img.decompose.weights_io import load_model, save_weights
+from sq2img.decompose.fit import geometry
+from sq2img.decompose.network import data, losses, targets
+from sq2img.decompose.network.model import SuperDec
+from sq2img.decompose.network.weights_io import load_model, save_weights
 from sq2img.io import atomic_path
 
 
 def _parse(argv):
-    parser = argparse.ArgumentParser(prog="python -m sq2img.decompose.train", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m sq2img.decompose.network.train", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", default="/tmp/sq2img_superdec", help="checkpoint and log folder")
     parser.add_argument("--steps", type=int, default=6000, help="total optimisation steps")
     parser.add_argument("--minutes", type=float, default=None, help="stop after this wall-clock budget")
@@ -53,7 +56,9 @@ def _parse(argv):
     parser.add_argument("--checkpoint-every", type=int, default=200)
     parser.add_argument("--log-every", type=int, default=25)
     parser.add_argument("--export", default=None, help="write the weights to this .safetensors file and exit")
-    parser.add_argument("--targets", default=None, help="folder of target shards (python -m sq2img.decompose.targets)")
+    parser.add_argument(
+        "--targets", default=None, help="folder of target shards (python -m sq2img.decompose.network.targets)"
+    )
     parser.add_argument(
         "--generator-targets",
         type=int,

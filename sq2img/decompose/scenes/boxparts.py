@@ -13,7 +13,7 @@ not depth.
 
 import numpy as np
 
-from sq2img.decompose.boxfit import box_surface_distance, principal_box
+from sq2img.decompose.fit.boxfit import box_surface_distance, principal_box
 
 # Turns about the up axis tried for an upright piece's box (1 degree steps over a quarter turn).
 _TURNS = np.radians(np.arange(0, 90))

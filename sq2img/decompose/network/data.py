@@ -13,7 +13,7 @@ import math
 import numpy as np
 import torch
 
-from sq2img.decompose import geometry
+from sq2img.decompose.fit import geometry
 
 FURNITURE = ("table", "chair", "sofa", "shelf", "lamp", "plant", "bed", "cabinet")
 # Rounded, organic objects (issue 13: the network under-segmented animals and vessels it never saw).

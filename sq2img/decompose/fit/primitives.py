@@ -46,7 +46,7 @@ class PrimitiveBatch:
 
     @classmethod
     def from_prediction(cls, prediction, active=None):
-        """The batch of a :class:`sq2img.decompose.model.SuperDec` output (every query active by default)."""
+        """The batch of a :class:`sq2img.decompose.network.model.SuperDec` output (every query active by default)."""
         exist = prediction["exist"]
         return cls(
             prediction["scale"],
@@ -188,7 +188,7 @@ class Fit:
     ----------
     primitives : PrimitiveBatch
     chamfer : (B,) torch.Tensor
-        L2 Chamfer proxy of the fit (:func:`sq2img.decompose.metrics.chamfer_proxy`).
+        L2 Chamfer proxy of the fit (:func:`sq2img.decompose.fit.metrics.chamfer_proxy`).
     start_chamfer : (B,) torch.Tensor or None
         The proxy of the start it was refined from.
     label : (B, N) torch.LongTensor or None

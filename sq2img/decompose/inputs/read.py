@@ -27,7 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sq2img.decompose.ply import read_vertex_ply
+from sq2img.camera import gltf_from_scene
+from sq2img.decompose.inputs.label_names import NAME_PROPERTIES, decode_strings, instance_names, read_label_names
+from sq2img.decompose.inputs.ply import read_vertex_ply
 from sq2img.errors import Sq2imgError
 from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS
 
@@ -240,8 +242,6 @@ def read_points(path, count=4096, seed=0):
 
 def _point_labels(props):
     """Instance values and per-point names (each (N,) or None) from PLY vertex properties."""
-    from sq2img.decompose.label_names import NAME_PROPERTIES, decode_strings
-
     names = next((s for k in NAME_PROPERTIES if k in props for s in [decode_strings(props[k])] if s is not None), None)
     numeric = [k for k in LABEL_PROPERTIES if k in props and decode_strings(props[k]) is None]
     labels = props[numeric[0]].reshape(-1) if numeric else names
@@ -399,7 +399,7 @@ def _mesh_scene_objects(path, scene, total_points, seed):
 def split_by_labels(points, normals, labels, min_points=1, names=None):
     """One ObjectCloud per distinct label value.
 
-    A value named in ``names`` (value -> name, see :mod:`sq2img.decompose.label_names`) gets that
+    A value named in ``names`` (value -> name, see :mod:`sq2img.decompose.inputs.label_names`) gets that
     name as id (``sofa``, ``sofa_2`` for a second) and as label (``Chair.001`` -> ``chair``); the
     others are ``object_<value>`` with label ``object``.
     """
@@ -473,11 +473,11 @@ def read_objects(path, labels_path=None, as_object=False, total_points=65536, se
         Points shared among the nodes of a mesh scene.
     seed : int
     label_names : str or Path, optional
-        Instance id -> name file (:func:`sq2img.decompose.label_names.read_label_names`); names in
+        Instance id -> name file (:func:`sq2img.decompose.inputs.label_names.read_label_names`); names in
         the file itself (a string ``label`` property) are used too.
     up : {"z", "y"}
         Up axis of the scene to build. glTF files (+Y up, metres) are turned into that frame (the
-        inverse of :func:`sq2img.interop.gltf_from_scene`); other formats fix no frame and are read
+        inverse of :func:`sq2img.camera.gltf_from_scene`); other formats fix no frame and are read
         as they are.
 
     Returns
@@ -494,8 +494,6 @@ def read_objects(path, labels_path=None, as_object=False, total_points=65536, se
 
 def _from_gltf(obj, up):
     """``obj`` read from a glTF file (+Y up, metres) in the frame of a scene with up axis ``up``."""
-    from sq2img.interop import gltf_from_scene
-
     rotation = gltf_from_scene(up)[:3, :3].T  # a rotation: its inverse is its transpose
     normals = None if obj.normals is None else obj.normals @ rotation.T
     return dataclasses.replace(obj, points=obj.points @ rotation.T, normals=normals)  # the rest as read
@@ -513,8 +511,6 @@ def _read_objects(path, labels_path, as_object, total_points, seed, label_names)
         loaded = _load_trimesh(path)
         if isinstance(loaded, trimesh.Scene) and len(loaded.graph.nodes_geometry) > 1:
             return _mesh_scene_objects(path, loaded, total_points, seed), True
-    from sq2img.decompose.label_names import instance_names, read_label_names
-
     points, normals, own_labels, point_names = _read_cloud(path, seed=seed)
     mapping = read_label_names(label_names) if label_names is not None else None
     if labels_path is not None:

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from sq2img.decompose import geometry
+from sq2img.decompose.fit import geometry
 
 DEFAULT_CONFIG = {
     "primitives": 16,

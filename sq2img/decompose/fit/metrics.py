@@ -10,7 +10,7 @@ neighbours come from k-d trees (scipy), on a GPU from dense distance matrices.
 import numpy as np
 import torch
 
-from sq2img.decompose import geometry
+from sq2img.decompose.fit import geometry
 
 PROXY_SAMPLES = 128
 
@@ -198,7 +198,7 @@ def fit_distances(points, primitives, valid=None, directions=None):
     Parameters
     ----------
     points : (B, N, 3) torch.Tensor
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
     valid : (B, N) bool torch.Tensor, optional
     directions : (K, 3) torch.Tensor, optional
         Sampling directions (default: :data:`PROXY_SAMPLES` Fibonacci directions).
@@ -222,7 +222,7 @@ def chamfer_proxy(points, primitives, valid=None, directions=None, active=None):
     ----------
     points : (B, N, 3) torch.Tensor
         Normalised points.
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
     valid : (B, N) bool torch.Tensor, optional
         False for padding points.
     directions : (K, 3) torch.Tensor, optional

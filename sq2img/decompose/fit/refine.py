@@ -26,9 +26,9 @@ and never worse than the input.
 
 import torch
 
-from sq2img.decompose import geometry
-from sq2img.decompose.metrics import PROXY_SAMPLES, chamfer_proxy, mutual_nearest
-from sq2img.decompose.primitives import Fit
+from sq2img.decompose.fit import geometry
+from sq2img.decompose.fit.metrics import PROXY_SAMPLES, chamfer_proxy, mutual_nearest
+from sq2img.decompose.fit.primitives import Fit
 
 _E_LOW, _E_HIGH = 0.1, 1.9
 _S_LOW, _S_HIGH = 2e-3, 1.0
@@ -56,7 +56,7 @@ def radial_assignment(points, primitives, active=None):
     Parameters
     ----------
     points : (B, N, 3) torch.Tensor
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
     active : (B, P) bool torch.Tensor, optional
         Primitives allowed to take points (at least one per object; default ``primitives.active``).
 
@@ -326,7 +326,7 @@ def levenberg_marquardt(
     ----------
     points : (B, N, 3) torch.Tensor
         Normalised input points (padding allowed, see ``valid``).
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
         The start; only its active primitives are refined, the others are left untouched and take
         no points. Its ``assignment`` (e.g. the network's), when given, is the initial
         point-to-primitive assignment; else the radial-distance one. Exponents are kept in
@@ -352,7 +352,7 @@ def levenberg_marquardt(
 
     Returns
     -------
-    sq2img.decompose.primitives.Fit
+    sq2img.decompose.fit.primitives.Fit
         The refined primitives (same shapes; primitives left without points are deactivated; no
         assignment), their proxy ``chamfer`` and the start's ``start_chamfer`` (B,), and the final
         point-to-primitive ``label`` (B, N).

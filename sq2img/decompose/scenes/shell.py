@@ -1,4 +1,4 @@
-"""The room shell: structural planes of a scan (:class:`sq2img.decompose.segment.Plane`) as thin boxes.
+"""The room shell: structural planes of a scan (:class:`sq2img.decompose.scenes.segment.Plane`) as thin boxes.
 
 Each plane becomes ONE box-like superquadric (exponents 0.05) whose inner face lies on the plane:
 it spans its inliers' extent along the plane's principal in-plane axes (a wall's axes are its
@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sq2img.decompose.segment import core_plane
+from sq2img.decompose.scenes.segment import core_plane
+from sq2img.scene import Primitive, SceneObject
 
 SHELL_LABELS = ("floor", "ceiling", "wall")
 # Near-sharp edges: with 0.1 the rounding of a 2.5 m wall's ends (power 2 / 0.1) still cut the corner of a joint.
@@ -53,8 +54,6 @@ class ShellBox:
 
     def primitive(self):
         """The box as a :class:`sq2img.scene.Primitive` (scale along u, v, normal)."""
-        from sq2img.scene import Primitive
-
         mid = self.extents.mean(1)
         half = 0.5 * (self.extents[:, 1] - self.extents[:, 0])
         centre = self.origin + mid @ self.axes - 0.5 * self.thickness * self.normal
@@ -83,7 +82,7 @@ def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, hi
     ----------
     points : (N, 3) ndarray
         The whole cloud (``plane.inliers`` index into it).
-    plane : sq2img.decompose.segment.Plane
+    plane : sq2img.decompose.scenes.segment.Plane
     up : (3,) sequence
     min_thickness : float
         Thinnest box (input units; 2 cm for metric scans).
@@ -157,7 +156,7 @@ def shell_objects(points, planes, up=(0.0, 0.0, 1.0), min_thickness=0.02, max_ga
     ----------
     points : (N, 3) ndarray
         The scan the planes were found in.
-    planes : list of sq2img.decompose.segment.Plane
+    planes : list of sq2img.decompose.scenes.segment.Plane
     up : (3,) sequence
     min_thickness, max_gap : float
         See :func:`plane_box` and :func:`close_joints` (input units).
@@ -166,11 +165,9 @@ def shell_objects(points, planes, up=(0.0, 0.0, 1.0), min_thickness=0.02, max_ga
     -------
     list of sq2img.scene.SceneObject
         Labelled ``floor``, ``ceiling`` or ``wall``, one primitive each (a second floor or
-        ceiling, which :func:`sq2img.decompose.segment.remove_structure` does not return, would
+        ceiling, which :func:`sq2img.decompose.scenes.segment.remove_structure` does not return, would
         get a numbered id such as ``floor_1``).
     """
-    from sq2img.scene import SceneObject
-
     boxes = close_joints([plane_box(points, p, up, min_thickness) for p in planes], max_gap=max_gap)
     counts, objects = {}, []
     for box in boxes:

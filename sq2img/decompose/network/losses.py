@@ -6,7 +6,7 @@ All distances are Euclidean, in the normalised frame of the input (sphere of rad
 import torch
 from torch.nn import functional as F
 
-from sq2img.decompose import geometry
+from sq2img.decompose.fit import geometry
 
 
 def _squared_distances(a, b):
@@ -140,7 +140,7 @@ def total_loss(
     Parameters
     ----------
     prediction : dict
-        Output of :class:`sq2img.decompose.model.SuperDec`.
+        Output of :class:`sq2img.decompose.network.model.SuperDec`.
     points : (B, N, 3) torch.Tensor
     directions : (S, 3) torch.Tensor
         Surface sampling directions (:func:`geometry.fibonacci_directions`).
@@ -195,7 +195,7 @@ def match_primitives(prediction, target):
     Parameters
     ----------
     prediction : dict
-        Output of :class:`sq2img.decompose.model.SuperDec` (P queries).
+        Output of :class:`sq2img.decompose.network.model.SuperDec` (P queries).
     target : dict
         ``scale``, ``rotation``, ``translation`` (B, T, ...), ``active`` (B, T) and ``labels`` (B, N).
 
