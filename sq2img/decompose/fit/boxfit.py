@@ -9,7 +9,16 @@ surface lies within the tolerance of some point (completeness, leaving out one f
 of an object on the floor does not see).
 """
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
+
+# A box as (scale (3,), rotation (3, 3), translation (3,)): half extents, axes as columns, centre.
+Box = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 BOX_EXPONENT = 0.1
 
@@ -38,7 +47,9 @@ def _extent(points, frames, low, high):
     return bounds[..., 0], bounds[..., 1]
 
 
-def principal_boxes(points, low=0.5, high=99.5):
+def principal_boxes(
+    points: np.ndarray, low: float = 0.5, high: float = 99.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`principal_box` of every cloud of ``points`` (B, N, 3), searched for all at once.
 
     Every cloud makes the same sequence of trial turns, each from its own frame kept so far, so
@@ -75,7 +86,9 @@ def principal_boxes(points, low=0.5, high=99.5):
     return frames, lo, hi
 
 
-def principal_box(points, low=0.5, high=99.5):
+def principal_box(
+    points: np.ndarray, low: float = 0.5, high: float = 99.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A box around ``points`` (N, 3): the principal axes turned to the smallest robust volume.
 
     The axes are turned about each of themselves in 5 degree steps over a quarter turn, then in
@@ -92,7 +105,7 @@ def principal_box(points, low=0.5, high=99.5):
     return frames[0], lo[0], hi[0]
 
 
-def box_surface_distance(local, half):
+def box_surface_distance(local: np.ndarray, half: np.ndarray) -> np.ndarray:
     """Unsigned distance (N,) of box-frame points (N, 3) to the surface of the box ``|x| <= half``."""
     q = np.abs(local) - half
     outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
@@ -100,7 +113,7 @@ def box_surface_distance(local, half):
     return np.where((q <= 0).all(1), inside, outside)
 
 
-def box_surface_samples(half, count, rng):
+def box_surface_samples(half: np.ndarray, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Area-uniform samples (count, 3) of the surface of the box ``|x| <= half`` (box frame) and their faces (count,).
 
     Faces are numbered ``2 k`` (at ``-half[k]``) and ``2 k + 1`` (at ``+half[k]``)."""
@@ -112,7 +125,15 @@ def box_surface_samples(half, count, rng):
     return samples, face
 
 
-def one_box(points, tolerance, max_outliers=0.02, max_unseen=0.1, min_half=None, seed=0, box=None):
+def one_box(
+    points: np.ndarray,
+    tolerance: float,
+    max_outliers: float = 0.02,
+    max_unseen: float = 0.1,
+    min_half: float | None = None,
+    seed: int = 0,
+    box: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> Box | None:
     """The box of ``points`` when it fits them, else None.
 
     Parameters
@@ -155,7 +176,9 @@ def one_box(points, tolerance, max_outliers=0.02, max_unseen=0.1, min_half=None,
     return half, frame, centre
 
 
-def one_box_fits(batch, tolerance, **options):
+def one_box_fits(
+    batch: "torch.Tensor | np.ndarray", tolerance: "Sequence[float] | torch.Tensor", **options: Any
+) -> list[Box | None]:
     """:func:`one_box` of every object of a normalised batch.
 
     Parameters

@@ -8,9 +8,10 @@ depth image shows (holes), so the choice between fits also counts the points lef
 import torch
 
 from sq2img.decompose.fit import geometry
+from sq2img.decompose.fit.primitives import PrimitiveBatch
 
 
-def coverage_tolerance(points, factor=2.0, floor=0.01):
+def coverage_tolerance(points: torch.Tensor, factor: float = 2.0, floor: float = 0.01) -> torch.Tensor:
     """Per-object tolerance (B,): ``factor`` x the median nearest-neighbour spacing, at least ``floor``.
 
     Parameters
@@ -18,18 +19,18 @@ def coverage_tolerance(points, factor=2.0, floor=0.01):
     points : (B, N, 3) torch.Tensor
         Normalised points (object radius 0.5): ``floor`` 0.01 is 1 % of the object's diameter.
     """
-    spacing = []
+    spacings = []
     with torch.no_grad():
         for cloud in points.float():  # one (N, N) distance matrix at a time
             d = torch.cdist(cloud, cloud)
             d[d < 1e-9] = float("inf")  # itself, and the repeats of a cloud smaller than the batch
-            spacing.append(d.amin(-1).median())  # symmetric: the last axis reduces fastest
-    spacing = torch.stack(spacing)
+            spacings.append(d.amin(-1).median())  # symmetric: the last axis reduces fastest
+    spacing = torch.stack(spacings)
     spacing = torch.where(torch.isfinite(spacing), spacing, torch.zeros_like(spacing))  # all points identical
     return (factor * spacing).clamp_min(floor).to(points.dtype)
 
 
-def uncovered_share(points, primitives, tolerance):
+def uncovered_share(points: torch.Tensor, primitives: PrimitiveBatch, tolerance: torch.Tensor) -> torch.Tensor:
     """Share (B,) of each object's points outside every active primitive grown by ``tolerance``.
 
     A point counts as covered when it lies inside some primitive whose semi-axes are lengthened

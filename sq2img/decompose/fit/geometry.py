@@ -17,7 +17,7 @@ import torch
 _TINY = 1e-12
 
 
-def signed_power(x, p):
+def signed_power(x: torch.Tensor, p: torch.Tensor | float) -> torch.Tensor:
     """``sign(x) * |x| ** p``, with a finite gradient at 0.
 
     Parameters
@@ -33,7 +33,7 @@ def signed_power(x, p):
     return torch.sign(x) * torch.exp(p * torch.log(torch.abs(x).clamp_min(_TINY)))
 
 
-def log_inside_outside(points, scale, exponents):
+def log_inside_outside(points: torch.Tensor, scale: torch.Tensor, exponents: torch.Tensor) -> torch.Tensor:
     """Natural log of the inside-outside function F of Eq. 1 (F < 1 inside, 1 on the surface).
 
     Parameters
@@ -57,7 +57,7 @@ def log_inside_outside(points, scale, exponents):
     return torch.logaddexp(xy * (e2 / e1), logs[..., 2] * (2.0 / e1))
 
 
-def inside_outside(points, scale, exponents):
+def inside_outside(points: torch.Tensor, scale: torch.Tensor, exponents: torch.Tensor) -> torch.Tensor:
     """Inside-outside function F of Eq. 1, shapes as in :func:`log_inside_outside`.
 
     Returns
@@ -68,7 +68,7 @@ def inside_outside(points, scale, exponents):
     return torch.exp(log_inside_outside(points, scale, exponents))
 
 
-def radial_distance(points, scale, exponents):
+def radial_distance(points: torch.Tensor, scale: torch.Tensor, exponents: torch.Tensor) -> torch.Tensor:
     """Radial distance of Eq. 2, ``|x| * |1 - F(x) ** (-e1 / 2)|``, in local coordinates.
 
     Parameters
@@ -90,7 +90,7 @@ def radial_distance(points, scale, exponents):
     return norm * torch.abs(1.0 - torch.exp(-0.5 * exponents[..., 0] * log_f))
 
 
-def quaternion_to_matrix(q):
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
     """Rotation matrices of quaternions ``w, x, y, z`` (normalised here): (..., 4) -> (..., 3, 3)."""
     q = q / torch.sqrt((q * q).sum(-1, keepdim=True) + _TINY)
     w, x, y, z = q.unbind(-1)
@@ -102,7 +102,7 @@ def quaternion_to_matrix(q):
     return torch.stack([torch.stack(r, -1) for r in rows], -2)
 
 
-def matrix_to_quaternion(matrix):
+def matrix_to_quaternion(matrix: torch.Tensor) -> torch.Tensor:
     """Quaternions (w >= 0) of rotation matrices, (..., 3, 3) -> (..., 4), Shepperd's method."""
     m = matrix
     trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
@@ -154,7 +154,7 @@ def matrix_to_quaternion(matrix):
     return torch.where(q[..., :1] < 0, -q, q)
 
 
-def rotation_6d_to_matrix(d6):
+def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
     """Rotation matrices from the continuous 6D representation (Zhou et al. 2019).
 
     Parameters
@@ -174,7 +174,7 @@ def rotation_6d_to_matrix(d6):
     return torch.stack([c1, c2, c3], -1)
 
 
-def to_local(points, rotation, translation):
+def to_local(points: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
     """World points into every primitive's frame: ``local = R^T (x - t)``.
 
     Parameters
@@ -194,12 +194,14 @@ def to_local(points, rotation, translation):
     return torch.einsum("...pnk,...pkj->...pnj", diff, rotation)
 
 
-def to_world(local, rotation, translation):
+def to_world(local: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
     """Local points of each primitive to world: (..., P, S, 3) -> (..., P, S, 3)."""
     return torch.einsum("...pij,...psj->...psi", rotation, local) + translation[..., :, None, :]
 
 
-def surface_points(eta, omega, scale, exponents):
+def surface_points(
+    eta: torch.Tensor, omega: torch.Tensor, scale: torch.Tensor, exponents: torch.Tensor
+) -> torch.Tensor:
     """Explicit surface ``s(eta, omega)`` of the supplementary, in local coordinates.
 
     Parameters
@@ -229,7 +231,7 @@ def surface_points(eta, omega, scale, exponents):
     )
 
 
-def axis_aligned_rotations(count, dtype=torch.float32):
+def axis_aligned_rotations(count: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Rotations that turn an object into axis-aligned orientations, the identity first.
 
     Parameters
@@ -250,7 +252,7 @@ def axis_aligned_rotations(count, dtype=torch.float32):
             if torch.linalg.det(turn) > 0:
                 cube.append(turn)
     if count == 6:  # the first of the cube's rotations that takes each axis onto +z (row 2)
-        ups = {}
+        ups: dict[tuple[float, ...], torch.Tensor] = {}
         for turn in cube:
             ups.setdefault(tuple(turn[2].tolist()), turn)
         cube = list(ups.values())
@@ -259,7 +261,9 @@ def axis_aligned_rotations(count, dtype=torch.float32):
     return torch.stack(cube[:count]).to(dtype)
 
 
-def fibonacci_directions(count, device=None, dtype=torch.float32):
+def fibonacci_directions(
+    count: int, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """``count`` near-uniform unit vectors on the sphere (Fibonacci lattice), shape (count, 3)."""
     i = torch.arange(count, device=device, dtype=torch.float64) + 0.5
     z = 1.0 - 2.0 * i / count
@@ -268,7 +272,7 @@ def fibonacci_directions(count, device=None, dtype=torch.float32):
     return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1).to(dtype)
 
 
-def project_directions(directions, scale, exponents):
+def project_directions(directions: torch.Tensor, scale: torch.Tensor, exponents: torch.Tensor) -> torch.Tensor:
     """Points on the surface along ``scale * direction``, differentiable in shape parameters.
 
     A direction ``u`` is stretched to ``v = scale * u`` and moved radially onto the surface,
@@ -294,7 +298,13 @@ def project_directions(directions, scale, exponents):
     return v * torch.exp(-0.5 * exponents[..., None, 0:1] * log_f[..., None])
 
 
-def sample_surface(scale, exponents, rotation, translation, directions):
+def sample_surface(
+    scale: torch.Tensor,
+    exponents: torch.Tensor,
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    directions: torch.Tensor,
+) -> torch.Tensor:
     """World-frame surface samples of every primitive.
 
     Parameters
@@ -313,7 +323,7 @@ def sample_surface(scale, exponents, rotation, translation, directions):
     return to_world(project_directions(directions, scale, exponents), rotation, translation)
 
 
-def surface_normals(local, scale, exponents):
+def surface_normals(local: torch.Tensor, scale: torch.Tensor, exponents: torch.Tensor) -> torch.Tensor:
     """Outward unit normals (local frame) at local points, from the gradient of log F.
 
     Parameters
@@ -337,7 +347,7 @@ def surface_normals(local, scale, exponents):
     return g / torch.sqrt((g * g).sum(-1, keepdim=True) + _TINY)
 
 
-def surface_area(scale, exponents, resolution=16):
+def surface_area(scale: torch.Tensor, exponents: torch.Tensor, resolution: int = 16) -> torch.Tensor:
     """Approximate surface area of each primitive from a triangulated explicit-form grid.
 
     Parameters

@@ -9,6 +9,7 @@ exponents (0.5, 0.5), the optimisation-only baseline's start.
 """
 
 import math
+from collections.abc import Sequence
 
 import torch
 
@@ -49,7 +50,9 @@ def _seed_centres(points, ks, generator):
     return centres
 
 
-def kmeans_labels(points, ks, seed=0, iterations=30, restarts=3):
+def kmeans_labels(
+    points: torch.Tensor, ks: torch.Tensor, seed: int = 0, iterations: int = 30, restarts: int = 3
+) -> torch.Tensor:
     """Cluster labels of every row: the best (lowest sum of squared distances) of ``restarts`` runs.
 
     Parameters
@@ -148,7 +151,14 @@ def _distinct_points(points, decimals=6):
     return 1 + (key[:, 1:] != key[:, :-1]).sum(1)
 
 
-def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5, restarts=3):
+def kmeans_starts(
+    batch: torch.Tensor,
+    ks: Sequence[int],
+    seed: int = 0,
+    frames: torch.Tensor | None = None,
+    exponent: float = 0.5,
+    restarts: int = 3,
+) -> list[PrimitiveBatch]:
     """k-means starts of every object of ``batch`` for every cluster count in ``ks``.
 
     Parameters
@@ -199,6 +209,6 @@ def kmeans_starts(batch, ks, seed=0, frames=None, exponent=0.5, restarts=3):
     return out
 
 
-def kmeans_initialisation(points, k, seed=0):
+def kmeans_initialisation(points: torch.Tensor, k: int, seed: int = 0) -> PrimitiveBatch:
     """The k-means start of one object, ``points`` (N, 3): a PrimitiveBatch of one object."""
     return kmeans_starts(points[None], [k], seed)[0]

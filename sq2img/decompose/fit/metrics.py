@@ -11,11 +11,18 @@ import numpy as np
 import torch
 
 from sq2img.decompose.fit import geometry
+from sq2img.decompose.fit.primitives import PrimitiveBatch
 
 PROXY_SAMPLES = 128
 
 
-def mutual_nearest(points, samples, point_valid=None, sample_valid=None, budget=2e7):
+def mutual_nearest(
+    points: torch.Tensor,
+    samples: torch.Tensor,
+    point_valid: torch.Tensor | None = None,
+    sample_valid: torch.Tensor | None = None,
+    budget: float = 2e7,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Nearest neighbours in both directions between points and samples, without gradients.
 
     On a CPU, one k-d tree per object and direction (scipy); elsewhere one dense float32 distance
@@ -101,7 +108,9 @@ def _mutual_nearest_trees(points, samples, point_valid, sample_valid):
     )
 
 
-def primitive_distances(points, valid, samples, normals, budget=2e7):
+def primitive_distances(
+    points: torch.Tensor, valid: torch.Tensor, samples: torch.Tensor, normals: torch.Tensor, budget: float = 2e7
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per object: each point's distance to each primitive (B, N, P) and each sample's to the cloud.
 
     A point's distance to a primitive is its distance to the tangent plane (unit ``normals``
@@ -167,7 +176,13 @@ def _primitive_distances_trees(points, valid, samples, normals):
     return torch.from_numpy(to_prim).to(points.dtype), torch.from_numpy(to_cloud.reshape(b, p, k)).to(points.dtype)
 
 
-def proxy_from_distances(point_to_prim, sample_to_cloud, area, valid, active):
+def proxy_from_distances(
+    point_to_prim: torch.Tensor,
+    sample_to_cloud: torch.Tensor,
+    area: torch.Tensor,
+    valid: torch.Tensor,
+    active: torch.Tensor,
+) -> torch.Tensor:
     """Area-weighted two-sided squared-distance (L2) Chamfer proxy (B,) of the primitives in ``active`` (B, P).
 
     Squared distances, like the L2 Chamfer of the evaluation and the least squares LM minimises: a
@@ -182,7 +197,13 @@ def proxy_from_distances(point_to_prim, sample_to_cloud, area, valid, active):
     return torch.nan_to_num(0.5 * (acc + comp), nan=float("inf"))
 
 
-def samples_and_normals(scale, exponents, rotation, translation, directions):
+def samples_and_normals(
+    scale: torch.Tensor,
+    exponents: torch.Tensor,
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    directions: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World surface samples (B, P, K, 3) of every primitive and their unit outward normals (B, P, K, 3)."""
     local = geometry.project_directions(directions, scale, exponents)
     normals = geometry.surface_normals(local, scale[..., None, :], exponents[..., None, :])
@@ -191,7 +212,12 @@ def samples_and_normals(scale, exponents, rotation, translation, directions):
     return geometry.to_world(local, rotation, translation), world_normals
 
 
-def fit_distances(points, primitives, valid=None, directions=None):
+def fit_distances(
+    points: torch.Tensor,
+    primitives: PrimitiveBatch,
+    valid: torch.Tensor | None = None,
+    directions: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """What the Chamfer proxy needs: point-to-primitive (B, N, P) and sample-to-cloud (B, P, K)
     distances (:func:`primitive_distances`) and each primitive's surface area (B, P).
 
@@ -210,7 +236,13 @@ def fit_distances(points, primitives, valid=None, directions=None):
     return point_to_prim, sample_to_cloud, geometry.surface_area(primitives.scale, primitives.exponents)
 
 
-def chamfer_proxy(points, primitives, valid=None, directions=None, active=None):
+def chamfer_proxy(
+    points: torch.Tensor,
+    primitives: PrimitiveBatch,
+    valid: torch.Tensor | None = None,
+    directions: torch.Tensor | None = None,
+    active: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Two-sided L2 Chamfer proxy (B,) between points and the active primitives.
 
     Accuracy is the mean squared distance from the points to the primitives (the tangent plane of

@@ -6,7 +6,9 @@ selecting objects, padding and compacting the primitive axis, concatenating batc
 once instead of being repeated over dicts of tensors.
 """
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import torch
 
@@ -45,7 +47,9 @@ class PrimitiveBatch:
     assignment: torch.Tensor | None = None
 
     @classmethod
-    def from_prediction(cls, prediction, active=None):
+    def from_prediction(
+        cls, prediction: Mapping[str, torch.Tensor], active: torch.Tensor | None = None
+    ) -> "PrimitiveBatch":
         """The batch of a :class:`sq2img.decompose.network.model.SuperDec` output (every query active by default)."""
         exist = prediction["exist"]
         return cls(
@@ -59,61 +63,72 @@ class PrimitiveBatch:
         )
 
     @classmethod
-    def cat(cls, batches):
+    def cat(cls, batches: Sequence["PrimitiveBatch"]) -> "PrimitiveBatch":
         """Concatenate batches along the object axis, padding the primitive axis to the widest."""
         width = max(b.width for b in batches)
         padded = [b.pad(width) for b in batches]
         assigned = all(b.assignment is not None for b in padded)
-        values = {}
+        values: dict[str, Any] = {}
         for f in fields(cls):
             if f.name == "assignment":
-                values[f.name] = torch.cat([b.assignment for b in padded]) if assigned else None
+                values[f.name] = (
+                    torch.cat([b.assignment for b in padded if b.assignment is not None]) if assigned else None
+                )
             else:
                 values[f.name] = torch.cat([getattr(b, f.name) for b in padded])
         return cls(**values)
 
     @property
-    def size(self):
+    def size(self) -> int:
         """Objects in the batch, ``B``."""
         return self.scale.shape[0]
 
     @property
-    def width(self):
+    def width(self) -> int:
         """Primitive slots per object, ``P``."""
         return self.scale.shape[1]
 
     @property
-    def params(self):
+    def params(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(scale, exponents, rotation, translation)``."""
         return self.scale, self.exponents, self.rotation, self.translation
 
     @property
-    def counts(self):
+    def counts(self) -> torch.Tensor:
         """Active primitives per object, (B,) long."""
         return self.active.sum(1)
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> "PrimitiveBatch":
         """A copy with some fields replaced."""
         return replace(self, **changes)
 
-    def with_params(self, scale, exponents, rotation, translation, active=None):
+    def with_params(
+        self,
+        scale: torch.Tensor,
+        exponents: torch.Tensor,
+        rotation: torch.Tensor,
+        translation: torch.Tensor,
+        *,
+        active: torch.Tensor | None = None,
+    ) -> "PrimitiveBatch":
         """A copy with new parameters (and optionally a new ``active`` mask), the rest kept."""
         changes = dict(scale=scale, exponents=exponents, rotation=rotation, translation=translation)
         if active is not None:
             changes["active"] = active
         return replace(self, **changes)
 
-    def to(self, device=None, dtype=None):
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "PrimitiveBatch":
         """The batch on ``device``; floating tensors in ``dtype`` when given (``active`` stays bool)."""
 
-        def move(t):
+        def move(t: torch.Tensor | None) -> torch.Tensor | None:
             if t is None:
                 return None
             return t.to(device=device, dtype=dtype if t.is_floating_point() else None)
 
-        return replace(self, **{f.name: move(getattr(self, f.name)) for f in fields(self)})
+        moved: dict[str, Any] = {f.name: move(getattr(self, f.name)) for f in fields(self)}
+        return replace(self, **moved)
 
-    def rotated(self, rotation):
+    def rotated(self, rotation: torch.Tensor) -> "PrimitiveBatch":
         """Every object's primitives turned about the origin by its rotation, (B, 3, 3)."""
         rotation = rotation.to(self.rotation)
         return replace(
@@ -122,14 +137,14 @@ class PrimitiveBatch:
             translation=torch.einsum("bij,bpj->bpi", rotation, self.translation),
         )
 
-    def select(self, rows):
+    def select(self, rows: torch.Tensor | list[int]) -> "PrimitiveBatch":
         """The objects ``rows`` (an index tensor, a list or a (B,) bool mask) of the batch."""
-        return replace(
-            self,
-            **{f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[rows] for f in fields(self)},
-        )
+        picked: dict[str, Any] = {
+            f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[rows] for f in fields(self)
+        }
+        return replace(self, **picked)
 
-    def pad(self, width, existence=0.0):
+    def pad(self, width: int, existence: float = 0.0) -> "PrimitiveBatch":
         """Widen the primitive axis to ``width`` with inactive primitives of existence ``existence``."""
         extra = width - self.width
         if extra <= 0:
@@ -149,7 +164,7 @@ class PrimitiveBatch:
             assignment,
         )
 
-    def compact(self, active=None):
+    def compact(self, active: torch.Tensor | None = None) -> "PrimitiveBatch":
         """Keep the primitives in ``active`` (default ``self.active``), moved to the front; drop
         the columns no object uses."""
         active = self.active if active is None else active
@@ -169,15 +184,16 @@ class PrimitiveBatch:
             assignment,
         )
 
-    def where(self, mask, other):
+    def where(self, mask: torch.Tensor, other: "PrimitiveBatch") -> "PrimitiveBatch":
         """Per object, ``other``'s primitives where ``mask`` (B,) is True, else this batch's (same width)."""
 
-        def pick(a, b):
+        def pick(a: torch.Tensor | None, b: torch.Tensor | None) -> torch.Tensor | None:
             if a is None or b is None:
                 return None
             return torch.where(mask.reshape(-1, *([1] * (a.dim() - 1))), b.to(a.dtype), a)
 
-        return replace(self, **{f.name: pick(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)})
+        picked: dict[str, Any] = {f.name: pick(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)}
+        return replace(self, **picked)
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,13 @@ import torch
 
 from sq2img.decompose.fit import geometry
 from sq2img.decompose.fit.metrics import PROXY_SAMPLES, chamfer_proxy, mutual_nearest
-from sq2img.decompose.fit.primitives import Fit
+from sq2img.decompose.fit.primitives import Fit, PrimitiveBatch
 
 _E_LOW, _E_HIGH = 0.1, 1.9
 _S_LOW, _S_HIGH = 2e-3, 1.0
 
 
-def exponent_logit(exponents):
+def exponent_logit(exponents: torch.Tensor) -> torch.Tensor:
     """Inverse of the exponent map ``0.1 + 1.8 * sigmoid(u)``; exponents are clipped inside."""
     unit = ((exponents - _E_LOW) / (_E_HIGH - _E_LOW)).clamp(1e-3, 1 - 1e-3)
     return torch.log(unit) - torch.log1p(-unit)
@@ -50,7 +50,9 @@ def _increment_rotation(omega):
     return geometry.quaternion_to_matrix(q)
 
 
-def radial_assignment(points, primitives, active=None):
+def radial_assignment(
+    points: torch.Tensor, primitives: PrimitiveBatch, active: torch.Tensor | None = None
+) -> torch.Tensor:
     """Index of the primitive with the smallest radial distance to each point.
 
     Parameters
@@ -77,20 +79,20 @@ def _radial_labels(points, scale, exponents, rotation, translation, active):
 class _State:
     """Parameters of every primitive: theta (B, P, 11) relative to a base rotation and centre."""
 
-    def __init__(self, scale, exponents, rotation, translation):
+    def __init__(self, scale: torch.Tensor, exponents: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor):
         self.log_scale = torch.log(scale.clamp(_S_LOW, _S_HIGH))
         self.exp_logit = exponent_logit(exponents)
         self.rotation = rotation
         self.translation = translation
 
-    def theta(self):
+    def theta(self) -> torch.Tensor:
         zeros = torch.zeros_like(self.translation)
         return torch.cat([self.log_scale, self.exp_logit, zeros, zeros], -1)
 
-    def apply(self, delta, accept):
+    def apply(self, delta: torch.Tensor, accept: torch.Tensor) -> None:
         """Move accepted primitives (accept (B, P) bool) by ``delta`` (B, P, 11)."""
         delta = delta * accept[..., None]
-        self.log_scale = (self.log_scale + delta[..., 0:3]).clamp(torch.log(torch.tensor(_S_LOW)), 0.0)
+        self.log_scale = (self.log_scale + delta[..., 0:3]).clamp(float(torch.log(torch.tensor(_S_LOW))), 0.0)
         self.exp_logit = (self.exp_logit + delta[..., 3:5]).clamp(-7.0, 7.0)
         self.rotation = self.rotation @ _increment_rotation(delta[..., 5:8])
         # Re-orthonormalise so float32 round-off does not accumulate into shear.
@@ -98,7 +100,7 @@ class _State:
         self.rotation = u @ vh
         self.translation = self.translation + delta[..., 8:11]
 
-    def arrays(self):
+    def arrays(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         return torch.exp(self.log_scale), _exponents(self.exp_logit), self.rotation, self.translation
 
 
@@ -307,19 +309,19 @@ def _correspondences(samples, points, valid, active):
 
 
 def levenberg_marquardt(
-    points,
-    primitives,
-    valid=None,
-    iterations=12,
-    reassign_every=3,
-    surface_samples=64,
-    damping=1e-2,
-    radial_weight=0.5,
-    plane_weight=1.0,
-    surface_weight=1.0,
-    dtype=torch.float64,
-    tolerance=0.0,
-):
+    points: torch.Tensor,
+    primitives: PrimitiveBatch,
+    valid: torch.Tensor | None = None,
+    iterations: int = 12,
+    reassign_every: int = 3,
+    surface_samples: int = 64,
+    damping: float = 1e-2,
+    radial_weight: float = 0.5,
+    plane_weight: float = 1.0,
+    surface_weight: float = 1.0,
+    dtype: torch.dtype = torch.float64,
+    tolerance: float = 0.0,
+) -> Fit:
     """Refine superquadrics of a batch of objects with LM (see the module docstring).
 
     Parameters

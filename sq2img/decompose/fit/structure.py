@@ -16,11 +16,13 @@ from sq2img.decompose.fit.metrics import (
     proxy_from_distances,
     samples_and_normals,
 )
-from sq2img.decompose.fit.primitives import Fit
+from sq2img.decompose.fit.primitives import Fit, PrimitiveBatch
 from sq2img.decompose.fit.refine import levenberg_marquardt
 
 
-def removal_costs(points, primitives, valid, directions):
+def removal_costs(
+    points: torch.Tensor, primitives: PrimitiveBatch, valid: torch.Tensor, directions: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Chamfer proxy of every object without each one of its primitives.
 
     Returns
@@ -44,15 +46,15 @@ def removal_costs(points, primitives, valid, directions):
 
 
 def prune(
-    points,
-    primitives,
-    valid=None,
-    max_primitives=None,
-    tolerance=0.02,
-    iterations=4,
-    dtype=torch.float64,
-    lm_tolerance=0.0,
-):
+    points: torch.Tensor,
+    primitives: PrimitiveBatch,
+    valid: torch.Tensor | None = None,
+    max_primitives: int | None = None,
+    tolerance: float = 0.02,
+    iterations: int = 4,
+    dtype: torch.dtype = torch.float64,
+    lm_tolerance: float = 0.0,
+) -> Fit:
     """Greedily remove primitives that the fit does not need, re-refining after each removal.
 
     At each round every object drops the primitive whose removal raises its Chamfer proxy least,
@@ -103,7 +105,7 @@ def prune(
     return fit if fit is not None else Fit(primitives, current)
 
 
-def box_initialisation(points):
+def box_initialisation(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """A superquadric on the principal axes of ``points`` (M, 3), spanning their 2-98% extent.
 
     Returns
@@ -127,7 +129,7 @@ def box_initialisation(points):
     return scale, exps, rot, mean + rot @ (0.5 * (hi + lo))
 
 
-def density_clusters(points, eps, min_samples=4):
+def density_clusters(points: np.ndarray, eps: float, min_samples: int = 4) -> np.ndarray:
     """DBSCAN labels of ``points`` (M, 3) ndarray: -1 for noise, else a cluster id.
 
     Core points have at least ``min_samples`` points (themselves included) within ``eps``;
@@ -174,17 +176,17 @@ def _poorly_fitted_cluster(points, distance, threshold, eps, min_points):
 
 
 def grow(
-    points,
-    primitives,
-    valid=None,
-    max_primitives=8,
-    threshold=0.02,
-    min_share=0.01,
-    iterations=6,
-    rounds=None,
-    dtype=torch.float64,
-    lm_tolerance=0.0,
-):
+    points: torch.Tensor,
+    primitives: PrimitiveBatch,
+    valid: torch.Tensor | None = None,
+    max_primitives: int = 8,
+    threshold: float = 0.02,
+    min_share: float = 0.01,
+    iterations: int = 6,
+    rounds: int | None = None,
+    dtype: torch.dtype = torch.float64,
+    lm_tolerance: float = 0.0,
+) -> Fit:
     """Add primitives where the fit is poor, one round at a time, refining after each round.
 
     Every object with fewer than ``max_primitives`` primitives and a cluster of at least
@@ -230,7 +232,7 @@ def grow(
         if len(index) == 0:
             break
         sub = [t[index] for t in params]
-        samples, normals = samples_and_normals(*sub, directions)
+        samples, normals = samples_and_normals(sub[0], sub[1], sub[2], sub[3], directions)
         point_to_prim, _ = primitive_distances(points[index], valid[index], samples, normals)
         distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).amin(-1)
         added = False
