@@ -6,7 +6,7 @@ in one place (:mod:`sq2img.decompose.command`).
 
 import re
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import Any, NoReturn
 
 from sq2img.errors import Sq2imgError
 
@@ -98,7 +98,7 @@ class DecomposeSettings:
 
     refine: bool = True
     max_primitives: int | None = None
-    init: tuple = ("network", "kmeans8")
+    init: tuple[str, ...] = ("network", "kmeans8")
     kmeans_k: int = 8
     kmeans_restarts: int = 3
     iterations: int = 10
@@ -120,7 +120,7 @@ class DecomposeSettings:
     coverage_weight: float = 2.0
     seed: int = 0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         init = (self.init,) if isinstance(self.init, str) else tuple(self.init)
         object.__setattr__(self, "init", init)
         if not init:
@@ -152,7 +152,7 @@ class DecomposeSettings:
         if self.select not in ("after", "before"):
             _fail("select", self.select, "use 'after' or 'before'")
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> "DecomposeSettings":
         """A copy with ``changes`` applied (and validated); unknown names are a clear error."""
         known = {f.name for f in fields(self)}
         unknown = sorted(set(changes) - known)
@@ -160,19 +160,19 @@ class DecomposeSettings:
             raise Sq2imgError(f"decompose: unknown setting {unknown[0]!r}: use one of {', '.join(sorted(known))}")
         return replace(self, **changes)
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """The settings as a plain dict (for logs and benchmarks)."""
         return asdict(self)
 
     @classmethod
-    def preset(cls, name, **changes):
+    def preset(cls, name: str, **changes: Any) -> "DecomposeSettings":
         """A named preset (see :data:`PRESETS`) with ``changes`` applied."""
         if name not in PRESETS:
             raise Sq2imgError(f"decompose: unknown preset {name!r}: use one of {', '.join(PRESETS)}")
         return PRESETS[name].replace(**changes)
 
 
-def _fail(name, value, fix):
+def _fail(name: str, value: object, fix: str) -> NoReturn:
     raise Sq2imgError(f"decompose: {name}={value!r}: {fix}")
 
 

@@ -12,7 +12,9 @@ An instance whose points carry several names takes the most common one.
 """
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +23,7 @@ from sq2img.errors import Sq2imgError
 NAME_PROPERTIES = ("label", "name", "category", "class", "semantic")
 
 
-def decode_strings(values):
+def decode_strings(values: np.ndarray) -> np.ndarray | None:
     """Per-point strings (N,) from a PLY list-of-bytes property or a string array, else None.
 
     Parameters
@@ -51,7 +53,7 @@ def decode_strings(values):
     return np.array([s.strip().strip("\x00").strip() for s in strings], dtype=object)
 
 
-def read_label_names(path):
+def read_label_names(path: str | Path) -> dict[str, str]:
     """Mapping instance id (str) -> name from a JSON object or ``id name`` text lines.
 
     Raises
@@ -90,7 +92,9 @@ def _key(value):
     return str(value)
 
 
-def instance_names(labels, point_names=None, mapping=None):
+def instance_names(
+    labels: np.ndarray, point_names: np.ndarray | None = None, mapping: Mapping[str, str] | None = None
+) -> dict[Any, str]:
     """Name of every instance value that has one.
 
     Parameters

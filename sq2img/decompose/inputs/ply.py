@@ -7,6 +7,8 @@ else (faces, list properties such as string labels, an odd header, a short file)
 the caller reads the file with trimesh as before, so its errors and its handling stay the same.
 """
 
+from pathlib import Path
+
 import numpy as np
 
 # PLY scalar type names (both spellings) -> numpy type codes.
@@ -20,7 +22,7 @@ _FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"
 _MAX_HEADER = 65536
 
 
-def read_vertex_ply(path):
+def read_vertex_ply(path: str | Path) -> dict[str, np.ndarray] | None:
     """Vertex properties of a point-only PLY file, or None when it is not one.
 
     Parameters

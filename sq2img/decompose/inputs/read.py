@@ -22,8 +22,10 @@ Files are only read, never modified.
 
 import dataclasses
 import re
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn, cast
 
 import numpy as np
 
@@ -32,6 +34,9 @@ from sq2img.decompose.inputs.label_names import NAME_PROPERTIES, decode_strings,
 from sq2img.decompose.inputs.ply import read_vertex_ply
 from sq2img.errors import Sq2imgError
 from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS
+
+if TYPE_CHECKING:
+    import trimesh
 
 # A mesh node of more separate surfaces than this is sampled as one surface (a scanned mesh in
 # fragments, a model of many tiny pieces): fitting each one would cost more than it tells.
@@ -79,7 +84,7 @@ class ObjectCloud:
     parts: np.ndarray | None = None
 
 
-def _fail(path, what, fix):
+def _fail(path: str | Path, what: str, fix: str) -> NoReturn:
     raise Sq2imgError(f"{path}: {what}: {fix}")
 
 
@@ -135,8 +140,9 @@ def _ply_vertex_properties(loaded):
     return {k: np.asarray(v) for k, v in dict(data).items()} if data is not None else {}
 
 
-def sample_mesh(mesh, count, seed=0):
-    """Area-uniform surface samples and face normals of a trimesh mesh: (count, 3) each."""
+def sample_mesh(mesh: "trimesh.Trimesh", count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
+    """Area-uniform surface samples and face normals of a trimesh mesh: (count, 3) each (a mesh
+    without area: its vertices, and no normals)."""
     import trimesh
 
     if len(mesh.faces) == 0 or mesh.area <= 0:
@@ -145,7 +151,7 @@ def sample_mesh(mesh, count, seed=0):
     return np.asarray(points, dtype=np.float64), np.asarray(mesh.face_normals[faces], dtype=np.float64)
 
 
-def mesh_parts(mesh):
+def mesh_parts(mesh: "trimesh.Trimesh") -> np.ndarray:
     """Part (F,) int of every face of a trimesh mesh: its connected surfaces, vertices merged by position."""
     import trimesh
 
@@ -154,12 +160,15 @@ def mesh_parts(mesh):
     return trimesh.graph.connected_component_labels(merged.face_adjacency, node_count=len(merged.faces))
 
 
-def sample_parts(mesh, count, seed=0, max_parts=MAX_PARTS, min_points=MIN_PART_POINTS):
+def sample_parts(
+    mesh: "trimesh.Trimesh", count: int, seed: int = 0, max_parts: int = MAX_PARTS, min_points: int = MIN_PART_POINTS
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Area-uniform samples of each connected surface of ``mesh``, at least ``min_points`` per part.
 
     Returns
     -------
     points, normals : (M, 3) float64 ndarray
+        (normals None for a mesh without area)
     parts : (M,) int ndarray or None
         Part of each sample; None (and plain :func:`sample_mesh` samples) when the mesh is one
         surface or more than ``max_parts``.
@@ -171,7 +180,7 @@ def sample_parts(mesh, count, seed=0, max_parts=MAX_PARTS, min_points=MIN_PART_P
     area = np.bincount(faces, weights=mesh.area_faces, minlength=found)
     points, normals, parts = [], [], []
     for k in range(found):
-        part = mesh.submesh([np.flatnonzero(faces == k)], append=True)
+        part = cast("trimesh.Trimesh", mesh.submesh([np.flatnonzero(faces == k)], append=True))
         share = max(min_points, int(round(count * area[k] / max(area.sum(), 1e-12))))
         p, n = sample_mesh(part, share, seed + k)
         points.append(p)
@@ -213,7 +222,9 @@ def _array_points(path):
     return np.asarray(loaded), None, None
 
 
-def read_points(path, count=4096, seed=0):
+def read_points(
+    path: str | Path, count: int = 4096, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Points, normals and any per-point labels of a single-cloud input.
 
     Parameters
@@ -300,7 +311,7 @@ def _read_cloud(path, count=4096, seed=0):
     return pts, nrm, labels, names
 
 
-def read_labels(path, expected):
+def read_labels(path: str | Path, expected: int) -> np.ndarray:
     """Per-point instance labels from ``path`` (npy, txt or a PLY vertex property).
 
     Parameters
@@ -396,7 +407,13 @@ def _mesh_scene_objects(path, scene, total_points, seed):
     return objects
 
 
-def split_by_labels(points, normals, labels, min_points=1, names=None):
+def split_by_labels(
+    points: np.ndarray,
+    normals: np.ndarray | None,
+    labels: np.ndarray,
+    min_points: int = 1,
+    names: Mapping[Any, str] | None = None,
+) -> list[ObjectCloud]:
     """One ObjectCloud per distinct label value.
 
     A value named in ``names`` (value -> name, see :mod:`sq2img.decompose.inputs.label_names`) gets that
@@ -404,7 +421,7 @@ def split_by_labels(points, normals, labels, min_points=1, names=None):
     others are ``object_<value>`` with label ``object``.
     """
     objects = []
-    taken = set()
+    taken: set[str] = set()
     names = names or {}
     for value in np.unique(labels):
         mask = labels == value
@@ -418,7 +435,7 @@ def split_by_labels(points, normals, labels, min_points=1, names=None):
     return objects
 
 
-def degeneracy(points):
+def degeneracy(points: np.ndarray) -> tuple[str, str] | None:
     """Why ``points`` (N, 3) cannot be fitted with superquadrics: ``(kind, reason)`` with kind ``"few"``
     or ``"degenerate"`` (identical or collinear points), or None when they can."""
     if len(points) < MIN_OBJECT_POINTS:
@@ -436,7 +453,9 @@ def degeneracy(points):
     return None
 
 
-def usable_objects(objects, source, say=print):
+def usable_objects(
+    objects: Iterable[ObjectCloud], source: str | Path, say: Callable[[str], object] = print
+) -> list[ObjectCloud]:
     """The objects that can be decomposed; the others are skipped with one summary line.
 
     A lone object that cannot be used (fewer than :data:`sq2img.limits.MIN_OBJECT_POINTS` points,
@@ -458,7 +477,15 @@ def usable_objects(objects, source, say=print):
     return kept
 
 
-def read_objects(path, labels_path=None, as_object=False, total_points=65536, seed=0, label_names=None, up="z"):
+def read_objects(
+    path: str | Path,
+    labels_path: str | Path | None = None,
+    as_object: bool = False,
+    total_points: int = 65536,
+    seed: int = 0,
+    label_names: str | Path | None = None,
+    up: str = "z",
+) -> tuple[list[ObjectCloud], bool]:
     """The objects of an input file, following the rules in the module docstring.
 
     Parameters
