@@ -9,11 +9,16 @@ perturbations: rotation about up, small tilts, noise, uneven density and partial
 """
 
 import math
+from collections.abc import Mapping, Sequence
+from typing import TypeVar
 
 import numpy as np
 import torch
 
 from sq2img.decompose.fit import geometry
+
+# normalise keeps the caller's array type.
+ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
 
 FURNITURE = ("table", "chair", "sofa", "shelf", "lamp", "plant", "bed", "cabinet")
 # Rounded, organic objects (issue 13: the network under-segmented animals and vessels it never saw).
@@ -274,7 +279,7 @@ _BUILDERS = {
 }
 
 
-def random_parts(rng, category=None):
+def random_parts(rng: np.random.Generator, category: str | None = None) -> list[dict[str, np.ndarray]]:
     """The primitives of one procedural object.
 
     Parameters
@@ -319,7 +324,9 @@ def _grid_mesh(scale, exponents, resolution):
     return verts, faces
 
 
-def sample_object(parts, count, rng, oversample=3.0):
+def sample_object(
+    parts: Sequence[Mapping[str, np.ndarray]], count: int, rng: np.random.Generator, oversample: float = 3.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Area-uniform samples of the outer surface of a union of primitives.
 
     Parameters
@@ -343,7 +350,9 @@ def sample_object(parts, count, rng, oversample=3.0):
     return points, normals
 
 
-def sample_labelled(parts, count, rng, oversample=3.0):
+def sample_labelled(
+    parts: Sequence[Mapping[str, np.ndarray]], count: int, rng: np.random.Generator, oversample: float = 3.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`sample_object` that also says which part each point lies on.
 
     Returns
@@ -385,7 +394,7 @@ def sample_labelled(parts, count, rng, oversample=3.0):
     return world[idx].numpy().astype(np.float32), normals[idx].numpy().astype(np.float32), prim[idx].numpy()
 
 
-def normalise(points):
+def normalise(points: ArrayT) -> tuple[ArrayT, ArrayT, ArrayT]:
     """Centre (bounding-box centre) and scale points into the sphere of radius 0.5.
 
     Parameters
@@ -400,13 +409,14 @@ def normalise(points):
     factor : (...)
         Multiplier applied after centring (``1`` for degenerate clouds of one point).
     """
-    lib = torch if isinstance(points, torch.Tensor) else np
-    centre = (points.max(-2) if lib is np else points.max(-2).values) * 0.5
-    centre = centre + (points.min(-2) if lib is np else points.min(-2).values) * 0.5
-    radius = lib.sqrt(((points - centre[..., None, :]) ** 2).sum(-1)).max(-1)
-    if lib is torch:
-        radius = radius.values
-    factor = 0.5 / lib.where(radius > 1e-9, radius, 0.5 * lib.ones_like(radius))
+    if isinstance(points, torch.Tensor):
+        centre = points.max(-2).values * 0.5 + points.min(-2).values * 0.5
+        radius = torch.sqrt(((points - centre[..., None, :]) ** 2).sum(-1)).max(-1).values
+        factor = 0.5 / torch.where(radius > 1e-9, radius, 0.5 * torch.ones_like(radius))
+    else:
+        centre = points.max(-2) * 0.5 + points.min(-2) * 0.5
+        radius = np.sqrt(((points - centre[..., None, :]) ** 2).sum(-1)).max(-1)
+        factor = 0.5 / np.where(radius > 1e-9, radius, 0.5 * np.ones_like(radius))
     return (points - centre[..., None, :]) * factor[..., None, None], centre, factor
 
 
@@ -416,7 +426,14 @@ def _random_rotation(rng, max_tilt_deg):
     return _rotation_z(rng.uniform(0, 360)) @ tilt @ _rotation_z(rng.uniform(0, 360)).T
 
 
-def augment(points, normals, count, rng, partial_prob=0.3, noise_max=0.01):
+def augment(
+    points: np.ndarray,
+    normals: np.ndarray,
+    count: int,
+    rng: np.random.Generator,
+    partial_prob: float = 0.3,
+    noise_max: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
     """One training view of an object: rotation, tilt, uneven density, partiality, noise.
 
     Parameters
@@ -465,7 +482,13 @@ def augment(points, normals, count, rng, partial_prob=0.3, noise_max=0.01):
 FURNITURE_MIX = (*FURNITURE, "random")
 
 
-def make_pool(count, points_per_object, seed, categories=None, mix=CATEGORIES):
+def make_pool(
+    count: int,
+    points_per_object: int,
+    seed: int,
+    categories: Sequence[str] | None = None,
+    mix: Sequence[str] = CATEGORIES,
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Dense samples of ``count`` procedural objects for training or evaluation.
 
     Parameters

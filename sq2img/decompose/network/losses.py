@@ -3,6 +3,8 @@
 All distances are Euclidean, in the normalised frame of the input (sphere of radius 0.5).
 """
 
+from collections.abc import Mapping
+
 import torch
 from torch.nn import functional as F
 
@@ -15,7 +17,9 @@ def _squared_distances(a, b):
     return d.clamp_min(0.0)
 
 
-def chamfer_terms(points, assign, exist, samples, existence_floor=0.0):
+def chamfer_terms(
+    points: torch.Tensor, assign: torch.Tensor, exist: torch.Tensor, samples: torch.Tensor, existence_floor: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The two Chamfer terms of the reconstruction loss.
 
     Parameters
@@ -53,7 +57,9 @@ def chamfer_terms(points, assign, exist, samples, existence_floor=0.0):
     return pc_to_sq, sq_to_pc, nearest
 
 
-def normal_loss(normals, assign, sample_normals, nearest):
+def normal_loss(
+    normals: torch.Tensor, assign: torch.Tensor, sample_normals: torch.Tensor, nearest: torch.Tensor
+) -> torch.Tensor:
     """Assignment-weighted ``1 - |cos|`` between point normals and the nearest sample's normal.
 
     A simplified form of the normal term of Yang et al. (2021): it only aligns orientations, the
@@ -82,12 +88,12 @@ def normal_loss(normals, assign, sample_normals, nearest):
     return (assign * (1.0 - cos)).sum(-1).mean(-1)
 
 
-def primitive_mass(assign):
+def primitive_mass(assign: torch.Tensor) -> torch.Tensor:
     """``m_j = sum_i m_ij / N``: share of the points claimed by each primitive, (B, N, P) -> (B, P)."""
     return assign.mean(1)
 
 
-def parsimony_loss(assign):
+def parsimony_loss(assign: torch.Tensor) -> torch.Tensor:
     """The 0.5-norm parsimony term of the paper, ``((1/P) sum_j sqrt(m_j) / P)^2``.
 
     ``k`` equally used primitives cost ``k / P^4``; with the paper's weights (0.1, then 0.6) the
@@ -106,7 +112,7 @@ def parsimony_loss(assign):
     return (torch.sqrt(m + 1e-8).sum(-1) / p**2) ** 2
 
 
-def existence_loss(exist_logit, assign, threshold=0.01):
+def existence_loss(exist_logit: torch.Tensor, assign: torch.Tensor, threshold: float = 0.01) -> torch.Tensor:
     """BCE of the existence head against the segmentation's own verdict ``m_j > threshold``.
 
     Parameters
@@ -126,15 +132,15 @@ def existence_loss(exist_logit, assign, threshold=0.01):
 
 
 def total_loss(
-    prediction,
-    points,
-    directions,
-    normals=None,
-    parsimony_weight=0.1,
-    existence_weight=0.01,
-    normal_weight=0.02,
-    existence_floor=0.2,
-):
+    prediction: Mapping[str, torch.Tensor],
+    points: torch.Tensor,
+    directions: torch.Tensor,
+    normals: torch.Tensor | None = None,
+    parsimony_weight: float = 0.1,
+    existence_weight: float = 0.01,
+    normal_weight: float = 0.02,
+    existence_floor: float = 0.2,
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Eq. 3 with the reconstruction terms of Eq. 4, averaged over the batch.
 
     Parameters
@@ -185,7 +191,9 @@ def _shape_matrix(scale, rotation):
     return torch.einsum("...ij,...j,...kj->...ik", rotation, scale, rotation)
 
 
-def match_primitives(prediction, target):
+def match_primitives(
+    prediction: Mapping[str, torch.Tensor], target: Mapping[str, torch.Tensor]
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Hungarian matching of predicted primitives to each view's target primitives.
 
     The cost of pairing query ``p`` with target ``t`` is the L1 distance of their centres and of
@@ -221,7 +229,9 @@ def match_primitives(prediction, target):
     return matches
 
 
-def supervised_loss(prediction, target):
+def supervised_loss(
+    prediction: Mapping[str, torch.Tensor], target: Mapping[str, torch.Tensor]
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Supervision by the optimiser's fits: matched parameters, the assignment and existence.
 
     After :func:`match_primitives`, each matched query is pulled to its target's centre and shape
@@ -250,12 +260,12 @@ def supervised_loss(prediction, target):
         query_of[targets] = queries
         chosen = prediction["assign"][k].gather(1, query_of[target["labels"][k]][:, None])[:, 0]
         assign_ce.append(-torch.log(chosen.clamp_min(1e-6)).mean())
-    params, assign_ce = torch.stack(params), torch.stack(assign_ce)
+    param_loss, assign_loss = torch.stack(params), torch.stack(assign_ce)
     exist = F.binary_cross_entropy_with_logits(prediction["exist_logit"], exist_target, reduction="none").mean(-1)
-    total = params + assign_ce + exist
+    total = param_loss + assign_loss + exist
     parts = {
-        "sup_params": params.mean().item(),
-        "sup_assign": assign_ce.mean().item(),
+        "sup_params": param_loss.mean().item(),
+        "sup_assign": assign_loss.mean().item(),
         "sup_exist": exist.mean().item(),
     }
     return total, parts

@@ -16,6 +16,8 @@ cores place primitives well.
 """
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 from torch import nn
@@ -50,7 +52,7 @@ class PVConv(nn.Module):
         Half side of the voxelised cube, in normalised units.
     """
 
-    def __init__(self, in_channels, out_channels, resolution, extent):
+    def __init__(self, in_channels: int, out_channels: int, resolution: int, extent: float) -> None:
         super().__init__()
         self.resolution = resolution
         self.extent = extent
@@ -61,7 +63,7 @@ class PVConv(nn.Module):
         )
         self.point = nn.Sequential(nn.Linear(in_channels, out_channels), nn.LayerNorm(out_channels), nn.ReLU())
 
-    def forward(self, features, coords):
+    def forward(self, features: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
         """Features (B, N, C_in) at coords (B, N, 3) -> (B, N, C_out)."""
         b, n, c = features.shape
         r = self.resolution
@@ -80,7 +82,7 @@ class PVConv(nn.Module):
         return voxel_features + self.point(features)
 
 
-def sinusoidal_encoding(count, dim):
+def sinusoidal_encoding(count: int, dim: int) -> torch.Tensor:
     """Sinusoidal position encodings (count, dim) of the query indices (Vaswani et al.)."""
     position = torch.arange(count, dtype=torch.float32)[:, None]
     freq = torch.exp(torch.arange(0, dim, 2, dtype=torch.float32) * (-math.log(10000.0) / dim))
@@ -99,7 +101,9 @@ class SuperDec(nn.Module):
         Keys of :data:`DEFAULT_CONFIG`.
     """
 
-    def __init__(self, config=None):
+    query_encoding: torch.Tensor  # a buffer: the queries' position encodings (P, H)
+
+    def __init__(self, config: Mapping[str, Any] | None = None) -> None:
         super().__init__()
         self.config = {**DEFAULT_CONFIG, **(config or {})}
         cfg = self.config
@@ -118,16 +122,16 @@ class SuperDec(nn.Module):
         self.decoder = nn.TransformerDecoder(layer, cfg["layers"])
         self.query_norm = nn.LayerNorm(h)
         self.point_projection = nn.Linear(h, h)
-        self.primitive_head = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 3 + 2 + 6 + 3 + 1))
+        hidden, last = nn.Linear(h, h), nn.Linear(h, 3 + 2 + 6 + 3 + 1)
+        self.primitive_head = nn.Sequential(hidden, nn.ReLU(), last)
         with torch.no_grad():
-            last = self.primitive_head[-1]
             last.weight.mul_(0.1)
             last.bias.zero_()
             last.bias[0:3] = -1.5  # scale ~ 0.09 at start
             last.bias[5:11] = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])  # identity rotation
             last.bias[14] = 2.0  # start with every primitive present
 
-    def encode(self, points):
+    def encode(self, points: torch.Tensor) -> torch.Tensor:
         """Per-point features (B, N, H) of normalised points (B, N, 3)."""
         feats = points
         outputs = []
@@ -137,7 +141,7 @@ class SuperDec(nn.Module):
         pooled = feats.max(1, keepdim=True).values.expand(-1, points.shape[1], -1)
         return self.fuse(torch.cat([*outputs, pooled], -1))
 
-    def forward(self, points):
+    def forward(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
         """Predict primitives and the point-to-primitive assignment.
 
         Parameters

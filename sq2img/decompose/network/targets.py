@@ -20,11 +20,16 @@ used for evaluation are never read here.
 import argparse
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sq2img.io import atomic_path
+
+if TYPE_CHECKING:
+    import torch
 
 WIDTH = 8
 
@@ -43,7 +48,7 @@ def _empty_targets(count, n):
     }
 
 
-def fit_views(points_list, seed=0, **settings):
+def fit_views(points_list: Sequence[np.ndarray], seed: int = 0, **settings: Any) -> dict[str, np.ndarray]:
     """Target arrays (see the module docstring) of the given views, decomposed in one batch.
 
     Parameters
@@ -76,7 +81,7 @@ def fit_views(points_list, seed=0, **settings):
     return out
 
 
-def make_shard(index, size, points, seed):
+def make_shard(index: int, size: int, points: int, seed: int) -> dict[str, np.ndarray]:
     """Targets of ``size`` procedural views; shard ``index`` always draws the same objects."""
     from sq2img.decompose.network import data
 
@@ -89,7 +94,7 @@ def make_shard(index, size, points, seed):
     return fit_views(views, seed=index)
 
 
-def load_targets(folder):
+def load_targets(folder: str | Path) -> dict[str, np.ndarray] | None:
     """Every shard in ``folder`` concatenated: dict of arrays as in the module docstring."""
     shards = sorted(Path(folder).glob("targets_*.npz"))
     if not shards:
@@ -98,7 +103,7 @@ def load_targets(folder):
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m sq2img.decompose.network.targets", description=__doc__.splitlines()[0]
     )
@@ -123,7 +128,7 @@ def main(argv=None):
         shard = make_shard(index, args.shard, args.points, args.seed)
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as handle:
-                np.savez(handle, **shard)
+                np.savez(handle, allow_pickle=False, **shard)
         done = len(list(out.glob("targets_*.npz")))
         print(
             f"shard {index}: {done * args.shard} views, mean {shard['active'].sum(1).mean():.2f} primitives,"
@@ -156,7 +161,14 @@ def _view_mask(targets, index, rng, partial_prob):
     return keep
 
 
-def augmented_batch(targets, size, count, rng, partial_prob=0.0, noise_max=0.0):
+def augmented_batch(
+    targets: Mapping[str, np.ndarray],
+    size: int,
+    count: int,
+    rng: np.random.Generator,
+    partial_prob: float = 0.0,
+    noise_max: float = 0.0,
+) -> dict[str, "torch.Tensor"]:
     """A training batch of target views, each rotated (exactly: points and primitives alike),
     renormalised as the pipeline does (bounding-box centre, radius 0.5) and subsampled.
 
@@ -183,7 +195,8 @@ def augmented_batch(targets, size, count, rng, partial_prob=0.0, noise_max=0.0):
     """
     import torch
 
-    out = {key: [] for key in ("points", "labels", "scale", "exponents", "rotation", "translation", "active")}
+    keys = ("points", "labels", "scale", "exponents", "rotation", "translation", "active")
+    out: dict[str, list[np.ndarray]] = {key: [] for key in keys}
     for index in rng.integers(0, len(targets["points"]), size=size):
         keep = _view_mask(targets, index, rng, partial_prob)
         labels = targets["labels"][index].astype(np.int64)
@@ -209,7 +222,7 @@ def augmented_batch(targets, size, count, rng, partial_prob=0.0, noise_max=0.0):
     return tensors
 
 
-def generator_targets(count, points, seed):
+def generator_targets(count: int, points: int, seed: int) -> dict[str, np.ndarray]:
     """Targets (as :func:`load_targets`) of procedural objects whose primitives are the generator's own.
 
     A procedural object is a union of superquadrics (:func:`sq2img.decompose.network.data.random_parts`),

@@ -21,6 +21,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -146,7 +147,7 @@ def _load_checkpoint(path, model, optimiser, rng, device):
     return int(metadata["step"]), float(metadata["elapsed"])
 
 
-def train(args):
+def train(args: argparse.Namespace) -> None:
     """Run (or resume) training as configured by the parsed command-line ``args``."""
     if args.targets and args.generator_targets:
         raise SystemExit("--targets and --generator-targets: choose one source of targets")
@@ -236,7 +237,7 @@ def train(args):
     _save_checkpoint(ckpt_path, model, optimiser, step, rng, time.time() - start)
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     train(_parse(argv))
 

@@ -1,6 +1,7 @@
 """Saving and loading the network weights as safetensors (never pickle)."""
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
@@ -14,7 +15,7 @@ from sq2img.io import atomic_path
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "superdec_small.safetensors"
 
 
-def save_weights(model, path, metadata=None):
+def save_weights(model: SuperDec, path: str | Path, metadata: Mapping[str, str] | None = None) -> None:
     """Write ``model``'s parameters (float32) and its config to ``path`` atomically.
 
     Parameters
@@ -31,7 +32,7 @@ def save_weights(model, path, metadata=None):
         save_file(tensors, str(tmp), metadata=meta)
 
 
-def load_model(path=None, device="cpu"):
+def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> SuperDec:
     """The SuperDec network with weights from a safetensors file, in eval mode.
 
     Parameters
