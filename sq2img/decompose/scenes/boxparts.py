@@ -11,7 +11,10 @@ The union of the pieces' boxes is what a depth image sees; cutting a box in two 
 not depth.
 """
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sq2img.decompose.fit.boxfit import box_surface_distance, principal_box
 
@@ -43,7 +46,7 @@ def _off_box(local, tolerance, low=0.5, high=99.5):
     return float(np.maximum(beyond, 0.0).sum()), float(np.mean(beyond > 0))
 
 
-def upright_frame(points, up):
+def upright_frame(points: np.ndarray, up: Sequence[float] | np.ndarray) -> np.ndarray:
     """Box axes (3, 3) (columns; the last one ``up``) turned about ``up`` to the smallest robust footprint.
 
     Furniture stands upright: a box tilted to the smallest volume of a whole cluster (a bed with a
@@ -65,7 +68,7 @@ def upright_frame(points, up):
     return np.stack([turned_u, np.cross(up, turned_u), up], 1)
 
 
-def point_normals(points, neighbours=12):
+def point_normals(points: np.ndarray, neighbours: int = 12) -> np.ndarray:
     """Unit normals (N, 3) of ``points`` (N, 3), up to sign: the least principal axis of each
     point's ``neighbours`` nearest points."""
     from scipy.spatial import cKDTree
@@ -149,8 +152,15 @@ def _best_cut(
 
 
 def box_parts(
-    points, tolerance, up=None, max_parts=12, min_points=60, max_outliers=0.03, min_gain=0.2, seam_weight=1.0
-):
+    points: ArrayLike,
+    tolerance: float,
+    up: Sequence[float] | np.ndarray | None = None,
+    max_parts: int = 12,
+    min_points: int = 60,
+    max_outliers: float = 0.03,
+    min_gain: float = 0.2,
+    seam_weight: float = 1.0,
+) -> np.ndarray:
     """Part id (N,) of every point of ``points``: pieces that each lie on one box.
 
     Parameters
@@ -185,24 +195,32 @@ def box_parts(
     normals = point_normals(points) if seam_weight else None
     pieces = [np.arange(len(points))]
     # Per piece: (points off its box, a worthwhile cut or None); cut the worst piece first.
-    plans = [None]
+    plans: list[tuple[float, np.ndarray | None] | None] = [None]
     while len(pieces) < max_parts:
         for k, piece in enumerate(pieces):
             if plans[k] is None:
                 off, share, side, cut_off, peel = _best_cut(
-                    points[piece], tolerance, min_points, up, seam_weight, max_outliers, normals[piece]
+                    points[piece],
+                    tolerance,
+                    min_points,
+                    up,
+                    seam_weight,
+                    max_outliers,
+                    None if normals is None else normals[piece],
                 )
                 if share <= max_outliers:
                     side = None
                 elif side is None or cut_off > (1 - min_gain) * off:
                     side = peel
                 plans[k] = (off, side)
-        open_ = [k for k, (_, side) in enumerate(plans) if side is not None]
+        cuts = [plan for plan in plans if plan is not None]  # every piece has its plan now
+        open_ = [k for k, (_, side) in enumerate(cuts) if side is not None]
         if not open_:
             break
-        k = max(open_, key=lambda j: plans[j][0])
-        piece, side = pieces[k], plans[k][1]
-        pieces[k : k + 1] = [piece[side], piece[~side]]
+        k = max(open_, key=lambda j: cuts[j][0])
+        piece, chosen = pieces[k], cuts[k][1]
+        assert chosen is not None  # k is open
+        pieces[k : k + 1] = [piece[chosen], piece[~chosen]]
         plans[k : k + 1] = [None, None]
     labels = np.zeros(len(points), dtype=int)
     for k, piece in enumerate(sorted(pieces, key=len, reverse=True)):
@@ -210,7 +228,9 @@ def box_parts(
     return labels
 
 
-def off_box_share(points, labels, tolerance, up=None):
+def off_box_share(
+    points: np.ndarray, labels: np.ndarray, tolerance: float, up: Sequence[float] | np.ndarray | None = None
+) -> float:
     """Share of ``points`` (N, 3) farther than ``tolerance`` from the box of their part (``labels`` (N,))."""
     points = np.asarray(points, dtype=np.float64)
     off = 0.0

@@ -6,12 +6,13 @@ Distances scale with the cloud's own point spacing; only the smallest extent of 
 (``min_extent``, 1 by default) is absolute, in the input's units (metres).
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 
-def point_spacing(points, sample=2000, seed=0):
+def point_spacing(points: np.ndarray, sample: int = 2000, seed: int = 0) -> float:
     """Median distance from a point to its nearest neighbour (input units), on a subsample."""
     from scipy.spatial import cKDTree
 
@@ -22,7 +23,9 @@ def point_spacing(points, sample=2000, seed=0):
     return spacing if spacing > 0 else float(np.ptp(points, 0).max() / max(len(points), 1) + 1e-12)
 
 
-def ransac_plane(points, threshold, iterations=200, rng=None):
+def ransac_plane(
+    points: np.ndarray, threshold: float, iterations: int = 200, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, float, np.ndarray]:
     """Best plane through ``points`` by RANSAC.
 
     Parameters
@@ -68,7 +71,7 @@ def ransac_plane(points, threshold, iterations=200, rng=None):
     return normal, offset, inliers
 
 
-def core_plane(members, normal, offset, rounds=2):
+def core_plane(members: np.ndarray, normal: np.ndarray, offset: float, rounds: int = 2) -> tuple[np.ndarray, float]:
     """The plane (unit normal (3,), offset) refitted by least squares to the ``members`` (M, 3)
     within 2 robust sigmas of the plane ``normal . x = offset``, ``rounds`` times.
 
@@ -122,16 +125,16 @@ def _in_plane_extents(points, normal):
 
 
 def remove_structure(
-    points,
-    up=(0.0, 0.0, 1.0),
-    max_planes=6,
-    min_share=0.03,
-    min_extent=1.0,
-    max_behind=0.1,
-    spacing=None,
-    reclaim=1.0,
-    seed=0,
-):
+    points: np.ndarray,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    max_planes: int = 6,
+    min_share: float = 0.03,
+    min_extent: float = 1.0,
+    max_behind: float = 0.1,
+    spacing: float | None = None,
+    reclaim: float | None = 1.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, list[Plane]]:
     """Mask of points that do not belong to the floor, the ceiling or the walls, and those planes.
 
     A RANSAC plane counts as structure when it holds at least ``min_share`` of the points, spans at
@@ -177,7 +180,7 @@ def remove_structure(
     low, high = np.percentile(heights, 2), np.percentile(heights, 98)
     extent = max(float(np.ptp(heights)), 1e-12)
     centre = points.mean(0)
-    planes = []
+    planes: list[Plane] = []
     searched = keep.copy()  # points RANSAC may still use: not in a plane tried so far
     for _ in range(2 * max_planes):
         rest = np.flatnonzero(searched)
@@ -252,7 +255,9 @@ def _plane_layer(members, normal, offset, width, rounds=3):
     return normal, offset, float(np.percentile(members @ normal - offset, 1) + width)
 
 
-def cluster(points, spacing=None, eps_factor=4.0, min_points=30):
+def cluster(
+    points: np.ndarray, spacing: float | None = None, eps_factor: float = 4.0, min_points: int = 30
+) -> np.ndarray:
     """DBSCAN instance ids (-1 for noise) of object points.
 
     Parameters
@@ -284,7 +289,9 @@ def cluster(points, spacing=None, eps_factor=4.0, min_points=30):
     return np.array([remap.get(int(v), -1) for v in labels], dtype=int)
 
 
-def segment_scene(points, up=(0.0, 0.0, 1.0), min_points=30, seed=0):
+def segment_scene(
+    points: np.ndarray, up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0), min_points: int = 30, seed: int = 0
+) -> tuple[np.ndarray, list[Plane]]:
     """Instance ids of a scene cloud: floor/walls and noise get -1, objects 0, 1, ...
 
     Parameters

@@ -10,11 +10,12 @@ its end (the overlap hides the slight rounding of the box's ends behind the neig
 wall-wall and wall-floor joints close without a gap. No Levenberg-Marquardt: the planes are the fit.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from sq2img.decompose.scenes.segment import core_plane
+from sq2img.decompose.scenes.segment import Plane, core_plane
 from sq2img.scene import Primitive, SceneObject
 
 SHELL_LABELS = ("floor", "ceiling", "wall")
@@ -48,11 +49,11 @@ class ShellBox:
     thickness: float
 
     @property
-    def offset(self):
+    def offset(self) -> float:
         """``normal . x`` on the inner face."""
         return float(self.normal @ self.origin)
 
-    def primitive(self):
+    def primitive(self) -> Primitive:
         """The box as a :class:`sq2img.scene.Primitive` (scale along u, v, normal)."""
         mid = self.extents.mean(1)
         half = 0.5 * (self.extents[:, 1] - self.extents[:, 0])
@@ -75,7 +76,14 @@ def _in_plane_axes(points, normal, label, up):
     return np.stack([u, np.cross(normal, u)])
 
 
-def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, high=99.5):
+def plane_box(
+    points: np.ndarray,
+    plane: Plane,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    min_thickness: float = 0.02,
+    low: float = 0.5,
+    high: float = 99.5,
+) -> ShellBox:
     """The thin box of one plane, before the joints are closed.
 
     Parameters
@@ -106,7 +114,7 @@ def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, hi
     return ShellBox(plane.label, normal, axes, origin, extents, max(min_thickness, 3.0 * noise))
 
 
-def close_joints(boxes, max_gap=0.5, max_cosine=0.3):
+def close_joints(boxes: list[ShellBox], max_gap: float = 0.5, max_cosine: float = 0.3) -> list[ShellBox]:
     """Extend or trim every box to the outer faces of the neighbours it meets.
 
     For each box and each of its in-plane axes that crosses a neighbour's plane (axis . normal
@@ -149,7 +157,13 @@ def close_joints(boxes, max_gap=0.5, max_cosine=0.3):
     return closed
 
 
-def shell_objects(points, planes, up=(0.0, 0.0, 1.0), min_thickness=0.02, max_gap=0.5):
+def shell_objects(
+    points: np.ndarray,
+    planes: list[Plane],
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    min_thickness: float = 0.02,
+    max_gap: float = 0.5,
+) -> list[SceneObject]:
     """One scene object per structural plane: ids ``floor``, ``ceiling``, ``wall_0``, ...
 
     Parameters
@@ -169,7 +183,8 @@ def shell_objects(points, planes, up=(0.0, 0.0, 1.0), min_thickness=0.02, max_ga
         get a numbered id such as ``floor_1``).
     """
     boxes = close_joints([plane_box(points, p, up, min_thickness) for p in planes], max_gap=max_gap)
-    counts, objects = {}, []
+    counts: dict[str, int] = {}
+    objects = []
     for box in boxes:
         k = counts.get(box.label, 0)
         counts[box.label] = k + 1

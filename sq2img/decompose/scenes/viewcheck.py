@@ -10,10 +10,14 @@ does not, or where their depths differ by more than a tolerance. No renderer: bo
 of points, pixels a few point spacings wide so that the scan's own gaps do not show.
 """
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sq2img import superquadric
 from sq2img.decompose.scenes.segment import point_spacing
+from sq2img.scene import Primitive
 
 # Surface samples per pixel area of the fit's z-buffer (dense enough to leave no sampling holes).
 _SAMPLES_PER_PIXEL = 6.0
@@ -30,7 +34,7 @@ def _views(up):
     return np.stack([u, -u, v, -v, -up])
 
 
-def fit_samples(primitives, pixel, seed=0):
+def fit_samples(primitives: Sequence[Primitive], pixel: float, seed: int = 0) -> np.ndarray:
     """Surface samples (M, 3) of ``primitives`` (sq2img.scene.Primitive), about ``_SAMPLES_PER_PIXEL``
     per ``pixel`` x ``pixel`` of their area (input units)."""
     rng = np.random.default_rng(seed)
@@ -52,7 +56,14 @@ def _zbuffer(points, direction, axes, origin, pixel, shape):
     return depth
 
 
-def view_disagreement(points, primitives, up=(0.0, 0.0, 1.0), pixel=None, tolerance=None, seed=0):
+def view_disagreement(
+    points: ArrayLike,
+    primitives: Sequence[Primitive],
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    pixel: float | None = None,
+    tolerance: float | None = None,
+    seed: int = 0,
+) -> float:
     """Share of the covered pixels where the fit's depth and the points' disagree, over five views.
 
     Parameters
