@@ -4,7 +4,7 @@ The public functions are re-exported by :mod:`sq2img.decompose`; see its docstri
 """
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from sq2img import devices, superquadric
 from sq2img.camera import auto_camera, orbit_cameras
@@ -29,6 +30,9 @@ from sq2img.decompose.network.weights_io import DEFAULT_WEIGHTS, load_model
 from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
 from sq2img.scene import Primitive, Scene, SceneObject
+
+# One object for decompose_objects: its (N, 3) points, or (points, normals).
+Cloud = ArrayLike | tuple[ArrayLike, ArrayLike | None]
 
 # How to run (not what to do: that is DecomposeSettings): the keyword arguments of decompose_objects
 # that decompose_scene and decompose_scan pass through.
@@ -76,14 +80,14 @@ class DecompositionResult:
     fallback: bool | None = None
 
     @cached_property
-    def assignment(self):
+    def assignment(self) -> np.ndarray:
         return _assign_points(self.points, self.primitives)
 
 
 class _StageBar:
     """A tqdm bar over the pipeline's stages, on stderr, naming the stage running; silent unless ``enabled``."""
 
-    def __init__(self, stages, objects, enabled):
+    def __init__(self, stages: Iterable[str], objects: int, enabled: bool) -> None:
         from tqdm import tqdm
 
         self.stages, self.done = list(stages), 0
@@ -97,7 +101,7 @@ class _StageBar:
         )
         self.bar.set_postfix_str(self.stages[0])
 
-    def next(self):
+    def next(self) -> None:
         """Mark the running stage done and show the next one."""
         self.done += 1
         self.bar.update(1)
@@ -107,7 +111,7 @@ class _StageBar:
             self.bar.close()
 
 
-def resolve_device(device="auto"):
+def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
     """The ``torch.device`` for ``device`` (see :func:`sq2img.devices.resolve_device`).
 
     ``"auto"`` (or ``None``) is cuda when available, else cpu: the decomposer is not tested on
@@ -359,7 +363,16 @@ def _clouds(clouds):
     return originals, frames
 
 
-def decompose_objects(clouds, settings=None, *, model=None, weights=None, device="auto", progress=False, **overrides):
+def decompose_objects(
+    clouds: Iterable[Cloud],
+    settings: DecomposeSettings | None = None,
+    *,
+    model: SuperDec | None = None,
+    weights: str | Path | None = None,
+    device: str | torch.device | None = "auto",
+    progress: bool = False,
+    **overrides: Any,
+) -> list[DecompositionResult]:
     """Decompose many objects at once (batched network and batched LM).
 
     Parameters
@@ -386,7 +399,7 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
     list of DecompositionResult
     """
     settings = resolve_settings(settings, overrides)
-    runtime = dict(model=model, weights=weights, device=device, progress=progress)
+    runtime: dict[str, Any] = dict(model=model, weights=weights, device=device, progress=progress)
     if settings.network_fallback is not None and len(settings.init) > 1 and "network" in settings.init:
         return _network_first(clouds, settings, runtime)
     device = resolve_device(device)
@@ -491,7 +504,7 @@ def _results(originals, frames, fit):
     return results
 
 
-def decompose_object(points, normals=None, **options):
+def decompose_object(points: ArrayLike, normals: ArrayLike | None = None, **options: Any) -> DecompositionResult:
     """Decompose one object into superquadrics.
 
     Parameters
@@ -516,7 +529,13 @@ def decompose_object(points, normals=None, **options):
     return decompose_objects([(points, normals)], **options)[0]
 
 
-def decompose_scene(objects, up="z", camera_count=4, settings=None, **options):
+def decompose_scene(
+    objects: Iterable[ObjectCloud],
+    up: str = "z",
+    camera_count: int = 4,
+    settings: DecomposeSettings | None = None,
+    **options: Any,
+) -> Scene:
     """Decompose a list of objects into a scene with framing cameras.
 
     Parameters
@@ -581,21 +600,22 @@ def fit_objects(
     list of list of sq2img.scene.Primitive
         One list per object, in order (empty where nothing was kept).
     """
-    primitives = [[] for _ in objects]
-    wholes = [k for k, o in enumerate(objects) if getattr(o, "parts", None) is None]
-    pieces = [(k, v) for k, o in enumerate(objects) if k not in wholes for v in np.unique(o.parts)]
+    primitives: list[list[Primitive]] = [[] for _ in objects]
+    parts = [getattr(o, "parts", None) for o in objects]
+    wholes = [k for k, p in enumerate(parts) if p is None]
+    pieces = [(k, v) for k, p in enumerate(parts) if p is not None for v in np.unique(p)]
     if wholes:
         clouds = [(objects[k].points, objects[k].normals) for k in wholes]
         for k, result in zip(wholes, decompose_objects(clouds, whole, **runtime), strict=True):
             primitives[k] = list(result.primitives)
     if pieces:
-        clouds = [objects[k].points[objects[k].parts == v] for k, v in pieces]
+        clouds = [objects[k].points[parts[k] == v] for k, v in pieces]
         for (k, _), result in zip(pieces, decompose_objects(clouds, part, **runtime), strict=True):
             primitives[k] += result.primitives
     return primitives
 
 
-def framed(scene, camera_count=4):
+def framed(scene: Scene, camera_count: int = 4) -> Scene:
     """``scene`` with an ``"auto"`` camera and ``camera_count`` orbit cameras framing all its objects."""
     if not scene.objects:
         return scene
