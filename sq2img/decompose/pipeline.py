@@ -71,7 +71,7 @@ class DecompositionResult:
         None without the gate.
     """
 
-    primitives: list
+    primitives: list[Primitive]
     points: np.ndarray = field(repr=False)
     existence: np.ndarray
     chamfer: float
