@@ -63,7 +63,7 @@ def fit_views(points_list: Sequence[np.ndarray], seed: int = 0, **settings: Any)
     -------
     dict of ndarray
     """
-    from sq2img.decompose import decompose_objects
+    from sq2img.decompose import decompose_objects  # torch
 
     results = decompose_objects([np.asarray(p, np.float64) for p in points_list], seed=seed, **settings)
     count, n = len(points_list), len(points_list[0])
@@ -83,7 +83,7 @@ def fit_views(points_list: Sequence[np.ndarray], seed: int = 0, **settings: Any)
 
 def make_shard(index: int, size: int, points: int, seed: int) -> dict[str, np.ndarray]:
     """Targets of ``size`` procedural views; shard ``index`` always draws the same objects."""
-    from sq2img.decompose.network import data
+    from sq2img.decompose.network import data  # torch
 
     rng = np.random.default_rng([seed, index])
     views = []
@@ -240,7 +240,7 @@ def generator_targets(count: int, points: int, seed: int) -> dict[str, np.ndarra
     seed : int
         Generator seed (the real evaluation objects are never read).
     """
-    from sq2img.decompose.network import data
+    from sq2img.decompose.network import data  # torch
 
     rng = np.random.default_rng(seed)
     out = {**_empty_targets(count, points), "normals": np.zeros((count, points, 3), np.float32)}
