@@ -13,10 +13,12 @@ images, drawn in one diffusers call.
   into ``out`` themselves, so on a cluster ``out`` and the scene files must be on a file system
   every node sees at the same path.
 
-The same job gives the same pixels on every engine with the same settings: a job fixes everything
-that decides them, the seeds are per image (CPU ``torch.Generator``), every worker runs the same
-:func:`sq2img.dataset.run_jobs` on ``threads`` torch threads (CPU sums depend on the thread count)
-over the same chunks (CPU sums also depend on the batch).
+The same job gives the same pixels on every engine with the same settings on one kind of machine:
+a job fixes everything that decides them, the seeds are per image (CPU ``torch.Generator``), every
+worker runs the same :func:`sq2img.dataset.run_jobs` on ``threads`` torch threads over the same
+chunks, so the same kernels run. Another thread count, batch size or CPU/GPU kind runs other
+kernels, whose float sums round differently: the images then agree only up to a few levels in a few
+pixels (docs/batch.md).
 """
 
 from dataclasses import asdict, dataclass

@@ -14,6 +14,7 @@ import os
 # Before anything imports huggingface_hub, which reads this once.
 os.environ["HF_HUB_OFFLINE"] = "1"
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 TINY_VOCAB_CHARACTERS = [chr(code) for code in range(33, 127)]
@@ -174,6 +175,22 @@ def build_tiny_sdxl_pipeline(root, second_width=32):
     pipeline.save_pretrained(root / "model", safe_serialization=True)
     ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(16, 32)).save_pretrained(root / "controlnet")
     return root
+
+
+# Batched and one-at-a-time images run other kernels (GEMM blocking follows the batch shape), so
+# they agree only within this: measured 1 level in 1-2 of 4096 pixels on two CPUs (docs/batch.md).
+BATCH_LEVELS = 2  # largest difference in any channel, in levels of 255
+BATCH_PIXEL_SHARE = 0.001  # share of pixels that may differ at all
+
+
+def assert_batch_close(batched, alone):
+    """Assert two (H, W, 3) uint8 images agree within the batch tolerance above (not bit for bit)."""
+    difference = np.abs(np.asarray(batched, dtype=int) - np.asarray(alone, dtype=int))
+    moved = int((difference.max(axis=-1) > 0).sum())
+    pixels = difference.shape[0] * difference.shape[1]
+    assert difference.max() <= BATCH_LEVELS and moved <= BATCH_PIXEL_SHARE * pixels, (
+        f"batched image off by up to {difference.max()} levels in {moved} of {pixels} pixels"
+    )
 
 
 @pytest.fixture(scope="session")

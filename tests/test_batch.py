@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_batch_close
 from PIL import Image
 
 from sq2img.batch import read_jobs
@@ -191,7 +192,7 @@ def test_ray_on_an_existing_cluster_gives_the_local_pixels(ray_cluster, tiny_pip
     assert done.returncode == 0 and "4 done, 0 skipped, 0 failed" in done.stdout, done.stderr[-2000:]
     local = sorted((tmp_path / "local" / "images").glob("*.png"))
     assert len(local) == 4
-    for path in local:
+    for path in local:  # the same kernels: same machine, threads and calls of 2, so bit for bit
         assert np.array_equal(pixels(path), pixels(tmp_path / "ray" / "images" / path.name))
 
 
@@ -242,7 +243,7 @@ def test_ray_worker_that_dies_fails_its_job_only(ray_cluster, tiny_pipeline_dir,
 
 
 def test_batch_size_draws_several_images_per_call(tiny_pipeline_dir, tmp_path, capsys):
-    """6 jobs in 2 diffusers calls of 3: each image from its own seed, the pixels of one at a time."""
+    """6 jobs in 2 diffusers calls of 3: each image from its own seed, one at a time's within the batch tolerance."""
     from sq2img.metadata import read_metadata
 
     jobs_file = sweep(tmp_path, tiny_pipeline_dir)
@@ -253,8 +254,7 @@ def test_batch_size_draws_several_images_per_call(tiny_pipeline_dir, tmp_path, c
     assert len(singles) == 6
     batches = []
     for path in singles:
-        one, three = pixels(path).astype(int), pixels(tmp_path / "three" / "images" / path.name).astype(int)
-        assert np.array_equal(one, three)
+        assert_batch_close(pixels(tmp_path / "three" / "images" / path.name), pixels(path))  # other kernels
         assert "batch" not in read_metadata(path)
         batches.append(read_metadata(tmp_path / "three" / "images" / path.name)["batch"])
     assert sorted(batch["index"] for batch in batches) == [0, 0, 1, 1, 2, 2] and {b["images"] for b in batches} == {3}
@@ -275,7 +275,7 @@ def test_engine_settings_are_checked(tiny_pipeline_dir, tmp_path, capsys):
 
 
 def test_two_controlnets_batch_like_one(tiny_pipeline_dir):
-    """Several ControlNet units in one batched call: each image the pixels of its own call."""
+    """Several ControlNet units in one batched call: each image its own call's within the batch tolerance."""
     from sq2img.generation import load_generator
 
     units = {"depth": tiny_pipeline_dir / "controlnet", "seg": tiny_pipeline_dir / "controlnet_seg"}
@@ -287,7 +287,7 @@ def test_two_controlnets_batch_like_one(tiny_pipeline_dir):
     batched = generator.draw_calls(calls, batch_size=3)
     for i, image in enumerate(batched):
         (alone,) = generator.generate(controls[i], "a room", seed=i, **options)
-        assert np.array_equal(pixels_of(image), pixels_of(alone))
+        assert_batch_close(pixels_of(image), pixels_of(alone))
         assert json.loads(image.info["sq2img"])["batch"] == {"images": 3, "index": i}
     assert not np.array_equal(pixels_of(batched[0]), pixels_of(batched[1]))
 

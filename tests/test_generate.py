@@ -50,7 +50,7 @@ def test_same_seed_same_pixels_other_seed_differs(generator, control):
     seeds = [json.loads(image.info["sq2img"])["options"]["seed"] for image in first]
     assert seeds == [7, 8]
     (eighth,) = generator.generate(control, "a room", seed=8, **FAST)
-    assert np.array_equal(pixels(eighth), pixels(first[1]))
+    assert np.array_equal(pixels(eighth), pixels(first[1]))  # num_images: one call each, the same kernels
 
 
 def test_style_preset_reaches_the_prompt(generator, control):

@@ -35,7 +35,7 @@ def add_batch_parser(sub):
         "--batch-size",
         type=int,
         default=1,
-        help="images per diffusers call (default 1); SD pixels as one at a time (measured on the CPU)",
+        help="images per diffusers call (default 1); pixels as one at a time up to rounding (docs/batch.md)",
     )
     p.add_argument("--device", choices=DEVICES, default="auto", help="default: auto (cuda, mps, cpu)")
     p.add_argument("--dtype", choices=DTYPES, default="auto", help="default: auto (fp16 on GPU, fp32 on CPU)")

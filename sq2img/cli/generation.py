@@ -499,7 +499,8 @@ def _cmd_reproduce(args):
     from ..metadata import read_metadata
 
     batch = read_metadata(args.image).get("batch")
-    why = f"it was drawn in a batch of {batch['images']}" if batch else "another model, device or dtype"
+    other = "another model, device, dtype, torch thread count or kind of machine (other kernels round differently)"
+    why = f"it was drawn in a batch of {batch['images']}, which runs other kernels" if batch else other
     state = "identical pixels" if identical else f"pixels differ: {why}"
     echo(f"wrote {path} ({state}{lock_note(read_metadata(path))})")
     return 0

@@ -449,9 +449,10 @@ class Generator:
         Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
         (no per-object prompts, no inpainting; for SDXL one ControlNet, as diffusers' SDXL pipeline
         takes a batch of one image per unit only) share one denoising loop, each image from its own
-        seed's noise (:meth:`_draw_batch`: SD images equal one-at-a-time calls on the CPU; SDXL's
-        batched VAE decode can move a few pixel values by one). A batched image records ``batch``
-        (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
+        seed's noise. A batched image is one-at-a-time's only up to rounding, not bit for bit: the
+        batched UNet and ControlNets run other kernels (:meth:`_draw_batch`; docs/batch.md states
+        the tested tolerance). It records ``batch`` (its loop's size and its place in it).
+        ``progress`` as for :meth:`generate`.
         """
         from .samplers import scheduler_for
 
@@ -492,9 +493,11 @@ class Generator:
     def _draw_batch(self, group, arguments, bar):
         """One denoising loop for several compatible calls (seeds, prompts and control images as lists).
 
-        Each prompt is encoded alone and (SD 1.x/2.x) each image decoded alone, as in its own call:
-        a batched text-encoder or VAE pass changes float sums in the last bits, the batched UNet and
-        ControlNets (on the CPU, measured) do not, so the images equal one-at-a-time calls.
+        Each prompt is encoded alone and (SD 1.x/2.x) each image decoded alone, as in its own call,
+        so only the denoising loop runs batched. Its UNet and ControlNets still run matrix kernels
+        chosen by the batch's shape, whose float sums differ in the last bits: on the CPUs measured
+        an image moved by 1 level in 1-2 of 4096 pixels (some CPUs: none), SDXL's batched decode
+        a few more.
         """
 
         def advance(pipeline, step, timestep, tensors):
