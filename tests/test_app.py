@@ -250,7 +250,7 @@ def test_session_folders_are_hex_tokens_only(workspace):
     for token in ("", "../x", "0123456789ABCDEF", "/etc", None, "0" * 17):
         with pytest.raises(Sq2imgError, match="session"):
             workspace.session_folder(token)
-    assert workspace.session_folder(Workspace.new_token()).parent == workspace.out
+    assert workspace.session_folder(workspace.new_token()).parent == workspace.out
 
 
 def test_without_gradio_the_command_says_how_to_install_it(monkeypatch, capsys):
@@ -261,3 +261,54 @@ def test_without_gradio_the_command_says_how_to_install_it(monkeypatch, capsys):
     assert main(["app"]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "pip install -e '.[app]'" in error
+
+
+def test_a_render_says_its_steps_and_stop_ends_it_before_anything_is_saved(tiny_workspace, corner):
+    import time
+
+    from sq2img.app.workspace import RenderProgress, Stopped
+
+    settings = RenderSettings(prompt="a corner", steps=200, seed=1)
+    running, progress = tiny_workspace.start_render(corner, TINY_VIEW, settings, TOKEN)
+    with pytest.raises(Sq2imgError, match="still running"):  # one render per page at a time
+        tiny_workspace.start_render(corner, TINY_VIEW, settings, TOKEN)
+    deadline = time.monotonic() + 120
+    while progress.done < 2 and not running.done():
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert progress.text.startswith("image 1/1, step ") and progress.text.endswith("/200")
+    assert tiny_workspace.stop(TOKEN)
+    with pytest.raises(Stopped, match="stopped"):
+        running.result(timeout=60)
+    assert progress.done < 200 and not list((tiny_workspace.out / TOKEN).glob("*_seed*.png"))
+    assert not tiny_workspace.stop(TOKEN)  # nothing runs now: the next render may start
+    again, _ = tiny_workspace.start_render(corner, TINY_VIEW, RenderSettings(prompt="a corner", steps=2, seed=1), TOKEN)
+    assert again.result(timeout=120)[0][0].is_file()
+    count = RenderProgress()
+    count.begin(3, 2)
+    count.update(4)
+    assert count.text == "image 2/2, step 1/3"
+
+
+def test_a_session_is_restored_from_its_folder_and_old_ones_are_removed(workspace, corner):
+    import os
+    import time
+
+    state = edits.move(corner, "plant", 0.2, 0.1, 0.45)
+    image = workspace.out / TOKEN / "a_seed1.png"
+    image.parent.mkdir(parents=True)
+    image.write_bytes(b"png")
+    workspace.save_session(TOKEN, state, [image, "/etc/passwd"])
+    restored, gallery = workspace.restore_session(TOKEN)
+    assert restored.lines == state.lines and restored.scene == state.scene and restored.name == "corner.sq.json"
+    assert gallery == [image]  # only the session folder's own files
+    workspace.save_session(TOKEN, edits.undo(state))  # no gallery given: the saved one is kept
+    assert workspace.restore_session(TOKEN)[0].lines == () and workspace.restore_session(TOKEN)[1] == [image]
+    assert workspace.restore_session("fedcba9876543210") is None and workspace.restore_session("../x") is None
+    other = workspace.out / "fedcba9876543210"
+    other.mkdir()
+    old = time.time() - 25 * 3600
+    for path in (other, workspace.out / TOKEN, *(workspace.out / TOKEN).iterdir()):
+        os.utime(path, (old, old))
+    os.utime(image, None)  # used an hour ago or now: kept
+    assert workspace.remove_old_sessions() == ["fedcba9876543210"] and (workspace.out / TOKEN).is_dir()

@@ -30,6 +30,8 @@ from selenium.webdriver.common.keys import Keys  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 SERVER_LOG = []  # the app's output, shown when a page wait times out
+SERVER_OUT = []  # the app's output folder
+STATUSES = ("scene_status", "view_status", "edit_status", "render_status")
 
 
 class _Wait(WebDriverWait):
@@ -42,7 +44,8 @@ class _Wait(WebDriverWait):
             return super().until(method, message)
         except TimeoutException:
             log = SERVER_LOG[-1].read_text()[-3000:] if SERVER_LOG else ""
-            raise AssertionError(f"page status {_status(self._driver)!r}; app output:\n{log}") from None
+            statuses = {name: _status(self._driver, name) for name in STATUSES}
+            raise AssertionError(f"page statuses {statuses!r}; app output:\n{log}") from None
 
 
 def _free_port():
@@ -89,6 +92,7 @@ def server(tiny_pipeline_dir, tmp_path_factory):
             assert time.monotonic() < deadline, "the app did not start in 180 s"
             time.sleep(0.5)
         SERVER_LOG.append(root / "app.log")
+        SERVER_OUT.append(out)
         yield url, scenes, out, secret
     finally:
         process.terminate()
@@ -103,7 +107,7 @@ def server(tiny_pipeline_dir, tmp_path_factory):
 def browser():
     options = webdriver.ChromeOptions()
     options.binary_location = BROWSER
-    for argument in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1400,1700"):
+    for argument in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1400,900"):
         options.add_argument(argument)
     options.add_argument("--use-angle=swiftshader")  # WebGL without a GPU, for the 3D view
     options.add_argument("--enable-unsafe-swiftshader")
@@ -112,8 +116,33 @@ def browser():
     driver.quit()
 
 
-def _status(driver):
-    return driver.find_element(By.CSS_SELECTOR, "#status textarea, #status input").get_attribute("value") or ""
+def _status(driver, which):
+    """The text of one panel's status line (``scene_status``, ``view_status``, ``edit_status``, ``render_status``)."""
+    found = driver.find_elements(By.CSS_SELECTOR, f"#{which} textarea, #{which} input")
+    return (found[0].get_attribute("value") or "") if found else ""
+
+
+def _tab(driver, name):
+    """Show the controls' tab ``name`` (Edit, Scene, Camera, Script)."""
+    for button in driver.find_elements(By.CSS_SELECTOR, "button[role=tab]"):
+        if button.text.strip() == name:
+            button.click()
+            return
+    raise AssertionError(f"no tab {name!r}")
+
+
+def _click(driver, element_id):
+    """Click a button as a user does, even under a toast (Gradio's warnings stay 10 s)."""
+    driver.execute_script("document.getElementById(arguments[0]).click()", element_id)
+
+
+def _in_view(driver, element_id):
+    """Whether the element is wholly inside the browser window as it is scrolled now."""
+    script = (
+        "const r = document.getElementById(arguments[0]).getBoundingClientRect();"
+        "return r.width > 0 && r.top >= 0 && r.left >= 0 && r.bottom <= innerHeight && r.right <= innerWidth;"
+    )
+    return driver.execute_script(script, element_id)
 
 
 def _type(driver, element_id, text, enter=False):
@@ -126,37 +155,81 @@ def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     url, *_ = server
     wait = _Wait(browser, 120)
     browser.get(url)
-    wait.until(lambda d: _status(d).startswith("loaded corner.sq.json"))
+    wait.until(lambda d: _status(d, "edit_status").startswith("loaded corner.sq.json"))  # the tab shown
+    _tab(browser, "Camera")
     _type(browser, "size", "64x64", enter=True)
-    wait.until(lambda d: _status(d) == "camera orbit")
+    wait.until(lambda d: _status(d, "view_status") == "camera orbit")
+    _tab(browser, "Edit")
     browser.find_element(By.CSS_SELECTOR, "#preview img").click()  # the centre: an object or the background
-    wait.until(lambda d: _status(d).startswith(("picked ", "background")))
+    wait.until(lambda d: _status(d, "edit_status").startswith(("picked ", "background")))
     picker = browser.find_element(By.CSS_SELECTOR, "#object input")
     picker.click()
     picker.send_keys(Keys.CONTROL, "a")
     picker.send_keys("plant", Keys.ENTER)
-    wait.until(lambda d: _status(d) == "picked plant")
+    wait.until(lambda d: _status(d, "edit_status") == "picked plant")
     _type(browser, "x", "0.6")
     browser.find_element(By.ID, "move").click()
-    wait.until(lambda d: _status(d).startswith("move plant to 0.6 "))
+    wait.until(lambda d: _status(d, "edit_status").startswith("move plant to 0.6 "))
+    _tab(browser, "Script")
     assert "move plant to 0.6" in browser.find_element(By.ID, "script").text
+    _tab(browser, "Edit")
     images = len(browser.find_elements(By.CSS_SELECTOR, "#gallery img"))
+    _settings(browser, True)
     _type(browser, "steps", "2")
+    _settings(browser, False)
     browser.find_element(By.ID, "render").click()
-    wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#gallery img")) > images or "error" in _status(d))
-    assert _status(browser).startswith("rendered 1 image (seed "), _status(browser)
+    wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#gallery img")) > images)
+    wait.until(lambda d: _status(d, "render_status").startswith("rendered 1 image (seed "))
     browser.save_screenshot(str(tmp_path / "app.png"))
     assert (tmp_path / "app.png").stat().st_size > 0
 
 
+def _settings(driver, open_):
+    """Open or close the render settings accordion."""
+    opened = driver.find_element(By.CSS_SELECTOR, "#steps input").is_displayed() if _exists(driver, "steps") else False
+    if opened != open_:
+        toggle = driver.find_element(By.CSS_SELECTOR, "#settings > button, #settings .label-wrap")
+        driver.execute_script("arguments[0].click()", toggle)  # not through a toast over it
+        _Wait(driver, 10).until(lambda d: d.find_element(By.CSS_SELECTOR, "#steps input").is_displayed() == open_)
+
+
+def _exists(driver, element_id):
+    return bool(driver.find_elements(By.CSS_SELECTOR, f"#{element_id} input"))
+
+
+def test_preview_edit_buttons_and_a_render_error_fit_one_screen(server, browser):
+    """At 1400x900, unscrolled: the preview, the edit buttons, Render and Render's error line are all in view."""
+    wait = _Wait(browser, 60)
+    _settings(browser, True)
+    depth = browser.find_element(By.XPATH, "//*[@id='conditions']//label[normalize-space()='depth']//input")
+    if depth.is_selected():
+        depth.click()
+    _settings(browser, False)
+    _tab(browser, "Edit")
+    browser.execute_script("window.scrollTo(0, 0)")
+    browser.execute_script("document.getElementById('render').click()")  # a user's click: no scrolling
+    wait.until(lambda d: _status(d, "render_status").startswith("error: choose at least one condition"))
+    assert browser.execute_script("return window.scrollY") == 0
+    for element_id in ("preview", "move", "rotate", "undo", "render", "render_status"):
+        assert _in_view(browser, element_id), element_id
+    _settings(browser, True)
+    depth = browser.find_element(By.XPATH, "//*[@id='conditions']//label[normalize-space()='depth']//input")
+    depth.click()
+    _settings(browser, False)
+
+
 def test_bad_input_in_the_page_is_one_line_and_keeps_the_scene(server, browser):
     wait = _Wait(browser, 60)
+    _tab(browser, "Script")
     script = browser.find_element(By.ID, "script").text
+    _tab(browser, "Edit")
     _type(browser, "new_id", "bad id")
     browser.find_element(By.ID, "copy").click()
-    wait.until(lambda d: _status(d).startswith("error: new object id 'bad id'"))
+    wait.until(lambda d: _status(d, "edit_status").startswith("error: new object id 'bad id'"))
+    _tab(browser, "Camera")
     _type(browser, "size", "9000x9000", enter=True)
-    wait.until(lambda d: _status(d).startswith("error: image size 9000x9000"))
+    wait.until(lambda d: _status(d, "view_status").startswith("error: image size 9000x9000"))
+    _tab(browser, "Script")
     assert browser.find_element(By.ID, "script").text == script
 
 
@@ -194,9 +267,68 @@ def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_
     axis = rng.integers(0, 3, size=len(points))
     points[np.arange(len(points)), axis] = np.where(rng.uniform(size=len(points)) < 0.5, -1, 1) * half[axis]
     np.save(tmp_path / "crate.npy", points)
+    _tab(browser, "Camera")
     _type(browser, "size", "64x64", enter=True)
-    _Wait(browser, 60).until(lambda d: _status(d) == "camera orbit")
+    _Wait(browser, 60).until(lambda d: _status(d, "view_status") == "camera orbit")
+    _tab(browser, "Scene")
+    before = _status(browser, "scene_status")
     browser.find_element(By.CSS_SELECTOR, "#upload input[type=file]").send_keys(str(tmp_path / "crate.npy"))
-    _Wait(browser, 120).until(lambda d: _status(d) != "camera orbit")
-    assert _status(browser).startswith("loaded crate.sq.json: 1 objects"), _status(browser)
+    _Wait(browser, 120).until(lambda d: _status(d, "scene_status") not in (before, ""))
+    loaded = _status(browser, "scene_status")
+    assert loaded.startswith("loaded crate.sq.json: 1 objects"), loaded
+    _tab(browser, "Script")
     assert "# sq2img app: edits of crate.sq.json" in browser.find_element(By.ID, "script").text
+
+
+def test_progress_and_stop_then_another_render(server, browser):
+    """A 100-step render says its step as it draws; Stop ends it within 5 s; the next render completes."""
+    import re
+
+    wait = _Wait(browser, 120)
+    _tab(browser, "Camera")
+    _type(browser, "size", "128x128", enter=True)
+    wait.until(lambda d: _status(d, "view_status") == "camera orbit")
+    _settings(browser, True)
+    _type(browser, "steps", "100")
+    _settings(browser, False)
+    _click(browser, "render")
+    wait.until(lambda d: re.search(r"step \d+/100", _status(d, "render_status")))
+    assert re.fullmatch(r"image 1/1, step \d+/100", _status(browser, "render_status"))
+    files = {p for p in SERVER_OUT[-1].rglob("*.png")}
+    _click(browser, "stop")
+    stopped = time.monotonic()
+    _Wait(browser, 5).until(lambda d: _status(d, "render_status").startswith("stopped"))
+    assert time.monotonic() - stopped < 5
+    assert not {p for p in SERVER_OUT[-1].rglob("*_seed*.png")} - files  # no partial image saved
+    _tab(browser, "Camera")
+    _type(browser, "size", "64x64", enter=True)
+    _settings(browser, True)
+    _type(browser, "steps", "2")
+    _settings(browser, False)
+    _click(browser, "render")
+    wait.until(lambda d: _status(d, "render_status").startswith("rendered 1 image"))
+
+
+def test_a_reload_keeps_the_edit_script_and_the_gallery(server, browser):
+    wait = _Wait(browser, 120)
+    _tab(browser, "Scene")
+    browser.find_element(By.ID, "load").click()
+    wait.until(lambda d: _status(d, "scene_status").startswith("loaded corner.sq.json"))
+    _tab(browser, "Edit")
+    picker = browser.find_element(By.CSS_SELECTOR, "#object input")
+    picker.click()
+    picker.send_keys(Keys.CONTROL, "a")
+    picker.send_keys("plant", Keys.ENTER)
+    wait.until(lambda d: _status(d, "edit_status") == "picked plant")
+    _type(browser, "x", "-0.2")
+    browser.find_element(By.ID, "move").click()
+    wait.until(lambda d: _status(d, "edit_status").startswith("move plant to -0.2 "))
+    _tab(browser, "Script")
+    script = browser.find_element(By.ID, "script").text
+    images = len(browser.find_elements(By.CSS_SELECTOR, "#gallery img"))
+    assert images >= 2 and "move plant to -0.2" in script
+    browser.refresh()
+    wait.until(lambda d: _status(d, "edit_status").startswith("restored corner.sq.json with 1 edits"))
+    _tab(browser, "Script")
+    wait.until(lambda d: d.find_element(By.ID, "script").text == script)
+    wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#gallery img")) == images)

@@ -11,9 +11,11 @@ from pathlib import Path
 
 from ..errors import Sq2imgError
 from . import state as edits
-from .workspace import ORBIT, RenderSettings, View, Workspace, metadata_text, picked_fields
+from .workspace import ORBIT, RenderSettings, Stopped, View, Workspace, metadata_text, picked_fields
 
 GRADIO_FOLDER = ".gradio"
+PROGRESS_SECONDS = 0.25
+"""How often a render's status line is brought up to date."""
 
 
 def _message(exc):
@@ -37,101 +39,117 @@ def build(workspace, scene_name=None):
         styles = ["(none)"]
     examples = workspace.examples()
 
-    with gr.Blocks(title="sq2img") as page:
+    keep = int(workspace.keep_hours * 3600)  # Gradio's uploads and cache go with the sessions' folders
+    with gr.Blocks(title="sq2img", fill_width=True, delete_cache=(min(3600, keep), keep)) as page:
         state = gr.State(edits.AppState())
         token = gr.State("")
+        saved_token = gr.BrowserState("", storage_key="sq2img-session")  # the session a reload restores
         shown = gr.State(None)  # the last Preview (instance map, for picking)
         gallery_items = gr.State([])
-        gr.Markdown("## sq2img: superquadric scenes to images")
-        status = gr.Textbox(label="status", elem_id="status", interactive=False, max_lines=1)
-        with gr.Row():
-            with gr.Column(scale=1, min_width=300):
-                with gr.Group():
-                    example = gr.Dropdown(
-                        examples,
-                        value=scene_name or (examples[0] if examples else None),
-                        label="example scene",
-                        elem_id="example",
-                    )
-                    load_button = gr.Button("Load example", elem_id="load", variant="primary")
-                upload = gr.File(
-                    label="or upload a .sq.json, a point cloud or a mesh (decomposed)",
-                    file_count="single",
-                    elem_id="upload",
-                )
-                up_axis = gr.Radio(["z", "y"], value="z", label="up axis of an uploaded cloud")
-                with gr.Group():
-                    camera = gr.Dropdown([ORBIT], value=ORBIT, label="camera", elem_id="camera")
-                    azimuth = gr.Slider(-180, 180, value=-60, step=1, label="azimuth")
-                    elevation = gr.Slider(-89, 89, value=30, step=1, label="elevation")
-                    distance = gr.Slider(0.3, 4, value=1.05, step=0.05, label="distance (x framing)")
-                    fov = gr.Slider(10, 120, value=50, step=1, label="fov")
-                    size = gr.Textbox("512x512", label="size (WxH, multiples of 8)", elem_id="size")
-            with gr.Column(scale=2):
+        # one screen (1400x900): the controls in tabs, the preview, the render panel; each panel's own status line
+        with gr.Row(equal_height=False):
+            with gr.Column(scale=3, min_width=360):
+                with gr.Tabs(selected="edit" if scene_name else "scene"):
+                    with gr.Tab("Edit", id="edit", elem_id="tab_edit"):
+                        edit_status = _status_line("edit_status")
+                        picked = gr.Dropdown([], label="object", elem_id="object")
+                        with gr.Row():
+                            x = gr.Number(label="x", elem_id="x", min_width=60)
+                            y = gr.Number(label="y", elem_id="y", min_width=60)
+                            z = gr.Number(label="z", elem_id="z", min_width=60)
+                            move_button = gr.Button("Move to", elem_id="move", min_width=80)
+                        with gr.Row():
+                            degrees = gr.Number(15, label="rotate by (deg)", elem_id="degrees", min_width=80)
+                            axis = gr.Dropdown(list(edits.AXES), value="up", label="about", min_width=70)
+                            rotate_button = gr.Button("Rotate", elem_id="rotate", min_width=70)
+                        with gr.Row():
+                            factor = gr.Number(1.2, label="scale by", elem_id="factor", min_width=80)
+                            scale_button = gr.Button("Scale", elem_id="scale", min_width=70)
+                            undo_button = gr.Button("Undo", elem_id="undo", min_width=70)
+                        with gr.Row():
+                            new_id = gr.Textbox(label="new id", elem_id="new_id", min_width=100, scale=2)
+                            copy_button = gr.Button("Copy (x+0.5)", elem_id="copy", min_width=70)
+                            delete_button = gr.Button("Delete", elem_id="delete", variant="stop", min_width=70)
+                        with gr.Row():
+                            object_prompt = gr.Textbox(label="object prompt (inside its mask)", min_width=140, scale=2)
+                            describe_button = gr.Button("Set prompt", min_width=70)
+                        with gr.Accordion("add a primitive", open=False):
+                            with gr.Row():
+                                new_label = gr.Textbox(label="label", min_width=80)
+                                semi_axes = gr.Textbox("0.3 0.3 0.3", label="semi-axes a b c", min_width=80)
+                                exponents = gr.Textbox("1 1", label="exponents e1 e2", min_width=80)
+                            add_button = gr.Button("Add at x y z", elem_id="add")
+                    with gr.Tab("Scene", id="scene", elem_id="tab_scene"):
+                        scene_status = _status_line("scene_status")
+                        example = gr.Dropdown(
+                            examples,
+                            value=scene_name or (examples[0] if examples else None),
+                            label="example scene",
+                            elem_id="example",
+                        )
+                        load_button = gr.Button("Load example", elem_id="load", variant="primary")
+                        upload = gr.File(
+                            label="or upload a .sq.json, a point cloud or a mesh (decomposed)",
+                            file_count="single",
+                            elem_id="upload",
+                            height=120,
+                        )
+                        up_axis = gr.Radio(["z", "y"], value="z", label="up axis of an uploaded cloud")
+                    with gr.Tab("Camera", id="camera", elem_id="tab_camera"):
+                        view_status = _status_line("view_status")
+                        camera = gr.Dropdown([ORBIT], value=ORBIT, label="camera", elem_id="camera")
+                        azimuth = gr.Slider(-180, 180, value=-60, step=1, label="azimuth")
+                        elevation = gr.Slider(-89, 89, value=30, step=1, label="elevation")
+                        distance = gr.Slider(0.3, 4, value=1.05, step=0.05, label="distance (x framing)")
+                        fov = gr.Slider(10, 120, value=50, step=1, label="fov")
+                        size = gr.Textbox("512x512", label="size (WxH, multiples of 8)", elem_id="size")
+                    with gr.Tab("Script", id="script_tab", elem_id="tab_script"):
+                        script = gr.Code(
+                            label="edit script (.sqe)", language=None, interactive=False, elem_id="script", max_lines=18
+                        )
+                        script_file = gr.File(label="edit script", interactive=False, height=80)
+                        scene_file = gr.File(label="edited scene", interactive=False, height=80)
+            with gr.Column(scale=4, min_width=420):
+                with gr.Tabs():
+                    with gr.Tab("preview"):
+                        preview = gr.Image(
+                            label="preview (click an object to pick it)",
+                            type="pil",
+                            interactive=False,
+                            elem_id="preview",
+                            height=600,
+                        )
+                    with gr.Tab("3D view"):
+                        model3d = gr.Model3D(label="3D view (drag to orbit)", elem_id="model3d", height=600)
+                    with gr.Tab("depth"):
+                        depth = _control_image("depth")
+                    with gr.Tab("normal"):
+                        normal = _control_image("normal")
+                    with gr.Tab("seg"):
+                        seg = _control_image("seg")
+            with gr.Column(scale=3, min_width=360):
+                prompt = gr.Textbox(label="prompt (default: the scene's)", elem_id="prompt", lines=2, max_lines=4)
                 with gr.Row():
-                    preview = gr.Image(
-                        label="preview (click an object to pick it)",
-                        type="pil",
-                        interactive=False,
-                        elem_id="preview",
-                        height=380,
-                    )
-                    model3d = gr.Model3D(label="3D view (drag to orbit)", elem_id="model3d", height=380)
-                with gr.Row():
-                    depth = gr.Image(label="depth", type="pil", interactive=False, height=230)
-                    normal = gr.Image(label="normal", type="pil", interactive=False, height=230)
-                    seg = gr.Image(label="seg", type="pil", interactive=False, height=230)
-        with gr.Row():
-            with gr.Column():
-                gr.Markdown("### Edit")
-                picked = gr.Dropdown([], label="object", elem_id="object")
-                with gr.Row():
-                    x = gr.Number(label="x", elem_id="x")
-                    y = gr.Number(label="y", elem_id="y")
-                    z = gr.Number(label="z", elem_id="z")
-                    move_button = gr.Button("Move to", elem_id="move")
-                with gr.Row():
-                    degrees = gr.Slider(-180, 180, value=15, step=1, label="rotate by (degrees)")
-                    axis = gr.Radio(list(edits.AXES), value="up", label="about")
-                    rotate_button = gr.Button("Rotate", elem_id="rotate")
-                with gr.Row():
-                    factor = gr.Slider(0.1, 3, value=1.2, step=0.05, label="scale by")
-                    scale_button = gr.Button("Scale", elem_id="scale")
-                with gr.Row():
-                    new_id = gr.Textbox(label="new id (copy / add)", elem_id="new_id")
-                    copy_button = gr.Button("Copy (offset x+0.5)", elem_id="copy")
-                    delete_button = gr.Button("Delete", elem_id="delete", variant="stop")
-                with gr.Accordion("add a primitive", open=False):
+                    render_button = gr.Button("Render", variant="primary", elem_id="render", scale=3)
+                    stop_button = gr.Button("Stop", variant="stop", elem_id="stop", scale=1)
+                render_status = _status_line("render_status")
+                gallery = gr.Gallery(label="images", elem_id="gallery", columns=3, height=340)
+                with gr.Accordion("render settings", open=False, elem_id="settings"):
+                    negative = gr.Textbox(label="negative prompt")
+                    style = gr.Dropdown(styles, value="(none)", label="style preset")
                     with gr.Row():
-                        new_label = gr.Textbox(label="label")
-                        semi_axes = gr.Textbox("0.3 0.3 0.3", label="semi-axes a b c")
-                        exponents = gr.Textbox("1 1", label="exponents e1 e2")
-                        add_button = gr.Button("Add at x y z", elem_id="add")
-                with gr.Row():
-                    object_prompt = gr.Textbox(label="object prompt (drawn inside its mask)")
-                    describe_button = gr.Button("Set prompt")
-                undo_button = gr.Button("Undo", elem_id="undo")
-                script = gr.Code(label="edit script (.sqe)", language=None, interactive=False, elem_id="script")
-                with gr.Row():
-                    script_file = gr.File(label="edit script", interactive=False)
-                    scene_file = gr.File(label="edited scene", interactive=False)
-            with gr.Column():
-                gr.Markdown("### Render")
-                prompt = gr.Textbox(label="prompt (default: the scene's)", elem_id="prompt")
-                negative = gr.Textbox(label="negative prompt")
-                style = gr.Dropdown(styles, value="(none)", label="style preset")
-                with gr.Row():
-                    random_seed = gr.Checkbox(True, label="random seed")
-                    seed = gr.Number(0, label="seed", precision=0, elem_id="seed")
-                with gr.Row():
-                    steps = gr.Slider(1, 100, value=20, step=1, label="steps", elem_id="steps")
-                    guidance = gr.Slider(0, 20, value=7.5, step=0.5, label="guidance scale")
-                conditions = gr.CheckboxGroup(list(CONDITIONS), value=["depth"], label="conditions")
-                scales = [gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} scale") for name in CONDITIONS]
-                lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
-                render_button = gr.Button("Render", variant="primary", elem_id="render")
-                gallery = gr.Gallery(label="images", elem_id="gallery", columns=3, height=360)
-                metadata = gr.Code(label="metadata of the latest image", language="json", interactive=False)
+                        random_seed = gr.Checkbox(True, label="random seed")
+                        seed = gr.Number(0, label="seed", precision=0, elem_id="seed")
+                    with gr.Row():
+                        steps = gr.Slider(1, 100, value=20, step=1, label="steps", elem_id="steps")
+                        guidance = gr.Slider(0, 20, value=7.5, step=0.5, label="guidance scale")
+                    conditions = gr.CheckboxGroup(
+                        list(CONDITIONS), value=["depth"], label="conditions", elem_id="conditions"
+                    )
+                    scales = [gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} scale") for name in CONDITIONS]
+                    lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
+                with gr.Accordion("metadata of the latest image", open=False):
+                    metadata = gr.Code(language="json", interactive=False, show_label=False)
 
         view_inputs = [camera, azimuth, elevation, distance, fov, size]
         scene_outputs = [model3d, picked, x, y, z, object_prompt, script, script_file, scene_file, camera]
@@ -162,7 +180,7 @@ def build(workspace, scene_name=None):
             ]
 
         def changed(change, say, tracked=False):
-            """A handler applying ``change(app, *args) -> AppState``: every output, or the error alone.
+            """A handler applying ``change(app, *args) -> AppState``: every output, or the error alone (and a toast).
 
             ``tracked``: the page shows the change's tqdm bars (decomposition) as its progress.
             """
@@ -174,7 +192,8 @@ def build(workspace, scene_name=None):
                     new = change(app, *args)
                     outputs = described(new, session, view_values[0]) + looked(new, session, view_values)
                 except Sq2imgError as exc:
-                    return [app, session, _message(exc)] + [gr.skip()] * (len(scene_outputs) + len(view_outputs))
+                    return [app, session, _warned(exc)] + [gr.skip()] * (len(scene_outputs) + len(view_outputs))
+                workspace.save_session(session, new)
                 return [new, session, say(new)] + outputs
 
             if not tracked:
@@ -185,9 +204,10 @@ def build(workspace, scene_name=None):
 
             return handle_tracked
 
-        def wire(trigger, change, inputs, say=lambda app: f"{app.lines[-1]}" if app.lines else "ok", tracked=False):
+        def wire(trigger, change, inputs, say=None, tracked=False, status=edit_status):
+            """``trigger`` applies ``change``; its result or error goes to ``status`` (the panel's line)."""
             trigger(
-                changed(change, say, tracked),
+                changed(change, say or (lambda app: f"{app.lines[-1]}" if app.lines else "ok"), tracked),
                 inputs=[state, token, *view_inputs, *inputs],
                 outputs=[state, token, status, *scene_outputs, *view_outputs],
                 show_progress="minimal",
@@ -197,9 +217,8 @@ def build(workspace, scene_name=None):
             count = sum(len(obj.primitives) for obj in app.scene.objects)
             return f"loaded {app.name}: {len(app.scene.objects)} objects, {count} primitives"
 
-        wire(load_button.click, lambda app, name: workspace.load_example(name), [example], loaded_message)
-        if scene_name:
-            wire(page.load, lambda app, name: workspace.load_example(name), [example], loaded_message)
+        load = (lambda app, name: workspace.load_example(name), [example], loaded_message)
+        wire(load_button.click, *load, status=scene_status)
 
         def load_upload(app, file, up):
             if file is None:
@@ -207,7 +226,7 @@ def build(workspace, scene_name=None):
             path = Path(file if isinstance(file, str) else file.name)
             return workspace.load_upload(path, path.name, up)
 
-        wire(upload.upload, load_upload, [upload, up_axis], loaded_message, tracked=True)
+        wire(upload.upload, load_upload, [upload, up_axis], loaded_message, tracked=True, status=scene_status)
         wire(move_button.click, edits.move, [picked, x, y, z])
         wire(rotate_button.click, edits.rotate, [picked, degrees, axis])
         wire(scale_button.click, edits.scale, [picked, factor])
@@ -231,7 +250,7 @@ def build(workspace, scene_name=None):
             app = edits.pick(app, chosen)
             return [app, gr.update(value=chosen), f"picked {chosen}", *picked_fields(app)]
 
-        preview.select(pick_at, inputs=[state, shown], outputs=[state, picked, status, x, y, z, object_prompt])
+        preview.select(pick_at, inputs=[state, shown], outputs=[state, picked, edit_status, x, y, z, object_prompt])
 
         def look(app, session, *view_values):
             if app.scene is None:
@@ -239,14 +258,15 @@ def build(workspace, scene_name=None):
             try:
                 return looked(app, session, view_values) + [f"camera {view_values[0]}"]
             except Sq2imgError as exc:
-                return [gr.skip()] * len(view_outputs) + [_message(exc)]
+                return [gr.skip()] * len(view_outputs) + [_warned(exc)]
 
         for widget in (azimuth, elevation, distance, fov):
-            widget.release(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, status])
-        camera.input(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, status])
-        size.submit(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, status])
+            widget.release(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
+        camera.input(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
+        size.submit(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
 
-        def render(app, session, items, *values, progress=gr.Progress(track_tqdm=True)):  # noqa: B008
+        def render(request: gr.Request, app, session, items, *values):
+            """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
             view_values, values = values[: len(view_inputs)], values[len(view_inputs) :]
             text, negative_text, preset, is_random, seed_value, step_count, cfg, chosen, locked = values[:9]
             unit_scales = dict(zip(CONDITIONS, values[9:], strict=True))
@@ -262,13 +282,36 @@ def build(workspace, scene_name=None):
                     conditions={name: float(unit_scales[name]) for name in CONDITIONS if name in (chosen or [])},
                     lock=bool(locked),
                 )
-                paths, record, used = workspace.render(app, view_of(view_values), settings, session)
+                client = getattr(request, "session_hash", None)
+                running, progress = workspace.start_render(app, view_of(view_values), settings, session, client)
             except Sq2imgError as exc:
-                return [session, gr.skip(), gr.skip(), gr.skip(), gr.skip(), _message(exc)]
+                yield [session, gr.skip(), gr.skip(), gr.skip(), gr.skip(), _warned(exc)]
+                return
+            try:
+                shown_text = None
+                while True:
+                    try:
+                        paths, record, used = running.result(timeout=PROGRESS_SECONDS)
+                        break
+                    except TimeoutError:
+                        if progress.text != shown_text:
+                            shown_text = progress.text
+                            yield [session, *[gr.skip()] * 4, shown_text]
+            except Stopped as exc:
+                gr.Info(str(exc))
+                yield [session, *[gr.skip()] * 4, str(exc)]
+                return
+            except Sq2imgError as exc:
+                yield [session, gr.skip(), gr.skip(), gr.skip(), gr.skip(), _warned(exc)]
+                return
+            finally:  # the page went away (tab closed, reload): its render stops too
+                if not running.done():
+                    progress.stop()
             items = [*[str(p) for p in paths], *items][:24]
+            workspace.save_session(session, app, [Path(p) for p in items])
             lock_note = f", {record['region_lock']['mode']}" if "region_lock" in record else ""
             message = f"rendered {len(paths)} image{'s' * (len(paths) > 1)} (seed {used}{lock_note})"
-            return [session, items, items, metadata_text(record), used, message]
+            yield [session, items, items, metadata_text(record), used, message]
 
         render_button.click(
             render,
@@ -288,10 +331,71 @@ def build(workspace, scene_name=None):
                 lock,
                 *scales,
             ],
-            outputs=[token, gallery_items, gallery, metadata, seed, status],
+            outputs=[token, gallery_items, gallery, metadata, seed, render_status],
+            show_progress="hidden",  # the status line says the step; the gallery stays usable
+            concurrency_limit=None,  # the workspace draws one render at a time; the others wait, stoppable
         )
-        page.load(lambda session: session or workspace.new_token(), inputs=[token], outputs=[token])
+
+        def stop(session):
+            return "stopping..." if workspace.stop(session) else gr.skip()
+
+        stop_button.click(stop, inputs=[token], outputs=[render_status], queue=False)
+
+        def closed(request: gr.Request):
+            workspace.stop_client(getattr(request, "session_hash", None))
+
+        page.unload(closed)
+
+        def open_page(saved, *view_values):
+            """A reload (the token kept in the browser) restores its session; a new page loads the scene given."""
+            restored = workspace.restore_session(saved) if saved else None
+            session = saved if restored else workspace.new_token()
+            skipped = [gr.skip()] * (len(scene_outputs) + len(view_outputs) + 2)
+            try:
+                if restored:
+                    app, images = restored
+                    items = [str(p) for p in images]
+                    message = f"restored {app.name} with {len(app.lines)} edits and {len(items)} images"
+                elif scene_name:
+                    app, items = workspace.load_example(scene_name), []
+                    message = loaded_message(app)
+                else:
+                    return [gr.skip(), session, session, gr.skip(), *skipped]
+                outputs = described(app, session, view_values[0]) + looked(app, session, view_values)
+            except Sq2imgError as exc:
+                return [gr.skip(), session, session, _warned(exc), *skipped]
+            workspace.save_session(session, app, [Path(p) for p in items])
+            return [app, session, session, message, *outputs, items, items]
+
+        page.load(
+            open_page,
+            inputs=[saved_token, *view_inputs],
+            outputs=[state, token, saved_token, edit_status, *scene_outputs, *view_outputs, gallery_items, gallery],
+        )
     return page
+
+
+def _warned(exc):
+    """The error's status line, also shown as Gradio's warning toast (seen wherever the page is scrolled)."""
+    import gradio as gr
+
+    text = _message(exc)
+    gr.Warning(text.removeprefix("error: "))
+    return text
+
+
+def _status_line(elem_id):
+    """A panel's one-line status: the result or error of the panel's last action."""
+    import gradio as gr
+
+    return gr.Textbox(show_label=False, elem_id=elem_id, interactive=False, max_lines=1, placeholder="ready")
+
+
+def _control_image(condition):
+    """A control image as the CLI writes it: PNG downloads, not the browser's WebP."""
+    import gradio as gr
+
+    return gr.Image(label=condition, type="pil", format="png", interactive=False, height=600, elem_id=condition)
 
 
 def _numbers(text, count, what):

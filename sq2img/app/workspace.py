@@ -7,6 +7,8 @@ generator. Its methods are the functions behind the page's widgets, over :class:
 values, and need no browser.
 """
 
+import contextlib
+import hashlib
 import json
 import secrets
 import threading
@@ -16,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
+from ..generation.options import DEFAULTS
+from ..generation.samplers import DEFAULT_SAMPLER
 from .state import AppState, selector
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
@@ -26,6 +30,71 @@ MAX_APP_SIDE = 2048
 SCENE_SUFFIX = ".sq.json"
 MAX_SESSIONS = 16
 """Pages whose last render is kept for the region lock."""
+SESSION_FILE = "session.json"
+"""A page session's state in its folder: what a reload of the page (same browser) restores."""
+SESSION_FORMAT = "sq2img.app-session"
+KEEP_HOURS = 24.0
+"""Default age after which a session folder nobody used is removed (``sq2img app --keep-sessions``)."""
+PRUNE_SECONDS = 600
+"""Old session folders are looked for at most this often (on a new page)."""
+RENDER_THREADS = 4
+"""Renders a server runs or holds at once (one draws, the others wait their turn, each stoppable)."""
+
+
+class Stopped(Sq2imgError):
+    """A render ended by its page's Stop (or its tab closing) between two denoising steps; nothing saved."""
+
+
+class RenderProgress:
+    """What a render is doing, as the page shows it, and its stop switch: a tqdm-like bar.
+
+    The generator advances it once per denoising step (from diffusers' ``callback_on_step_end``);
+    once :meth:`stop` is called the next step raises :class:`Stopped`, which ends the diffusers
+    loop within one step.
+    """
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self.phase = "waiting for another page's render to finish"
+        self.steps = 1  # denoising steps per image
+        self.images = 1
+        self.done = 0  # steps drawn, all images together
+
+    def begin(self, steps: int, images: int) -> None:
+        """Drawing starts: ``images`` images of ``steps`` denoising steps each."""
+        self.check()
+        self.steps, self.images, self.done, self.phase = max(1, steps), max(1, images), 0, "drawing"
+
+    def update(self, n: int = 1) -> None:
+        """One more step (the bar's interface); raises :class:`Stopped` once stopped."""
+        self.done += n
+        self.check()
+
+    def set_postfix_str(self, text: str, refresh: bool = True) -> None:
+        """The bar's label (the generator's "image i/n"): :attr:`text` counts images itself."""
+
+    def close(self) -> None:
+        """Nothing to release (the bar's interface)."""
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
+    def check(self) -> None:
+        if self._stop.is_set():
+            raise Stopped("stopped: no image saved")
+
+    @property
+    def text(self) -> str:
+        """``image k/n, step N/M`` while drawing, else the phase (waiting, rendering the view)."""
+        if self.phase != "drawing":
+            return self.phase
+        image = min(self.done // self.steps, self.images - 1)
+        step = min(self.done - image * self.steps, self.steps)
+        return f"image {image + 1}/{self.images}, step {step}/{self.steps}"
 
 
 @dataclass(frozen=True)
@@ -48,10 +117,16 @@ class RenderSettings:
     negative_prompt: str = ""
     style: str | None = None
     seed: int | None = None  # None: a random one, shown after the render
-    steps: int = 20
-    guidance_scale: float = 7.5
-    conditions: dict = field(default_factory=lambda: {"depth": 1.0})
+    steps: int = DEFAULTS["steps"]
+    guidance_scale: float = DEFAULTS["guidance_scale"]
+    conditions: dict = field(default_factory=lambda: {"depth": 1.0})  # condition -> ControlNet strength
     lock: bool = False
+    sampler: str = DEFAULT_SAMPLER
+    num_images: int = DEFAULTS["num_images"]
+    control_start: float = DEFAULTS["control_start"]  # the window of every unit (one per job)
+    control_end: float = DEFAULTS["control_end"]
+    init_image: str | None = None  # a file to start from (img2img)
+    strength: float | None = None  # its denoising strength (None: the default)
 
 
 @dataclass
@@ -64,6 +139,10 @@ class Preview:
     controls: dict  # condition -> PIL.Image
     instances: object  # (H, W) uint16, 0 background, k: instance_ids[k - 1]
     instance_ids: list
+
+
+def _is_token(text):
+    return isinstance(text, str) and len(text) == 16 and all(c in "0123456789abcdef" for c in text)
 
 
 def _random_seed():
@@ -98,7 +177,12 @@ class Workspace:
         cpu_offload=False,
         offline=None,
         gl=None,
+        keep_hours=KEEP_HOURS,
     ):
+        from ..limits import check_number
+
+        self.keep_hours = check_number(keep_hours, "keep_hours", 0.01, 24 * 365)
+        self._pruned = 0.0  # monotonic time of the last look for old sessions
         self.scenes = Path(scenes).resolve()
         self.out = Path(out).resolve()
         self.model, self.controlnets = model, dict(controlnets or {})
@@ -109,6 +193,11 @@ class Workspace:
         self.generator = None  # the last one used (the process-wide one of load_generator)
         self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
         self._previous = OrderedDict()  # session token -> the last render (edit.session._Rendered), latest last
+        self._drawing = threading.Lock()  # one render draws at a time (one pipeline); the others wait, stoppable
+        self._renders = ThreadPoolExecutor(max_workers=RENDER_THREADS, thread_name_prefix="sq2img-app-render")
+        self._running = {}  # session token -> RenderProgress of its render
+        self._clients = {}  # Gradio session (a browser tab) -> the session token it renders for
+        self._running_lock = threading.Lock()
 
     # -- files -------------------------------------------------------------------------------
     def examples(self):
@@ -119,13 +208,82 @@ class Workspace:
 
     def session_folder(self, token):
         """The output subfolder of one page session (``token``: hex from :meth:`new_token`)."""
-        if not (isinstance(token, str) and len(token) == 16 and all(c in "0123456789abcdef" for c in token)):
+        if not _is_token(token):
             raise Sq2imgError("this page's session expired; reload the page")
         return self.out / token
 
-    @staticmethod
-    def new_token():
+    def new_token(self):
+        """A new page session's token (16 hex digits); old sessions' folders are removed now and then."""
+        import time
+
+        if time.monotonic() - self._pruned > PRUNE_SECONDS:
+            self._pruned = time.monotonic()
+            self.remove_old_sessions()
         return secrets.token_hex(8)
+
+    def remove_old_sessions(self, now=None):
+        """Remove session folders unused for :attr:`keep_hours` (none rendering now); the names removed."""
+        import shutil
+        import time
+
+        now = time.time() if now is None else now
+        removed = []
+        for folder in self.out.iterdir() if self.out.is_dir() else ():
+            if not (folder.is_dir() and _is_token(folder.name)) or folder.name in self._running:
+                continue
+            used = max((p.stat().st_mtime for p in (folder, *folder.iterdir())), default=0.0)
+            if now - used > self.keep_hours * 3600:
+                shutil.rmtree(folder, ignore_errors=True)
+                removed.append(folder.name)
+        return removed
+
+    def save_session(self, token, state, gallery=None):
+        """Write the page's scene, edit script and gallery (paths; None: as saved) into its session folder."""
+        from ..io import atomic_write_text, make_folder
+        from ..scene import scene_to_dict
+
+        if state.base is None:
+            return
+        folder = self.session_folder(token)
+        make_folder(folder)
+        if gallery is None:
+            gallery = [folder / name for name in self._session_record(token).get("gallery", [])]
+        record = {
+            "format": SESSION_FORMAT,
+            "version": 1,
+            "name": state.name,
+            "base": scene_to_dict(state.base),
+            "lines": list(state.lines),
+            "selected": state.selected,
+            "gallery": [Path(p).name for p in gallery if Path(p).parent == folder],
+        }
+        atomic_write_text(folder / SESSION_FILE, json.dumps(record))
+
+    def _session_record(self, token):
+        try:
+            record = json.loads((self.session_folder(token) / SESSION_FILE).read_text(encoding="utf-8"))
+        except (OSError, ValueError, Sq2imgError):
+            return {}
+        return record if isinstance(record, dict) and record.get("format") == SESSION_FORMAT else {}
+
+    def restore_session(self, token):
+        """``(AppState, gallery paths)`` saved by :meth:`save_session`, or None (no such session, or unreadable)."""
+        from ..scene import scene_from_dict
+        from .state import with_lines
+
+        record = self._session_record(token)
+        if not record:
+            return None
+        folder = self.session_folder(token)
+        try:
+            state = AppState.loaded(scene_from_dict(record["base"], SESSION_FILE), str(record["name"]))
+            lines = [str(line) for line in record["lines"]]
+            if lines:
+                state = with_lines(state, lines, record.get("selected"))
+        except (Sq2imgError, KeyError, TypeError, ValueError):
+            return None
+        names = [name for name in record.get("gallery", []) if isinstance(name, str) and Path(name).name == name]
+        return state, [folder / name for name in names if (folder / name).is_file()]
 
     # -- loading -----------------------------------------------------------------------------
     def load_example(self, name):
@@ -173,6 +331,9 @@ class Workspace:
             renderer.close()
             self._renderer = None
 
+        for progress in list(self._running.values()):
+            progress.stop()
+        self._renders.shutdown(wait=True)
         if self._renderer is not None:
             self.on_gl_thread(release)
         self._gl.shutdown()
@@ -244,7 +405,7 @@ class Workspace:
         folder = self.session_folder(token)
         state.require_scene()
         stem = state.name.removesuffix(SCENE_SUFFIX) or "scene"
-        script, edited = folder / f"{stem}_edits.sqe", folder / f"{stem}_edited{SCENE_SUFFIX}"
+        script, edited = folder / f"{stem}_edits.sqe", folder / f"{stem}_edited{SCENE_SUFFIX}"  # edited or not
         with atomic_path(script) as tmp:
             tmp.write_text(state.script, encoding="utf-8")
         save_scene(state.scene, edited)
@@ -280,13 +441,53 @@ class Workspace:
                 self.generator = job_generator(job, *options, progress=False)
         return self.generator
 
+    def start_render(self, state, view, settings, token, client=None):
+        """:meth:`render` in a render thread: ``(Future, RenderProgress)``; one render per session at a time.
+
+        ``client`` is the browser tab's id (Gradio's session hash): :meth:`stop_client` stops its render.
+        """
+        progress = RenderProgress()
+        with self._running_lock:
+            if token in self._running:
+                raise Sq2imgError("this page's render is still running: wait for it, or press Stop")
+            self._running[token] = progress
+            if client:
+                self._clients[client] = token
+
+        def run():
+            try:
+                return self.render(state, view, settings, token, progress)
+            finally:
+                with self._running_lock:
+                    self._running.pop(token, None)
+
+        try:
+            return self._renders.submit(run), progress
+        except RuntimeError:  # shutting down
+            self._running.pop(token, None)
+            raise Sq2imgError("the app is shutting down") from None
+
+    def stop(self, token):
+        """Stop the session's running render (within one denoising step); False when none runs."""
+        progress = self._running.get(token)
+        if progress is not None:
+            progress.stop()
+        return progress is not None
+
+    def stop_client(self, client):
+        """Stop the render a closed browser tab started (``client``: its Gradio session hash)."""
+        token = self._clients.pop(client, None)
+        return self.stop(token) if token else False
+
     def render(self, state, view, settings, token, progress=None):
         """Generate images of the current scene from ``view`` with the one view runner (:mod:`sq2img.views`).
 
         The scene is written to the session folder and planned as a :class:`~sq2img.views.Job`;
         control images and images are written beside it. With ``settings.lock`` a render whose camera,
         prompt, style and seed equal the previous render's redraws only what the edits since changed
-        (:mod:`sq2img.edit.lock`).
+        (:mod:`sq2img.edit.lock`). One render draws at a time; ``progress`` (a
+        :class:`RenderProgress`) shows its steps, and its :meth:`~RenderProgress.stop` raises
+        :class:`Stopped` at the next step, before any image is saved.
 
         Returns
         -------
@@ -300,7 +501,7 @@ class Workspace:
         name, camera = self.camera(state, view)
         seed = _random_seed() if settings.seed is None else settings.seed
         folder = self.session_folder(token)
-        scene_file = folder / (state.name if state.name.endswith(SCENE_SUFFIX) else "scene.sq.json")
+        scene_file = folder / edited_scene_name(state)
         conditions = dict(settings.conditions)
         if not conditions:
             raise Sq2imgError("choose at least one condition (depth, normal, seg, ...)")
@@ -308,10 +509,22 @@ class Workspace:
         if not prompt:
             raise Sq2imgError("no prompt: write what to draw in the prompt box")
         from ..generation import check_options, round_size
+        from ..generation.img2img import denoising_steps
         from ..limits import check_seed
 
-        check_options(settings.steps, settings.guidance_scale, conditions, 0.0, 1.0, 1)
-        check_seed(seed)
+        check_options(
+            settings.steps,
+            settings.guidance_scale,
+            conditions,
+            settings.control_start,
+            settings.control_end,
+            settings.num_images,
+        )
+        check_seed(seed, settings.num_images)
+        missing = [c for c in conditions if c != "depth" and not self.controlnets.get(c)]
+        if missing:
+            hint = f"start the app with --controlnet-{missing[0]}"
+            raise Sq2imgError(f"no ControlNet for {missing[0]!r} was loaded: {hint}")
         if settings.style:
             from ..styles import get_style
 
@@ -330,13 +543,27 @@ class Workspace:
             conditions=conditions,
             controlnets={c: self.controlnets[c] for c in conditions if self.controlnets.get(c)},
             model=self.model,
+            sampler=settings.sampler,
+            num_images=settings.num_images,
+            control_start=settings.control_start,
+            control_end=settings.control_end,
+            init_image=settings.init_image,
+            strength=settings.strength if settings.init_image else None,
         )
-        generator = self._generator(job)
-        view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
-        if settings.lock:
-            images, record = self._locked(state, job, camera, view_files, generator, token, progress)
-        else:
-            images, record = draw(view_files, generator, progress), None
+        progress = progress or RenderProgress()
+        with self._turn(progress):
+            progress.phase = "loading the model"
+            generator = self._generator(job)
+            progress.phase = "rendering the view"
+            progress.check()
+            view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
+            view_files.extra["edit"] = edit_record(state, scene_file)
+            progress.begin(denoising_steps(job.steps, job.strength if job.init_image else None), job.num_images)
+            if settings.lock:
+                images, record = self._locked(state, job, camera, view_files, generator, token, progress)
+            else:
+                images, record = draw(view_files, generator, progress), None
+            progress.check()  # a stop during the last step's decode: nothing saved either
         paths = save_images(images, job, folder)
         from ..edit.session import _Rendered
 
@@ -350,6 +577,16 @@ class Workspace:
         if record is not None:
             metadata["region_lock"] = record
         return paths, metadata, seed
+
+    @contextlib.contextmanager
+    def _turn(self, progress):
+        """Hold the drawing lock (one render at a time), waiting for it while watching the stop switch."""
+        while not self._drawing.acquire(timeout=0.2):
+            progress.check()
+        try:
+            yield
+        finally:
+            self._drawing.release()
 
     @staticmethod
     def _step(state, job):
@@ -382,14 +619,46 @@ class Workspace:
 
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job)
-        view_files.extra["edit"] = {"step": 1, "name": step.name, "commands": list(state.lines), "lock": True}
-        images, record, region = _generate_step(generator, step, view_files, camera, previous, None, DEFAULT_MARGIN)
+        view_files.extra["edit"].update(step=1, name=step.name, commands=list(state.lines), lock=True)
+        images, record, region = _generate_step(
+            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, progress
+        )
         if record["mode"] == "locked":
             from PIL import Image
 
             weights = feather(region, margin_pixels(DEFAULT_MARGIN, camera.width, camera.height))
             save_image(Image.fromarray(mask_image(weights)), self.session_folder(token) / record["mask"])
         return images, record
+
+
+def edited_scene_name(state):
+    """The file name of the scene a render draws: ``<scene>_edited.sq.json`` once edited, else the loaded name.
+
+    It is also the downloaded edited scene's name (:meth:`Workspace.downloads`): the same file, the
+    one whose SHA-256 the images record, so ``sq2img reproduce IMAGE --scene`` takes it.
+    """
+    stem = state.name.removesuffix(SCENE_SUFFIX) or "scene"
+    return f"{stem}_edited{SCENE_SUFFIX}" if state.lines else f"{stem}{SCENE_SUFFIX}"
+
+
+def edit_record(state, scene_file):
+    """The images' ``edit`` record of an app render: the start scene, the edit script and the drawn scene.
+
+    ``script`` is the ``.sqe`` text the page offers (replayed on ``base`` it gives the scene drawn),
+    ``scene`` and ``scene_sha256`` name and hash the drawn scene file (the downloaded edited scene).
+    """
+    from ..metadata import file_sha256
+    from ..scene import dumps_scene
+
+    return {
+        "app": True,
+        "base": state.name,
+        "base_sha256": hashlib.sha256(dumps_scene(state.base).encode()).hexdigest(),
+        "script": state.script,
+        "commands": list(state.lines),
+        "scene": Path(scene_file).name,
+        "scene_sha256": file_sha256(scene_file),
+    }
 
 
 def decompose_file(path, up="z"):
@@ -424,4 +693,4 @@ def picked_fields(state):
     return (*(round(value, 6) for value in centre), getattr(obj, "prompt", None) or "")
 
 
-__all__ = ["ORBIT", "Preview", "RenderSettings", "View", "Workspace", "selector"]
+__all__ = ["ORBIT", "Preview", "RenderProgress", "RenderSettings", "Stopped", "View", "Workspace", "selector"]

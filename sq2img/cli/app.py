@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+from ..app.workspace import KEEP_HOURS
 from ..errors import Sq2imgError
 from .common import add_gl_option, echo
 
@@ -19,6 +20,13 @@ def add_app_parser(sub):
     p.add_argument("-o", "--out", default="out/app", help="the only folder the app writes (default: out/app)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, help="port (default: the first free one from 7860)")
+    p.add_argument(
+        "--keep-sessions",
+        type=float,
+        default=KEEP_HOURS,
+        metavar="HOURS",
+        help=f"remove page sessions' folders (edits, renders) unused this long (default {KEEP_HOURS:g} hours)",
+    )
     add_gl_option(p)
     _add_model_options(p)
     p.set_defaults(func=_cmd_app)
@@ -39,6 +47,9 @@ def _cmd_app(args):
         raise Sq2imgError(INSTALL_HINT)
     if args.port is not None and not 1 <= args.port <= 65535:
         raise Sq2imgError(f"--port {args.port}: give a port from 1 to 65535")
+    from ..limits import check_number
+
+    check_number(args.keep_sessions, "keep_hours", 0.01, 24 * 365, {"keep_hours": "--keep-sessions"})
     scene_name = None
     if args.scene:
         scene = Path(args.scene)
@@ -67,6 +78,7 @@ def _cmd_app(args):
         args.cpu_offload,
         args.offline,
         args.gl,
+        args.keep_sessions,
     )
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         echo(f"sq2img: warning: serving on {args.host}: anyone who can reach it can use the app")

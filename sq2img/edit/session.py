@@ -266,11 +266,12 @@ def _reused(previous, extra):
     return images
 
 
-def _generate_step(generator, step, view, camera, previous, styles, margin):
+def _generate_step(generator, step, view, camera, previous, styles, margin, progress=None):
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked or reused),
     its lock record and region.
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
+    ``progress`` (tqdm-like) advances once per denoising step, as for :func:`sq2img.views.draw`.
     """
     from ..views import draw, generation_options
     from . import lock
@@ -280,7 +281,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
-        return draw(view, generator, style=_preset(step, styles)), record, None
+        return draw(view, generator, progress, style=_preset(step, styles)), record, None
     objects = lock.edited_objects(previous.step.scene, step.scene)
     from ..metadata import image_sha256
 
@@ -310,6 +311,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
         feather_px=pixels,
         extra_metadata=extra,
         regions=view.regions,
+        progress=progress,
         **options,
     )
     return images, record, region
