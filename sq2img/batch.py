@@ -16,6 +16,7 @@ Scene paths are relative to the job file's folder. Problems are collected for th
 as ``FILE:LINE: problem`` (TOML: ``FILE: key: problem``), before anything renders.
 """
 
+import dataclasses
 import json
 import tomllib
 from pathlib import Path
@@ -24,23 +25,11 @@ from .errors import Sq2imgError
 from .views import Job, plan
 
 GRID_KEYS = {"scenes": "scene", "cameras": "camera", "prompts": "prompt", "styles": "style", "seeds": "seed"}
-OPTION_KEYS = (
-    "negative_prompt",
-    "num_images",
-    "steps",
-    "guidance_scale",
-    "control_start",
-    "control_end",
-    "controlnets",
-    "model",
-    "encoding",
-    "loras",
-    "model_config",
-    "controlnet_config",
-    "sampler",
-    "init_image",
-    "strength",
+NOT_OPTIONS = ("scene", "scene_sha256", "camera", "camera_record", "prompt", "style", "seed", "conditions", "stem")
+OPTION_KEYS = tuple(
+    f.name for f in dataclasses.fields(Job) if f.name not in NOT_OPTIONS and f.name != "init_image_sha256"
 )
+"""The :class:`~sq2img.views.Job` fields a sweep or short entry gives one value for all its jobs."""
 MAX_JOBS = 1_000_000
 
 

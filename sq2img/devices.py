@@ -6,13 +6,27 @@ DEVICES = ("auto", "cuda", "mps", "cpu")
 DTYPES = ("auto", "fp16", "bf16", "fp32")
 
 
+def check_device_name(device: str) -> str:
+    """``device`` if it is one sq2img knows by name (``auto``, ``cuda``, ``cuda:N``, ``mps``, ``cpu``)."""
+    kind, _, index = str(device).partition(":")
+    if kind not in DEVICES or (index and not (kind == "cuda" and index.isdigit())):
+        raise Sq2imgError(f"unknown device {device!r}; use one of {', '.join(DEVICES)} (or cuda:N)")
+    return device
+
+
+def check_dtype_name(dtype: str) -> str:
+    """``dtype`` if it is one of :data:`DTYPES`."""
+    if dtype not in DTYPES:
+        raise Sq2imgError(f"unknown dtype {dtype!r}; use one of {', '.join(DTYPES)}")
+    return dtype
+
+
 def resolve_device(device="auto"):
     """The torch device name for ``device``: ``auto`` picks cuda, then mps, then cpu; ``cuda:N`` one GPU."""
     import torch
 
+    check_device_name(device)
     kind, _, index = str(device).partition(":")
-    if kind not in DEVICES or (index and not (kind == "cuda" and index.isdigit())):
-        raise Sq2imgError(f"unknown device {device!r}; use one of {', '.join(DEVICES)} (or cuda:N)")
     if device == "auto":
         if torch.cuda.is_available():
             return "cuda"
@@ -31,8 +45,7 @@ def resolve_dtype(dtype, device):
     """``(name, torch.dtype)`` for ``dtype`` on ``device``: ``auto`` is fp16 on GPUs, fp32 on CPU."""
     import torch
 
-    if dtype not in DTYPES:
-        raise Sq2imgError(f"unknown dtype {dtype!r}; use one of {', '.join(DTYPES)}")
+    check_dtype_name(dtype)
     if dtype == "auto":
         dtype = "fp32" if device == "cpu" else "fp16"
     if dtype == "fp16" and device == "cpu":

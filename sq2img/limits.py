@@ -131,28 +131,6 @@ def random_seed(count=1):
     return low + secrets.randbelow(high - low - count + 2)
 
 
-def check_generation(
-    steps, guidance_scale, controlnet_scale, control_start, control_end, num_images, seed=None, names=None
-):
-    """Checked generation options as a dict (ints and floats), refused one at a time with the parameter's name."""
-    checked = {
-        "steps": check_integer(steps, "steps", 1, MAX_STEPS, names),
-        "guidance_scale": check_number(guidance_scale, "guidance_scale", 0.0, MAX_GUIDANCE_SCALE, names),
-        "controlnet_scale": check_number(controlnet_scale, "controlnet_scale", 0.0, MAX_CONTROLNET_SCALE, names),
-        "control_start": check_number(control_start, "control_start", 0.0, 1.0, names),
-        "control_end": check_number(control_end, "control_end", 0.0, 1.0, names),
-        "num_images": check_integer(num_images, "num_images", 1, MAX_IMAGES, names),
-    }
-    if not checked["control_start"] < checked["control_end"]:
-        raise Sq2imgError(
-            f"{_name('control_start', names)} {checked['control_start']:g} and {_name('control_end', names)}"
-            f" {checked['control_end']:g} must satisfy 0 <= start < end <= 1"
-        )
-    if seed is not None:
-        checked["seed"] = check_seed(seed, checked["num_images"], names)
-    return checked
-
-
 def check_primitive_count(count, source=None):
     """Refuse a scene of more than :data:`MAX_PRIMITIVES` primitives."""
     if count > MAX_PRIMITIVES:

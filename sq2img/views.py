@@ -21,8 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import Sq2imgError
-from .generation.options import DEFAULTS
+from .generation.options import ControlUnit, ModelSpec, SamplingOptions
 from .generation.samplers import DEFAULT_SAMPLER
+from .metadata import file_sha256
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
@@ -63,6 +64,10 @@ class Job:
         scene, ``init_image_sha256`` is its file's hash when planned, checked when run.
     strength : float or None
         With ``init_image``, its denoising strength (None: the default, 0.75).
+
+    The fields are the job file's (flat JSON, named by its hash); :meth:`of` builds a job from the
+    option values, and :meth:`model_spec`, :meth:`units` and :meth:`sampling` give them back, which
+    is also how :meth:`check` checks them.
     """
 
     scene: str | None  # None: a job whose control images are given (reproduce), never rendered
@@ -73,12 +78,12 @@ class Job:
     negative_prompt: str = ""
     style: str | None = None
     seed: int = 0
-    num_images: int = DEFAULTS["num_images"]
-    steps: int = DEFAULTS["steps"]
-    guidance_scale: float = DEFAULTS["guidance_scale"]
-    control_start: float = DEFAULTS["control_start"]
-    control_end: float = DEFAULTS["control_end"]
-    conditions: dict = field(default_factory=lambda: {"depth": DEFAULTS["controlnet_scale"]})
+    num_images: int = SamplingOptions.num_images
+    steps: int = SamplingOptions.steps
+    guidance_scale: float = SamplingOptions.guidance_scale
+    control_start: float = ControlUnit.start
+    control_end: float = ControlUnit.end
+    conditions: dict = field(default_factory=lambda: {"depth": ControlUnit.scale})
     controlnets: dict = field(default_factory=dict)
     model: str | None = None
     encoding: str = "disparity"
@@ -90,6 +95,75 @@ class Job:
     init_image: str | None = None
     init_image_sha256: str | None = None
     strength: float | None = None
+
+    @classmethod
+    def of(
+        cls,
+        scene: str | None,
+        scene_sha256: str | None,
+        camera: str,
+        camera_record: dict,
+        models: ModelSpec,
+        units: tuple,
+        sampling: SamplingOptions,
+        encoding: str = "disparity",
+        stem: str | None = None,
+    ) -> "Job":
+        """A job from option values (not yet checked: :meth:`check`); an init image must be a file."""
+        fields = job_fields(models, units, sampling)
+        if sampling.init_image is not None:
+            fields["init_image_sha256"] = file_sha256(fields["init_image"])
+        return cls(scene, scene_sha256, camera, camera_record, encoding=encoding, stem=stem, **fields)
+
+    def units(self) -> tuple[ControlUnit, ...]:
+        """The job's ControlNet units, in order (checked)."""
+        return tuple(
+            ControlUnit(condition, self.controlnets.get(condition), scale, self.control_start, self.control_end)
+            for condition, scale in self.conditions.items()
+        )
+
+    def model_spec(
+        self,
+        device: str = "auto",
+        dtype: str = "auto",
+        cpu_offload: bool = False,
+        offline: bool | None = None,
+        record_paths: bool = False,
+    ) -> ModelSpec:
+        """What a worker must load to run the job, placed on ``device`` in ``dtype`` (checked)."""
+        controlnets = {condition: self.controlnets.get(condition) for condition in self.conditions}
+        return ModelSpec(
+            self.model,
+            controlnets,
+            device,
+            dtype,
+            cpu_offload,
+            offline,
+            loras=tuple(self.loras),
+            model_config=self.model_config,
+            controlnet_config=self.controlnet_config,
+            record_paths=record_paths,
+        )
+
+    def sampling(self, record_paths: bool = False) -> SamplingOptions:
+        """The job's request at its camera's size, its init image read and checked (:func:`job_init_image`)."""
+        return self._sampling(job_init_image(self, record_paths) if self.init_image is not None else None)
+
+    def _sampling(self, init_image):
+        return SamplingOptions(
+            prompt=self.prompt,
+            negative_prompt=self.negative_prompt,
+            style=self.style,
+            steps=self.steps,
+            guidance_scale=self.guidance_scale,
+            sampler=self.sampler,
+            seed=self.seed,
+            width=self.camera_record.get("width"),
+            height=self.camera_record.get("height"),
+            num_images=self.num_images,
+            init_image=init_image,
+            strength=self.strength,
+        )
 
     def to_dict(self):
         """The job as JSON-ready values (inverse of :meth:`from_dict`)."""
@@ -112,13 +186,9 @@ class Job:
         job.check(source)
         return job
 
-    def check(self, source="job"):
+    def check(self, source: str = "job") -> "Job":
         """Refuse values the runner cannot use, naming the key; returns the job."""
         from .conditions import get_condition
-        from .generation import check_options
-        from .generation.lora import as_loras
-        from .generation.samplers import sampler_key
-        from .limits import check_seed
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -147,30 +217,16 @@ class Job:
         for key in ("init_image", "init_image_sha256") if self.init_image is not None else ():
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 fail(key, "must be a non-empty string")
+        if "width" not in self.camera_record or "height" not in self.camera_record:
+            fail("camera_record", "needs the image's width and height")
         try:
             for name in self.conditions:
                 get_condition(name)
-            check_options(
-                self.steps,
-                self.guidance_scale,
-                dict(self.conditions),
-                self.control_start,
-                self.control_end,
-                self.num_images,
-            )
-            check_seed(self.seed, self.num_images)
-            sampler_key(self.sampler)
-            if self.init_image is not None:
-                from .generation.img2img import DEFAULT_STRENGTH, check_strength
-
-                check_strength(DEFAULT_STRENGTH if self.strength is None else self.strength, self.steps)
+            self.units()
+            self._sampling(self.init_image)  # the file is read when the job runs (job_init_image)
             if "position" in self.camera_record:
                 self.camera_object()
-            else:  # control images given (reproduce): a size only
-                from .generation import check_size
-
-                check_size(self.camera_record.get("width"), self.camera_record.get("height"))
-            as_loras(self.loras)
+            self.model_spec()
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
         return self
@@ -265,7 +321,7 @@ def plan(
     prompts=(None,),
     styles=(None,),
     seeds=(None,),
-    conditions=({"depth": DEFAULTS["controlnet_scale"]},),
+    conditions=({"depth": ControlUnit.scale},),
     size=None,
     stem=None,
     **options,
@@ -477,28 +533,6 @@ def write_controls(view, out, stem):
     return names
 
 
-def generation_options(job, record_paths=False):
-    """The job's keyword options of :meth:`sq2img.generation.Generator.generate` beside prompt and style
-    (its init image read and checked; its path recorded with ``record_paths``)."""
-    return {
-        "seed": job.seed,
-        "steps": job.steps,
-        "guidance_scale": job.guidance_scale,
-        "controlnet_scale": dict(job.conditions),
-        "control_start": job.control_start,
-        "control_end": job.control_end,
-        "width": int(job.camera_record["width"]),
-        "height": int(job.camera_record["height"]),
-        "num_images": job.num_images,
-        "sampler": job.sampler,
-        **(
-            {"init_image": job_init_image(job, record_paths), "strength": job.strength}
-            if job.init_image is not None
-            else {}
-        ),
-    }
-
-
 def job_init_image(job, record_paths=False):
     """The job's init image (:class:`~sq2img.generation.InitImage`), refusing a file changed since planning."""
     from .generation.img2img import InitImage
@@ -511,38 +545,38 @@ def job_init_image(job, record_paths=False):
     return init
 
 
-def _generate_arguments(view, generator, style=None):
-    """:meth:`sq2img.generation.Generator.generate`'s arguments for a prepared view (progress aside)."""
+def view_request(view: View, generator, style: object = None) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
+    """The job's request for a prepared view: ``(SamplingOptions, units)`` of :meth:`Generator.generate
+    <sq2img.generation.Generator.generate>` (its init image read; ``style`` instead of the job's)."""
     job = view.job
     if tuple(generator.conditions) != tuple(job.conditions):
         raise Sq2imgError(
             f"the generator's ControlNets ({', '.join(generator.conditions)}) are not the job's"
             f" `conditions` ({', '.join(job.conditions)}); load one for them"
         )
-    return {
-        "control_image": view.controls,
-        "prompt": job.prompt,
-        "negative_prompt": job.negative_prompt,
-        "style": style or job.style,
-        "extra_metadata": view.extra,
-        "regions": view.regions,
-        **generation_options(job, generator.record_paths),
-    }
+    sampling = job.sampling(generator.record_paths)
+    return (sampling.replace(style=style) if style else sampling), job.units()
 
 
-def draw(view, generator, progress=None, style=None):
+def draw(view: View, generator, progress: object = None, style: object = None) -> list:
     """The diffusers call of a prepared view: its images (PIL, with metadata attached).
 
     ``style``: a :class:`~sq2img.styles.Style` to use for the job's ``style`` name (default: the preset
     of that name in ``prompts/``).
     """
-    return generator.generate(progress=progress, **_generate_arguments(view, generator, style))
+    sampling, units = view_request(view, generator, style)
+    return generator.generate(
+        view.controls, sampling, units=units, progress=progress, extra_metadata=view.extra, regions=view.regions
+    )
 
 
-def draw_many(views, generator, batch_size=1, progress=None):
+def draw_many(views: list, generator, batch_size: int = 1, progress: object = None) -> list:
     """The images of several prepared views (a list per view), up to ``batch_size`` images per diffusers
     call (:meth:`sq2img.generation.Generator.draw_calls`)."""
-    calls = [generator.image_calls(**_generate_arguments(view, generator)) for view in views]
+    calls = [
+        generator.image_calls(view.controls, *view_request(view, generator), view.extra, None, view.regions)
+        for view in views
+    ]
     images = iter(generator.draw_calls([call for view_calls in calls for call in view_calls], progress, batch_size))
     return [[next(images) for _ in view_calls] for view_calls in calls]
 
@@ -568,20 +602,42 @@ def run(job, renderer, generator, out, progress=None, seg_map=None):
     return save_images(draw(view, generator, progress), job, out)
 
 
-def job_generator(job, device="auto", dtype="auto", cpu_offload=False, offline=None, progress=True):
+def job_generator(job: Job, device: str = "auto", dtype: str = "auto", cpu_offload: bool = False,
+                  offline: bool | None = None, progress: bool = True):
     """The process-wide generator a job needs (:func:`sq2img.generation.load_generator`)."""
     from .generation import load_generator
 
-    controlnets = {condition: job.controlnets.get(condition) for condition in job.conditions}
-    return load_generator(
-        job.model,
-        controlnets,
-        device,
-        dtype,
-        cpu_offload,
-        offline,
-        progress,
-        loras=job.loras,
-        model_config=job.model_config,
-        controlnet_config=job.controlnet_config,
-    )
+    return load_generator(job.model_spec(device, dtype, cpu_offload, offline), progress=progress)
+
+
+def job_fields(models: ModelSpec, units: tuple, sampling: SamplingOptions) -> dict:
+    """The :class:`Job` fields of option values (beside scene, camera, encoding and stem).
+
+    A job has one guidance window for all its units; the models' placement is the worker's.
+    """
+    if len({(unit.start, unit.end) for unit in units}) > 1:
+        raise Sq2imgError("a job has one guidance window (control_start, control_end) for all its units")
+    controlnets = {**models.controlnets, **{unit.condition: unit.model for unit in units if unit.model}}
+    return {
+        "prompt": sampling.prompt,
+        "negative_prompt": sampling.negative_prompt,
+        "style": sampling.style_name,
+        "seed": sampling.seed,
+        "num_images": sampling.num_images,
+        "steps": sampling.steps,
+        "guidance_scale": sampling.guidance_scale,
+        "control_start": units[0].start,
+        "control_end": units[0].end,
+        "conditions": {unit.condition: unit.scale for unit in units},
+        "controlnets": {condition: str(choice) for condition, choice in controlnets.items() if choice},
+        "model": models.model,
+        "loras": [f"{lora.source}:{lora.weight}" for lora in models.loras],
+        "model_config": models.model_config,
+        "controlnet_config": models.controlnet_config,
+        "sampler": sampling.sampler,
+        **(
+            {"init_image": str(sampling.init_image), "strength": sampling.strength}
+            if sampling.init_image is not None
+            else {}
+        ),
+    }

@@ -36,8 +36,9 @@ def workspace(tmp_path):
 
 @pytest.fixture
 def tiny_workspace(workspace, tiny_pipeline_dir):
-    workspace.model = str(tiny_pipeline_dir / "model")
-    workspace.controlnets = {"depth": str(tiny_pipeline_dir / "controlnet")}
+    workspace.models = workspace.models.replace(
+        model=str(tiny_pipeline_dir / "model"), controlnets={"depth": str(tiny_pipeline_dir / "controlnet")}
+    )
     return workspace
 
 
@@ -237,7 +238,7 @@ def test_bad_render_settings_are_refused_before_anything_is_written(tiny_workspa
 def test_a_missing_model_is_the_clis_one_line_message(workspace, corner, tmp_path, capsys):
     from sq2img.app.ui import _message
 
-    workspace.model, workspace.offline = "sq2img-tests/not-downloaded", True
+    workspace.models = workspace.models.replace(model="sq2img-tests/not-downloaded", offline=True)
     with pytest.raises(Sq2imgError) as caught:
         workspace.render(corner, TINY_VIEW, RenderSettings(prompt="x", steps=2, seed=1), TOKEN)
     argv = ["render", str(EXAMPLES / "corner.sq.json"), "-o", str(tmp_path / "cli"), "--gl", "raycast", "--size"]

@@ -281,11 +281,11 @@ def test_quiet_render_prints_nothing_on_stderr_in_a_fresh_process(tiny_pipeline_
 
 
 def test_an_altered_sampler_in_the_metadata_is_refused(render):
-    from sq2img.metadata import checked_record
+    from sq2img.record import ImageRecord
 
     _, out = render("--seed", "1", "--scheduler", "euler")
     record = read_metadata(out / "living_room_front_seed1.png")
-    assert checked_record(record, "x.png")["options"]["sampler"] == "Euler"
+    assert ImageRecord.read(record, "x.png").options["sampler"] == "Euler"
     record["options"]["sampler"] = "rm -rf"
     with pytest.raises(Sq2imgError, match="x.png: sq2img metadata `sampler` 'rm -rf' .*altered"):
-        checked_record(record, "x.png")
+        ImageRecord.read(record, "x.png")

@@ -44,18 +44,14 @@ def test_sizes_are_bounded_per_side_and_in_all():
 
 
 def test_generation_options_come_back_checked():
-    checked = limits.check_generation(30, 7, 1, 0, 1, 2, seed=5)
-    assert checked == {
-        "steps": 30,
-        "guidance_scale": 7.0,
-        "controlnet_scale": 1.0,
-        "control_start": 0.0,
-        "control_end": 1.0,
-        "num_images": 2,
-        "seed": 5,
-    }
+    from sq2img.generation.options import ControlUnit, SamplingOptions
+
+    sampling = SamplingOptions(steps=30, guidance_scale=7, num_images=2, seed=5)
+    assert (sampling.steps, sampling.guidance_scale, sampling.num_images, sampling.seed) == (30, 7.0, 2, 5)
+    unit = ControlUnit("depth", None, 1, 0, 1)
+    assert (unit.scale, unit.start, unit.end) == (1.0, 0.0, 1.0)
     with pytest.raises(Sq2imgError, match="control_start 0.5 and control_end 0.5"):
-        limits.check_generation(30, 7, 1, 0.5, 0.5, 1)
+        ControlUnit("depth", None, 1, 0.5, 0.5)
 
 
 def test_primitive_count():

@@ -114,7 +114,9 @@ def _count_unet_calls(generator):
 def _write_front_sequence(scene, plan, out, generator, **options):
     """``write_edit_sequence`` of ``plan`` from the scene's front camera (ray caster, 2 steps)."""
     cameras, default = resolve_cameras(scene, ("front", scene.cameras["front"]), multiple=8)
-    generation = {"steps": 2, **options.pop("generation_options", {})}
+    from sq2img.generation.options import SamplingOptions
+
+    sampling = SamplingOptions(**{"steps": 2, **options.pop("sampling", {})})
     with Renderer("raycast") as renderer:
         return write_edit_sequence(
             plan,
@@ -123,7 +125,7 @@ def _write_front_sequence(scene, plan, out, generator, **options):
             cameras=cameras,
             default_camera=default,
             generator=generator,
-            generation_options=generation,
+            sampling=sampling,
             progress=False,
             lock_margin=MARGIN,
             **options,
@@ -245,7 +247,7 @@ def test_each_of_several_images_is_locked_to_its_own_previous_image(
 ):
     generator = load_generator(tiny_pipeline_dir / "model", tiny_pipeline_dir / "controlnet", "cpu", progress=False)
     plan = check_script(scene, "render a\nmove plant by 0.5 0 0\nrender b\n", cameras=["front"], lock=True)
-    written = _write_front_sequence(scene, plan, tmp_path, generator, generation_options={"num_images": 2})
+    written = _write_front_sequence(scene, plan, tmp_path, generator, sampling={"num_images": 2})
     keep = np.asarray(Image.open(tmp_path / written[1].mask)) == 0
     first, second = ([np.asarray(Image.open(tmp_path / path)) for path in files.images] for files in written)
     assert not np.array_equal(first[0], first[1])  # seeds 3 and 4

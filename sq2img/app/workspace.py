@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
+from ..generation.options import ModelSpec, SamplingOptions, units_for
 from .state import AppState, selector
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
@@ -81,28 +82,19 @@ class Workspace:
         Folder whose ``*.sq.json`` files the page offers as examples.
     out : path
         The only folder the app writes (one subfolder per page session).
-    model, controlnets, device, dtype, cpu_offload, offline
-        As :func:`sq2img.generation.load_generator` (``controlnets``: condition -> id or folder).
+    models : ModelSpec, optional
+        The base model, the ControlNet of each condition that has one chosen (others: the
+        family's default), LoRAs, device, dtype, offload (:class:`~sq2img.generation.options.ModelSpec`).
+        A render uses the spec's ControlNets of its conditions.
     gl : str or None
         The renderer's backend (:class:`sq2img.render.Renderer`).
     """
 
-    def __init__(
-        self,
-        scenes,
-        out,
-        model=None,
-        controlnets=None,
-        device="auto",
-        dtype="auto",
-        cpu_offload=False,
-        offline=None,
-        gl=None,
-    ):
+    def __init__(self, scenes, out, models: ModelSpec | None = None, gl: str | None = None):
         self.scenes = Path(scenes).resolve()
         self.out = Path(out).resolve()
-        self.model, self.controlnets = model, dict(controlnets or {})
-        self.device, self.dtype, self.cpu_offload, self.offline, self.gl = device, dtype, cpu_offload, offline, gl
+        self.models = models or ModelSpec()
+        self.gl = gl
         self._renderer = None
         # GL contexts belong to a thread: every render runs in this one thread, one at a time
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
@@ -268,16 +260,16 @@ class Workspace:
         return thread
 
     def _generator(self, job=None):
-        """The process-wide generator of ``job`` (:func:`sq2img.views.job_generator`); None: the depth one."""
+        """The process-wide generator of ``job`` (placed as :attr:`models` says); None: the depth one."""
         from ..generation import load_generator
-        from ..views import job_generator
 
-        options = (self.device, self.dtype, self.cpu_offload, self.offline)
+        models = self.models
+        if job is None:
+            spec = models.replace(controlnets={"depth": models.controlnets.get("depth")})
+        else:
+            spec = job.model_spec(models.device, models.dtype, models.cpu_offload, models.offline)
         with self._loading:
-            if job is None:
-                self.generator = load_generator(self.model, {"depth": self.controlnets.get("depth")}, *options, False)
-            else:
-                self.generator = job_generator(job, *options, progress=False)
+            self.generator = load_generator(spec, progress=False)
         return self.generator
 
     def render(self, state, view, settings, token, progress=None):
@@ -307,30 +299,26 @@ class Workspace:
         prompt = settings.prompt.strip() or scene.prompt
         if not prompt:
             raise Sq2imgError("no prompt: write what to draw in the prompt box")
-        from ..generation import check_options, round_size
-        from ..limits import check_seed
+        from ..generation import round_size
+        from ..views import job_fields
 
-        check_options(settings.steps, settings.guidance_scale, conditions, 0.0, 1.0, 1)
-        check_seed(seed)
+        sampling = SamplingOptions(
+            prompt=prompt,
+            negative_prompt=settings.negative_prompt,
+            style=settings.style or None,
+            seed=seed,
+            steps=settings.steps,
+            guidance_scale=settings.guidance_scale,
+        )
+        units = units_for(conditions, conditions)
         if settings.style:
             from ..styles import get_style
 
             get_style(settings.style)
         camera = camera.with_size(*round_size(camera.width, camera.height))
         save_scene(scene, scene_file)
-        (job,) = view_jobs(
-            scene_file,
-            [(name, camera)],
-            prompt=prompt,
-            negative_prompt=settings.negative_prompt,
-            style=settings.style or None,
-            seed=seed,
-            steps=int(settings.steps),
-            guidance_scale=float(settings.guidance_scale),
-            conditions=conditions,
-            controlnets={c: self.controlnets[c] for c in conditions if self.controlnets.get(c)},
-            model=self.model,
-        )
+        models = self.models.replace(controlnets={c: self.models.controlnets.get(c) for c in conditions})
+        (job,) = view_jobs(scene_file, [(name, camera)], **job_fields(models, units, sampling))
         generator = self._generator(job)
         view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
         if settings.lock:

@@ -55,19 +55,14 @@ def _cmd_app(args):
         raise Sq2imgError(f"{args.scene}: the scene must be in the --scenes folder {scenes}")
     from ..app.ui import launch
     from ..app.workspace import Workspace
+    from ..generation.options import ModelSpec
 
     controlnets = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
-    workspace = Workspace(
-        scenes,
-        args.out,
-        args.model,
-        {k: v for k, v in controlnets.items() if v},
-        args.device,
-        args.dtype,
-        args.cpu_offload,
+    models = ModelSpec(
+        args.model, {k: v for k, v in controlnets.items() if v} or None, args.device, args.dtype, args.cpu_offload,
         args.offline,
-        args.gl,
     )
+    workspace = Workspace(scenes, args.out, models, args.gl)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         echo(f"sq2img: warning: serving on {args.host}: anyone who can reach it can use the app")
     import faulthandler

@@ -18,8 +18,8 @@ from .generation import (
     chosen_seed,
     control_units,
     generator_from_args,
-    init_image_strength,
-    unit_flags,
+    sampling_values,
+    unit_values,
 )
 
 
@@ -91,8 +91,7 @@ def _cmd_edit(args):
         resolve_cameras,
         write_edit_sequence,
     )
-    from ..generation import check_options, check_size
-    from ..generation.samplers import sampler_key
+    from ..generation import check_size
     from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
     from ..scene import load_scene
@@ -122,23 +121,20 @@ def _cmd_edit(args):
     controlnets, scales = control_units(args)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in controlnets or args.seg_map else None
     plan = _checked_plan(args, scene, cameras, settings)
-    options = {key: getattr(args, key) for key in ("steps", "guidance_scale", "control_start", "control_end")}
-    options.update(controlnet_scale=scales, num_images=args.num_images)
-    sampler = sampler_key(args.sampler)
     protected = [args.scene, args.script]
     count = args.num_images if generating else 1
     check_outputs(plan, args.out, protected, count, tuple(controlnets))
     if generating and not args.overwrite:
         check_new_images(plan, args.out, count)
+    sampling = units = None
     if generating:  # everything the script needs is checked before the (slow) model load
-        options.update(check_options(**options, names=unit_flags(args)))
+        units = unit_values(args, controlnets, scales)
+        # steps, guidance, sampler, images, init image (every fully generated step starts from it; locked
+        # steps inpaint as before); each step has its own prompt, style and seed
+        sampling = sampling_values(args, seed=seed, styled=False).replace(negative_prompt="")
         check_prompts(plan, args.script)
-        check_seeds(plan, args.script, options["num_images"])
-        init_image, strength = init_image_strength(args)
-        if init_image is not None:  # every fully generated step starts from it; locked steps inpaint as before
-            options.update(init_image=init_image, strength=strength)
+        check_seeds(plan, args.script, sampling.num_images)
         check_models(args, controlnets)
-    options["sampler"] = sampler
     generator = generator_from_args(args, controlnets) if generating else None
     with Renderer(args.gl) as renderer, WarningLines():
         written = write_edit_sequence(
@@ -151,7 +147,8 @@ def _cmd_edit(args):
             conditions=tuple(controlnets),
             seg_map=seg_map,
             generator=generator,
-            generation_options=options,
+            sampling=sampling,
+            units=units,
             tile_width=args.tile_width,
             protected=[args.scene, args.script],
             progress=not args.quiet,

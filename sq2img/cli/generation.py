@@ -144,7 +144,7 @@ def control_units(args):
 
 def add_generation_options(p):
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
-    from ..generation import DEFAULTS
+    from ..generation.options import ControlUnit, SamplingOptions
     from ..generation.samplers import SAMPLERS
 
     g = p.add_argument_group("generation")
@@ -164,30 +164,30 @@ def add_generation_options(p):
         metavar="NAME",
         help=f"sampler by its A1111 name, quoted or with _ for spaces: {', '.join(SAMPLERS)} (default: unipc)",
     )
-    g.add_argument("--steps", type=int, default=DEFAULTS["steps"], help="denoising steps (default %(default)s)")
+    g.add_argument("--steps", type=int, default=SamplingOptions.steps, help="denoising steps (default %(default)s)")
     g.add_argument(
-        "--guidance-scale", type=float, default=DEFAULTS["guidance_scale"], help="CFG scale (default %(default)s)"
+        "--guidance-scale", type=float, default=SamplingOptions.guidance_scale, help="CFG scale (default %(default)s)"
     )
     g.add_argument(
         "--controlnet-scale",
         type=float,
-        default=DEFAULTS["controlnet_scale"],
+        default=ControlUnit.scale,
         help="ControlNet strength (default %(default)s)",
     )
     g.add_argument(
         "--control-start",
         type=float,
-        default=DEFAULTS["control_start"],
+        default=ControlUnit.start,
         help="fraction of the steps before the ControlNet acts (default %(default)s)",
     )
     g.add_argument(
         "--control-end",
         type=float,
-        default=DEFAULTS["control_end"],
+        default=ControlUnit.end,
         help="fraction of the steps after which it stops (default %(default)s)",
     )
     g.add_argument(
-        "--num-images", type=int, default=DEFAULTS["num_images"], help="images per camera (default %(default)s)"
+        "--num-images", type=int, default=SamplingOptions.num_images, help="images per camera (default %(default)s)"
     )
     _add_overwrite_option(g)
     if "--size" not in p._option_string_actions:  # normally it comes with add_camera_options
@@ -215,17 +215,15 @@ def add_init_image_options(p):
     )
 
 
-def init_image_strength(args):
-    """``(init image path or None, strength or None)`` of ``args``, checked before anything is written."""
-    from ..generation.img2img import DEFAULT_STRENGTH, InitImage, check_strength
+def check_init_image(args):
+    """Refuse ``--strength`` without ``--init-image``, and an init image that cannot be read."""
+    from ..generation.img2img import InitImage
 
     if args.init_image is None:
         if args.strength is not None:
             raise Sq2imgError("--strength needs --init-image (the image to start from)")
-        return None, None
+        return
     InitImage.from_file(args.init_image)  # readable, or one line saying why not
-    strength = DEFAULT_STRENGTH if args.strength is None else args.strength
-    return args.init_image, check_strength(strength, args.steps, names={"strength": "--strength"})
 
 
 def _add_overwrite_option(group):
@@ -236,36 +234,89 @@ def _add_overwrite_option(group):
     )
 
 
-def generator_from_args(args, controlnets):
-    """The process-wide :class:`sq2img.generation.Generator` for the model options in ``args``."""
-    from ..generation import load_generator
+# -- flags -> option values: the one place the CLI maps its flags to the library's fields -----------
+def model_spec(args, controlnets: dict):
+    """The :class:`~sq2img.generation.options.ModelSpec` of the model flags, for the units' ``controlnets``."""
+    from ..generation.options import ModelSpec
 
-    return load_generator(
+    return ModelSpec(
         args.model,
         controlnets,
         args.device,
         args.dtype,
         args.cpu_offload,
         args.offline,
-        not args.quiet,
-        args.record_paths,
-        **model_settings(args),
+        loras=lora_values(args),
+        model_config=args.model_config,
+        controlnet_config=args.controlnet_config,
+        record_paths=args.record_paths,
     )
 
 
-def model_settings(args):
-    """The ``loras``, ``model_config`` and ``controlnet_config`` arguments of ``load_generator`` from ``args``."""
+def lora_values(args) -> tuple:
+    """The :class:`~sq2img.generation.lora.Lora` s of ``--lora``, their errors naming the flag."""
     from ..generation.lora import as_loras
 
     names = {f"loras[{index}].weight": f"the weight of --lora {text}" for index, text in enumerate(args.lora or [])}
-    return {
-        "loras": as_loras(args.lora, names),
-        "model_config": args.model_config,
-        "controlnet_config": args.controlnet_config,
-    }
+    return as_loras(args.lora, names)
 
 
-def check_models(args, controlnets):
+def unit_values(args, controlnets: dict, scales: dict):
+    """The :class:`~sq2img.generation.options.ControlUnit` s of ``--condition``, ``--controlnet-scale`` and
+    the window flags (:func:`control_units`), their errors naming those flags."""
+    from ..generation.options import ControlUnit, parameter_names
+
+    with parameter_names(unit_flags(args)):
+        return tuple(
+            ControlUnit(name, None, scales[name], args.control_start, args.control_end) for name in controlnets
+        )
+
+
+def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed: int | None = None, styled=True):
+    """The :class:`~sq2img.generation.options.SamplingOptions` of the generation flags, their errors naming
+    those flags. The seed is ``seed`` when given, else :func:`chosen_seed` of ``--seed`` and ``scene_seed``;
+    ``styled`` False leaves ``--style`` out (``edit``: each step has its own)."""
+    from ..generation.options import SamplingOptions, parameter_names
+    from ..styles import get_style
+
+    check_init_image(args)
+    with parameter_names({**FLAGS, "strength": "--strength"}):
+        sampling = SamplingOptions(
+            prompt=prompt,
+            negative_prompt=args.negative_prompt or "",
+            style=get_style(args.style) if styled and args.style else None,
+            steps=args.steps,
+            guidance_scale=args.guidance_scale,
+            sampler=args.sampler,
+            num_images=args.num_images,
+            init_image=args.init_image,
+            strength=args.strength,
+        )
+        return sampling.replace(seed=seed if seed is not None else chosen_seed(args.seed, scene_seed, sampling.num_images))
+
+
+def generation_values(args, scene):
+    """``(ModelSpec, units, SamplingOptions)`` of ``render``'s flags; the scene gives the default prompt,
+    negative prompt and seed."""
+    controlnets, scales = control_units(args)
+    prompt = args.prompt if args.prompt is not None else scene.prompt
+    if not prompt:
+        raise Sq2imgError(f'no prompt: pass --prompt "..." or set "prompt" in {getattr(args, "scene", "the scene")}')
+    units = unit_values(args, controlnets, scales)
+    sampling = sampling_values(args, prompt, scene_seed=scene.seed)
+    if args.negative_prompt is None:
+        sampling = sampling.replace(negative_prompt=scene.negative_prompt or "")
+    return model_spec(args, controlnets), units, sampling
+
+
+def generator_from_args(args, controlnets: dict):
+    """The process-wide :class:`sq2img.generation.Generator` for the model options in ``args``."""
+    from ..generation import load_generator
+
+    return load_generator(model_spec(args, controlnets), progress=not args.quiet)
+
+
+def check_models(args, controlnets: dict) -> None:
     """Refuse, before anything is written, a device, dtype or offload this machine lacks, ControlNets that
     do not fit the base (or have no default), and missing local LoRAs.
 
@@ -277,14 +328,12 @@ def check_models(args, controlnets):
     from ..generation.lora import local_lora_file
     from ..generation.models import base_model, resolve_controlnets
 
-    resolve_placement(args.device, args.dtype, args.cpu_offload)
-    settings = model_settings(args)
-    for lora in settings["loras"]:
+    spec = model_spec(args, controlnets)
+    resolve_placement(spec.device, spec.dtype, spec.cpu_offload)
+    for lora in spec.loras:
         local_lora_file(lora)
     try:
-        resolve_controlnets(
-            base_model(args.model), controlnets, args.offline, settings["model_config"], settings["controlnet_config"]
-        )
+        resolve_controlnets(base_model(spec.model), controlnets, spec.offline, spec.model_config, spec.controlnet_config)
     except ModelUnavailable:
         pass
 
@@ -296,33 +345,6 @@ def unit_flags(args):
         for name, _, scale in map(_parse_condition, args.condition or ["depth"])
     }
     return {**FLAGS, **flags}
-
-
-def _generation_settings(args, scene, scales):
-    """Keyword arguments of :meth:`Generator.generate` from ``args``; the scene gives the default prompt and seed."""
-    from ..generation import check_options
-    from ..generation.samplers import sampler_key
-    from ..styles import get_style
-
-    prompt = args.prompt if args.prompt is not None else scene.prompt
-    if not prompt:
-        raise Sq2imgError(f'no prompt: pass --prompt "..." or set "prompt" in {getattr(args, "scene", "the scene")}')
-    settings = {
-        "prompt": prompt,
-        "negative_prompt": args.negative_prompt if args.negative_prompt is not None else (scene.negative_prompt or ""),
-        "style": get_style(args.style) if args.style else None,
-        "steps": args.steps,
-        "guidance_scale": args.guidance_scale,
-        "controlnet_scale": scales,
-        "control_start": args.control_start,
-        "control_end": args.control_end,
-        "num_images": args.num_images,
-        "sampler": sampler_key(args.sampler),
-    }
-    keys = ("steps", "guidance_scale", "controlnet_scale", "control_start", "control_end", "num_images")
-    settings.update(check_options(**{k: settings[k] for k in keys}, names=unit_flags(args)))
-    settings["seed"] = chosen_seed(args.seed, scene.seed, settings["num_images"])
-    return settings
 
 
 def chosen_seed(seed, scene_seed, count=1):
@@ -370,46 +392,33 @@ def _cmd_render(args):
     from ..scene import load_scene
 
     scene = load_scene(args.scene)
-    controlnets, scales = control_units(args)
-    settings = _generation_settings(args, scene, scales)
-    settings["init_image"], settings["strength"] = init_image_strength(args)
-    check_models(args, controlnets)
+    models, units, sampling = generation_values(args, scene)
+    check_models(args, models.controlnets)
     cameras = _generation_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in cameras])
     with output_folder(args.out):
-        _render_and_generate(args, scene, settings, cameras, stems, controlnets)
+        _render_and_generate(args, models, units, sampling, cameras, stems)
     return 0
 
 
-def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
+def _render_and_generate(args, models, units, sampling, cameras, stems):
     """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images."""
     from pathlib import Path
 
     from tqdm.auto import tqdm
 
-    from ..generation import control_file_name
+    from ..generation import control_file_name, load_generator
     from ..generation.img2img import denoising_steps
     from ..render import Renderer
     from ..segmentation import resolve_seg_map
-    from ..views import check_new_images, draw, prepare, save_images, view_jobs
+    from ..views import check_new_images, draw, job_fields, prepare, save_images, view_jobs
 
-    conditions = tuple(controlnets)
+    conditions = models.conditions
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None
     seg_map_name = Path(args.seg_map).name if args.seg_map else None
-    jobs = view_jobs(
-        args.scene,
-        cameras,
-        stem=stems.get,
-        **{key: value for key, value in settings.items() if key not in ("style", "controlnet_scale")},
-        style=settings["style"].name if settings["style"] else None,
-        conditions=settings["controlnet_scale"],
-        controlnets={name: choice for name, choice in controlnets.items() if choice},
-        model=args.model,
-        loras=list(args.lora or []),
-        model_config=args.model_config,
-        controlnet_config=args.controlnet_config,
-        encoding=args.depth_encoding,
-    )
+    fields = job_fields(models.replace(loras=()), units, sampling)
+    fields["loras"] = list(args.lora or [])  # as typed: the jobs' hashes name them so
+    jobs = view_jobs(args.scene, cameras, stem=stems.get, encoding=args.depth_encoding, **fields)
     if not args.overwrite:
         check_new_images(jobs, args.out)
     views = []
@@ -420,8 +429,8 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
             written = ", ".join(str(Path(args.out) / control_file_name(job.name, name)) for name in conditions)
             size = f"{job.camera_record['width']}x{job.camera_record['height']}"
             echo(f"{job.camera} ({size}, {renderer.backend}): wrote {written} and depth")
-    generator = generator_from_args(args, controlnets)
-    total = len(views) * settings["num_images"] * denoising_steps(settings["steps"], settings["strength"])
+    generator = load_generator(models, progress=not args.quiet)
+    total = len(views) * sampling.num_images * denoising_steps(sampling.steps, sampling.strength)
     with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar, WarningLines():
         for view in views:
             bar.set_description(terminal_safe(f"generating {view.job.camera}"))
@@ -489,7 +498,7 @@ def _cmd_reproduce(args):
             not args.quiet,
             scene_file=args.scene,
             record_paths=args.record_paths,
-            loras=model_settings(args)["loras"] if args.lora else None,
+            loras=lora_values(args) if args.lora else None,
             model_config=args.model_config,
             controlnet_config=args.controlnet_config,
             overwrite=args.overwrite,

@@ -232,11 +232,11 @@ def locked_start(record, image_path):
     from ..metadata import image_sha256, open_image
     from ..text import terminal_safe
 
-    lock = (record.get("edit") or {}).get("region_lock") or {}
+    lock = record.region_lock
     mode = lock.get("mode")
     if mode not in ("locked", "unchanged"):
         return None
-    index = int(record["options"].get("image_index", 0))
+    index = int(record.options.get("image_index", 0))
     names, hashes = lock.get("previous_images") or [], lock.get("previous_sha256") or []
     step = f"{image_path}: a region-locked edit step ({mode}, {100 * lock.get('regenerated_fraction', 0):.1f}% redrawn)"
     mask_recorded = bool(lock.get("mask") and lock.get("mask_sha256"))
@@ -279,17 +279,18 @@ def lock_note(record):
 # -- regenerating a region -----------------------------------------------------------------------
 def regenerate(
     generator,
-    previous_images,
-    control_image,
-    region,
-    prompt,
-    negative_prompt="",
+    previous_images: list,
+    control_image: object,
+    region: np.ndarray,
+    prompt: object,
+    negative_prompt: str = "",
     *,
-    seed=0,
-    feather_px=DEFAULT_MARGIN_PX,
-    extra_metadata=None,
-    **options,
-):
+    units: tuple | None = None,
+    feather_px: float = DEFAULT_MARGIN_PX,
+    extra_metadata: dict | None = None,
+    regions: object = None,
+    **keywords: object,
+) -> list:
     """Redraw ``region`` of each previous image; pixels outside it stay exactly as they were.
 
     Parameters
@@ -302,14 +303,16 @@ def regenerate(
         The new control image.
     region : (H, W) bool
         Pixels to regenerate (from :func:`change_region`).
-    prompt, negative_prompt, seed
-        As for the previous images (same seed, so the region is drawn from the same noise).
+    prompt : SamplingOptions or str
+        The previous images' request (same seed, so the region is drawn from the same noise), or
+        its prompt with ``negative_prompt`` and the keywords of
+        :meth:`~sq2img.generation.Generator.generate` (``seed``, ``steps``, ...); its number of
+        images is ``len(previous_images)``, its size the region's, and it has no init image.
+    units : tuple of ControlUnit, optional
     feather_px : float
         Width of the blend at the region's edge, inside it (see :func:`feather`).
     extra_metadata : dict, optional
-    **options
-        Keyword options of :meth:`~sq2img.generation.Generator.generate` (style, steps, ...);
-        ``num_images`` is ``len(previous_images)`` and the size the region's.
+    regions : RegionalPrompts, optional
 
     Returns
     -------
@@ -324,17 +327,17 @@ def regenerate(
     region = np.asarray(region, dtype=bool)
     previous_images = tuple(image.convert("RGB") for image in previous_images)
     height, width = region.shape
+    sampling, units = generator.request(prompt, negative_prompt, units, **keywords)
+    sampling = sampling.replace(
+        num_images=len(previous_images), width=width, height=height, init_image=None, strength=None
+    )
     drawn = generator.generate(
         control_image,
-        prompt,
-        negative_prompt,
-        seed=seed,
-        width=width,
-        height=height,
-        num_images=len(previous_images),
+        sampling,
+        units=units,
         extra_metadata=extra_metadata,
         inpaint=Inpainting(previous_images, region),
-        **options,
+        regions=regions,
     )
     weights = feather(region, feather_px)
     blended = []

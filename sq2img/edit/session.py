@@ -183,46 +183,23 @@ def _save_png(image, path):
         (image if isinstance(image, Image.Image) else Image.fromarray(image)).save(tmp, format="PNG")
 
 
-# lock.regenerate takes these from the previous images (and inpaints them: no init image)
-PER_IMAGE = ("num_images", "seed", "width", "height", "init_image", "strength")
-JOB_OPTIONS = (
-    "steps",
-    "guidance_scale",
-    "control_start",
-    "control_end",
-    "num_images",
-    "sampler",
-    "init_image",
-    "strength",
-)
+def step_job(step: Step, scene_file, camera_name: str, camera, units: tuple, encoding: str, sampling, models=None):
+    """The step's view as a :class:`sq2img.views.Job`: the step's scene file, prompt, negative prompt,
+    style and seed over ``sampling`` (steps, guidance, sampler, images, init image), at the camera's size."""
+    from ..generation.options import ModelSpec
+    from ..views import job_fields, view_jobs
 
-
-def step_job(step, scene_file, camera_name, camera, conditions, encoding, options):
-    """The step's view as a :class:`sq2img.views.Job` (the step's scene file, its prompt, style and seed).
-
-    ``options`` are keyword options of :meth:`Generator.generate` (steps, controlnet_scale, ...).
-    """
-    from ..generation.options import DEFAULTS, by_unit
-    from ..views import view_jobs
-
-    unknown = sorted(set(options) - {*JOB_OPTIONS, "controlnet_scale"})
-    if unknown:
-        known = ", ".join([*JOB_OPTIONS, "controlnet_scale"])
-        raise Sq2imgError(f"`generation_options`: unknown option {unknown[0]!r}; known: {known}")
-    scale = options.get("controlnet_scale", DEFAULTS["controlnet_scale"])
-    scales = by_unit(scale, tuple(conditions), "controlnet_scale", True)
-    (job,) = view_jobs(
-        scene_file,
-        [(camera_name, camera)],
-        prompt=step.free_text_prompt(),
+    step_sampling = sampling.replace(
+        prompt=step.free_text_prompt() or "",
         negative_prompt=step.negative or "",
         style=step.style if step.style_preset else None,
-        seed=step.seed,
-        stem=lambda _: step.stem,
-        conditions=dict(zip(conditions, scales, strict=True)),
-        encoding=encoding,
-        **{key: options[key] for key in JOB_OPTIONS if key in options},
+        seed=step.seed if step.seed is not None else sampling.seed,
+        width=None,
+        height=None,
     )
+    fields = job_fields(models or ModelSpec(controlnets={unit.condition: None for unit in units}), units, step_sampling)
+    fields.update(prompt=step.free_text_prompt(), seed=step.seed)  # None: the step scene's (view_jobs)
+    (job,) = view_jobs(scene_file, [(camera_name, camera)], stem=lambda _: step.stem, encoding=encoding, **fields)
     return job
 
 
@@ -272,7 +249,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
     """
-    from ..views import draw, generation_options
+    from ..views import draw, view_request
     from . import lock
 
     extra = view.extra
@@ -296,21 +273,17 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
     record["mask"] = str(mask_path(step))
     record["mask_sha256"] = image_sha256(lock.mask_picture(region, pixels))
     extra["edit"]["region_lock"] = record
-    job = view.job
-    options = {key: value for key, value in generation_options(job).items() if key not in PER_IMAGE}
+    sampling, units = view_request(view, generator, _preset(step, styles))
     images = lock.regenerate(
         generator,
         previous.images,
         view.controls,
         region,
-        job.prompt,
-        job.negative_prompt,
-        style=_preset(step, styles) or job.style,
-        seed=job.seed,
+        sampling,
+        units=units,
         feather_px=pixels,
         extra_metadata=extra,
         regions=view.regions,
-        **options,
     )
     return images, record, region
 
@@ -326,7 +299,8 @@ def write_edit_sequence(
     conditions=None,
     seg_map=None,
     generator=None,
-    generation_options=None,
+    sampling=None,
+    units=None,
     styles=None,
     tile_width=256,
     protected=(),
@@ -361,10 +335,13 @@ def write_edit_sequence(
         Label table of the seg condition (:func:`sq2img.segmentation.resolve_seg_map`).
     generator : sq2img.generation.Generator or None
         None writes control images only (``--depth-only``).
-    generation_options : dict, optional
-        Keyword options of :meth:`Generator.generate` (steps, guidance_scale, num_images, ...);
-        ``init_image`` and ``strength`` apply to the fully generated steps (region-locked steps
-        inpaint over the previous images).
+    sampling : SamplingOptions, optional
+        Steps, guidance, sampler, number of images, init image and strength of every step (each
+        step's prompt, negative prompt, style and seed are its own; default
+        :class:`~sq2img.generation.options.SamplingOptions`); the init image applies to the fully
+        generated steps (region-locked steps inpaint over the previous images).
+    units : tuple of ControlUnit, optional
+        The ControlNet units' scales and window, in the generator's order (default scale 1).
     styles : dict of str to Style, optional
     tile_width : int
         Column width of the contact sheet in pixels.
@@ -394,10 +371,13 @@ def write_edit_sequence(
     lock_margin = check_margin(lock_margin)
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
-    options = dict(generation_options or {})
-    num_images = int(options.get("num_images", 1)) if generator is not None else 0
+    from ..generation.options import SamplingOptions, units_for
+
+    sampling = sampling or SamplingOptions()
+    num_images = sampling.num_images if generator is not None else 0
     if conditions is None:
         conditions = generator.conditions if generator is not None else ("depth",)
+    units = tuple(units) if units is not None else units_for(conditions)
     check_outputs(plan, outdir, protected, max(num_images, 1), conditions)
     if generator is not None:
         check_prompts(plan)
@@ -429,7 +409,7 @@ def write_edit_sequence(
                 )
                 write_controls(view, outdir, item.stem)
             else:  # the step's view as a job, through the view runner
-                job = step_job(item, outdir / scene_path, name, camera, conditions, encoding, options)
+                job = step_job(item, outdir / scene_path, name, camera, units, encoding, sampling)
                 record_paths = getattr(generator, "record_paths", False)
                 seg_map_name = _seg_map_name(seg_map, conditions)
                 view = prepare(job, renderer, outdir, seg_map, seg_map_name, record_paths, view_files=False)

@@ -1,7 +1,8 @@
 """Image generation: ControlNet + Stable Diffusion (diffusers) driven by rendered control images.
 
 - :mod:`.models`: locating models (hub ids, folders), the base's family, loading the pipeline;
-- :mod:`.options`: defaults and checks of the generation options, the pipeline calls' arguments;
+- :mod:`.options`: the options as checked values (:class:`ModelSpec`, :class:`ControlUnit`,
+  :class:`SamplingOptions`), the pipeline calls' arguments;
 - :mod:`.controls`: a view rendered into control images (:func:`render_controls`);
 - :mod:`.generator`: the :class:`Generator` (one pipeline per process, :func:`load_generator`);
 - :mod:`.inpainting`: the ControlNet inpainting pipeline over the same components;
@@ -29,13 +30,13 @@ from .models import (
     model_family,
     resolve_controlnets,
 )
-from .options import DEFAULTS, check_options, check_size, round_size
+from .options import ControlUnit, ModelSpec, SamplingOptions, check_size, round_size, units_for
 from .regional import RegionalPrompts
 from .reproduce import control_file_name, region_map_name, reproduce
 
 __all__ = [
     "CONTROLNET_ENV",
-    "DEFAULTS",
+    "ControlUnit",
     "DEFAULT_CONTROLNET",
     "DEFAULT_CONTROLNETS",
     "DEFAULT_MODEL",
@@ -45,9 +46,10 @@ __all__ = [
     "InitImage",
     "Inpainting",
     "MODEL_ENV",
+    "ModelSpec",
+    "SamplingOptions",
     "RegionalPrompts",
     "as_control_image",
-    "check_options",
     "check_size",
     "clear_generators",
     "condition_images",
@@ -64,4 +66,5 @@ __all__ = [
     "render_controls",
     "reproduce",
     "round_size",
+    "units_for",
 ]

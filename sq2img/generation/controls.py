@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import Sq2imgError
-from ..metadata import open_image, scene_metadata
+from ..metadata import open_image
+from ..record import scene_metadata
 from .regional import RegionalPrompts
 
 

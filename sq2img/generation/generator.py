@@ -14,22 +14,32 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
 
-from .. import __version__, limits
+from collections.abc import Sequence
+
+from .. import __version__
 from ..devices import resolve_placement
 from ..errors import Sq2imgError
 from ..metadata import attach_metadata, image_sha256
+from ..record import ImageRecord
+from ..styles import Style, get_style
 from . import models
+from .checkpoints import is_checkpoint_file
 from .controls import as_control_image, render_controls
-from .img2img import DEFAULT_STRENGTH, InitImage, check_strength, denoising_steps, img2img_pipeline
+from .img2img import InitImage, denoising_steps, img2img_pipeline
 from .inpainting import inpaint_pipeline
+from .lora import load_loras, lora_record
 from .options import (
-    DEFAULTS,
+    SAMPLING_FIELDS,
+    UNIT_KEYWORDS,
+    ControlUnit,
+    ModelSpec,
+    SamplingOptions,
     by_unit,
-    check_options,
-    check_size,
     pipeline_arguments,
     round_size,
+    units_for,
 )
+from .samplers import sampler_name, scheduler_for
 
 
 def _progress_bar(total, disable):
@@ -46,28 +56,25 @@ class ImageCall:
     prompt: str  # styled
     negative_prompt: str
     seed: int
-    options: dict  # as recorded: steps, guidance_scale, width, height, ...
-    units: list  # as recorded: scale, start, end, ... of each ControlNet unit
+    sampling: SamplingOptions  # the request's, its size resolved
+    units: tuple  # the request's ControlUnits
     regional: object  # context for the call (per-object prompts)
     inpaint: tuple | None  # (previous image, mask)
-    record: dict  # the image's metadata
+    record: ImageRecord  # the image's metadata
     label: str  # "image i/n", for the progress bar
     batchable: bool  # no per-object prompts, no inpainting, no init image, not SDXL with several ControlNets
     embeddings: dict  # prompt_embeds and the rest (:mod:`.prompts`), shared by one request's calls
-    sampler: str  # a :data:`.samplers.SAMPLERS` key
     start: tuple | None = None  # img2img: (init image at the output size, strength)
 
-    def batch_key(self):
+    def batch_key(self) -> str | None:
         """Calls with one key can share a pipeline call: everything but prompts, seed and control images."""
         if not self.batchable:
             return None
-        shared = sorted((key, value) for key, value in self.options.items() if key not in PER_REQUEST_OPTIONS)
-        units = [(unit["condition"], unit["scale"], unit["start"], unit["end"]) for unit in self.units]
+        s = self.sampling
+        shared = (s.steps, s.guidance_scale, s.width, s.height, s.sampler, s.strength)
+        units = [(unit.condition, unit.scale, unit.start, unit.end) for unit in self.units]
         tokens = self.embeddings["prompt_embeds"].shape[1]  # prompts of another chunk count: another call
         return repr((shared, units, tokens))
-
-
-PER_REQUEST_OPTIONS = ("prompt", "negative_prompt", "style", "base_seed", "num_images")
 
 
 def _batches(calls, batch_size):
@@ -91,8 +98,9 @@ class Generator:
 
     Parameters
     ----------
-    model : str or path, optional
-        Base model: hub id, local diffusers folder or single-file ``.safetensors`` checkpoint
+    model : ModelSpec, or str or path, optional
+        What to load, as a :class:`~sq2img.generation.options.ModelSpec`; or, as a shorthand, its
+        fields (``Generator(model=..., device="cuda")``), described here. Base model: hub id, local diffusers folder or single-file ``.safetensors`` checkpoint
         (:mod:`~sq2img.generation.checkpoints`). Default ``$SQ2IMG_MODEL``, else
         ``stable-diffusion-v1-5/stable-diffusion-v1-5``. An SDXL base (from its own config) selects
         ``StableDiffusionXLControlNetPipeline``.
@@ -113,8 +121,6 @@ class Generator:
         Keep models on the CPU and move each to the GPU while it runs (less GPU memory, slower).
     offline : bool or None
         Never download; None follows ``HF_HUB_OFFLINE``.
-    progress : bool
-        Show a tqdm bar over denoising steps when :meth:`generate` is not given one.
     record_paths : bool
         Record local model folders (and scene files) in image metadata by absolute path; by default
         only their names and hashes are recorded, so shared images do not reveal local paths.
@@ -125,6 +131,8 @@ class Generator:
         For a single-file base model / single-file ControlNets: the diffusers folder or hub id
         whose configs describe the file (default: inferred from its tensors, e.g.
         ``stable-diffusion-v1-5/stable-diffusion-v1-5``, which must then be in the cache offline).
+    progress : bool
+        Show a tqdm bar over denoising steps when :meth:`generate` is not given one.
 
     Raises
     ------
@@ -134,32 +142,17 @@ class Generator:
         unavailable.
     """
 
-    def __init__(
-        self,
-        model=None,
-        controlnets=None,
-        device="auto",
-        dtype="auto",
-        cpu_offload=False,
-        offline=None,
-        progress=True,
-        record_paths=False,
-        loras=None,
-        model_config=None,
-        controlnet_config=None,
-    ):
-        from .lora import as_loras, load_loras
-
-        self.model = models.base_model(model)
-        self.device, self.dtype, torch_dtype = resolve_placement(device, dtype, cpu_offload)
-        self.cpu_offload = bool(cpu_offload)
-        self.offline = models.is_offline(offline)
+    def __init__(self, model: ModelSpec | str | None = None, *args: object, progress: bool = True, **kwargs: object):
+        spec = _model_spec(model, args, kwargs)
+        self.spec = spec
+        self.model = models.base_model(spec.model)
+        self.device, self.dtype, torch_dtype = resolve_placement(spec.device, spec.dtype, spec.cpu_offload)
+        self.cpu_offload = spec.cpu_offload
+        self.offline = models.is_offline(spec.offline)
         self.progress = progress
-        self.record_paths = bool(record_paths)
-        self.model_config, self.controlnet_config = model_config, controlnet_config
-        loras = as_loras(loras)
+        self.model_config, self.controlnet_config = spec.model_config, spec.controlnet_config
         self.family, self.controlnets, _ = models.resolve_controlnets(
-            self.model, controlnets, self.offline, model_config, controlnet_config
+            self.model, spec.controlnets, self.offline, spec.model_config, spec.controlnet_config
         )
         self.pipeline = models.load_pipeline(
             self.model,
@@ -168,15 +161,24 @@ class Generator:
             torch_dtype,
             self.offline,
             progress,
-            model_config,
-            controlnet_config,
+            spec.model_config,
+            spec.controlnet_config,
         )
-        self.loras = load_loras(self.pipeline, loras, self.offline)
+        self.loras = load_loras(self.pipeline, spec.loras, self.offline)
         self.scheduler_config = self.pipeline.scheduler.config  # what each call's sampler is built from
         if self.cpu_offload:
             self.pipeline.enable_model_cpu_offload(device=self.device)
         else:
             self.pipeline.to(self.device)
+
+    @property
+    def record_paths(self) -> bool:
+        """Whether metadata records local paths (:attr:`ModelSpec.record_paths`)."""
+        return self.spec.record_paths
+
+    @record_paths.setter
+    def record_paths(self, value: bool) -> None:
+        self.spec = self.spec.replace(record_paths=bool(value))
 
     @property
     def conditions(self):
@@ -209,9 +211,6 @@ class Generator:
         (a single file: its own SHA-256 and config source; absolute paths with ``record_paths``),
         revision, A1111 model hash (single files), pipeline, device, dtype, and the LoRAs
         (:func:`~sq2img.generation.lora.lora_record`)."""
-        from .checkpoints import is_checkpoint_file
-        from .lora import lora_record
-
         single_file = is_checkpoint_file(self.model)
         return {
             "model": models.model_record(self.model, self.record_paths),
@@ -241,14 +240,12 @@ class Generator:
             f"{prefix}config": models.model_record(source, self.record_paths),
         }
 
-    def units(self, controls, scales, control_start, control_end):
+    def unit_records(self, controls: Sequence, units: Sequence[ControlUnit]) -> list[dict]:
         """The metadata record of each ControlNet unit: condition, model, revision, scale, window, control hash
         (a single-file ControlNet: its SHA-256 and config source too)."""
-        from .checkpoints import is_checkpoint_file
-
         return [
             {
-                "condition": condition,
+                **unit.to_record(),
                 "model": models.model_record(controlnet, self.record_paths),
                 "config_sha256": None
                 if is_checkpoint_file(controlnet)
@@ -260,23 +257,41 @@ class Generator:
                     if is_checkpoint_file(controlnet)
                     else {}
                 ),
-                "scale": float(scale),
-                "start": float(control_start),
-                "end": float(control_end),
                 "control_sha256": image_sha256(control),
             }
-            for (condition, controlnet), control, scale in zip(self.controlnets.items(), controls, scales, strict=True)
+            for (condition, controlnet), control, unit in zip(self.controlnets.items(), controls, units, strict=True)
         ]
 
-    def generate(self, control_image, prompt, negative_prompt="", *, progress=None, **options):
+    def generate(
+        self,
+        control_image: object,
+        prompt: str | SamplingOptions | None = None,
+        negative_prompt: str = "",
+        *,
+        units: Sequence[ControlUnit] | None = None,
+        progress: object = None,
+        extra_metadata: dict | None = None,
+        inpaint: object = None,
+        regions: object = None,
+        **keywords: object,
+    ) -> list:
         """Generate images guided by control images, one per ControlNet unit.
+
+        The request is a :class:`~sq2img.generation.options.SamplingOptions` (as ``prompt``) and the
+        units' :class:`~sq2img.generation.options.ControlUnit` s (``units``, default scale 1 over
+        all steps), or, as a shorthand, the prompt text and the keywords below, which build those
+        (:func:`request`).
 
         Parameters
         ----------
         control_image : PIL.Image, path, (H, W, 3) uint8 array, or a dict or list of them
             The control image of each unit (see :mod:`sq2img.conditions`): a dict by condition, a
             list in unit order, or one image when there is one unit. All of one size.
-        prompt, negative_prompt : str
+        prompt : SamplingOptions or str
+            The request, or its prompt.
+        units : sequence of ControlUnit, optional
+            One per ControlNet, in this generator's order (:attr:`conditions`).
+        negative_prompt : str
             Of any length (chunks of 75 tokens) with A1111 weights, ``(word:1.2)``, ``(word)``,
             ``[word]`` (:mod:`sq2img.generation.prompts`).
         style : str or Style, optional
@@ -323,37 +338,55 @@ class Generator:
             RGB images of ``width`` x ``height``; ``image.info`` holds their metadata, with one
             entry per unit in its ``controlnets`` list.
         """
-        return self.draw_calls(self.image_calls(control_image, prompt, negative_prompt, **options), progress)
+        sampling, units = self.request(prompt, negative_prompt, units, **keywords)
+        calls = self.image_calls(control_image, sampling, units, extra_metadata, inpaint, regions)
+        return self.draw_calls(calls, progress)
+
+    def request(
+        self,
+        prompt: str | SamplingOptions | None = None,
+        negative_prompt: str = "",
+        units: Sequence[ControlUnit] | None = None,
+        **keywords: object,
+    ) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
+        """``(SamplingOptions, units)`` of :meth:`generate`'s arguments: given as values, or built from the
+        prompt text and keywords (:class:`SamplingOptions` fields and ``controlnet_scale``,
+        ``control_start``, ``control_end`` for every unit)."""
+        if isinstance(prompt, SamplingOptions):
+            if negative_prompt or keywords:
+                given = "negative_prompt" if negative_prompt else sorted(keywords)[0]
+                raise Sq2imgError(f"`{given}` goes into the SamplingOptions given as `prompt`, not beside it")
+            sampling = prompt
+        else:
+            unknown = sorted(set(keywords) - set(SAMPLING_FIELDS) - set(UNIT_KEYWORDS))
+            if unknown:
+                raise TypeError(f"generate() got an unexpected keyword argument {unknown[0]!r}")
+            fields = {key: value for key, value in keywords.items() if key in SAMPLING_FIELDS}
+            sampling = SamplingOptions(prompt=prompt or "", negative_prompt=negative_prompt or "", **fields)
+            if units is None:
+                window = {key: value for key, value in keywords.items() if key in UNIT_KEYWORDS}
+                units = units_for(self.conditions, **window)
+            elif set(keywords) & set(UNIT_KEYWORDS):
+                raise Sq2imgError("`controlnet_scale`, `control_start` and `control_end` go into `units`, not beside")
+        units = tuple(units) if units is not None else units_for(self.conditions)
+        if tuple(unit.condition for unit in units) != self.conditions:
+            raise Sq2imgError(
+                f"`units` are for {', '.join(unit.condition for unit in units) or 'no condition'}, not this"
+                f" generator's conditions ({', '.join(self.conditions)}) in that order"
+            )
+        return sampling, units
 
     def image_calls(
         self,
-        control_image,
-        prompt,
-        negative_prompt="",
-        *,
-        style=None,
-        seed=0,
-        steps=DEFAULTS["steps"],
-        guidance_scale=DEFAULTS["guidance_scale"],
-        controlnet_scale=DEFAULTS["controlnet_scale"],
-        control_start=DEFAULTS["control_start"],
-        control_end=DEFAULTS["control_end"],
-        width=None,
-        height=None,
-        num_images=DEFAULTS["num_images"],
-        extra_metadata=None,
-        inpaint=None,
-        regions=None,
-        sampler=None,
-        init_image=None,
-        strength=None,
-    ):
-        """The checked pipeline calls of :meth:`generate` (same parameters), one :class:`ImageCall` per
-        image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
-        from ..styles import Style, get_style
-        from .samplers import sampler_key, sampler_name, scheduler_for
-
-        sampler = sampler_key(sampler)
+        control_image: object,
+        sampling: SamplingOptions,
+        units: Sequence[ControlUnit],
+        extra_metadata: dict | None = None,
+        inpaint: object = None,
+        regions: object = None,
+    ) -> list[ImageCall]:
+        """The checked pipeline calls of :meth:`generate` (a request as values, :meth:`request`), one
+        :class:`ImageCall` per image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
         controls = [
             as_control_image(image) for image in by_unit(control_image, self.conditions, "control_image", False)
         ]
@@ -362,41 +395,22 @@ class Generator:
                 f"{name} {c.size[0]}x{c.size[1]}" for name, c in zip(self.conditions, controls, strict=True)
             )
             raise Sq2imgError(f"control images differ in size ({sizes}); render them from one camera")
-        scales = by_unit(controlnet_scale, self.conditions, "controlnet_scale", True)
-        if width is None or height is None:
+        if sampling.width is None:
             width, height = round_size(*controls[0].size)
-        width, height = check_size(width, height)
-        by_condition = dict(zip(self.conditions, scales, strict=True))
-        checked = check_options(steps, guidance_scale, by_condition, control_start, control_end, num_images)
-        seed = limits.check_seed(seed, checked["num_images"])
-        steps, num_images, guidance_scale = checked["steps"], checked["num_images"], checked["guidance_scale"]
-        scales = list(checked["controlnet_scale"].values())
-        control_start, control_end = checked["control_start"], checked["control_end"]
+            sampling = sampling.replace(width=width, height=height)
+        width, height, num_images = sampling.width, sampling.height, sampling.num_images
         if inpaint is not None:
-            inpaint.check(int(num_images))
-        init = self._init_image(init_image, strength, inpaint)
-        if init is not None:
-            strength = check_strength(DEFAULT_STRENGTH if strength is None else strength, int(steps))
+            inpaint.check(num_images)
+        init = self._init_image(sampling.init_image, inpaint)
         if regions is not None:
-            regions.check(int(width), int(height))
-        user_prompt, user_negative = prompt or "", negative_prompt or ""
+            regions.check(width, height)
+        prompt, negative_prompt = sampling.prompt, sampling.negative_prompt
+        style = sampling.style
         if style is not None:
             style = style if isinstance(style, Style) else get_style(style)
-            prompt, negative_prompt = style.apply(user_prompt, user_negative)
-        options = {
-            "prompt": user_prompt,
-            "negative_prompt": user_negative,
-            "style": style.name if style is not None else None,
-            "steps": int(steps),
-            "guidance_scale": float(guidance_scale),
-            "width": int(width),
-            "height": int(height),
-            "base_seed": int(seed),
-            "num_images": int(num_images),
-            "sampler": sampler_name(sampler),
-            **({"strength": float(strength)} if init is not None else {}),
-        }
-        units = self.units(controls, scales, control_start, control_end)
+            prompt, negative_prompt = style.apply(prompt, negative_prompt)
+        options = sampling.to_record()
+        unit_records = self.unit_records(controls, units)
         control = controls[0] if len(controls) == 1 else controls
         info, mask = self.info, None
         if inpaint is not None:
@@ -405,42 +419,40 @@ class Generator:
         start = None
         if init is not None:
             info["pipeline"] = type(self.img2img_pipeline).__name__
-            start = (init.at_size(int(width), int(height)), strength)
-        embeddings, regional = self._prompts(prompt, negative_prompt, regions, options)
-        info["scheduler"] = type(scheduler_for(sampler, self.scheduler_config)).__name__
-        records = [
-            {
-                "version": __version__,
-                "prompt": prompt,
-                "negative_prompt": negative_prompt or "",
-                "options": {**options, "seed": int(seed) + index, "image_index": index},
-                "model": info,
-                "controlnets": units,
-                **({"regions": regions.record()} if regions is not None else {}),
-                **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
-                **({"init_image": init.record()} if init is not None else {}),
-                **(extra_metadata or {}),
-            }
-            for index in range(int(num_images))
-        ]
+            start = (init.at_size(width, height), sampling.strength)
+        embeddings, regional = self._prompts(prompt, negative_prompt, regions, sampling)
+        info["scheduler"] = type(scheduler_for(sampling.sampler, self.scheduler_config)).__name__
+        shared = {
+            "version": __version__,
+            "prompt": prompt,
+            "negative_prompt": negative_prompt,
+            "model": info,
+            "controlnets": unit_records,
+            **({"regions": regions.record()} if regions is not None else {}),
+            **({"region_map_sha256": image_sha256(regions.image())} if regions is not None else {}),
+            **({"init_image": init.record()} if init is not None else {}),
+            **(extra_metadata or {}),
+        }
+        batchable = regions is None and inpaint is None and init is None and (self.family != "sdxl" or len(units) == 1)
         return [
             ImageCall(
-                control,
-                prompt,
-                negative_prompt,
-                int(seed) + index,
-                options,
-                units,
-                regional,
-                inpaint and (inpaint.images[index], mask),
-                record,
-                f"image {index + 1}/{num_images}",
-                regions is None and inpaint is None and init is None and (self.family != "sdxl" or len(units) == 1),
-                embeddings,
-                sampler,
-                start,
+                control=control,
+                prompt=prompt,
+                negative_prompt=negative_prompt,
+                seed=sampling.seed + index,
+                sampling=sampling,
+                units=units,
+                regional=regional,
+                inpaint=inpaint and (inpaint.images[index], mask),
+                record=ImageRecord.of(
+                    {**shared, "options": {**options, "seed": sampling.seed + index, "image_index": index}}
+                ),
+                label=f"image {index + 1}/{num_images}",
+                batchable=batchable,
+                embeddings=embeddings,
+                start=start,
             )
-            for index, record in enumerate(records)
+            for index in range(num_images)
         ]
 
     def draw_calls(self, calls, progress=None, batch_size=1):
@@ -453,37 +465,35 @@ class Generator:
         batched VAE decode can move a few pixel values by one). A batched image records ``batch``
         (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
         """
-        from .samplers import scheduler_for
-
-        total = sum(denoising_steps(call.options["steps"], call.options.get("strength")) for call in calls)
+        total = sum(denoising_steps(call.sampling.steps, call.sampling.strength) for call in calls)
         bar = progress if progress is not None else _progress_bar(total, not self.progress)
         images = []
         try:
             for group in _batches(calls, batch_size):
                 first = group[0]
                 bar.set_postfix_str(f"{len(group)} images" if len(group) > 1 else first.label, refresh=False)
-                arguments = [pipeline_arguments(c.embeddings, c.seed, c.options, c.units, bar) for c in group]
+                arguments = [pipeline_arguments(c.embeddings, c.seed, c.sampling, c.units, bar) for c in group]
                 drawing = self.inpainting_pipeline if first.inpaint else self.pipeline
                 drawing = self.img2img_pipeline if first.start else drawing
-                drawing.scheduler = scheduler_for(first.sampler, self.scheduler_config)  # fresh: schedulers keep state
+                drawing.scheduler = scheduler_for(first.sampling.sampler, self.scheduler_config)  # fresh: schedulers keep state
                 if len(group) == 1:
                     with first.regional():
                         drawn = [self.draw(first.control, arguments[0], first.inpaint, first.start)]
                 else:
                     drawn = self._draw_batch(group, arguments, bar)
                 for index, (image, call) in enumerate(zip(drawn, group, strict=True)):
-                    batch = {"batch": {"images": len(group), "index": index}} if len(group) > 1 else {}
-                    images.append(attach_metadata(image, {**call.record, **batch}))
+                    record = call.record
+                    if len(group) > 1:
+                        record = record.merged({"batch": {"images": len(group), "index": index}})
+                    images.append(attach_metadata(image, record.to_json()))
         finally:
             if progress is None:
                 bar.close()
         return images
 
-    def _init_image(self, init_image, strength, inpaint):
+    def _init_image(self, init_image, inpaint):
         """The call's :class:`InitImage` (None for text-to-image), refusing options that do not go with it."""
         if init_image is None:
-            if strength is not None:
-                raise Sq2imgError("`strength` needs an `init_image` to start from")
             return None
         if inpaint is not None:
             raise Sq2imgError("`init_image` and `inpaint` do not combine: inpainting starts from the previous images")
@@ -528,7 +538,7 @@ class Generator:
         denormalize = [True] * image.shape[0] if flagged is None else [not nsfw for nsfw in flagged]
         return pipeline.image_processor.postprocess(image, output_type="pil", do_denormalize=denormalize)[0]
 
-    def _prompts(self, prompt, negative_prompt, regions, options):
+    def _prompts(self, prompt, negative_prompt, regions, sampling):
         """The prompts' embeddings (encoded once per request) and a context for each pipeline call.
 
         Without ``regions`` the context does nothing; with them the embeddings are the global and
@@ -542,7 +552,7 @@ class Generator:
 
         embeddings, tokens = regional_embeddings(self.pipeline, self.family, prompt, negative_prompt, regions)
         scale = self.pipeline.vae_scale_factor
-        latent = (options["height"] // scale, options["width"] // scale)
+        latent = (sampling.height // scale, sampling.width // scale)
         segments = regions.query_segments(*latent, self.pipeline._execution_device)
         return embeddings, lambda: regional_attention(self.pipeline, segments, tokens)
 
@@ -613,57 +623,45 @@ class Generator:
 _SHARED = {}
 
 
+def _model_spec(model: object, args: tuple, kwargs: dict) -> ModelSpec:
+    """The :class:`ModelSpec` of :class:`Generator`'s and :func:`load_generator`'s arguments: a spec,
+    or its fields (``model, controlnets, device, dtype, cpu_offload, offline`` in that order, then by name)."""
+    if isinstance(model, ModelSpec):
+        if args or kwargs:
+            raise Sq2imgError("give a ModelSpec or its fields (model=, device=, ...), not both")
+        return model
+    return ModelSpec(model, *args, **kwargs)
+
+
 def load_generator(
-    model=None,
-    controlnets=None,
-    device="auto",
-    dtype="auto",
-    cpu_offload=False,
-    offline=None,
-    progress=True,
-    record_paths=False,
-    loras=None,
-    model_config=None,
-    controlnet_config=None,
-):
-    """A :class:`Generator` shared within the process: the same arguments return the same object.
+    model: ModelSpec | str | None = None, *args: object, progress: bool = True, **kwargs: object
+) -> Generator:
+    """A :class:`Generator` shared within the process: the same :class:`ModelSpec` returns the same object.
 
-    The CLI, ``reproduce`` and ``edit`` go through here, so a process loads the weights once. Only
-    the latest generator is kept, so switching models frees the previous one.
+    Takes a spec or its fields, as :class:`Generator` does. The CLI, ``reproduce`` and ``edit`` go
+    through here, so a process loads the weights once. Only the latest generator is kept, so
+    switching models frees the previous one. ``record_paths`` and ``progress`` are set on the shared
+    generator without reloading it.
     """
-    from .lora import as_loras
-
-    choices = models.controlnet_choices(controlnets)
-    placement = resolve_placement(device, dtype, cpu_offload)[:2]
-    loras = as_loras(loras)
+    spec = _model_spec(model, args, kwargs)
+    placement = resolve_placement(spec.device, spec.dtype, spec.cpu_offload)[:2]
     key = (
-        models.model_record(models.base_model(model)),
-        tuple((condition, models.model_record(choice or "")) for condition, choice in choices.items()),
+        models.model_record(models.base_model(spec.model)),
+        tuple((condition, models.model_record(choice or "")) for condition, choice in spec.controlnets.items()),
         os.environ.get(models.CONTROLNET_ENV),
         *placement,
-        bool(cpu_offload),
-        models.is_offline(offline),
-        tuple((models.model_record(lora.source), lora.weight) for lora in loras),
-        tuple(models.model_record(config) if config else None for config in (model_config, controlnet_config)),
+        spec.cpu_offload,
+        models.is_offline(spec.offline),
+        tuple((models.model_record(lora.source), lora.weight) for lora in spec.loras),
+        tuple(models.model_record(config) if config else None for config in (spec.model_config, spec.controlnet_config)),
     )
     generator = _SHARED.get(key)
     if generator is None:
         _SHARED.clear()
-        generator = Generator(
-            model,
-            choices,
-            device,
-            dtype,
-            cpu_offload,
-            offline,
-            progress,
-            loras=loras,
-            model_config=model_config,
-            controlnet_config=controlnet_config,
-        )
+        generator = Generator(spec, progress=progress)
         _SHARED[key] = generator
     generator.progress = progress
-    generator.record_paths = bool(record_paths)
+    generator.record_paths = spec.record_paths
     return generator
 
 

@@ -1,9 +1,10 @@
 """Regenerating an image from the metadata recorded in its PNG.
 
-Everything the record says is checked first (:func:`sq2img.metadata.checked_record`), and every file
+Everything the record says is checked first (:meth:`sq2img.record.ImageRecord.read`), and every file
 name in it stays a plain name inside the output folder (writing) or the image's folder (reading).
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,17 +15,17 @@ from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
 from ..metadata import (
     METADATA_KEY,
     attach_metadata,
-    checked_record,
     file_sha256,
     image_sha256,
     open_image,
-    read_metadata,
     save_image,
 )
+from ..record import ImageRecord, read_record
 from ..text import terminal_safe
 from .controls import as_control_image
 from .generator import load_generator
 from .models import local_sha256, saved_controlnets
+from .options import ModelSpec
 from .regional import RegionalPrompts
 
 
@@ -40,25 +41,9 @@ def region_map_name(stem):
     return f"{stem}_regions.png"
 
 
-def recorded_units(record):
-    """The ControlNet units of a record, and the control image file name of each condition (None: not saved).
-
-    Records written before several ControlNets existed have one depth unit.
-    """
-    names = dict(record.get("control_images") or {})
-    if not names and record.get("control_image"):
-        names = {"depth": record["control_image"]}
-    if "controlnets" in record:
-        return record["controlnets"], names
-    options = record["options"]
-    unit = {"condition": "depth", "model": record["model"]["controlnet"], "scale": options["controlnet_scale"]}
-    unit.update(start=options["control_start"], end=options["control_end"], control_sha256=record["control_sha256"])
-    return [unit], names
-
-
 def _recorded_scene(record, image_path, scene_file, missing):
     """The scene file to re-render from: ``scene_file``, else the recorded name beside the image; checked by hash."""
-    recorded = record.get("scene") or {}
+    recorded = record.scene or {}
     if scene_file is None and recorded.get("file"):
         candidate = contained(image_path.parent, recorded["file"], "recorded scene file")
         scene_file = candidate if candidate.is_file() else None
@@ -75,7 +60,7 @@ def _recorded_scene(record, image_path, scene_file, missing):
 def _rerendered(record, image_path, conditions, missing, scene_file=None):
     """The control images of ``conditions`` and the regions, re-rendered from the unchanged scene and the camera."""
     scene_file = _recorded_scene(record, image_path, scene_file, missing)
-    seg_map = record["render"].get("seg_map")
+    seg_map = record.render.get("seg_map")
     if seg_map and "seg" in conditions:
         raise Sq2imgError(
             f"{image_path}: its seg image is not beside it and was made with the seg map {terminal_safe(seg_map)},"
@@ -86,12 +71,12 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
     from ..scene import load_scene
     from ..views import render_scene_view
 
-    view = record["camera"]
+    view = record.camera
     up = tuple(view["up"]) if view.get("up") is not None else None
     size = (view.get("width", 512), view.get("height", 512))
     camera = Camera(tuple(view["position"]), tuple(view["look_at"]), view.get("fov_deg", 50.0), *size, up)
-    scene, encoding = load_scene(scene_file), record["render"]["encoding"]
-    with Renderer(record["render"]["backend"]) as renderer:
+    scene, encoding = load_scene(scene_file), record.render["encoding"]
+    with Renderer(record.render["backend"]) as renderer:
         rendered = render_scene_view(
             scene, camera, view.get("name"), scene_file, renderer, conditions, encoding, preview=False
         )
@@ -104,17 +89,17 @@ def _recorded_regions(record, image_path, scene_file=None):
     The label map beside the image is used when its pixels match the recorded hash; else it is
     re-rendered from the scene file like the control images.
     """
-    if not record.get("regions"):
+    if not record.regions:
         return None, None
-    name = record.get("region_map")
+    name = record.region_map
     path = contained(image_path.parent, name, "recorded region map") if name else None
-    prompts = tuple(region["prompt"] for region in record["regions"])
-    objects = tuple(region["object"] for region in record["regions"])
+    prompts = tuple(region["prompt"] for region in record.regions)
+    objects = tuple(region["object"] for region in record.regions)
     if path is not None and path.is_file():
         with open_image(path, "region map") as opened:
             labels = np.asarray(opened.convert("L"))
         regions = RegionalPrompts(labels, prompts, objects)
-        if image_sha256(regions.image()) != record["region_map_sha256"]:
+        if image_sha256(regions.image()) != record.region_map_sha256:
             raise Sq2imgError(f"{path}: labels differ from those {image_path.name} was made with; restore it")
         return regions, path
     _, regions = _rerendered(record, image_path, [], f"region map {name or '(none recorded)'}", scene_file)
@@ -126,9 +111,9 @@ def _recorded_controls(record, image_path, scene_file=None):
 
     Returns ``{condition: (PIL.Image, path or None)}`` in unit order.
     """
-    units, names = recorded_units(record)
+    names = record.control_images
     controls, missing = {}, []
-    for unit in units:
+    for unit in record.controlnets:
         condition, name = unit["condition"], names.get(unit["condition"])
         path = contained(image_path.parent, name, "recorded control image") if name else None
         if path is None or not path.is_file():
@@ -154,7 +139,7 @@ def _recorded_init_image(record, image_path, init_image=None):
     """
     from .img2img import InitImage
 
-    recorded = record.get("init_image")
+    recorded = record.init_image
     if recorded is None:
         if init_image is not None:
             raise Sq2imgError(f"{image_path}: was not made from an init image; leave out `init_image`")
@@ -201,7 +186,7 @@ def _recorded_model(name, digest, role, override, image_path, condition=None, ca
     )
 
 
-def recorded_job(record, units, generator, image_path, init_path=None):
+def recorded_job(record: ImageRecord, generator, image_path, init_path=None):
     """The recorded generation as a :class:`sq2img.views.Job` of the loaded models (one image).
 
     The prompts are the recorded ones with any style already applied, so a changed style preset
@@ -209,33 +194,20 @@ def recorded_job(record, units, generator, image_path, init_path=None):
     ``scene`` None and only a size for a camera; an img2img image's job starts from ``init_path``.
     """
     from ..views import CAMERA_KEYS, Job
-    from .samplers import sampler_key
 
-    options, scene = record["options"], record.get("scene") or {}
-    camera = {key: value for key, value in (record.get("camera") or {}).items() if key in CAMERA_KEYS}
-    camera.update(width=options["width"], height=options["height"])
-    job = Job(
+    sampling = record.sampling(init_image=init_path)
+    scene = record.scene or {}
+    camera = {key: value for key, value in (record.camera or {}).items() if key in CAMERA_KEYS}
+    camera.update(width=sampling.width, height=sampling.height)
+    job = Job.of(
         scene=scene.get("file"),
         scene_sha256=scene.get("sha256"),
-        camera=(record.get("camera") or {}).get("name") or "recorded",
+        camera=(record.camera or {}).get("name") or "recorded",
         camera_record=camera,
-        prompt=record["prompt"],
-        negative_prompt=record.get("negative_prompt") or "",
-        seed=options["seed"],
-        steps=options["steps"],
-        guidance_scale=options["guidance_scale"],
-        control_start=units[0]["start"],
-        control_end=units[0]["end"],
-        conditions={unit["condition"]: unit["scale"] for unit in units},
-        controlnets={condition: str(choice) for condition, choice in generator.controlnets.items()},
-        model=str(generator.model),
-        encoding=record.get("render", {}).get("encoding", "disparity"),
-        sampler=sampler_key(options.get("sampler")),  # None (records before samplers): UniPC
-        **(
-            dict(init_image=str(init_path), init_image_sha256=file_sha256(init_path), strength=options["strength"])
-            if init_path is not None
-            else {}
-        ),
+        models=generator.spec.replace(model=str(generator.model), controlnets=dict(generator.controlnets)),
+        units=record.units(),
+        sampling=sampling,
+        encoding=(record.render or {}).get("encoding", "disparity"),
     )
     return job.check(str(image_path))
 
@@ -261,7 +233,7 @@ def _recorded_loras(record, override, image_path):
 
     if override is not None:
         return list(override)
-    recorded = record["model"].get("loras") or []
+    recorded = record.model.get("loras") or []
     if not isinstance(recorded, list):
         raise Sq2imgError(f"{image_path}: sq2img metadata model.loras must be a list; the image was altered")
     loras = []
@@ -283,28 +255,20 @@ def _recorded_loras(record, override, image_path):
     return loras
 
 
-def _relocked(generator, record, units, controls, regions, locked):
+def _relocked(generator, record, controls, regions, locked):
     """A region-locked edit step made again (``locked`` from :func:`sq2img.edit.lock.locked_start`): its
     region redrawn over the previous image, or for an unchanged step that image itself."""
     mode, previous, region, _ = locked
     if mode == "unchanged":
-        return attach_metadata(previous.copy(), record)
+        return attach_metadata(previous.copy(), record.to_json())
     from ..edit.lock import regenerate
 
-    options = record["options"]
-    settings = {
-        "seed": options["seed"],
-        "steps": options["steps"],
-        "guidance_scale": options["guidance_scale"],
-        "controlnet_scale": [unit["scale"] for unit in units],
-        "control_start": units[0]["start"],
-        "control_end": units[0]["end"],
-        "regions": regions,
-    }
     pictures = {condition: control for condition, (control, _) in controls.items()}
-    prompt, negative = record["prompt"], record.get("negative_prompt") or ""
-    feather_px = record["edit"]["region_lock"]["feather_px"]
-    return regenerate(generator, [previous], pictures, region, prompt, negative, feather_px=feather_px, **settings)[0]
+    sampling = record.sampling()
+    feather_px = record.region_lock["feather_px"]
+    return regenerate(
+        generator, [previous], pictures, region, sampling, record.units(), feather_px=feather_px, regions=regions
+    )[0]
 
 
 def reproduce(
@@ -332,7 +296,7 @@ def reproduce(
     the recorded name beside the image) and the recorded camera. Models, device and dtype default to
     the recorded ones; pixels are identical when those match (same model folders or hub revisions,
     device and dtype). Every value read from the metadata is checked first
-    (:func:`sq2img.metadata.checked_record`) and every file name in it must stay a plain name inside
+    (:meth:`sq2img.record.ImageRecord.read`) and every file name in it must stay a plain name inside
     ``out_dir`` (writing) or the image's folder (reading).
 
     Parameters
@@ -368,14 +332,14 @@ def reproduce(
         For metadata that is missing, altered or out of range, and for every other user error.
     """
     image_path, out_dir = Path(image_path), Path(out_dir)
-    record = checked_record(read_metadata(image_path), image_path)
+    record = read_record(image_path)
     if (out_dir / image_path.name).resolve() == image_path.resolve():
         raise Sq2imgError(
             f"{out_dir}: is the folder of {image_path.name}; pass another `out_dir` so the original is kept"
         )
     if not overwrite:
         refuse_existing([out_dir / image_path.name], "out_dir")
-    units, names = recorded_units(record)
+    units, names = record.controlnets, record.control_images
     outputs = {}
     for unit in units:
         name = names.get(unit["condition"]) or control_file_name(image_path.stem, unit["condition"])
@@ -386,7 +350,7 @@ def reproduce(
     regions, regions_path = _recorded_regions(record, image_path, scene_file)
     _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
-    recorded = record["model"]
+    recorded = record.model
     from ..edit.lock import locked_start
 
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
@@ -417,32 +381,31 @@ def reproduce(
                 next((u.get("config") for u in units if u.get("config")), None), controlnet_config
             ),
         }
-        generator = load_generator(
+        spec = ModelSpec(
             base,
             chosen,
             device or recorded["device"],
             dtype or recorded["dtype"],
             cpu_offload,
             offline,
-            progress,
-            record_paths,
             loras=_recorded_loras(record, loras, image_path),
+            record_paths=record_paths,
             **configs,
         )
+        generator = load_generator(spec, progress=progress)
     with output_folder(out_dir):
         if locked is None:
             from ..views import View, draw
 
-            job = recorded_job(record, units, generator, image_path, init_path)
+            job = recorded_job(record, generator, image_path, init_path)
             given = {condition: control for condition, (control, _) in controls.items()}
             (image,) = draw(View(job, None, given, {}, regions), generator)
         else:
-            image = _relocked(generator, record, units, controls, regions, locked)
-        fresh = json.loads(image.info[METADATA_KEY]) if generator is not None else record
+            image = _relocked(generator, record, controls, regions, locked)
+        fresh = ImageRecord.of(json.loads(image.info[METADATA_KEY])) if generator is not None else record
         source = str(image_path.resolve()) if record_paths else image_path.name
-        attach_metadata(
-            image, {**record, "model": fresh["model"], "controlnets": fresh["controlnets"], "reproduced_from": source}
-        )
+        copy = dataclasses.replace(record, model=fresh.model, controlnets=fresh.controlnets)
+        attach_metadata(image, copy.merged({"reproduced_from": source}).to_json())
         out_path = save_image(image, out_dir / image_path.name)
         for condition, (control, path) in controls.items():
             if path is None:
@@ -450,14 +413,14 @@ def reproduce(
             elif outputs[condition].resolve() != path.resolve():
                 atomic_write_bytes(outputs[condition], path.read_bytes())
         copies = {path.name: path for path in (locked[3] if locked else ())}  # a locked step's previous image, mask
-        if init_path is not None and record["init_image"].get("file"):
-            copies[record["init_image"]["file"]] = init_path
+        if init_path is not None and record.init_image.get("file"):
+            copies[record.init_image["file"]] = init_path
         for name, path in copies.items():  # beside the copy too, so that it reproduces as well
             target = contained(out_dir, name, "recorded file")
             if name != image_path.name and target.resolve() != path.resolve():
                 atomic_write_bytes(target, path.read_bytes())
         if regions is not None:
-            target = contained(out_dir, record.get("region_map") or region_map_name(image_path.stem), "region map")
+            target = contained(out_dir, record.region_map or region_map_name(image_path.stem), "region map")
             if regions_path is None:
                 save_image(regions.image(), target)
             elif target.resolve() != regions_path.resolve():
