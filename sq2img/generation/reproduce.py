@@ -267,7 +267,7 @@ def _relocked(generator, record, controls, regions, locked):
     sampling = record.sampling()
     feather_px = record.region_lock["feather_px"]
     return regenerate(
-        generator, [previous], pictures, region, sampling, record.units(), feather_px=feather_px, regions=regions
+        generator, [previous], pictures, region, sampling, units=record.units(), feather_px=feather_px, regions=regions
     )[0]
 
 
