@@ -174,7 +174,7 @@ class ImageRecord:
         version = data.get("record_version", 0)
         if isinstance(version, bool) or not isinstance(version, int) or not 0 <= version <= RECORD_VERSION:
             raise Sq2imgError(
-                f"{source}: sq2img metadata record_version {str(version)[:20]!r} is not one this sq2img reads"
+                f"{source}: sq2img metadata record_version {str(version)[:20]} is not one this sq2img reads"
                 f" (0 to {RECORD_VERSION}); use a newer sq2img"
             )
         units = _field(data, "controlnets", list, source, required=False)
