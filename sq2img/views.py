@@ -602,8 +602,14 @@ def run(job, renderer, generator, out, progress=None, seg_map=None):
     return save_images(draw(view, generator, progress), job, out)
 
 
-def job_generator(job: Job, device: str = "auto", dtype: str = "auto", cpu_offload: bool = False,
-                  offline: bool | None = None, progress: bool = True):
+def job_generator(
+    job: Job,
+    device: str = "auto",
+    dtype: str = "auto",
+    cpu_offload: bool = False,
+    offline: bool | None = None,
+    progress: bool = True,
+):
     """The process-wide generator a job needs (:func:`sq2img.generation.load_generator`)."""
     from .generation import load_generator
 

@@ -283,7 +283,11 @@ def test_two_controlnets_batch_like_one(tiny_pipeline_dir):
     rng = np.random.default_rng(0)
     controls = [{name: rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for name in units} for _ in range(3)]
     options = {"steps": 2, "controlnet_scale": {"depth": 1.0, "seg": 0.6}}
-    calls = [call for i, c in enumerate(controls) for call in generator.image_calls(c, *generator.request("a room", seed=i, **options))]
+    calls = [
+        call
+        for i, c in enumerate(controls)
+        for call in generator.image_calls(c, *generator.request("a room", seed=i, **options))
+    ]
     batched = generator.draw_calls(calls, batch_size=3)
     for i, image in enumerate(batched):
         (alone,) = generator.generate(controls[i], "a room", seed=i, **options)

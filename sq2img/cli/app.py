@@ -59,7 +59,11 @@ def _cmd_app(args):
 
     controlnets = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     models = ModelSpec(
-        args.model, {k: v for k, v in controlnets.items() if v} or None, args.device, args.dtype, args.cpu_offload,
+        args.model,
+        {k: v for k, v in controlnets.items() if v} or None,
+        args.device,
+        args.dtype,
+        args.cpu_offload,
         args.offline,
     )
     workspace = Workspace(scenes, args.out, models, args.gl)

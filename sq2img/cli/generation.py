@@ -292,7 +292,9 @@ def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed:
             init_image=args.init_image,
             strength=args.strength,
         )
-        return sampling.replace(seed=seed if seed is not None else chosen_seed(args.seed, scene_seed, sampling.num_images))
+        return sampling.replace(
+            seed=seed if seed is not None else chosen_seed(args.seed, scene_seed, sampling.num_images)
+        )
 
 
 def generation_values(args, scene):
@@ -333,7 +335,9 @@ def check_models(args, controlnets: dict) -> None:
     for lora in spec.loras:
         local_lora_file(lora)
     try:
-        resolve_controlnets(base_model(spec.model), controlnets, spec.offline, spec.model_config, spec.controlnet_config)
+        resolve_controlnets(
+            base_model(spec.model), controlnets, spec.offline, spec.model_config, spec.controlnet_config
+        )
     except ModelUnavailable:
         pass
 

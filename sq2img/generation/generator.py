@@ -10,11 +10,10 @@ image (:mod:`sq2img.generation.img2img`).
 """
 
 import os
+from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
-
-from collections.abc import Sequence
 
 from .. import __version__
 from ..devices import resolve_placement
@@ -39,7 +38,7 @@ from .options import (
     round_size,
     units_for,
 )
-from .samplers import sampler_name, scheduler_for
+from .samplers import scheduler_for
 
 
 def _progress_bar(total, disable):
@@ -98,39 +97,12 @@ class Generator:
 
     Parameters
     ----------
-    model : ModelSpec, or str or path, optional
-        What to load, as a :class:`~sq2img.generation.options.ModelSpec`; or, as a shorthand, its
-        fields (``Generator(model=..., device="cuda")``), described here. Base model: hub id, local diffusers folder or single-file ``.safetensors`` checkpoint
-        (:mod:`~sq2img.generation.checkpoints`). Default ``$SQ2IMG_MODEL``, else
-        ``stable-diffusion-v1-5/stable-diffusion-v1-5``. An SDXL base (from its own config) selects
-        ``StableDiffusionXLControlNetPipeline``.
-    controlnets : str, path, or dict of str to (str, path or None), optional
-        The ControlNet units: a dict from condition name (``depth``, ``seg``, ``normal``, see
-        :mod:`sq2img.conditions`) to a hub id, folder or single file, None for the ControlNet saved
-        in the model folder at that unit's position (a saved ControlNet pipeline), else the family's
-        default (:data:`~sq2img.generation.models.DEFAULT_CONTROLNETS`); the dict's order is the units'.
-        A single id or folder is the depth ControlNet; None is depth with its default
-        (``$SQ2IMG_CONTROLNET``, else ``lllyasviel/control_v11f1p_sd15_depth``, for SDXL
-        ``diffusers/controlnet-depth-sdxl-1.0``). Several units run through diffusers'
+    model : ModelSpec, or its fields
+        What to load and where (:class:`~sq2img.generation.options.ModelSpec`); as a shorthand its
+        fields, ``model, controlnets, device, dtype, cpu_offload, offline`` by position and the rest
+        by name (``Generator(model=..., device="cuda")``). An SDXL base (from its own config)
+        selects ``StableDiffusionXLControlNetPipeline``; several units run through diffusers'
         ``MultiControlNetModel``.
-    device : {"auto", "cuda", "mps", "cpu"}
-    dtype : {"auto", "fp16", "bf16", "fp32"}
-        ``auto``: fp16 on GPUs, fp32 on the CPU. In fp16, folders and hub repositories that have
-        fp16 weight files (``variant="fp16"``) load those.
-    cpu_offload : bool
-        Keep models on the CPU and move each to the GPU while it runs (less GPU memory, slower).
-    offline : bool or None
-        Never download; None follows ``HF_HUB_OFFLINE``.
-    record_paths : bool
-        Record local model folders (and scene files) in image metadata by absolute path; by default
-        only their names and hashes are recorded, so shared images do not reveal local paths.
-    loras : sequence, optional
-        LoRA adapters on the base model, each ``PATH_OR_ID[:WEIGHT]``, ``(source, weight)`` or a
-        :class:`~sq2img.generation.lora.Lora` (needs peft).
-    model_config, controlnet_config : str or path, optional
-        For a single-file base model / single-file ControlNets: the diffusers folder or hub id
-        whose configs describe the file (default: inferred from its tensors, e.g.
-        ``stable-diffusion-v1-5/stable-diffusion-v1-5``, which must then be in the cache offline).
     progress : bool
         Show a tqdm bar over denoising steps when :meth:`generate` is not given one.
 
@@ -476,7 +448,9 @@ class Generator:
                 arguments = [pipeline_arguments(c.embeddings, c.seed, c.sampling, c.units, bar) for c in group]
                 drawing = self.inpainting_pipeline if first.inpaint else self.pipeline
                 drawing = self.img2img_pipeline if first.start else drawing
-                drawing.scheduler = scheduler_for(first.sampling.sampler, self.scheduler_config)  # fresh: schedulers keep state
+                drawing.scheduler = scheduler_for(
+                    first.sampling.sampler, self.scheduler_config
+                )  # fresh: schedulers keep state
                 if len(group) == 1:
                     with first.regional():
                         drawn = [self.draw(first.control, arguments[0], first.inpaint, first.start)]
@@ -656,7 +630,9 @@ def load_generator(
         spec.cpu_offload,
         models.is_offline(spec.offline),
         tuple((models.model_record(lora.source), lora.weight) for lora in spec.loras),
-        tuple(models.model_record(config) if config else None for config in (spec.model_config, spec.controlnet_config)),
+        tuple(
+            models.model_record(config) if config else None for config in (spec.model_config, spec.controlnet_config)
+        ),
     )
     generator = _SHARED.get(key)
     if generator is None:

@@ -20,6 +20,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 from .. import limits
 from ..devices import check_device_name, check_dtype_name
@@ -29,6 +30,7 @@ from .img2img import DEFAULT_STRENGTH, check_strength
 from .lora import as_loras
 from .models import controlnet_choices
 from .samplers import DEFAULT_SAMPLER, sampler_key, sampler_name
+
 
 # -- sizes ---------------------------------------------------------------------------------------
 def round_size(width: int, height: int, multiple: int = 8) -> tuple[int, int]:
@@ -46,7 +48,7 @@ def check_size(width: int, height: int, names: dict | None = None) -> tuple[int,
 
 
 # -- option values -------------------------------------------------------------------------------
-_NAMES: ContextVar[dict] = ContextVar("sq2img_parameter_names", default={})
+_NAMES: ContextVar[MappingProxyType] = ContextVar("sq2img_parameter_names", default=MappingProxyType({}))
 
 
 @contextmanager
@@ -56,7 +58,7 @@ def parameter_names(names: dict[str, str]) -> Iterator[None]:
     The CLI names its flags (``{"steps": "--steps"}``), a record check its JSON paths
     (``{"steps": "options.steps"}``); parameters not in ``names`` keep their own names.
     """
-    token = _NAMES.set({**_NAMES.get(), **names})
+    token = _NAMES.set(MappingProxyType({**_NAMES.get(), **names}))
     try:
         yield
     finally:
@@ -83,27 +85,34 @@ class ModelSpec:
     Attributes
     ----------
     model : str or None
-        Base model: hub id, local diffusers folder or single-file ``.safetensors`` checkpoint; None:
-        ``$SQ2IMG_MODEL``, else :data:`~sq2img.generation.models.DEFAULT_MODEL`.
+        Base model: hub id, local diffusers folder or single-file ``.safetensors`` checkpoint
+        (:mod:`~sq2img.generation.checkpoints`); None: ``$SQ2IMG_MODEL``, else
+        :data:`~sq2img.generation.models.DEFAULT_MODEL`.
     controlnets : dict of str to (str or None)
         The ControlNet units in order: condition name (``depth``, ``seg``, ``normal``, see
         :mod:`sq2img.conditions`) -> hub id, folder or single file, None for the ControlNet saved
-        in the model folder at that position, else the family's default. A single id or folder
-        (or None) given here is the depth unit's.
+        in the model folder at that position (a saved ControlNet pipeline), else the family's
+        default (:data:`~sq2img.generation.models.DEFAULT_CONTROLNETS`). A single id or folder
+        given here is the depth unit's; None is depth with its default (``$SQ2IMG_CONTROLNET``,
+        else ``lllyasviel/control_v11f1p_sd15_depth``, for SDXL ``diffusers/controlnet-depth-sdxl-1.0``).
     device : {"auto", "cuda", "cuda:N", "mps", "cpu"}
     dtype : {"auto", "fp16", "bf16", "fp32"}
-        ``auto``: fp16 on GPUs, fp32 on the CPU.
+        ``auto``: fp16 on GPUs, fp32 on the CPU. In fp16, folders and hub repositories that have
+        fp16 weight files (``variant="fp16"``) load those.
     cpu_offload : bool
-        Keep models on the CPU and move each to the GPU while it runs.
+        Keep models on the CPU and move each to the GPU while it runs (less GPU memory, slower).
     offline : bool or None
         Never download; None follows ``HF_HUB_OFFLINE``.
     loras : tuple of Lora
-        LoRA adapters on the base model; given as ``PATH_OR_ID[:WEIGHT]`` strings, ``(source,
-        weight)`` pairs or :class:`~sq2img.generation.lora.Lora` (weights within :mod:`.lora`'s limits).
+        LoRA adapters on the base model (needs peft); given as ``PATH_OR_ID[:WEIGHT]`` strings,
+        ``(source, weight)`` pairs or :class:`~sq2img.generation.lora.Lora`.
     model_config, controlnet_config : str or None
-        Config sources of a single-file base model / single-file ControlNets (None: inferred).
+        For a single-file base model / single-file ControlNets: the diffusers folder or hub id
+        whose configs describe the file (None: inferred from its tensors, e.g.
+        ``stable-diffusion-v1-5/stable-diffusion-v1-5``, which must then be in the cache offline).
     record_paths : bool
-        Record local model folders (and scene files) in image metadata by absolute path.
+        Record local model folders (and scene files) in image metadata by absolute path; by default
+        only their names and hashes are recorded, so shared images do not reveal local paths.
 
     Whether the device exists, and the models themselves, are checked when loading
     (:class:`~sq2img.generation.Generator`); errors here name the parameter (``device``, ``loras[0].weight``).
