@@ -1,0 +1,211 @@
+"""Carrying an image through the geometry: reprojection, occlusion, the frame's edge, identity."""
+
+import numpy as np
+import pytest
+from scipy.ndimage import binary_erosion, map_coordinates
+
+from sq2img.camera import Camera
+from sq2img.edit.carry import (
+    BACKGROUND,
+    CARRIED,
+    NEW_OBJECT,
+    OCCLUDED,
+    OUTSIDE,
+    REASONS,
+    carry,
+    object_motion,
+    object_motions,
+)
+from sq2img.errors import Sq2imgError
+from sq2img.render import Renderer
+from sq2img.scene import Primitive, Scene, SceneObject
+
+SIZE = 96
+OFFSET = np.array([0.6, 0.0, 0.0])  # moves the plant clear of the cabinet it hides
+
+
+def _thing(object_id, scale, translation, exponents=(0.5, 0.5)):
+    return SceneObject(object_id, object_id, (Primitive(scale, exponents, translation=translation),))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A plant in front of a cabinet on a floor; the plant hides part of the cabinet from the camera."""
+    return Scene(
+        objects=(
+            _thing("floor", (2.0, 2.0, 0.05), (0.0, 0.0, -0.05), (0.1, 0.1)),
+            _thing("cabinet", (0.6, 0.2, 0.4), (0.0, 0.8, 0.4), (0.2, 0.2)),
+            _thing("plant", (0.15, 0.15, 0.3), (0.0, -0.2, 0.3)),
+        ),
+        cameras={"front": Camera((0.0, -3.0, 1.2), (0.0, 0.0, 0.4), fov_deg=45, width=SIZE, height=SIZE)},
+    )
+
+
+@pytest.fixture(scope="module")
+def image():
+    """Noise: every pixel differs from its neighbours, so a sample from the wrong place shows."""
+    return np.random.default_rng(0).integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def ray():
+    with Renderer("raycast") as renderer:
+        yield renderer
+
+
+def _render(renderer, scene, camera=None):
+    return renderer.render(scene, camera or scene.cameras["front"], preview=False, normals=False)
+
+
+def _mask(result, object_id):
+    return result.instances == [e["id"] for e in result.instance_ids].index(object_id) + 1
+
+
+def _world_points(result):
+    """(H, W, 3) world metres of each pixel centre, unprojected here independently of sq2img.edit.carry."""
+    height, width = result.depth.shape
+    v, u = np.mgrid[0:height, 0:width] + 0.5
+    x = (u - result.K[0, 2]) / result.K[0, 0] * result.depth
+    y = (v - result.K[1, 2]) / result.K[1, 1] * result.depth
+    camera = np.stack([x, -y, -result.depth, np.ones_like(x)], axis=-1)  # OpenGL camera axes
+    return (camera @ result.camera_to_world.T)[..., :3]
+
+
+def _project(result, points):
+    """Pixel coordinates (u, v) and z-depth of world points (..., 3) in ``result``'s camera."""
+    world_to_camera = np.linalg.inv(result.camera_to_world)
+    camera = points @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
+    z = -camera[..., 2]
+    u = result.K[0, 0] * camera[..., 0] / z + result.K[0, 2]
+    v = result.K[1, 1] * -camera[..., 1] / z + result.K[1, 2]
+    return u, v, z
+
+
+def _bilinear(image, u, v):
+    """scipy's bilinear samples of ``image`` at OpenCV pixel coordinates (centres at +0.5)."""
+    return np.stack(
+        [map_coordinates(image[..., c].astype(np.float64), [v - 0.5, u - 0.5], order=1) for c in range(3)], -1
+    )
+
+
+def test_identity_carries_every_visible_pixel_exactly(ray, scene, image):
+    view = _render(ray, scene)
+    carried = carry(image, view, scene, view, scene)
+    hit = view.instances > 0
+    assert np.array_equal(carried.mask, hit) and hit.mean() > 0.5
+    assert np.array_equal(carried.image[hit], image[hit])
+    assert not carried.image[~hit].any()
+    assert np.array_equal(carried.reason, np.where(hit, CARRIED, BACKGROUND))
+    assert carried.share == pytest.approx(hit.mean())
+    assert carried.counts()["background"] == int((~hit).sum()) and set(carried.counts()) == set(REASONS)
+
+
+def test_moved_object_equals_the_independently_reprojected_source(ray, scene, image):
+    before, moved = scene, scene.move("plant", by=tuple(OFFSET))
+    source, target = _render(ray, before), _render(ray, moved)
+    carried = carry(image, source, before, target, moved)
+    plant = _mask(target, "plant")
+    u, v, _ = _project(source, _world_points(target) - OFFSET)  # the plant moved by OFFSET: undo it
+    expected = _bilinear(image, u, v)
+    interior = binary_erosion(plant, iterations=3)  # away from the silhouette's edge
+    assert interior.sum() > 100
+    assert carried.mask[interior].mean() > 0.95
+    checked = interior & carried.mask
+    difference = np.abs(carried.image[checked].astype(np.float64) - expected[checked])
+    assert difference.max() <= 2  # the contract; in fact rounding only
+    assert difference.mean() < 0.5
+    assert not carried.mask[target.instances == 0].any()
+
+
+def test_a_point_hidden_in_the_source_is_never_carried(ray, scene, image):
+    before, moved = scene, scene.move("plant", by=tuple(OFFSET))
+    source, target = _render(ray, before), _render(ray, moved)
+    carried = carry(image, source, before, target, moved)
+    # cabinet pixels now seen whose source pixel showed the plant: hidden there
+    hidden = _mask(target, "cabinet") & _mask(source, "plant")
+    assert hidden.sum() > 50
+    assert not carried.mask[hidden].any()
+    assert (carried.reason[hidden] == OCCLUDED).all()
+    assert carried.mask[_mask(target, "cabinet") & _mask(source, "cabinet")].mean() > 0.95  # the rest is carried
+
+
+def test_points_outside_the_source_frame_are_never_carried(ray, scene, image):
+    source = _render(ray, scene)
+    panned = Camera((0.6, -3.0, 1.2), (0.6, 0.0, 0.4), fov_deg=45, width=SIZE, height=SIZE)
+    target = _render(ray, scene, panned)
+    carried = carry(image, source, scene, target, scene)
+    u, v, z = _project(source, _world_points(target))
+    with np.errstate(invalid="ignore"):
+        outside = (target.instances > 0) & ((u < 0) | (u >= SIZE) | (v < 0) | (v >= SIZE) | (z <= 0))
+    assert outside.sum() > 100
+    assert not carried.mask[outside].any()
+    assert (carried.reason[outside] == OUTSIDE).all()
+    assert carried.mask[(target.instances > 0) & ~outside].mean() > 0.9  # the rest, but for parallax, is carried
+
+
+def test_new_and_reshaped_objects_have_no_source(ray, scene, image):
+    changed = scene.add(_thing("lamp", (0.1, 0.1, 0.3), (-0.7, -0.5, 0.3)))
+    plant = changed.object("plant")
+    reshaped = Primitive(plant.primitives[0].scale, (1.0, 1.0), translation=plant.primitives[0].translation)
+    changed = changed.replace(
+        objects=tuple(
+            SceneObject("plant", "plant", (reshaped,)) if obj.id == "plant" else obj for obj in changed.objects
+        )
+    )
+    source, target = _render(ray, scene), _render(ray, changed)
+    carried = carry(image, source, scene, target, changed)
+    fresh = _mask(target, "lamp") | _mask(target, "plant")
+    assert fresh.sum() > 50
+    assert (carried.reason[fresh] == NEW_OBJECT).all() and not carried.mask[fresh].any()
+    assert set(object_motions(scene, changed)) == {"floor", "cabinet"}
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda s: s.rotate("group", 35),
+        lambda s: s.scale("group", (1.5, 0.8, 1.2)),
+        lambda s: s.move("group", by=(0.1, -0.2, 0.3)).rotate("group", 20, axis="x"),
+    ],
+)
+def test_an_objects_motion_maps_its_surface_points_onto_the_edited_ones(edit):
+    group = SceneObject(
+        "group",
+        "group",
+        (
+            Primitive((0.2, 0.1, 0.3), (0.5, 1.0), translation=(0.0, 0.0, 0.3)),
+            Primitive((0.1, 0.1, 0.1), (1.0, 1.0), translation=(0.3, 0.1, 0.1)),
+        ),
+    )
+    before = Scene(objects=(group,))
+    after = edit(before).object("group")
+    motion = object_motion(group, after)
+    assert motion is not None
+    for old, new in zip(group.primitives, after.primitives, strict=True):
+        old_points = old.mesh(8).vertices
+        new_points = new.mesh(8).vertices  # the same parametrisation: vertex i is the same surface point
+        mapped = old_points @ motion[:3, :3].T + motion[:3, 3]
+        np.testing.assert_allclose(mapped, new_points, atol=1e-9)
+
+
+def test_primitives_that_moved_apart_make_a_reshaped_object():
+    pair = SceneObject(
+        "pair",
+        "pair",
+        (Primitive((0.1,) * 3, (1.0, 1.0)), Primitive((0.1,) * 3, (1.0, 1.0), translation=(0.5, 0.0, 0.0))),
+    )
+    apart = SceneObject(
+        "pair", "pair", (pair.primitives[0], Primitive((0.1,) * 3, (1.0, 1.0), translation=(0.7, 0, 0)))
+    )
+    assert object_motion(pair, apart) is None
+    np.testing.assert_array_equal(object_motion(pair, pair), np.eye(4))
+
+
+def test_a_render_that_does_not_show_its_scene_is_refused(ray, scene, image):
+    view = _render(ray, scene)
+    with pytest.raises(Sq2imgError, match="`source` render does not match `source_scene`"):
+        carry(image, view, scene.delete("plant"), view, scene)
+    with pytest.raises(Sq2imgError, match="`source_image` is 48x48 but its render is 96x96"):
+        carry(image[:48, :48], view, scene, view, scene)
+    with pytest.raises(Sq2imgError, match="uint8 RGB"):
+        carry(image.astype(np.float32), view, scene, view, scene)
