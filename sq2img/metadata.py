@@ -100,6 +100,28 @@ def region_lock_text(record):
     return ["Region lock: " + json.dumps(text, ensure_ascii=False)]
 
 
+def carry_text(record):
+    """The ``Carry`` infotext field of a carried image (empty list for other images).
+
+    ``Carry: "Source: 01_first.png, Source hash: 3f2a..., Strength: 0, Carried: 12.3%"``: the
+    images it carried from (of this image's index) and their pixel hashes (first 10 hex digits).
+    """
+    carried = record.get("carry") or {}
+    if not carried:
+        return []
+    index = int(record["options"].get("image_index", 0))
+    sources = (carried.get("sources") or [[]] * (index + 1))[index]
+    hashes = (carried.get("sources_sha256") or [[]] * (index + 1))[index]
+    fields = {
+        "Source": " ".join(Path(name).name for name in sources),
+        "Source hash": " ".join(digest[:10] for digest in hashes),
+        "Strength": f"{carried.get('strength', 0):g}",
+        "Carried": f"{100 * carried.get('carried_fraction', 0):.1f}%",
+    }
+    text = ", ".join(f"{key}: {_unit_field(value)}" for key, value in fields.items())
+    return ["Carry: " + json.dumps(text, ensure_ascii=False)]
+
+
 def lora_tags(loras):
     """A1111's prompt tags for a record's LoRAs: ``<lora:detail:0.7> <lora:style:1>``."""
     return " ".join(f"<lora:{lora['name']}:{lora['weight']:g}>" for lora in loras)
@@ -120,6 +142,7 @@ def parameters_text(record):
         *([f"Denoising strength: {options['strength']:g}"] if "strength" in options else []),
         *(controlnet_unit_text(index, unit) for index, unit in enumerate(record["controlnets"])),
         *region_lock_text(record),
+        *carry_text(record),
         f"Version: sq2img {record['version']}",
     ]
     lines = [" ".join(filter(None, [record["prompt"], lora_tags(model.get("loras") or [])]))]
@@ -220,6 +243,7 @@ def checked_record(record, source):
     _check_units(units, names, source)
     _check_regions(record, source)
     _check_lock(record, source)
+    _check_carry(record, source)
     window = (
         options
         if units is None
@@ -314,6 +338,31 @@ def _check_lock(record, source):
         limits.check_number(lock.get("regenerated_fraction"), "edit.region_lock.regenerated_fraction", 0, 1)
         index = record["options"].get("image_index", 0)
         limits.check_integer(index, "options.image_index", 0, limits.MAX_IMAGES - 1)
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
+
+
+def _check_carry(record, source):
+    """The ``carry`` entry of a carried image's record: what ``reproduce`` reads of it, typed and in range."""
+    carried = _field(record, "carry", dict, source, required=False)
+    if not carried:
+        return
+    for key in ("layers", "layers_sha256", "sources", "sources_sha256"):
+        values = _field(carried, key, list, source)
+        nested = key.startswith("sources")
+        ok = len(values) <= limits.MAX_IMAGES and all(
+            isinstance(v, list) and len(v) <= limits.MAX_VIEWS and all(isinstance(x, str) for x in v)
+            if nested
+            else isinstance(v, str)
+            for v in values
+        )
+        if not ok:
+            raise Sq2imgError(
+                f"{source}: sq2img metadata carry.{key} must list file names or hashes; the image was altered"
+            )
+    try:
+        limits.check_number(carried.get("strength"), "carry.strength", 0, 1)
+        limits.check_number(carried.get("carried_fraction"), "carry.carried_fraction", 0, 1)
     except Sq2imgError as exc:
         raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
 

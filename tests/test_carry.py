@@ -209,3 +209,143 @@ def test_a_render_that_does_not_show_its_scene_is_refused(ray, scene, image):
         carry(image[:48, :48], view, scene, view, scene)
     with pytest.raises(Sq2imgError, match="uint8 RGB"):
         carry(image.astype(np.float32), view, scene, view, scene)
+
+
+# -- edit steps that carry, with the tiny pipeline -------------------------------------------------
+FAST = ["--steps", "2", "--device", "cpu", "--gl", "raycast", "--size", "64x64", "-q"]
+MOVE = "render original\nmove plant by 0.6 0 0\nrender moved\n"
+
+
+@pytest.fixture(scope="module")
+def small_scene(scene):
+    camera = scene.cameras["front"]
+    return scene.replace(cameras={"front": camera.with_size(64, 64)}, prompt="a plant by a cabinet", seed=3)
+
+
+@pytest.fixture(scope="module")
+def carried_edit(small_scene, tmp_path_factory, tiny_pipeline_args):
+    """An edit sequence with ``--carry`` that moves the plant: its output folder."""
+    from sq2img.cli import main
+    from sq2img.scene import save_scene
+
+    folder = tmp_path_factory.mktemp("carried_edit")
+    save_scene(small_scene, folder / "scene.sq.json")
+    (folder / "move.sqe").write_text(MOVE)
+    argv = ["edit", str(folder / "scene.sq.json"), str(folder / "move.sqe"), "-o", str(folder / "out"), "--carry"]
+    assert main(argv + FAST + tiny_pipeline_args) == 0
+    return folder / "out"
+
+
+def _pixels(path, mode="RGB"):
+    from PIL import Image
+
+    with Image.open(path) as image:
+        return np.asarray(image.convert(mode))
+
+
+def test_a_carried_step_draws_the_moved_object_from_the_previous_image(carried_edit, small_scene, single_torch_thread):
+    original, moved = _pixels(carried_edit / "01_original.png"), _pixels(carried_edit / "02_moved.png")
+    layer = _pixels(carried_edit / "02_moved_carried.png", "RGBA")
+    mask = _pixels(carried_edit / "02_moved_mask.png", "L")
+    kept = layer[..., 3] > 0
+    after = small_scene.move("plant", by=tuple(OFFSET))
+    with Renderer("raycast") as renderer:
+        source, target = _render(renderer, small_scene), _render(renderer, after)
+    plant = _mask(target, "plant")
+    assert kept[plant].mean() > 0.8  # the plant at its new place is carried, not redrawn
+    u, v, _ = _project(source, _world_points(target) - OFFSET)
+    expected = _bilinear(original, u, v)
+    interior = binary_erosion(plant, iterations=2) & kept
+    assert interior.sum() > 20
+    assert np.abs(moved[interior].astype(np.float64) - expected[interior]).max() <= 2  # strength 0: the source
+    assert np.array_equal(moved[kept], layer[kept][:, :3])  # pasted exactly
+    untouched = (mask == 0) & ~kept
+    assert np.array_equal(moved[untouched], original[untouched])  # bit for bit outside the edit's region
+    assert (mask > 0).any() and not (kept & (mask > 0)).any()  # drawn: where the plant left, not where it is
+
+
+def test_a_carried_step_records_its_source_and_reproduces_identically(
+    carried_edit, tmp_path, tiny_pipeline_args, capsys
+):
+    from PIL import Image
+
+    from sq2img.cli import main
+    from sq2img.metadata import image_sha256, read_metadata
+
+    record = read_metadata(carried_edit / "02_moved.png")
+    carried = record["carry"]
+    with Image.open(carried_edit / "01_original.png") as source:
+        assert carried["sources"] == [["01_original.png"]] and carried["sources_sha256"] == [[image_sha256(source)]]
+    assert carried["strength"] == 0 and carried["layers"] == ["02_moved_carried.png"]
+    assert 0 < carried["carried_fraction"] < 1
+    share = f"{100 * carried['carried_fraction']:.1f}%"
+    with Image.open(carried_edit / "02_moved.png") as image:
+        assert (
+            f'Carry: "Source: 01_original.png, Source hash: {carried["sources_sha256"][0][0][:10]},'
+            in image.info["parameters"]
+        )
+        assert f"Strength: 0, Carried: {share}" in image.info["parameters"]
+    capsys.readouterr()
+    again = tmp_path / "again"
+    assert main(["reproduce", str(carried_edit / "02_moved.png"), "-o", str(again), "-q", *tiny_pipeline_args]) == 0
+    assert "(identical pixels" in capsys.readouterr().out
+    assert np.array_equal(_pixels(again / "02_moved.png"), _pixels(carried_edit / "02_moved.png"))
+    assert (again / "02_moved_carried.png").is_file() and (again / "01_original.png").is_file()
+    (again / "02_moved_carried.png").unlink()
+    third = tmp_path / "third"
+    assert main(["reproduce", str(again / "02_moved.png"), "-o", str(third), *tiny_pipeline_args]) == 2
+    error = capsys.readouterr().err.strip()
+    assert (
+        error.endswith(
+            "reproducing it needs its carried layer 02_moved_carried.png beside it; restore it or make the image again"
+        )
+        and len(error.splitlines()) == 1
+    )
+    assert not third.exists()
+
+
+def test_carry_strength_renoises_only_the_carried_pixels(carried_edit, small_scene, tmp_path, tiny_pipeline_args):
+    from sq2img.cli import main
+    from sq2img.scene import save_scene
+
+    save_scene(small_scene, tmp_path / "scene.sq.json")
+    (tmp_path / "move.sqe").write_text(MOVE)
+    argv = ["edit", str(tmp_path / "scene.sq.json"), str(tmp_path / "move.sqe"), "-o", str(tmp_path / "out")]
+    assert main(argv + ["--carry", "--carry-strength", "0.5", *FAST, *tiny_pipeline_args]) == 0
+    exact, renoised = _pixels(carried_edit / "02_moved.png"), _pixels(tmp_path / "out" / "02_moved.png")
+    kept = _pixels(carried_edit / "02_moved_carried.png", "RGBA")[..., 3] > 0
+    mask = _pixels(carried_edit / "02_moved_mask.png", "L")
+    assert np.any(exact[kept] != renoised[kept])  # redrawn at strength 0.5
+    assert np.array_equal(exact[(mask == 0) & ~kept], renoised[(mask == 0) & ~kept])  # the rest as before
+
+
+def test_a_style_change_regenerates_a_carried_step_in_full_and_says_so(
+    small_scene, tmp_path, tiny_pipeline_args, capsys
+):
+    from sq2img.cli import main
+    from sq2img.scene import save_scene
+
+    save_scene(small_scene, tmp_path / "scene.sq.json")
+    (tmp_path / "move.sqe").write_text(
+        'carry on\nrender original\nmove plant by 0.6 0 0\nstyle "oil paint"\nrender moved\n'
+    )
+    argv = ["edit", str(tmp_path / "scene.sq.json"), str(tmp_path / "move.sqe"), "-o", str(tmp_path / "out")]
+    assert main(argv + FAST + tiny_pipeline_args) == 0
+    assert "step 2 'moved': full regeneration (style changed)" in capsys.readouterr().out.splitlines()
+    assert not (tmp_path / "out" / "02_moved_carried.png").exists()
+
+
+@pytest.mark.parametrize("strength", ["-0.1", "1.5", "nan"])
+def test_carry_strength_outside_0_to_1_is_one_line_and_writes_nothing(
+    small_scene, tmp_path, tiny_pipeline_args, capsys, strength
+):
+    from sq2img.cli import main
+    from sq2img.scene import save_scene
+
+    save_scene(small_scene, tmp_path / "scene.sq.json")
+    (tmp_path / "move.sqe").write_text(MOVE)
+    argv = ["edit", str(tmp_path / "scene.sq.json"), str(tmp_path / "move.sqe"), "-o", str(tmp_path / "out")]
+    assert main(argv + ["--carry", "--carry-strength", strength, *FAST, *tiny_pipeline_args]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("sq2img: error: --carry-strength must be a finite number from 0 to 1") and "\n" not in error
+    assert not (tmp_path / "out").exists()

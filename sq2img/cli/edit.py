@@ -60,6 +60,20 @@ def _add_lock_options(p):
         help="margin added around the changed region and feathered, as a fraction of the image's shorter side,"
         " 0 to 0.5 (default %(default)s: 15 px at 512x512, 4 px at 128x128)",
     )
+    g.add_argument(
+        "--carry",
+        action="store_true",
+        help="region-lock, and keep the pixels of moved objects (and of all they still show) from the previous"
+        " image; regenerate only what has no source there (as 'carry on' at the top of the script)",
+    )
+    g.add_argument(
+        "--carry-strength",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="0 to 1: 0 pastes the carried pixels exactly (default); more re-noises them that much in a second"
+        " inpainting pass so light and shadow can adjust",
+    )
 
 
 def _checked_plan(args, scene, cameras, settings):
@@ -116,8 +130,12 @@ def _cmd_edit(args):
     else:  # the step scenes record it; no images depend on it
         seed = None if args.seed in (None, -1) else check_seed(args.seed, names=FLAGS)
     settings = {"prompt": args.prompt, "negative": args.negative_prompt, "seed": seed, "style": args.style}
-    settings["lock"] = args.lock
+    settings["lock"], settings["carry"] = args.lock, args.carry
     check_margin(args.lock_margin, "--lock-margin")
+    if generating:
+        from ..edit.carry import check_strength
+
+        check_strength(args.carry_strength, args.steps, "--carry-strength")
     check_integer(args.tile_width, "--tile-width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     controlnets, scales = control_units(args)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in controlnets or args.seg_map else None
@@ -157,12 +175,13 @@ def _cmd_edit(args):
             progress=not args.quiet,
             lock_margin=args.lock_margin,
             overwrite=args.overwrite,
+            carry_strength=args.carry_strength,
         )
     from ..edit.lock import describe
 
-    locking = any(files.step.lock for files in written)
+    locking = any(files.step.lock or files.step.carry for files in written)
     for files in written:
-        images = "".join(f", {path}" for path in [*files.images, *([files.mask] if files.mask else [])])
+        images = "".join(f", {path}" for path in [*files.images, *([files.mask] if files.mask else []), *files.layers])
         echo(f"{files.step.stem} ({files.camera}): {files.control}{images}, {files.scene}")
         if locking and files.lock is not None:
             echo(describe(files.step, files.lock))

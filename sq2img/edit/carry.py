@@ -299,3 +299,135 @@ def _sample(image, source, su, sv, source_depth, wanted, in_frame, tolerance):
         colour = np.rint(colour / total).clip(0, 255)
     colour = np.where(visible, colour, np.float32(0)).astype(np.uint8)
     return np.ascontiguousarray(colour.transpose(1, 2, 0)), visible
+
+
+# -- carried layers: what an edit step or a view pastes, as a file --------------------------------
+def carried_layer(carried, region=None):
+    """The pixels to paste as an RGBA image: the carried colours, alpha 255 where carried (inside ``region``).
+
+    Parameters
+    ----------
+    carried : Carried
+    region : (H, W) bool, optional
+        Keep only the carried pixels inside it (an edit step pastes only where its edits changed the view).
+
+    Returns
+    -------
+    (H, W, 4) uint8
+        RGB 0 where alpha is 0, so the layer's pixels (and :func:`layer_sha256`) depend on what was carried only.
+    """
+    where = carried.mask if region is None else carried.mask & np.asarray(region, dtype=bool)
+    rgb = np.where(where[..., None], carried.image, np.uint8(0))
+    return np.dstack([rgb, np.where(where, np.uint8(255), np.uint8(0))])
+
+
+def layer_sha256(layer):
+    """SHA-256 of a carried layer's RGBA pixels and shape (independent of PNG compression)."""
+    import hashlib
+
+    array = np.asarray(layer)
+    if array.ndim != 3 or array.shape[2] != 4:
+        array = np.asarray(layer.convert("RGBA"))
+    return hashlib.sha256(f"{array.shape}".encode() + array.tobytes()).hexdigest()
+
+
+def check_strength(strength, steps, parameter="carry_strength"):
+    """``strength`` as a float in [0, 1] that, when above 0, leaves at least one of ``steps`` denoising steps.
+
+    Raises
+    ------
+    Sq2imgError
+        Naming ``parameter``.
+    """
+    from ..limits import check_number
+
+    value = check_number(strength, parameter, 0.0, 1.0)
+    if value > 0 and int(int(steps) * value) < 1:
+        raise Sq2imgError(
+            f"{parameter} {value:g} of {steps} steps re-noises the carried pixels by no denoising step"
+            " (steps x strength < 1); use 0 to paste them exactly, or raise it or the steps"
+        )
+    return value
+
+
+# -- the record: what a carried image was made from, and reproducing it ---------------------------
+def carry_record(sources, sources_sha256, layers, layer_names, strength):
+    """The ``carry`` entry of a carried image's metadata (lists by ``options.image_index``).
+
+    Parameters
+    ----------
+    sources, sources_sha256 : list of list of str
+        Per image, the file names of the images it carried from and their pixel hashes
+        (:func:`sq2img.metadata.image_sha256`).
+    layers : list of (H, W, 4) uint8
+        Per image, its carried layer (:func:`carried_layer`).
+    layer_names : list of str
+        Per image, the layer's file name.
+    strength : float
+        The carry strength.
+
+    Returns
+    -------
+    dict
+        ``sources``, ``sources_sha256``, ``layers``, ``layers_sha256``, ``strength`` and
+        ``carried_fraction`` (share of the image's pixels carried, the same for every image).
+    """
+    return {
+        "sources": [list(names) for names in sources],
+        "sources_sha256": [list(hashes) for hashes in sources_sha256],
+        "layers": list(layer_names),
+        "layers_sha256": [layer_sha256(layer) for layer in layers],
+        "strength": float(strength),
+        "carried_fraction": float((np.asarray(layers[0])[..., 3] > 0).mean()),
+    }
+
+
+def recorded_layer(record, image_path):
+    """The carried layer a carried image was made from, read beside it: ``(layer (H, W, 4) uint8, files)``.
+
+    None for an image whose record has no ``carry``. The image's sources (the images it carried
+    from) must be beside it too, with their recorded pixels, so the whole chain reproduces;
+    ``files`` are the layer's and the sources' paths.
+
+    Raises
+    ------
+    Sq2imgError
+        Naming the first file that is missing or changed, and what to do.
+    """
+    from ..io import contained
+    from ..metadata import image_sha256, open_image
+    from ..text import terminal_safe
+
+    carried = record.get("carry")
+    if not carried:
+        return None
+    index = int(record["options"].get("image_index", 0))
+    what = f"{image_path}: a carried image ({100 * carried['carried_fraction']:.1f}% of its pixels carried)"
+    try:
+        name, digest = carried["layers"][index], carried["layers_sha256"][index]
+        sources = list(zip(carried["sources"][index], carried["sources_sha256"][index], strict=True))
+    except (IndexError, ValueError):
+        raise Sq2imgError(f"{what} whose record lacks its layer or sources; make it again") from None
+    files = []
+
+    def beside(file_name, role):
+        path = contained(image_path.parent, file_name, f"recorded {role}")
+        if not path.is_file():
+            raise Sq2imgError(
+                f"{what}: reproducing it needs its {role} {terminal_safe(file_name)} beside it; restore it or make"
+                " the image again"
+            )
+        files.append(path)
+        return path
+
+    for source, source_digest in sources:
+        with open_image(beside(source, "carry source"), "carry source") as opened:
+            if image_sha256(opened) != source_digest:
+                raise Sq2imgError(
+                    f"{image_path.parent / source}: pixels differ from the image {image_path.name} carried"
+                )
+    with open_image(beside(name, "carried layer"), "carried layer") as opened:
+        layer = np.asarray(opened.convert("RGBA"))
+    if layer_sha256(layer) != digest:
+        raise Sq2imgError(f"{image_path.parent / name}: pixels differ from the layer {image_path.name} was made with")
+    return layer, files

@@ -145,6 +145,13 @@ class SetLock(Command):
 
 
 @dataclass(frozen=True)
+class SetCarry(Command):
+    """``carry on|off``: carried on each step; a step that only moved objects keeps their pixels (:mod:`.carry`)."""
+
+    enabled: bool
+
+
+@dataclass(frozen=True)
 class Render(Command):
     name: str
 
@@ -247,8 +254,8 @@ _ESCAPES = {'"': '"', "\\": "\\", "n": "\n", "t": "\t"}
 
 
 _COMMAND_TERMINALS = (
-    "_ADD _CAMERA _DELETE _DESCRIBE _LOCK _MOVE _NEGATIVE _PROMPT _RENDER _ROTATE _SAVE _SCALE _SEED _STYLE".split()
-)
+    "_ADD _CAMERA _CARRY _DELETE _DESCRIBE _LOCK _MOVE _NEGATIVE _PROMPT _RENDER _ROTATE _SAVE _SCALE _SEED _STYLE"
+).split()
 COMMANDS = tuple(name[1:].lower() for name in _COMMAND_TERMINALS)
 
 
@@ -436,6 +443,9 @@ class _Builder:
 
     def lock(self, args, where):
         return SetLock(str(args[0]) == "on", **where)
+
+    def carry(self, args, where):
+        return SetCarry(str(args[0]) == "on", **where)
 
     def describe(self, args, where):
         token = args[1]

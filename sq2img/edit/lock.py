@@ -152,11 +152,18 @@ def mask_image(weights):
     return np.ceil(np.asarray(weights, dtype=np.float64) * 255).clip(0, 255).astype(np.uint8)
 
 
-def mask_picture(region, feather_px):
-    """A locked step's mask file picture (PIL "L"): its feathered blend weights, nonzero exactly on ``region``."""
+def blend_weights(region, feather_px, layer=None):
+    """A locked step's blend weights: :func:`feather` of ``region``, 0 where a carried ``layer`` (RGBA) keeps pixels."""
+    weights = feather(region, feather_px)
+    return weights if layer is None else np.where(np.asarray(layer)[..., 3] > 0, np.float32(0), weights)
+
+
+def mask_picture(region, feather_px, layer=None):
+    """A locked step's mask file picture (PIL "L"): its blend weights (:func:`blend_weights`), nonzero exactly
+    on the pixels drawn."""
     from PIL import Image
 
-    return Image.fromarray(mask_image(feather(region, feather_px)))
+    return Image.fromarray(mask_image(blend_weights(region, feather_px, layer)))
 
 
 # -- when a step may be locked ------------------------------------------------------------------
@@ -182,7 +189,7 @@ def full_regeneration_reason(previous, step, previous_camera=None, camera=None):
     Every non-geometric command (camera, prompt, negative, style, seed) shows in these settings, so
     when they are equal the changes since the previous render are geometric only.
     """
-    if not step.lock:
+    if not (step.lock or step.carry):
         return "lock off"
     if previous is None:
         return "first step"
@@ -206,6 +213,11 @@ def describe(step, record):
     full regeneration) and ``regenerated_fraction``.
     """
     head = f"step {step.index} {step.name!r}"
+    if record["mode"] == "locked" and "carried_fraction" in record:
+        return (
+            f"{head}: carried {100 * record['carried_fraction']:.1f}% of pixels from the previous image,"
+            f" {100 * record['regenerated_fraction']:.1f}% regenerated"
+        )
     if record["mode"] == "locked":
         return f"{head}: locked, {100 * record['regenerated_fraction']:.1f}% of pixels regenerated"
     if record["mode"] == "unchanged":
@@ -288,9 +300,15 @@ def regenerate(
     seed=0,
     feather_px=DEFAULT_MARGIN_PX,
     extra_metadata=None,
+    layers=None,
+    carry_strength=0.0,
     **options,
 ):
     """Redraw ``region`` of each previous image; pixels outside it stay exactly as they were.
+
+    With carried ``layers`` (:func:`sq2img.edit.carry.carried_layer`) the region's carried pixels
+    are pasted over the previous images first and kept: only the rest of the region is drawn, and
+    at ``carry_strength`` > 0 a second inpainting pass re-noises the carried pixels that much.
 
     Parameters
     ----------
@@ -307,6 +325,12 @@ def regenerate(
     feather_px : float
         Width of the blend at the region's edge, inside it (see :func:`feather`).
     extra_metadata : dict, optional
+    layers : list of (H, W, 4) uint8, optional
+        Per previous image, the carried pixels (RGB) and where they are (alpha 255), the same
+        place in every layer; alpha outside ``region`` is ignored.
+    carry_strength : float
+        In [0, 1]: 0 keeps the carried pixels exactly; more redraws them with the inpainting
+        pipeline at that strength (img2img inside the carried pixels, over the first pass's image).
     **options
         Keyword options of :meth:`~sq2img.generation.Generator.generate` (style, steps, ...);
         ``num_images`` is ``len(previous_images)`` and the size the region's.
@@ -324,21 +348,33 @@ def regenerate(
     region = np.asarray(region, dtype=bool)
     previous_images = tuple(image.convert("RGB") for image in previous_images)
     height, width = region.shape
-    drawn = generator.generate(
-        control_image,
-        prompt,
-        negative_prompt,
-        seed=seed,
-        width=width,
-        height=height,
-        num_images=len(previous_images),
-        extra_metadata=extra_metadata,
-        inpaint=Inpainting(previous_images, region),
-        **options,
-    )
-    weights = feather(region, feather_px)
-    blended = []
-    for previous, image in zip(previous_images, drawn, strict=True):
-        pixels = Image.fromarray(composite(previous, image.convert("RGB"), weights))
-        blended.append(attach_metadata(pixels, json.loads(image.info[METADATA_KEY])))
-    return blended
+    kept = np.zeros_like(region)
+    if layers is not None:
+        kept = region & (np.asarray(layers[0])[..., 3] > 0)
+        previous_images = tuple(
+            Image.fromarray(np.where(kept[..., None], np.asarray(layer)[..., :3], np.asarray(image)))
+            for image, layer in zip(previous_images, layers, strict=True)
+        )
+
+    def inpaint(images, where, strength):
+        return generator.generate(
+            control_image,
+            prompt,
+            negative_prompt,
+            seed=seed,
+            width=width,
+            height=height,
+            num_images=len(images),
+            extra_metadata=extra_metadata,
+            inpaint=Inpainting(images, where, strength),
+            **options,
+        )
+
+    drawn = inpaint(previous_images, region & ~kept, 1.0)
+    weights = blend_weights(region, feather_px, layers[0] if layers is not None else None)  # carried ones stay
+    blended = [composite(p, d.convert("RGB"), weights) for p, d in zip(previous_images, drawn, strict=True)]
+    if carry_strength > 0 and kept.any():
+        redrawn = inpaint(tuple(Image.fromarray(image) for image in blended), kept, float(carry_strength))
+        blended = [composite(b, r.convert("RGB"), kept) for b, r in zip(blended, redrawn, strict=True)]
+    records = [json.loads(image.info[METADATA_KEY]) for image in drawn]
+    return [attach_metadata(Image.fromarray(b), r) for b, r in zip(blended, records, strict=True)]

@@ -50,6 +50,9 @@ class Step:
         Commands after the previous render, up to this one.
     line : int
         Line of the ``render`` command.
+    carry : bool
+        Whether ``carry on`` is in effect: a step that only moved objects keeps their pixels
+        (:mod:`sq2img.edit.carry`) and region-locks the rest.
     """
 
     index: int
@@ -64,6 +67,7 @@ class Step:
     lock: bool
     commands_since_previous: tuple
     line: int
+    carry: bool = False
 
     @property
     def stem(self):
@@ -135,7 +139,20 @@ class _Checker:
     """Replays commands, keeping the evolving scene and settings, and locates every problem."""
 
     def __init__(
-        self, scene, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock=False, folder="."
+        self,
+        scene,
+        source,
+        cameras,
+        styles,
+        camera,
+        prompt,
+        negative,
+        seed,
+        style,
+        can_save,
+        lock=False,
+        folder=".",
+        carry=False,
     ):
         self.scene, self.source, self.folder = scene, source, Path(folder)
         self.failed_ids, self.imported = set(), {}
@@ -143,6 +160,7 @@ class _Checker:
         self.styles = styles
         self.camera, self.prompt, self.negative = camera, prompt, negative
         self.seed, self.style, self.style_preset, self.lock = seed, style, style is not None, bool(lock)
+        self.carry = bool(carry)
         self.can_save = can_save
         self.deleted, self.render_lines, self.saved = {}, {}, {}
         self.pending, self.items = [], []
@@ -251,6 +269,9 @@ class _Checker:
     def do_SetLock(self, command):
         self.lock = command.enabled
 
+    def do_SetCarry(self, command):
+        self.carry = command.enabled
+
     def do_Render(self, command):
         if len(command.name) > MAX_NAME_LENGTH:
             message = f"render name {command.name[:40]!r}... is longer than {MAX_NAME_LENGTH} characters; shorten it"
@@ -265,7 +286,8 @@ class _Checker:
         self.render_lines[command.name] = command.line
         index = sum(isinstance(item, Step) for item in self.items) + 1
         settings = (self.camera, self.prompt, self.negative, self.style, self.style_preset, self.seed, self.lock)
-        self.items.append(Step(index, command.name, self.scene, *settings, tuple(self.pending), command.line))
+        step = Step(index, command.name, self.scene, *settings, tuple(self.pending), command.line, self.carry)
+        self.items.append(step)
         self.pending = []
 
     def do_Move(self, command):
@@ -419,6 +441,7 @@ def check_script(
     can_save=True,
     lock=False,
     folder=None,
+    carry=False,
 ):
     """Replay a script on ``scene`` without rendering; return what running it will do.
 
@@ -441,6 +464,8 @@ def check_script(
         False rejects ``save`` commands (no output folder).
     lock : bool
         Region lock before the script's first ``lock on|off`` (``sq2img edit --lock``).
+    carry : bool
+        Carry before the script's first ``carry on|off`` (``sq2img edit --carry``).
     folder : path, optional
         Folder that ``add FILE.sq.json#OBJECT`` files are relative to and must stay inside;
         default the script file's folder, or the current one for text.
@@ -459,7 +484,7 @@ def check_script(
         replay goes on; lines naming an object whose ``add`` failed are not reported again.
     """
     settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
-    return _replay(scene, script, source, cameras, styles, *settings).items
+    return _replay(scene, script, source, cameras, styles, *settings, carry=carry).items
 
 
 def apply_script(scene, script, *, source="<script>", cameras=None, styles=None, can_save=False, folder=None):
@@ -481,7 +506,9 @@ def apply_script(scene, script, *, source="<script>", cameras=None, styles=None,
     return _replay(scene, script, source, cameras, styles, *settings).scene
 
 
-def _replay(scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock, folder):
+def _replay(
+    scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock, folder, carry=False
+):
     """The :class:`_Checker` after every command of ``script`` (see :func:`check_script`)."""
     if folder is None:
         folder = Path(script).parent if isinstance(script, os.PathLike) else Path(".")
@@ -490,7 +517,7 @@ def _replay(scene, script, source, cameras, styles, camera, prompt, negative, se
     prompt = prompt if prompt is not None else scene.prompt
     negative = negative if negative is not None else scene.negative_prompt
     settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
-    checker = _Checker(scene, source, cameras, styles, *settings)
+    checker = _Checker(scene, source, cameras, styles, *settings, carry=carry)
     if style is not None and (styles is None or style not in styles):
         from ..styles import get_style
 

@@ -6,6 +6,7 @@ Layout of the output folder (``NN`` is the step's 1-based index)::
     NN_<name>_<condition>.png  control images of the other ControlNet units (seg, normal, ...)
     NN_<name>.png              generated image (NN_<name>_<k>.png when several per step)
     NN_<name>_mask.png         blend weights of a region-locked step (0: previous pixels kept exactly)
+    NN_<name>_carried.png      pixels a carried step kept from the previous image (RGBA; per image)
     NN_<name>_regions.png      per-object prompt regions (labels), when described objects are in view
     steps/NN_<name>.sq.json    the scene at that step
     contact_sheet.png          every step side by side
@@ -40,8 +41,11 @@ class StepFiles:
     control: Path
     images: list = field(default_factory=list)
     lock: dict | None = None
-    """Region lock of a generated step: ``mode`` (locked, unchanged, full), ``reason``, ``regenerated_fraction``."""
+    """Region lock of a generated step: ``mode`` (locked, unchanged, full), ``reason``, ``regenerated_fraction``
+    (and ``carried_fraction`` when carried)."""
     mask: Path | None = None
+    layers: list = field(default_factory=list)
+    """A carried step's layers (``NN_<name>_carried.png``), one per image."""
 
 
 def resolve_cameras(scene, default=None, size=None, multiple=1):
@@ -107,6 +111,11 @@ def mask_path(step):
     return Path(f"{step.stem}_mask.png")
 
 
+def layer_path(image_path):
+    """Relative path of a carried step's layer for one of its images: ``<image stem>_carried.png``."""
+    return Path(image_path).with_name(f"{Path(image_path).stem}_carried.png")
+
+
 def control_paths(step, conditions):
     """``{condition: relative path}`` of a step's control images (``NN_<name>_control.png`` for depth)."""
     from ..generation import control_file_name
@@ -120,7 +129,9 @@ def _planned_outputs(plan, num_images, conditions):
         if isinstance(item, Step):
             scene_path, _, images = step_paths(item, num_images)
             controls = control_paths(item, conditions).values()
-            paths += [scene_path, *controls, *images] + ([mask_path(item)] if item.lock else [])
+            locking = item.lock or item.carry
+            paths += [scene_path, *controls, *images] + ([mask_path(item)] if locking else [])
+            paths += [layer_path(image) for image in images] if item.carry else []
             if any(getattr(obj, "prompt", None) for obj in item.scene.objects):
                 paths.append(regions_path(item))
         else:
@@ -266,9 +277,28 @@ def _reused(previous, extra):
     return images
 
 
-def _generate_step(generator, step, view, camera, previous, styles, margin):
-    """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked or reused),
-    its lock record and region.
+def _carried_layers(previous, view, step, region, image_paths, strength):
+    """A carried step's layers (what it keeps of the previous images inside ``region``) and its carry record."""
+    import numpy as np
+
+    from ..metadata import image_sha256
+    from .carry import carried_layer, carry, carry_record
+
+    layers = []
+    for image in previous.images:
+        pixels = np.asarray(image.convert("RGB"))
+        layers.append(
+            carried_layer(carry(pixels, previous.render, previous.step.scene, view.result, step.scene), region)
+        )
+    sources = [[str(path)] for path in previous.paths]
+    hashes = [[image_sha256(image)] for image in previous.images]
+    names = [str(layer_path(path)) for path in image_paths]
+    return layers, carry_record(sources, hashes, layers, names, strength)
+
+
+def _generate_step(generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=()):
+    """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked, carried or
+    reused), its lock record, region and carried layers (empty unless carried).
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
     """
@@ -280,7 +310,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
-        return draw(view, generator, style=_preset(step, styles)), record, None
+        return draw(view, generator, style=_preset(step, styles)), record, None, []
     objects = lock.edited_objects(previous.step.scene, step.scene)
     from ..metadata import image_sha256
 
@@ -292,9 +322,14 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
     if not region.any():
         record["mode"] = "unchanged"
         extra["edit"]["region_lock"] = record
-        return _reused(previous, extra), record, region
+        return _reused(previous, extra), record, region, []
+    layers = []
+    if step.carry:
+        layers, extra["carry"] = _carried_layers(previous, view, step, region, image_paths, carry_strength)
+        kept = layers[0][..., 3] > 0
+        record.update(regenerated_fraction=float((region & ~kept).mean()), carried_fraction=float(kept.mean()))
     record["mask"] = str(mask_path(step))
-    record["mask_sha256"] = image_sha256(lock.mask_picture(region, pixels))
+    record["mask_sha256"] = image_sha256(lock.mask_picture(region, pixels, layers[0] if layers else None))
     extra["edit"]["region_lock"] = record
     job = view.job
     options = {key: value for key, value in generation_options(job).items() if key not in PER_IMAGE}
@@ -310,9 +345,11 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
         feather_px=pixels,
         extra_metadata=extra,
         regions=view.regions,
+        layers=layers or None,
+        carry_strength=carry_strength,
         **options,
     )
-    return images, record, region
+    return images, record, region, layers
 
 
 def write_edit_sequence(
@@ -333,13 +370,17 @@ def write_edit_sequence(
     progress=True,
     lock_margin=DEFAULT_MARGIN,
     overwrite=False,
+    carry_strength=0.0,
 ):
     """Render (and generate) every step of a checked plan and write the output folder.
 
     A step with ``lock`` on whose camera, prompt, negative prompt, style and seed equal the
     previous step's is region-locked (:mod:`sq2img.edit.lock`): only the pixels its edits changed are
     regenerated, the rest are the previous image's bit for bit, and its mask is written beside it;
-    a step that changed nothing reuses the previous images without denoising.
+    a step that changed nothing reuses the previous images without denoising. A step with
+    ``carry`` on is region-locked the same way, and keeps what the previous images show of the
+    region's surfaces (:mod:`sq2img.edit.carry`: the moved objects' pixels at their new places),
+    writing them as ``NN_<name>_carried.png``: only the rest of the region is drawn.
 
     Parameters
     ----------
@@ -379,6 +420,9 @@ def write_edit_sequence(
     overwrite : bool
         Replace step images an earlier run wrote into ``outdir``; by default they are refused
         (:func:`check_new_images`) before anything is written.
+    carry_strength : float
+        In [0, 1]: 0 pastes a carried step's carried pixels exactly; more re-noises them that much in
+        a second inpainting pass (:func:`sq2img.edit.lock.regenerate`), so light and shadow can adjust.
 
     Returns
     -------
@@ -392,6 +436,10 @@ def write_edit_sequence(
     from .sheet import outlined
 
     lock_margin = check_margin(lock_margin)
+    if generator is not None and any(item.carry for item in plan if isinstance(item, Step)):
+        from .carry import check_strength
+
+        carry_strength = check_strength(carry_strength, dict(generation_options or {}).get("steps", 20))
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
     options = dict(generation_options or {})
@@ -443,14 +491,18 @@ def write_edit_sequence(
 
                 commands = [command.text for command in item.commands_since_previous]
                 view.extra["edit"] = {"step": item.index, "name": item.name, "commands": commands, "lock": item.lock}
-                images, files.lock, region = _generate_step(
-                    generator, item, view, camera, previous, styles, lock_margin
+                images, files.lock, region, layers = _generate_step(
+                    generator, item, view, camera, previous, styles, lock_margin, carry_strength, image_paths
                 )
                 save_images(images, job, outdir, names=image_paths)
                 files.images = list(image_paths)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
-                    _save_png(mask_picture(region, files.lock["feather_px"]), outdir / files.mask)
+                    kept = layers[0] if layers else None
+                    _save_png(mask_picture(region, files.lock["feather_px"], kept), outdir / files.mask)
+                    files.layers = [layer_path(path) for path in image_paths] if layers else []
+                    for layer, path in zip(layers, files.layers, strict=True):
+                        _save_png(layer, outdir / path)
                     tiles = [outlined(image, region, tile_width) for image in images]
                 previous = _Rendered(item, camera, view.result, images, files.images)
             written.append(files)

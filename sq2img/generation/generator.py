@@ -49,7 +49,7 @@ class ImageCall:
     options: dict  # as recorded: steps, guidance_scale, width, height, ...
     units: list  # as recorded: scale, start, end, ... of each ControlNet unit
     regional: object  # context for the call (per-object prompts)
-    inpaint: tuple | None  # (previous image, mask)
+    inpaint: tuple | None  # (previous image, mask, strength)
     record: dict  # the image's metadata
     label: str  # "image i/n", for the progress bar
     batchable: bool  # no per-object prompts, no inpainting, no init image, not SDXL with several ControlNets
@@ -432,7 +432,7 @@ class Generator:
                 options,
                 units,
                 regional,
-                inpaint and (inpaint.images[index], mask),
+                inpaint and (inpaint.images[index], mask, float(inpaint.strength)),
                 record,
                 f"image {index + 1}/{num_images}",
                 regions is None and inpaint is None and init is None and (self.family != "sdxl" or len(units) == 1),
@@ -547,21 +547,21 @@ class Generator:
         return embeddings, lambda: regional_attention(self.pipeline, segments, tokens)
 
     def draw(self, control, arguments, inpaint=None, start=None):
-        """One pipeline call: text-to-image, with ``inpaint = (previous, mask)`` the inpainting call,
+        """One pipeline call: text-to-image, with ``inpaint = (previous, mask, strength)`` the inpainting call,
         with ``start = (init image, strength)`` the img2img call.
 
         ``control`` is one image (one unit) or a list (several); ``arguments`` come from
-        :func:`pipeline_arguments`. Inpainting runs at full strength, so the masked region is drawn
-        from the seed's noise like a new image. Returns a PIL image.
+        :func:`pipeline_arguments`. Inpainting at strength 1 draws the masked region from the seed's
+        noise like a new image. Returns a PIL image.
         """
         if start is not None:
             image, strength = start
             return self.img2img_pipeline(image=image, control_image=control, strength=strength, **arguments).images[0]
         if inpaint is None:
             return self.pipeline(image=control, **arguments).images[0]
-        previous, mask = inpaint
+        previous, mask, strength = inpaint
         return self.inpainting_pipeline(
-            image=previous, mask_image=mask, control_image=control, strength=1.0, **arguments
+            image=previous, mask_image=mask, control_image=control, strength=strength, **arguments
         ).images[0]
 
     def generate_scene(

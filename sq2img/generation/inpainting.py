@@ -14,7 +14,7 @@ from ..errors import Sq2imgError
 
 @dataclass(frozen=True)
 class Inpainting:
-    """Redraw ``region`` of ``images`` (image ``i`` for the ``i``-th generated image), at full strength.
+    """Redraw ``region`` of ``images`` (image ``i`` for the ``i``-th generated image).
 
     Attributes
     ----------
@@ -22,10 +22,15 @@ class Inpainting:
         The previous images, all of the output size.
     region : (H, W) bool ndarray
         Pixels to redraw; grown to whole latent cells for the pipeline (:func:`latent_cells`).
+    strength : float
+        How far the region's pixels are noised before denoising, in (0, 1]: 1 draws it from the
+        seed's noise like a new image, less keeps that much of its content (img2img inside the
+        region; ``int(steps * strength)`` steps run).
     """
 
     images: tuple
     region: np.ndarray
+    strength: float = 1.0
 
     def mask(self, cell_px):
         """The pipeline's mask: a PIL "L" image, white on the latent cells the region touches."""
@@ -36,6 +41,8 @@ class Inpainting:
     def check(self, count):
         """Raise :class:`Sq2imgError` unless there are ``count`` images, all of the region's size."""
         size = (self.region.shape[1], self.region.shape[0])
+        if not 0 < self.strength <= 1:
+            raise Sq2imgError(f"inpainting `strength` must be in (0, 1], got {self.strength}")
         if len(self.images) != count:
             raise Sq2imgError(f"inpainting has {len(self.images)} previous images for num_images={count}")
         if any(image.size != size for image in self.images):

@@ -283,9 +283,10 @@ def _recorded_loras(record, override, image_path):
     return loras
 
 
-def _relocked(generator, record, units, controls, regions, locked):
+def _relocked(generator, record, units, controls, regions, locked, carried=None):
     """A region-locked edit step made again (``locked`` from :func:`sq2img.edit.lock.locked_start`): its
-    region redrawn over the previous image, or for an unchanged step that image itself."""
+    region redrawn over the previous image, or for an unchanged step that image itself. A carried step
+    (``carried`` from :func:`sq2img.edit.carry.recorded_layer`) pastes its layer first, as it was made."""
     mode, previous, region, _ = locked
     if mode == "unchanged":
         return attach_metadata(previous.copy(), record)
@@ -304,6 +305,10 @@ def _relocked(generator, record, units, controls, regions, locked):
     pictures = {condition: control for condition, (control, _) in controls.items()}
     prompt, negative = record["prompt"], record.get("negative_prompt") or ""
     feather_px = record["edit"]["region_lock"]["feather_px"]
+    if carried is not None:  # the mask is 0 on the carried pixels: the step's region is both
+        layer = carried[0]
+        region = region | (layer[..., 3] > 0)
+        settings.update(layers=[layer], carry_strength=record["carry"]["strength"])
     return regenerate(generator, [previous], pictures, region, prompt, negative, feather_px=feather_px, **settings)[0]
 
 
@@ -387,9 +392,11 @@ def reproduce(
     _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record["model"]
+    from ..edit.carry import recorded_layer
     from ..edit.lock import locked_start
 
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
+    carried = recorded_layer(record, image_path)  # a carried image needs its sources and layer beside it
     generator = None
     if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
         base = _recorded_model(
@@ -437,7 +444,7 @@ def reproduce(
             given = {condition: control for condition, (control, _) in controls.items()}
             (image,) = draw(View(job, None, given, {}, regions), generator)
         else:
-            image = _relocked(generator, record, units, controls, regions, locked)
+            image = _relocked(generator, record, units, controls, regions, locked, carried)
         fresh = json.loads(image.info[METADATA_KEY]) if generator is not None else record
         source = str(image_path.resolve()) if record_paths else image_path.name
         attach_metadata(
@@ -449,7 +456,8 @@ def reproduce(
                 save_image(control, outputs[condition])
             elif outputs[condition].resolve() != path.resolve():
                 atomic_write_bytes(outputs[condition], path.read_bytes())
-        copies = {path.name: path for path in (locked[3] if locked else ())}  # a locked step's previous image, mask
+        files = [*(locked[3] if locked else ()), *(carried[1] if carried else ())]
+        copies = {path.name: path for path in files}  # a locked step's previous image, mask; a carried one's layer
         if init_path is not None and record["init_image"].get("file"):
             copies[record["init_image"]["file"]] = init_path
         for name, path in copies.items():  # beside the copy too, so that it reproduces as well
