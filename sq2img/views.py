@@ -585,3 +585,135 @@ def job_generator(job, device="auto", dtype="auto", cpu_offload=False, offline=N
         model_config=job.model_config,
         controlnet_config=job.controlnet_config,
     )
+
+
+# -- views that agree: carrying earlier views' images into later ones ----------------------------
+CARRY_SOURCES = ("all", "nearest")
+"""Which earlier views a view carries from: ``all`` (nearest camera first, the others filling only
+what is still missing) or ``nearest`` (the nearest camera's only)."""
+
+
+def carry_order(view, earlier):
+    """Indices of ``earlier`` views, nearest camera (by position, metres) first; ties keep their order."""
+    import numpy as np
+
+    here = np.asarray(view.result.camera_to_world)[:3, 3]
+    distances = [float(np.linalg.norm(np.asarray(e.result.camera_to_world)[:3, 3] - here)) for e in earlier]
+    return sorted(range(len(earlier)), key=lambda i: (distances[i], i))
+
+
+def carried_layers(view, earlier, earlier_images, sources=CARRY_SOURCES[0]):
+    """What ``view`` carries from ``earlier`` views: per image, its layer and the indices of the views it used.
+
+    Parameters
+    ----------
+    view : View
+        The view to draw (its render, ``view.result``).
+    earlier : list of View
+        Views drawn before it, of the same scene file.
+    earlier_images : list of list of PIL.Image
+        Their images; image ``i`` of ``view`` carries from image ``i`` of each.
+    sources : {"all", "nearest"}
+        See :data:`CARRY_SOURCES`.
+
+    Returns
+    -------
+    list of ((H, W, 4) uint8, list of int)
+        Per image, the carried layer (:func:`sq2img.edit.carry.carried_layer`) and the indices into
+        ``earlier`` of the views that gave it pixels, in the order used.
+    """
+    import numpy as np
+
+    from .edit.carry import carried_layer, carry
+
+    if sources not in CARRY_SOURCES:
+        raise Sq2imgError(f"`carry_sources` must be one of {', '.join(CARRY_SOURCES)}, got {sources!r}")
+    scene = load_job_scene(view.job)
+    order = carry_order(view, earlier)[: 1 if sources == "nearest" else None]
+    results = []
+    for index in range(len(earlier_images[0]) if earlier_images else 0):
+        layer, used = None, []
+        for source in order:
+            pixels = np.asarray(earlier_images[source][index].convert("RGB"))
+            found = carried_layer(carry(pixels, earlier[source].result, scene, view.result, scene))
+            fresh = found[..., 3] > 0 if layer is None else (found[..., 3] > 0) & (layer[..., 3] == 0)
+            if fresh.any():
+                layer = found if layer is None else np.where(fresh[..., None], found, layer)
+                used.append(source)
+        results.append((layer, used))
+    return results
+
+
+def draw_views(views, generator, out, progress=None, carry=False, carry_strength=0.0, carry_sources="all"):
+    """Draw and save prepared views in order: the per-view loop of ``render``. Their image paths, a list per view.
+
+    With ``carry``, each view after the first keeps what earlier views' images show of its surfaces
+    (:func:`carried_layers`; views of one scene file) and draws only the pixels seen for the first
+    time, with the region lock's inpainting (:func:`sq2img.edit.lock.regenerate`); its layer is
+    written as ``<image stem>_carried.png`` and its record's ``carry`` names the images it carried
+    from. ``carry_strength`` in [0, 1] re-noises the carried pixels that much (0: pasted exactly).
+    """
+    from .edit.carry import check_strength
+
+    if carry:
+        carry_strength = check_strength(carry_strength, views[0].job.steps if views else 1)
+        scenes = {view.job.scene for view in views}
+        if len(scenes) > 1:
+            raise Sq2imgError(f"`carry` carries between views of one scene, got {len(scenes)} scene files")
+    written, earlier, earlier_images = [], [], []
+    for view in views:
+        carried = carried_layers(view, earlier, earlier_images, carry_sources) if carry and earlier else []
+        if any(layer is not None for layer, _ in carried):
+            images = _draw_carried(view, generator, out, carried, (earlier_images, written), carry_strength, progress)
+        else:
+            images = draw(view, generator, progress=progress)
+        written.append(save_images(images, view.job, out))
+        earlier.append(view)
+        earlier_images.append(images)
+    return written
+
+
+def _draw_carried(view, generator, out, carried, earlier, strength, progress):
+    """A view's images drawn over what it carried: only the pixels no earlier view showed are generated.
+
+    ``earlier`` is ``(images, paths)`` of the earlier views, a list per view."""
+    import numpy as np
+    from PIL import Image
+
+    from .edit.carry import carry_record
+    from .edit.lock import regenerate
+    from .metadata import image_sha256, save_image
+
+    job = view.job
+    size = (int(job.camera_record["width"]), int(job.camera_record["height"]))
+    empty = np.zeros((size[1], size[0], 4), np.uint8)
+    layers = [layer if layer is not None else empty for layer, _ in carried]
+    earlier_images, earlier_paths = earlier
+    sources = [[Path(earlier_paths[s][i]).name for s in used] for i, (_, used) in enumerate(carried)]
+    hashes = [[image_sha256(earlier_images[s][i]) for s in used] for i, (_, used) in enumerate(carried)]
+    layer_names = [f"{Path(name).stem}_carried.png" for name in job.image_names()]
+    view.extra["carry"] = carry_record(sources, hashes, layers, layer_names, strength)
+    for layer, name in zip(layers, layer_names, strict=True):
+        save_image(Image.fromarray(layer), Path(out) / name)
+    arguments = _generate_arguments(view, generator)
+    options = {k: arguments[k] for k in ("guidance_scale", "controlnet_scale", "control_start", "control_end")}
+    blank = [Image.new("RGB", size) for _ in layers]
+    return regenerate(
+        generator,
+        blank,
+        arguments["control_image"],
+        np.ones((size[1], size[0]), bool),
+        arguments["prompt"],
+        arguments["negative_prompt"],
+        seed=arguments["seed"],
+        feather_px=0,
+        extra_metadata=view.extra,
+        layers=layers,
+        carry_strength=strength,
+        style=arguments["style"],
+        regions=arguments["regions"],
+        steps=arguments["steps"],
+        sampler=arguments["sampler"],
+        progress=progress,
+        **options,
+    )

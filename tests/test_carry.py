@@ -349,3 +349,63 @@ def test_carry_strength_outside_0_to_1_is_one_line_and_writes_nothing(
     error = capsys.readouterr().err.strip()
     assert error.startswith("sq2img: error: --carry-strength must be a finite number from 0 to 1") and "\n" not in error
     assert not (tmp_path / "out").exists()
+
+
+# -- views that agree ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def carried_orbit(small_scene, tmp_path_factory, tiny_pipeline_args):
+    """``render --orbit 4 --carry`` of the small scene: its output folder."""
+    from sq2img.cli import main
+    from sq2img.scene import save_scene
+
+    folder = tmp_path_factory.mktemp("carried_orbit")
+    save_scene(small_scene, folder / "scene.sq.json")
+    argv = ["render", str(folder / "scene.sq.json"), "--orbit", "4", "--carry", "-o", str(folder / "out")]
+    assert main(argv + FAST + tiny_pipeline_args) == 0
+    return folder / "out"
+
+
+def _orbit_view(folder, name):
+    """A view's render read back from ``render``'s files (depth, instances, camera)."""
+    import json
+    from types import SimpleNamespace
+
+    from PIL import Image
+
+    camera = json.loads((folder / f"scene_{name}_camera.json").read_text())
+    instances = json.loads((folder / f"scene_{name}_instances.json").read_text())["instances"]
+    with Image.open(folder / f"scene_{name}_instances.png") as image:
+        index = np.asarray(image).astype(np.uint16)
+    return SimpleNamespace(
+        depth=np.load(folder / f"scene_{name}_depth.npy"),
+        instances=index,
+        instance_ids=[{"id": entry["id"], "label": entry["label"]} for entry in instances],
+        K=np.asarray(camera["K"]),
+        camera_to_world=np.asarray(camera["camera_to_world"]),
+    )
+
+
+def test_an_orbits_second_frame_carries_what_the_first_saw(carried_orbit, small_scene, single_torch_thread):
+    from sq2img.metadata import read_metadata
+
+    first, second = (next(carried_orbit.glob(f"scene_orbit_0{k}_*seed3.png")) for k in (0, 1))
+    assert not next(carried_orbit.glob("scene_orbit_00_*carried.png"), None)  # the first view has no source
+    layer = _pixels(next(carried_orbit.glob("scene_orbit_01_*carried.png")), "RGBA")
+    source, target = _orbit_view(carried_orbit, "orbit_00"), _orbit_view(carried_orbit, "orbit_01")
+    expected = carry(_pixels(first), source, small_scene, target, small_scene)
+    kept = layer[..., 3] > 0
+    assert np.array_equal(kept, expected.mask) and kept.mean() > 0.05
+    image = _pixels(second)
+    assert np.array_equal(image[kept], expected.image[kept])  # strength 0: the first frame's pixels
+    record = read_metadata(second)["carry"]
+    assert record["sources"] == [[first.name]] and record["carried_fraction"] == pytest.approx(kept.mean())
+
+
+def test_a_carried_view_reproduces_identically(carried_orbit, tmp_path, tiny_pipeline_args, capsys):
+    from sq2img.cli import main
+
+    second = next(carried_orbit.glob("scene_orbit_01_*seed3.png"))
+    capsys.readouterr()
+    assert main(["reproduce", str(second), "-o", str(tmp_path / "again"), "-q", *tiny_pipeline_args]) == 0
+    assert "(identical pixels; carried: " in capsys.readouterr().out
+    assert np.array_equal(_pixels(tmp_path / "again" / second.name), _pixels(second))

@@ -361,6 +361,20 @@ def add_render_parser(sub):
     add_condition_option(p)
     add_generation_options(p)
     add_init_image_options(p)
+    g = p.add_argument_group("views that agree")
+    g.add_argument(
+        "--carry",
+        action="store_true",
+        help="each view keeps what earlier views' images show of its surfaces (nearest camera first) and"
+        " generates only the pixels seen for the first time",
+    )
+    g.add_argument(
+        "--carry-strength",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --carry, 0 to 1: 0 pastes the carried pixels exactly (default); more re-noises them that much",
+    )
     p.set_defaults(func=_cmd_render)
 
 
@@ -373,6 +387,14 @@ def _cmd_render(args):
     controlnets, scales = control_units(args)
     settings = _generation_settings(args, scene, scales)
     settings["init_image"], settings["strength"] = init_image_strength(args)
+    if args.carry_strength is not None and not args.carry:
+        raise Sq2imgError("--carry-strength is the strength of --carry; add --carry or drop it")
+    if args.carry:
+        from ..edit.carry import check_strength
+
+        if settings["init_image"] is not None:
+            raise Sq2imgError("--carry and --init-image do not combine: carried views inpaint over earlier views")
+        args.carry_strength = check_strength(args.carry_strength or 0.0, settings["steps"], "--carry-strength")
     check_models(args, controlnets)
     cameras = _generation_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in cameras])
@@ -391,7 +413,7 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
     from ..generation.img2img import denoising_steps
     from ..render import Renderer
     from ..segmentation import resolve_seg_map
-    from ..views import check_new_images, draw, prepare, save_images, view_jobs
+    from ..views import check_new_images, draw_views, prepare, view_jobs
 
     conditions = tuple(controlnets)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None
@@ -423,9 +445,9 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
     generator = generator_from_args(args, controlnets)
     total = len(views) * settings["num_images"] * denoising_steps(settings["steps"], settings["strength"])
     with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar, WarningLines():
-        for view in views:
-            bar.set_description(terminal_safe(f"generating {view.job.camera}"))
-            for path in save_images(draw(view, generator, progress=bar), view.job, args.out):
+        carry = {"carry": args.carry, "carry_strength": args.carry_strength or 0.0}
+        for paths in draw_views(views, generator, args.out, progress=bar, **carry):
+            for path in paths:
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
 
 
@@ -495,11 +517,13 @@ def _cmd_reproduce(args):
             overwrite=args.overwrite,
             init_image=args.init_image,
         )
+    from ..edit.carry import carry_note
     from ..edit.lock import lock_note
     from ..metadata import read_metadata
 
     batch = read_metadata(args.image).get("batch")
     why = f"it was drawn in a batch of {batch['images']}" if batch else "another model, device or dtype"
     state = "identical pixels" if identical else f"pixels differ: {why}"
-    echo(f"wrote {path} ({state}{lock_note(read_metadata(path))})")
+    record = read_metadata(path)
+    echo(f"wrote {path} ({state}{lock_note(record)}{carry_note(record)})")
     return 0

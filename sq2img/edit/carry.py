@@ -431,3 +431,13 @@ def recorded_layer(record, image_path):
     if layer_sha256(layer) != digest:
         raise Sq2imgError(f"{image_path.parent / name}: pixels differ from the layer {image_path.name} was made with")
     return layer, files
+
+
+def carry_note(record):
+    """How ``reproduce`` describes a carried image's start (empty for other images)."""
+    carried = record.get("carry") or {}
+    if not carried:
+        return ""
+    index = int(record["options"].get("image_index", 0))
+    sources = " ".join((carried.get("sources") or [[]] * (index + 1))[index]) or "nothing"
+    return f"; carried: {100 * carried['carried_fraction']:.1f}% from {sources}"

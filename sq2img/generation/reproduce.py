@@ -287,10 +287,19 @@ def _relocked(generator, record, units, controls, regions, locked, carried=None)
     """A region-locked edit step made again (``locked`` from :func:`sq2img.edit.lock.locked_start`): its
     region redrawn over the previous image, or for an unchanged step that image itself. A carried step
     (``carried`` from :func:`sq2img.edit.carry.recorded_layer`) pastes its layer first, as it was made."""
+    from PIL import Image
+
+    from ..edit.lock import regenerate
+
+    if locked is None:  # a carried view: everything it did not carry was drawn, over nothing
+        layer = carried[0]
+        locked = ("locked", Image.new("RGB", layer.shape[1::-1]), np.ones(layer.shape[:2], bool), [])
+        feather_px = 0
+    else:
+        feather_px = record["edit"]["region_lock"]["feather_px"]
     mode, previous, region, _ = locked
     if mode == "unchanged":
         return attach_metadata(previous.copy(), record)
-    from ..edit.lock import regenerate
 
     options = record["options"]
     settings = {
@@ -301,10 +310,10 @@ def _relocked(generator, record, units, controls, regions, locked, carried=None)
         "control_start": units[0]["start"],
         "control_end": units[0]["end"],
         "regions": regions,
+        "sampler": options.get("sampler"),
     }
     pictures = {condition: control for condition, (control, _) in controls.items()}
     prompt, negative = record["prompt"], record.get("negative_prompt") or ""
-    feather_px = record["edit"]["region_lock"]["feather_px"]
     if carried is not None:  # the mask is 0 on the carried pixels: the step's region is both
         layer = carried[0]
         region = region | (layer[..., 3] > 0)
@@ -437,7 +446,7 @@ def reproduce(
             **configs,
         )
     with output_folder(out_dir):
-        if locked is None:
+        if locked is None and carried is None:
             from ..views import View, draw
 
             job = recorded_job(record, units, generator, image_path, init_path)
