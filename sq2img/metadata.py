@@ -100,6 +100,28 @@ def region_lock_text(record):
     return ["Region lock: " + json.dumps(text, ensure_ascii=False)]
 
 
+def carry_text(record):
+    """The ``Carry`` infotext field of a carried image (empty list for other images).
+
+    ``Carry: "Source: 01_first.png, Source hash: 3f2a..., Strength: 0, Carried: 12.3%"``: the
+    images it carried from (of this image's index) and their pixel hashes (first 10 hex digits).
+    """
+    carried = record.get("carry") or {}
+    if not carried:
+        return []
+    index = int(record["options"].get("image_index", 0))
+    sources = (carried.get("sources") or [[]] * (index + 1))[index]
+    hashes = (carried.get("sources_sha256") or [[]] * (index + 1))[index]
+    fields = {
+        "Source": " ".join(Path(name).name for name in sources),
+        "Source hash": " ".join(digest[:10] for digest in hashes),
+        "Strength": f"{carried.get('strength', 0):g}",
+        "Carried": f"{100 * carried.get('carried_fraction', 0):.1f}%",
+    }
+    text = ", ".join(f"{key}: {_unit_field(value)}" for key, value in fields.items())
+    return ["Carry: " + json.dumps(text, ensure_ascii=False)]
+
+
 def lora_tags(loras):
     """A1111's prompt tags for a record's LoRAs: ``<lora:detail:0.7> <lora:style:1>``."""
     return " ".join(f"<lora:{lora['name']}:{lora['weight']:g}>" for lora in loras)
@@ -120,6 +142,7 @@ def parameters_text(record):
         *([f"Denoising strength: {options['strength']:g}"] if "strength" in options else []),
         *(controlnet_unit_text(index, unit) for index, unit in enumerate(record["controlnets"])),
         *region_lock_text(record),
+        *carry_text(record),
         f"Version: sq2img {record['version']}",
     ]
     lines = [" ".join(filter(None, [record["prompt"], lora_tags(model.get("loras") or [])]))]

@@ -34,6 +34,20 @@ RECORD_VERSION = 1
 Records without one are version 0 and read as this one (:meth:`ImageRecord.read`)."""
 
 
+OPTIONAL_FIELDS = (
+    "scene",
+    "camera",
+    "render",
+    "regions",
+    "region_map",
+    "region_map_sha256",
+    "init_image",
+    "edit",
+    "carry",
+)
+"""The record's fields a JSON record holds only when set."""
+
+
 @dataclass(frozen=True)
 class ImageRecord:
     """One generated image's record (the PNG's ``sq2img`` JSON), by field.
@@ -68,6 +82,9 @@ class ImageRecord:
         The img2img start (``file``, ``sha256``, ``image_sha256``, size).
     edit : dict or None
         An edit step's ``step``, ``name``, ``commands``, ``lock`` and ``region_lock``.
+    carry : dict or None
+        What a carried image kept of earlier images (:mod:`sq2img.edit.carry`): ``layers``,
+        ``sources`` and their hashes, ``strength``, ``carried_fraction``.
     extra : dict
         Everything else, kept as written (``job``, ``batch``, ``reproduced_from``, ...).
     record_version : int
@@ -89,6 +106,7 @@ class ImageRecord:
     region_map_sha256: str | None = None
     init_image: dict | None = None
     edit: dict | None = None
+    carry: dict | None = None
     extra: dict = field(default_factory=dict)
     record_version: int = RECORD_VERSION
 
@@ -115,7 +133,17 @@ class ImageRecord:
             "controlnets": list(self.controlnets),
             **({"control_images": self.control_images} if self.control_images else {}),
         }
-        for name in ("scene", "camera", "render", "regions", "region_map", "region_map_sha256", "init_image", "edit"):
+        for name in (
+            "scene",
+            "camera",
+            "render",
+            "regions",
+            "region_map",
+            "region_map_sha256",
+            "init_image",
+            "edit",
+            "carry",
+        ):
             if getattr(self, name) is not None:
                 data[name] = getattr(self, name)
         return {**data, **self.extra}
@@ -186,6 +214,7 @@ class ImageRecord:
         _check_units(units, names, source)
         _check_regions(data, source)
         _check_lock(data, source)
+        _check_carry(data, source)
         if units is None:  # version 0 before several ControlNets: one depth unit
             _field(model, "controlnet", str, source)
             units = [_legacy_unit(data, options)]
@@ -333,6 +362,31 @@ def _check_lock(record, source):
         limits.check_number(lock.get("regenerated_fraction"), "edit.region_lock.regenerated_fraction", 0, 1)
         index = record["options"].get("image_index", 0)
         limits.check_integer(index, "options.image_index", 0, limits.MAX_IMAGES - 1)
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
+
+
+def _check_carry(record, source):
+    """The ``carry`` entry of a carried image's record: what ``reproduce`` reads of it, typed and in range."""
+    carried = _field(record, "carry", dict, source, required=False)
+    if not carried:
+        return
+    for key in ("layers", "layers_sha256", "sources", "sources_sha256"):
+        values = _field(carried, key, list, source)
+        nested = key.startswith("sources")
+        ok = len(values) <= limits.MAX_IMAGES and all(
+            isinstance(v, list) and len(v) <= limits.MAX_VIEWS and all(isinstance(x, str) for x in v)
+            if nested
+            else isinstance(v, str)
+            for v in values
+        )
+        if not ok:
+            raise Sq2imgError(
+                f"{source}: sq2img metadata carry.{key} must list file names or hashes; the image was altered"
+            )
+    try:
+        limits.check_number(carried.get("strength"), "carry.strength", 0, 1)
+        limits.check_number(carried.get("carried_fraction"), "carry.carried_fraction", 0, 1)
     except Sq2imgError as exc:
         raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
 

@@ -387,6 +387,20 @@ def add_render_parser(sub):
     add_condition_option(p)
     add_generation_options(p)
     add_init_image_options(p)
+    g = p.add_argument_group("views that agree")
+    g.add_argument(
+        "--carry",
+        action="store_true",
+        help="each view keeps what earlier views' images show of its surfaces (nearest camera first) and"
+        " generates only the pixels seen for the first time",
+    )
+    g.add_argument(
+        "--carry-strength",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --carry, 0 to 1: 0 pastes the carried pixels exactly (default); more re-noises them that much",
+    )
     p.set_defaults(func=_cmd_render)
 
 
@@ -397,6 +411,14 @@ def _cmd_render(args):
 
     scene = load_scene(args.scene)
     models, units, sampling = generation_values(args, scene)
+    if args.carry_strength is not None and not args.carry:
+        raise Sq2imgError("--carry-strength is the strength of --carry; add --carry or drop it")
+    if args.carry:
+        from ..edit.carry import check_strength
+
+        if sampling.init_image is not None:
+            raise Sq2imgError("--carry and --init-image do not combine: carried views inpaint over earlier views")
+        args.carry_strength = check_strength(args.carry_strength or 0.0, sampling.steps, "--carry-strength")
     check_models(args, models.controlnets)
     cameras = _generation_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in cameras])
@@ -415,7 +437,7 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
     from ..generation.img2img import denoising_steps
     from ..render import Renderer
     from ..segmentation import resolve_seg_map
-    from ..views import check_new_images, draw, job_fields, prepare, save_images, view_jobs
+    from ..views import check_new_images, draw_views, job_fields, prepare, view_jobs
 
     conditions = models.conditions
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None
@@ -436,9 +458,9 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
     generator = load_generator(models, progress=not args.quiet)
     total = len(views) * sampling.num_images * denoising_steps(sampling.steps, sampling.strength)
     with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar, WarningLines():
-        for view in views:
-            bar.set_description(terminal_safe(f"generating {view.job.camera}"))
-            for path in save_images(draw(view, generator, progress=bar), view.job, args.out):
+        carry = {"carry": args.carry, "carry_strength": args.carry_strength or 0.0}
+        for paths in draw_views(views, generator, args.out, progress=bar, **carry):
+            for path in paths:
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
 
 
@@ -508,6 +530,7 @@ def _cmd_reproduce(args):
             overwrite=args.overwrite,
             init_image=args.init_image,
         )
+    from ..edit.carry import carry_note
     from ..edit.lock import lock_note
     from ..metadata import read_metadata
 
@@ -515,5 +538,6 @@ def _cmd_reproduce(args):
     other = "another model, device, dtype, torch thread count or kind of machine (other kernels round differently)"
     why = f"it was drawn in a batch of {batch['images']}, which runs other kernels" if batch else other
     state = "identical pixels" if identical else f"pixels differ: {why}"
-    echo(f"wrote {path} ({state}{lock_note(read_metadata(path))})")
+    record = read_metadata(path)
+    echo(f"wrote {path} ({state}{lock_note(record)}{carry_note(record)})")
     return 0

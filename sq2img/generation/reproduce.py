@@ -255,19 +255,32 @@ def _recorded_loras(record, override, image_path):
     return loras
 
 
-def _relocked(generator, record, controls, regions, locked):
+def _relocked(generator, record, controls, regions, locked, carried=None):
     """A region-locked edit step made again (``locked`` from :func:`sq2img.edit.lock.locked_start`): its
-    region redrawn over the previous image, or for an unchanged step that image itself."""
+    region redrawn over the previous image, or for an unchanged step that image itself. A carried step
+    (``carried`` from :func:`sq2img.edit.carry.recorded_layer`) pastes its layer first, as it was made."""
+    from PIL import Image
+
+    from ..edit.lock import regenerate
+
+    if locked is None:  # a carried view: everything it did not carry was drawn, over nothing
+        layer = carried[0]
+        locked = ("locked", Image.new("RGB", layer.shape[1::-1]), np.ones(layer.shape[:2], bool), [])
+        feather_px = 0
+    else:
+        feather_px = record.region_lock["feather_px"]
     mode, previous, region, _ = locked
     if mode == "unchanged":
         return attach_metadata(previous.copy(), record.to_json())
-    from ..edit.lock import regenerate
-
     pictures = {condition: control for condition, (control, _) in controls.items()}
-    sampling = record.sampling()
-    feather_px = record.region_lock["feather_px"]
+    carry = {}
+    if carried is not None:  # the mask is 0 on the carried pixels: the step's region is both
+        layer = carried[0]
+        region = region | (layer[..., 3] > 0)
+        carry = {"layers": [layer], "carry_strength": record.carry["strength"]}
+    sampling, units = record.sampling(), record.units()
     return regenerate(
-        generator, [previous], pictures, region, sampling, units=record.units(), feather_px=feather_px, regions=regions
+        generator, [previous], pictures, region, sampling, units=units, feather_px=feather_px, regions=regions, **carry
     )[0]
 
 
@@ -351,9 +364,11 @@ def reproduce(
     _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record.model
+    from ..edit.carry import recorded_layer
     from ..edit.lock import locked_start
 
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
+    carried = recorded_layer(record, image_path)  # a carried image needs its sources and layer beside it
     generator = None
     if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
         base = _recorded_model(
@@ -394,14 +409,14 @@ def reproduce(
         )
         generator = load_generator(spec, progress=progress)
     with output_folder(out_dir):
-        if locked is None:
+        if locked is None and carried is None:
             from ..views import View, draw
 
             job = recorded_job(record, generator, image_path, init_path)
             given = {condition: control for condition, (control, _) in controls.items()}
             (image,) = draw(View(job, None, given, {}, regions), generator)
         else:
-            image = _relocked(generator, record, controls, regions, locked)
+            image = _relocked(generator, record, controls, regions, locked, carried)
         fresh = ImageRecord.of(json.loads(image.info[METADATA_KEY])) if generator is not None else record
         source = str(image_path.resolve()) if record_paths else image_path.name
         copy = dataclasses.replace(record, model=fresh.model, controlnets=fresh.controlnets)
@@ -412,7 +427,8 @@ def reproduce(
                 save_image(control, outputs[condition])
             elif outputs[condition].resolve() != path.resolve():
                 atomic_write_bytes(outputs[condition], path.read_bytes())
-        copies = {path.name: path for path in (locked[3] if locked else ())}  # a locked step's previous image, mask
+        files = [*(locked[3] if locked else ()), *(carried[1] if carried else ())]
+        copies = {path.name: path for path in files}  # a locked step's previous image, mask; a carried one's layer
         if init_path is not None and record.init_image.get("file"):
             copies[record.init_image["file"]] = init_path
         for name, path in copies.items():  # beside the copy too, so that it reproduces as well
