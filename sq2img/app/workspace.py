@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..generation.options import DEFAULTS
+from ..generation.options import DEFAULTS, ModelSpec, SamplingOptions, units_for
 from ..generation.samplers import DEFAULT_SAMPLER
 from .state import AppState, selector
 
@@ -160,24 +160,16 @@ class Workspace:
         Folder whose ``*.sq.json`` files the page offers as examples.
     out : path
         The only folder the app writes (one subfolder per page session).
-    model, controlnets, device, dtype, cpu_offload, offline
-        As :func:`sq2img.generation.load_generator` (``controlnets``: condition -> id or folder).
+    models : ModelSpec, optional
+        The base model, the ControlNet of each condition that has one chosen (others: the
+        family's default), LoRAs, device, dtype, offload (:class:`~sq2img.generation.options.ModelSpec`).
+        A render uses the spec's ControlNets of its conditions.
     gl : str or None
         The renderer's backend (:class:`sq2img.render.Renderer`).
     """
 
     def __init__(
-        self,
-        scenes,
-        out,
-        model=None,
-        controlnets=None,
-        device="auto",
-        dtype="auto",
-        cpu_offload=False,
-        offline=None,
-        gl=None,
-        keep_hours=KEEP_HOURS,
+        self, scenes, out, models: ModelSpec | None = None, gl: str | None = None, keep_hours: float = KEEP_HOURS
     ):
         from ..limits import check_number
 
@@ -185,8 +177,8 @@ class Workspace:
         self._pruned = 0.0  # monotonic time of the last look for old sessions
         self.scenes = Path(scenes).resolve()
         self.out = Path(out).resolve()
-        self.model, self.controlnets = model, dict(controlnets or {})
-        self.device, self.dtype, self.cpu_offload, self.offline, self.gl = device, dtype, cpu_offload, offline, gl
+        self.models = models or ModelSpec()
+        self.gl = gl
         self._renderer = None
         # GL contexts belong to a thread: every render runs in this one thread, one at a time
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
@@ -200,6 +192,12 @@ class Workspace:
         self._running_lock = threading.Lock()
 
     # -- files -------------------------------------------------------------------------------
+    def conditions(self):
+        """The conditions the page offers: depth (its default ControlNet) and those given a ControlNet."""
+        from ..conditions import CONDITIONS
+
+        return [c for c in CONDITIONS if c == "depth" or self.models.controlnets.get(c)]
+
     def examples(self):
         """The scene files offered, by file name."""
         if not self.scenes.is_dir():
@@ -429,16 +427,16 @@ class Workspace:
         return thread
 
     def _generator(self, job=None):
-        """The process-wide generator of ``job`` (:func:`sq2img.views.job_generator`); None: the depth one."""
+        """The process-wide generator of ``job`` (placed as :attr:`models` says); None: the depth one."""
         from ..generation import load_generator
-        from ..views import job_generator
 
-        options = (self.device, self.dtype, self.cpu_offload, self.offline)
+        models = self.models
+        if job is None:
+            spec = models.replace(controlnets={"depth": models.controlnets.get("depth")})
+        else:
+            spec = job.model_spec(models.device, models.dtype, models.cpu_offload, models.offline)
         with self._loading:
-            if job is None:
-                self.generator = load_generator(self.model, {"depth": self.controlnets.get("depth")}, *options, False)
-            else:
-                self.generator = job_generator(job, *options, progress=False)
+            self.generator = load_generator(spec, progress=False)
         return self.generator
 
     def start_render(self, state, view, settings, token, client=None):
@@ -508,20 +506,24 @@ class Workspace:
         prompt = settings.prompt.strip() or scene.prompt
         if not prompt:
             raise Sq2imgError("no prompt: write what to draw in the prompt box")
-        from ..generation import check_options, round_size
+        from ..generation import round_size
         from ..generation.img2img import denoising_steps
-        from ..limits import check_seed
+        from ..views import job_fields
 
-        check_options(
-            settings.steps,
-            settings.guidance_scale,
-            conditions,
-            settings.control_start,
-            settings.control_end,
-            settings.num_images,
+        sampling = SamplingOptions(
+            prompt=prompt,
+            negative_prompt=settings.negative_prompt,
+            style=settings.style or None,
+            seed=seed,
+            steps=settings.steps,
+            guidance_scale=settings.guidance_scale,
+            sampler=settings.sampler,
+            num_images=settings.num_images,
+            init_image=settings.init_image or None,
+            strength=settings.strength if settings.init_image else None,
         )
-        check_seed(seed, settings.num_images)
-        missing = [c for c in conditions if c != "depth" and not self.controlnets.get(c)]
+        units = units_for(conditions, conditions, settings.control_start, settings.control_end)
+        missing = [c for c in conditions if c not in self.conditions()]
         if missing:
             hint = f"start the app with --controlnet-{missing[0]}"
             raise Sq2imgError(f"no ControlNet for {missing[0]!r} was loaded: {hint}")
@@ -531,25 +533,8 @@ class Workspace:
             get_style(settings.style)
         camera = camera.with_size(*round_size(camera.width, camera.height))
         save_scene(scene, scene_file)
-        (job,) = view_jobs(
-            scene_file,
-            [(name, camera)],
-            prompt=prompt,
-            negative_prompt=settings.negative_prompt,
-            style=settings.style or None,
-            seed=seed,
-            steps=int(settings.steps),
-            guidance_scale=float(settings.guidance_scale),
-            conditions=conditions,
-            controlnets={c: self.controlnets[c] for c in conditions if self.controlnets.get(c)},
-            model=self.model,
-            sampler=settings.sampler,
-            num_images=settings.num_images,
-            control_start=settings.control_start,
-            control_end=settings.control_end,
-            init_image=settings.init_image,
-            strength=settings.strength if settings.init_image else None,
-        )
+        models = self.models.replace(controlnets={c: self.models.controlnets.get(c) for c in conditions})
+        (job,) = view_jobs(scene_file, [(name, camera)], **job_fields(models, units, sampling))
         progress = progress or RenderProgress()
         with self._turn(progress):
             progress.phase = "loading the model"
@@ -620,8 +605,8 @@ class Workspace:
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job)
         view_files.extra["edit"].update(step=1, name=step.name, commands=list(state.lines), lock=True)
-        images, record, region = _generate_step(
-            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, progress
+        images, record, region, _ = _generate_step(
+            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, progress=progress
         )
         if record["mode"] == "locked":
             from PIL import Image
