@@ -30,7 +30,8 @@ def build(workspace, scene_name=None):
     """The page (a ``gr.Blocks``) over ``workspace``; ``scene_name`` (one of its examples) is loaded on open."""
     import gradio as gr
 
-    from ..conditions import CONDITIONS
+    from ..generation.options import SamplingOptions
+    from ..generation.samplers import SAMPLERS
     from ..styles import load_styles
 
     try:
@@ -134,19 +135,30 @@ def build(workspace, scene_name=None):
                     stop_button = gr.Button("Stop", variant="stop", elem_id="stop", scale=1)
                 render_status = _status_line("render_status")
                 gallery = gr.Gallery(label="images", elem_id="gallery", columns=3, height=340)
+                send_button = gr.Button("Send the picked image to input (img2img)", elem_id="send", size="sm")
                 with gr.Accordion("render settings", open=False, elem_id="settings"):
                     negative = gr.Textbox(label="negative prompt")
                     style = gr.Dropdown(styles, value="(none)", label="style preset")
                     with gr.Row():
                         random_seed = gr.Checkbox(True, label="random seed")
-                        seed = gr.Number(0, label="seed", precision=0, elem_id="seed")
+                        seed = gr.Number(0, label="seed", elem_id="seed")  # 1.5 is refused, not rounded
                     with gr.Row():
-                        steps = gr.Slider(1, 100, value=20, step=1, label="steps", elem_id="steps")
+                        steps = gr.Number(SamplingOptions.steps, label="steps", elem_id="steps")
+                        images = gr.Number(1, label="images", elem_id="num_images")
                         guidance = gr.Slider(0, 20, value=7.5, step=0.5, label="guidance scale")
-                    conditions = gr.CheckboxGroup(
-                        list(CONDITIONS), value=["depth"], label="conditions", elem_id="conditions"
-                    )
-                    scales = [gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} scale") for name in CONDITIONS]
+                    with gr.Row():
+                        sampler = gr.Dropdown([SAMPLERS[key][0] for key in SAMPLERS], value="UniPC", label="sampler")
+                    offered = workspace.conditions()  # only conditions with a ControlNet loaded
+                    conditions = gr.CheckboxGroup(offered, value=["depth"], label="conditions", elem_id="conditions")
+                    scales = [gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} strength") for name in offered]
+                    with gr.Row():
+                        control_start = gr.Slider(0, 1, value=0.0, step=0.05, label="ControlNet start")
+                        control_end = gr.Slider(0, 1, value=1.0, step=0.05, label="ControlNet end")
+                    with gr.Row():
+                        init_image = gr.Image(
+                            label="init image (img2img; empty: from noise)", type="filepath", elem_id="init_image"
+                        )
+                        strength = gr.Slider(0.05, 1, value=0.75, step=0.05, label="init image strength")
                     lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
                 with gr.Accordion("metadata of the latest image", open=False):
                     metadata = gr.Code(language="json", interactive=False, show_label=False)
@@ -269,7 +281,8 @@ def build(workspace, scene_name=None):
             """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
             view_values, values = values[: len(view_inputs)], values[len(view_inputs) :]
             text, negative_text, preset, is_random, seed_value, step_count, cfg, chosen, locked = values[:9]
-            unit_scales = dict(zip(CONDITIONS, values[9:], strict=True))
+            picked_sampler, image_count, start, end, init, init_strength = values[9:15]
+            unit_scales = dict(zip(offered, values[15:], strict=True))
             session = session or workspace.new_token()
             try:
                 settings = RenderSettings(
@@ -279,8 +292,14 @@ def build(workspace, scene_name=None):
                     seed=None if is_random else _whole(seed_value, "seed"),
                     steps=_whole(step_count, "steps"),
                     guidance_scale=float(cfg),
-                    conditions={name: float(unit_scales[name]) for name in CONDITIONS if name in (chosen or [])},
+                    conditions={name: float(unit_scales[name]) for name in offered if name in (chosen or [])},
                     lock=bool(locked),
+                    sampler=picked_sampler or "UniPC",
+                    num_images=_whole(image_count, "images"),
+                    control_start=float(start),
+                    control_end=float(end),
+                    init_image=init or None,
+                    strength=float(init_strength) if init else None,
                 )
                 client = getattr(request, "session_hash", None)
                 running, progress = workspace.start_render(app, view_of(view_values), settings, session, client)
@@ -329,12 +348,33 @@ def build(workspace, scene_name=None):
                 guidance,
                 conditions,
                 lock,
+                sampler,
+                images,
+                control_start,
+                control_end,
+                init_image,
+                strength,
                 *scales,
             ],
             outputs=[token, gallery_items, gallery, metadata, seed, render_status],
             show_progress="hidden",  # the status line says the step; the gallery stays usable
             concurrency_limit=None,  # the workspace draws one render at a time; the others wait, stoppable
         )
+
+        chosen_image = gr.State(None)
+
+        def picked_image(event: gr.SelectData):
+            value = event.value
+            return (value.get("image") or {}).get("path") if isinstance(value, dict) else None
+
+        gallery.select(picked_image, outputs=[chosen_image])
+
+        def send(path):
+            if not path:
+                return gr.skip(), "pick an image in the gallery first"
+            return path, "the picked image is the init image (render settings)"
+
+        send_button.click(send, inputs=[chosen_image], outputs=[init_image, render_status])
 
         def stop(session):
             return "stopping..." if workspace.stop(session) else gr.skip()

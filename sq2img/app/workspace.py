@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..generation.options import DEFAULTS, ModelSpec, SamplingOptions, units_for
-from ..generation.samplers import DEFAULT_SAMPLER
+from ..generation.options import ControlUnit, ModelSpec, SamplingOptions, units_for
 from .state import AppState, selector
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
@@ -117,14 +116,14 @@ class RenderSettings:
     negative_prompt: str = ""
     style: str | None = None
     seed: int | None = None  # None: a random one, shown after the render
-    steps: int = DEFAULTS["steps"]
-    guidance_scale: float = DEFAULTS["guidance_scale"]
+    steps: int = SamplingOptions.steps
+    guidance_scale: float = SamplingOptions.guidance_scale
     conditions: dict = field(default_factory=lambda: {"depth": 1.0})  # condition -> ControlNet strength
     lock: bool = False
-    sampler: str = DEFAULT_SAMPLER
-    num_images: int = DEFAULTS["num_images"]
-    control_start: float = DEFAULTS["control_start"]  # the window of every unit (one per job)
-    control_end: float = DEFAULTS["control_end"]
+    sampler: str = SamplingOptions.sampler
+    num_images: int = SamplingOptions.num_images
+    control_start: float = ControlUnit.start  # the window of every unit (one per job)
+    control_end: float = ControlUnit.end
     init_image: str | None = None  # a file to start from (img2img)
     strength: float | None = None  # its denoising strength (None: the default)
 
