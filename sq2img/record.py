@@ -81,7 +81,9 @@ class ImageRecord:
     init_image : dict or None
         The img2img start (``file``, ``sha256``, ``image_sha256``, size).
     edit : dict or None
-        An edit step's ``step``, ``name``, ``commands``, ``lock`` and ``region_lock``.
+        An edit step's ``step``, ``name``, ``commands``, ``lock`` and ``region_lock``; an app render's
+        ``app``, ``base`` and ``base_sha256`` (the loaded scene), ``script`` (the ``.sqe`` text),
+        ``commands``, ``scene`` and ``scene_sha256`` (the drawn ``<scene>_edited.sq.json``).
     carry : dict or None
         What a carried image kept of earlier images (:mod:`sq2img.edit.carry`): ``layers``,
         ``sources`` and their hashes, ``strength``, ``carried_fraction``.
