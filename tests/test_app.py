@@ -313,3 +313,16 @@ def test_a_session_is_restored_from_its_folder_and_old_ones_are_removed(workspac
         os.utime(path, (old, old))
     os.utime(image, None)  # used an hour ago or now: kept
     assert workspace.remove_old_sessions() == ["fedcba9876543210"] and (workspace.out / TOKEN).is_dir()
+
+
+def test_an_edited_render_records_its_script_and_the_downloaded_scene(tiny_workspace, corner):
+    from sq2img.metadata import file_sha256
+
+    moved = edits.move(corner, "plant", 0.3, 0.0, 0.4)
+    (image,), metadata, _ = tiny_workspace.render(
+        moved, TINY_VIEW, RenderSettings(prompt="a corner", steps=2, seed=1), TOKEN
+    )
+    _, edited = tiny_workspace.downloads(moved, TOKEN)
+    assert edited.name == "corner_edited.sq.json" == metadata["scene"]["file"] == metadata["edit"]["scene"]
+    assert metadata["scene"]["sha256"] == metadata["edit"]["scene_sha256"] == file_sha256(edited)
+    assert metadata["edit"]["script"] == moved.script and metadata["edit"]["base"] == "corner.sq.json"
