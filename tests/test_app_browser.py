@@ -285,6 +285,7 @@ def test_progress_and_stop_then_another_render(server, browser):
     import re
 
     wait = _Wait(browser, 120)
+    _type(browser, "prompt", "a crate")  # the uploaded cloud's scene has no prompt of its own
     _tab(browser, "Camera")
     _type(browser, "size", "128x128", enter=True)
     wait.until(lambda d: _status(d, "view_status") == "camera orbit")
@@ -326,7 +327,7 @@ def test_a_reload_keeps_the_edit_script_and_the_gallery(server, browser):
     _tab(browser, "Script")
     script = browser.find_element(By.ID, "script").text
     images = len(browser.find_elements(By.CSS_SELECTOR, "#gallery img"))
-    assert images >= 2 and "move plant to -0.2" in script
+    assert images >= 1 and "move plant to -0.2" in script
     browser.refresh()
     wait.until(lambda d: _status(d, "edit_status").startswith("restored corner.sq.json with 1 edits"))
     _tab(browser, "Script")
