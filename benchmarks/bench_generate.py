@@ -27,9 +27,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from tests.conftest import (  # noqa: E402  (sets HF_HUB_OFFLINE=1)
-    _write_tiny_tokenizer,
     build_tiny_pipeline,
     save_sd_with_controlnet,
+    write_char_tokenizer,
 )
 
 
@@ -157,7 +157,7 @@ def build_full_size_pipeline(root):
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
     torch.manual_seed(0)
-    _write_tiny_tokenizer(root / "vocab")  # token ids only; the text encoder keeps CLIP's full vocabulary size
+    write_char_tokenizer(root / "vocab")  # token ids only; the text encoder keeps CLIP's full vocabulary size
     cross = ("CrossAttnDownBlock2D",) * 3
     unet = UNet2DConditionModel(
         sample_size=64,

@@ -22,6 +22,10 @@ class Sq2imgWarning(UserWarning):
     """Something the user may want to fix that does not stop the work (one line, e.g. unknown seg labels)."""
 
 
+class DemoModelWarning(Sq2imgWarning):
+    """An image drawn by sq2img's demo model (random weights): said for every image, never folded into one."""
+
+
 def reason(exc, length=160):
     """The first line of ``exc``'s message, at most ``length`` characters (its type's name when it has none),
     to quote a library's error inside a one-line message."""

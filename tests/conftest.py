@@ -2,13 +2,13 @@
 
 ``tiny_pipeline_dir`` (session-scoped) is a folder holding ``model/`` (a StableDiffusionPipeline
 saved with ``save_pretrained``), ``controlnet/`` and ``controlnet_seg/`` (two different random
-ControlNetModels, for one or two units), all safetensors. Pass
+ControlNetModels, for one or two units), all safetensors: sq2img's demo model
+(:func:`sq2img.generation.demo_model.build_demo_model`, ``sq2img demo-model DIR``). Pass
 them as ``--model DIR/model --controlnet DIR/controlnet``; ``tiny_pipeline_args`` is that argv list.
 The models are random and a few hundred kilobytes, so a 64x64 image in 2 steps takes well under a
 second on a CPU.
 """
 
-import json
 import os
 
 # Before anything imports huggingface_hub, which reads this once.
@@ -17,108 +17,10 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-TINY_VOCAB_CHARACTERS = [chr(code) for code in range(33, 127)]
-
-
-def _write_tiny_tokenizer(folder):
-    """A character-level CLIP tokenizer: printable ASCII with and without the end-of-word mark, no merges."""
-    vocab = {"<|startoftext|>": 0, "<|endoftext|>": 1}
-    for suffix in ("", "</w>"):
-        for character in TINY_VOCAB_CHARACTERS:
-            vocab[character + suffix] = len(vocab)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "vocab.json").write_text(json.dumps(vocab))
-    (folder / "merges.txt").write_text("#version: 0.2\n")
-    (folder / "tokenizer_config.json").write_text(json.dumps({"model_max_length": 77}))
-    return len(vocab)
-
-
-def build_tiny_pipeline(root):
-    """Write a random tiny SD pipeline to ``root/model`` and a matching ControlNet to ``root/controlnet``.
-
-    Configs follow diffusers' own ControlNet pipeline tests (get_dummy_components), shrunk further.
-    Returns ``root``.
-    """
-    import torch
-    from diffusers import AutoencoderKL, UNet2DConditionModel
-    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
-
-    torch.manual_seed(0)
-    vocab_size = _write_tiny_tokenizer(root / "vocab")
-    tokenizer = CLIPTokenizer.from_pretrained(root / "vocab")
-    text_encoder = CLIPTextModel(
-        CLIPTextConfig(
-            bos_token_id=0,
-            eos_token_id=1,
-            pad_token_id=1,
-            hidden_size=32,
-            intermediate_size=37,
-            num_attention_heads=4,
-            num_hidden_layers=2,
-            vocab_size=vocab_size,
-            max_position_embeddings=77,
-        )
-    )
-    unet = UNet2DConditionModel(
-        block_out_channels=(4, 8),
-        layers_per_block=1,
-        sample_size=32,
-        in_channels=4,
-        out_channels=4,
-        down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
-        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
-        cross_attention_dim=32,
-        attention_head_dim=2,
-        norm_num_groups=1,
-    )
-    controlnet = random_controlnet(unet)
-    vae = AutoencoderKL(
-        block_out_channels=[4, 8],
-        in_channels=3,
-        out_channels=3,
-        down_block_types=["DownEncoderBlock2D", "DownEncoderBlock2D"],
-        up_block_types=["UpDecoderBlock2D", "UpDecoderBlock2D"],
-        latent_channels=4,
-        norm_num_groups=2,
-    )
-    save_sd_with_controlnet(root, vae, text_encoder, tokenizer, unet, controlnet)
-    random_controlnet(unet, seed=1).save_pretrained(root / "controlnet_seg", safe_serialization=True)
-    return root
-
-
-def random_controlnet(unet, seed=None):
-    """A ControlNet for ``unet`` whose zero convolutions are random (so its control image matters)."""
-    import torch
-    from diffusers import ControlNetModel
-
-    if seed is not None:
-        torch.manual_seed(seed)
-    controlnet = ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(16, 32))
-    with torch.no_grad():  # zero convolutions start at 0 by design; random ones make the control image matter
-        zero_convs = [*controlnet.controlnet_down_blocks, controlnet.controlnet_mid_block]
-        for conv in [*zero_convs, controlnet.controlnet_cond_embedding.conv_out]:
-            torch.nn.init.normal_(conv.weight, std=0.3)
-    return controlnet
-
-
-def save_sd_with_controlnet(root, vae, text_encoder, tokenizer, unet, controlnet):
-    """Save an SD 1.5-style pipeline of these components (UniPC, no safety checker) to ``root/model``
-    and ``controlnet`` to ``root/controlnet``, both as safetensors; returns ``root``."""
-    from diffusers import StableDiffusionPipeline, UniPCMultistepScheduler
-
-    pipeline = StableDiffusionPipeline(
-        vae=vae,
-        text_encoder=text_encoder,
-        tokenizer=tokenizer,
-        unet=unet,
-        scheduler=UniPCMultistepScheduler(steps_offset=1),
-        safety_checker=None,
-        feature_extractor=None,
-        requires_safety_checker=False,
-    )
-    pipeline.save_pretrained(root / "model", safe_serialization=True)
-    controlnet.save_pretrained(root / "controlnet", safe_serialization=True)
-    return root
+# The tiny pipeline is the library's demo model (`sq2img demo-model`): the tests run what users can try.
+# Tests and benchmarks import build_tiny_pipeline and save_sd_with_controlnet from here.
+from sq2img.generation.demo_model import build_demo_model as build_tiny_pipeline  # noqa: E402, F401
+from sq2img.generation.demo_model import save_sd_with_controlnet, write_char_tokenizer  # noqa: E402, F401
 
 
 def build_tiny_sdxl_pipeline(root, second_width=32):
@@ -138,7 +40,7 @@ def build_tiny_sdxl_pipeline(root, second_width=32):
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTextModelWithProjection, CLIPTokenizer
 
     torch.manual_seed(0)
-    vocab_size = _write_tiny_tokenizer(root / "vocab")
+    vocab_size = write_char_tokenizer(root / "vocab")
     tokenizer = CLIPTokenizer.from_pretrained(root / "vocab")
     text = {"bos_token_id": 0, "eos_token_id": 1, "pad_token_id": 1, "intermediate_size": 37}
     text.update(num_attention_heads=4, num_hidden_layers=2, vocab_size=vocab_size, max_position_embeddings=77)
@@ -196,7 +98,7 @@ def assert_batch_close(batched, alone):
 @pytest.fixture(scope="session")
 def tiny_pipeline_dir(tmp_path_factory):
     """Folder with ``model/`` and ``controlnet/``: a tiny random SD 1.x-style pipeline (see module docstring)."""
-    return build_tiny_pipeline(tmp_path_factory.mktemp("tiny_pipeline"))
+    return build_tiny_pipeline(tmp_path_factory.mktemp("tiny_pipeline"), mark=False)  # no "draws noise" lines
 
 
 @pytest.fixture(scope="session")

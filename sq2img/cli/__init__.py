@@ -17,7 +17,7 @@ from .app import add_app_parser
 from .batch import add_batch_parser
 from .common import in_flags, library_noise
 from .edit import add_edit_parser
-from .generation import add_render_parser, add_reproduce_parser, add_styles_parser
+from .generation import add_demo_model_parser, add_render_parser, add_reproduce_parser, add_styles_parser
 from .scenes import (
     add_decompose_parser,
     add_depth_parser,
@@ -37,6 +37,7 @@ _PARSERS = (
     add_render_parser,
     add_styles_parser,
     add_reproduce_parser,
+    add_demo_model_parser,
     add_edit_parser,
     add_batch_parser,
     add_app_parser,
@@ -103,6 +104,21 @@ def main(argv=None):
     """Run the CLI; returns the exit status (0 ok, 2 user error)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_arguments(build_parser(argv), argv)
+    if not args.debug:
+        return _run(args)
+    previous = os.environ.get("SQ2IMG_DEBUG")
+    os.environ["SQ2IMG_DEBUG"] = "1"  # libraries' own progress bars show (sq2img.generation.models.DEBUG_ENV)
+    try:
+        return _run(args)
+    finally:
+        if previous is None:
+            os.environ.pop("SQ2IMG_DEBUG", None)
+        else:
+            os.environ["SQ2IMG_DEBUG"] = previous
+
+
+def _run(args):
+    """Run the parsed command: user errors as one line (exit 2), the traceback with ``--debug``."""
     try:
         with library_noise(args.debug):
             return args.func(args)

@@ -68,12 +68,13 @@ def add_depth_encoding_option(parser):
 
 
 class WarningLines:
-    """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once."""
+    """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once
+    (:class:`DemoModelWarning`: every time, one per image)."""
 
     def __enter__(self):
         import warnings
 
-        from ..errors import Sq2imgWarning
+        from ..errors import DemoModelWarning, Sq2imgWarning
 
         self._context = warnings.catch_warnings()
         self._context.__enter__()
@@ -83,7 +84,8 @@ class WarningLines:
         def show(message, category, *rest, **kwargs):
             if not issubclass(category, Sq2imgWarning):
                 previous(message, category, *rest, **kwargs)
-            elif str(message) not in shown:  # e.g. the same unknown labels in every view: said once
+            elif str(message) not in shown or issubclass(category, DemoModelWarning):  # e.g. the same unknown labels
+                # in every view: said once; but every image of the demo model says that it is noise
                 shown.add(str(message))
                 from tqdm import tqdm
 

@@ -429,6 +429,27 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
 
 
+def add_demo_model_parser(sub):
+    p = sub.add_parser(
+        "demo-model",
+        help="write a tiny random SD + ControlNet pipeline that runs every generation command offline (draws noise)",
+    )
+    p.add_argument("folder", help="a new folder: gets model/, controlnet/, controlnet_seg/ and a README")
+    p.set_defaults(func=_cmd_demo_model)
+
+
+def _cmd_demo_model(args):
+    from ..generation.demo_model import write_demo_model
+
+    folder, written = write_demo_model(args.folder)
+    state = "wrote" if written else "already there:"
+    echo(f"{state} {folder} (model/, controlnet/, controlnet_seg/: random weights, this model draws noise)")
+    flags = f"--model {folder / 'model'} --controlnet {folder / 'controlnet'}"
+    echo(f"try: sq2img render examples/living_room.sq.json {flags} --size 64x64 --steps 2 -o out/demo-offline")
+    echo(f"(or set SQ2IMG_MODEL={folder / 'model'} SQ2IMG_CONTROLNET={folder / 'controlnet'} for every command)")
+    return 0
+
+
 def add_styles_parser(sub):
     p = sub.add_parser("styles", help="list the prompt style presets (prompts/, or $SQ2IMG_PROMPTS)")
     p.add_argument("name", nargs="?", help="show this preset in full")

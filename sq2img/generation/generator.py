@@ -10,16 +10,18 @@ image (:mod:`sq2img.generation.img2img`).
 """
 
 import os
+import warnings
 from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
 
 from .. import __version__, limits
 from ..devices import resolve_placement
-from ..errors import Sq2imgError
+from ..errors import DemoModelWarning, Sq2imgError
 from ..metadata import attach_metadata, image_sha256
 from . import models
 from .controls import as_control_image, render_controls
+from .demo_model import DEMO_WARNING, is_demo_model
 from .img2img import DEFAULT_STRENGTH, InitImage, check_strength, denoising_steps, img2img_pipeline
 from .inpainting import inpaint_pipeline
 from .options import (
@@ -167,11 +169,11 @@ class Generator:
             self.controlnets,
             torch_dtype,
             self.offline,
-            progress,
             model_config,
             controlnet_config,
         )
         self.loras = load_loras(self.pipeline, loras, self.offline)
+        self.demo = any(is_demo_model(name) for name in (self.model, *self.controlnets.values()))
         self.scheduler_config = self.pipeline.scheduler.config  # what each call's sampler is built from
         if self.cpu_offload:
             self.pipeline.enable_model_cpu_offload(device=self.device)
@@ -475,6 +477,10 @@ class Generator:
                 for index, (image, call) in enumerate(zip(drawn, group, strict=True)):
                     batch = {"batch": {"images": len(group), "index": index}} if len(group) > 1 else {}
                     images.append(attach_metadata(image, {**call.record, **batch}))
+                    if self.demo:
+                        view = (call.record.get("camera") or {}).get("name")
+                        which = f"the {view} image of seed {call.seed}" if view else f"the image of seed {call.seed}"
+                        warnings.warn(f"{which}: {DEMO_WARNING}", DemoModelWarning, stacklevel=2)
         finally:
             if progress is None:
                 bar.close()

@@ -6,6 +6,7 @@ written by ``save_pretrained`` with safetensors weights; a ``.safetensors`` file
 checkpoint (:mod:`.checkpoints`). Errors name the model, where it was looked for and the way out.
 """
 
+import contextlib
 import json
 import os
 import re
@@ -84,6 +85,30 @@ def hub_reachable(timeout=HUB_PROBE_TIMEOUT):
 def is_local(name):
     """Whether ``name`` is an existing folder or file (so loading it needs no hub)."""
     return Path(str(name)).expanduser().exists()
+
+
+FILE_SUFFIXES = (".safetensors", ".ckpt", ".bin", ".pt", ".pth", ".json")
+
+
+def looks_like_path(name: object) -> bool:
+    """Whether ``name`` is meant as a local file or folder, not a hub id (``owner/name``).
+
+    A path starts with ``/``, ``./``, ``../`` or ``~``, ends with a weights suffix (``.safetensors``),
+    has more than one ``/`` or a Windows separator; ``owner/name`` stays a hub id, as on the Hub.
+    """
+    text = str(name)
+    return (
+        text in (".", "..")
+        or text.startswith(("/", "./", "../", "~", ".\\", "..\\"))
+        or text.lower().endswith(FILE_SUFFIXES)
+        or text.count("/") > 1
+        or (os.sep != "/" and os.sep in text)
+    )
+
+
+def missing_path(name: object, parameter: str) -> Sq2imgError:
+    """The one-line error for a local model path (:func:`looks_like_path`) that does not exist."""
+    return Sq2imgError(f"no such file or folder: {name} ({parameter}); check the path, or give a hub id (owner/name)")
 
 
 def local_files_only(offline=None, *names):
@@ -173,6 +198,8 @@ def read_model_config(name, filename, role="model", offline=None, condition=None
             )
     elif folder.exists():
         raise Sq2imgError(f"{folder}: {parameter} must be a diffusers folder or a hub id, not a file")
+    elif looks_like_path(name):
+        raise missing_path(name, parameter)
     else:
         from huggingface_hub import hf_hub_download
 
@@ -500,9 +527,7 @@ def load_controlnet(controlnet, torch_dtype, offline, condition="depth", config=
         raise load_error("controlnet", controlnet, exc, offline, condition) from exc
 
 
-def load_pipeline(
-    model, family, controlnets, torch_dtype, offline, progress=True, model_config=None, controlnet_config=None
-):
+def load_pipeline(model, family, controlnets, torch_dtype, offline, model_config=None, controlnet_config=None):
     """The ControlNet pipeline of ``family`` (SD or SDXL) for ``model`` and ``controlnets``, UniPC scheduler.
 
     ``controlnets`` maps conditions to ids, folders or single files: one gives a plain
@@ -511,19 +536,47 @@ def load_pipeline(
     goes through ``from_single_file`` with its config source (``model_config``, else inferred);
     in fp16, folders and hub ids with fp16 files load those (:func:`weights_variant`). Loaded on
     the CPU in ``torch_dtype``; the caller moves it to its device.
+    The libraries' own loading bars are hidden (:func:`component_bars_hidden`).
     """
+    with component_bars_hidden():
+        return _load_pipeline(model, family, controlnets, torch_dtype, offline, model_config, controlnet_config)
+
+
+DEBUG_ENV = "SQ2IMG_DEBUG"  # set by the CLI's --debug: libraries' own progress bars show too
+
+
+@contextlib.contextmanager
+def component_bars_hidden():
+    """diffusers' and transformers' own bars ("Loading pipeline components", shards) hidden in the block.
+
+    sq2img's bars cover the work; with ``$SQ2IMG_DEBUG`` set (``--debug``) they show. The
+    libraries' previous setting is restored afterwards.
+    """
+    from diffusers.utils import logging as diffusers_logging
+    from transformers.utils import logging as transformers_logging
+
+    if os.environ.get(DEBUG_ENV):
+        yield
+        return
+    shown = [(lib, lib.is_progress_bar_enabled()) for lib in (diffusers_logging, transformers_logging)]
+    for lib, _ in shown:
+        lib.disable_progress_bar()
+    try:
+        yield
+    finally:
+        for lib, enabled in shown:
+            if enabled:
+                lib.enable_progress_bar()
+
+
+def _load_pipeline(model, family, controlnets, torch_dtype, offline, model_config, controlnet_config):
+    """:func:`load_pipeline`'s loading, its libraries' bars hidden."""
     from diffusers import (
         StableDiffusionControlNetPipeline,
         StableDiffusionXLControlNetPipeline,
         UniPCMultistepScheduler,
     )
 
-    if not progress:
-        from diffusers.utils import logging as diffusers_logging
-        from transformers.utils import logging as transformers_logging
-
-        diffusers_logging.disable_progress_bar()
-        transformers_logging.disable_progress_bar()
     pipeline_class = StableDiffusionXLControlNetPipeline if family == "sdxl" else StableDiffusionControlNetPipeline
     loaded = [
         load_controlnet(controlnet, torch_dtype, offline, condition, controlnet_config)
