@@ -18,6 +18,35 @@ class ModelUnavailable(Sq2imgError):
     """A model that is neither a local folder nor obtainable from the Hugging Face hub."""
 
 
+class Problems(Sq2imgError):
+    """Every problem one check found, one line each (``problems``): the CLI prints them all, exit 2."""
+
+    def __init__(self, problems):
+        self.problems = list(problems)
+        more = f" (and {len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
+        super().__init__(self.problems[0] + more)
+
+
+def gather(problems, check, *args, **kwargs):
+    """``check(*args, **kwargs)``, or None with its :class:`Sq2imgError` lines added to ``problems`` (a list).
+
+    So that one run reports every problem of a command's inputs instead of the first.
+    """
+    try:
+        return check(*args, **kwargs)
+    except Problems as exc:
+        problems.extend(exc.problems)
+    except Sq2imgError as exc:
+        problems.append(str(exc))
+    return None
+
+
+def raise_problems(problems):
+    """Raise :class:`Problems` of ``problems`` when there are any (a lone one as itself, one line)."""
+    if problems:
+        raise Problems(problems)
+
+
 class Sq2imgWarning(UserWarning):
     """Something the user may want to fix that does not stop the work (one line, e.g. unknown seg labels)."""
 

@@ -89,6 +89,14 @@ def test_reproduce_regenerates_identical_pixels(render, capsys):
     assert read_metadata(again)["options"] == read_metadata(out / "living_room_front_seed9.png")["options"]
 
 
+def test_reproduce_asks_for_every_unrecorded_model_in_one_run(render, capsys):
+    _, out = render("--camera", "front", "--seed", "9")  # local folders recorded by name only
+    status = main(["reproduce", str(out / "living_room_front_seed9.png"), "-o", str(out.parent / "again"), "-q"])
+    lines = capsys.readouterr().err.splitlines()
+    assert status == 2 and len(lines) == 2 and not (out.parent / "again").exists()
+    assert "set --model to it" in lines[0] and "set --controlnet to it" in lines[1]
+
+
 def test_style_preset_text_reaches_the_prompt(render):
     _, out = render("--camera", "front", "--prompt", "a lounge", "--style", "industrial")
     record = read_metadata(out / "living_room_front_seed1234.png")
@@ -103,14 +111,23 @@ def test_unknown_style_is_a_one_line_error(render, capsys):
     assert "did you mean 'industrial'" in capsys.readouterr().err
 
 
-def test_offline_missing_model_writes_control_then_exits_2(render, capsys):
+def test_offline_missing_model_exits_2_before_writing_anything(render, capsys):
     status, out = render("--camera", "front", "--offline", model=("--model", "sq2img-tests/not-downloaded"))
     error = capsys.readouterr().err
     assert status == 2
     assert error.count("\n") == 1 and error.startswith("sq2img: error: model 'sq2img-tests/not-downloaded'")
     assert generate.hub_cache_folder() in error and "go online once" in error and "set --model to a local" in error
-    assert any("control" in p.name for p in out.iterdir()) and any("depth" in p.name for p in out.iterdir())
-    assert not list(out.glob("*_seed*.png"))
+    assert not out.exists()  # checked before the control images: `sq2img depth` writes those without weights
+
+
+def test_every_model_problem_in_one_run(render, tiny_pipeline_dir, capsys):
+    missing = ("--model", "./no-model", "--controlnet", "sq2img-tests/no-controlnet", "--lora", "sq2img-tests/no-lora")
+    status, out = render("--offline", "--steps", "0", model=missing)
+    lines = capsys.readouterr().err.splitlines()
+    assert status == 2 and not out.exists()
+    for words in ("--steps", "no such file or folder: ./no-model", "'sq2img-tests/no-controlnet'", "no-lora"):
+        assert sum(words in line for line in lines) == 1, (words, lines)
+    assert all(line.startswith("sq2img: error: ") for line in lines) and len(lines) == 4
 
 
 def test_camera_size_is_rounded_to_a_multiple_of_8(tiny_pipeline_args, tmp_path):

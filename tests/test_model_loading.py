@@ -159,7 +159,7 @@ def test_offline_single_file_without_its_config_names_the_config_and_the_flag(re
     assert status == 2 and "\n" not in error
     assert "model.safetensors" in error and "'stable-diffusion-v1-5/stable-diffusion-v1-5'" in error
     assert "--model-config" in error and "downloads are off" in error
-    assert (tmp_path / "out" / "living_room_front_control.png").is_file()  # control images are still written
+    assert not (tmp_path / "out").exists()  # checked before any control image is written
 
 
 def test_single_file_dispatch_by_the_files_tensors(files, tmp_path):
@@ -298,7 +298,7 @@ def test_fp16_loads_the_fp16_files_where_there_are_some(tiny_pipeline_dir, tmp_p
     assert models.weights_variant(controlnet, torch.float16) is None  # no fp16 files: the full ones, cast
     original = UNet2DConditionModel.from_pretrained(tiny_pipeline_dir / "model" / "unet").conv_in.weight
     for dtype, shift in ((torch.float16, 1.0), (torch.float32, 0.0)):
-        pipeline = models.load_pipeline(folder, "sd", {"depth": controlnet}, dtype, offline=True, progress=False)
+        pipeline = models.load_pipeline(folder, "sd", {"depth": controlnet}, dtype, offline=True)
         assert pipeline.unet.dtype == dtype and isinstance(pipeline.controlnet, ControlNetModel)
         loaded = pipeline.unet.conv_in.weight.float()
         assert torch.allclose(loaded, original + shift, atol=1e-2)

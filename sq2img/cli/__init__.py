@@ -11,11 +11,11 @@ import os
 import sys
 
 from .. import __version__
-from ..errors import Sq2imgError
+from ..errors import Problems, Sq2imgError
 from ..text import terminal_safe
 from .app import add_app_parser
 from .batch import add_batch_parser
-from .common import in_flags, library_noise
+from .common import add_console_options, in_flags, library_noise
 from .edit import add_edit_parser
 from .generation import add_demo_model_parser, add_render_parser, add_reproduce_parser, add_styles_parser
 from .scenes import (
@@ -75,8 +75,7 @@ def build_parser(argv=None):
     for add in _PARSERS:
         if chosen not in commands or _command_of(add) == chosen:
             add(sub)
-    for command in sub.choices.values():  # --debug also after the command; SUPPRESS keeps the global value
-        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    add_console_options(parser, sub.choices.values())  # -q and --debug before or after the command
     return parser
 
 
@@ -125,7 +124,8 @@ def _run(args):
     except Sq2imgError as exc:
         if args.debug:
             raise
-        print(f"sq2img: error: {terminal_safe(in_flags(str(exc)))}", file=sys.stderr)
+        for line in exc.problems if isinstance(exc, Problems) else [str(exc)]:  # every problem, a line each
+            print(f"sq2img: error: {terminal_safe(in_flags(line))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sq2img: interrupted", file=sys.stderr)

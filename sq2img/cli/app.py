@@ -3,7 +3,7 @@
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from .common import add_gl_option, echo
+from .common import add_gl_option, apply_threads, echo
 
 INSTALL_HINT = "the app needs Gradio: pip install 'sq2img[app]' (in a checkout: pip install -e '.[app]')"
 
@@ -37,6 +37,7 @@ def _cmd_app(args):
 
     if importlib.util.find_spec("gradio") is None:
         raise Sq2imgError(INSTALL_HINT)
+    apply_threads(args)
     if args.port is not None and not 1 <= args.port <= 65535:
         raise Sq2imgError(f"--port {args.port}: give a port from 1 to 65535")
     scene_name = None

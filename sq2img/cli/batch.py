@@ -3,7 +3,7 @@
 import sys
 
 from ..text import terminal_safe
-from .common import WarningLines, add_gl_option, echo
+from .common import WarningLines, add_gl_option, add_threads_option, echo
 
 
 def add_batch_parser(sub):
@@ -25,12 +25,7 @@ def add_batch_parser(sub):
     p.add_argument(
         "--ray-address", metavar="ADDR", help="ray: an existing cluster, auto or HOST:6379 (default: start one here)"
     )
-    p.add_argument(
-        "--threads",
-        type=int,
-        default=1,
-        help="torch threads per worker of either engine (default 1; CPU pixels depend on it)",
-    )
+    add_threads_option(p, default=1, default_text="1 per worker of either engine; CPU pixels depend on it")
     p.add_argument(
         "--batch-size",
         type=int,

@@ -3,6 +3,7 @@
 import contextlib
 import sys
 
+from ..errors import Sq2imgError
 from ..text import terminal_safe
 
 # Library parameters and the flags that set them, so library errors name the flag the user typed.
@@ -14,6 +15,55 @@ FLAGS = {
 
 def echo(*parts):
     print(*(terminal_safe(part) for part in parts), flush=True)
+
+
+# -- console options shared by every command -----------------------------------------------------
+GENERATION_THREADS = (
+    "$SQ2IMG_THREADS, else torch's own: one per core; CPU pixels depend on it, and on a busy machine 1 is far faster"
+)
+
+
+def add_threads_option(p, default=None, default_text=GENERATION_THREADS):
+    """``--threads N``: torch CPU threads, the same option on every command that runs torch."""
+    p.add_argument(
+        "--threads", type=int, default=default, metavar="N", help=f"torch CPU threads (default: {default_text})"
+    )
+
+
+def apply_threads(args):
+    """Set torch's CPU threads from ``--threads``, else ``$SQ2IMG_THREADS``; neither: torch's own default.
+
+    Generation keeps torch's default where nothing is asked, as pixels depend on the thread count:
+    the same machine then draws (and reproduces) the same pixels whatever its load.
+    """
+    import os
+
+    from ..devices import THREADS_ENV, set_threads
+
+    if args.threads is not None and args.threads < 1:
+        raise Sq2imgError(f"--threads {args.threads}: must be at least 1: give a positive count")
+    if args.threads is not None or os.environ.get(THREADS_ENV, "").strip():
+        set_threads(args.threads)
+
+
+def add_console_options(parser, subcommands):
+    """``-q``/``--quiet`` and ``--debug`` on the top-level parser and after every subcommand.
+
+    A subcommand's own ``-q`` keeps its help; its default is suppressed (as ``--debug``'s), so
+    ``sq2img -q CMD`` and ``sq2img CMD -q`` both set ``args.quiet``.
+    """
+    import argparse
+
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars (every command)")
+    for command in subcommands:
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+        quiet = command._option_string_actions.get("--quiet")
+        if quiet is None:
+            command.add_argument(
+                "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress bars"
+            )
+        else:
+            quiet.default = argparse.SUPPRESS
 
 
 # -- depth ---------------------------------------------------------------------------------------

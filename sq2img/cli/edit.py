@@ -7,6 +7,7 @@ from .common import (
     add_camera_options,
     add_depth_encoding_option,
     add_gl_option,
+    apply_threads,
     echo,
     selected_cameras,
 )
@@ -98,6 +99,7 @@ def _cmd_edit(args):
     from ..scene import load_scene
     from ..segmentation import resolve_seg_map
 
+    apply_threads(args)
     scene = load_scene(args.scene)
     views = selected_cameras(args, scene)
     if len(views) != 1:

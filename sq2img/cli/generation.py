@@ -8,6 +8,8 @@ from .common import (
     add_camera_options,
     add_depth_encoding_option,
     add_gl_option,
+    add_threads_option,
+    apply_threads,
     echo,
     selected_cameras,
 )
@@ -15,7 +17,7 @@ from .common import (
 
 def _add_model_options(p, recorded=False):
     """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
-    ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
+    ``--dtype``, ``--cpu-offload``, ``--offline``, ``--threads``, ``--quiet``.
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
@@ -73,6 +75,7 @@ def _add_model_options(p, recorded=False):
         "--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU while it runs"
     )
     g.add_argument("--offline", action="store_true", default=None, help="never download (as HF_HUB_OFFLINE=1)")
+    add_threads_option(g)
     g.add_argument(
         "-q",
         "--quiet",
@@ -266,27 +269,26 @@ def model_settings(args):
 
 
 def check_models(args, controlnets):
-    """Refuse, before anything is written, a device, dtype or offload this machine lacks, ControlNets that
-    do not fit the base (or have no default), and missing local LoRAs.
+    """Refuse, before anything is written and with every problem at once (exit 2): a device, dtype or
+    offload this machine lacks, a base model or ControlNet that cannot be had (a missing local path,
+    a hub id neither cached nor reachable) or does not fit, and LoRAs that cannot be had (a hub LoRA
+    is fetched now, before the pipeline loads).
 
-    Reads configs only; a model that is not available yet is reported when it is loaded, after
-    the control images are written (they are useful without weights).
+    Reads configs only (and LoRA files), no model weights.
     """
     from ..devices import resolve_placement
-    from ..errors import ModelUnavailable
-    from ..generation.lora import local_lora_file
-    from ..generation.models import base_model, resolve_controlnets
+    from ..errors import gather, raise_problems
+    from ..generation.lora import lora_file
+    from ..generation.models import base_model, check_model_choices
 
-    resolve_placement(args.device, args.dtype, args.cpu_offload)
-    settings = model_settings(args)
+    problems = []
+    gather(problems, resolve_placement, args.device, args.dtype, args.cpu_offload)
+    settings = gather(problems, model_settings, args) or {"loras": [], "model_config": None, "controlnet_config": None}
     for lora in settings["loras"]:
-        local_lora_file(lora)
-    try:
-        resolve_controlnets(
-            base_model(args.model), controlnets, args.offline, settings["model_config"], settings["controlnet_config"]
-        )
-    except ModelUnavailable:
-        pass
+        gather(problems, lora_file, lora, args.offline)
+    model, configs = base_model(args.model), (settings["model_config"], settings["controlnet_config"])
+    gather(problems, check_model_choices, model, controlnets, args.offline, *configs)
+    raise_problems(problems)
 
 
 def unit_flags(args):
@@ -365,16 +367,23 @@ def add_render_parser(sub):
 
 
 def _cmd_render(args):
+    from ..errors import gather, raise_problems
     from ..io import output_folder
     from ..render import view_stems
     from ..scene import load_scene
 
+    apply_threads(args)
     scene = load_scene(args.scene)
-    controlnets, scales = control_units(args)
-    settings = _generation_settings(args, scene, scales)
-    settings["init_image"], settings["strength"] = init_image_strength(args)
-    check_models(args, controlnets)
-    cameras = _generation_cameras(args, scene)
+    problems = []  # every problem of the options and models, one run, before anything is written
+    units = gather(problems, control_units, args)
+    controlnets, scales = units or ({}, None)
+    settings = gather(problems, _generation_settings, args, scene, scales) if units else None
+    start = gather(problems, init_image_strength, args)
+    if units:
+        gather(problems, check_models, args, controlnets)
+    cameras = gather(problems, _generation_cameras, args, scene)
+    raise_problems(problems)
+    settings["init_image"], settings["strength"] = start
     stems = view_stems(args.scene, [name for name, _ in cameras])
     with output_folder(args.out):
         _render_and_generate(args, scene, settings, cameras, stems, controlnets)
@@ -496,6 +505,7 @@ def _cmd_reproduce(args):
     from ..conditions import CONDITIONS
     from ..generation import reproduce
 
+    apply_threads(args)
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     with WarningLines():
         path, identical = reproduce(

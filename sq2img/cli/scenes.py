@@ -4,7 +4,15 @@ import sys
 
 from ..errors import Sq2imgError
 from ..text import terminal_safe
-from .common import WarningLines, add_camera_options, add_depth_encoding_option, add_gl_option, echo, selected_cameras
+from .common import (
+    WarningLines,
+    add_camera_options,
+    add_depth_encoding_option,
+    add_gl_option,
+    add_threads_option,
+    echo,
+    selected_cameras,
+)
 
 
 # -- info ----------------------------------------------------------------------------------------
@@ -145,13 +153,7 @@ def add_decompose_parser(sub):
         help="up axis of the input and the scene (default z; glTF is turned from +Y)",
     )
     p.add_argument("--weights", default=None, help="network weights (.safetensors); default: the shipped ones")
-    p.add_argument(
-        "--threads",
-        type=int,
-        default=None,
-        metavar="N",
-        help="torch CPU threads (default: $SQ2IMG_THREADS, else the CPUs the current load leaves free)",
-    )
+    add_threads_option(p, default_text="$SQ2IMG_THREADS, else the CPUs the current load leaves free")
     p.set_defaults(func=_cmd_decompose)
 
 
@@ -204,7 +206,7 @@ def _cmd_depth(args):
     views = selected_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in views])
     with output_folder(args.out), Renderer(args.gl, resolution=args.resolution) as renderer, WarningLines():
-        for name, camera in tqdm(views, desc="rendering", unit="view", disable=len(views) < 2):
+        for name, camera in tqdm(views, desc="rendering", unit="view", disable=len(views) < 2 or args.quiet):
             result = renderer.render(scene, camera)
             stem = stems[name]
             paths = write_outputs(result, args.out, stem, args.depth_encoding, conditions, seg_map)

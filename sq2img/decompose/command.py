@@ -57,7 +57,7 @@ def run(args, say=print):
         label_names=args.label_names,
         up=args.up,
     )
-    runtime = dict(device=args.device, weights=args.weights, progress=True)
+    runtime = dict(device=args.device, weights=args.weights, progress=not getattr(args, "quiet", False))
     if args.segment:
         from sq2img.decompose.scan import decompose_clusters, segment_scan, with_shell
 

@@ -70,7 +70,10 @@ class DecompositionResult:
 
 
 class _StageBar:
-    """A tqdm bar over the pipeline's stages, on stderr, naming the stage running; silent unless ``enabled``."""
+    """A tqdm bar over the pipeline's stages, on stderr, naming the stage running; silent unless ``enabled``.
+
+    ``enabled`` may be the bar's description (str: what the caller will write), else it counts the fits.
+    """
 
     def __init__(self, stages, objects, enabled):
         from tqdm import tqdm
@@ -79,7 +82,7 @@ class _StageBar:
         noun = "object" if objects == 1 else "objects"
         self.bar = tqdm(
             total=len(self.stages),
-            desc=f"decomposing {objects} {noun}",
+            desc=enabled if isinstance(enabled, str) else f"decomposing {objects} {noun}",
             unit="stage",
             file=sys.stderr,
             disable=not enabled,
@@ -379,8 +382,8 @@ def decompose_objects(clouds, settings=None, *, model=None, weights=None, device
         Safetensors checkpoint to load when ``model`` is omitted.
     device : str
         ``"auto"``, ``"cpu"`` or ``"cuda"``.
-    progress : bool
-        Show a progress bar of the stages on stderr.
+    progress : bool or str
+        Show a progress bar of the stages on stderr (a str: its description).
     **overrides
         :class:`DecomposeSettings` fields to change (``refine=False``, ``max_primitives=4``...).
 
@@ -564,13 +567,26 @@ def _fitted_objects(objects, whole, part, runtime):
     pieces = [(k, v) for k, o in enumerate(objects) if k not in wholes for v in np.unique(o.parts)]
     if wholes:
         clouds = [(objects[k].points, objects[k].normals) for k in wholes]
-        for k, result in zip(wholes, decompose_objects(clouds, whole, **runtime), strict=True):
+        shown = {**runtime, "progress": _progress_label(runtime, [objects[k] for k in wholes], "")}
+        for k, result in zip(wholes, decompose_objects(clouds, whole, **shown), strict=True):
             primitives[k] = list(result.primitives)
     if pieces:
         clouds = [objects[k].points[objects[k].parts == v] for k, v in pieces]
-        for (k, _), result in zip(pieces, decompose_objects(clouds, part, **runtime), strict=True):
+        parted = [objects[k] for k in dict.fromkeys(k for k, _ in pieces)]
+        shown = {**runtime, "progress": _progress_label(runtime, parted, f", part by part ({len(pieces)} parts)")}
+        for (k, _), result in zip(pieces, decompose_objects(clouds, part, **shown), strict=True):
             primitives[k] += result.primitives
     return primitives
+
+
+def _progress_label(runtime, objects, how):
+    """The stage bar's description: the objects the scene gets (count and first labels), or no bar."""
+    if not runtime.get("progress"):
+        return False
+    labels = list(dict.fromkeys(str(getattr(o, "label", None) or getattr(o, "id", "")) for o in objects))
+    named = ", ".join(labels[:3]) + (", ..." if len(labels) > 3 else "")
+    noun = "object" if len(objects) == 1 else "objects"
+    return f"decomposing {len(objects)} {noun} ({named}){how}"
 
 
 def framed(scene, camera_count=4):

@@ -150,7 +150,7 @@ class Generator:
         model_config=None,
         controlnet_config=None,
     ):
-        from .lora import as_loras, load_loras
+        from .lora import as_loras, load_loras, lora_file
 
         self.model = models.base_model(model)
         self.device, self.dtype, torch_dtype = resolve_placement(device, dtype, cpu_offload)
@@ -160,6 +160,8 @@ class Generator:
         self.record_paths = bool(record_paths)
         self.model_config, self.controlnet_config = model_config, controlnet_config
         loras = as_loras(loras)
+        for lora in loras:  # fetched, or refused, before the (slow) pipeline load
+            lora_file(lora, self.offline)
         self.family, self.controlnets, _ = models.resolve_controlnets(
             self.model, controlnets, self.offline, model_config, controlnet_config
         )

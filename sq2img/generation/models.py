@@ -13,7 +13,7 @@ import re
 import time
 from pathlib import Path
 
-from ..errors import ModelUnavailable, Sq2imgError
+from ..errors import ModelUnavailable, Sq2imgError, gather, raise_problems
 from . import checkpoints
 
 DEFAULT_MODEL = "stable-diffusion-v1-5/stable-diffusion-v1-5"
@@ -463,6 +463,32 @@ def resolve_controlnets(model, controlnets=None, offline=None, model_config=None
         resolved[condition] = str(controlnet or default or default_controlnet(family, condition))
         check_pairing(model, family, unet_config, resolved[condition], offline, condition, controlnet_config)
     return family, resolved, unet_config
+
+
+def check_model_choices(model, controlnets=None, offline=None, model_config=None, controlnet_config=None):
+    """Refuse, with every problem at once, a base model and ControlNets that cannot be had or do not fit.
+
+    As :func:`resolve_controlnets` (configs only, no weights: cheap enough before any work), but a
+    missing base does not hide missing ControlNets: each is checked alone.
+
+    Raises
+    ------
+    sq2img.errors.Problems
+        One line per model that is missing, unreadable or built for another base.
+    """
+    problems = []
+    found = gather(problems, model_family, model, offline, model_config)
+    family, unet_config = found if found else (None, None)
+    saved = saved_controlnets(model) if found else []
+    for index, (condition, controlnet) in enumerate((gather(problems, controlnet_choices, controlnets) or {}).items()):
+        default = saved[index] if index < len(saved) else None
+        name = controlnet or default or (family and gather(problems, default_controlnet, family, condition))
+        if name and family:
+            pairing = (model, family, unet_config, str(name), offline, condition, controlnet_config)
+            gather(problems, check_pairing, *pairing)
+        elif name:
+            gather(problems, read_config, str(name), "config.json", "controlnet", offline, condition, controlnet_config)
+    raise_problems(problems)
 
 
 # -- fp16 weight files ----------------------------------------------------------------------------

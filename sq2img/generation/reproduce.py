@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import Sq2imgError
+from ..errors import Sq2imgError, gather, raise_problems
 from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
 from ..metadata import (
     METADATA_KEY,
@@ -24,7 +24,8 @@ from ..metadata import (
 from ..text import terminal_safe
 from .controls import as_control_image
 from .generator import load_generator
-from .models import local_sha256, saved_controlnets
+from .lora import as_loras, lora_file
+from .models import check_model_choices, local_sha256, saved_controlnets
 from .regional import RegionalPrompts
 
 
@@ -257,7 +258,7 @@ def _recorded_loras(record, override, image_path):
     hub ones (``owner/repo``) load by id.
     """
     from .checkpoints import file_sha256
-    from .lora import Lora, lora_file
+    from .lora import Lora
 
     if override is not None:
         return list(override)
@@ -392,7 +393,10 @@ def reproduce(
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
     generator = None
     if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
-        base = _recorded_model(
+        problems = []  # every model to give, in one run
+        base = gather(
+            problems,
+            _recorded_model,
             recorded["model"],
             recorded.get("model_config_sha256") or recorded.get("model_sha256"),
             "model",
@@ -400,14 +404,16 @@ def reproduce(
             image_path,
         )
         chosen = {
-            unit["condition"]: _recorded_model(
+            unit["condition"]: gather(
+                problems,
+                _recorded_model,
                 unit["model"],
                 unit.get("config_sha256") or unit.get("sha256"),
                 "controlnet",
                 overrides.get(unit["condition"]),
                 image_path,
                 unit["condition"],
-                saved_controlnets(base),
+                saved_controlnets(base) if base else (),
             )
             for unit in units
         }
@@ -417,6 +423,12 @@ def reproduce(
                 next((u.get("config") for u in units if u.get("config")), None), controlnet_config
             ),
         }
+        chosen_loras = gather(problems, _recorded_loras, record, loras, image_path)
+        if base and all(chosen.values()):  # the given or found models can be had (configs only), before loading
+            gather(problems, check_model_choices, base, chosen, offline, *configs.values())
+        for lora in gather(problems, as_loras, chosen_loras or ()) or ():
+            gather(problems, lora_file, lora, offline)  # a hub LoRA fetched now, not after the pipeline loaded
+        raise_problems(problems)
         generator = load_generator(
             base,
             chosen,
@@ -426,7 +438,7 @@ def reproduce(
             offline,
             progress,
             record_paths,
-            loras=_recorded_loras(record, loras, image_path),
+            loras=chosen_loras,
             **configs,
         )
     with output_folder(out_dir):
