@@ -121,3 +121,59 @@ def orbit_cameras(bounds, up_axis="z", count=8, width=512, height=512, fov_deg=5
     """``count`` views evenly spaced around the box at one elevation, starting at the front."""
     azimuths = -90.0 + 360.0 * np.arange(int(count)) / int(count)
     return [view_from_angles(bounds, up_axis, a, elevation_deg, width, height, fov_deg) for a in azimuths]
+
+
+def room_interior(room_bounds, walls, up_axis="z"):
+    """(2, 3) box inside a room: ``room_bounds`` cut at the inner face of each wall.
+
+    ``walls`` are the (2, 3) bounds of the room's walls; a wall's thin horizontal axis tells which
+    side it bounds, and the room is on the side of the room's centre.
+    """
+    interior = np.array(room_bounds, dtype=np.float64)
+    centre = interior.mean(axis=0)
+    horizontal = [np.flatnonzero(np.abs(axis))[0] for axis in _horizontal_axes(up_axis)]
+    for wall in np.asarray(walls, dtype=np.float64).reshape(-1, 2, 3):
+        extents = wall[1] - wall[0]
+        thin = min(horizontal, key=lambda axis: extents[axis])
+        if wall.mean(axis=0)[thin] < centre[thin]:
+            interior[0, thin] = max(interior[0, thin], wall[1, thin])
+        else:
+            interior[1, thin] = min(interior[1, thin], wall[0, thin])
+    return interior
+
+
+def inside_orbit_cameras(
+    interior, target, up_axis="z", count=8, width=512, height=512, fov_deg=60.0, reach=0.8, eye_level=0.55
+):
+    """``count`` views from inside a room, evenly spaced around it, each looking at ``target``'s centre.
+
+    Parameters
+    ----------
+    interior : (2, 3) array
+        The room's inside (:func:`room_interior`), in scene units.
+    target : (2, 3) array
+        What to look at (the furniture's bounds).
+    reach : float
+        Eyes on the ellipse at this share of the interior's half extents around its centre.
+    eye_level : float
+        Eye height as a share of the interior's height above its floor.
+
+    Returns
+    -------
+    list of Camera
+        Starting at the front (-second horizontal axis), as :func:`orbit_cameras`.
+    """
+    interior, target = np.asarray(interior, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    centre, half = interior.mean(axis=0), (interior[1] - interior[0]) / 2
+    up = up_vector(up_axis)
+    h1, h2 = _horizontal_axes(up_axis)
+    floor = float(interior[0] @ np.abs(up))
+    level = floor + eye_level * float((interior[1] - interior[0]) @ np.abs(up))
+    look = target.mean(axis=0)
+    cameras = []
+    for azimuth in np.radians(-90.0 + 360.0 * np.arange(int(count)) / int(count)):
+        flat = reach * (np.cos(azimuth) * (h1 @ half) * h1 + np.sin(azimuth) * abs(h2 @ half) * h2)
+        eye = centre + flat
+        eye = eye - (eye @ np.abs(up)) * np.abs(up) + level * np.abs(up)
+        cameras.append(Camera(tuple(eye.tolist()), tuple(look.tolist()), float(fov_deg), int(width), int(height)))
+    return cameras

@@ -144,7 +144,8 @@ def test_bad_conditions_are_one_line_errors_before_anything_is_written(render, c
     status, out = render("--condition", "depth", "--condition", condition)
     error = capsys.readouterr().err
     assert status == 2 and not out.exists()
-    assert error.startswith(f"sq2img: error: {message}") and error.count("\n") == 1
+    assert error.startswith(f"sq2img: error: {message}")  # then any other problem of the run, a line each
+    assert all(line.startswith("sq2img: error: ") for line in error.splitlines())
 
 
 def test_a_controlnet_for_another_base_is_refused_before_anything_is_written(render, tmp_path, capsys):

@@ -287,3 +287,37 @@ def test_depth_command_unknown_camera_is_one_line(tmp_path, capsys):
     assert len(err.splitlines()) == 1
     assert "unknown camera 'sid'" in err and "did you mean 'side'" in err and "corner.sq.json" in err
     assert not any(tmp_path.iterdir())
+
+
+def _wall_back_share(scene, camera, result):
+    """Share of the scene pixels showing a wall from outside the room (the eye on its far side from the room)."""
+    centre = scene.bounds().mean(axis=0)
+    eye = np.asarray(camera.position)
+    share = 0.0
+    for index, obj in enumerate(scene.objects, start=1):
+        if obj.label != "wall":
+            continue
+        box = scene.bounds([obj.id])
+        thin = int(np.argmin((box[1] - box[0])[:2]))  # z-up: the wall's thin horizontal axis
+        wall = box.mean(axis=0)[thin]
+        if (eye[thin] - wall) * (centre[thin] - wall) < 0:  # eye and room on opposite sides
+            share += float((result.instances == index).sum())
+    return share / max(1, int((result.instances > 0).sum()))  # of what the view shows
+
+
+def test_orbit_views_of_a_room_look_from_inside_it(ray):
+    scene = load_scene(EXAMPLES / "corner.sq.json")
+    inside = select_cameras(scene, orbit=8, size=(64, 64))
+    outside = select_cameras(scene, orbit=8, size=(64, 64), orbit_from="outside")
+    shares = [_wall_back_share(scene, camera, ray.render(scene, camera, preview=False)) for _, camera in inside]
+    assert max(shares) < 0.5, shares  # none of the views is mostly the backs of walls
+    furniture = [i for i, o in enumerate(scene.objects, start=1) if o.label in ("table", "plant")]
+    for _, camera in inside:  # in the room, the furniture in view
+        instances = ray.render(scene, camera, preview=False).instances
+        assert (instances > 0).mean() > 0.5 and np.isin(instances, furniture).any()
+    before = [_wall_back_share(scene, camera, ray.render(scene, camera, preview=False)) for _, camera in outside]
+    assert sum(share > 0.5 for share in before) >= 3  # what asking for "outside" gives (issue 26: 5 of 8)
+    no_walls = scene.replace(objects=tuple(o for o in scene.objects if o.label != "wall"))
+    assert select_cameras(no_walls, orbit=2) == select_cameras(no_walls, orbit=2, orbit_from="outside")
+    with pytest.raises(Sq2imgError, match="needs walls"):
+        select_cameras(no_walls, orbit=2, orbit_from="inside")

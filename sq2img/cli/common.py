@@ -79,6 +79,12 @@ def add_camera_options(p, several=True):
     g.add_argument("--view", choices=("auto",), help="add a generated 3/4 view framing the whole scene")
     if several:
         g.add_argument("--orbit", type=int, default=0, metavar="N", help="add N views around the scene")
+        g.add_argument(
+            "--orbit-from",
+            choices=("auto", "inside", "outside"),
+            default="auto",
+            help="orbit views from inside the room (auto: when the scene has walls) or outside, around it",
+        )
     g.add_argument("--size", metavar="WxH", help="image size for every view (default: the camera's, or 512x512)")
 
 
@@ -104,6 +110,7 @@ def selected_cameras(args, scene):
         getattr(args, "orbit", 0),
         args.size,
         source=getattr(args, "scene", None),
+        orbit_from=getattr(args, "orbit_from", "auto"),
     )
 
 

@@ -7,7 +7,9 @@ Shared by every command that renders (``depth``, ``generate``, ``edit``), so ``-
 import difflib
 import re
 
-from ..camera import auto_camera, orbit_cameras
+import numpy as np
+
+from ..camera import auto_camera, inside_orbit_cameras, orbit_cameras, room_interior
 from ..errors import Sq2imgError
 from ..limits import MAX_IMAGE_SIDE, MAX_VIEWS, check_size
 from ..text import terminal_safe
@@ -48,7 +50,32 @@ def _framing_box(scene, source):
     return scene.bounds()
 
 
-def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=None, source=None):
+WALL_LABEL = "wall"  # objects so labelled bound a room (the decomposer's shell names its walls so too)
+ORBITS = ("auto", "inside", "outside")
+
+
+def _orbit(scene, source, count, width, height, orbit_from="auto"):
+    """``--orbit N`` views: from inside a room (a scene with walls) unless ``orbit_from`` is "outside".
+
+    Outside a room the orbit would see mostly the backs of its walls; inside, each view looks at
+    the furniture (the objects that are not walls, floor or ceiling) from the room's inner ellipse.
+    """
+    if orbit_from not in ORBITS:
+        raise Sq2imgError(f"`orbit_from` must be one of {', '.join(ORBITS)}, got {orbit_from!r}")
+    walls = [o.id for o in scene.objects if o.label == WALL_LABEL]
+    if orbit_from == "outside" or (orbit_from == "auto" and not walls):
+        return orbit_cameras(_framing_box(scene, source), scene.up, count, width, height)
+    if not walls:
+        raise Sq2imgError(f"{source or 'the scene'}: orbit from inside needs walls (objects labelled 'wall')")
+    interior = room_interior(scene.bounds(), [scene.bounds([wall]) for wall in walls], scene.up)
+    furniture = [o.id for o in scene.objects if o.label not in (WALL_LABEL, "floor", "ceiling")]
+    # the furniture's middle: the median of its centres (a baseboard along two walls does not pull it)
+    centres = np.array([scene.bounds([o]).mean(axis=0) for o in furniture]) if furniture else interior
+    middle = np.median(centres, axis=0)
+    return inside_orbit_cameras(interior, np.stack([middle, middle]), scene.up, count, width, height)
+
+
+def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=None, source=None, orbit_from="auto"):
     """The ``(name, Camera)`` views a command renders.
 
     Parameters
@@ -62,6 +89,9 @@ def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=
         Add a generated 3/4 elevated view framing the whole scene, named ``auto``.
     orbit : int
         Add this many views evenly spaced around the scene, named ``orbit_00`` ...
+    orbit_from : {"auto", "inside", "outside"}
+        Where orbit views stand: "auto" (default) inside the room when the scene has walls (objects
+        labelled ``wall``), else outside, around the whole scene.
     size : (width, height), "WxH" or None
         Override every camera's image size; generated views are 512x512 otherwise.
     source : str, optional
@@ -102,7 +132,7 @@ def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=
     if view == "auto":
         chosen.append(("auto", auto_camera(_framing_box(scene, source), scene.up, width, height)))
     if orbit:
-        cameras = orbit_cameras(_framing_box(scene, source), scene.up, orbit, width, height)
+        cameras = _orbit(scene, source, orbit, width, height, orbit_from)
         chosen.extend((f"orbit_{i:02d}", camera) for i, camera in enumerate(cameras))
     unique = list(dict(chosen).items())  # first occurrence wins; names are unique per scene
     if size is not None:
