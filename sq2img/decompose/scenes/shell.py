@@ -1,4 +1,4 @@
-"""The room shell: structural planes of a scan (:class:`sq2img.decompose.segment.Plane`) as thin boxes.
+"""The room shell: structural planes of a scan (:class:`sq2img.decompose.scenes.segment.Plane`) as thin boxes.
 
 Each plane becomes ONE box-like superquadric (exponents 0.05) whose inner face lies on the plane:
 it spans its inliers' extent along the plane's principal in-plane axes (a wall's axes are its
@@ -10,11 +10,13 @@ its end (the overlap hides the slight rounding of the box's ends behind the neig
 wall-wall and wall-floor joints close without a gap. No Levenberg-Marquardt: the planes are the fit.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from sq2img.decompose.segment import core_plane
+from sq2img.decompose.scenes.segment import Plane, core_plane
+from sq2img.scene import Primitive, SceneObject
 
 SHELL_LABELS = ("floor", "ceiling", "wall")
 # Near-sharp edges: with 0.1 the rounding of a 2.5 m wall's ends (power 2 / 0.1) still cut the corner of a joint.
@@ -47,14 +49,12 @@ class ShellBox:
     thickness: float
 
     @property
-    def offset(self):
+    def offset(self) -> float:
         """``normal . x`` on the inner face."""
         return float(self.normal @ self.origin)
 
-    def primitive(self):
+    def primitive(self) -> Primitive:
         """The box as a :class:`sq2img.scene.Primitive` (scale along u, v, normal)."""
-        from sq2img.scene import Primitive
-
         mid = self.extents.mean(1)
         half = 0.5 * (self.extents[:, 1] - self.extents[:, 0])
         centre = self.origin + mid @ self.axes - 0.5 * self.thickness * self.normal
@@ -76,14 +76,21 @@ def _in_plane_axes(points, normal, label, up):
     return np.stack([u, np.cross(normal, u)])
 
 
-def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, high=99.5):
+def plane_box(
+    points: np.ndarray,
+    plane: Plane,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    min_thickness: float = 0.02,
+    low: float = 0.5,
+    high: float = 99.5,
+) -> ShellBox:
     """The thin box of one plane, before the joints are closed.
 
     Parameters
     ----------
     points : (N, 3) ndarray
         The whole cloud (``plane.inliers`` index into it).
-    plane : sq2img.decompose.segment.Plane
+    plane : sq2img.decompose.scenes.segment.Plane
     up : (3,) sequence
     min_thickness : float
         Thinnest box (input units; 2 cm for metric scans).
@@ -107,7 +114,7 @@ def plane_box(points, plane, up=(0.0, 0.0, 1.0), min_thickness=0.02, low=0.5, hi
     return ShellBox(plane.label, normal, axes, origin, extents, max(min_thickness, 3.0 * noise))
 
 
-def close_joints(boxes, max_gap=0.5, max_cosine=0.3):
+def close_joints(boxes: list[ShellBox], max_gap: float = 0.5, max_cosine: float = 0.3) -> list[ShellBox]:
     """Extend or trim every box to the outer faces of the neighbours it meets.
 
     For each box and each of its in-plane axes that crosses a neighbour's plane (axis . normal
@@ -150,14 +157,20 @@ def close_joints(boxes, max_gap=0.5, max_cosine=0.3):
     return closed
 
 
-def shell_objects(points, planes, up=(0.0, 0.0, 1.0), min_thickness=0.02, max_gap=0.5):
+def shell_objects(
+    points: np.ndarray,
+    planes: list[Plane],
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    min_thickness: float = 0.02,
+    max_gap: float = 0.5,
+) -> list[SceneObject]:
     """One scene object per structural plane: ids ``floor``, ``ceiling``, ``wall_0``, ...
 
     Parameters
     ----------
     points : (N, 3) ndarray
         The scan the planes were found in.
-    planes : list of sq2img.decompose.segment.Plane
+    planes : list of sq2img.decompose.scenes.segment.Plane
     up : (3,) sequence
     min_thickness, max_gap : float
         See :func:`plane_box` and :func:`close_joints` (input units).
@@ -166,13 +179,12 @@ def shell_objects(points, planes, up=(0.0, 0.0, 1.0), min_thickness=0.02, max_ga
     -------
     list of sq2img.scene.SceneObject
         Labelled ``floor``, ``ceiling`` or ``wall``, one primitive each (a second floor or
-        ceiling, which :func:`sq2img.decompose.segment.remove_structure` does not return, would
+        ceiling, which :func:`sq2img.decompose.scenes.segment.remove_structure` does not return, would
         get a numbered id such as ``floor_1``).
     """
-    from sq2img.scene import SceneObject
-
     boxes = close_joints([plane_box(points, p, up, min_thickness) for p in planes], max_gap=max_gap)
-    counts, objects = {}, []
+    counts: dict[str, int] = {}
+    objects = []
     for box in boxes:
         k = counts.get(box.label, 0)
         counts[box.label] = k + 1
