@@ -37,6 +37,8 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0
 	@echo "pip: installing sq2img with diffusers, transformers, pyrender, Ray, peft, Gradio and the test tools"
 	$(PY) -m pip install -q -e '.[test,ray,lora,app]'
+	@echo "pip: installing Blender's Python module (bpy 4.2, a 0.5 GB download; tests/test_blender.py opens the GLB export in it)"
+	$(PY) -m pip install -q -e '.[blender]'
 	@echo "pip: pinning PyOpenGL 3.1.10 (pyrender's 3.1.0 is broken with OSMesa; pip's warning is expected)"
 	$(PY) -m pip install -q PyOpenGL==3.1.10
 	touch $@
