@@ -398,10 +398,10 @@ def recorded_layer(record, image_path):
     from ..metadata import image_sha256, open_image
     from ..text import terminal_safe
 
-    carried = record.get("carry")
+    carried = record.carry
     if not carried:
         return None
-    index = int(record["options"].get("image_index", 0))
+    index = int(record.options.get("image_index", 0))
     what = f"{image_path}: a carried image ({100 * carried['carried_fraction']:.1f}% of its pixels carried)"
     try:
         name, digest = carried["layers"][index], carried["layers_sha256"][index]

@@ -244,11 +244,11 @@ def locked_start(record, image_path):
     from ..metadata import image_sha256, open_image
     from ..text import terminal_safe
 
-    lock = (record.get("edit") or {}).get("region_lock") or {}
+    lock = record.region_lock
     mode = lock.get("mode")
     if mode not in ("locked", "unchanged"):
         return None
-    index = int(record["options"].get("image_index", 0))
+    index = int(record.options.get("image_index", 0))
     names, hashes = lock.get("previous_images") or [], lock.get("previous_sha256") or []
     step = f"{image_path}: a region-locked edit step ({mode}, {100 * lock.get('regenerated_fraction', 0):.1f}% redrawn)"
     mask_recorded = bool(lock.get("mask") and lock.get("mask_sha256"))
@@ -291,19 +291,21 @@ def lock_note(record):
 # -- regenerating a region -----------------------------------------------------------------------
 def regenerate(
     generator,
-    previous_images,
-    control_image,
-    region,
-    prompt,
-    negative_prompt="",
+    previous_images: list,
+    control_image: object,
+    region: np.ndarray,
+    prompt: object,
+    negative_prompt: str = "",
     *,
-    seed=0,
-    feather_px=DEFAULT_MARGIN_PX,
-    extra_metadata=None,
-    layers=None,
-    carry_strength=0.0,
-    **options,
-):
+    units: tuple | None = None,
+    feather_px: float = DEFAULT_MARGIN_PX,
+    extra_metadata: dict | None = None,
+    regions: object = None,
+    layers: list | None = None,
+    carry_strength: float = 0.0,
+    progress: object = None,
+    **keywords: object,
+) -> list:
     """Redraw ``region`` of each previous image; pixels outside it stay exactly as they were.
 
     With carried ``layers`` (:func:`sq2img.edit.carry.carried_layer`) the region's carried pixels
@@ -320,20 +322,24 @@ def regenerate(
         The new control image.
     region : (H, W) bool
         Pixels to regenerate (from :func:`change_region`).
-    prompt, negative_prompt, seed
-        As for the previous images (same seed, so the region is drawn from the same noise).
+    prompt : SamplingOptions or str
+        The previous images' request (same seed, so the region is drawn from the same noise), or
+        its prompt with ``negative_prompt`` and the keywords of
+        :meth:`~sq2img.generation.Generator.generate` (``seed``, ``steps``, ...); its number of
+        images is ``len(previous_images)``, its size the region's, and it has no init image.
+    units : tuple of ControlUnit, optional
     feather_px : float
         Width of the blend at the region's edge, inside it (see :func:`feather`).
     extra_metadata : dict, optional
+    regions : RegionalPrompts, optional
     layers : list of (H, W, 4) uint8, optional
         Per previous image, the carried pixels (RGB) and where they are (alpha 255), the same
         place in every layer; alpha outside ``region`` is ignored.
     carry_strength : float
         In [0, 1]: 0 keeps the carried pixels exactly; more redraws them with the inpainting
         pipeline at that strength (img2img inside the carried pixels, over the first pass's image).
-    **options
-        Keyword options of :meth:`~sq2img.generation.Generator.generate` (style, steps, ...);
-        ``num_images`` is ``len(previous_images)`` and the size the region's.
+    progress : tqdm, optional
+        As for :meth:`~sq2img.generation.Generator.generate`.
 
     Returns
     -------
@@ -348,6 +354,8 @@ def regenerate(
     region = np.asarray(region, dtype=bool)
     previous_images = tuple(image.convert("RGB") for image in previous_images)
     height, width = region.shape
+    sampling, units = generator.request(prompt, negative_prompt, units, **keywords)
+    sampling = sampling.replace(width=width, height=height, init_image=None, strength=None)
     kept = np.zeros_like(region)
     if layers is not None:
         kept = region & (np.asarray(layers[0])[..., 3] > 0)
@@ -359,15 +367,12 @@ def regenerate(
     def inpaint(images, where, strength):
         return generator.generate(
             control_image,
-            prompt,
-            negative_prompt,
-            seed=seed,
-            width=width,
-            height=height,
-            num_images=len(images),
+            sampling.replace(num_images=len(images)),
+            units=units,
+            progress=progress,
             extra_metadata=extra_metadata,
             inpaint=Inpainting(images, where, strength),
-            **options,
+            regions=regions,
         )
 
     drawn = inpaint(previous_images, region & ~kept, 1.0)
