@@ -133,6 +133,10 @@ class SceneObject:
     prompt : str or None
         The object's own description (e.g. ``"green velvet sofa"``), which generation applies inside
         the object's mask; None leaves the object to the scene's prompt.
+    mount : {"floor", "wall", "ceiling"} or None
+        What holds the object up: ``"wall"`` and ``"ceiling"`` exempt it from the floating check,
+        ``"floor"`` subjects it to it whatever its label; None decides by the label (see
+        :mod:`sq2img.contact`).
     """
 
     id: str
@@ -140,6 +144,7 @@ class SceneObject:
     primitives: tuple
     color: tuple | None = None
     prompt: str | None = None
+    mount: str | None = None
 
     def bounds(self):
         """(2, 3) axis-aligned world bounds of all primitives."""
@@ -298,9 +303,13 @@ class Scene:
 
     def copy(self, source_id, new_id, offset=(0.0, 0.0, 0.0)):
         """Add a duplicate of ``source_id`` named ``new_id``, translated by ``offset``."""
-        source = self.object(source_id)
-        moved = tuple(p.transformed((1.0, 0.0, 0.0, 0.0), p.translation, offset=offset) for p in source.primitives)
-        return self.add(dataclasses.replace(source, id=new_id, primitives=moved))
+        return self.add(dataclasses.replace(_translated(self.object(source_id), offset), id=new_id))
+
+    def translate(self, ids, by):
+        """Translate the objects ``ids`` (exact ids, not a selection pattern) by the vector ``by``."""
+        for object_id in ids:
+            self.object(object_id)  # an unknown id fails here, with a suggestion
+        return self._map_objects(ids, lambda obj: _translated(obj, by))
 
     def describe(self, selection, prompt):
         """Give every object of the selection its own ``prompt`` (None removes it)."""
@@ -312,6 +321,13 @@ class Scene:
         """Remove every object of the selection."""
         ids = set(self.select(selection))
         return self.replace(objects=tuple(obj for obj in self.objects if obj.id not in ids))
+
+
+def _translated(obj, offset):
+    """``obj`` with every primitive moved by ``offset``."""
+    offset = _floats(offset)
+    moved = tuple(p.transformed((1.0, 0.0, 0.0, 0.0), p.translation, offset=offset) for p in obj.primitives)
+    return dataclasses.replace(obj, primitives=moved)
 
 
 # -- file format ---------------------------------------------------------------------------------
@@ -349,6 +365,7 @@ def scene_from_dict(data, source="<dict>"):
             label=obj.get("label", obj["id"]),
             color=_floats(obj["color"]) if "color" in obj else None,
             prompt=obj.get("prompt"),
+            mount=obj.get("mount"),
             primitives=tuple(
                 Primitive(
                     _floats(p["scale"]),
@@ -399,6 +416,8 @@ def scene_to_dict(scene):
             entry["color"] = list(obj.color)
         if obj.prompt is not None:
             entry["prompt"] = obj.prompt
+        if obj.mount is not None:
+            entry["mount"] = obj.mount
         entry["primitives"] = [
             {
                 "scale": list(p.scale),

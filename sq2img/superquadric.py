@@ -239,6 +239,32 @@ def mesh(scale, exponents, rotation=None, translation=None, resolution=32):
     import trimesh
 
     resolution = max(8, int(resolution) // 4 * 4)
+    vertices = surface_grid(scale, exponents, resolution)
+    faces = _grid_faces(resolution // 2 - 1, resolution)
+    if rotation is not None:
+        vertices = vertices @ np.asarray(rotation, dtype=np.float64).T
+    if translation is not None:
+        vertices = vertices + np.asarray(translation, dtype=np.float64)
+    return trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+
+
+def surface_grid(scale, exponents, resolution=32):
+    """The vertices of :func:`mesh` in the local frame: exact surface points, corners included.
+
+    Parameters
+    ----------
+    scale : (3,) array_like
+    exponents : (2,) array_like
+    resolution : int
+        Points around the equator (rounded down to a multiple of 4, at least 8).
+
+    Returns
+    -------
+    (resolution * (resolution // 2 - 1) + 2, 3) ndarray
+        The south pole, the latitude rings (south to north, each ``resolution`` points around),
+        the north pole.
+    """
+    resolution = max(8, int(resolution) // 4 * 4)
     rings, loop = _profile_grid(scale, exponents, resolution)
     a1, a2, a3 = (float(v) for v in scale)
     grid = np.stack(
@@ -249,13 +275,7 @@ def mesh(scale, exponents, rotation=None, translation=None, resolution=32):
         ],
         axis=-1,
     ).reshape(-1, 3)
-    vertices = np.concatenate([[[0.0, 0.0, -a3]], grid, [[0.0, 0.0, a3]]])
-    faces = _grid_faces(len(rings), len(loop))
-    if rotation is not None:
-        vertices = vertices @ np.asarray(rotation, dtype=np.float64).T
-    if translation is not None:
-        vertices = vertices + np.asarray(translation, dtype=np.float64)
-    return trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    return np.concatenate([[[0.0, 0.0, -a3]], grid, [[0.0, 0.0, a3]]])
 
 
 def _grid_faces(n_rings, n_around):
@@ -343,19 +363,21 @@ def volume(scale, exponents):
 def _dual_norm(values, exponent):
     """Norm dual to the ``2/exponent`` norm over the last axis (the max norm once the shape is non-convex).
 
-    Scaled by the largest entry so that very large dual exponents neither overflow nor underflow.
+    ``exponent`` broadcasts against ``values[..., 0]``. Scaled by the largest entry so that very large
+    dual exponents neither overflow nor underflow.
     """
     values = np.abs(values)
     largest = values.max(axis=-1)
-    if exponent >= 2:  # 2/e <= 1: the convex hull is a cross-polytope, whose dual is the max norm
-        return largest
-    dual = 2.0 / (2.0 - exponent)
+    exponent = np.broadcast_to(np.asarray(exponent, dtype=np.float64), largest.shape)
+    convex = exponent < 2  # 2/e <= 1: the convex hull is a cross-polytope, whose dual is the max norm
+    dual = 2.0 / (2.0 - np.where(convex, exponent, 1.0))
     safe = np.where(largest > 0, largest, 1.0)
-    return largest * np.sum((values / safe[..., None]) ** dual, axis=-1) ** (1.0 / dual)
+    norm = largest * np.sum((values / safe[..., None]) ** dual[..., None], axis=-1) ** (1.0 / dual)
+    return np.where(convex, norm, largest)
 
 
 def support(directions, scale, exponents):
-    """Support function ``max over the surface of <d, x>`` of one superquadric (local frame).
+    """Support function ``max over the surface of <d, x>`` of superquadrics (local frame).
 
     The superquadric is the unit ball of the nested norm ``|| (||(x/a1, y/a2)||_(2/e2), z/a3) ||_(2/e1)``,
     so its support function is the nested dual norm of ``(a1 d1, a2 d2, a3 d3)``: exact, closed form.
@@ -363,25 +385,77 @@ def support(directions, scale, exponents):
     Parameters
     ----------
     directions : (..., 3) array_like
-    scale : (3,) array_like
-    exponents : (2,) array_like
+    scale : (..., 3) array_like
+        Broadcasts against ``directions``.
+    exponents : (..., 2) array_like
+        Broadcasts against ``directions[..., :2]``.
 
     Returns
     -------
     (...) ndarray
     """
     scaled = np.asarray(directions, dtype=np.float64) * np.asarray(scale, dtype=np.float64)
-    e1, e2 = (float(v) for v in exponents)
-    ring = _dual_norm(scaled[..., :2], e2)
-    return _dual_norm(np.stack([ring, scaled[..., 2]], axis=-1), e1)
+    exponents = np.asarray(exponents, dtype=np.float64)
+    ring = _dual_norm(scaled[..., :2], exponents[..., 1])
+    return _dual_norm(np.stack([ring, scaled[..., 2]], axis=-1), exponents[..., 0])
 
 
 def bounds(scale, exponents, rotation=None, translation=None):
-    """Exact axis-aligned bounds of one placed superquadric, shape (2, 3) (min row, max row).
+    """Exact axis-aligned bounds of placed superquadrics, shape (..., 2, 3) (min row, max row).
 
     The half-extent along world axis k is the support function in the direction ``R^T e_k``.
+
+    Parameters
+    ----------
+    scale : (..., 3) array_like
+    exponents : (..., 2) array_like
+    rotation : (..., 3, 3) array_like, optional
+        Local-to-world rotations; identity by default.
+    translation : (..., 3) array_like, optional
+        Centres; the origin by default.
     """
+    scale = np.asarray(scale, dtype=np.float64)
+    exponents = np.asarray(exponents, dtype=np.float64)
     rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
     centre = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
-    half = support(rotation, scale, exponents)  # row k of R is R^T e_k
-    return np.stack([centre - half, centre + half])
+    half = support(rotation, scale[..., None, :], exponents[..., None, :])  # row k of R is R^T e_k
+    return np.stack([centre - half, centre + half], axis=-2)
+
+
+def gauge_gradient(points, scale, exponents):
+    """The gauge ``G = F^(e1/2)`` of local points and its gradient.
+
+    G is the nested norm whose unit ball is the superquadric: 1 on the surface, homogeneous of
+    degree 1 (``G(s x) = s G(x)``), convex for exponents up to 2. Unlike F it stays near the
+    distance scale of the primitive for every exponent, which keeps Newton steps on it well
+    conditioned; its gradient is normal to the surface.
+
+    Parameters
+    ----------
+    points, scale, exponents : see :func:`inside_outside`.
+
+    Returns
+    -------
+    gauge : (...) ndarray
+    gradient : (..., 3) ndarray
+        0 at the centre.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    scale = np.asarray(scale, dtype=np.float64)
+    exponents = np.asarray(exponents, dtype=np.float64)
+    e1, e2 = exponents[..., 0], exponents[..., 1]
+    # log(0) as log(1e-300): exp of the shares below underflows to exactly 0, without warnings
+    log_ratio = np.log(np.maximum(np.abs(points), 1e-300)) - np.log(scale)
+    u, v = log_ratio[..., 0] * (2 / e2), log_ratio[..., 1] * (2 / e2)
+    ring = np.logaddexp(u, v)
+    xy, z = ring * (e2 / e1), log_ratio[..., 2] * (2 / e1)
+    log_f = np.minimum(np.logaddexp(xy, z), _LOG_MAX)
+    share_xy = np.exp(xy - log_f)
+    # d log G / d x_i = k_i / x_i, with the shares k summing to 1 (Euler: G is of degree 1)
+    shares = np.empty(points.shape)
+    shares[..., 0] = share_xy * np.exp(u - ring)
+    shares[..., 1] = share_xy * np.exp(v - ring)
+    shares[..., 2] = np.exp(z - log_f)
+    gauge = np.exp(0.5 * e1 * log_f)
+    gradient = np.divide(shares, points, out=np.zeros(points.shape), where=points != 0)
+    return gauge, gradient * gauge[..., None]

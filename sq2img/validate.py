@@ -17,9 +17,11 @@ UNITS = ("m", "cm", "mm")
 UP_AXES = ("z", "y")
 MAX_NAME_LENGTH = 100
 """Longest object id or camera name: they become parts of file names."""
+MOUNTS = ("floor", "wall", "ceiling")
+"""What an object's ``mount`` may name: what holds it up (see :mod:`sq2img.contact`)."""
 
 _TOP_KEYS = {"format", "version", "units", "up", "prompt", "negative_prompt", "seed", "objects", "cameras"}
-_OBJECT_KEYS = {"id", "label", "color", "prompt", "primitives"}
+_OBJECT_KEYS = {"id", "label", "color", "prompt", "mount", "primitives"}
 _PRIMITIVE_KEYS = {"scale", "exponents", "rotation", "translation"}
 _CAMERA_KEYS = {"position", "look_at", "fov_deg", "width", "height", "up"}
 _BIG = 1e300
@@ -130,6 +132,9 @@ def _check_object(data, path, problems, seen_ids):
         _vector(data["color"], f"{path}.color", problems, 3, minimum=0, maximum=1)
     if "prompt" in data:
         _string(data["prompt"], f"{path}.prompt", problems)
+    if "mount" in data and data["mount"] not in MOUNTS:
+        allowed = ", ".join(f'"{m}"' for m in MOUNTS)
+        problems.append(f"{path}.mount: must be one of {allowed}, got {_describe(data['mount'])}")
     primitives = data.get("primitives")
     if not isinstance(primitives, list) or not primitives:
         problems.append(f"{path}.primitives: must be a non-empty list of primitives, got {_describe(primitives)}")

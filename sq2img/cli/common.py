@@ -67,6 +67,40 @@ def add_depth_encoding_option(parser):
     )
 
 
+def add_physics_options(p):
+    """``--strict-physics`` and the tolerances of the interpenetration and floating checks (:mod:`sq2img.contact`)."""
+    from ..contact import ContactOptions
+
+    g = p.add_argument_group("physics")
+    g.add_argument(
+        "--strict-physics",
+        action="store_true",
+        help="interpenetrating or floating objects are errors (exit 2, nothing written), not warnings",
+    )
+    g.add_argument(
+        "--contact-tolerance",
+        type=float,
+        default=ContactOptions.contact_tolerance,
+        metavar="M",
+        help="objects may interpenetrate by up to M metres, e.g. legs in a rug (default %(default)s)",
+    )
+    g.add_argument(
+        "--float-tolerance",
+        type=float,
+        default=ContactOptions.float_tolerance,
+        metavar="M",
+        help="objects may float up to M metres above what is below them (default %(default)s)",
+    )
+
+
+def contact_options(args):
+    """The :class:`~sq2img.contact.ContactOptions` of the options of :func:`add_physics_options`."""
+    from ..contact import ContactOptions
+
+    tolerances = {"contact_tolerance": args.contact_tolerance, "float_tolerance": args.float_tolerance}
+    return ContactOptions(**tolerances, strict=args.strict_physics)
+
+
 class WarningLines:
     """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once."""
 

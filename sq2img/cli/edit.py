@@ -7,6 +7,8 @@ from .common import (
     add_camera_options,
     add_depth_encoding_option,
     add_gl_option,
+    add_physics_options,
+    contact_options,
     echo,
     selected_cameras,
 )
@@ -37,6 +39,7 @@ def add_edit_parser(sub):
         "--tile-width", type=int, default=256, help="contact sheet column width in pixels, 16 to 2048 (default 256)"
     )
     _add_lock_options(p)
+    add_physics_options(p)
     add_generation_options(p)
     add_init_image_options(p)
     p.set_defaults(func=_cmd_edit)
@@ -71,7 +74,8 @@ def _checked_plan(args, scene, cameras, settings):
     from ..text import terminal_safe
 
     try:
-        return check_script(scene, Path(args.script), cameras=cameras, **settings)
+        with WarningLines():  # what an edit made interpenetrate or float: one line each
+            return check_script(scene, Path(args.script), cameras=cameras, physics=contact_options(args), **settings)
     except EditErrors as exc:
         if args.debug:
             raise

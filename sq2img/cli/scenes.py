@@ -4,7 +4,16 @@ import sys
 
 from ..errors import Sq2imgError
 from ..text import terminal_safe
-from .common import WarningLines, add_camera_options, add_depth_encoding_option, add_gl_option, echo, selected_cameras
+from .common import (
+    WarningLines,
+    add_camera_options,
+    add_depth_encoding_option,
+    add_gl_option,
+    add_physics_options,
+    contact_options,
+    echo,
+    selected_cameras,
+)
 
 
 # -- info ----------------------------------------------------------------------------------------
@@ -47,12 +56,19 @@ def _cmd_info(args):
 def add_validate_parser(sub):
     p = sub.add_parser("validate", help="check scene files; exit 0 when all are valid, 2 otherwise")
     p.add_argument("scenes", nargs="+", help=".sq.json files")
+    p.add_argument(
+        "--physical",
+        action="store_true",
+        help="also report objects that interpenetrate or float (warnings, unless --strict-physics)",
+    )
+    add_physics_options(p)
     p.set_defaults(func=_cmd_validate)
 
 
 def _cmd_validate(args):
     from ..scene import SceneFormatError, load_scene
 
+    options = contact_options(args) if args.physical else None
     failed = 0
     for path in args.scenes:
         try:
@@ -65,8 +81,25 @@ def _cmd_validate(args):
             failed += 1
             print(terminal_safe(exc), file=sys.stderr)
         else:
-            echo(f"{path}: ok ({len(scene.objects)} objects, {len(scene.cameras)} cameras)")
+            physics = _physics_lines(path, scene, options)
+            failed += bool(physics and options.strict)
+            if not (physics and options.strict):
+                warned = f"; {len(physics)} physics warnings" if physics else ""
+                echo(f"{path}: ok ({len(scene.objects)} objects, {len(scene.cameras)} cameras{warned})")
     return 2 if failed else 0
+
+
+def _physics_lines(path, scene, options):
+    """Print the scene's interpenetrations and floating objects (``options`` None: none checked); return them."""
+    if options is None:
+        return []
+    from ..contact import check_physics
+
+    lines = check_physics(scene, options).lines()
+    kind = "" if options.strict else "warning: "
+    for line in lines:
+        print(terminal_safe(f"{path}: {kind}{line}"), file=sys.stderr)
+    return lines
 
 
 # -- export --------------------------------------------------------------------------------------
@@ -138,6 +171,9 @@ def add_decompose_parser(sub):
         help="orientations the network sees each object in, the best kept (default 6: each axis up)",
     )
     p.add_argument("--as-object", action="store_true", help="treat a multi-node mesh file as a single object")
+    p.add_argument(
+        "--settle", action="store_true", help="drop floating objects onto what is below them (e.g. feet above a floor)"
+    )
     p.add_argument(
         "--up",
         choices=("z", "y"),

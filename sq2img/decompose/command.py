@@ -29,6 +29,19 @@ def settings_from_args(args, objects, preset=None):
     return DecomposeSettings.preset(preset, **changes)
 
 
+def _checked_physics(scene, settling, say):
+    """The scene (settled with ``settling``) and the line saying how many of its objects interpenetrate or float."""
+    from sq2img.contact import check_physics, settle
+
+    if settling:
+        settled = settle(scene)
+        moved = sum(a.primitives != b.primitives for a, b in zip(scene.objects, settled.objects, strict=True))
+        say(f"--settle: dropped {moved} floating objects onto what is below them")
+        scene = settled
+    hint = "" if settling else "; --settle drops floating ones, sq2img validate --physical lists them"
+    return scene, f"physics: {check_physics(scene).summary()}{hint}"
+
+
 def run(args, say=print):
     """Execute ``sq2img decompose`` for parsed ``args``; ``say`` prints one progress line.
 
@@ -72,8 +85,10 @@ def run(args, say=print):
         scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
     if not scene.objects:
         raise Sq2imgError(f"{args.input}: no primitives could be fitted: check the input holds surface points")
+    scene, physics = _checked_physics(scene, args.settle, say)
     save_scene(scene, args.out)
     count = sum(len(o.primitives) for o in scene.objects)
     say(f"{args.input}: {len(scene.objects)} objects, {count} primitives")
+    say(physics)
     say(f"wrote {args.out}")
     return 0

@@ -151,11 +151,35 @@ class Render(Command):
 
 @dataclass(frozen=True)
 class Move(Command):
-    """Translate ``by`` a vector, or bring the selection's bounds centre ``to`` a point (one is None)."""
+    """Translate ``by`` a vector, or bring the selection's bounds centre ``to`` a point (one is None).
+
+    ``until_contact`` stops a move ``by`` where the selection first touches another object.
+    """
 
     selection: Selection
     by: tuple | None = None
     to: tuple | None = None
+    until_contact: bool = False
+
+
+@dataclass(frozen=True)
+class Drop(Command):
+    """``drop SEL``: lower each selected object along up until it rests on what is below it, or the floor."""
+
+    selection: Selection
+
+
+@dataclass(frozen=True)
+class Place(Command):
+    """``place SEL on TARGET [at X Y]``: rest the selection on the target's top surface.
+
+    ``at`` is the horizontal point (None: the selection's own place when it stands over the
+    target, else the target's centre).
+    """
+
+    selection: Selection
+    target: Selection
+    at: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -247,8 +271,9 @@ _ESCAPES = {'"': '"', "\\": "\\", "n": "\n", "t": "\t"}
 
 
 _COMMAND_TERMINALS = (
-    "_ADD _CAMERA _DELETE _DESCRIBE _LOCK _MOVE _NEGATIVE _PROMPT _RENDER _ROTATE _SAVE _SCALE _SEED _STYLE".split()
-)
+    "_ADD _CAMERA _DELETE _DESCRIBE _DROP _LOCK _MOVE _NEGATIVE _PLACE _PROMPT _RENDER _ROTATE _SAVE _SCALE _SEED"
+    " _STYLE"
+).split()
 COMMANDS = tuple(name[1:].lower() for name in _COMMAND_TERMINALS)
 
 
@@ -375,7 +400,8 @@ class _Builder:
         return Render(str(args[0]), **where)
 
     def move_by(self, args, where):
-        return Move(self.selection(args[0]), by=self.vector(args[1]), **where)
+        until_contact = len(args) > 2  # the until_contact rule's node
+        return Move(self.selection(args[0]), by=self.vector(args[1]), until_contact=until_contact, **where)
 
     def move_to(self, args, where):
         return Move(self.selection(args[0]), to=self.vector(args[1]), **where)
@@ -436,6 +462,13 @@ class _Builder:
 
     def lock(self, args, where):
         return SetLock(str(args[0]) == "on", **where)
+
+    def drop(self, args, where):
+        return Drop(self.selection(args[0]), **where)
+
+    def place(self, args, where):
+        at = tuple(self.number(token) for token in args[2:]) or None
+        return Place(self.selection(args[0]), self.selection(args[1]), at, **where)
 
     def describe(self, args, where):
         token = args[1]

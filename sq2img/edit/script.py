@@ -9,12 +9,14 @@ yields one :class:`Step` per ``render`` command (and writes ``save`` files in or
 
 import dataclasses
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 
-from ..errors import Sq2imgError
+from .. import contact
+from ..errors import Sq2imgError, Sq2imgWarning
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
 from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
@@ -135,7 +137,20 @@ class _Checker:
     """Replays commands, keeping the evolving scene and settings, and locates every problem."""
 
     def __init__(
-        self, scene, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock=False, folder="."
+        self,
+        scene,
+        source,
+        cameras,
+        styles,
+        camera,
+        prompt,
+        negative,
+        seed,
+        style,
+        can_save,
+        lock=False,
+        folder=".",
+        physics=None,
     ):
         self.scene, self.source, self.folder = scene, source, Path(folder)
         self.failed_ids, self.imported = set(), {}
@@ -146,6 +161,8 @@ class _Checker:
         self.can_save = can_save
         self.deleted, self.render_lines, self.saved = {}, {}, {}
         self.pending, self.items = [], []
+        self.physics, self.contact = physics, physics or contact.ContactOptions()
+        self.physics_problems, self.known_problems = [], None
 
     def error(self, line, column, message):
         return EditError(self.source, line, column, message)
@@ -190,6 +207,19 @@ class _Checker:
             message = f"this edit makes {count} primitives, more than the {MAX_PRIMITIVES} sq2img renders"
             raise self.error(command.line, command.column, message)
 
+    def check_physics(self, command, before):
+        """Note the interpenetrations and floating objects this edit made (with ``physics`` options only)."""
+        shapes = lambda scene: [(obj.id, obj.primitives) for obj in scene.objects]  # noqa: E731
+        if self.physics is None or shapes(before) == shapes(self.scene):
+            return
+        if self.known_problems is None:  # the input scene's own problems are not the script's
+            self.known_problems = {key for key, _ in contact.check_physics(before, self.physics).problems}
+        problems = contact.check_physics(self.scene, self.physics).problems
+        for key, line in problems:
+            if key not in self.known_problems:
+                self.physics_problems.append(self.error(command.line, command.column, f"after this edit, {line}"))
+        self.known_problems = {key for key, _ in problems}
+
     def axis(self, name):
         return self.scene.up_vector if name == "up" else AXES[name]
 
@@ -203,6 +233,7 @@ class _Checker:
                 handler(command)
             if self.scene is not before:
                 self.check_objects(command, before)
+                self.check_physics(command, before)
         except (EditError, _Skipped):
             self.scene = before
             new_id = getattr(command, "new_id", None) or getattr(command, "object_id", None)
@@ -269,8 +300,27 @@ class _Checker:
         self.pending = []
 
     def do_Move(self, command):
-        self.select(command.selection)
-        self.scene = self.scene.move(command.selection.text, by=command.by, to=command.to)
+        ids = self.select(command.selection)
+        if command.until_contact:
+            self.scene = contact.move_until_contact(self.scene, ids, command.by, self.contact)
+        else:
+            self.scene = self.scene.move(command.selection.text, by=command.by, to=command.to)
+
+    def do_Drop(self, command):
+        ids = self.select(command.selection)
+        try:
+            self.scene = contact.drop(self.scene, ids, self.contact)
+        except contact.NothingBelowError as exc:
+            raise self.error(command.line, command.argument_column, str(exc)) from None
+
+    def do_Place(self, command):
+        ids, targets = self.select(command.selection), self.select(command.target)
+        shared = [i for i in ids if i in targets]
+        if shared:
+            part = command.target.parts[0]
+            message = f"{shared[0]!r} cannot be placed on itself; name another object to place it on"
+            raise self.error(part.line, part.column, message)
+        self.scene = contact.place_on(self.scene, ids, targets, command.at, self.contact)
 
     def do_Rotate(self, command):
         self.select(command.selection)
@@ -419,6 +469,7 @@ def check_script(
     can_save=True,
     lock=False,
     folder=None,
+    physics=None,
 ):
     """Replay a script on ``scene`` without rendering; return what running it will do.
 
@@ -444,6 +495,12 @@ def check_script(
     folder : path, optional
         Folder that ``add FILE.sq.json#OBJECT`` files are relative to and must stay inside;
         default the script file's folder, or the current one for text.
+    physics : sq2img.contact.ContactOptions, optional
+        Check every edit that changes the geometry for the interpenetrations and floating objects
+        it makes (:func:`sq2img.contact.check_physics`; the input scene's own are not reported):
+        each is one :class:`~sq2img.errors.Sq2imgWarning` located at the edit, or an error when
+        ``physics.strict``. The tolerances and precision of ``drop``, ``place`` and ``until
+        contact`` are these options' too. None (the default) checks nothing.
 
     Returns
     -------
@@ -458,7 +515,7 @@ def check_script(
         most :data:`~sq2img.edit.language.MAX_ERRORS`. A failing command changes nothing, so the
         replay goes on; lines naming an object whose ``add`` failed are not reported again.
     """
-    settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
+    settings = (camera, prompt, negative, seed, style, can_save, lock, folder, physics)
     return _replay(scene, script, source, cameras, styles, *settings).items
 
 
@@ -477,11 +534,13 @@ def apply_script(scene, script, *, source="<script>", cameras=None, styles=None,
     EditError
         As :func:`check_script`.
     """
-    settings = (None, None, None, None, None, can_save, False, folder)
+    settings = (None, None, None, None, None, can_save, False, folder, None)
     return _replay(scene, script, source, cameras, styles, *settings).scene
 
 
-def _replay(scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock, folder):
+def _replay(
+    scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock, folder, physics
+):
     """The :class:`_Checker` after every command of ``script`` (see :func:`check_script`)."""
     if folder is None:
         folder = Path(script).parent if isinstance(script, os.PathLike) else Path(".")
@@ -489,7 +548,7 @@ def _replay(scene, script, source, cameras, styles, camera, prompt, negative, se
     seed = seed if seed is not None else scene.seed if scene.seed is not None else 0
     prompt = prompt if prompt is not None else scene.prompt
     negative = negative if negative is not None else scene.negative_prompt
-    settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
+    settings = (camera, prompt, negative, seed, style, can_save, lock, folder, physics)
     checker = _Checker(scene, source, cameras, styles, *settings)
     if style is not None and (styles is None or style not in styles):
         from ..styles import get_style
@@ -505,7 +564,10 @@ def _replay(scene, script, source, cameras, styles, camera, prompt, negative, se
             errors.append(exc)
         except _Skipped:
             pass
-    language.raise_errors(errors)
+    strict = physics is not None and physics.strict
+    language.raise_errors(errors + checker.physics_problems if strict else errors)
+    for problem in checker.physics_problems:
+        warnings.warn(Sq2imgWarning(str(problem)), stacklevel=3)
     return checker
 
 
