@@ -162,7 +162,8 @@ class _Checker:
         self.deleted, self.render_lines, self.saved = {}, {}, {}
         self.pending, self.items = [], []
         self.physics, self.contact = physics, physics or contact.ContactOptions()
-        self.physics_problems, self.known_problems = [], None
+        self.physics_problems, self.changed = [], {}
+        self.checked, self.known_problems = scene, None
 
     def error(self, line, column, message):
         return EditError(self.source, line, column, message)
@@ -207,18 +208,30 @@ class _Checker:
             message = f"this edit makes {count} primitives, more than the {MAX_PRIMITIVES} sq2img renders"
             raise self.error(command.line, command.column, message)
 
-    def check_physics(self, command, before):
-        """Note the interpenetrations and floating objects this edit made (with ``physics`` options only)."""
+    def note_changes(self, command, before):
+        """Remember ``command`` as the last edit of the objects it changed (to locate physics problems)."""
+        unchanged = {id(obj) for obj in before.objects}
+        self.changed.update((obj.id, command) for obj in self.scene.objects if id(obj) not in unchanged)
+
+    def check_physics(self, command):
+        """At a ``render`` or ``save``: note the interpenetrations and floating objects new since the last one.
+
+        Each is located at the last edit of one of its objects since then (else at ``command``); the
+        input scene's own problems are not the script's. Only with ``physics`` options.
+        """
         shapes = lambda scene: [(obj.id, obj.primitives) for obj in scene.objects]  # noqa: E731
-        if self.physics is None or shapes(before) == shapes(self.scene):
+        if self.physics is None or shapes(self.checked) == shapes(self.scene):
             return
-        if self.known_problems is None:  # the input scene's own problems are not the script's
-            self.known_problems = {key for key, _ in contact.check_physics(before, self.physics).problems}
+        if self.known_problems is None:
+            self.known_problems = {key for key, _ in contact.check_physics(self.checked, self.physics).problems}
         problems = contact.check_physics(self.scene, self.physics).problems
+        step = f"render {command.name!r}" if isinstance(command, language.Render) else f"save {command.path!r}"
         for key, line in problems:
             if key not in self.known_problems:
-                self.physics_problems.append(self.error(command.line, command.column, f"after this edit, {line}"))
-        self.known_problems = {key for key, _ in problems}
+                edits = [self.changed[i] for i in key[1:] if i in self.changed]
+                where = max(edits, key=lambda edit: (edit.line, edit.column)) if edits else command
+                self.physics_problems.append(self.error(where.line, where.column, f"{line} (at {step})"))
+        self.checked, self.known_problems, self.changed = self.scene, {key for key, _ in problems}, {}
 
     def axis(self, name):
         return self.scene.up_vector if name == "up" else AXES[name]
@@ -233,7 +246,9 @@ class _Checker:
                 handler(command)
             if self.scene is not before:
                 self.check_objects(command, before)
-                self.check_physics(command, before)
+                self.note_changes(command, before)
+            if isinstance(command, (language.Render, language.Save)):
+                self.check_physics(command)
         except (EditError, _Skipped):
             self.scene = before
             new_id = getattr(command, "new_id", None) or getattr(command, "object_id", None)
@@ -496,11 +511,11 @@ def check_script(
         Folder that ``add FILE.sq.json#OBJECT`` files are relative to and must stay inside;
         default the script file's folder, or the current one for text.
     physics : sq2img.contact.ContactOptions, optional
-        Check every edit that changes the geometry for the interpenetrations and floating objects
-        it makes (:func:`sq2img.contact.check_physics`; the input scene's own are not reported):
-        each is one :class:`~sq2img.errors.Sq2imgWarning` located at the edit, or an error when
-        ``physics.strict``. The tolerances and precision of ``drop``, ``place`` and ``until
-        contact`` are these options' too. None (the default) checks nothing.
+        Check the scene at every ``render`` and ``save`` for interpenetrations and floating objects
+        (:func:`sq2img.contact.check_physics`) new since the previous one (the input scene's own are
+        not the script's): each is one :class:`~sq2img.errors.Sq2imgWarning` located at the last
+        edit of its objects, or an error when ``physics.strict``. The precision of ``drop``,
+        ``place`` and ``until contact`` is these options' too. None (the default) checks nothing.
 
     Returns
     -------
@@ -566,7 +581,7 @@ def _replay(
             pass
     strict = physics is not None and physics.strict
     language.raise_errors(errors + checker.physics_problems if strict else errors)
-    for problem in checker.physics_problems:
+    for problem in sorted(checker.physics_problems, key=lambda problem: (problem.line, problem.column)):
         warnings.warn(Sq2imgWarning(str(problem)), stacklevel=3)
     return checker
 
