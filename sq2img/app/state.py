@@ -134,6 +134,19 @@ def move(state, object_id, x, y, z):
     return apply_line(state, f"move {selector(state, object_id)} to {_point((x, y, z), 'position')}")
 
 
+def drop(state, object_id):
+    """Lower the object until it rests on what is below it, or the floor (``drop ID``)."""
+    return apply_line(state, f"drop {selector(state, object_id)}")
+
+
+def place_on(state, object_id, target_id):
+    """Rest the object on the top of another (``place ID on TARGET``): where it stands over it, else centred."""
+    target_id = (target_id or "").strip()
+    if not target_id:
+        raise Sq2imgError("no object to place it on: type its id in 'place on'")
+    return apply_line(state, f"place {selector(state, object_id)} on {selector(state, target_id)}")
+
+
 def rotate(state, object_id, degrees, axis="up"):
     """Turn the object about its bounds centre (``rotate ID by DEG about AXIS``)."""
     if axis not in AXES:

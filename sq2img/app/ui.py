@@ -91,6 +91,10 @@ def build(workspace, scene_name=None):
                     z = gr.Number(label="z", elem_id="z")
                     move_button = gr.Button("Move to", elem_id="move")
                 with gr.Row():
+                    drop_button = gr.Button("Drop", elem_id="drop")
+                    target = gr.Textbox(label="place on (object id)", elem_id="target")
+                    place_button = gr.Button("Place on", elem_id="place")
+                with gr.Row():
                     degrees = gr.Slider(-180, 180, value=15, step=1, label="rotate by (degrees)")
                     axis = gr.Radio(list(edits.AXES), value="up", label="about")
                     rotate_button = gr.Button("Rotate", elem_id="rotate")
@@ -209,6 +213,8 @@ def build(workspace, scene_name=None):
 
         wire(upload.upload, load_upload, [upload, up_axis], loaded_message, tracked=True)
         wire(move_button.click, edits.move, [picked, x, y, z])
+        wire(drop_button.click, edits.drop, [picked])
+        wire(place_button.click, edits.place_on, [picked, target])
         wire(rotate_button.click, edits.rotate, [picked, degrees, axis])
         wire(scale_button.click, edits.scale, [picked, factor])
         wire(delete_button.click, edits.delete, [picked])
