@@ -105,6 +105,10 @@ def problems_of(doc):
             lambda d: d["objects"][1].update(prompt=["red"]),
             "room.sq.json: objects[1].prompt: must be a non-empty string, got list",
         ),
+        (
+            lambda d: d["objects"][2].update(mount="roof"),
+            'room.sq.json: objects[2].mount: must be one of "floor", "wall", "ceiling", got \'roof\'',
+        ),
     ],
 )
 def test_each_error_class_is_reported_with_its_path(mutate, expected):
@@ -207,6 +211,24 @@ def test_copy_add_delete():
     box = SceneObject("box1", "box", (Primitive((0.1, 0.1, 0.1), (0.1, 0.1)),))
     assert copied.add(box).ids[-1] == "box1"
     assert copied.delete("label:chair").ids == ["plant", "plant2"]
+
+
+def test_mount_round_trips_and_survives_edits():
+    doc = document()
+    doc["objects"][0]["mount"] = "wall"
+    scene = scene_from_dict(doc)
+    assert scene.object("plant").mount == "wall" and scene.object("chair1").mount is None
+    assert scene_to_dict(scene)["objects"][0]["mount"] == "wall" and "mount" not in scene_to_dict(scene)["objects"][1]
+    assert scene.move("plant", by=(0, 0, 1)).copy("plant", "plant2").object("plant2").mount == "wall"
+
+
+def test_translate_moves_exact_ids():
+    scene = scene_from_dict(document())
+    moved = scene.translate(["chair1"], (0.0, 0.0, 0.5))
+    np.testing.assert_allclose(moved.object("chair1").bounds(), scene.object("chair1").bounds() + [0, 0, 0.5])
+    assert moved.object("plant") is scene.object("plant")
+    with pytest.raises(SelectionError, match="did you mean 'chair1'"):
+        scene.translate(["chiar1"], (0, 0, 1))
 
 
 def test_documents_are_not_modified_by_loading():

@@ -5,7 +5,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from sq2img.scene import load_scene, scene_from_dict, scene_to_dict
+from sq2img.scene import SceneFormatError, load_scene, scene_from_dict, scene_to_dict
 
 EXAMPLES = sorted(Path(__file__).parent.parent.joinpath("examples").glob("*.sq.json"))
 
@@ -50,3 +50,17 @@ def test_schema_and_loader_agree_on_object_prompts():
         doc["objects"][0]["prompt"] = bad
         with pytest.raises(jsonschema.ValidationError):
             jsonschema.validate(doc, schema())
+
+
+def test_schema_and_loader_agree_on_mounts():
+    primitive = {"scale": [1, 1, 1], "exponents": [1, 1], "translation": [0, 0, 0]}
+    doc = {"format": "sq2img.scene", "version": 1, "objects": [{"id": "tv", "mount": "wall", "primitives": [primitive]}]}
+    for mount in ("floor", "wall", "ceiling"):
+        doc["objects"][0]["mount"] = mount
+        jsonschema.validate(doc, schema())
+        assert scene_from_dict(doc).objects[0].mount == mount
+    doc["objects"][0]["mount"] = "roof"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(doc, schema())
+    with pytest.raises(SceneFormatError, match=r"objects\[0\]\.mount: must be one of"):
+        scene_from_dict(doc)
