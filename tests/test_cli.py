@@ -104,3 +104,44 @@ def test_gpu_options_on_a_cpu_machine_fail_before_anything_is_written(tmp_path, 
         (tmp_path / "jobs.jsonl").write_text(json.dumps({"scene": "a.sq.json", "prompt": "a ball"}) + "\n")
         assert main(["batch", str(tmp_path / "jobs.jsonl"), "-o", str(out), "--gl", "raycast", *option.split()]) == 2
         assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_validate_physical_warns_and_strict_physics_fails(tmp_path, capsys):
+    doc = json.loads(json.dumps(GOOD))
+    floor = {"scale": [2, 2, 0.05], "exponents": [0.1, 0.1], "translation": [0, 0, -0.05]}
+    lamp = {"scale": [0.2, 0.2, 0.2], "exponents": [1, 1], "translation": [1.2, 0, 0.7]}
+    doc["objects"] += [
+        {"id": "floor", "label": "floor", "primitives": [floor]},
+        {"id": "lamp", "primitives": [lamp]},
+        {"id": "sign", "mount": "wall", "primitives": [dict(lamp, translation=[-1.2, 0, 1.5])]},
+    ]
+    path = write(tmp_path / "room.sq.json", doc)
+    assert main(["validate", path]) == 0  # the format only
+    capsys.readouterr()
+    assert main(["validate", "--physical", path]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == f"{path}: ok (4 objects, 1 cameras; 1 physics warnings)\n"
+    assert captured.err.splitlines() == [
+        f"{path}: warning: lamp floats 50.0 cm above 'floor' (more than the 1.0 cm tolerance); drop it,"
+        ' or give it "mount": "wall" or "ceiling" if it hangs'
+    ]
+    assert main(["validate", "--physical", "--float-tolerance", "0.6", path]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert main(["validate", "--physical", "--strict-physics", path]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.startswith(f"{path}: lamp floats 50.0 cm above 'floor'")
+    assert main(["validate", "--physical", "--contact-tolerance", "-1", path]) == 2
+    assert (
+        capsys.readouterr().err
+        == "sq2img: error: --contact-tolerance must be a number of metres in [0, 10], got -1.0\n"
+    )
+
+
+def test_validate_refuses_an_unknown_mount_with_its_path(tmp_path, capsys):
+    doc = json.loads(json.dumps(GOOD))
+    doc["objects"][0]["mount"] = "roof"
+    path = write(tmp_path / "bad.sq.json", doc)
+    assert main(["validate", path]) == 2
+    assert capsys.readouterr().err == (
+        f'{path}: objects[0].mount: must be one of "floor", "wall", "ceiling", got \'roof\'\n'
+    )

@@ -515,3 +515,104 @@ def test_random_text_checks_or_raises_edit_error(text):
         check_script(scene, text, source=SOURCE, styles={}, can_save=False)
     except EditError:
         pass
+
+
+# -- edits that rest objects on others (sq2img.contact) -----------------------------------------
+def _room():
+    """A floor slab with its top at 0, a wall at x = 2, a table (top at 0.76), a box on the floor, a ball."""
+
+    def part(scale, exponents, centre):
+        return Primitive(scale, exponents, translation=centre)
+
+    legs = [part((0.02, 0.02, 0.36), (0.1, 1.0), (x, y, 0.36)) for x in (-0.5, 0.5) for y in (-0.3, 0.3)]
+    return Scene(
+        objects=(
+            SceneObject("floor", "floor", (part((3, 3, 0.05), (0.1, 0.1), (0, 0, -0.05)),)),
+            SceneObject("wall", "wall", (part((0.05, 3, 1.5), (0.1, 0.1), (2.05, 0, 1.5)),)),
+            SceneObject("table", "table", (part((0.6, 0.4, 0.02), (0.1, 0.1), (0, 0, 0.74)), *legs)),
+            SceneObject("box", "box", (part((0.1, 0.1, 0.1), (0.1, 0.1), (0.2, 0.1, 0.1)),)),
+            SceneObject("ball", "ball", (part((0.3, 0.3, 0.3), (1.0, 1.0), (-1.5, -1.5, 0.5)),)),
+        )
+    )
+
+
+def test_drop_place_and_until_contact_parse_with_positions():
+    drop, place, placed_at, move, plain = parse_script(
+        "drop ball, label:box\nplace on on contact\nplace box on table at 0.1 -2\n"
+        "move box by 3 0 0 until contact\nmove until by 1 0 0"
+    )
+    assert [(p.text, p.column) for p in drop.selection.parts] == [("ball", 6), ("label:box", 12)]
+    assert (place.selection.text, place.target.text, place.at) == ("on", "contact", None)
+    assert place.target.parts[0].column == 13 and placed_at.at == (0.1, -2.0)
+    assert move.until_contact and move.by == (3.0, 0.0, 0.0) and not plain.until_contact
+    assert plain.selection.text == "until"
+
+
+def test_drop_place_and_move_until_contact_rest_objects_within_a_millimetre():
+    scene = _room()
+    dropped = _final(scene, "drop ball")
+    assert dropped.object("ball").bounds()[0][2] == pytest.approx(0.0, abs=1e-3)
+    placed = _final(scene, "place box on table")
+    assert placed.object("box").bounds()[0][2] == pytest.approx(0.76, abs=1e-3)
+    assert placed.object("box").primitives[0].translation[:2] == scene.object("box").primitives[0].translation[:2]
+    moved = _final(scene, "move box by 3 0 0 until contact")
+    assert moved.object("box").bounds()[1][0] == pytest.approx(2.0, abs=1e-3)
+    assert _final(scene, "place box on table at 0.3 -0.2").object("box").bounds().mean(axis=0) == pytest.approx(
+        [0.3, -0.2, 0.86], abs=1e-3
+    )
+
+
+@pytest.mark.parametrize(
+    ("script", "message"),
+    [
+        (
+            "delete floor\ndrop  ball",
+            "2:7: nothing below 'ball' to rest on and no floor (an object labelled floor);"
+            " move it over another object or add a floor",
+        ),
+        ("place box, ball on ball", "1:20: 'ball' cannot be placed on itself; name another object to place it on"),
+        ("place box on tabel", "1:14: unknown object 'tabel' (did you mean 'table'?)"),
+        ("move box by 0 0 0 until contact", "1:1: `by` must be a finite, non-zero vector to move until contact"),
+        ("place box on", "1:13: expected an object (id, glob or label:NAME), got end of line"),
+    ],
+)
+def test_resting_edits_errors_name_file_line_and_column(tmp_path, script, message):
+    with pytest.raises(EditError) as caught:
+        run_script(_room(), script, source=SOURCE, outdir=tmp_path)
+    assert str(caught.value).startswith(f"{SOURCE}:{message}")
+    assert "\n" not in str(caught.value)
+
+
+def test_resting_edits_errors_are_reported_together_and_nothing_is_saved(tmp_path):
+    script = 'delete floor\ndrop ball\nplace box on box\nsave "out.sq.json"\nrender a\n'
+    with pytest.raises(EditErrors) as caught:
+        run_script(_room(), script, source=SOURCE, outdir=tmp_path)
+    assert [(e.line, e.column) for e in caught.value.errors] == [(2, 6), (3, 14)]
+    assert not list(tmp_path.iterdir())
+
+
+def test_physics_problems_an_edit_makes_are_warnings_at_the_edit_or_errors_when_strict():
+    from sq2img.contact import ContactOptions
+    from sq2img.errors import Sq2imgWarning
+
+    scene = _room().translate(["ball"], (0, 0, 0.5))  # the input floats: its own problem, not the script's
+    script = "render start\nmove box by 1.75 0 0\nmove table by 0 0 0.2\nrender moved\n"
+    with pytest.warns(Sq2imgWarning) as caught:
+        check_script(scene, script, source=SOURCE, physics=ContactOptions())
+    assert [str(w.message) for w in caught] == [
+        f"{SOURCE}:2:1: wall and box interpenetrate by 5.0 cm (more than the 1.0 cm tolerance);"
+        " move one out of the other (at render 'moved')",
+        f"{SOURCE}:3:1: table floats 20.0 cm above 'floor' (more than the 1.0 cm tolerance); drop it,"
+        ' or give it "mount": "wall" or "ceiling" if it hangs (at render \'moved\')',
+    ]
+    with pytest.raises(EditErrors) as strict:
+        check_script(scene, script, source=SOURCE, physics=ContactOptions(strict=True))
+    assert [(e.line, e.column) for e in strict.value.errors] == [(2, 1), (3, 1)]
+    with pytest.warns(Sq2imgWarning) as fixed:  # the fixes make nothing new at the next render
+        check_script(scene, script + "move box by -1.75 0 0\ndrop table\nrender fixed\n", physics=ContactOptions())
+    assert len(fixed) == 2
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_script(scene, script, source=SOURCE)  # without physics options: nothing checked

@@ -191,3 +191,23 @@ def test_one_view_per_step_and_the_auto_camera(scene_file, tmp_path, capsys):
     assert main([*base, "--size", "40x30"]) == 0
     assert Image.open(out / "01_first_control.png").size == (40, 30)
     assert Image.open(out / "02_framed_control.png").size == (40, 30)
+
+
+def test_an_edit_that_makes_an_object_float_warns_and_fails_with_strict_physics(scene_file, tmp_path, capsys):
+    script = _write(tmp_path, "render original\nmove plant by 0 0 0.3\nrender lifted\ndrop plant\nrender dropped\n")
+    argv = ["edit", str(scene_file), str(script), "--depth-only", "--gl", "raycast", "--size", "32x24", "-q"]
+    assert main([*argv, "-o", str(tmp_path / "out")]) == 0
+    assert capsys.readouterr().err.splitlines() == [
+        f"sq2img: warning: {script}:2:1: plant floats 30.0 cm above 'table' (more than the 1.0 cm tolerance);"
+        ' drop it, or give it "mount": "wall" or "ceiling" if it hangs (at render \'lifted\')'
+    ]
+    dropped = load_scene(tmp_path / "out" / "steps" / "03_dropped.sq.json")
+    assert dropped.object("plant").bounds()[0][2] == pytest.approx(0.4, abs=1e-3)
+    assert main([*argv, "-o", str(tmp_path / "strict"), "--strict-physics"]) == 2
+    assert capsys.readouterr().err == (
+        f"sq2img: error: {script}:2:1: plant floats 30.0 cm above 'table' (more than the 1.0 cm tolerance);"
+        ' drop it, or give it "mount": "wall" or "ceiling" if it hangs (at render \'lifted\')\n'
+    )
+    assert not (tmp_path / "strict").exists()
+    assert main([*argv, "-o", str(tmp_path / "loose"), "--float-tolerance", "0.5"]) == 0
+    assert capsys.readouterr().err == ""

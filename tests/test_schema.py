@@ -54,7 +54,8 @@ def test_schema_and_loader_agree_on_object_prompts():
 
 def test_schema_and_loader_agree_on_mounts():
     primitive = {"scale": [1, 1, 1], "exponents": [1, 1], "translation": [0, 0, 0]}
-    doc = {"format": "sq2img.scene", "version": 1, "objects": [{"id": "tv", "mount": "wall", "primitives": [primitive]}]}
+    tv = {"id": "tv", "mount": "wall", "primitives": [primitive]}
+    doc = {"format": "sq2img.scene", "version": 1, "objects": [tv]}
     for mount in ("floor", "wall", "ceiling"):
         doc["objects"][0]["mount"] = mount
         jsonschema.validate(doc, schema())
