@@ -83,6 +83,21 @@ def test_every_edit_is_one_script_line_and_undo_drops_it(corner):
     assert edits.undo(edits.undo(undone)).scene == edits.with_lines(corner, state.lines[:4]).scene
 
 
+def test_drop_and_place_on_are_script_lines_next_to_move(corner):
+    state = edits.drop(edits.move(corner, "plant", -0.3, 0.1, 1.0), "plant")
+    assert state.lines[-1] == "drop plant"
+    assert state.scene.object("plant").bounds()[0][2] == pytest.approx(0.0, abs=1e-3)  # on the floor
+    state = edits.place_on(state, "plant", " side_table ")
+    assert state.lines[-1] == "place plant on side_table"
+    top = state.scene.object("side_table").bounds()[1][2]
+    assert state.scene.object("plant").bounds()[0][2] == pytest.approx(top, abs=1e-3)
+    with pytest.raises(Sq2imgError, match="'plant' cannot be placed on itself"):
+        edits.place_on(state, "plant", "plant")
+    with pytest.raises(Sq2imgError, match="type its id in 'place on'"):
+        edits.place_on(state, "plant", "")
+    assert edits.undo(state).lines == state.lines[:-1]
+
+
 def test_the_downloaded_script_replayed_by_the_cli_gives_the_downloaded_scene(workspace, corner, tmp_path):
     state = edits.move(corner, "plant", -0.3, 0.1, 0.45)
     state = edits.rotate(edits.copy(state, "plant", "plant_2", 0.4, 0, 0), "plant_2", -45, "z")

@@ -220,3 +220,26 @@ def test_network_views_flag_reaches_the_settings(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:  # argparse's own one-line error for a bad choice
         main(argv + ["--network-views", "5"])
     assert exit_info.value.code == 2 and "invalid choice: 5" in capsys.readouterr().err
+
+
+def test_decompose_counts_floating_objects_and_settle_drops_them(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-2, 2, (3000, 2)), np.zeros(3000)]
+    box = trimesh.creation.box((0.5, 0.5, 0.5))
+    a = trimesh.sample.sample_surface(box, 800, seed=1)[0] + [-1.0, 0.0, 0.3]  # 5 cm above the floor
+    b = trimesh.sample.sample_surface(box, 800, seed=2)[0] + [1.0, 0.5, 0.25]  # on it
+    np.save(tmp_path / "room.npy", np.vstack([floor, a, b]))
+    out = tmp_path / "room.sq.json"
+    argv = ["decompose", str(tmp_path / "room.npy"), "--segment", "-o", str(out), "--no-refine"]
+    status, stdout, _ = _run(argv, capsys)
+    assert status == 0
+    physics = [line for line in stdout.splitlines() if line.startswith("physics:")]
+    assert len(physics) == 1 and ", 1 float (more than 1.0 cm above what is below them)" in physics[0]
+    status, stdout, _ = _run([*argv, "--settle"], capsys)
+    assert status == 0 and "--settle: dropped 1 floating objects onto what is below them" in stdout
+    assert ", 0 float " in stdout
+    from sq2img.contact import gap_below
+
+    settled = load_scene(out)
+    lifted = next(obj.id for obj in settled.objects if obj.bounds().mean(axis=0)[0] < 0 and obj.label != "floor")
+    assert gap_below(settled, lifted)[0] == pytest.approx(0.0, abs=1e-3)
