@@ -20,8 +20,8 @@ from .generation import (
     chosen_seed,
     control_units,
     generator_from_args,
-    init_image_strength,
-    unit_flags,
+    sampling_values,
+    unit_values,
 )
 
 
@@ -63,6 +63,20 @@ def _add_lock_options(p):
         help="margin added around the changed region and feathered, as a fraction of the image's shorter side,"
         " 0 to 0.5 (default %(default)s: 15 px at 512x512, 4 px at 128x128)",
     )
+    g.add_argument(
+        "--carry",
+        action="store_true",
+        help="region-lock, and keep the pixels of moved objects (and of all they still show) from the previous"
+        " image; regenerate only what has no source there (as 'carry on' at the top of the script)",
+    )
+    g.add_argument(
+        "--carry-strength",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="0 to 1: 0 pastes the carried pixels exactly (default); more re-noises them that much in a second"
+        " inpainting pass so light and shadow can adjust",
+    )
 
 
 def _checked_plan(args, scene, cameras, settings):
@@ -95,8 +109,7 @@ def _cmd_edit(args):
         resolve_cameras,
         write_edit_sequence,
     )
-    from ..generation import check_options, check_size
-    from ..generation.samplers import sampler_key
+    from ..generation import check_size
     from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
     from ..scene import load_scene
@@ -120,29 +133,30 @@ def _cmd_edit(args):
     else:  # the step scenes record it; no images depend on it
         seed = None if args.seed in (None, -1) else check_seed(args.seed, names=FLAGS)
     settings = {"prompt": args.prompt, "negative": args.negative_prompt, "seed": seed, "style": args.style}
-    settings["lock"] = args.lock
+    settings["lock"], settings["carry"] = args.lock, args.carry
     check_margin(args.lock_margin, "--lock-margin")
+    if generating:
+        from ..edit.carry import check_strength
+
+        check_strength(args.carry_strength, args.steps, "--carry-strength")
     check_integer(args.tile_width, "--tile-width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     controlnets, scales = control_units(args)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in controlnets or args.seg_map else None
     plan = _checked_plan(args, scene, cameras, settings)
-    options = {key: getattr(args, key) for key in ("steps", "guidance_scale", "control_start", "control_end")}
-    options.update(controlnet_scale=scales, num_images=args.num_images)
-    sampler = sampler_key(args.sampler)
     protected = [args.scene, args.script]
     count = args.num_images if generating else 1
     check_outputs(plan, args.out, protected, count, tuple(controlnets))
     if generating and not args.overwrite:
         check_new_images(plan, args.out, count)
+    sampling = units = None
     if generating:  # everything the script needs is checked before the (slow) model load
-        options.update(check_options(**options, names=unit_flags(args)))
+        units = unit_values(args, controlnets, scales)
+        # steps, guidance, sampler, images, init image (every fully generated step starts from it; locked
+        # steps inpaint as before); each step has its own prompt, style and seed
+        sampling = sampling_values(args, seed=seed, styled=False).replace(negative_prompt="")
         check_prompts(plan, args.script)
-        check_seeds(plan, args.script, options["num_images"])
-        init_image, strength = init_image_strength(args)
-        if init_image is not None:  # every fully generated step starts from it; locked steps inpaint as before
-            options.update(init_image=init_image, strength=strength)
+        check_seeds(plan, args.script, sampling.num_images)
         check_models(args, controlnets)
-    options["sampler"] = sampler
     generator = generator_from_args(args, controlnets) if generating else None
     with Renderer(args.gl) as renderer, WarningLines():
         written = write_edit_sequence(
@@ -155,18 +169,20 @@ def _cmd_edit(args):
             conditions=tuple(controlnets),
             seg_map=seg_map,
             generator=generator,
-            generation_options=options,
+            sampling=sampling,
+            units=units,
             tile_width=args.tile_width,
             protected=[args.scene, args.script],
             progress=not args.quiet,
             lock_margin=args.lock_margin,
             overwrite=args.overwrite,
+            carry_strength=args.carry_strength,
         )
     from ..edit.lock import describe
 
-    locking = any(files.step.lock for files in written)
+    locking = any(files.step.lock or files.step.carry for files in written)
     for files in written:
-        images = "".join(f", {path}" for path in [*files.images, *([files.mask] if files.mask else [])])
+        images = "".join(f", {path}" for path in [*files.images, *([files.mask] if files.mask else []), *files.layers])
         echo(f"{files.step.stem} ({files.camera}): {files.control}{images}, {files.scene}")
         if locking and files.lock is not None:
             echo(describe(files.step, files.lock))

@@ -6,6 +6,7 @@ in one place (:mod:`sq2img.decompose.command`).
 
 import re
 from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, NoReturn
 
 from sq2img.errors import Sq2imgError
 
@@ -80,16 +81,16 @@ class DecomposeSettings:
         x100 0.40 to 0.12 on procedural objects in random axis-aligned orientations (0.10 with
         24, at 4x its cost).
     one_box : bool
-        First test the one-box hypothesis (:func:`sq2img.decompose.boxfit.one_box`): an object
+        First test the one-box hypothesis (:func:`sq2img.decompose.fit.boxfit.one_box`): an object
         whose points lie on one box or slab within the noise becomes that box, without the search.
     kmeans_frame : {"cluster", "object"}
         Axes of the k-means starts' primitives: each cluster's principal axes with exponents 0.5
-        (``"cluster"``), or the object's own smallest box (:func:`sq2img.decompose.boxfit.principal_box`)
+        (``"cluster"``), or the object's own smallest box (:func:`sq2img.decompose.fit.boxfit.principal_box`)
         for all of them with box-like exponents 0.2 (``"object"``: the parts of furniture are
         boxes aligned with the piece, and a start tilted per cluster stays tilted).
     coverage_weight : float
         The choice between starts raises each proxy by this factor times the share of points no
-        primitive comes near (:mod:`sq2img.decompose.coverage`), so a fit with gaps loses; 0 turns
+        primitive comes near (:mod:`sq2img.decompose.fit.coverage`), so a fit with gaps loses; 0 turns
         it off. Tuned on the procedural set only (``benchmarks/tune_coverage.py``).
     seed : int
         Seed of the subsampling and of k-means.
@@ -97,7 +98,7 @@ class DecomposeSettings:
 
     refine: bool = True
     max_primitives: int | None = None
-    init: tuple = ("network", "kmeans8")
+    init: tuple[str, ...] = ("network", "kmeans8")
     kmeans_k: int = 8
     kmeans_restarts: int = 3
     iterations: int = 10
@@ -119,7 +120,7 @@ class DecomposeSettings:
     coverage_weight: float = 2.0
     seed: int = 0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         init = (self.init,) if isinstance(self.init, str) else tuple(self.init)
         object.__setattr__(self, "init", init)
         if not init:
@@ -151,7 +152,7 @@ class DecomposeSettings:
         if self.select not in ("after", "before"):
             _fail("select", self.select, "use 'after' or 'before'")
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> "DecomposeSettings":
         """A copy with ``changes`` applied (and validated); unknown names are a clear error."""
         known = {f.name for f in fields(self)}
         unknown = sorted(set(changes) - known)
@@ -159,19 +160,19 @@ class DecomposeSettings:
             raise Sq2imgError(f"decompose: unknown setting {unknown[0]!r}: use one of {', '.join(sorted(known))}")
         return replace(self, **changes)
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """The settings as a plain dict (for logs and benchmarks)."""
         return asdict(self)
 
     @classmethod
-    def preset(cls, name, **changes):
+    def preset(cls, name: str, **changes: Any) -> "DecomposeSettings":
         """A named preset (see :data:`PRESETS`) with ``changes`` applied."""
         if name not in PRESETS:
             raise Sq2imgError(f"decompose: unknown preset {name!r}: use one of {', '.join(PRESETS)}")
         return PRESETS[name].replace(**changes)
 
 
-def _fail(name, value, fix):
+def _fail(name: str, value: object, fix: str) -> NoReturn:
     raise Sq2imgError(f"decompose: {name}={value!r}: {fix}")
 
 
@@ -234,7 +235,7 @@ PRESETS = {
         polish_iterations=0,
     ),
 }
-# One box-like part cut from a scan's cluster (sq2img.decompose.boxparts): the "part" preset with
+# One box-like part cut from a scan's cluster (sq2img.decompose.scenes.boxparts): the "part" preset with
 # 5 LM iterations instead of 20. On the example scenes' segmented scans (scan seeds 2026 and 7,
 # benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
 # in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
@@ -242,6 +243,23 @@ PRESETS = {
 PRESETS["scan-part"] = PRESETS["part"].replace(iterations=5)
 
 
-def preset_for(objects):
+def preset_for(objects: int) -> str:
     """The preset's name for a run on ``objects`` objects: ``"default"`` for one, else ``"large-scene"``."""
     return "default" if objects <= 1 else "large-scene"
+
+
+def resolve_settings(
+    settings: DecomposeSettings | None, overrides: dict[str, Any] | None = None, objects: int = 1
+) -> DecomposeSettings:
+    """``settings`` (default: the preset for ``objects`` objects) with the field ``overrides`` applied.
+
+    Raises
+    ------
+    Sq2imgError
+        When ``settings`` is not a :class:`DecomposeSettings` (or an override is not a field).
+    """
+    if settings is None:
+        settings = PRESETS[preset_for(objects)]
+    elif not isinstance(settings, DecomposeSettings):
+        raise Sq2imgError(f"decompose: settings={settings!r}: pass a DecomposeSettings (or keyword overrides)")
+    return settings.replace(**overrides) if overrides else settings

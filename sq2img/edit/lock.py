@@ -152,11 +152,18 @@ def mask_image(weights):
     return np.ceil(np.asarray(weights, dtype=np.float64) * 255).clip(0, 255).astype(np.uint8)
 
 
-def mask_picture(region, feather_px):
-    """A locked step's mask file picture (PIL "L"): its feathered blend weights, nonzero exactly on ``region``."""
+def blend_weights(region, feather_px, layer=None):
+    """A locked step's blend weights: :func:`feather` of ``region``, 0 where a carried ``layer`` (RGBA) keeps pixels."""
+    weights = feather(region, feather_px)
+    return weights if layer is None else np.where(np.asarray(layer)[..., 3] > 0, np.float32(0), weights)
+
+
+def mask_picture(region, feather_px, layer=None):
+    """A locked step's mask file picture (PIL "L"): its blend weights (:func:`blend_weights`), nonzero exactly
+    on the pixels drawn."""
     from PIL import Image
 
-    return Image.fromarray(mask_image(feather(region, feather_px)))
+    return Image.fromarray(mask_image(blend_weights(region, feather_px, layer)))
 
 
 # -- when a step may be locked ------------------------------------------------------------------
@@ -182,7 +189,7 @@ def full_regeneration_reason(previous, step, previous_camera=None, camera=None):
     Every non-geometric command (camera, prompt, negative, style, seed) shows in these settings, so
     when they are equal the changes since the previous render are geometric only.
     """
-    if not step.lock:
+    if not (step.lock or step.carry):
         return "lock off"
     if previous is None:
         return "first step"
@@ -206,6 +213,11 @@ def describe(step, record):
     full regeneration) and ``regenerated_fraction``.
     """
     head = f"step {step.index} {step.name!r}"
+    if record["mode"] == "locked" and "carried_fraction" in record:
+        return (
+            f"{head}: carried {100 * record['carried_fraction']:.1f}% of pixels from the previous image,"
+            f" {100 * record['regenerated_fraction']:.1f}% regenerated"
+        )
     if record["mode"] == "locked":
         return f"{head}: locked, {100 * record['regenerated_fraction']:.1f}% of pixels regenerated"
     if record["mode"] == "unchanged":
@@ -232,11 +244,11 @@ def locked_start(record, image_path):
     from ..metadata import image_sha256, open_image
     from ..text import terminal_safe
 
-    lock = (record.get("edit") or {}).get("region_lock") or {}
+    lock = record.region_lock
     mode = lock.get("mode")
     if mode not in ("locked", "unchanged"):
         return None
-    index = int(record["options"].get("image_index", 0))
+    index = int(record.options.get("image_index", 0))
     names, hashes = lock.get("previous_images") or [], lock.get("previous_sha256") or []
     step = f"{image_path}: a region-locked edit step ({mode}, {100 * lock.get('regenerated_fraction', 0):.1f}% redrawn)"
     mask_recorded = bool(lock.get("mask") and lock.get("mask_sha256"))
@@ -279,18 +291,26 @@ def lock_note(record):
 # -- regenerating a region -----------------------------------------------------------------------
 def regenerate(
     generator,
-    previous_images,
-    control_image,
-    region,
-    prompt,
-    negative_prompt="",
+    previous_images: list,
+    control_image: object,
+    region: np.ndarray,
+    prompt: object,
+    negative_prompt: str = "",
     *,
-    seed=0,
-    feather_px=DEFAULT_MARGIN_PX,
-    extra_metadata=None,
-    **options,
-):
+    units: tuple | None = None,
+    feather_px: float = DEFAULT_MARGIN_PX,
+    extra_metadata: dict | None = None,
+    regions: object = None,
+    layers: list | None = None,
+    carry_strength: float = 0.0,
+    progress: object = None,
+    **keywords: object,
+) -> list:
     """Redraw ``region`` of each previous image; pixels outside it stay exactly as they were.
+
+    With carried ``layers`` (:func:`sq2img.edit.carry.carried_layer`) the region's carried pixels
+    are pasted over the previous images first and kept: only the rest of the region is drawn, and
+    at ``carry_strength`` > 0 a second inpainting pass re-noises the carried pixels that much.
 
     Parameters
     ----------
@@ -302,14 +322,24 @@ def regenerate(
         The new control image.
     region : (H, W) bool
         Pixels to regenerate (from :func:`change_region`).
-    prompt, negative_prompt, seed
-        As for the previous images (same seed, so the region is drawn from the same noise).
+    prompt : SamplingOptions or str
+        The previous images' request (same seed, so the region is drawn from the same noise), or
+        its prompt with ``negative_prompt`` and the keywords of
+        :meth:`~sq2img.generation.Generator.generate` (``seed``, ``steps``, ...); its number of
+        images is ``len(previous_images)``, its size the region's, and it has no init image.
+    units : tuple of ControlUnit, optional
     feather_px : float
         Width of the blend at the region's edge, inside it (see :func:`feather`).
     extra_metadata : dict, optional
-    **options
-        Keyword options of :meth:`~sq2img.generation.Generator.generate` (style, steps, ...);
-        ``num_images`` is ``len(previous_images)`` and the size the region's.
+    regions : RegionalPrompts, optional
+    layers : list of (H, W, 4) uint8, optional
+        Per previous image, the carried pixels (RGB) and where they are (alpha 255), the same
+        place in every layer; alpha outside ``region`` is ignored.
+    carry_strength : float
+        In [0, 1]: 0 keeps the carried pixels exactly; more redraws them with the inpainting
+        pipeline at that strength (img2img inside the carried pixels, over the first pass's image).
+    progress : tqdm, optional
+        As for :meth:`~sq2img.generation.Generator.generate`.
 
     Returns
     -------
@@ -324,21 +354,32 @@ def regenerate(
     region = np.asarray(region, dtype=bool)
     previous_images = tuple(image.convert("RGB") for image in previous_images)
     height, width = region.shape
-    drawn = generator.generate(
-        control_image,
-        prompt,
-        negative_prompt,
-        seed=seed,
-        width=width,
-        height=height,
-        num_images=len(previous_images),
-        extra_metadata=extra_metadata,
-        inpaint=Inpainting(previous_images, region),
-        **options,
-    )
-    weights = feather(region, feather_px)
-    blended = []
-    for previous, image in zip(previous_images, drawn, strict=True):
-        pixels = Image.fromarray(composite(previous, image.convert("RGB"), weights))
-        blended.append(attach_metadata(pixels, json.loads(image.info[METADATA_KEY])))
-    return blended
+    sampling, units = generator.request(prompt, negative_prompt, units, **keywords)
+    sampling = sampling.replace(width=width, height=height, init_image=None, strength=None)
+    kept = np.zeros_like(region)
+    if layers is not None:
+        kept = region & (np.asarray(layers[0])[..., 3] > 0)
+        previous_images = tuple(
+            Image.fromarray(np.where(kept[..., None], np.asarray(layer)[..., :3], np.asarray(image)))
+            for image, layer in zip(previous_images, layers, strict=True)
+        )
+
+    def inpaint(images, where, strength):
+        return generator.generate(
+            control_image,
+            sampling.replace(num_images=len(images)),
+            units=units,
+            progress=progress,
+            extra_metadata=extra_metadata,
+            inpaint=Inpainting(images, where, strength),
+            regions=regions,
+        )
+
+    drawn = inpaint(previous_images, region & ~kept, 1.0)
+    weights = blend_weights(region, feather_px, layers[0] if layers is not None else None)  # carried ones stay
+    blended = [composite(p, d.convert("RGB"), weights) for p, d in zip(previous_images, drawn, strict=True)]
+    if carry_strength > 0 and kept.any():
+        redrawn = inpaint(tuple(Image.fromarray(image) for image in blended), kept, float(carry_strength))
+        blended = [composite(b, r.convert("RGB"), kept) for b, r in zip(blended, redrawn, strict=True)]
+    records = [json.loads(image.info[METADATA_KEY]) for image in drawn]
+    return [attach_metadata(Image.fromarray(b), r) for b, r in zip(blended, records, strict=True)]

@@ -6,6 +6,7 @@ Layout of the output folder (``NN`` is the step's 1-based index)::
     NN_<name>_<condition>.png  control images of the other ControlNet units (seg, normal, ...)
     NN_<name>.png              generated image (NN_<name>_<k>.png when several per step)
     NN_<name>_mask.png         blend weights of a region-locked step (0: previous pixels kept exactly)
+    NN_<name>_carried.png      pixels a carried step kept from the previous image (RGBA; per image)
     NN_<name>_regions.png      per-object prompt regions (labels), when described objects are in view
     steps/NN_<name>.sq.json    the scene at that step
     contact_sheet.png          every step side by side
@@ -40,8 +41,11 @@ class StepFiles:
     control: Path
     images: list = field(default_factory=list)
     lock: dict | None = None
-    """Region lock of a generated step: ``mode`` (locked, unchanged, full), ``reason``, ``regenerated_fraction``."""
+    """Region lock of a generated step: ``mode`` (locked, unchanged, full), ``reason``, ``regenerated_fraction``
+    (and ``carried_fraction`` when carried)."""
     mask: Path | None = None
+    layers: list = field(default_factory=list)
+    """A carried step's layers (``NN_<name>_carried.png``), one per image."""
 
 
 def resolve_cameras(scene, default=None, size=None, multiple=1):
@@ -107,6 +111,11 @@ def mask_path(step):
     return Path(f"{step.stem}_mask.png")
 
 
+def layer_path(image_path):
+    """Relative path of a carried step's layer for one of its images: ``<image stem>_carried.png``."""
+    return Path(image_path).with_name(f"{Path(image_path).stem}_carried.png")
+
+
 def control_paths(step, conditions):
     """``{condition: relative path}`` of a step's control images (``NN_<name>_control.png`` for depth)."""
     from ..generation import control_file_name
@@ -120,7 +129,9 @@ def _planned_outputs(plan, num_images, conditions):
         if isinstance(item, Step):
             scene_path, _, images = step_paths(item, num_images)
             controls = control_paths(item, conditions).values()
-            paths += [scene_path, *controls, *images] + ([mask_path(item)] if item.lock else [])
+            locking = item.lock or item.carry
+            paths += [scene_path, *controls, *images] + ([mask_path(item)] if locking else [])
+            paths += [layer_path(image) for image in images] if item.carry else []
             if any(getattr(obj, "prompt", None) for obj in item.scene.objects):
                 paths.append(regions_path(item))
         else:
@@ -183,46 +194,23 @@ def _save_png(image, path):
         (image if isinstance(image, Image.Image) else Image.fromarray(image)).save(tmp, format="PNG")
 
 
-# lock.regenerate takes these from the previous images (and inpaints them: no init image)
-PER_IMAGE = ("num_images", "seed", "width", "height", "init_image", "strength")
-JOB_OPTIONS = (
-    "steps",
-    "guidance_scale",
-    "control_start",
-    "control_end",
-    "num_images",
-    "sampler",
-    "init_image",
-    "strength",
-)
+def step_job(step: Step, scene_file, camera_name: str, camera, units: tuple, encoding: str, sampling, models=None):
+    """The step's view as a :class:`sq2img.views.Job`: the step's scene file, prompt, negative prompt,
+    style and seed over ``sampling`` (steps, guidance, sampler, images, init image), at the camera's size."""
+    from ..generation.options import ModelSpec
+    from ..views import job_fields, view_jobs
 
-
-def step_job(step, scene_file, camera_name, camera, conditions, encoding, options):
-    """The step's view as a :class:`sq2img.views.Job` (the step's scene file, its prompt, style and seed).
-
-    ``options`` are keyword options of :meth:`Generator.generate` (steps, controlnet_scale, ...).
-    """
-    from ..generation.options import DEFAULTS, by_unit
-    from ..views import view_jobs
-
-    unknown = sorted(set(options) - {*JOB_OPTIONS, "controlnet_scale"})
-    if unknown:
-        known = ", ".join([*JOB_OPTIONS, "controlnet_scale"])
-        raise Sq2imgError(f"`generation_options`: unknown option {unknown[0]!r}; known: {known}")
-    scale = options.get("controlnet_scale", DEFAULTS["controlnet_scale"])
-    scales = by_unit(scale, tuple(conditions), "controlnet_scale", True)
-    (job,) = view_jobs(
-        scene_file,
-        [(camera_name, camera)],
-        prompt=step.free_text_prompt(),
+    step_sampling = sampling.replace(
+        prompt=step.free_text_prompt() or "",
         negative_prompt=step.negative or "",
         style=step.style if step.style_preset else None,
-        seed=step.seed,
-        stem=lambda _: step.stem,
-        conditions=dict(zip(conditions, scales, strict=True)),
-        encoding=encoding,
-        **{key: options[key] for key in JOB_OPTIONS if key in options},
+        seed=step.seed if step.seed is not None else sampling.seed,
+        width=None,
+        height=None,
     )
+    fields = job_fields(models or ModelSpec(controlnets={unit.condition: None for unit in units}), units, step_sampling)
+    fields.update(prompt=step.free_text_prompt(), seed=step.seed)  # None: the step scene's (view_jobs)
+    (job,) = view_jobs(scene_file, [(camera_name, camera)], stem=lambda _: step.stem, encoding=encoding, **fields)
     return job
 
 
@@ -266,13 +254,32 @@ def _reused(previous, extra):
     return images
 
 
-def _generate_step(generator, step, view, camera, previous, styles, margin):
-    """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked or reused),
-    its lock record and region.
+def _carried_layers(previous, view, step, region, image_paths, strength):
+    """A carried step's layers (what it keeps of the previous images inside ``region``) and its carry record."""
+    import numpy as np
+
+    from ..metadata import image_sha256
+    from .carry import carried_layer, carry, carry_record
+
+    layers = []
+    for image in previous.images:
+        pixels = np.asarray(image.convert("RGB"))
+        layers.append(
+            carried_layer(carry(pixels, previous.render, previous.step.scene, view.result, step.scene), region)
+        )
+    sources = [[str(path)] for path in previous.paths]
+    hashes = [[image_sha256(image)] for image in previous.images]
+    names = [str(layer_path(path)) for path in image_paths]
+    return layers, carry_record(sources, hashes, layers, names, strength)
+
+
+def _generate_step(generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=()):
+    """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked, carried or
+    reused), its lock record, region and carried layers (empty unless carried).
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
     """
-    from ..views import draw, generation_options
+    from ..views import draw, view_request
     from . import lock
 
     extra = view.extra
@@ -280,7 +287,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
-        return draw(view, generator, style=_preset(step, styles)), record, None
+        return draw(view, generator, style=_preset(step, styles)), record, None, []
     objects = lock.edited_objects(previous.step.scene, step.scene)
     from ..metadata import image_sha256
 
@@ -292,27 +299,30 @@ def _generate_step(generator, step, view, camera, previous, styles, margin):
     if not region.any():
         record["mode"] = "unchanged"
         extra["edit"]["region_lock"] = record
-        return _reused(previous, extra), record, region
+        return _reused(previous, extra), record, region, []
+    layers = []
+    if step.carry:
+        layers, extra["carry"] = _carried_layers(previous, view, step, region, image_paths, carry_strength)
+        kept = layers[0][..., 3] > 0
+        record.update(regenerated_fraction=float((region & ~kept).mean()), carried_fraction=float(kept.mean()))
     record["mask"] = str(mask_path(step))
-    record["mask_sha256"] = image_sha256(lock.mask_picture(region, pixels))
+    record["mask_sha256"] = image_sha256(lock.mask_picture(region, pixels, layers[0] if layers else None))
     extra["edit"]["region_lock"] = record
-    job = view.job
-    options = {key: value for key, value in generation_options(job).items() if key not in PER_IMAGE}
+    sampling, units = view_request(view, generator, _preset(step, styles))
     images = lock.regenerate(
         generator,
         previous.images,
         view.controls,
         region,
-        job.prompt,
-        job.negative_prompt,
-        style=_preset(step, styles) or job.style,
-        seed=job.seed,
+        sampling,
+        units=units,
         feather_px=pixels,
         extra_metadata=extra,
         regions=view.regions,
-        **options,
+        layers=layers or None,
+        carry_strength=carry_strength,
     )
-    return images, record, region
+    return images, record, region, layers
 
 
 def write_edit_sequence(
@@ -326,20 +336,25 @@ def write_edit_sequence(
     conditions=None,
     seg_map=None,
     generator=None,
-    generation_options=None,
+    sampling=None,
+    units=None,
     styles=None,
     tile_width=256,
     protected=(),
     progress=True,
     lock_margin=DEFAULT_MARGIN,
     overwrite=False,
+    carry_strength=0.0,
 ):
     """Render (and generate) every step of a checked plan and write the output folder.
 
     A step with ``lock`` on whose camera, prompt, negative prompt, style and seed equal the
     previous step's is region-locked (:mod:`sq2img.edit.lock`): only the pixels its edits changed are
     regenerated, the rest are the previous image's bit for bit, and its mask is written beside it;
-    a step that changed nothing reuses the previous images without denoising.
+    a step that changed nothing reuses the previous images without denoising. A step with
+    ``carry`` on is region-locked the same way, and keeps what the previous images show of the
+    region's surfaces (:mod:`sq2img.edit.carry`: the moved objects' pixels at their new places),
+    writing them as ``NN_<name>_carried.png``: only the rest of the region is drawn.
 
     Parameters
     ----------
@@ -361,10 +376,13 @@ def write_edit_sequence(
         Label table of the seg condition (:func:`sq2img.segmentation.resolve_seg_map`).
     generator : sq2img.generation.Generator or None
         None writes control images only (``--depth-only``).
-    generation_options : dict, optional
-        Keyword options of :meth:`Generator.generate` (steps, guidance_scale, num_images, ...);
-        ``init_image`` and ``strength`` apply to the fully generated steps (region-locked steps
-        inpaint over the previous images).
+    sampling : SamplingOptions, optional
+        Steps, guidance, sampler, number of images, init image and strength of every step (each
+        step's prompt, negative prompt, style and seed are its own; default
+        :class:`~sq2img.generation.options.SamplingOptions`); the init image applies to the fully
+        generated steps (region-locked steps inpaint over the previous images).
+    units : tuple of ControlUnit, optional
+        The ControlNet units' scales and window, in the generator's order (default scale 1).
     styles : dict of str to Style, optional
     tile_width : int
         Column width of the contact sheet in pixels.
@@ -379,6 +397,9 @@ def write_edit_sequence(
     overwrite : bool
         Replace step images an earlier run wrote into ``outdir``; by default they are refused
         (:func:`check_new_images`) before anything is written.
+    carry_strength : float
+        In [0, 1]: 0 pastes a carried step's carried pixels exactly; more re-noises them that much in
+        a second inpainting pass (:func:`sq2img.edit.lock.regenerate`), so light and shadow can adjust.
 
     Returns
     -------
@@ -392,12 +413,19 @@ def write_edit_sequence(
     from .sheet import outlined
 
     lock_margin = check_margin(lock_margin)
+    if generator is not None and any(item.carry for item in plan if isinstance(item, Step)):
+        from .carry import check_strength
+
+        carry_strength = check_strength(carry_strength, sampling.steps if sampling is not None else 20)
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
-    options = dict(generation_options or {})
-    num_images = int(options.get("num_images", 1)) if generator is not None else 0
+    from ..generation.options import SamplingOptions, units_for
+
+    sampling = sampling or SamplingOptions()
+    num_images = sampling.num_images if generator is not None else 0
     if conditions is None:
         conditions = generator.conditions if generator is not None else ("depth",)
+    units = tuple(units) if units is not None else units_for(conditions)
     check_outputs(plan, outdir, protected, max(num_images, 1), conditions)
     if generator is not None:
         check_prompts(plan)
@@ -429,7 +457,7 @@ def write_edit_sequence(
                 )
                 write_controls(view, outdir, item.stem)
             else:  # the step's view as a job, through the view runner
-                job = step_job(item, outdir / scene_path, name, camera, conditions, encoding, options)
+                job = step_job(item, outdir / scene_path, name, camera, units, encoding, sampling)
                 record_paths = getattr(generator, "record_paths", False)
                 seg_map_name = _seg_map_name(seg_map, conditions)
                 view = prepare(job, renderer, outdir, seg_map, seg_map_name, record_paths, view_files=False)
@@ -443,14 +471,18 @@ def write_edit_sequence(
 
                 commands = [command.text for command in item.commands_since_previous]
                 view.extra["edit"] = {"step": item.index, "name": item.name, "commands": commands, "lock": item.lock}
-                images, files.lock, region = _generate_step(
-                    generator, item, view, camera, previous, styles, lock_margin
+                images, files.lock, region, layers = _generate_step(
+                    generator, item, view, camera, previous, styles, lock_margin, carry_strength, image_paths
                 )
                 save_images(images, job, outdir, names=image_paths)
                 files.images = list(image_paths)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
-                    _save_png(mask_picture(region, files.lock["feather_px"]), outdir / files.mask)
+                    kept = layers[0] if layers else None
+                    _save_png(mask_picture(region, files.lock["feather_px"], kept), outdir / files.mask)
+                    files.layers = [layer_path(path) for path in image_paths] if layers else []
+                    for layer, path in zip(layers, files.layers, strict=True):
+                        _save_png(layer, outdir / path)
                     tiles = [outlined(image, region, tile_width) for image in images]
                 previous = _Rendered(item, camera, view.result, images, files.images)
             written.append(files)
