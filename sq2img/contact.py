@@ -26,6 +26,7 @@ approximations. Overlaps narrower than the sample spacing in every direction can
 import dataclasses
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,6 +34,7 @@ import numpy as np
 from . import superquadric
 from .errors import Sq2imgError
 from .rotation import quaternion_to_matrix
+from .scene import Scene, SceneObject
 
 SHELL_LABELS = frozenset({"floor", "wall", "ceiling"})
 """Labels of the room shell: never floating, and pairs of shell objects (walls meeting) never interpenetrate."""
@@ -129,6 +131,8 @@ class ContactOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
                 raise Sq2imgError(f"`{name}` must be a number of metres in [{low:g}, {high:g}], got {value!r}")
+        if not isinstance(self.strict, bool):
+            raise Sq2imgError(f"`strict` must be True or False, got {self.strict!r}")
         if self.precision > self.spacing:
             raise Sq2imgError(f"`precision` ({self.precision:g} m) must not exceed `spacing` ({self.spacing:g} m)")
         for name in ("wall_labels", "ceiling_labels"):
@@ -137,7 +141,7 @@ class ContactOptions:
                 raise Sq2imgError(f"`{name}` must be a collection of label strings, got {labels!r}")
             object.__setattr__(self, name, frozenset(normalised_label(label) for label in labels))
 
-    def floats_checked(self, obj) -> bool:
+    def floats_checked(self, obj: SceneObject) -> bool:
         """Whether ``obj`` must rest on something: not the room shell, nor mounted on a wall or ceiling.
 
         Its ``mount`` decides when set (``"floor"``: checked, ``"wall"``/``"ceiling"``: exempt), else its label.
@@ -627,7 +631,7 @@ def _candidate_pairs(low, high, margin, keep):
     return list(zip(i.tolist(), j.tolist(), strict=True))
 
 
-def penetration_depth(scene, first: str, second: str, options: ContactOptions | None = None) -> float:
+def penetration_depth(scene: Scene, first: str, second: str, options: ContactOptions | None = None) -> float:
     """How deep the surfaces of two objects go into each other (scene units; 0 when apart or touching).
 
     The deepest point of either object's surface inside the other, its depth being its distance to
@@ -698,7 +702,7 @@ def _gap(scene, prims, index, lengths):
     return None, -1
 
 
-def gap_below(scene, object_id: str, options: ContactOptions | None = None) -> tuple:
+def gap_below(scene: Scene, object_id: str, options: ContactOptions | None = None) -> tuple[float | None, str | None]:
     """How far an object is above what is below it, along the scene's up axis.
 
     From the object's footprint (every sample of its surface facing down, and the samples of what is
@@ -772,7 +776,7 @@ class PhysicsReport:
     options: ContactOptions = field(default_factory=ContactOptions)
 
     @property
-    def problems(self):
+    def problems(self) -> list[tuple[tuple, str]]:
         """``(key, line)`` of every problem; the key (``("floats", id)``, ``("interpenetrate", a, b)``) names it."""
         unit = self.metres_per_unit
         contact = _length(self.options.contact_tolerance)
@@ -793,12 +797,12 @@ class PhysicsReport:
             out.append((("floats", item.object), line))
         return out
 
-    def lines(self) -> list:
+    def lines(self) -> list[str]:
         """One line per problem."""
         return [line for _, line in self.problems]
 
     @property
-    def objects(self) -> set:
+    def objects(self) -> set[str]:
         """Ids of the objects that interpenetrate another or float."""
         ids = {item.object for item in self.floating}
         return ids | {i for pair in self.interpenetrations for i in (pair.first, pair.second)}
@@ -813,7 +817,7 @@ class PhysicsReport:
         )
 
 
-def check_physics(scene, options: ContactOptions | None = None) -> PhysicsReport:
+def check_physics(scene: Scene, options: ContactOptions | None = None) -> PhysicsReport:
     """Every pair of objects that interpenetrate and every object that floats, beyond the tolerances.
 
     Pairs are pruned by their bounding boxes first, so a room costs what touches. Pairs of room-shell
@@ -852,7 +856,7 @@ class NothingBelowError(Sq2imgError):
     """``drop`` of an object with nothing below it and no floor."""
 
 
-def drop(scene, ids, options: ContactOptions | None = None):
+def drop(scene: Scene, ids: Sequence[str], options: ContactOptions | None = None) -> Scene:
     """Lower each object along the up axis until it rests on the first surface below it, or the floor.
 
     Objects are dropped one by one from the lowest, so one resting on another in ``ids`` lands on
@@ -914,7 +918,13 @@ def _over(scene, prims, targets, point, lengths):
     return bool(np.isfinite(_cast(prims, origins, np.broadcast_to(-up, (len(rows), 3)), rows, limit, lengths)).any())
 
 
-def place_on(scene, ids, targets, at=None, options: ContactOptions | None = None):
+def place_on(
+    scene: Scene,
+    ids: Sequence[str],
+    targets: Sequence[str],
+    at: Sequence[float] | None = None,
+    options: ContactOptions | None = None,
+) -> Scene:
     """Rest the objects ``ids`` (together) on the top surface of the objects ``targets``.
 
     Horizontally the objects keep their place when the centre of their bounds stands over one of
@@ -955,7 +965,9 @@ def place_on(scene, ids, targets, at=None, options: ContactOptions | None = None
     return scene.translate([scene.objects[m].id for m in movers], offset)
 
 
-def move_until_contact(scene, ids, by, options: ContactOptions | None = None):
+def move_until_contact(
+    scene: Scene, ids: Sequence[str], by: Sequence[float], options: ContactOptions | None = None
+) -> Scene:
     """Translate the objects ``ids`` (together) by ``by``, stopping where they first touch another object.
 
     Objects they already touch stop them only if they move into them (a chair on the floor slides).
@@ -977,7 +989,7 @@ def move_until_contact(scene, ids, by, options: ContactOptions | None = None):
     return scene.translate([scene.objects[m].id for m in movers], by * (min(hit.distance, length) / length))
 
 
-def settle(scene, options: ContactOptions | None = None):
+def settle(scene: Scene, options: ContactOptions | None = None) -> Scene:
     """Drop every floating object (:func:`check_physics`) onto what is below it, until none floats.
 
     Objects with nothing below them and no floor stay where they are.
