@@ -8,6 +8,7 @@ from .common import (
     add_depth_encoding_option,
     add_gl_option,
     add_physics_options,
+    apply_threads,
     contact_options,
     echo,
     selected_cameras,
@@ -115,6 +116,7 @@ def _cmd_edit(args):
     from ..scene import load_scene
     from ..segmentation import resolve_seg_map
 
+    apply_threads(args)
     scene = load_scene(args.scene)
     views = selected_cameras(args, scene)
     if len(views) != 1:

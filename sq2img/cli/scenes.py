@@ -10,6 +10,7 @@ from .common import (
     add_depth_encoding_option,
     add_gl_option,
     add_physics_options,
+    add_threads_option,
     contact_options,
     echo,
     selected_cameras,
@@ -181,13 +182,7 @@ def add_decompose_parser(sub):
         help="up axis of the input and the scene (default z; glTF is turned from +Y)",
     )
     p.add_argument("--weights", default=None, help="network weights (.safetensors); default: the shipped ones")
-    p.add_argument(
-        "--threads",
-        type=int,
-        default=None,
-        metavar="N",
-        help="torch CPU threads (default: $SQ2IMG_THREADS, else the CPUs the current load leaves free)",
-    )
+    add_threads_option(p, default_text="$SQ2IMG_THREADS, else the CPUs the current load leaves free")
     p.set_defaults(func=_cmd_decompose)
 
 
@@ -240,7 +235,7 @@ def _cmd_depth(args):
     views = selected_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in views])
     with output_folder(args.out), Renderer(args.gl, resolution=args.resolution) as renderer, WarningLines():
-        for name, camera in tqdm(views, desc="rendering", unit="view", disable=len(views) < 2):
+        for name, camera in tqdm(views, desc="rendering", unit="view", disable=len(views) < 2 or args.quiet):
             result = renderer.render(scene, camera)
             stem = stems[name]
             paths = write_outputs(result, args.out, stem, args.depth_encoding, conditions, seg_map)

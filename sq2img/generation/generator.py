@@ -10,6 +10,7 @@ image (:mod:`sq2img.generation.img2img`).
 """
 
 import os
+import warnings
 from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -17,16 +18,17 @@ from functools import cached_property
 
 from .. import __version__
 from ..devices import resolve_placement
-from ..errors import Sq2imgError
+from ..errors import DemoModelWarning, Sq2imgError
 from ..metadata import attach_metadata, image_sha256
 from ..record import ImageRecord
 from ..styles import Style, get_style
 from . import models
 from .checkpoints import is_checkpoint_file
 from .controls import as_control_image, render_controls
+from .demo_model import DEMO_WARNING, is_demo_model
 from .img2img import InitImage, denoising_steps, img2img_pipeline
 from .inpainting import inpaint_pipeline
-from .lora import load_loras, lora_record
+from .lora import load_loras, lora_file, lora_record
 from .options import (
     SAMPLING_FIELDS,
     UNIT_KEYWORDS,
@@ -123,6 +125,8 @@ class Generator:
         self.offline = models.is_offline(spec.offline)
         self.progress = progress
         self.model_config, self.controlnet_config = spec.model_config, spec.controlnet_config
+        for lora in spec.loras:  # fetched, or refused, before the (slow) pipeline load
+            lora_file(lora, self.offline)
         self.family, self.controlnets, _ = models.resolve_controlnets(
             self.model, spec.controlnets, self.offline, spec.model_config, spec.controlnet_config
         )
@@ -132,11 +136,11 @@ class Generator:
             self.controlnets,
             torch_dtype,
             self.offline,
-            progress,
             spec.model_config,
             spec.controlnet_config,
         )
         self.loras = load_loras(self.pipeline, spec.loras, self.offline)
+        self.demo = any(is_demo_model(name) for name in (self.model, *self.controlnets.values()))
         self.scheduler_config = self.pipeline.scheduler.config  # what each call's sampler is built from
         if self.cpu_offload:
             self.pipeline.enable_model_cpu_offload(device=self.device)
@@ -461,6 +465,10 @@ class Generator:
                     if len(group) > 1:
                         record = record.merged({"batch": {"images": len(group), "index": index}})
                     images.append(attach_metadata(image, record.to_json()))
+                    if self.demo:
+                        view = (record.to_json().get("camera") or {}).get("name")
+                        which = f"the {view} image of seed {call.seed}" if view else f"the image of seed {call.seed}"
+                        warnings.warn(f"{which}: {DEMO_WARNING}", DemoModelWarning, stacklevel=2)
         finally:
             if progress is None:
                 bar.close()
