@@ -60,6 +60,10 @@ def build(workspace, scene_name=None):
                             z = gr.Number(label="z", elem_id="z", min_width=60)
                             move_button = gr.Button("Move to", elem_id="move", min_width=80)
                         with gr.Row():
+                            drop_button = gr.Button("Drop", elem_id="drop", min_width=70)
+                            target = gr.Textbox(label="place on (object id)", elem_id="target", min_width=100, scale=2)
+                            place_button = gr.Button("Place on", elem_id="place", min_width=70)
+                        with gr.Row():
                             degrees = gr.Number(15, label="rotate by (deg)", elem_id="degrees", min_width=80)
                             axis = gr.Dropdown(list(edits.AXES), value="up", label="about", min_width=70)
                             rotate_button = gr.Button("Rotate", elem_id="rotate", min_width=70)
@@ -240,6 +244,8 @@ def build(workspace, scene_name=None):
 
         wire(upload.upload, load_upload, [upload, up_axis], loaded_message, tracked=True, status=scene_status)
         wire(move_button.click, edits.move, [picked, x, y, z])
+        wire(drop_button.click, edits.drop, [picked])
+        wire(place_button.click, edits.place_on, [picked, target])
         wire(rotate_button.click, edits.rotate, [picked, degrees, axis])
         wire(scale_button.click, edits.scale, [picked, factor])
         wire(delete_button.click, edits.delete, [picked])
