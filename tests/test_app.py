@@ -234,6 +234,24 @@ def test_region_lock_redraws_only_what_an_edit_changed(tiny_workspace, corner):
     assert 0 < (before != after).any(axis=2).mean() <= lock["regenerated_fraction"]
 
 
+def test_carry_keeps_the_moved_objects_pixels_from_the_previous_image(tiny_workspace, corner):
+    from PIL import Image
+
+    settings = RenderSettings(prompt="a corner", steps=2, seed=3, carry=True)
+    (first,), record, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    assert record["region_lock"] == {"mode": "full", "reason": "first step"}
+    moved = edits.move(corner, "plant", 0.2, 0.1, 0.45)
+    (second,), record, _ = tiny_workspace.render(moved, TINY_VIEW, settings, TOKEN)
+    lock, carried = record["region_lock"], record["carry"]
+    assert lock["mode"] == "locked" and lock["carried_fraction"] > 0 and carried["sources"] == [[str(first)]]
+    layer = tiny_workspace.out / TOKEN / carried["layers"][0]
+    assert layer.is_file() and (tiny_workspace.out / TOKEN / lock["mask"]).is_file()
+    kept = np.asarray(Image.open(layer))[..., 3] > 0  # the carried pixels are the layer's, not redrawn
+    assert kept.any()
+    after = np.asarray(Image.open(second).convert("RGB")).astype(int)
+    assert np.abs(after[kept] - np.asarray(Image.open(layer).convert("RGB"))[kept]).max() <= 2
+
+
 @pytest.mark.parametrize(
     ("settings", "message"),
     [

@@ -163,7 +163,11 @@ def build(workspace, scene_name=None):
                             label="init image (img2img; empty: from noise)", type="filepath", elem_id="init_image"
                         )
                         strength = gr.Slider(0.05, 1, value=0.75, step=0.05, label="init image strength")
-                    lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
+                    with gr.Row():
+                        lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
+                        carry = gr.Checkbox(
+                            False, label="carry from the previous image (keep moved objects' pixels)", elem_id="carry"
+                        )
                 with gr.Accordion("metadata of the latest image", open=False):
                     metadata = gr.Code(language="json", interactive=False, show_label=False)
 
@@ -287,8 +291,8 @@ def build(workspace, scene_name=None):
             """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
             view_values, values = values[: len(view_inputs)], values[len(view_inputs) :]
             text, negative_text, preset, is_random, seed_value, step_count, cfg, chosen, locked = values[:9]
-            picked_sampler, image_count, start, end, init, init_strength = values[9:15]
-            unit_scales = dict(zip(offered, values[15:], strict=True))
+            picked_sampler, image_count, start, end, init, init_strength, carried = values[9:16]
+            unit_scales = dict(zip(offered, values[16:], strict=True))
             session = session or workspace.new_token()
             try:
                 settings = RenderSettings(
@@ -300,6 +304,7 @@ def build(workspace, scene_name=None):
                     guidance_scale=float(cfg),
                     conditions={name: float(unit_scales[name]) for name in offered if name in (chosen or [])},
                     lock=bool(locked),
+                    carry=bool(carried),
                     sampler=picked_sampler or "UniPC",
                     num_images=_whole(image_count, "images"),
                     control_start=float(start),
@@ -360,6 +365,7 @@ def build(workspace, scene_name=None):
                 control_end,
                 init_image,
                 strength,
+                carry,
                 *scales,
             ],
             outputs=[token, gallery_items, gallery, metadata, seed, render_status],

@@ -120,6 +120,7 @@ class RenderSettings:
     guidance_scale: float = SamplingOptions.guidance_scale
     conditions: dict = field(default_factory=lambda: {"depth": 1.0})  # condition -> ControlNet strength
     lock: bool = False
+    carry: bool = False  # region lock that also carries the moved objects' pixels (sq2img edit --carry)
     sampler: str = SamplingOptions.sampler
     num_images: int = SamplingOptions.num_images
     control_start: float = ControlUnit.start  # the window of every unit (one per job)
@@ -543,15 +544,15 @@ class Workspace:
             view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
             view_files.extra["edit"] = edit_record(state, scene_file)
             progress.begin(denoising_steps(job.steps, job.strength if job.init_image else None), job.num_images)
-            if settings.lock:
-                images, record = self._locked(state, job, camera, view_files, generator, token, progress)
+            if settings.lock or settings.carry:
+                images, record = self._locked(state, job, camera, view_files, generator, token, progress, settings.carry)
             else:
                 images, record = draw(view_files, generator, progress), None
             progress.check()  # a stop during the last step's decode: nothing saved either
         paths = save_images(images, job, folder)
         from ..edit.session import _Rendered
 
-        self._previous[token] = _Rendered(self._step(state, job), camera, view_files.result, images, paths)
+        self._previous[token] = _Rendered(self._step(state, job, settings.carry), camera, view_files.result, images, paths)
         self._previous.move_to_end(token)
         while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
             self._previous.popitem(last=False)
@@ -573,8 +574,8 @@ class Workspace:
             self._drawing.release()
 
     @staticmethod
-    def _step(state, job):
-        """The render as an edit :class:`~sq2img.edit.Step`: what the region lock compares."""
+    def _step(state, job, carry=False):
+        """The render as an edit :class:`~sq2img.edit.Step`: what the region lock (and carry) compares."""
         from ..edit import Step
 
         return Step(
@@ -590,28 +591,34 @@ class Workspace:
             True,
             (),
             0,
+            carry,
         )
 
-    def _locked(self, state, job, camera, view_files, generator, token, progress):
-        """Images of a render with the region lock on, drawn as ``sq2img edit --lock`` draws a step.
+    def _locked(self, state, job, camera, view_files, generator, token, progress, carry=False):
+        """Images of a render with the region lock on, drawn as ``sq2img edit --lock`` (``--carry``) draws a step.
 
-        A locked render's blend mask is written beside its images (``01_<name>_mask.png``).
+        A locked render's blend mask is written beside its images (``01_<name>_mask.png``); a
+        carried one's layers too (``<image stem>_carried.png``, what it kept of the previous images).
         """
-        from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
-        from ..edit.session import _generate_step
+        from ..edit.lock import DEFAULT_MARGIN, mask_picture
+        from ..edit.session import _generate_step, layer_path
         from ..metadata import save_image
 
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
-        step = self._step(state, job)
+        step = self._step(state, job, carry)
         view_files.extra["edit"].update(step=1, name=step.name, commands=list(state.lines), lock=True)
-        images, record, region, _ = _generate_step(
-            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, progress=progress
+        folder = self.session_folder(token)
+        names = job.image_names()
+        images, record, region, layers = _generate_step(
+            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, image_paths=names, progress=progress
         )
         if record["mode"] == "locked":
             from PIL import Image
 
-            weights = feather(region, margin_pixels(DEFAULT_MARGIN, camera.width, camera.height))
-            save_image(Image.fromarray(mask_image(weights)), self.session_folder(token) / record["mask"])
+            kept = layers[0] if layers else None
+            save_image(mask_picture(region, record["feather_px"], kept), folder / record["mask"])
+            for layer, name in zip(layers, names if layers else [], strict=True):
+                save_image(Image.fromarray(layer), folder / layer_path(name))
         return images, record
 
 
