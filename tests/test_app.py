@@ -359,3 +359,26 @@ def test_an_edited_render_records_its_script_and_the_downloaded_scene(tiny_works
     assert edited.name == "corner_edited.sq.json" == metadata["scene"]["file"] == metadata["edit"]["scene"]
     assert metadata["scene"]["sha256"] == metadata["edit"]["scene_sha256"] == file_sha256(edited)
     assert metadata["edit"]["script"] == moved.script and metadata["edit"]["base"] == "corner.sq.json"
+
+
+def test_reproduce_of_an_edited_render_takes_the_downloaded_scene_or_names_it(
+    tiny_workspace, corner, tmp_path, tiny_pipeline_args, capsys
+):
+    from sq2img.cli import main
+
+    moved = edits.move(corner, "plant", 0.3, 0.0, 0.4)
+    (image,), _, _ = tiny_workspace.render(moved, TINY_VIEW, RenderSettings(prompt="a corner", steps=2, seed=1), TOKEN)
+    _, edited = tiny_workspace.downloads(moved, TOKEN)
+    alone = tmp_path / "alone"  # the image downloaded alone: no control images beside it
+    alone.mkdir()
+    shutil.copy(image, alone / image.name)
+    again = tmp_path / "again"
+    argv = ["reproduce", str(alone / image.name), "-o", str(again), "-q", *tiny_pipeline_args]
+    capsys.readouterr()
+    assert main([*argv, "--scene", str(EXAMPLES / "corner.sq.json")]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1
+    assert "corner_edited.sq.json" in message and "edited scene" in message and "download" in message
+    assert main(argv) == 2 and "corner_edited.sq.json" in capsys.readouterr().err
+    assert main([*argv, "--scene", str(edited)]) == 0
+    assert (again / image.name).is_file()

@@ -53,9 +53,21 @@ def _recorded_scene(record, image_path, scene_file, missing):
         state = "missing" if scene_file is None or not Path(scene_file).is_file() else "changed"
         raise Sq2imgError(
             f"{image_path}: its {terminal_safe(missing)} is not beside it and the scene file {name} is {state}, so it"
-            " cannot be re-rendered; restore it, or pass the unchanged scene with `scene_file`"
+            f" cannot be re-rendered; {_scene_hint(record, name)}"
         )
     return scene_file
+
+
+def _scene_hint(record, name):
+    """How to get the scene an image needs: an app render's edited scene is the page's download."""
+    edit = record.edit or {}
+    if edit.get("app") and edit.get("commands"):
+        base = terminal_safe(str(edit.get("base") or "the loaded scene"))
+        return (
+            f"it was drawn from the app's edited scene {name} ({base} with {len(edit['commands'])} edits), which the"
+            " page offered as the 'edited scene' download: pass that file with `scene_file`"
+        )
+    return "restore it, or pass the unchanged scene with `scene_file`"
 
 
 def _rerendered(record, image_path, conditions, missing, scene_file=None):
