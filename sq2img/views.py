@@ -26,7 +26,14 @@ from .generation.samplers import DEFAULT_SAMPLER
 from .metadata import file_sha256
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
-LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
+LATER_FIELDS = (  # hashed when set
+    "loras",
+    "model_config",
+    "controlnet_config",
+    "init_image_sha256",
+    "strength",
+    "control_windows",
+)
 
 
 @dataclass(frozen=True)
@@ -47,6 +54,10 @@ class Job:
         As :meth:`sq2img.generation.Generator.generate`; image ``i`` uses seed ``seed + i``.
     conditions : dict of str to float
         ControlNet units in order: condition name (:mod:`sq2img.conditions`) -> scale.
+    control_windows : dict of str to [float, float]
+        Units whose guidance window is their own: condition -> ``[start, end]`` (fractions of the
+        denoising); the others use ``control_start`` / ``control_end``. Empty (the usual case) when
+        every unit has the same window, which keeps the names of jobs planned before it existed.
     controlnets : dict of str to str
         ControlNet hub id or folder by condition; a condition not named uses the default one.
     model : str or None
@@ -85,6 +96,7 @@ class Job:
     control_end: float = ControlUnit.end
     conditions: dict = field(default_factory=lambda: {"depth": ControlUnit.scale})
     controlnets: dict = field(default_factory=dict)
+    control_windows: dict = field(default_factory=dict)
     model: str | None = None
     encoding: str = "disparity"
     stem: str | None = None
@@ -117,8 +129,9 @@ class Job:
 
     def units(self) -> tuple[ControlUnit, ...]:
         """The job's ControlNet units, in order (checked)."""
+        windows = {c: self.control_windows.get(c, (self.control_start, self.control_end)) for c in self.conditions}
         return tuple(
-            ControlUnit(condition, self.controlnets.get(condition), scale, self.control_start, self.control_end)
+            ControlUnit(condition, self.controlnets.get(condition), scale, *windows[condition])
             for condition, scale in self.conditions.items()
         )
 
@@ -205,6 +218,11 @@ class Job:
             fail("conditions", 'must map condition names to scales, e.g. {"depth": 1.0}')
         if not isinstance(self.controlnets, dict) or set(self.controlnets) - set(self.conditions):
             fail("controlnets", "must map conditions of `conditions` to ControlNet ids or folders")
+        windows = self.control_windows
+        if not isinstance(windows, dict) or set(windows) - set(self.conditions):
+            fail("control_windows", 'must map conditions of `conditions` to [start, end], e.g. {"seg": [0.0, 0.5]}')
+        if any(not isinstance(window, list | tuple) or len(window) != 2 for window in windows.values()):
+            fail("control_windows", "must give each condition a [start, end] pair")
         if self.encoding not in ("disparity", "linear"):
             fail("encoding", f"must be disparity or linear, got {self.encoding!r}")
         if not isinstance(self.loras, list) or not all(isinstance(lora, str) for lora in self.loras):
@@ -745,10 +763,13 @@ def _draw_carried(view, generator, out, carried, earlier, strength, progress):
 def job_fields(models: ModelSpec, units: tuple, sampling: SamplingOptions) -> dict:
     """The :class:`Job` fields of option values (beside scene, camera, encoding and stem).
 
-    A job has one guidance window for all its units; the models' placement is the worker's.
+    Units with the first unit's guidance window share ``control_start`` / ``control_end``; the
+    others' windows are ``control_windows``. The models' placement is the worker's.
     """
-    if len({(unit.start, unit.end) for unit in units}) > 1:
-        raise Sq2imgError("a job has one guidance window (control_start, control_end) for all its units")
+    first = units[0]
+    windows = {
+        unit.condition: [unit.start, unit.end] for unit in units if (unit.start, unit.end) != (first.start, first.end)
+    }
     controlnets = {**models.controlnets, **{unit.condition: unit.model for unit in units if unit.model}}
     return {
         "prompt": sampling.prompt,
@@ -761,6 +782,7 @@ def job_fields(models: ModelSpec, units: tuple, sampling: SamplingOptions) -> di
         "control_start": units[0].start,
         "control_end": units[0].end,
         "conditions": {unit.condition: unit.scale for unit in units},
+        "control_windows": windows,
         "controlnets": {condition: str(choice) for condition, choice in controlnets.items() if choice},
         "model": models.model,
         "loras": [f"{lora.source}:{lora.weight}" for lora in models.loras],

@@ -382,3 +382,10 @@ def test_reproduce_of_an_edited_render_takes_the_downloaded_scene_or_names_it(
     assert main(argv) == 2 and "corner_edited.sq.json" in capsys.readouterr().err
     assert main([*argv, "--scene", str(edited)]) == 0
     assert (again / image.name).is_file()
+
+
+def test_a_units_own_guidance_window_reaches_the_image_record(tiny_workspace, corner):
+    settings = RenderSettings(prompt="a corner", steps=2, seed=1, control_windows={"depth": (0.0, 0.5)})
+    _, metadata, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    (unit,) = metadata["controlnets"]
+    assert (unit["condition"], unit["start"], unit["end"]) == ("depth", 0.0, 0.5)

@@ -15,6 +15,7 @@ from PIL import Image
 
 from sq2img.batch import read_jobs
 from sq2img.cli import main
+from sq2img.errors import Sq2imgError
 from sq2img.views import Job, plan
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,6 +59,33 @@ def test_job_round_trip_and_hash(tiny_pipeline_dir, tmp_path):
     moved = Job.from_dict({**jobs[0].to_dict(), "scene": "elsewhere/living_room.sq.json"})
     assert moved.hash == jobs[0].hash  # named by content, not by where the scene lies
     assert Job.from_dict({**jobs[0].to_dict(), "seed": 9}).hash != jobs[0].hash
+
+
+def test_per_unit_guidance_windows_and_unchanged_names_without_them():
+    from sq2img.generation.options import ControlUnit, ModelSpec, SamplingOptions
+    from sq2img.views import job_fields
+
+    (job,) = plan(
+        SCENE,
+        cameras=["front"],
+        prompts=["a"],
+        seeds=[0],
+        size="64x64",
+        steps=2,
+        conditions=[{"depth": 1.0, "seg": 0.5}],
+    )
+    assert job.control_windows == {}
+    assert job.hash == "7adde9ae7892d2457227a4dd7943bbd7d7cc6e1f01528da366f7d50500f6d26a"  # as before windows per unit
+    units = (ControlUnit("depth", None, 1.0, 0.0, 1.0), ControlUnit("seg", None, 0.5, 0.2, 0.6))
+    fields = job_fields(ModelSpec(), units, SamplingOptions(prompt="a", seed=0, steps=2))
+    assert fields["control_windows"] == {"seg": [0.2, 0.6]}
+    windowed = Job.from_dict({**job.to_dict(), "control_windows": fields["control_windows"]})
+    assert [(unit.start, unit.end) for unit in windowed.units()] == [(0.0, 1.0), (0.2, 0.6)]
+    assert windowed.hash != job.hash and Job.from_dict(json.loads(json.dumps(windowed.to_dict()))) == windowed
+    with pytest.raises(Sq2imgError, match="control_windows"):
+        Job.from_dict({**job.to_dict(), "control_windows": {"normal": [0.0, 0.5]}})
+    with pytest.raises(Sq2imgError, match="control_start"):
+        Job.from_dict({**job.to_dict(), "control_windows": {"seg": [0.7, 0.2]}})
 
 
 def test_sweep_dataset_then_rerun_skips_all(tiny_pipeline_dir, tmp_path, capsys):

@@ -154,10 +154,14 @@ def build(workspace, scene_name=None):
                         sampler = gr.Dropdown([SAMPLERS[key][0] for key in SAMPLERS], value="UniPC", label="sampler")
                     offered = workspace.conditions()  # only conditions with a ControlNet loaded
                     conditions = gr.CheckboxGroup(offered, value=["depth"], label="conditions", elem_id="conditions")
-                    scales = [gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} strength") for name in offered]
-                    with gr.Row():
-                        control_start = gr.Slider(0, 1, value=0.0, step=0.05, label="ControlNet start")
-                        control_end = gr.Slider(0, 1, value=1.0, step=0.05, label="ControlNet end")
+                    units = []  # per ControlNet: strength, start, end (fractions of the denoising)
+                    for name in offered:
+                        with gr.Row():
+                            units += [
+                                gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} strength", min_width=90),
+                                gr.Slider(0, 1, value=0.0, step=0.05, label=f"{name} start", min_width=70),
+                                gr.Slider(0, 1, value=1.0, step=0.05, label=f"{name} end", min_width=70),
+                            ]
                     with gr.Row():
                         init_image = gr.Image(
                             label="init image (img2img; empty: from noise)", type="filepath", elem_id="init_image"
@@ -291,8 +295,8 @@ def build(workspace, scene_name=None):
             """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
             view_values, values = values[: len(view_inputs)], values[len(view_inputs) :]
             text, negative_text, preset, is_random, seed_value, step_count, cfg, chosen, locked = values[:9]
-            picked_sampler, image_count, start, end, init, init_strength, carried = values[9:16]
-            unit_scales = dict(zip(offered, values[16:], strict=True))
+            picked_sampler, image_count, init, init_strength, carried = values[9:14]
+            unit_values = {name: values[14 + 3 * i : 17 + 3 * i] for i, name in enumerate(offered)}  # strength, window
             session = session or workspace.new_token()
             try:
                 settings = RenderSettings(
@@ -302,13 +306,14 @@ def build(workspace, scene_name=None):
                     seed=None if is_random else _whole(seed_value, "seed"),
                     steps=_whole(step_count, "steps"),
                     guidance_scale=float(cfg),
-                    conditions={name: float(unit_scales[name]) for name in offered if name in (chosen or [])},
+                    conditions={name: float(unit_values[name][0]) for name in offered if name in (chosen or [])},
                     lock=bool(locked),
                     carry=bool(carried),
                     sampler=picked_sampler or "UniPC",
                     num_images=_whole(image_count, "images"),
-                    control_start=float(start),
-                    control_end=float(end),
+                    control_windows={
+                        name: (float(unit_values[name][1]), float(unit_values[name][2])) for name in offered
+                    },
                     init_image=init or None,
                     strength=float(init_strength) if init else None,
                 )
@@ -361,12 +366,10 @@ def build(workspace, scene_name=None):
                 lock,
                 sampler,
                 images,
-                control_start,
-                control_end,
                 init_image,
                 strength,
                 carry,
-                *scales,
+                *units,
             ],
             outputs=[token, gallery_items, gallery, metadata, seed, render_status],
             show_progress="hidden",  # the status line says the step; the gallery stays usable

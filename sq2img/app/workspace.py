@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..generation.options import ControlUnit, ModelSpec, SamplingOptions, units_for
+from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
 from .state import AppState, selector
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
@@ -123,8 +123,9 @@ class RenderSettings:
     carry: bool = False  # region lock that also carries the moved objects' pixels (sq2img edit --carry)
     sampler: str = SamplingOptions.sampler
     num_images: int = SamplingOptions.num_images
-    control_start: float = ControlUnit.start  # the window of every unit (one per job)
+    control_start: float = ControlUnit.start  # the window of every unit not in control_windows
     control_end: float = ControlUnit.end
+    control_windows: dict = field(default_factory=dict)  # condition -> (start, end): a unit's own window
     init_image: str | None = None  # a file to start from (img2img)
     strength: float | None = None  # its denoising strength (None: the default)
 
@@ -522,7 +523,11 @@ class Workspace:
             init_image=settings.init_image or None,
             strength=settings.strength if settings.init_image else None,
         )
-        units = units_for(conditions, conditions, settings.control_start, settings.control_end)
+        window = (settings.control_start, settings.control_end)
+        units = tuple(
+            ControlUnit(condition, None, scale, *settings.control_windows.get(condition, window))
+            for condition, scale in conditions.items()
+        )
         missing = [c for c in conditions if c not in self.conditions()]
         if missing:
             hint = f"start the app with --controlnet-{missing[0]}"
@@ -545,14 +550,18 @@ class Workspace:
             view_files.extra["edit"] = edit_record(state, scene_file)
             progress.begin(denoising_steps(job.steps, job.strength if job.init_image else None), job.num_images)
             if settings.lock or settings.carry:
-                images, record = self._locked(state, job, camera, view_files, generator, token, progress, settings.carry)
+                images, record = self._locked(
+                    state, job, camera, view_files, generator, token, progress, settings.carry
+                )
             else:
                 images, record = draw(view_files, generator, progress), None
             progress.check()  # a stop during the last step's decode: nothing saved either
         paths = save_images(images, job, folder)
         from ..edit.session import _Rendered
 
-        self._previous[token] = _Rendered(self._step(state, job, settings.carry), camera, view_files.result, images, paths)
+        self._previous[token] = _Rendered(
+            self._step(state, job, settings.carry), camera, view_files.result, images, paths
+        )
         self._previous.move_to_end(token)
         while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
             self._previous.popitem(last=False)
