@@ -389,3 +389,14 @@ def test_a_units_own_guidance_window_reaches_the_image_record(tiny_workspace, co
     _, metadata, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
     (unit,) = metadata["controlnets"]
     assert (unit["condition"], unit["start"], unit["end"]) == ("depth", 0.0, 0.5)
+
+
+def test_the_3d_view_looks_along_the_chosen_camera(corner):
+    from sq2img.app.workspace import model3d_camera
+    from sq2img.camera import Camera
+
+    scene = corner.scene  # z-up: glTF's (x, y, z) is the scene's (x, z, -y)
+    from_front = Camera(position=(0.0, -2.0, 0.5), look_at=(0.0, 0.0, 0.5))
+    assert model3d_camera(from_front, scene) == pytest.approx((90.0, 90.0, 2.0))
+    from_side_above = Camera(position=(1.0, 0.0, 1.0), look_at=(0.0, 0.0, 0.0))
+    assert model3d_camera(from_side_above, scene) == pytest.approx((0.0, 45.0, 2**0.5), abs=1e-3)

@@ -11,7 +11,16 @@ from pathlib import Path
 
 from ..errors import Sq2imgError
 from . import state as edits
-from .workspace import ORBIT, RenderSettings, Stopped, View, Workspace, metadata_text, picked_fields
+from .workspace import (
+    ORBIT,
+    RenderSettings,
+    Stopped,
+    View,
+    Workspace,
+    metadata_text,
+    model3d_camera,
+    picked_fields,
+)
 
 GRADIO_FOLDER = ".gradio"
 PROGRESS_SECONDS = 0.25
@@ -178,6 +187,7 @@ def build(workspace, scene_name=None):
         view_inputs = [camera, azimuth, elevation, distance, fov, size]
         scene_outputs = [model3d, picked, x, y, z, object_prompt, script, script_file, scene_file, camera]
         view_outputs = [preview, depth, normal, seg, shown]
+        load_outputs = [prompt, seed, random_seed, example]  # a loaded scene's: as the CLI would draw it
 
         def view_of(values):
             return View(values[0] or ORBIT, *values[1:5], size=values[5])
@@ -186,6 +196,17 @@ def build(workspace, scene_name=None):
             """The outputs of ``view_outputs`` for the current scene."""
             shot = workspace.preview(app, view_of(view_values))
             return [shot.preview, shot.controls["depth"], shot.controls["normal"], shot.controls["seg"], shot]
+
+        def shown_3d(app, shot, glb=None):
+            """The 3D view's update: looking along the preview's camera (``glb``: a new model too)."""
+            position = model3d_camera(shot.camera, app.scene)
+            return (
+                gr.update(camera_position=position) if glb is None else gr.update(value=glb, camera_position=position)
+            )
+
+        def with_3d(app, outputs):
+            """``described + looked`` outputs with the 3D view following the preview's camera."""
+            return [shown_3d(app, outputs[-1], outputs[0]), *outputs[1:]]
 
         def described(app, session, camera_name):
             """The outputs of ``scene_outputs`` for the current scene."""
@@ -203,21 +224,29 @@ def build(workspace, scene_name=None):
                 gr.update(choices=cameras, value=camera_name if camera_name in cameras else ORBIT),
             ]
 
-        def changed(change, say, tracked=False):
+        def changed(change, say, tracked=False, fresh=None):
             """A handler applying ``change(app, *args) -> AppState``: every output, or the error alone (and a toast).
 
             ``tracked``: the page shows the change's tqdm bars (decomposition) as its progress.
+            ``fresh`` ("example" or "upload"): a scene loaded, shown as the CLI would draw it (its first
+            camera, prompt and seed) with :data:`load_outputs` too; an upload clears the example list.
             """
+            extra = len(load_outputs) if fresh else 0
 
             def handle(app, session, *values):
                 view_values, args = values[: len(view_inputs)], values[len(view_inputs) :]
                 session = session or workspace.new_token()
                 try:
                     new = change(app, *args)
-                    outputs = described(new, session, view_values[0]) + looked(new, session, view_values)
+                    if fresh:
+                        view_values = (first_camera(new), *view_values[1:])
+                    outputs = with_3d(new, described(new, session, view_values[0]) + looked(new, session, view_values))
                 except Sq2imgError as exc:
-                    return [app, session, _warned(exc)] + [gr.skip()] * (len(scene_outputs) + len(view_outputs))
+                    skipped = len(scene_outputs) + len(view_outputs) + extra
+                    return [app, session, _warned(exc)] + [gr.skip()] * skipped
                 workspace.save_session(session, new)
+                if fresh:
+                    outputs += [*scene_defaults(new), None if fresh == "upload" else gr.skip()]
                 return [new, session, say(new)] + outputs
 
             if not tracked:
@@ -228,12 +257,12 @@ def build(workspace, scene_name=None):
 
             return handle_tracked
 
-        def wire(trigger, change, inputs, say=None, tracked=False, status=edit_status):
+        def wire(trigger, change, inputs, say=None, tracked=False, status=edit_status, fresh=None):
             """``trigger`` applies ``change``; its result or error goes to ``status`` (the panel's line)."""
             trigger(
-                changed(change, say or (lambda app: f"{app.lines[-1]}" if app.lines else "ok"), tracked),
+                changed(change, say or (lambda app: f"{app.lines[-1]}" if app.lines else "ok"), tracked, fresh),
                 inputs=[state, token, *view_inputs, *inputs],
-                outputs=[state, token, status, *scene_outputs, *view_outputs],
+                outputs=[state, token, status, *scene_outputs, *view_outputs, *(load_outputs if fresh else [])],
                 show_progress="minimal",
             )
 
@@ -242,7 +271,7 @@ def build(workspace, scene_name=None):
             return f"loaded {app.name}: {len(app.scene.objects)} objects, {count} primitives"
 
         load = (lambda app, name: workspace.load_example(name), [example], loaded_message)
-        wire(load_button.click, *load, status=scene_status)
+        wire(load_button.click, *load, status=scene_status, fresh="example")
 
         def load_upload(app, file, up):
             if file is None:
@@ -250,8 +279,21 @@ def build(workspace, scene_name=None):
             path = Path(file if isinstance(file, str) else file.name)
             return workspace.load_upload(path, path.name, up)
 
-        wire(upload.upload, load_upload, [upload, up_axis], loaded_message, tracked=True, status=scene_status)
-        wire(move_button.click, edits.move, [picked, x, y, z])
+        wire(
+            upload.upload,
+            load_upload,
+            [upload, up_axis],
+            loaded_message,
+            tracked=True,
+            status=scene_status,
+            fresh="upload",
+        )
+        move = (edits.move, [picked, x, y, z])
+        wire(move_button.click, *move)
+        for box in (x, y, z):  # Enter in a number box applies its row
+            wire(box.submit, *move)
+        wire(degrees.submit, edits.rotate, [picked, degrees, axis])
+        wire(factor.submit, edits.scale, [picked, factor])
         wire(drop_button.click, edits.drop, [picked])
         wire(place_button.click, edits.place_on, [picked, target])
         wire(rotate_button.click, edits.rotate, [picked, degrees, axis])
@@ -280,16 +322,24 @@ def build(workspace, scene_name=None):
 
         def look(app, session, *view_values):
             if app.scene is None:
-                return [gr.skip()] * len(view_outputs) + [gr.skip()]
+                return [gr.skip()] * (len(view_outputs) + 2)
             try:
-                return looked(app, session, view_values) + [f"camera {view_values[0]}"]
+                outputs = looked(app, session, view_values)
+                return [*outputs, f"camera {view_values[0]}", shown_3d(app, outputs[-1])]
             except Sq2imgError as exc:
-                return [gr.skip()] * len(view_outputs) + [_warned(exc)]
+                return [gr.skip()] * len(view_outputs) + [_warned(exc), gr.skip()]
 
-        for widget in (azimuth, elevation, distance, fov):
-            widget.release(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
-        camera.input(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
-        size.submit(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
+        orbit_sliders = (azimuth, elevation, distance, fov)
+        for widget in orbit_sliders:
+            widget.release(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status, model3d])
+        camera.change(  # a named camera has its own pose: the orbit sliders would do nothing
+            lambda name: [gr.update(interactive=(name or ORBIT) == ORBIT)] * len(orbit_sliders),
+            inputs=[camera],
+            outputs=list(orbit_sliders),
+            queue=False,
+        )
+        camera.input(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status, model3d])
+        size.submit(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status, model3d])
 
         def render(request: gr.Request, app, session, items, *values):
             """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
@@ -414,20 +464,47 @@ def build(workspace, scene_name=None):
                 elif scene_name:
                     app, items = workspace.load_example(scene_name), []
                     message = loaded_message(app)
+                    view_values = (first_camera(app), *view_values[1:])
                 else:
-                    return [gr.skip(), session, session, gr.skip(), *skipped]
-                outputs = described(app, session, view_values[0]) + looked(app, session, view_values)
+                    return [gr.skip(), session, session, gr.skip(), *skipped, *defaults_skipped]
+                outputs = with_3d(app, described(app, session, view_values[0]) + looked(app, session, view_values))
             except Sq2imgError as exc:
-                return [gr.skip(), session, session, _warned(exc), *skipped]
+                return [gr.skip(), session, session, _warned(exc), *skipped, *defaults_skipped]
             workspace.save_session(session, app, [Path(p) for p in items])
-            return [app, session, session, message, *outputs, items, items]
+            defaults = defaults_skipped if restored else scene_defaults(app)
+            return [app, session, session, message, *outputs, items, items, *defaults]
 
+        defaults_skipped = [gr.skip()] * 3
         page.load(
             open_page,
             inputs=[saved_token, *view_inputs],
-            outputs=[state, token, saved_token, edit_status, *scene_outputs, *view_outputs, gallery_items, gallery],
+            outputs=[
+                state,
+                token,
+                saved_token,
+                edit_status,
+                *scene_outputs,
+                *view_outputs,
+                gallery_items,
+                gallery,
+                prompt,
+                seed,
+                random_seed,
+            ],
         )
     return page
+
+
+def first_camera(state):
+    """The camera the CLI draws a scene from by default: its first one, else the orbit view."""
+    return next(iter(state.scene.cameras), ORBIT) if state.scene is not None else ORBIT
+
+
+def scene_defaults(state):
+    """``(prompt, seed, random seed)`` of a loaded scene as the CLI takes them: its own, else a random seed."""
+    scene = state.scene
+    seed = getattr(scene, "seed", None)
+    return [scene.prompt or "", seed if seed is not None else 0, seed is None]
 
 
 def _warned(exc):

@@ -677,6 +677,27 @@ def decompose_file(path, up="z"):
     return scene
 
 
+def model3d_camera(camera, scene):
+    """``(alpha, beta, radius)`` of Gradio's 3D view (a Babylon arc-rotate camera, degrees and metres) for ``camera``.
+
+    The view shows the scene's GLB in glTF's frame (:func:`sq2img.camera.gltf_from_scene`); its camera
+    orbits the model's centre, so it looks along the camera's direction from the camera's distance
+    to its ``look_at`` (the same view when the camera looks at the scene's centre).
+    """
+    import numpy as np
+
+    from ..camera import gltf_from_scene
+
+    to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)[:3, :3]
+    offset = to_gltf @ (np.asarray(camera.position, float) - np.asarray(camera.look_at, float))
+    radius = float(np.linalg.norm(offset))
+    if radius == 0.0:
+        return None, None, None
+    alpha = float(np.degrees(np.arctan2(offset[2], offset[0])))  # Babylon: x = r cos(a) sin(b), z = r sin(a) sin(b)
+    beta = float(np.degrees(np.arccos(np.clip(offset[1] / radius, -1.0, 1.0))))  # from +Y (up)
+    return round(alpha, 3), round(beta, 3), round(radius, 4)
+
+
 def metadata_text(metadata):
     """The images' metadata as indented JSON for the page."""
     return json.dumps(metadata, indent=1, sort_keys=True)
@@ -693,4 +714,14 @@ def picked_fields(state):
     return (*(round(value, 6) for value in centre), getattr(obj, "prompt", None) or "")
 
 
-__all__ = ["ORBIT", "Preview", "RenderProgress", "RenderSettings", "Stopped", "View", "Workspace", "selector"]
+__all__ = [
+    "ORBIT",
+    "Preview",
+    "model3d_camera",
+    "RenderProgress",
+    "RenderSettings",
+    "Stopped",
+    "View",
+    "Workspace",
+    "selector",
+]
