@@ -400,3 +400,25 @@ def test_the_3d_view_looks_along_the_chosen_camera(corner):
     assert model3d_camera(from_front, scene) == pytest.approx((90.0, 90.0, 2.0))
     from_side_above = Camera(position=(1.0, 0.0, 1.0), look_at=(0.0, 0.0, 0.0))
     assert model3d_camera(from_side_above, scene) == pytest.approx((0.0, 45.0, 2**0.5), abs=1e-3)
+
+
+def test_a_png_restores_its_settings_and_scene_with_its_edits(tiny_workspace, corner, tmp_path):
+    moved = edits.move(corner, "plant", 0.3, 0.0, 0.4)
+    settings = RenderSettings(prompt="a corner", steps=3, seed=41, sampler="Euler a")
+    (image,), _, _ = tiny_workspace.render(moved, TINY_VIEW, settings, TOKEN)
+    restored = tiny_workspace.restore_image(image)
+    assert (restored.prompt, restored.seed, restored.steps, restored.sampler) == ("a corner", 41, 3, "Euler a")
+    assert restored.size == TINY_VIEW.size and restored.conditions == {"depth": 1.0}
+    assert restored.state.lines == moved.lines and restored.state.scene == moved.scene
+    assert "2 edits" not in restored.scene_note and "1 edits" in restored.scene_note
+    (plain,), _, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    again = tiny_workspace.restore_image(plain)
+    assert again.state.name == "corner.sq.json" and not again.state.lines
+    (tiny_workspace.scenes / "corner.sq.json").unlink()  # the page no longer has the scene
+    lost = tiny_workspace.restore_image(image)
+    assert lost.state is None and lost.seed == 41
+    assert "corner_edited.sq.json" in lost.scene_note and "edited scene" in lost.scene_note
+    not_png = tmp_path / "x.png"
+    not_png.write_bytes(b"nope")
+    with pytest.raises(Sq2imgError, match="x.png"):
+        tiny_workspace.restore_image(not_png)

@@ -158,7 +158,7 @@ def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     wait.until(lambda d: _status(d, "edit_status").startswith("loaded corner.sq.json"))  # the tab shown
     _tab(browser, "Camera")
     _type(browser, "size", "64x64", enter=True)
-    wait.until(lambda d: _status(d, "view_status") == "camera orbit")
+    wait.until(lambda d: _status(d, "view_status") == "camera front")  # the scene's first camera, as the CLI
     _tab(browser, "Edit")
     browser.find_element(By.CSS_SELECTOR, "#preview img").click()  # the centre: an object or the background
     wait.until(lambda d: _status(d, "edit_status").startswith(("picked ", "background")))
@@ -333,3 +333,27 @@ def test_a_reload_keeps_the_edit_script_and_the_gallery(server, browser):
     _tab(browser, "Script")
     wait.until(lambda d: d.find_element(By.ID, "script").text == script)
     wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#gallery img")) == images)
+
+
+def _value(driver, element_id):
+    return driver.find_element(By.CSS_SELECTOR, f"#{element_id} input, #{element_id} textarea").get_attribute("value")
+
+
+def test_a_dropped_png_restores_its_seed_and_prompt(server, browser):
+    from sq2img.record import read_record
+
+    wait = _Wait(browser, 120)
+    image = max(SERVER_OUT[-1].rglob("*_seed*.png"), key=lambda p: p.stat().st_mtime)
+    record = read_record(image)
+    _type(browser, "prompt", "something else")
+    _settings(browser, True)
+    _type(browser, "seed", "12345")
+    _settings(browser, False)
+    _tab(browser, "Scene")
+    browser.find_element(By.CSS_SELECTOR, "#upload input[type=file]").send_keys(str(image))
+    wait.until(lambda d: _status(d, "scene_status").startswith(f"restored {image.name}"))
+    assert _value(browser, "prompt") == record.prompt
+    _settings(browser, True)
+    assert float(_value(browser, "seed")) == record.options["seed"]
+    assert float(_value(browser, "steps")) == record.options["steps"]
+    _settings(browser, False)

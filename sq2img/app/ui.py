@@ -103,7 +103,7 @@ def build(workspace, scene_name=None):
                         )
                         load_button = gr.Button("Load example", elem_id="load", variant="primary")
                         upload = gr.File(
-                            label="or upload a .sq.json, a point cloud or a mesh (decomposed)",
+                            label="or upload a .sq.json, a cloud or mesh (decomposed), or an sq2img PNG (its settings)",
                             file_count="single",
                             elem_id="upload",
                             height=120,
@@ -273,20 +273,68 @@ def build(workspace, scene_name=None):
         load = (lambda app, name: workspace.load_example(name), [example], loaded_message)
         wire(load_button.click, *load, status=scene_status, fresh="example")
 
-        def load_upload(app, file, up):
-            if file is None:
-                return app
-            path = Path(file if isinstance(file, str) else file.name)
-            return workspace.load_upload(path, path.name, up)
+        def uploaded(file):
+            return None if file is None else Path(file if isinstance(file, str) else file.name)
 
-        wire(
-            upload.upload,
-            load_upload,
-            [upload, up_axis],
-            loaded_message,
-            tracked=True,
-            status=scene_status,
-            fresh="upload",
+        def load_upload(app, file, up):
+            path = uploaded(file)
+            return app if path is None else workspace.load_upload(path, path.name, up)
+
+        load_scene_file = changed(load_upload, loaded_message, fresh="upload")
+        settings_outputs = [negative, sampler, steps, guidance, size, conditions, *units]
+
+        def upload_any(app, session, *values, progress=gr.Progress(track_tqdm=True)):  # noqa: B008
+            """An uploaded scene, cloud or mesh is loaded; an sq2img PNG restores its settings and scene."""
+            path = uploaded(values[len(view_inputs)])
+            if path is None or path.suffix.lower() != ".png":
+                return load_scene_file(app, session, *values) + [gr.skip()] * len(settings_outputs)
+            return restore_png(app, session or workspace.new_token(), path, values[: len(view_inputs)])
+
+        def restore_png(app, session, path, view_values):
+            skipped = [gr.skip()] * (len(scene_outputs) + len(view_outputs))
+            try:
+                restored = workspace.restore_image(path, path.name)
+                new = restored.state or app
+                view_values = (restored.camera, *view_values[1:5], restored.size)
+                if new.scene is not None:
+                    scene_view = with_3d(
+                        new, described(new, session, restored.camera) + looked(new, session, view_values)
+                    )
+                else:
+                    scene_view = skipped
+            except Sq2imgError as exc:
+                return [app, session, _warned(exc), *skipped] + [gr.skip()] * (
+                    len(load_outputs) + len(settings_outputs)
+                )
+            if restored.state is not None:
+                workspace.save_session(session, new)
+            else:
+                gr.Warning(f"{path.name}: {restored.scene_note}")
+            offered_units = {name: restored.conditions[name] for name in offered if name in restored.conditions}
+            missing = [name for name in restored.conditions if name not in offered_units]
+            note = f"; no ControlNet loaded for {', '.join(missing)}" if missing else ""
+            message = f"restored {path.name} (seed {restored.seed}): {restored.scene_note}{note}"
+            example_value = new.name if restored.state is not None and new.name in examples else None
+            unit_values = []
+            for name in offered:
+                window = restored.control_windows.get(name)
+                unit_values += [restored.conditions.get(name, gr.skip()), *(window or [gr.skip()] * 2)]
+            settings = [
+                restored.negative_prompt,
+                restored.sampler,
+                restored.steps,
+                restored.guidance_scale,
+                restored.size,
+                list(offered_units),
+                *unit_values,
+            ]
+            return [new, session, message, *scene_view, restored.prompt, restored.seed, False, example_value, *settings]
+
+        upload.upload(
+            upload_any,
+            inputs=[state, token, *view_inputs, upload, up_axis],
+            outputs=[state, token, scene_status, *scene_outputs, *view_outputs, *load_outputs, *settings_outputs],
+            show_progress="minimal",
         )
         move = (edits.move, [picked, x, y, z])
         wire(move_button.click, *move)

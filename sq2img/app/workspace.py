@@ -130,6 +130,29 @@ class RenderSettings:
     strength: float | None = None  # its denoising strength (None: the default)
 
 
+@dataclass(frozen=True)
+class Restored:
+    """The settings an sq2img PNG records, as the page's fields (:meth:`Workspace.restore_image`).
+
+    ``state`` is the recorded scene (an example, or an example with the recorded app edits
+    replayed), checked by SHA-256; None when the page has no such scene, and ``scene_note`` says
+    which one it needs.
+    """
+
+    state: AppState | None
+    scene_note: str
+    prompt: str
+    negative_prompt: str
+    seed: int
+    sampler: str
+    steps: int
+    guidance_scale: float
+    size: str
+    camera: str
+    conditions: dict  # condition -> strength
+    control_windows: dict  # condition -> (start, end)
+
+
 @dataclass
 class Preview:
     """One view of the current scene: the shaded preview, control images and the instance map (for picking)."""
@@ -311,6 +334,72 @@ class Workspace:
             return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
         except Sq2imgError as exc:  # said with the file's name, not the server's upload path
             raise Sq2imgError(str(exc).replace(str(path), name)) from None
+
+    def restore_image(self, path, original_name=None):
+        """The :class:`Restored` settings of a PNG that sq2img drew (its record: :func:`sq2img.record.read_record`)."""
+        from ..record import read_record
+
+        name = Path(original_name or path).name
+        try:
+            record = read_record(path)
+        except Sq2imgError as exc:  # said with the file's name, not the server's upload path
+            raise Sq2imgError(str(exc).replace(str(path), name)) from None
+        options = record.options
+        state, note = self._recorded_state(record)
+        camera = (record.camera or {}).get("name")
+        units = record.units()
+        return Restored(
+            state=state,
+            scene_note=note,
+            prompt=record.prompt,
+            negative_prompt=record.negative_prompt,
+            seed=int(options["seed"]),
+            sampler=options.get("sampler") or SamplingOptions.sampler,
+            steps=int(options["steps"]),
+            guidance_scale=float(options["guidance_scale"]),
+            size=f"{options['width']}x{options['height']}",
+            camera=camera if state is not None and camera in state.scene.cameras else ORBIT,
+            conditions={unit.condition: unit.scale for unit in units},
+            control_windows={unit.condition: (unit.start, unit.end) for unit in units},
+        )
+
+    def _recorded_state(self, record):
+        """``(AppState or None, note)``: the image's scene among the examples, by SHA-256, edits replayed."""
+        from ..metadata import file_sha256
+        from ..scene import dumps_scene
+        from ..text import terminal_safe
+        from .state import with_lines
+
+        scene = record.scene or {}
+        if not scene.get("sha256"):
+            return None, "it was drawn from control images, not a scene"
+
+        def digest(scene):  # the app draws a scene as save_scene writes it
+            return hashlib.sha256(dumps_scene(scene).encode()).hexdigest()
+
+        wanted, examples = scene["sha256"], self.examples()
+        for example in sorted(examples, key=lambda e: e != scene.get("file")):  # the recorded name first
+            if file_sha256(self.scenes / example) == wanted:
+                return self.load_example(example), f"scene {example}"
+            if example == scene.get("file") and digest((state := self.load_example(example)).base) == wanted:
+                return state, f"scene {example}"
+        edit = record.edit or {}
+        base = edit.get("base")
+        if edit.get("app") and base in examples:
+            state = self.load_example(base)
+            if digest(state.base) == edit.get("base_sha256"):
+                try:
+                    state = with_lines(state, [str(line) for line in edit.get("commands", [])])
+                except Sq2imgError:
+                    state = None
+                if state is not None and digest(state.scene) == wanted:
+                    return state, f"scene {base} with its {len(state.lines)} edits"
+        needed = terminal_safe(str(scene.get("file") or "(unnamed)"))
+        hint = " (the app's 'edited scene' download of that render)" if edit.get("app") else ""
+        return (
+            None,
+            f"it needs the scene {needed}{hint}, sha256 {wanted[:12]}: upload it or add it to the scenes folder",
+        )
 
     # -- views -------------------------------------------------------------------------------
     def renderer(self):
@@ -717,6 +806,7 @@ def picked_fields(state):
 __all__ = [
     "ORBIT",
     "Preview",
+    "Restored",
     "model3d_camera",
     "RenderProgress",
     "RenderSettings",
