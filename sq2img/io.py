@@ -251,6 +251,25 @@ def _acquire(folder, attempts=5):
     raise Sq2imgError(f"{folder}: the output folder's lock keeps changing; wait or choose another -o")
 
 
+def check_plain_name(name, what="file"):
+    """Refuse a ``name`` read from a file that is not a plain file name; returns it as shown in errors.
+
+    A plain name is a non-empty string of at most 255 bytes without separators, ``..``, NUL or other
+    control characters (a newline in a file name breaks every line-based listing of the folder).
+    """
+    shown = terminal_safe(repr(name)[:80])
+    if (
+        not isinstance(name, str)
+        or not name
+        or name in (".", "..")
+        or any(c in name for c in "/\\")
+        or any(ord(c) < 0x20 or ord(c) == 0x7F for c in name)
+        or len(name.encode("utf-8", "surrogatepass")) > 255
+    ):
+        raise Sq2imgError(f"{what} {shown} is not a plain file name; refusing to use it")
+    return shown
+
+
 def contained(folder, name, what="file"):
     """``folder / name`` for a ``name`` read from a file, which must be a plain file name inside ``folder``.
 
@@ -260,15 +279,7 @@ def contained(folder, name, what="file"):
         For anything but a non-empty string without separators, ``..`` or NUL, or a name that
         resolves (through symbolic links) outside ``folder``.
     """
-    shown = terminal_safe(repr(name)[:80])
-    if (
-        not isinstance(name, str)
-        or not name
-        or name in (".", "..")
-        or any(c in name for c in "/\\\0")
-        or len(os.fsencode(name)) > 255
-    ):
-        raise Sq2imgError(f"{what} {shown} is not a plain file name; refusing to use it")
+    shown = check_plain_name(name, what)
     folder = Path(folder)
     path = folder / name
     try:

@@ -23,6 +23,7 @@ from pathlib import Path
 from .errors import Sq2imgError
 from .generation.options import DEFAULTS
 from .generation.samplers import DEFAULT_SAMPLER
+from .text import terminal_safe
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
@@ -147,6 +148,8 @@ class Job:
         for key in ("init_image", "init_image_sha256") if self.init_image is not None else ():
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 fail(key, "must be a non-empty string")
+        if self.stem is not None:
+            self._check_stem(fail)
         try:
             for name in self.conditions:
                 get_condition(name)
@@ -174,6 +177,22 @@ class Job:
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
         return self
+
+    def _check_stem(self, fail):
+        """An output prefix is a plain file name: a job file's ``stem`` never writes outside OUT."""
+        from .io import MAX_NAME_BYTES, check_plain_name
+
+        try:
+            shown = check_plain_name(self.stem, "`stem`")
+        except Sq2imgError:
+            fail(
+                "stem",
+                f"{terminal_safe(repr(self.stem)[:80])} must be a plain file name (no folder, no control"
+                " characters): images are written as OUT/images/<stem>_seed<n>.png",
+            )
+        longest = len(self.image_names()[-1].encode("utf-8", "surrogatepass")) if isinstance(self.seed, int) else 0
+        if longest > MAX_NAME_BYTES:
+            fail("stem", f"{shown} is too long: image file names may have at most {MAX_NAME_BYTES} bytes")
 
     @functools.cached_property  # frozen: computed once
     def hash(self):
@@ -556,10 +575,12 @@ def check_new_images(jobs, out):
 
 def save_images(images, job, out, names=None):
     """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
+    from .io import contained
     from .metadata import save_image
 
     names = names or job.image_names()
-    return [save_image(image, Path(out) / name) for image, name in zip(images, names, strict=True)]
+    paths = [contained(out, str(name), "image name") for name in names]  # never outside OUT, even for a hand-made job
+    return [save_image(image, path) for image, path in zip(images, paths, strict=True)]
 
 
 def run(job, renderer, generator, out, progress=None, seg_map=None):

@@ -686,3 +686,50 @@ def test_usage_errors_are_one_bounded_escaped_line(argv, expected, capsys):
         main(argv)
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.count("\n") == 1 and expected in err and len(err) < 400
+
+
+# -- issue 29: batch, Ray, reproduce, edit and readers, as an attacker and a careless user ----------
+def full_job(tiny_pipeline_dir, **changes):
+    """A full job line (as ``--write-jobs`` writes it) of the tiny pipeline, with ``changes``."""
+    from sq2img.views import plan
+
+    (job,) = plan(
+        SCENE,
+        cameras=["front"],
+        prompts=["a room"],
+        seeds=[5],
+        size="64x64",
+        steps=2,
+        model=str(tiny_pipeline_dir / "model"),
+        controlnets={"depth": str(tiny_pipeline_dir / "controlnet")},
+    )
+    return {**job.to_dict(), **changes}
+
+
+def write_jobs(path, *jobs, text=None):
+    Path(path).write_text(text if text is not None else "".join(json.dumps(job) + "\n" for job in jobs))
+    return Path(path)
+
+
+@pytest.mark.parametrize("stem", ["/ABSOLUTE/victim", "../../escaped", "sub/x", "a\nb", "..", ""])
+def test_29_1_a_full_jobs_stem_is_a_plain_name_inside_out(tmp_path, capsys, tiny_pipeline_dir, stem):
+    victim = tmp_path / "victim_seed5.png"
+    victim.write_bytes(b"keep me")
+    stem = stem.replace("/ABSOLUTE", str(tmp_path))
+    jobs = write_jobs(tmp_path / "jobs.jsonl", full_job(tiny_pipeline_dir, stem=stem))
+    before = files_under(tmp_path)
+    for extra in (["--dry-run"], ["--gl", "raycast", "--quiet"]):
+        line = one_line_error(["batch", jobs, "-o", tmp_path / "out" / "deep", *extra], capsys)
+        assert f"{jobs}:1: `stem`" in line and "must be a plain file name" in line, line
+        assert "\n" not in line
+    assert files_under(tmp_path) == before and not (tmp_path / "out").exists()
+
+
+def test_29_1_images_are_only_saved_inside_their_folder(tmp_path, tiny_pipeline_dir):
+    from sq2img.views import Job, save_images
+
+    job = Job(**full_job(tiny_pipeline_dir))
+    (tmp_path / "out").mkdir()
+    with pytest.raises(Sq2imgError, match="not a plain file name"):
+        save_images([Image.new("RGB", (8, 8))], job, tmp_path / "out", names=["../escaped.png"])
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["out"]
