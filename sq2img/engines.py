@@ -9,7 +9,8 @@ images, drawn in one diffusers call.
 * ``local``: this process, jobs in order, the pipeline loaded once per model.
 * ``ray``: a Ray actor pool (``pip install 'sq2img[ray]'``), one :class:`Worker` per actor, each
   with its own pipeline (``gpus_per_worker`` GPUs, or CPU); a local Ray is started unless
-  ``ray_address`` names a cluster (or this process is already connected to one). Workers write
+  ``ray_address`` names a cluster (or this process is already connected to one). The local one
+  listens on 127.0.0.1 only (no dashboard); a joined cluster's security is its own (one warning). Workers write
   into ``out`` themselves, so on a cluster ``out`` and the scene files must be on a file system
   every node sees at the same path.
 
@@ -19,6 +20,8 @@ that decides them, the seeds are per image (CPU ``torch.Generator``), every work
 over the same chunks (CPU sums also depend on the batch).
 """
 
+import contextlib
+import os
 from dataclasses import asdict, dataclass
 
 from .errors import Sq2imgError
@@ -166,6 +169,37 @@ class LocalEngine:
         self.worker.close()
 
 
+LOOPBACK = "127.0.0.1"
+JOINED_CLUSTER = (
+    "joining the Ray cluster at {}: who can reach it and run code on it is that cluster's own security"
+    " (sq2img only secures the clusters it starts, which listen on 127.0.0.1)"
+)
+SINGLE_MACHINE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # Ray's switch: 0 keeps 127.0.0.1 as the node address
+
+
+@contextlib.contextmanager
+def _single_machine_ray():
+    """Within the block, Ray starts a single-machine cluster whose servers all listen on 127.0.0.1.
+
+    Ray replaces a node address of 127.0.0.1 by the machine's routable one unless clusters are
+    switched off (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, read once when Ray is imported): the
+    variable is set for the processes it starts (GCS, raylet, agents; workers inherit the raylet's),
+    and Ray's copy of it for this process.
+    """
+    from ray._private import ray_constants  # no public switch: checked by tests/test_hostile_inputs.py
+
+    saved_env, saved = os.environ.get(SINGLE_MACHINE), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[SINGLE_MACHINE], ray_constants.ENABLE_RAY_CLUSTER = "0", False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+        if saved_env is None:
+            os.environ.pop(SINGLE_MACHINE, None)
+        else:
+            os.environ[SINGLE_MACHINE] = saved_env
+
+
 RAY_MISSING = "the ray engine needs Ray: pip install 'sq2img[ray]' (or pip install ray), or use --engine local"
 
 
@@ -189,8 +223,6 @@ class RayEngine:
         self._actors = [self._new_actor() for _ in range(workers)]
 
     def _connect(self, settings, workers):
-        import os
-
         ray = self._ray
         passed = ("HF_HUB_OFFLINE", "PYOPENGL_PLATFORM", "SQ2IMG_GL", "SQ2IMG_PROMPTS")
         passed += () if settings.ray_address else ("PYTHONPATH",)  # this machine's paths: a local Ray only
@@ -198,9 +230,15 @@ class RayEngine:
         options = {"runtime_env": {"env_vars": env}, "log_to_driver": False, "logging_level": "ERROR"}
         try:
             if settings.ray_address:
+                import warnings
+
+                from .errors import Sq2imgWarning
+
+                warnings.warn(JOINED_CLUSTER.format(terminal_safe(settings.ray_address)), Sq2imgWarning, stacklevel=2)
                 ray.init(address=settings.ray_address, **options)
-            else:  # a local cluster just big enough for the pool (Ray finds this machine's GPUs)
-                ray.init(num_cpus=workers, include_dashboard=False, **options)
+            else:  # a local cluster just big enough for the pool (Ray finds this machine's GPUs), loopback only
+                with _single_machine_ray():
+                    ray.init(num_cpus=workers, _node_ip_address=LOOPBACK, include_dashboard=False, **options)
         except ConnectionError as exc:
             raise Sq2imgError(
                 f"`ray_address` {settings.ray_address!r}: no Ray cluster there ({error_line(exc)})"

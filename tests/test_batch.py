@@ -189,6 +189,8 @@ def test_ray_on_an_existing_cluster_gives_the_local_pixels(ray_cluster, tiny_pip
     command = [sys.executable, "-m", "sq2img", "batch", str(jobs_file), "-o", str(tmp_path / "ray"), *RUN, *ray_run]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and "4 done, 0 skipped, 0 failed" in done.stdout, done.stderr[-2000:]
+    joined = [line for line in done.stderr.splitlines() if "joining the Ray cluster" in line]
+    assert len(joined) == 1 and "that cluster's own security" in joined[0]  # issue 29, case 2
     local = sorted((tmp_path / "local" / "images").glob("*.png"))
     assert len(local) == 4
     for path in local:

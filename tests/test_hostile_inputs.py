@@ -733,3 +733,35 @@ def test_29_1_images_are_only_saved_inside_their_folder(tmp_path, tiny_pipeline_
     with pytest.raises(Sq2imgError, match="not a plain file name"):
         save_images([Image.new("RGB", (8, 8))], job, tmp_path / "out", names=["../escaped.png"])
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["out"]
+
+
+def test_29_2_the_local_ray_cluster_batch_starts_listens_on_loopback_only(tmp_path):
+    """Every listening socket of the cluster the ray engine starts (GCS, raylet, agents, the workers) is on
+    127.0.0.1: unauthenticated Ray runs code for whoever reaches it."""
+    ray = pytest.importorskip("ray")
+    psutil = pytest.importorskip("psutil")
+    import ipaddress
+
+    from sq2img.engines import EngineSettings, get_engine
+
+    if ray.is_initialized():
+        ray.shutdown()  # a cluster another test left: the engine must start its own
+    engine = get_engine("ray", tmp_path / "out", EngineSettings(gl="raycast", threads=1, workers=1))
+    try:
+        ray.get([actor.__ray_ready__.remote() for actor in engine._actors], timeout=300)  # the worker is up
+        me = psutil.Process()
+        tree = {me.pid} | {child.pid for child in me.children(recursive=True)}
+        listening = [
+            (conn.laddr.ip, conn.laddr.port, psutil.Process(conn.pid).name())
+            for conn in psutil.net_connections(kind="inet")
+            if conn.status == psutil.CONN_LISTEN and conn.pid in tree
+        ]
+        names = {name for *_, name in listening}
+        assert {"gcs_server", "raylet"} <= names and any("Worker" in name for name in names), listening
+        for ip, port, name in listening:
+            address = ipaddress.ip_address(ip)
+            address = getattr(address, "ipv4_mapped", None) or address  # ::ffff:127.0.0.1 is loopback too
+            assert address.is_loopback, f"{name} listens on {ip}:{port}"
+    finally:
+        engine.close()
+    assert not ray.is_initialized()
