@@ -765,3 +765,25 @@ def test_29_2_the_local_ray_cluster_batch_starts_listens_on_loopback_only(tmp_pa
     finally:
         engine.close()
     assert not ray.is_initialized()
+
+
+def test_29_3_reproduce_never_opens_a_recorded_init_image_path(gallery, tmp_path, capsys, tiny_pipeline_args):
+    """Whatever ``init_image.path`` names (an image, a text file, nothing, a FIFO that would hang a reader), the
+    error is the same line: only the recorded name beside the image is looked at."""
+    shutil.copy(gallery, tmp_path / "secret.png")
+    (tmp_path / "notes.txt").write_text("not an image")
+    os.mkfifo(tmp_path / "fifo")
+    lines = set()
+    for target in ("secret.png", "notes.txt", "missing.png", "fifo"):
+        init = {"file": "photo.png", "path": str(tmp_path / target), "image_sha256": "0" * 64, "sha256": "0" * 64}
+        crafted = craft(gallery, gallery.parent / "crafted.png", lambda r, init=init: _with_init(r, init))
+        line = one_line_error(["reproduce", crafted, "-o", tmp_path / "again", *tiny_pipeline_args], capsys)
+        lines.add(line.replace(str(crafted), "IMAGE"))
+    assert len(lines) == 1 and "init image photo.png (img2img), which is not beside it" in lines.pop()
+    assert not (tmp_path / "again").exists()
+
+
+def _with_init(record, init):
+    record["init_image"] = init
+    record["options"]["strength"] = 0.5
+    return record

@@ -106,19 +106,21 @@ def test_cli_img2img_records_the_init_image_and_reproduces_identically(render, t
     assert not np.array_equal(pixels(image), pixels(plain / "living_room_front_seed1234.png"))
 
     again = ["reproduce", str(image), "--quiet"]
-    assert main([*again, "-o", str(tmp_path / "a")]) == 0  # the recorded path (--record-paths)
-    assert "identical pixels" in capsys.readouterr().out
-    assert np.array_equal(pixels(tmp_path / "a" / image.name), pixels(image))
-    init.rename(tmp_path / "moved.png")
-    assert main([*again, "-o", str(tmp_path / "b")]) == 2
-    missing = "made from the init image photo.png (img2img), which is not beside it; pass that image with --init-image"
+    missing = "made from the init image photo.png (img2img), which is not beside it (missing, unreadable or other"
+    assert main([*again, "-o", str(tmp_path / "a")]) == 2  # a recorded path is never opened (issue 29, case 3)
     assert missing in capsys.readouterr().err
+    init.rename(tmp_path / "moved.png")
     assert main([*again, "-o", str(tmp_path / "b"), "--init-image", str(tmp_path / "moved.png")]) == 0
     assert np.array_equal(pixels(tmp_path / "b" / image.name), pixels(image))
     assert (tmp_path / "b" / "photo.png").read_bytes() == (tmp_path / "moved.png").read_bytes()  # copied beside
     noise_image(out / "photo.png", seed=2)  # beside the image, under its name, but other pixels
     assert main([*again, "-o", str(tmp_path / "c")]) == 2
-    assert "pixels differ from the init image" in capsys.readouterr().err
+    assert missing in capsys.readouterr().err
+    argv = [*again, "-o", str(tmp_path / "c"), "--init-image", str(out / "photo.png")]
+    assert main(argv) == 2 and "pixels differ from the init image" in capsys.readouterr().err
+    (out / "photo.png").write_bytes((tmp_path / "moved.png").read_bytes())  # the right one beside it: found
+    assert main([*again, "-o", str(tmp_path / "d")]) == 0
+    assert np.array_equal(pixels(tmp_path / "d" / image.name), pixels(image))
 
 
 def test_cli_restyles_a_previous_result_found_beside_it(render, tmp_path, tiny_pipeline_args, capsys):

@@ -149,8 +149,10 @@ def _recorded_controls(record, image_path, scene_file=None):
 def _recorded_init_image(record, image_path, init_image=None):
     """The init image an img2img image started from and its file (None, None for other images), its pixels checked.
 
-    ``init_image`` (a path) when given, else the recorded file name beside the image, else the
-    recorded absolute path (``record_paths``).
+    ``init_image`` (a path) when given, else the recorded file name beside the image. A recorded
+    path (``record_paths``) is never opened: metadata anyone can write must not make reproduce read
+    arbitrary files, and every way the recorded name can fail (missing, not an image, other pixels)
+    is one message, so a crafted record learns nothing about the file system.
     """
     from .img2img import InitImage
 
@@ -160,21 +162,24 @@ def _recorded_init_image(record, image_path, init_image=None):
             raise Sq2imgError(f"{image_path}: was not made from an init image; leave out `init_image`")
         return None, None
     name = terminal_safe(recorded.get("file") or "(pixels, no file)")
-    candidates = [Path(init_image)] if init_image is not None else []
-    if init_image is None and recorded.get("file"):
-        candidates.append(contained(image_path.parent, recorded["file"], "recorded init image"))
-    if init_image is None and recorded.get("path") and Path(recorded["path"]).is_absolute():
-        candidates.append(Path(recorded["path"]))
-    for path in candidates:
-        if init_image is None and not path.is_file():
-            continue
-        init = InitImage.from_file(path)
+    if init_image is not None:
+        init = InitImage.from_file(init_image)
         if image_sha256(init.image) != recorded["image_sha256"]:
-            raise Sq2imgError(f"{path}: pixels differ from the init image {image_path.name} was made from ({name})")
-        return init, path
+            raise Sq2imgError(
+                f"{init_image}: pixels differ from the init image {image_path.name} was made from ({name})"
+            )
+        return init, Path(init_image)
+    if recorded.get("file"):
+        path = contained(image_path.parent, recorded["file"], "recorded init image")
+        try:
+            init = InitImage.from_file(path)
+        except Sq2imgError:
+            init = None
+        if init is not None and image_sha256(init.image) == recorded["image_sha256"]:
+            return init, path
     raise Sq2imgError(
-        f"{image_path}: made from the init image {name} (img2img), which is not beside it;"
-        " pass that image with `init_image`"
+        f"{image_path}: made from the init image {name} (img2img), which is not beside it (missing, unreadable"
+        " or other pixels); pass that image with `init_image`"
     )
 
 
