@@ -291,6 +291,31 @@ def contained(folder, name, what="file"):
     return path
 
 
+def inside(folder, relative, what="output file"):
+    """``folder / relative`` for a relative path (folders allowed) that must stay inside ``folder``.
+
+    Raises
+    ------
+    Sq2imgError
+        When a control character is in it or it resolves, through ``..`` or symbolic links already
+        in ``folder`` (``OUT/lnk -> /elsewhere``), outside ``folder``.
+    """
+    folder, relative = Path(folder), Path(relative)
+    shown = terminal_safe(repr(str(relative))[:80])
+    if any(ord(c) < 0x20 or ord(c) == 0x7F for c in str(relative)):
+        raise Sq2imgError(f"{what} {shown} has a control character (a newline, NUL); choose a plain name")
+    path = folder / relative
+    try:
+        ok = not relative.is_absolute() and path.resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError, ValueError):
+        ok = False
+    if not ok:
+        raise Sq2imgError(
+            f"{what} {shown} resolves outside {terminal_safe(folder)} (a symbolic link in it?); refusing to write it"
+        )
+    return path
+
+
 def read_text(path, what):
     """The UTF-8 text of ``path``; a one-line :class:`Sq2imgError` calling it ``what`` when missing or unreadable."""
     path = Path(path)

@@ -787,3 +787,37 @@ def _with_init(record, init):
     record["init_image"] = init
     record["options"]["strength"] = 0.5
     return record
+
+
+@pytest.mark.parametrize("link", ["lnk", "steps"])
+def test_29_4_edit_never_writes_through_a_symbolic_link_in_out(tmp_path, capsys, link):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / link).symlink_to(elsewhere, target_is_directory=True)
+    (tmp_path / "e.sqe").write_text('save "lnk/x.sq.json"\nrender a\n' if link == "lnk" else "render a\n")
+    argv = ["edit", SCENE, tmp_path / "e.sqe", "-o", out, "--depth-only", "--gl", "raycast"]
+    line = one_line_error(argv, capsys)
+    assert "resolves outside" in line and "refusing to write it" in line
+    assert not list(elsewhere.iterdir()) and sorted(p.name for p in out.iterdir()) == [link]
+
+
+@pytest.mark.parametrize("name", ["a\\nb.sq.json", "a\0b.sq.json", "sub\\t/x.sq.json"])
+def test_29_4_and_13_a_saved_name_with_a_control_character_is_refused(tmp_path, capsys, name):
+    (tmp_path / "e.sqe").write_text(f'save "{name}"\nrender a\n')
+    argv = ["edit", SCENE, tmp_path / "e.sqe", "-o", tmp_path / "out", "--depth-only", "--gl", "raycast"]
+    line = one_line_error(argv, capsys)
+    assert "has a control character" in line and "e.sqe:1:" in line and "\0" not in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_29_4_run_script_saves_only_inside_its_folder(tmp_path):
+    from sq2img.edit import run_script
+    from sq2img.scene import load_scene
+
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "lnk").symlink_to(tmp_path, target_is_directory=True)
+    with pytest.raises(Sq2imgError, match="resolves outside"):
+        list(run_script(load_scene(SCENE), 'save "lnk/x.sq.json"\nrender a\n', outdir=tmp_path / "out"))
+    assert not (tmp_path / "x.sq.json").exists()

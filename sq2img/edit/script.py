@@ -18,6 +18,7 @@ from ..errors import Sq2imgError
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
 from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
+from ..text import terminal_safe
 from ..validate import MAX_NAME_LENGTH, check_scene_document
 from . import language
 from .language import EditError
@@ -322,6 +323,10 @@ class _Checker:
         from ..scene import load_scene
 
         where = (command.line, command.argument_column)
+        if any(ord(c) < 0x20 or ord(c) == 0x7F for c in command.path):
+            shown = terminal_safe(repr(command.path)[:60])
+            message = f"save path {shown} has a control character (a newline, NUL); file names may not"
+            raise self.error(command.line, command.argument_column, message)
         if not _is_inside(command.path):
             message = f"{command.path!r} must be relative to the script's folder ({self.folder}), without '..'"
             raise self.error(*where, message)
@@ -358,6 +363,10 @@ class _Checker:
             raise self.error(command.line, command.argument_column, message)
         if any(len(part) > MAX_NAME_LENGTH for part in PurePosixPath(command.path).parts):
             message = f"save path {command.path[:40]!r}...: each part may have at most {MAX_NAME_LENGTH} characters"
+            raise self.error(command.line, command.argument_column, message)
+        if any(ord(c) < 0x20 or ord(c) == 0x7F for c in command.path):
+            shown = terminal_safe(repr(command.path)[:60])
+            message = f"save path {shown} has a control character (a newline, NUL); file names may not"
             raise self.error(command.line, command.argument_column, message)
         if not _is_inside(command.path):
             message = f"save path {command.path!r} must be relative to the output folder, without '..'"
@@ -529,4 +538,6 @@ def _execute(plan, outdir):
         if isinstance(item, Step):
             yield item
         else:
-            save_scene(item.scene, outdir / item.path)
+            from ..io import inside
+
+            save_scene(item.scene, inside(outdir, item.path, "save path"))

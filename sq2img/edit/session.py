@@ -130,11 +130,13 @@ def _planned_outputs(plan, num_images, conditions):
 
 def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",)):
     """Refuse a plan that would overwrite a ``protected`` file (the input scene) or write one file twice."""
+    from ..io import inside
+
     outdir = Path(outdir)
     keep = {Path(p).resolve() for p in protected}
     seen = {}
     for relative in _planned_outputs(plan, num_images, conditions):
-        target = (outdir / relative).resolve()
+        target = inside(outdir, relative).resolve()  # no symbolic link in OUT (OUT/steps too) leads elsewhere
         if target in keep:
             raise Sq2imgError(f"{outdir / relative}: would overwrite the input file; choose another -o or save name")
         if target in seen:
