@@ -243,8 +243,9 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
     """Run ``[(line, Job)]`` into the dataset folder ``out`` (:mod:`sq2img.dataset`), resumably.
 
     Jobs whose outputs exist and verify are skipped; each failing job goes to ``OUT/failed.jsonl``
-    with its line and error, and the others go on. ``OUT/metadata.jsonl`` is rewritten from every
-    finished job at the end (also after an interrupt). Returns a :class:`Summary`.
+    with its line and error, and the others go on. Every finished job's rows are merged into
+    ``OUT/metadata.jsonl`` by image at the end (also after an interrupt), keeping those of earlier
+    runs. Returns a :class:`Summary`.
     """
     import time
 

@@ -127,10 +127,41 @@ def finished_rows(out, job):
     return job_rows
 
 
-def write_metadata(out, all_rows):
-    """``OUT/metadata.jsonl`` from every finished job's rows (rewritten whole, atomically)."""
-    lines = [json.dumps(row, sort_keys=False) for row in sorted(all_rows, key=lambda row: row["file_name"])]
-    atomic_write_text(Path(out) / "metadata.jsonl", "".join(line + "\n" for line in lines))
+def write_metadata(out, new_rows):
+    """Merge ``new_rows`` into ``OUT/metadata.jsonl`` by image, atomically.
+
+    Rows of earlier runs (other job files into the same folder) are kept while their image is still
+    in ``images/``; a new row replaces the one of the same ``file_name``. So the file describes every
+    image the folder holds, whichever run drew it.
+    """
+    out = Path(out)
+    merged = {row["file_name"]: row for row in read_metadata_rows(out) if (out / row["file_name"]).is_file()}
+    merged.update((row["file_name"], row) for row in new_rows)
+    lines = [json.dumps(merged[name], sort_keys=False) for name in sorted(merged)]
+    atomic_write_text(out / "metadata.jsonl", "".join(line + "\n" for line in lines))
+
+
+def read_metadata_rows(out):
+    """The rows of ``OUT/metadata.jsonl`` that name an image of ``images/`` (none when it is missing);
+    lines that are not such rows (a hand edit) are dropped, not fatal: the file is rebuilt from them."""
+    path = Path(out) / "metadata.jsonl"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (FileNotFoundError, UnicodeDecodeError):
+        return []
+    except OSError as exc:
+        raise Sq2imgError(f"{path}: cannot read the dataset's metadata ({exc.strerror}); fix or remove it") from None
+    rows = []
+    for line in text.splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue
+        name = row.get("file_name") if isinstance(row, dict) else None
+        folder, _, image = name.partition("/") if isinstance(name, str) else ("", "", "")
+        if folder == "images" and image not in ("", ".", "..") and "/" not in image and "\0" not in image:
+            rows.append(row)
+    return rows
 
 
 def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):

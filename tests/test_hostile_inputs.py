@@ -821,3 +821,30 @@ def test_29_4_run_script_saves_only_inside_its_folder(tmp_path):
     with pytest.raises(Sq2imgError, match="resolves outside"):
         list(run_script(load_scene(SCENE), 'save "lnk/x.sq.json"\nrender a\n', outdir=tmp_path / "out"))
     assert not (tmp_path / "x.sq.json").exists()
+
+
+def short_job(tiny_pipeline_dir, **values):
+    """A short job line of the tiny pipeline at 64x64, 2 steps."""
+    model, controlnet = str(tiny_pipeline_dir / "model"), str(tiny_pipeline_dir / "controlnet")
+    base = {"scene": str(SCENE), "camera": "front", "prompt": "a room", "size": "64x64", "steps": 2}
+    return {**base, "model": model, "controlnets": {"depth": controlnet}, **values}
+
+
+BATCH = ["--gl", "raycast", "--quiet", "--threads", "1"]
+
+
+def test_29_5_metadata_describes_every_image_after_runs_of_different_job_files(tmp_path, tiny_pipeline_dir):
+    out = tmp_path / "out"
+    first = write_jobs(tmp_path / "a.jsonl", short_job(tiny_pipeline_dir, seed=1), short_job(tiny_pipeline_dir, seed=2))
+    second = write_jobs(tmp_path / "b.jsonl", short_job(tiny_pipeline_dir, seed=3))
+    for jobs in (first, second, first):
+        assert main([str(a) for a in ["batch", jobs, "-o", out, *BATCH]]) == 0
+    rows = [json.loads(line) for line in (out / "metadata.jsonl").read_text().splitlines()]
+    images = sorted(f"images/{p.name}" for p in (out / "images").iterdir())
+    assert len(images) == 3 and [row["file_name"] for row in rows] == images
+    assert {row["seed"] for row in rows} == {1, 2, 3}
+    removed = next(row["file_name"] for row in rows if row["seed"] == 1)
+    (out / removed).unlink()  # an image of the first file removed by hand: its row goes at the next run
+    assert main([str(a) for a in ["batch", second, "-o", out, *BATCH]]) == 0
+    rows = [json.loads(line)["file_name"] for line in (out / "metadata.jsonl").read_text().splitlines()]
+    assert rows == [name for name in images if name != removed]
