@@ -21,6 +21,7 @@ import tomllib
 from pathlib import Path
 
 from .errors import Sq2imgError
+from .text import terminal_safe
 from .views import Job, plan
 
 GRID_KEYS = {"scenes": "scene", "cameras": "camera", "prompts": "prompt", "styles": "style", "seeds": "seed"}
@@ -196,9 +197,31 @@ def read_jobs(path):
         raise JobFileError(problems)
     if not jobs:
         raise Sq2imgError(f"{path}: no jobs")
+    refuse_shared_outputs(path, jobs)
     if len(jobs) > MAX_JOBS:
         raise Sq2imgError(f"{path}: {len(jobs)} jobs; at most {MAX_JOBS} per file: split it")
     return jobs
+
+
+def refuse_shared_outputs(path, jobs):
+    """Refuse two different jobs that would write one image (same ``stem``, overlapping seeds), naming both
+    lines: each run would overwrite the other's image and neither would ever count as done."""
+    by_name = {}
+    for line, job in jobs:
+        by_name.setdefault(job.name, {}).setdefault(job.hash, (line, job))  # a repeated job is one job
+    problems = []
+    for name, named in by_name.items():
+        reach = None  # (end seed, line) of the job reaching furthest so far, in seed order
+        for line, job in sorted(named.values(), key=lambda item: item[1].seed):
+            if reach is not None and job.seed < reach[0]:
+                problems.append(
+                    f"{path}:{line or '?'}: writes images/{terminal_safe(name)}_seed{job.seed}.png as line"
+                    f" {reach[1] or '?'} does, with other values; give one of them another `stem`"
+                )
+            if reach is None or job.seed + job.num_images > reach[0]:
+                reach = (job.seed + job.num_images, line)
+    if problems:
+        raise JobFileError(problems)
 
 
 def unique_jobs(jobs):

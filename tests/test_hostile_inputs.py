@@ -848,3 +848,15 @@ def test_29_5_metadata_describes_every_image_after_runs_of_different_job_files(t
     assert main([str(a) for a in ["batch", second, "-o", out, *BATCH]]) == 0
     rows = [json.loads(line)["file_name"] for line in (out / "metadata.jsonl").read_text().splitlines()]
     assert rows == [name for name in images if name != removed]
+
+
+def test_29_6_two_jobs_writing_one_image_are_refused_naming_both_lines(tmp_path, capsys, tiny_pipeline_dir):
+    one = full_job(tiny_pipeline_dir, stem="same")
+    other = {**one, "prompt": "another room", "seed": 4, "num_images": 2}  # images same_seed4 and same_seed5
+    jobs = write_jobs(tmp_path / "jobs.jsonl", one, one, other)  # a repeated job is one job, not a clash
+    line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert line.endswith(
+        f"{jobs}:1: writes images/same_seed5.png as line 3 does, with other values; give one of them another `stem`"
+    ), line
+    apart = write_jobs(tmp_path / "apart.jsonl", one, {**other, "seed": 6})
+    assert main(["batch", str(apart), "-o", str(tmp_path / "out"), "--dry-run"]) == 0
