@@ -224,6 +224,22 @@ def refuse_shared_outputs(path, jobs):
         raise JobFileError(problems)
 
 
+def check_jobs_target(target, job_file, jobs, out):
+    """Refuse writing expanded jobs (``--write-jobs``) over an input (the job file, a scene or init image
+    of its ``[(line, Job)]``) or over a file a batch into ``out`` writes."""
+    from .dataset import check_not_an_output
+    from .io import check_not_an_input
+
+    inputs = {Path(job_file): "job"}
+    for _, job in jobs:
+        inputs.setdefault(Path(job.scene), "scene")
+        if job.init_image is not None:
+            inputs.setdefault(Path(job.init_image), "init image")
+    for path, what in inputs.items():
+        check_not_an_input(target, {what: path}, "`write_jobs` file")
+    check_not_an_output(target, out, "jobs file to write")
+
+
 def unique_jobs(jobs):
     """Drop repeated jobs (same hash), keeping the first; ``[(line, Job)]``."""
     seen, out = set(), []

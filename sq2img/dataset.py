@@ -37,6 +37,17 @@ def dataset_folders(out):
     return [out / "images", *(out / "conditions" / name for name in CONDITION_FOLDERS), out / RECORDS]
 
 
+def check_not_an_output(path, out, what="job file"):
+    """Refuse an input file that a run into the dataset folder ``out`` would overwrite or delete:
+    ``metadata.jsonl``, ``failed.jsonl`` or anything under the layout's folders."""
+    path, out = Path(path).resolve(), Path(out).resolve()
+    owned = [out / "metadata.jsonl", out / "failed.jsonl"]
+    if path in owned or any(path.is_relative_to(folder.resolve()) for folder in dataset_folders(out)):
+        raise Sq2imgError(
+            f"{path}: the {what} is one of the files a batch into {out} writes; move it out of the dataset folder"
+        )
+
+
 def job_record_path(out, job):
     return Path(out) / RECORDS / f"{job.hash}.json"
 

@@ -77,12 +77,13 @@ def check_writable(path):
         raise Sq2imgError(f"{path}: cannot write ({_reason(exc)}); choose another -o") from None
 
 
-def check_not_an_input(out, inputs):
-    """Refuse an output file that is one of the ``inputs`` (``{what: path or None}``, e.g. ``{"--labels": ...}``)."""
+def check_not_an_input(out, inputs, option="-o"):
+    """Refuse an output file that is one of the ``inputs`` (``{what: path or None}``, e.g. ``{"--labels": ...}``);
+    the error asks for another ``option``."""
     target = Path(out).resolve()
     for what, given in inputs.items():
         if given is not None and Path(given).resolve() == target:
-            raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another -o")
+            raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another {option}")
 
 
 def refuse_existing(paths, folder_parameter="out"):

@@ -860,3 +860,26 @@ def test_29_6_two_jobs_writing_one_image_are_refused_naming_both_lines(tmp_path,
     ), line
     apart = write_jobs(tmp_path / "apart.jsonl", one, {**other, "seed": 6})
     assert main(["batch", str(apart), "-o", str(tmp_path / "out"), "--dry-run"]) == 0
+
+
+def test_29_7_inputs_are_never_outputs(tmp_path, capsys, tiny_pipeline_dir):
+    jobs = write_jobs(tmp_path / "jobs.jsonl", short_job(tiny_pipeline_dir, seed=1))
+    scene = shutil.copy(SCENE, tmp_path / "room.sq.json")
+    own_scene = write_jobs(tmp_path / "own.jsonl", short_job(tiny_pipeline_dir, scene="room.sq.json"))
+    out = tmp_path / "out"
+    for job_file, target, message in [
+        (jobs, jobs, "is the job file and would be overwritten; choose another --write-jobs file"),
+        (own_scene, scene, "is the scene file and would be overwritten"),
+        (jobs, out / "metadata.jsonl", "is one of the files a batch into"),
+    ]:
+        before = files_under(tmp_path)
+        line = one_line_error(["batch", job_file, "-o", out, "--dry-run", "--write-jobs", target], capsys)
+        assert message in line and files_under(tmp_path) == before
+    out.mkdir()
+    for name in ("metadata.jsonl", "failed.jsonl"):
+        inside = shutil.copy(jobs, out / name)
+        before = files_under(tmp_path)
+        line = one_line_error(["batch", inside, "-o", out, *BATCH], capsys)
+        assert "the job file is one of the files a batch into" in line and "move it out" in line
+        assert files_under(tmp_path) == before
+        Path(inside).unlink()

@@ -50,8 +50,11 @@ def _cmd_batch(args):
     import json
 
     from ..batch import JobFileError, read_jobs, run_batch, unique_jobs
+    from ..dataset import check_not_an_output
     from ..engines import EngineSettings
 
+    if not args.dry_run:
+        check_not_an_output(args.jobs, args.out)
     try:
         jobs = unique_jobs(read_jobs(args.jobs))
     except JobFileError as exc:
@@ -63,8 +66,10 @@ def _cmd_batch(args):
         for _, job in jobs[:5]:
             echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}")
         if args.write_jobs:
+            from ..batch import check_jobs_target
             from ..io import atomic_write_text
 
+            check_jobs_target(args.write_jobs, args.jobs, jobs, args.out)
             atomic_write_text(args.write_jobs, "".join(json.dumps(job.to_dict()) + "\n" for _, job in jobs))
             echo(f"wrote {args.write_jobs}")
         return 0
