@@ -883,3 +883,26 @@ def test_29_7_inputs_are_never_outputs(tmp_path, capsys, tiny_pipeline_dir):
         assert "the job file is one of the files a batch into" in line and "move it out" in line
         assert files_under(tmp_path) == before
         Path(inside).unlink()
+
+
+def test_29_8_units_replace_the_controlnet_saved_in_a_pipeline_folder(tmp_path, tiny_pipeline_dir, capsys):
+    from diffusers import ControlNetModel, StableDiffusionControlNetPipeline
+
+    from sq2img.generation.models import library_reason
+
+    saved = tmp_path / "controlnet_pipeline"
+    controlnet = ControlNetModel.from_pretrained(tiny_pipeline_dir / "controlnet")
+    pipeline = StableDiffusionControlNetPipeline.from_pretrained(tiny_pipeline_dir / "model", controlnet=controlnet)
+    pipeline.save_pretrained(saved, safe_serialization=True)
+    units = ["--condition", f"depth={tiny_pipeline_dir / 'controlnet'}:1.0"]
+    units += ["--condition", f"seg={tiny_pipeline_dir / 'controlnet_seg'}:0.5"]
+    images = []
+    for model in (saved, tiny_pipeline_dir / "model"):
+        out = tmp_path / model.name
+        argv = ["render", SCENE, "--camera", "front", "-o", out, *TINY, "--model", model, *units]
+        assert main([str(a) for a in argv]) == 0, capsys.readouterr().err
+        with Image.open(out / "living_room_front_seed1234.png") as image:
+            images.append(np.asarray(image.convert("RGB")))
+    assert np.array_equal(*images)  # the two units, not the folder's own ControlNet
+    listing = "[ControlNetModel(\n  (conv_in): Conv2d(4, 8)\n)] is of type: <class 'list'>, but should be <class 'X'>"
+    assert library_reason(ValueError(listing)) == "a component is of type: <class 'list'>, but should be <class 'X'>"

@@ -363,9 +363,20 @@ def controlnet_hash(name):
 LOAD_ERRORS = (OSError, ValueError, ImportError, AttributeError, KeyError)
 
 
+def library_reason(exc, length=200):
+    """The telling line of a library's error: its first, unless that opens a module's multi-line repr
+    (``[ControlNetModel(`` ... ``)] is of type: <class 'list'>, but should be ...``), then its last."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    if len(lines) > 1 and lines[0].endswith(("(", "[", "{")):
+        return "a component " + lines[-1].lstrip(")]} ")[:length]
+    return lines[0][:length]
+
+
 def load_error(role, name, exc, offline, condition=None):
     """The one-line error for a ``from_pretrained`` of ``name`` that raised ``exc`` (one of :data:`LOAD_ERRORS`)."""
-    reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+    reason = library_reason(exc)
     if checkpoints.is_checkpoint_file(name):
         return Sq2imgError(
             f"{name}: cannot load this single-file {role} checkpoint ({reason}); set {config_parameter(role)} to a"
@@ -529,7 +540,9 @@ def load_pipeline(
         load_controlnet(controlnet, torch_dtype, offline, condition, controlnet_config)
         for condition, controlnet in controlnets.items()
     ]
-    options = {dtype_keyword(): torch_dtype, "controlnet": loaded[0] if len(loaded) == 1 else loaded}
+    # several units as one MultiControlNetModel, not a list: a saved ControlNet pipeline folder as `model`
+    # (its model_index.json names one ControlNetModel) then takes them in place of its own controlnet/
+    options = {dtype_keyword(): torch_dtype, "controlnet": loaded[0] if len(loaded) == 1 else multi_controlnet(loaded)}
     try:
         if checkpoints.is_checkpoint_file(model):
             source = config_source(model, model_config)
@@ -544,6 +557,16 @@ def load_pipeline(
     pipeline.scheduler = UniPCMultistepScheduler.from_config(pipeline.scheduler.config)
     pipeline.set_progress_bar_config(disable=True)  # sq2img's own bar covers steps and images
     return pipeline
+
+
+def multi_controlnet(controlnets):
+    """diffusers' ``MultiControlNetModel`` of loaded ControlNets (units in order)."""
+    try:
+        from diffusers import MultiControlNetModel
+    except ImportError:  # diffusers before 0.31 exports it from its pipelines only
+        from diffusers.pipelines.controlnet import MultiControlNetModel
+
+    return MultiControlNetModel(controlnets)
 
 
 def derived_pipeline(pipeline, sd_class, sdxl_class, purpose):
