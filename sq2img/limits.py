@@ -49,6 +49,11 @@ MIN_UP_ANGLE_DEG = 0.01
 """Smallest angle between a camera's explicit ``up`` and its view direction."""
 MIN_OBJECT_POINTS = 32
 """Fewest points an object needs to be decomposed."""
+MAX_OBJECTS = 512
+"""Most objects one decomposition fits (instances of at least :data:`MIN_OBJECT_POINTS` points, or mesh
+nodes): each costs a fit of seconds, so 2000 instance ids in a 1.3 MB scan meant minutes and gigabytes."""
+MAX_INSTANCE_IDS = 65536
+"""Most distinct instance ids in one labels array, counting those of objects too small to fit (skipped)."""
 MAX_LOCK_MARGIN = 0.5
 """Largest region-lock margin, as a fraction of the image's shorter side (half of it covers the image)."""
 
@@ -160,4 +165,20 @@ def check_primitive_count(count, source=None):
         raise Sq2imgError(
             f"{where}the scene has {count} primitives, more than the {MAX_PRIMITIVES} sq2img renders;"
             " merge or drop small ones (sq2img decompose --max-primitives N)"
+        )
+
+
+def check_object_count(objects, ids=0, source=None):
+    """Refuse more than :data:`MAX_OBJECTS` objects to decompose or :data:`MAX_INSTANCE_IDS` instance ids,
+    before any object is split off or fitted."""
+    where = f"{source}: " if source else ""
+    if ids > MAX_INSTANCE_IDS:
+        raise Sq2imgError(
+            f"{where}{ids} distinct instance ids, more than the {MAX_INSTANCE_IDS} sq2img reads; merge small"
+            " instances into one id (or 0) first"
+        )
+    if objects > MAX_OBJECTS:
+        raise Sq2imgError(
+            f"{where}{objects} objects to decompose, more than the {MAX_OBJECTS} sq2img fits in one run; merge"
+            " instances or split the scan into parts and decompose each"
         )

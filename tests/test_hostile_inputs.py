@@ -906,3 +906,29 @@ def test_29_8_units_replace_the_controlnet_saved_in_a_pipeline_folder(tmp_path, 
     assert np.array_equal(*images)  # the two units, not the folder's own ControlNet
     listing = "[ControlNetModel(\n  (conv_in): Conv2d(4, 8)\n)] is of type: <class 'list'>, but should be <class 'X'>"
     assert library_reason(ValueError(listing)) == "a component is of type: <class 'list'>, but should be <class 'X'>"
+
+
+def _many_instances(tmp, count=600, each=40):
+    """A cloud of ``count`` separate instances of ``each`` points (a labelled scan too many to decompose)."""
+    rng = np.random.default_rng(0)
+    centres = np.repeat(np.arange(count)[:, None] * [3.0, 0, 0], each, axis=0)
+    points = centres + rng.normal(size=(count * each, 3)) * 0.3
+    labels = np.repeat(np.arange(count), each)
+    np.savez(tmp / "many.npz", points=points, labels=labels)
+    np.save(tmp / "points.npy", points)
+    np.save(tmp / "labels.npy", labels)
+    return tmp / "many.npz"
+
+
+def test_29_9_the_number_of_objects_is_bounded_before_any_fit(tmp_path, capsys):
+    from sq2img.app.workspace import decompose_file
+    from sq2img.limits import MAX_OBJECTS
+
+    own = _many_instances(tmp_path)
+    for extra in ([own], [tmp_path / "points.npy", "--labels", tmp_path / "labels.npy"]):
+        argv = ["decompose", *extra, "-o", tmp_path / "o.sq.json", "--device", "cpu"]
+        line = one_line_error(argv, capsys)
+        assert f"600 objects to decompose, more than the {MAX_OBJECTS} sq2img fits in one run" in line
+    with pytest.raises(Sq2imgError, match="600 objects to decompose"):
+        decompose_file(own)  # the app's upload
+    assert not (tmp_path / "o.sq.json").exists()

@@ -29,7 +29,7 @@ import numpy as np
 
 from sq2img.decompose.ply import read_vertex_ply
 from sq2img.errors import Sq2imgError
-from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS
+from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS, check_object_count
 
 # A mesh node of more separate surfaces than this is sampled as one surface (a scanned mesh in
 # fragments, a model of many tiny pieces): fitting each one would cost more than it tells.
@@ -372,6 +372,7 @@ def _node_label(mesh):
 
 def _mesh_scene_objects(path, scene, total_points, seed):
     """One ObjectCloud per geometry node of a trimesh Scene, points shared by area."""
+    check_object_count(len(scene.graph.nodes_geometry), source=path)
     nodes = []
     for node in scene.graph.nodes_geometry:
         transform, geom_name = scene.graph[node]
@@ -406,16 +407,24 @@ def split_by_labels(points, normals, labels, min_points=1, names=None):
     objects = []
     taken = set()
     names = names or {}
-    for value in np.unique(labels):
-        mask = labels == value
-        if mask.sum() < min_points:
+    labels = np.asarray(labels)
+    order = np.argsort(labels, kind="stable")  # one sort, not a mask per value: linear in ids, points in file order
+    values, starts = np.unique(labels[order], return_index=True)
+    for value, members in zip(values, np.split(order, starts[1:]), strict=True):
+        if len(members) < min_points:
             continue
         name = names.get(value)
         ident, label = (name, _label_name(name)) if name else (f"object_{value}", "object")
         objects.append(
-            ObjectCloud(_unique_id(ident, taken), label, points[mask], None if normals is None else normals[mask])
+            ObjectCloud(_unique_id(ident, taken), label, points[members], None if normals is None else normals[members])
         )
     return objects
+
+
+def check_instances(labels, source):
+    """Refuse labels of more objects than sq2img decomposes (:func:`sq2img.limits.check_object_count`), first."""
+    _, counts = np.unique(np.asarray(labels), return_counts=True)
+    check_object_count(int((counts >= MIN_OBJECT_POINTS).sum()), len(counts), source)
 
 
 def degeneracy(points):
@@ -519,8 +528,10 @@ def _read_objects(path, labels_path, as_object, total_points, seed, label_names)
     mapping = read_label_names(label_names) if label_names is not None else None
     if labels_path is not None:
         labels = read_labels(labels_path, len(points))
+        check_instances(labels, labels_path)
         return split_by_labels(points, normals, labels, names=instance_names(labels, None, mapping)), True
     if own_labels is not None and not as_object and len(np.unique(own_labels)) > 1:
         labels = np.asarray(own_labels)
+        check_instances(labels, path)
         return split_by_labels(points, normals, labels, names=instance_names(labels, point_names, mapping)), True
     return [ObjectCloud(_unique_id(path.stem, set()), "object", points, normals)], False
