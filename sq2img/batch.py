@@ -21,6 +21,7 @@ import tomllib
 from pathlib import Path
 
 from .errors import Sq2imgError
+from .limits import MAX_VIEWS, check_prompt
 from .text import terminal_safe
 from .views import Job, plan
 
@@ -80,8 +81,9 @@ def parse_conditions(value, default_scale=1.0):
     return {name: float(scale) for name, scale in value.items()}
 
 
-def _entry_jobs(entry, folder, source):
-    """The jobs of one short entry or sweep (a dict of grid lists and options)."""
+def _entry_jobs(entry, folder, source, budget=MAX_JOBS):
+    """The jobs of one short entry or sweep (a dict of grid lists and options), at most ``budget`` of them:
+    the grid's size is counted from its lists before a job is built."""
     entry = dict(entry)
     if not entry.get("scenes"):
         raise Sq2imgError("no `scene`: name the scene file (relative to the job file)")
@@ -99,8 +101,13 @@ def _entry_jobs(entry, folder, source):
         for style in grid["styles"]:
             get_style(style)
     conditions = entry.pop("conditions", [{"depth": 1.0}])
+    conditions = conditions if isinstance(conditions, list) else [conditions]
+    _check_grid_size(scenes, grid, len(conditions), budget)
+    for prompt in grid["prompts"]:
+        check_prompt(prompt, "prompt", allow_none=True)
+    check_prompt(entry.get("negative_prompt"), "negative_prompt", allow_none=True)
     # a list holds one unit set per entry (a table, a list of names or "depth:1.0,seg:0.5"); else one set
-    units = [parse_conditions(value) for value in (conditions if isinstance(conditions, list) else [conditions])]
+    units = [parse_conditions(value) for value in conditions]
     size = entry.pop("size", None)
     if entry.get("init_image") is not None:
         entry["init_image"] = _job_file_path(entry["init_image"], folder, "init_image")
@@ -110,6 +117,28 @@ def _entry_jobs(entry, folder, source):
             f"unknown key {unknown[0]!r}; known: {', '.join(sorted([*GRID_KEYS, 'conditions', 'size', *OPTION_KEYS]))}"
         )
     return plan(scenes, conditions=units, size=size, **grid, **entry)
+
+
+def _check_grid_size(scenes, grid, condition_sets, budget):
+    """Refuse a grid of more than ``budget`` jobs, counted from its lists (``orbit N`` is N views, ``all``
+    a scene's cameras), before any is built: 36 M jobs are gigabytes of objects."""
+    from .views import parse_camera_spec, scene_and_hash
+
+    def views(spec, scene_file):
+        chosen = parse_camera_spec(spec) if spec is not None else {}
+        if chosen.get("all_cameras"):
+            return max(len(scene_and_hash(scene_file)[0].cameras), 1)
+        return min(max(int(chosen.get("orbit", 1)), 1), MAX_VIEWS + 1)  # more views are refused when planned
+
+    count = sum(sum(views(spec, scene) for spec in grid["cameras"]) for scene in scenes)
+    for key in ("prompts", "styles", "seeds"):
+        count *= len(grid[key])
+    count *= condition_sets
+    if count > budget:
+        left = f"the {budget} left of " if budget < MAX_JOBS else ""
+        raise Sq2imgError(
+            f"the grid makes {count} jobs, more than {left}the {MAX_JOBS} a job file may make; split it into files"
+        )
 
 
 def _job_file_path(name, folder, key):
@@ -140,6 +169,9 @@ def _read_jsonl(path, text):
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
+        if len(jobs) > MAX_JOBS:
+            problems.append(f"{path}:{number}: more than {MAX_JOBS} jobs above this line; split the file")
+            break
         where = f"{path}:{number}"
         try:
             data = json.loads(line)
@@ -159,7 +191,8 @@ def _read_jsonl(path, text):
                     job_init_image(job)
                 jobs.append((number, job))
             elif isinstance(data, dict):
-                jobs.extend((number, job) for job in _entry_jobs(_short_entry(data), folder, where))
+                entry = _short_entry(data)
+                jobs.extend((number, job) for job in _entry_jobs(entry, folder, where, MAX_JOBS - len(jobs)))
             else:
                 raise Sq2imgError("a job line is a JSON object")
         except json.JSONDecodeError as exc:

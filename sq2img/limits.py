@@ -35,6 +35,9 @@ SEED_RANGE = (0, 2**32 - 1)
 """Seeds torch.Generator and A1111 both take; image ``i`` of a call uses ``seed + i``, which must fit too."""
 MAX_PROMPT_CHUNKS = 16
 """Most 75-token chunks of a prompt (1200 tokens): keeps a pasted document from a huge text-encoder pass."""
+MAX_PROMPT_CHARS = 20_000
+"""Longest prompt or negative prompt, characters, refused when read: far above what :data:`MAX_PROMPT_CHUNKS`
+lets through (a token is a few characters), so only a pasted document is refused before tokenizing it."""
 MAX_GUIDANCE_SCALE = 100.0
 MAX_CONTROLNET_SCALE = 10.0
 MAX_COORDINATE = 1e6
@@ -182,3 +185,16 @@ def check_object_count(objects, ids=0, source=None):
             f"{where}{objects} objects to decompose, more than the {MAX_OBJECTS} sq2img fits in one run; merge"
             " instances or split the scan into parts and decompose each"
         )
+
+
+def check_prompt(text, parameter="prompt", allow_none=False):
+    """``text`` as a prompt: a string of at most :data:`MAX_PROMPT_CHARS` characters (None when ``allow_none``)."""
+    if text is None and allow_none:
+        return None
+    if not isinstance(text, str):
+        raise Sq2imgError(f"`{parameter}` must be text, got {_short(text)}")
+    if len(text) > MAX_PROMPT_CHARS:
+        raise Sq2imgError(
+            f"`{parameter}` has {len(text)} characters, more than the {MAX_PROMPT_CHARS} sq2img reads; shorten it"
+        )
+    return text

@@ -119,7 +119,7 @@ class Job:
         from .generation import check_options
         from .generation.lora import as_loras
         from .generation.samplers import sampler_key
-        from .limits import check_seed
+        from .limits import check_prompt, check_seed
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -162,6 +162,8 @@ class Job:
                 self.num_images,
             )
             check_seed(self.seed, self.num_images)
+            check_prompt(self.prompt, "prompt")
+            check_prompt(self.negative_prompt, "negative_prompt")
             sampler_key(self.sampler)
             if self.init_image is not None:
                 from .generation.img2img import DEFAULT_STRENGTH, check_strength

@@ -932,3 +932,21 @@ def test_29_9_the_number_of_objects_is_bounded_before_any_fit(tmp_path, capsys):
     with pytest.raises(Sq2imgError, match="600 objects to decompose"):
         decompose_file(own)  # the app's upload
     assert not (tmp_path / "o.sq.json").exists()
+
+
+def test_29_10_a_dry_run_counts_the_grid_before_building_it_and_bounds_prompts(tmp_path, capsys):
+    from sq2img.limits import MAX_PROMPT_CHARS
+
+    seeds = list(range(6000))
+    sweep = tmp_path / "huge.toml"
+    sweep.write_text(f'scenes = ["{SCENE}"]\nprompts = {json.dumps([f"p{i}" for i in range(6000)])}\nseeds = {seeds}\n')
+    line = one_line_error(["batch", sweep, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert "the grid makes 36000000 jobs, more than the 1000000 a job file may make" in line
+    orbit = write_jobs(tmp_path / "orbit.jsonl", {"scene": str(SCENE), "camera": "orbit 300", "seeds": seeds})
+    assert "the grid makes 1800000 jobs" in one_line_error(["batch", orbit, "-o", tmp_path / "o", "--dry-run"], capsys)
+    long = "a room " * (MAX_PROMPT_CHARS // 7 + 1)
+    for key in ("prompt", "negative_prompt"):
+        jobs = write_jobs(tmp_path / "long.jsonl", {"scene": str(SCENE), key: long})
+        line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+        assert f"`{key}` has {len(long)} characters, more than the {MAX_PROMPT_CHARS} sq2img reads" in line, line
+    assert not (tmp_path / "out").exists()
