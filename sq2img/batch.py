@@ -21,7 +21,7 @@ import tomllib
 from pathlib import Path
 
 from .errors import Sq2imgError
-from .limits import MAX_VIEWS, check_prompt
+from .limits import MAX_JOB_FILE_BYTES, MAX_VIEWS, check_prompt
 from .text import terminal_safe
 from .views import Job, plan
 
@@ -219,7 +219,7 @@ def read_jobs(path):
     from .io import read_text
 
     path = Path(path)
-    text = read_text(path, "job file")
+    text = read_text(path, "job file", MAX_JOB_FILE_BYTES)
     if path.suffix == ".toml":
         jobs, problems = _read_toml(path, text)
     elif path.suffix in (".jsonl", ".ndjson", ".json"):

@@ -58,7 +58,12 @@ def _object_id(name, used):
 
 
 def _read_npz(path):
+    from .io import check_input_file
+    from .limits import MAX_POINTS_FILE_BYTES
+
     path = Path(path)
+    if path.exists():
+        check_input_file(path, "SuperDec .npz file", MAX_POINTS_FILE_BYTES)
     try:
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:

@@ -22,6 +22,7 @@ import errno
 import fcntl
 import os
 import secrets
+import stat
 from pathlib import Path
 
 from .errors import Sq2imgError
@@ -317,12 +318,84 @@ def inside(folder, relative, what="output file"):
     return path
 
 
-def read_text(path, what):
-    """The UTF-8 text of ``path``; a one-line :class:`Sq2imgError` calling it ``what`` when missing or unreadable."""
+def check_input_file(path, what, limit):
+    """``path`` as a :class:`Path` if it is a regular file of at most ``limit`` bytes (symbolic links followed).
+
+    Devices (``/dev/zero``), FIFOs (a read would hang), sockets and folders are refused before
+    anything opens them; so is a file larger than ``limit`` (:mod:`sq2img.limits`), which would be
+    read into memory whole.
+
+    Raises
+    ------
+    Sq2imgError
+        One line naming ``path``, ``what`` it should be and the fix.
+    """
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8")
+        info = os.stat(path)
     except FileNotFoundError:
-        raise Sq2imgError(f"{path}: no such {what}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise Sq2imgError(f"{path}: cannot read {what} ({exc})") from None
+        raise Sq2imgError(f"{terminal_safe(path)}: no such {what}") from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
+        raise Sq2imgError(f"{terminal_safe(path)}: cannot read {what} ({_input_reason(exc)})") from None
+    _check_input_stat(path, info, what, limit)
+    return path
+
+
+def _input_reason(exc):
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)[:80]
+
+
+def _check_input_stat(path, info, what, limit):
+    if not stat.S_ISREG(info.st_mode):
+        kind = "a folder" if stat.S_ISDIR(info.st_mode) else "a device, FIFO or socket"
+        raise Sq2imgError(f"{terminal_safe(path)}: is {kind}, not a regular file; give the {what} as a file")
+    if info.st_size > limit:
+        _too_large(path, what, f"{info.st_size} bytes", limit)
+
+
+def _too_large(path, what, size, limit):
+    raise Sq2imgError(
+        f"{terminal_safe(path)}: the {what} is {size}, more than the {limit} bytes sq2img reads; give a smaller file"
+    )
+
+
+def read_input(path, what, limit):
+    """The bytes of the regular file ``path``, at most ``limit`` of them (see :func:`check_input_file`).
+
+    Opened without blocking (a FIFO swapped in after a check cannot hang the read) and checked on
+    the open file; a file that grows past ``limit`` while read is refused too.
+    """
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise Sq2imgError(f"{terminal_safe(path)}: no such {what}") from None
+    except (OSError, ValueError) as exc:
+        raise Sq2imgError(f"{terminal_safe(path)}: cannot read {what} ({_input_reason(exc)})") from None
+    try:
+        _check_input_stat(path, os.fstat(fd), what, limit)
+    except Sq2imgError:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as handle:
+        try:
+            data = handle.read(limit + 1)
+        except OSError as exc:
+            raise Sq2imgError(f"{terminal_safe(path)}: cannot read {what} ({_input_reason(exc)})") from None
+    if len(data) > limit:  # it grew while read
+        _too_large(path, what, f"over {limit} bytes", limit)
+    return data
+
+
+def read_text(path, what, limit=None, encoding="utf-8"):
+    """The text of ``path`` (a regular file of at most ``limit`` bytes, default
+    :data:`sq2img.limits.MAX_TEXT_FILE_BYTES`); one-line :class:`Sq2imgError` calling it ``what``."""
+    from .limits import MAX_TEXT_FILE_BYTES
+
+    data = read_input(path, what, MAX_TEXT_FILE_BYTES if limit is None else limit)
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        raise Sq2imgError(
+            f"{terminal_safe(path)}: not UTF-8 text (byte {exc.start} cannot be decoded); save the {what} as UTF-8"
+        ) from None

@@ -57,6 +57,15 @@ MAX_OBJECTS = 512
 nodes): each costs a fit of seconds, so 2000 instance ids in a 1.3 MB scan meant minutes and gigabytes."""
 MAX_INSTANCE_IDS = 65536
 """Most distinct instance ids in one labels array, counting those of objects too small to fit (skipped)."""
+MAX_TEXT_FILE_BYTES = 64 * 2**20
+"""Largest scene, edit script, seg map, label names, style or config file read, bytes (a scene of
+:data:`MAX_PRIMITIVES` primitives is a few megabytes)."""
+MAX_JOB_FILE_BYTES = 512 * 2**20
+"""Largest batch job file (and dataset ``metadata.jsonl``) read, bytes: a full job line is about 1 kB."""
+MAX_IMAGE_FILE_BYTES = 256 * 2**20
+"""Largest PNG/JPEG read (init images, images to reproduce, control images), bytes."""
+MAX_POINTS_FILE_BYTES = 2 * 2**30
+"""Largest point cloud, mesh, labels or SuperDec file read (PLY, OBJ, glTF, NPY/NPZ, text), bytes."""
 MAX_LOCK_MARGIN = 0.5
 """Largest region-lock margin, as a fraction of the image's shorter side (half of it covers the image)."""
 

@@ -153,6 +153,9 @@ def open_image(path, what="image"):
     """Open a PNG/JPEG lazily after checking its size against :mod:`sq2img.limits`; one-line errors."""
     from PIL import Image
 
+    from .io import check_input_file
+
+    check_input_file(path, what, limits.MAX_IMAGE_FILE_BYTES)  # not a FIFO (Image.open would hang) or a device
     try:
         image = Image.open(path)
     except FileNotFoundError:

@@ -420,17 +420,19 @@ def _reject_constant(name):
 
 def read_scene_document(path):
     """Parse a scene file's JSON, turning I/O and syntax errors into one-line :class:`Sq2imgError`."""
+    from .io import read_input
+    from .limits import MAX_TEXT_FILE_BYTES
+
     path = Path(path)
+    if not path.exists():
+        raise Sq2imgError(f"{path}: no such file")
+    data = read_input(path, "scene file", MAX_TEXT_FILE_BYTES)  # a regular file, bounded: not /dev/zero or a FIFO
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark (Windows editors) is accepted
-    except FileNotFoundError:
-        raise Sq2imgError(f"{path}: no such file") from None
+        text = data.decode("utf-8-sig")  # a UTF-8 byte-order mark (Windows editors) is accepted
     except UnicodeDecodeError as exc:
         raise Sq2imgError(
             f"{path}: not UTF-8 text (byte {exc.start} cannot be decoded); save the scene file as UTF-8"
         ) from None
-    except OSError as exc:
-        raise Sq2imgError(f"{path}: cannot read scene file ({exc.strerror or type(exc).__name__})") from None
     return parse_json(text, path)
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import Sq2imgError
+from .io import read_text
 
 ENV_VARIABLE = "SQ2IMG_PROMPTS"
 PLACEHOLDER = "{prompt}"
@@ -59,8 +60,8 @@ def prompts_folder():
 def _read_document(path):
     try:
         if path.suffix == ".json":
-            return json.loads(path.read_text(encoding="utf-8"))
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+            return json.loads(read_text(path, "style file"))
+        return tomllib.loads(read_text(path, "style file"))
     except json.JSONDecodeError as exc:
         raise Sq2imgError(f"{path}:{exc.lineno}:{exc.colno}: invalid JSON: {exc.msg}") from None
     except ValueError as exc:  # tomllib.TOMLDecodeError is a ValueError

@@ -950,3 +950,57 @@ def test_29_10_a_dry_run_counts_the_grid_before_building_it_and_bounds_prompts(t
         line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
         assert f"`{key}` has {len(long)} characters, more than the {MAX_PROMPT_CHARS} sq2img reads" in line, line
     assert not (tmp_path / "out").exists()
+
+
+def _special_file_cases():
+    scene = ["--gl", "raycast"]
+    return {
+        "validate": lambda f, tmp: ["validate", f],
+        "info": lambda f, tmp: ["info", f],
+        "edit script": lambda f, tmp: ["edit", SCENE, f, "-o", tmp / "out", "--depth-only", *scene],
+        "seg map": lambda f, tmp: ["depth", SCENE, "--seg-map", f, "-o", tmp / "out", *scene],
+        "decompose": lambda f, tmp: ["decompose", f, "-o", tmp / "out" / "o.sq.json"],
+        "labels": lambda f, tmp: [
+            "decompose",
+            SCENE.parent / "point_clouds/armchair.ply",
+            "--labels",
+            f,
+            "-o",
+            tmp / "o",
+        ],
+        "job file": lambda f, tmp: ["batch", f, "-o", tmp / "out", "--dry-run"],
+        "reproduce": lambda f, tmp: ["reproduce", f, "-o", tmp / "out"],
+        "init image": lambda f, tmp: ["render", SCENE, "--init-image", f, "-o", tmp / "out", *scene],
+    }
+
+
+@pytest.mark.parametrize("kind", ["/dev/zero", "fifo", "folder"])
+@pytest.mark.parametrize("reader", list(_special_file_cases()))
+def test_29_11_readers_refuse_anything_but_a_regular_file(tmp_path, capsys, reader, kind):
+    special = {"fifo": tmp_path / "in.jsonl", "folder": tmp_path / "dir.jsonl"}.get(kind, Path(kind))
+    if kind == "fifo":
+        os.mkfifo(special)  # a reader that opens it would hang the test
+    elif kind == "folder":
+        special.mkdir()
+    argv = _special_file_cases()[reader](special, tmp_path)
+    status = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert status == 2 and "not a regular file" in err and "Traceback" not in err, err
+    assert not files_under(tmp_path / "out") and not (tmp_path / "o").exists()
+
+
+def test_29_11_every_file_read_is_capped(tmp_path, capsys, monkeypatch):
+    from sq2img import limits
+    from sq2img.io import read_input
+    from sq2img.segmentation import load_seg_map
+
+    monkeypatch.setattr(limits, "MAX_TEXT_FILE_BYTES", 1000)
+    line = one_line_error(["info", SCENE], capsys)
+    assert f"the scene file is {SCENE.stat().st_size} bytes, more than the 1000 bytes sq2img reads" in line
+    seg = tmp_path / "seg.json"
+    seg.write_text(json.dumps({"a" * 2000: "wall"}))
+    with pytest.raises(Sq2imgError, match="the seg map file is 2012 bytes, more than the 1000 bytes"):
+        load_seg_map(seg)
+    with pytest.raises(Sq2imgError, match="the job file is 11 bytes, more than the 10 bytes"):
+        read_input(write_jobs(tmp_path / "j.jsonl", text="0123456789\n"), "job file", 10)
+    assert limits.MAX_JOB_FILE_BYTES and limits.MAX_IMAGE_FILE_BYTES and limits.MAX_POINTS_FILE_BYTES

@@ -248,11 +248,20 @@ def _point_labels(props):
     return labels, names
 
 
+def _regular_input(path, what, fix="check the path", missing="no such file"):
+    """``path`` if it is a regular file within :data:`sq2img.limits.MAX_POINTS_FILE_BYTES` (not a device or FIFO)."""
+    from sq2img.io import check_input_file
+    from sq2img.limits import MAX_POINTS_FILE_BYTES
+
+    path = Path(path)
+    if not path.exists():
+        _fail(path, missing, fix)
+    return check_input_file(path, what, MAX_POINTS_FILE_BYTES)
+
+
 def _read_cloud(path, count=4096, seed=0):
     """:func:`read_points` and the per-point names (N,) of a string label property (or None)."""
-    path = Path(path)
-    if not path.is_file():
-        _fail(path, "no such file", "check the path")
+    path = _regular_input(path, "point cloud or mesh")
     if path.stat().st_size == 0:
         _fail(path, "the file is empty", "give a non-empty point cloud or mesh")
     suffix = path.suffix.lower()
@@ -313,9 +322,7 @@ def read_labels(path, expected):
     -------
     (expected,) ndarray
     """
-    path = Path(path)
-    if not path.is_file():
-        _fail(path, "no such labels file", "check the --labels path")
+    path = _regular_input(path, "labels file", "check the --labels path", "no such labels file")
     if path.stat().st_size == 0:
         _fail(path, "the labels file is empty", "give one instance id per point")
     suffix = path.suffix.lower()
@@ -512,8 +519,7 @@ def _from_gltf(obj, up):
 
 def _read_objects(path, labels_path, as_object, total_points, seed, label_names):
     suffix = path.suffix.lower()
-    if not path.is_file():
-        _fail(path, "no such file", "check the path")
+    path = _regular_input(path, "point cloud or mesh")
     if path.stat().st_size == 0:
         _fail(path, "the file is empty", "give a non-empty point cloud or mesh")
     if not as_object and labels_path is None and suffix in SCENE_SUFFIXES | {".obj"}:

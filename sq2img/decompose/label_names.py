@@ -59,10 +59,13 @@ def read_label_names(path):
     Sq2imgError
         Missing or malformed file (one line naming the file, the line or the key).
     """
+    from sq2img.io import read_input
+    from sq2img.limits import MAX_TEXT_FILE_BYTES
+
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise Sq2imgError(f"{path}: no such label names file: check the --label-names path")
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = read_input(path, "label names file", MAX_TEXT_FILE_BYTES).decode("utf-8", errors="replace")
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
