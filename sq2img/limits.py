@@ -38,6 +38,8 @@ MAX_PROMPT_CHUNKS = 16
 MAX_PROMPT_CHARS = 20_000
 """Longest prompt or negative prompt, characters, refused when read: far above what :data:`MAX_PROMPT_CHUNKS`
 lets through (a token is a few characters), so only a pasted document is refused before tokenizing it."""
+MAX_PROMPT_NESTING = 32
+"""Deepest nesting of weighting brackets, ``(((word)))``, in a prompt (each level multiplies by 1.1)."""
 MAX_GUIDANCE_SCALE = 100.0
 MAX_CONTROLNET_SCALE = 10.0
 MAX_COORDINATE = 1e6

@@ -118,6 +118,7 @@ class Job:
         from .conditions import get_condition
         from .generation import check_options
         from .generation.lora import as_loras
+        from .generation.prompts import parse_weights
         from .generation.samplers import sampler_key
         from .limits import check_prompt, check_seed
 
@@ -162,8 +163,8 @@ class Job:
                 self.num_images,
             )
             check_seed(self.seed, self.num_images)
-            check_prompt(self.prompt, "prompt")
-            check_prompt(self.negative_prompt, "negative_prompt")
+            for key in ("prompt", "negative_prompt"):
+                parse_weights(check_prompt(getattr(self, key), key))  # weights and nesting, before any work
             sampler_key(self.sampler)
             if self.init_image is not None:
                 from .generation.img2img import DEFAULT_STRENGTH, check_strength

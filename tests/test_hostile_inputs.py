@@ -1004,3 +1004,32 @@ def test_29_11_every_file_read_is_capped(tmp_path, capsys, monkeypatch):
     with pytest.raises(Sq2imgError, match="the job file is 11 bytes, more than the 10 bytes"):
         read_input(write_jobs(tmp_path / "j.jsonl", text="0123456789\n"), "job file", 10)
     assert limits.MAX_JOB_FILE_BYTES and limits.MAX_IMAGE_FILE_BYTES and limits.MAX_POINTS_FILE_BYTES
+
+
+def test_29_12_caption_wrapping_is_linear_in_a_long_word():
+    """A 20000-character word costs a few thousand measurements (it used to be cubic: 2000 characters, > 120 s)."""
+    from PIL import ImageFont
+
+    from sq2img.edit.sheet import _caption_lines
+
+    font = ImageFont.load_default()
+    calls = []
+    measure = font.getlength
+    counting = type("Counting", (), {"getlength": lambda self, text: calls.append(len(text)) or measure(text)})()
+    word = "(a" * 10000
+    lines = _caption_lines([word, "short words wrap as before"], counting, 256)
+    assert sum(calls) < 100 * len(word) and len(lines) <= 12  # characters measured: linear, not cubic
+    pieces = [line for line in lines if not line.startswith("...")]
+    assert all(measure(line) <= 256 for line in pieces) and word.startswith("".join(pieces[:3]))
+
+
+def test_29_12_prompt_nesting_is_bounded_before_any_work(tmp_path, capsys):
+    from sq2img.generation.prompts import parse_weights
+    from sq2img.limits import MAX_PROMPT_NESTING
+
+    assert parse_weights("(" * MAX_PROMPT_NESTING + "x" + ")" * MAX_PROMPT_NESTING)[0][0] == "x"
+    with pytest.raises(Sq2imgError, match=f"nests brackets more than {MAX_PROMPT_NESTING} deep"):
+        parse_weights("(a" * 100000 + ")" * 100000)
+    jobs = write_jobs(tmp_path / "jobs.jsonl", {"scene": str(SCENE), "prompt": "[(" * 40 + "room"})
+    line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert f"nests brackets more than {MAX_PROMPT_NESTING} deep" in line and f"{jobs}:1:" in line

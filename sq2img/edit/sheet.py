@@ -31,21 +31,38 @@ def _fit(image, width):
 
 
 def _wrap(text, font, width):
-    """Break ``text`` into lines no wider than ``width`` pixels (long words are cut)."""
-    lines, current = [], ""
+    """Break ``text`` into lines no wider than ``width`` pixels (long words are cut).
+
+    Linear in the text: a cut measures a window of ``width + 1`` characters at most (no line holds
+    more visible characters than it has pixels), found by bisection, so a 2000-character word is a
+    few hundred measurements, not millions.
+    """
+    lines, current, window = [], "", max(1, int(width)) + 1
     for word in text.split(" "):
         candidate = f"{current} {word}" if current else word
-        if font.getlength(candidate) <= width:
+        if len(candidate) <= window and font.getlength(candidate) <= width:
             current = candidate
             continue
         if current:
             lines.append(current)
-        while font.getlength(word) > width and len(word) > 1:
-            cut = max(1, next((i for i in range(len(word), 0, -1) if font.getlength(word[:i]) <= width), 1))
+        while len(word) > 1 and (len(word) > window or font.getlength(word) > width):
+            cut = _longest_fitting(word[:window], font, width)
             lines.append(word[:cut])
             word = word[cut:]
         current = word
     return lines + ([current] if current else [])
+
+
+def _longest_fitting(text, font, width):
+    """The length (at least 1) of the longest prefix of ``text`` no wider than ``width`` pixels."""
+    low, high = 1, len(text)
+    while low < high:
+        middle = (low + high + 1) // 2
+        if font.getlength(text[:middle]) <= width:
+            low = middle
+        else:
+            high = middle - 1
+    return low
 
 
 def _caption_lines(caption, font, width):

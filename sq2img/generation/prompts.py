@@ -19,7 +19,7 @@ the embeddings diffusers' own ``encode_prompt`` gives it. Nothing is ever evalua
 import re
 
 from ..errors import Sq2imgError
-from ..limits import MAX_PROMPT_CHUNKS
+from ..limits import MAX_PROMPT_CHUNKS, MAX_PROMPT_NESTING
 
 CHUNK_TOKENS = 75  # each chunk is BOS + 75 tokens + EOS = CLIP's 77 (a tokenizer's model_max_length - 2)
 COMMA_BACKTRACK = 20  # a chunk ends at its last comma when that is within its last 20 tokens
@@ -49,7 +49,8 @@ def parse_weights(text):
     Raises
     ------
     Sq2imgError
-        For a weight outside [0, :data:`MAX_WEIGHT`].
+        For a weight outside [0, :data:`MAX_WEIGHT`], or brackets nested deeper than
+        :data:`sq2img.limits.MAX_PROMPT_NESTING` (which keeps the parse linear in the prompt).
     """
     fragments, round_open, square_open = [], [], []
 
@@ -61,6 +62,11 @@ def parse_weights(text):
         part, weight = match.group(0), match.group(1)
         if part.startswith("\\") and len(part) > 1:
             fragments.append([part[1:], 1.0])
+        elif part in ("(", "[") and len(round_open) + len(square_open) >= MAX_PROMPT_NESTING:
+            raise Sq2imgError(
+                f"prompt {text[:40]!r}... nests brackets more than {MAX_PROMPT_NESTING} deep;"
+                " give a weight instead, e.g. (word:1.5)"
+            )
         elif part == "(":
             round_open.append(len(fragments))
         elif part == "[":
