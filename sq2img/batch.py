@@ -20,8 +20,9 @@ import json
 import tomllib
 from pathlib import Path
 
-from .errors import Sq2imgError
+from .errors import Sq2imgError, reason
 from .limits import MAX_JOB_FILE_BYTES, MAX_VIEWS, check_prompt
+from .scene import loads_bounded
 from .text import terminal_safe
 from .views import Job, plan
 
@@ -164,7 +165,7 @@ def _short_entry(data):
 
 
 def _read_jsonl(path, text):
-    jobs, problems = [], []
+    jobs, problems, styles_seen = [], [], set()
     folder = path.parent
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
@@ -174,7 +175,7 @@ def _read_jsonl(path, text):
             break
         where = f"{path}:{number}"
         try:
-            data = json.loads(line)
+            data = loads_bounded(line, "job")
             if isinstance(data, dict) and "camera_record" in data:
                 job = Job.from_dict(data, where)
                 relative = {
@@ -187,6 +188,11 @@ def _read_jsonl(path, text):
                 from .views import job_init_image, load_job_scene
 
                 load_job_scene(job)  # exists, parses, unchanged
+                if job.style is not None and job.style not in styles_seen:
+                    from .styles import get_style
+
+                    get_style(job.style)  # a known preset (read once per name)
+                    styles_seen.add(job.style)
                 if job.init_image is not None:
                     job_init_image(job)
                 jobs.append((number, job))
@@ -206,8 +212,10 @@ def _read_jsonl(path, text):
 def _read_toml(path, text):
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        return [], [f"{path}: not TOML ({exc})"]
+    except RecursionError:
+        return [], [f"{path}: TOML nested too deeply to be a sweep; check the file"]
+    except ValueError as exc:  # TOMLDecodeError, or an integer of over 4300 digits
+        return [], [f"{path}: not TOML ({reason(exc, 120)})"]
     try:
         return [(None, job) for job in _entry_jobs(data, path.parent, str(path))], []
     except Sq2imgError as exc:
@@ -353,7 +361,8 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
                                 where = f"line {line}" if line else "job"
                                 failures.append({"line": line, "job": job.to_dict(), "error": outcome.error})
                                 _write_failed(out, failures)
-                                (tqdm.write if progress else log)(f"{where} ({job.name}) failed: {outcome.error}")
+                                message = terminal_safe(f"{where} ({job.name}) failed: {outcome.error}")
+                                (tqdm.write if progress else log)(message)
                             else:
                                 rows[job.hash] = outcome.rows
                                 images += len(outcome.rows)

@@ -451,18 +451,34 @@ class _HugeNumber(ValueError):
 MAX_DIGITS = 1000
 
 
-def parse_json(text, source):
-    """``json.loads(text)`` with NaN/Infinity kept for validation; errors become one line naming ``source``."""
+def loads_bounded(text, what="scene"):
+    """``json.loads(text)`` for text anyone can write (scenes, job lines, seg maps), NaN/Infinity kept for
+    validation; :class:`json.JSONDecodeError` passes through (callers say where).
+
+    Raises
+    ------
+    Sq2imgError
+        For an integer of more than :data:`MAX_DIGITS` digits (``int()`` of thousands is slow, and
+        refused past 4300) or nesting too deep for the parser, naming ``what`` the text should be.
+    """
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_int=_parse_int)
-    except json.JSONDecodeError as exc:
-        raise Sq2imgError(f"{source}:{exc.lineno}:{exc.colno}: invalid JSON: {exc.msg}") from None
     except _HugeNumber as exc:
         raise Sq2imgError(
-            f"{source}: a {exc.digits}-digit integer; scene numbers are far smaller (see docs/scene-format.md)"
+            f"a {exc.digits}-digit integer; {what} numbers are far smaller (see docs/scene-format.md#bounds)"
         ) from None
     except RecursionError:
-        raise Sq2imgError(f"{source}: JSON nested too deeply to be a scene; check the file") from None
+        raise Sq2imgError(f"JSON nested too deeply to be a {what}; check the file") from None
+
+
+def parse_json(text, source, what="scene"):
+    """:func:`loads_bounded` of ``text``; errors become one line naming ``source``."""
+    try:
+        return loads_bounded(text, what)
+    except json.JSONDecodeError as exc:
+        raise Sq2imgError(f"{source}:{exc.lineno}:{exc.colno}: invalid JSON: {exc.msg}") from None
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{source}: {exc}") from None
 
 
 def load_scene(path):

@@ -174,9 +174,13 @@ def load_seg_map(path):
         field or an unknown ADE20K class (with its JSON path and a suggestion).
     """
     path = Path(path)
+    from .scene import loads_bounded
+
     text = read_text(path, "seg map file")
     try:
-        data = json.loads(text)
+        data = loads_bounded(text, "seg map")
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{path}: {exc}") from None
     except json.JSONDecodeError as exc:
         raise Sq2imgError(f"{path}:{exc.lineno}:{exc.colno}: invalid JSON in seg map file: {exc.msg}") from None
     return builtin_seg_map().merged(_parse_document(data, str(path)))

@@ -94,6 +94,8 @@ def load_styles(folder=None):
 
 def get_style(name, folder=None):
     """The preset called ``name``; unknown names raise :class:`Sq2imgError` with a did-you-mean."""
+    if not isinstance(name, str):
+        raise Sq2imgError(f"`style` must be a preset's name, got {type(name).__name__} {repr(name)[:40]}")
     styles = load_styles(folder)
     if name in styles:
         return styles[name]

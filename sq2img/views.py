@@ -133,9 +133,22 @@ class Job:
             fail("camera_record", f"must be a camera object with keys among {', '.join(CAMERA_KEYS)}")
         if self.scene is not None and "position" not in self.camera_record:
             fail("camera_record", "needs a position and look_at to render the scene from")
+        if "position" in self.camera_record:  # checked as a scene's camera is: finite, bounded, whole sizes
+            from .validate import check_camera_document
+
+            record = {k: v for k, v in self.camera_record.items() if not (k == "up" and v is None)}
+            problems = check_camera_document(record, "camera_record")
+            if problems:
+                raise Sq2imgError(f"{source}: {problems[0]}")
+        if self.style is not None and not isinstance(self.style, str):
+            fail("style", f"must be a style preset's name or null, got {type(self.style).__name__}")
         if not isinstance(self.conditions, dict) or not self.conditions:
             fail("conditions", 'must map condition names to scales, e.g. {"depth": 1.0}')
-        if not isinstance(self.controlnets, dict) or set(self.controlnets) - set(self.conditions):
+        if (
+            not isinstance(self.controlnets, dict)
+            or set(self.controlnets) - set(self.conditions)
+            or not all(value is None or isinstance(value, str) for value in self.controlnets.values())
+        ):
             fail("controlnets", "must map conditions of `conditions` to ControlNet ids or folders")
         if self.encoding not in ("disparity", "linear"):
             fail("encoding", f"must be disparity or linear, got {self.encoding!r}")
@@ -262,6 +275,12 @@ class Job:
 
 
 # -- planning ------------------------------------------------------------------------------------
+def _shown(value, length=60):
+    """``repr(value)`` escaped and cut for an error line."""
+    text = repr(value)
+    return terminal_safe(text if len(text) <= length else text[: length - 3] + "...")
+
+
 def parse_camera_spec(spec):
     """``"front"`` / ``"auto"`` / ``"all"`` / ``"orbit 8"`` -> keyword arguments of :func:`select_cameras`."""
     text = str(spec).strip()
@@ -271,13 +290,13 @@ def parse_camera_spec(spec):
             return {"orbit": int(words[1])}
         except ValueError:
             pass
-        raise Sq2imgError(f"camera {spec!r}: 'orbit N' needs a whole number of views, e.g. 'orbit 8'")
+        raise Sq2imgError(f"camera {_shown(spec)}: 'orbit N' needs a whole number of views, e.g. 'orbit 8'")
     if text == "auto":
         return {"view": "auto"}
     if text == "all":
         return {"all_cameras": True}
     if not text or len(words) != 1:
-        raise Sq2imgError(f"camera {spec!r}: use a scene camera's name, 'all', 'auto' or 'orbit N'")
+        raise Sq2imgError(f"camera {_shown(spec)}: use a scene camera's name, 'all', 'auto' or 'orbit N'")
     return {"names": [text]}
 
 

@@ -1033,3 +1033,70 @@ def test_29_12_prompt_nesting_is_bounded_before_any_work(tmp_path, capsys):
     jobs = write_jobs(tmp_path / "jobs.jsonl", {"scene": str(SCENE), "prompt": "[(" * 40 + "room"})
     line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
     assert f"nests brackets more than {MAX_PROMPT_NESTING} deep" in line and f"{jobs}:1:" in line
+
+
+def _nan_fov(record):
+    return {**record, "camera_record": {**record["camera_record"], "fov_deg": float("nan")}}
+
+
+def _camera_value(key, value):
+    return lambda record: {**record, "camera_record": {**record["camera_record"], key: value}}
+
+
+BATCH_LINES = {
+    "10000-digit integer": ('{"scene": "SCENE", "seed": ' + "9" * 10000 + "}", "a 10000-digit integer"),
+    "100k-deep nesting": ("[" * 100000 + "]" * 100000, "JSON nested too deeply to be a job"),
+    "size 64": ('{"scene": "SCENE", "size": 64}', 'size must be "WxH" or [width, height], got 64'),
+    "style 5": ('{"scene": "SCENE", "style": 5}', "`style` must be a preset's name, got int 5"),
+    "orbit of 5000 digits": ('{"scene": "SCENE", "camera": "orbit ' + "9" * 5000 + '"}', "needs a whole number"),
+}
+FULL_JOBS = {
+    "NaN fov": (_nan_fov, "camera_record.fov_deg: must be a finite number"),
+    "position 1e308": (_camera_value("position", [1e308, 0, 0]), "camera_record.position[0]: must be <= 1e+06"),
+    "two-number position": (_camera_value("position", [1, 2]), "camera_record.position: must be a list of 3 numbers"),
+    "width '64'": (_camera_value("width", "64"), "camera_record.width: must be an integer, got '64'"),
+    "negative_prompt 5": (lambda r: {**r, "negative_prompt": 5}, "`negative_prompt` must be text, got 5"),
+    "style [1]": (lambda r: {**r, "style": [1]}, "`style` must be a style preset's name or null, got list"),
+    "unknown style": (lambda r: {**r, "style": "no_such_style"}, "unknown style 'no_such_style'"),
+}
+
+
+@pytest.mark.parametrize("case", list(BATCH_LINES) + list(FULL_JOBS))
+def test_29_13_batch_dry_run_problems_are_one_line(tmp_path, capsys, tiny_pipeline_dir, case):
+    if case in BATCH_LINES:
+        text, expected = BATCH_LINES[case]
+        jobs = write_jobs(tmp_path / "jobs.jsonl", text=text.replace("SCENE", str(SCENE)) + "\n")
+    else:
+        change, expected = FULL_JOBS[case]
+        record = json.loads(json.dumps(full_job(tiny_pipeline_dir)))
+        jobs = tmp_path / "jobs.jsonl"
+        jobs.write_text(json.dumps(change(record), allow_nan=True) + "\n")
+    line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert f"{jobs}:1: " in line and expected in line and len(line) < 400, line
+
+
+def test_29_13_toml_sweeps_and_seg_maps_too(tmp_path, capsys):
+    sweep = tmp_path / "deep.toml"
+    sweep.write_text("a = " + "[" * 100000 + "]" * 100000 + "\n")
+    assert "TOML nested too deeply" in one_line_error(["batch", sweep, "-o", tmp_path / "out", "--dry-run"], capsys)
+    for name, text, expected in [
+        ("deep.json", '{"labels": ' + "[" * 100000 + "]" * 100000 + "}", "JSON nested too deeply to be a seg map"),
+        ("big.json", '{"labels": {"a": ' + "9" * 10000 + "}}", "a 10000-digit integer; seg map numbers"),
+    ]:
+        (tmp_path / name).write_text(text)
+        argv = ["depth", SCENE, "--seg-map", tmp_path / name, "--gl", "raycast", "-o", tmp_path / "out"]
+        assert expected in one_line_error(argv, capsys)
+    assert not files_under(tmp_path / "out")
+
+
+def test_29_13_a_failing_jobs_line_escapes_control_characters(tmp_path, capsys, tiny_pipeline_dir):
+    hostile = short_job(tiny_pipeline_dir, model=str(tmp_path / "\x1b[31mno_such_model"))
+    jobs = write_jobs(tmp_path / "jobs.jsonl", hostile)
+    for quiet in ([], ["--quiet"]):
+        out = tmp_path / f"out{len(quiet)}"
+        assert main([str(a) for a in ["batch", jobs, "-o", out, "--gl", "raycast", "--threads", "1", *quiet]]) == 1
+        captured = capsys.readouterr()
+        shown = captured.out + captured.err
+        assert "\x1b" not in shown and "\\x1b[31mno_such_model" in shown and "failed:" in shown
+        (failed,) = [json.loads(line) for line in (out / "failed.jsonl").read_text().splitlines()]
+        assert failed["line"] == 1 and "\x1b" not in failed["error"]

@@ -81,6 +81,10 @@ def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=
     """
     if isinstance(size, str):
         size = parse_size(size)
+    elif size is not None:
+        if not isinstance(size, (list, tuple)) or len(size) != 2:
+            raise Sq2imgError(f'size must be "WxH" or [width, height], got {terminal_safe(repr(size)[:40])}')
+        size = check_size(*size)
     if view is not None and view not in VIEWS:
         raise Sq2imgError(f"unknown view {view!r}; use one of {', '.join(VIEWS)}")
     orbit = int(orbit or 0)
