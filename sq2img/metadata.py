@@ -178,6 +178,8 @@ def open_image(path, what="image"):
 
     from .io import check_input_file
 
+    if not Path(path).exists():
+        raise Sq2imgError(f"{path}: no such file")
     check_input_file(path, what, limits.MAX_IMAGE_FILE_BYTES)  # not a FIFO (Image.open would hang) or a device
     try:
         image = Image.open(path)

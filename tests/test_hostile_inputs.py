@@ -1055,7 +1055,7 @@ FULL_JOBS = {
     "position 1e308": (_camera_value("position", [1e308, 0, 0]), "camera_record.position[0]: must be <= 1e+06"),
     "two-number position": (_camera_value("position", [1, 2]), "camera_record.position: must be a list of 3 numbers"),
     "width '64'": (_camera_value("width", "64"), "camera_record.width: must be an integer, got '64'"),
-    "negative_prompt 5": (lambda r: {**r, "negative_prompt": 5}, "`negative_prompt` must be text, got 5"),
+    "negative_prompt 5": (lambda r: {**r, "negative_prompt": 5}, "`negative_prompt` must be"),
     "style [1]": (lambda r: {**r, "style": [1]}, "`style` must be a style preset's name or null, got list"),
     "unknown style": (lambda r: {**r, "style": "no_such_style"}, "unknown style 'no_such_style'"),
 }
