@@ -21,7 +21,9 @@ import json
 import tomllib
 from pathlib import Path
 
+from .dataset import check_not_an_output
 from .errors import Sq2imgError, reason
+from .io import check_not_an_input
 from .limits import MAX_JOB_FILE_BYTES, MAX_VIEWS, check_prompt
 from .scene import loads_bounded
 from .text import terminal_safe
@@ -257,9 +259,6 @@ def refuse_shared_outputs(path, jobs):
 def check_jobs_target(target, job_file, jobs, out):
     """Refuse writing expanded jobs (``--write-jobs``) over an input (the job file, a scene or init image
     of its ``[(line, Job)]``) or over a file a batch into ``out`` writes."""
-    from .dataset import check_not_an_output
-    from .io import check_not_an_input
-
     inputs = {Path(job_file): "job"}
     for _, job in jobs:
         inputs.setdefault(Path(job.scene), "scene")

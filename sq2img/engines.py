@@ -24,9 +24,10 @@ pixels (docs/batch.md).
 
 import contextlib
 import os
+import warnings
 from dataclasses import asdict, dataclass
 
-from .errors import Sq2imgError
+from .errors import Sq2imgError, Sq2imgWarning
 from .text import terminal_safe
 
 RAY_WORKERS = 2  # the ray engine's default pool
@@ -232,10 +233,6 @@ class RayEngine:
         options = {"runtime_env": {"env_vars": env}, "log_to_driver": False, "logging_level": "ERROR"}
         try:
             if settings.ray_address:
-                import warnings
-
-                from .errors import Sq2imgWarning
-
                 warnings.warn(JOINED_CLUSTER.format(terminal_safe(settings.ray_address)), Sq2imgWarning, stacklevel=2)
                 ray.init(address=settings.ray_address, **options)
             else:  # a local cluster just big enough for the pool (Ray finds this machine's GPUs), loopback only

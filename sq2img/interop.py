@@ -9,7 +9,7 @@ import numpy as np
 from . import limits
 from .camera import gltf_from_scene
 from .errors import Sq2imgError
-from .io import atomic_path
+from .io import atomic_path, check_input_file
 from .scene import Primitive, Scene, SceneObject
 
 SUPERDEC_KEYS = ("scale", "rotation", "translation", "exponents", "exist")
@@ -58,12 +58,9 @@ def _object_id(name, used):
 
 
 def _read_npz(path):
-    from .io import check_input_file
-    from .limits import MAX_POINTS_FILE_BYTES
-
     path = Path(path)
     if path.exists():
-        check_input_file(path, "SuperDec .npz file", MAX_POINTS_FILE_BYTES)
+        check_input_file(path, "SuperDec .npz file", limits.MAX_POINTS_FILE_BYTES)
     try:
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:

@@ -25,6 +25,7 @@ import secrets
 import stat
 from pathlib import Path
 
+from . import limits
 from .errors import Sq2imgError
 from .text import terminal_safe
 
@@ -390,9 +391,7 @@ def read_input(path, what, limit):
 def read_text(path, what, limit=None, encoding="utf-8"):
     """The text of ``path`` (a regular file of at most ``limit`` bytes, default
     :data:`sq2img.limits.MAX_TEXT_FILE_BYTES`); one-line :class:`Sq2imgError` calling it ``what``."""
-    from .limits import MAX_TEXT_FILE_BYTES
-
-    data = read_input(path, what, MAX_TEXT_FILE_BYTES if limit is None else limit)
+    data = read_input(path, what, limits.MAX_TEXT_FILE_BYTES if limit is None else limit)
     try:
         return data.decode(encoding)
     except UnicodeDecodeError as exc:

@@ -13,7 +13,7 @@ import numpy as np
 
 from . import limits
 from .errors import Sq2imgError
-from .io import atomic_path
+from .io import atomic_path, check_input_file
 
 METADATA_KEY = "sq2img"
 PARAMETERS_KEY = "parameters"
@@ -175,8 +175,6 @@ def save_image(image, path):
 def open_image(path, what="image"):
     """Open a PNG/JPEG lazily after checking its size against :mod:`sq2img.limits`; one-line errors."""
     from PIL import Image
-
-    from .io import check_input_file
 
     if not Path(path).exists():
         raise Sq2imgError(f"{path}: no such file")

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import superquadric
+from . import limits, superquadric
 from .camera import UP_VECTORS, Camera
 from .errors import Sq2imgError
-from .io import atomic_write_text
+from .io import atomic_write_text, read_input
 from .rotation import axis_angle_quaternion, matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
 from .validate import FORMAT_NAME, FORMAT_VERSION, check_scene_document
 
@@ -420,13 +420,12 @@ def _reject_constant(name):
 
 def read_scene_document(path):
     """Parse a scene file's JSON, turning I/O and syntax errors into one-line :class:`Sq2imgError`."""
-    from .io import read_input
-    from .limits import MAX_TEXT_FILE_BYTES
-
     path = Path(path)
     if not path.exists():
         raise Sq2imgError(f"{path}: no such file")
-    data = read_input(path, "scene file", MAX_TEXT_FILE_BYTES)  # a regular file, bounded: not /dev/zero or a FIFO
+    data = read_input(
+        path, "scene file", limits.MAX_TEXT_FILE_BYTES
+    )  # a regular file, bounded: not /dev/zero or a FIFO
     try:
         text = data.decode("utf-8-sig")  # a UTF-8 byte-order mark (Windows editors) is accepted
     except UnicodeDecodeError as exc:

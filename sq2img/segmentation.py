@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import Sq2imgError
 from .io import read_text
+from .scene import loads_bounded
 
 PALETTE_NAME = "ADE20K-150"
 BLACK = (0, 0, 0)
@@ -174,8 +175,6 @@ def load_seg_map(path):
         field or an unknown ADE20K class (with its JSON path and a suggestion).
     """
     path = Path(path)
-    from .scene import loads_bounded
-
     text = read_text(path, "seg map file")
     try:
         data = loads_bounded(text, "seg map")

@@ -22,9 +22,13 @@ from pathlib import Path
 
 from .errors import Sq2imgError
 from .generation.options import ControlUnit, ModelSpec, SamplingOptions
+from .generation.prompts import parse_weights
 from .generation.samplers import DEFAULT_SAMPLER
+from .io import MAX_NAME_BYTES, check_plain_name, contained
+from .limits import check_prompt
 from .metadata import file_sha256
 from .text import terminal_safe
+from .validate import check_camera_document
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
@@ -190,8 +194,6 @@ class Job:
     def check(self, source: str = "job") -> "Job":
         """Refuse values the runner cannot use, naming the key; returns the job."""
         from .conditions import get_condition
-        from .generation.prompts import parse_weights
-        from .limits import check_prompt
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -205,8 +207,6 @@ class Job:
         if self.scene is not None and "position" not in self.camera_record:
             fail("camera_record", "needs a position and look_at to render the scene from")
         if "position" in self.camera_record:  # checked as a scene's camera is: finite, bounded, whole sizes
-            from .validate import check_camera_document
-
             record = {k: v for k, v in self.camera_record.items() if not (k == "up" and v is None)}
             problems = check_camera_document(record, "camera_record")
             if problems:
@@ -253,8 +253,6 @@ class Job:
 
     def _check_stem(self, fail):
         """An output prefix is a plain file name: a job file's ``stem`` never writes outside OUT."""
-        from .io import MAX_NAME_BYTES, check_plain_name
-
         try:
             shown = check_plain_name(self.stem, "`stem`")
         except Sq2imgError:
@@ -632,7 +630,6 @@ def check_new_images(jobs, out):
 
 def save_images(images, job, out, names=None):
     """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
-    from .io import contained
     from .metadata import save_image
 
     names = names or job.image_names()

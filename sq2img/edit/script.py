@@ -15,6 +15,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 import numpy as np
 
 from ..errors import Sq2imgError
+from ..io import inside
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
 from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
@@ -565,6 +566,4 @@ def _execute(plan, outdir):
         if isinstance(item, Step):
             yield item
         else:
-            from ..io import inside
-
             save_scene(item.scene, inside(outdir, item.path, "save path"))

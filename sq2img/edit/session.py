@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..io import atomic_path, output_folder
+from ..io import atomic_path, inside, output_folder
 from ..scene import save_scene
 from .lock import DEFAULT_MARGIN
 from .script import Step
@@ -141,8 +141,6 @@ def _planned_outputs(plan, num_images, conditions):
 
 def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",)):
     """Refuse a plan that would overwrite a ``protected`` file (the input scene) or write one file twice."""
-    from ..io import inside
-
     outdir = Path(outdir)
     keep = {Path(p).resolve() for p in protected}
     seen = {}

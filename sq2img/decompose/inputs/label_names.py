@@ -18,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from sq2img import limits
 from sq2img.errors import Sq2imgError
+from sq2img.io import read_input
 
 NAME_PROPERTIES = ("label", "name", "category", "class", "semantic")
 
@@ -61,13 +63,10 @@ def read_label_names(path: str | Path) -> dict[str, str]:
     Sq2imgError
         Missing or malformed file (one line naming the file, the line or the key).
     """
-    from sq2img.io import read_input
-    from sq2img.limits import MAX_TEXT_FILE_BYTES
-
     path = Path(path)
     if not path.exists():
         raise Sq2imgError(f"{path}: no such label names file: check the --label-names path")
-    text = read_input(path, "label names file", MAX_TEXT_FILE_BYTES).decode("utf-8", errors="replace")
+    text = read_input(path, "label names file", limits.MAX_TEXT_FILE_BYTES).decode("utf-8", errors="replace")
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)

@@ -33,7 +33,8 @@ from sq2img.camera import gltf_from_scene
 from sq2img.decompose.inputs.label_names import NAME_PROPERTIES, decode_strings, instance_names, read_label_names
 from sq2img.decompose.inputs.ply import read_vertex_ply
 from sq2img.errors import Sq2imgError
-from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS, check_object_count
+from sq2img.io import check_input_file
+from sq2img.limits import MAX_COORDINATE, MAX_POINTS_FILE_BYTES, MIN_OBJECT_POINTS, check_object_count
 
 if TYPE_CHECKING:
     import trimesh
@@ -261,9 +262,6 @@ def _point_labels(props):
 
 def _regular_input(path: str | Path, what: str, fix: str = "check the path", missing: str = "no such file") -> Path:
     """``path`` if it is a regular file within :data:`sq2img.limits.MAX_POINTS_FILE_BYTES` (not a device or FIFO)."""
-    from sq2img.io import check_input_file
-    from sq2img.limits import MAX_POINTS_FILE_BYTES
-
     path = Path(path)
     if not path.exists():
         _fail(path, missing, fix)
