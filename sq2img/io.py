@@ -33,8 +33,8 @@ TEMP_MARK = ".sq2img-tmp-"
 LOCK_NAME = ".sq2img.lock"
 MAX_NAME_BYTES = 255 - len(TEMP_MARK) - 16 - 8  # room for the temporary name's dot, mark, token and suffix
 
-_held_locks = {}  # resolved folder -> [fd, depth]: re-entrant within a process
-_cleaned = set()  # folders already rid of stale temporaries in this run: a scan per write is O(files)
+_held_locks: dict[Path, list[int]] = {}  # resolved folder -> [fd, depth]: re-entrant within a process
+_cleaned: set[str] = set()  # folders already rid of stale temporaries in this run: a scan per write is O(files)
 
 
 def _reason(exc):
