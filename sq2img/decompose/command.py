@@ -60,7 +60,7 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
         label_names=args.label_names,
         up=args.up,
     )
-    runtime = dict(device=args.device, weights=args.weights, progress=True)
+    runtime = dict(device=args.device, weights=args.weights, progress=not getattr(args, "quiet", False))
     if args.segment:
         found = segment_scan(objects[0].points, objects[0].normals, up=args.up, shell=not args.no_shell)
         _say_segmentation(found, say)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import Sq2imgError
+from ..errors import Sq2imgError, gather, raise_problems
 from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
 from ..metadata import (
     METADATA_KEY,
@@ -24,7 +24,8 @@ from ..record import ImageRecord, read_record
 from ..text import terminal_safe
 from .controls import as_control_image
 from .generator import load_generator
-from .models import local_sha256, saved_controlnets
+from .lora import lora_file
+from .models import check_model_choices, local_sha256, saved_controlnets
 from .options import ModelSpec
 from .regional import RegionalPrompts
 
@@ -234,7 +235,7 @@ def _recorded_loras(record, override, image_path):
     hub ones (``owner/repo``) load by id.
     """
     from .checkpoints import file_sha256
-    from .lora import Lora, lora_file
+    from .lora import Lora
 
     if override is not None:
         return list(override)
@@ -376,7 +377,10 @@ def reproduce(
     carried = recorded_layer(record, image_path)  # a carried image needs its sources and layer beside it
     generator = None
     if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
-        base = _recorded_model(
+        problems = []  # every model to give, in one run
+        base = gather(
+            problems,
+            _recorded_model,
             recorded["model"],
             recorded.get("model_config_sha256") or recorded.get("model_sha256"),
             "model",
@@ -384,14 +388,16 @@ def reproduce(
             image_path,
         )
         chosen = {
-            unit["condition"]: _recorded_model(
+            unit["condition"]: gather(
+                problems,
+                _recorded_model,
                 unit["model"],
                 unit.get("config_sha256") or unit.get("sha256"),
                 "controlnet",
                 overrides.get(unit["condition"]),
                 image_path,
                 unit["condition"],
-                saved_controlnets(base),
+                saved_controlnets(base) if base else (),
             )
             for unit in units
         }
@@ -401,17 +407,16 @@ def reproduce(
                 next((u.get("config") for u in units if u.get("config")), None), controlnet_config
             ),
         }
-        spec = ModelSpec(
-            base,
-            chosen,
-            device or recorded["device"],
-            dtype or recorded["dtype"],
-            cpu_offload,
-            offline,
-            loras=_recorded_loras(record, loras, image_path),
-            record_paths=record_paths,
-            **configs,
-        )
+        chosen_loras = gather(problems, _recorded_loras, record, loras, image_path)
+        found = base is not None and all(chosen.values())
+        if found:  # the given or found models can be had (configs only), before loading
+            gather(problems, check_model_choices, base, chosen, offline, *configs.values())
+        placement = (device or recorded["device"], dtype or recorded["dtype"], cpu_offload, offline)
+        options = {"loras": chosen_loras or (), "record_paths": record_paths, **configs}
+        spec = gather(problems, ModelSpec, base, chosen, *placement, **options) if found else None
+        for lora in spec.loras if spec else ():
+            gather(problems, lora_file, lora, offline)  # a hub LoRA fetched now, not after the pipeline loaded
+        raise_problems(problems)
         generator = load_generator(spec, progress=progress)
     with output_folder(out_dir):
         if locked is None and carried is None:
