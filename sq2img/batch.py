@@ -21,7 +21,12 @@ import json
 import tomllib
 from pathlib import Path
 
-from .errors import Sq2imgError
+from .dataset import check_not_an_output
+from .errors import Sq2imgError, reason
+from .io import check_not_an_input
+from .limits import MAX_JOB_FILE_BYTES, MAX_VIEWS, check_prompt
+from .scene import loads_bounded
+from .text import terminal_safe
 from .views import Job, plan
 
 GRID_KEYS = {"scenes": "scene", "cameras": "camera", "prompts": "prompt", "styles": "style", "seeds": "seed"}
@@ -68,8 +73,9 @@ def parse_conditions(value, default_scale=1.0):
     return {name: float(scale) for name, scale in value.items()}
 
 
-def _entry_jobs(entry, folder, source):
-    """The jobs of one short entry or sweep (a dict of grid lists and options)."""
+def _entry_jobs(entry, folder, source, budget=MAX_JOBS):
+    """The jobs of one short entry or sweep (a dict of grid lists and options), at most ``budget`` of them:
+    the grid's size is counted from its lists before a job is built."""
     entry = dict(entry)
     if not entry.get("scenes"):
         raise Sq2imgError("no `scene`: name the scene file (relative to the job file)")
@@ -87,8 +93,13 @@ def _entry_jobs(entry, folder, source):
         for style in grid["styles"]:
             get_style(style)
     conditions = entry.pop("conditions", [{"depth": 1.0}])
+    conditions = conditions if isinstance(conditions, list) else [conditions]
+    _check_grid_size(scenes, grid, len(conditions), budget)
+    for prompt in grid["prompts"]:
+        check_prompt(prompt, "prompt", allow_none=True)
+    check_prompt(entry.get("negative_prompt"), "negative_prompt", allow_none=True)
     # a list holds one unit set per entry (a table, a list of names or "depth:1.0,seg:0.5"); else one set
-    units = [parse_conditions(value) for value in (conditions if isinstance(conditions, list) else [conditions])]
+    units = [parse_conditions(value) for value in conditions]
     size = entry.pop("size", None)
     if entry.get("init_image") is not None:
         entry["init_image"] = _job_file_path(entry["init_image"], folder, "init_image")
@@ -98,6 +109,28 @@ def _entry_jobs(entry, folder, source):
             f"unknown key {unknown[0]!r}; known: {', '.join(sorted([*GRID_KEYS, 'conditions', 'size', *OPTION_KEYS]))}"
         )
     return plan(scenes, conditions=units, size=size, **grid, **entry)
+
+
+def _check_grid_size(scenes, grid, condition_sets, budget):
+    """Refuse a grid of more than ``budget`` jobs, counted from its lists (``orbit N`` is N views, ``all``
+    a scene's cameras), before any is built: 36 M jobs are gigabytes of objects."""
+    from .views import parse_camera_spec, scene_and_hash
+
+    def views(spec, scene_file):
+        chosen = parse_camera_spec(spec) if spec is not None else {}
+        if chosen.get("all_cameras"):
+            return max(len(scene_and_hash(scene_file)[0].cameras), 1)
+        return min(max(int(chosen.get("orbit", 1)), 1), MAX_VIEWS + 1)  # more views are refused when planned
+
+    count = sum(sum(views(spec, scene) for spec in grid["cameras"]) for scene in scenes)
+    for key in ("prompts", "styles", "seeds"):
+        count *= len(grid[key])
+    count *= condition_sets
+    if count > budget:
+        left = f"the {budget} left of " if budget < MAX_JOBS else ""
+        raise Sq2imgError(
+            f"the grid makes {count} jobs, more than {left}the {MAX_JOBS} a job file may make; split it into files"
+        )
 
 
 def _job_file_path(name, folder, key):
@@ -123,14 +156,17 @@ def _short_entry(data):
 
 
 def _read_jsonl(path, text):
-    jobs, problems = [], []
+    jobs, problems, styles_seen = [], [], set()
     folder = path.parent
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
+        if len(jobs) > MAX_JOBS:
+            problems.append(f"{path}:{number}: more than {MAX_JOBS} jobs above this line; split the file")
+            break
         where = f"{path}:{number}"
         try:
-            data = json.loads(line)
+            data = loads_bounded(line, "job")
             if isinstance(data, dict) and "camera_record" in data:
                 job = Job.from_dict(data, where)
                 relative = {
@@ -143,11 +179,17 @@ def _read_jsonl(path, text):
                 from .views import job_init_image, load_job_scene
 
                 load_job_scene(job)  # exists, parses, unchanged
+                if job.style is not None and job.style not in styles_seen:
+                    from .styles import get_style
+
+                    get_style(job.style)  # a known preset (read once per name)
+                    styles_seen.add(job.style)
                 if job.init_image is not None:
                     job_init_image(job)
                 jobs.append((number, job))
             elif isinstance(data, dict):
-                jobs.extend((number, job) for job in _entry_jobs(_short_entry(data), folder, where))
+                entry = _short_entry(data)
+                jobs.extend((number, job) for job in _entry_jobs(entry, folder, where, MAX_JOBS - len(jobs)))
             else:
                 raise Sq2imgError("a job line is a JSON object")
         except json.JSONDecodeError as exc:
@@ -161,8 +203,10 @@ def _read_jsonl(path, text):
 def _read_toml(path, text):
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        return [], [f"{path}: not TOML ({exc})"]
+    except RecursionError:
+        return [], [f"{path}: TOML nested too deeply to be a sweep; check the file"]
+    except ValueError as exc:  # TOMLDecodeError, or an integer of over 4300 digits
+        return [], [f"{path}: not TOML ({reason(exc, 120)})"]
     try:
         return [(None, job) for job in _entry_jobs(data, path.parent, str(path))], []
     except Sq2imgError as exc:
@@ -174,7 +218,7 @@ def read_jobs(path):
     from .io import read_text
 
     path = Path(path)
-    text = read_text(path, "job file")
+    text = read_text(path, "job file", MAX_JOB_FILE_BYTES)
     if path.suffix == ".toml":
         jobs, problems = _read_toml(path, text)
     elif path.suffix in (".jsonl", ".ndjson", ".json"):
@@ -185,9 +229,44 @@ def read_jobs(path):
         raise JobFileError(problems)
     if not jobs:
         raise Sq2imgError(f"{path}: no jobs")
+    refuse_shared_outputs(path, jobs)
     if len(jobs) > MAX_JOBS:
         raise Sq2imgError(f"{path}: {len(jobs)} jobs; at most {MAX_JOBS} per file: split it")
     return jobs
+
+
+def refuse_shared_outputs(path, jobs):
+    """Refuse two different jobs that would write one image (same ``stem``, overlapping seeds), naming both
+    lines: each run would overwrite the other's image and neither would ever count as done."""
+    by_name = {}
+    for line, job in jobs:
+        by_name.setdefault(job.name, {}).setdefault(job.hash, (line, job))  # a repeated job is one job
+    problems = []
+    for name, named in by_name.items():
+        reach = None  # (end seed, line) of the job reaching furthest so far, in seed order
+        for line, job in sorted(named.values(), key=lambda item: item[1].seed):
+            if reach is not None and job.seed < reach[0]:
+                problems.append(
+                    f"{path}:{line or '?'}: writes images/{terminal_safe(name)}_seed{job.seed}.png as line"
+                    f" {reach[1] or '?'} does, with other values; give one of them another `stem`"
+                )
+            if reach is None or job.seed + job.num_images > reach[0]:
+                reach = (job.seed + job.num_images, line)
+    if problems:
+        raise JobFileError(problems)
+
+
+def check_jobs_target(target, job_file, jobs, out):
+    """Refuse writing expanded jobs (``--write-jobs``) over an input (the job file, a scene or init image
+    of its ``[(line, Job)]``) or over a file a batch into ``out`` writes."""
+    inputs = {Path(job_file): "job"}
+    for _, job in jobs:
+        inputs.setdefault(Path(job.scene), "scene")
+        if job.init_image is not None:
+            inputs.setdefault(Path(job.init_image), "init image")
+    for path, what in inputs.items():
+        check_not_an_input(target, {what: path}, "`write_jobs` file")
+    check_not_an_output(target, out, "jobs file to write")
 
 
 def unique_jobs(jobs):
@@ -232,8 +311,9 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
     """Run ``[(line, Job)]`` into the dataset folder ``out`` (:mod:`sq2img.dataset`), resumably.
 
     Jobs whose outputs exist and verify are skipped; each failing job goes to ``OUT/failed.jsonl``
-    with its line and error, and the others go on. ``OUT/metadata.jsonl`` is rewritten from every
-    finished job at the end (also after an interrupt). Returns a :class:`Summary`.
+    with its line and error, and the others go on. Every finished job's rows are merged into
+    ``OUT/metadata.jsonl`` by image at the end (also after an interrupt), keeping those of earlier
+    runs. Returns a :class:`Summary`.
     """
     import time
 
@@ -269,7 +349,8 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
                                 where = f"line {line}" if line else "job"
                                 failures.append({"line": line, "job": job.to_dict(), "error": outcome.error})
                                 _write_failed(out, failures)
-                                (tqdm.write if progress else log)(f"{where} ({job.name}) failed: {outcome.error}")
+                                message = terminal_safe(f"{where} ({job.name}) failed: {outcome.error}")
+                                (tqdm.write if progress else log)(message)
                             else:
                                 rows[job.hash] = outcome.rows
                                 images += len(outcome.rows)

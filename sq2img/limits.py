@@ -35,6 +35,11 @@ SEED_RANGE = (0, 2**32 - 1)
 """Seeds torch.Generator and A1111 both take; image ``i`` of a call uses ``seed + i``, which must fit too."""
 MAX_PROMPT_CHUNKS = 16
 """Most 75-token chunks of a prompt (1200 tokens): keeps a pasted document from a huge text-encoder pass."""
+MAX_PROMPT_CHARS = 20_000
+"""Longest prompt or negative prompt, characters, refused when read: far above what :data:`MAX_PROMPT_CHUNKS`
+lets through (a token is a few characters), so only a pasted document is refused before tokenizing it."""
+MAX_PROMPT_NESTING = 32
+"""Deepest nesting of weighting brackets, ``(((word)))``, in a prompt (each level multiplies by 1.1)."""
 MAX_GUIDANCE_SCALE = 100.0
 MAX_CONTROLNET_SCALE = 10.0
 MAX_COORDINATE = 1e6
@@ -49,6 +54,20 @@ MIN_UP_ANGLE_DEG = 0.01
 """Smallest angle between a camera's explicit ``up`` and its view direction."""
 MIN_OBJECT_POINTS = 32
 """Fewest points an object needs to be decomposed."""
+MAX_OBJECTS = 512
+"""Most objects one decomposition fits (instances of at least :data:`MIN_OBJECT_POINTS` points, or mesh
+nodes): each costs a fit of seconds, so 2000 instance ids in a 1.3 MB scan meant minutes and gigabytes."""
+MAX_INSTANCE_IDS = 65536
+"""Most distinct instance ids in one labels array, counting those of objects too small to fit (skipped)."""
+MAX_TEXT_FILE_BYTES = 64 * 2**20
+"""Largest scene, edit script, seg map, label names, style or config file read, bytes (a scene of
+:data:`MAX_PRIMITIVES` primitives is a few megabytes)."""
+MAX_JOB_FILE_BYTES = 512 * 2**20
+"""Largest batch job file (and dataset ``metadata.jsonl``) read, bytes: a full job line is about 1 kB."""
+MAX_IMAGE_FILE_BYTES = 256 * 2**20
+"""Largest PNG/JPEG read (init images, images to reproduce, control images), bytes."""
+MAX_POINTS_FILE_BYTES = 2 * 2**30
+"""Largest point cloud, mesh, labels or SuperDec file read (PLY, OBJ, glTF, NPY/NPZ, text), bytes."""
 MAX_LOCK_MARGIN = 0.5
 """Largest region-lock margin, as a fraction of the image's shorter side (half of it covers the image)."""
 
@@ -139,3 +158,32 @@ def check_primitive_count(count, source=None):
             f"{where}the scene has {count} primitives, more than the {MAX_PRIMITIVES} sq2img renders;"
             " merge or drop small ones (sq2img decompose --max-primitives N)"
         )
+
+
+def check_object_count(objects, ids=0, source=None):
+    """Refuse more than :data:`MAX_OBJECTS` objects to decompose or :data:`MAX_INSTANCE_IDS` instance ids,
+    before any object is split off or fitted."""
+    where = f"{source}: " if source else ""
+    if ids > MAX_INSTANCE_IDS:
+        raise Sq2imgError(
+            f"{where}{ids} distinct instance ids, more than the {MAX_INSTANCE_IDS} sq2img reads; merge small"
+            " instances into one id (or 0) first"
+        )
+    if objects > MAX_OBJECTS:
+        raise Sq2imgError(
+            f"{where}{objects} objects to decompose, more than the {MAX_OBJECTS} sq2img fits in one run; merge"
+            " instances or split the scan into parts and decompose each"
+        )
+
+
+def check_prompt(text, parameter="prompt", allow_none=False):
+    """``text`` as a prompt: a string of at most :data:`MAX_PROMPT_CHARS` characters (None when ``allow_none``)."""
+    if text is None and allow_none:
+        return None
+    if not isinstance(text, str):
+        raise Sq2imgError(f"`{parameter}` must be text, got {_short(text)}")
+    if len(text) > MAX_PROMPT_CHARS:
+        raise Sq2imgError(
+            f"`{parameter}` has {len(text)} characters, more than the {MAX_PROMPT_CHARS} sq2img reads; shorten it"
+        )
+    return text

@@ -13,7 +13,7 @@ import numpy as np
 
 from . import limits
 from .errors import Sq2imgError
-from .io import atomic_path
+from .io import atomic_path, check_input_file
 
 METADATA_KEY = "sq2img"
 PARAMETERS_KEY = "parameters"
@@ -176,6 +176,9 @@ def open_image(path, what="image"):
     """Open a PNG/JPEG lazily after checking its size against :mod:`sq2img.limits`; one-line errors."""
     from PIL import Image
 
+    if not Path(path).exists():
+        raise Sq2imgError(f"{path}: no such file")
+    check_input_file(path, what, limits.MAX_IMAGE_FILE_BYTES)  # not a FIFO (Image.open would hang) or a device
     try:
         image = Image.open(path)
     except FileNotFoundError:

@@ -22,8 +22,13 @@ from pathlib import Path
 
 from .errors import Sq2imgError
 from .generation.options import ControlUnit, ModelSpec, SamplingOptions
+from .generation.prompts import parse_weights
 from .generation.samplers import DEFAULT_SAMPLER
+from .io import MAX_NAME_BYTES, check_plain_name, contained
+from .limits import check_prompt
 from .metadata import file_sha256
+from .text import terminal_safe
+from .validate import check_camera_document
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
@@ -201,9 +206,20 @@ class Job:
             fail("camera_record", f"must be a camera object with keys among {', '.join(CAMERA_KEYS)}")
         if self.scene is not None and "position" not in self.camera_record:
             fail("camera_record", "needs a position and look_at to render the scene from")
+        if "position" in self.camera_record:  # checked as a scene's camera is: finite, bounded, whole sizes
+            record = {k: v for k, v in self.camera_record.items() if not (k == "up" and v is None)}
+            problems = check_camera_document(record, "camera_record")
+            if problems:
+                raise Sq2imgError(f"{source}: {problems[0]}")
+        if self.style is not None and not isinstance(self.style, str):
+            fail("style", f"must be a style preset's name or null, got {type(self.style).__name__}")
         if not isinstance(self.conditions, dict) or not self.conditions:
             fail("conditions", 'must map condition names to scales, e.g. {"depth": 1.0}')
-        if not isinstance(self.controlnets, dict) or set(self.controlnets) - set(self.conditions):
+        if (
+            not isinstance(self.controlnets, dict)
+            or set(self.controlnets) - set(self.conditions)
+            or not all(value is None or isinstance(value, str) for value in self.controlnets.values())
+        ):
             fail("controlnets", "must map conditions of `conditions` to ControlNet ids or folders")
         if self.encoding not in ("disparity", "linear"):
             fail("encoding", f"must be disparity or linear, got {self.encoding!r}")
@@ -217,6 +233,8 @@ class Job:
         for key in ("init_image", "init_image_sha256") if self.init_image is not None else ():
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 fail(key, "must be a non-empty string")
+        if self.stem is not None:
+            self._check_stem(fail)
         if "width" not in self.camera_record or "height" not in self.camera_record:
             fail("camera_record", "needs the image's width and height")
         try:
@@ -224,12 +242,28 @@ class Job:
                 get_condition(name)
             self.units()
             self._sampling(self.init_image)  # the file is read when the job runs (job_init_image)
+            for key in ("prompt", "negative_prompt"):
+                parse_weights(check_prompt(getattr(self, key), key))  # weights and nesting, before any work
             if "position" in self.camera_record:
                 self.camera_object()
             self.model_spec()
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
         return self
+
+    def _check_stem(self, fail):
+        """An output prefix is a plain file name: a job file's ``stem`` never writes outside OUT."""
+        try:
+            shown = check_plain_name(self.stem, "`stem`")
+        except Sq2imgError:
+            fail(
+                "stem",
+                f"{terminal_safe(repr(self.stem)[:80])} must be a plain file name (no folder, no control"
+                " characters): images are written as OUT/images/<stem>_seed<n>.png",
+            )
+        longest = len(self.image_names()[-1].encode("utf-8", "surrogatepass")) if isinstance(self.seed, int) else 0
+        if longest > MAX_NAME_BYTES:
+            fail("stem", f"{shown} is too long: image file names may have at most {MAX_NAME_BYTES} bytes")
 
     @functools.cached_property  # frozen: computed once
     def hash(self):
@@ -296,6 +330,12 @@ class Job:
 
 
 # -- planning ------------------------------------------------------------------------------------
+def _shown(value, length=60):
+    """``repr(value)`` escaped and cut for an error line."""
+    text = repr(value)
+    return terminal_safe(text if len(text) <= length else text[: length - 3] + "...")
+
+
 def parse_camera_spec(spec):
     """``"front"`` / ``"auto"`` / ``"all"`` / ``"orbit 8"`` -> keyword arguments of :func:`select_cameras`."""
     text = str(spec).strip()
@@ -305,13 +345,13 @@ def parse_camera_spec(spec):
             return {"orbit": int(words[1])}
         except ValueError:
             pass
-        raise Sq2imgError(f"camera {spec!r}: 'orbit N' needs a whole number of views, e.g. 'orbit 8'")
+        raise Sq2imgError(f"camera {_shown(spec)}: 'orbit N' needs a whole number of views, e.g. 'orbit 8'")
     if text == "auto":
         return {"view": "auto"}
     if text == "all":
         return {"all_cameras": True}
     if not text or len(words) != 1:
-        raise Sq2imgError(f"camera {spec!r}: use a scene camera's name, 'all', 'auto' or 'orbit N'")
+        raise Sq2imgError(f"camera {_shown(spec)}: use a scene camera's name, 'all', 'auto' or 'orbit N'")
     return {"names": [text]}
 
 
@@ -593,7 +633,8 @@ def save_images(images, job, out, names=None):
     from .metadata import save_image
 
     names = names or job.image_names()
-    return [save_image(image, Path(out) / name) for image, name in zip(images, names, strict=True)]
+    paths = [contained(out, str(name), "image name") for name in names]  # never outside OUT, even for a hand-made job
+    return [save_image(image, path) for image, path in zip(images, paths, strict=True)]
 
 
 def run(job, renderer, generator, out, progress=None, seg_map=None):
