@@ -12,6 +12,11 @@ A job file is either
   ``{depth = 1.0, seg = 0.5}``, a list of names or a string ``"depth:1.0,seg:0.5"``); every
   other key (``steps``, ``size``, ``model``, ``controlnets``, ``loras``, ...) is one value for all jobs.
 
+``carry = true`` (with ``carry_strength``, 0 to 1) in a sweep or short entry makes its views of one
+scene agree: the jobs that differ only in camera form a carry group over the whole file
+(:func:`sq2img.views.carry_jobs`), each carrying from the group's jobs before it; a group runs in
+order on one worker (:func:`sq2img.engines.chunks`).
+
 Scene paths are relative to the job file's folder. Problems are collected for the whole file, each
 as ``FILE:LINE: problem`` (TOML: ``FILE: key: problem``), before anything renders.
 """
@@ -22,10 +27,22 @@ import tomllib
 from pathlib import Path
 
 from .errors import Sq2imgError
-from .views import Job, plan
+from .limits import check_number
+from .views import Job, carry_jobs, plan
 
 GRID_KEYS = {"scenes": "scene", "cameras": "camera", "prompts": "prompt", "styles": "style", "seeds": "seed"}
-NOT_OPTIONS = ("scene", "scene_sha256", "camera", "camera_record", "prompt", "style", "seed", "conditions", "stem")
+NOT_OPTIONS = (
+    "scene",
+    "scene_sha256",
+    "camera",
+    "camera_record",
+    "prompt",
+    "style",
+    "seed",
+    "conditions",
+    "stem",
+    "carry_from",
+)
 OPTION_KEYS = tuple(
     f.name for f in dataclasses.fields(Job) if f.name not in NOT_OPTIONS and f.name != "init_image_sha256"
 )
@@ -69,8 +86,15 @@ def parse_conditions(value, default_scale=1.0):
 
 
 def _entry_jobs(entry, folder, source):
-    """The jobs of one short entry or sweep (a dict of grid lists and options)."""
+    """The jobs of one short entry or sweep (a dict of grid lists and options), and its carry strength
+    (None when it does not carry)."""
     entry = dict(entry)
+    carry, strength = entry.pop("carry", False), entry.pop("carry_strength", None)
+    if not isinstance(carry, bool):
+        raise Sq2imgError(f"`carry` must be true or false, got {carry!r}")
+    if strength is not None and not carry:
+        raise Sq2imgError("`carry_strength` is the strength of `carry`; add `carry = true` or drop it")
+    strength = check_number(0.0 if strength is None else strength, "carry_strength", 0.0, 1.0) if carry else None
     if not entry.get("scenes"):
         raise Sq2imgError("no `scene`: name the scene file (relative to the job file)")
     scenes = [_job_file_path(scene, folder, "scene") for scene in entry.pop("scenes")]
@@ -95,9 +119,13 @@ def _entry_jobs(entry, folder, source):
     unknown = sorted(set(entry) - set(OPTION_KEYS))
     if unknown:
         raise Sq2imgError(
-            f"unknown key {unknown[0]!r}; known: {', '.join(sorted([*GRID_KEYS, 'conditions', 'size', *OPTION_KEYS]))}"
+            f"unknown key {unknown[0]!r}; known:"
+            f" {', '.join(sorted([*GRID_KEYS, 'carry', 'conditions', 'size', *OPTION_KEYS]))}"
         )
-    return plan(scenes, conditions=units, size=size, **grid, **entry)
+    jobs = plan(scenes, conditions=units, size=size, **grid, **entry)
+    if strength is not None:
+        carry_jobs(jobs, strength)  # checked here, so that a problem names its line; grouped over the file later
+    return jobs, strength
 
 
 def _job_file_path(name, folder, key):
@@ -145,9 +173,10 @@ def _read_jsonl(path, text):
                 load_job_scene(job)  # exists, parses, unchanged
                 if job.init_image is not None:
                     job_init_image(job)
-                jobs.append((number, job))
+                jobs.append((number, job, None))
             elif isinstance(data, dict):
-                jobs.extend((number, job) for job in _entry_jobs(_short_entry(data), folder, where))
+                entry_jobs, strength = _entry_jobs(_short_entry(data), folder, where)
+                jobs.extend((number, job, strength) for job in entry_jobs)
             else:
                 raise Sq2imgError("a job line is a JSON object")
         except json.JSONDecodeError as exc:
@@ -164,7 +193,8 @@ def _read_toml(path, text):
     except tomllib.TOMLDecodeError as exc:
         return [], [f"{path}: not TOML ({exc})"]
     try:
-        return [(None, job) for job in _entry_jobs(data, path.parent, str(path))], []
+        jobs, strength = _entry_jobs(data, path.parent, str(path))
+        return [(None, job, strength) for job in jobs], []
     except Sq2imgError as exc:
         return [], [f"{path}: {exc}"]
 
@@ -181,6 +211,8 @@ def read_jobs(path):
         jobs, problems = _read_jsonl(path, text)
     else:
         raise Sq2imgError(f"{path}: a job file is .jsonl (one job per line) or .toml (a sweep)")
+    jobs = _carried(jobs)
+    problems += _carry_problems(jobs, path)
     if problems:
         raise JobFileError(problems)
     if not jobs:
@@ -188,6 +220,38 @@ def read_jobs(path):
     if len(jobs) > MAX_JOBS:
         raise Sq2imgError(f"{path}: {len(jobs)} jobs; at most {MAX_JOBS} per file: split it")
     return jobs
+
+
+def _carried(entries):
+    """``[(line, job, carry strength or None)]`` -> ``[(line, job)]``: the jobs that asked to carry (with one
+    strength) made carry groups over the whole file, in file order (:func:`sq2img.views.carry_jobs`)."""
+    jobs = [(line, job) for line, job, _ in entries]
+    for strength in dict.fromkeys(strength for _, _, strength in entries if strength is not None):
+        chosen = [index for index, (_, _, wanted) in enumerate(entries) if wanted == strength]
+        for index, job in zip(chosen, carry_jobs([entries[i][1] for i in chosen], strength), strict=True):
+            jobs[index] = (entries[index][0], job)
+    return jobs
+
+
+def _carry_problems(jobs, path):
+    """A job's ``carry_from`` must name jobs of its scene before it in the file (so one run can draw them first)."""
+    earlier, problems = {}, []
+    for line, job in jobs:
+        where = f"{path}:{line}" if line else str(path)
+        for digest in job.carry_from:
+            source = earlier.get(digest)
+            if source is None:
+                problems.append(
+                    f"{where}: `carry_from` names job {digest[:12]}, which is not a job before it in this file;"
+                    " put the jobs it carries from first (as --write-jobs writes them)"
+                )
+            elif (source.scene_sha256, source.num_images) != (job.scene_sha256, job.num_images):
+                problems.append(
+                    f"{where}: `carry_from` names job {digest[:12]} of another scene or image count;"
+                    " a job carries from views of its own scene drawn with as many images"
+                )
+        earlier[job.hash] = job
+    return problems
 
 
 def unique_jobs(jobs):

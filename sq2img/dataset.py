@@ -3,6 +3,7 @@
 ::
 
     OUT/images/<job>_seed<n>.png              generated images (sq2img metadata in each PNG)
+    OUT/images/<job>_seed<n>_carried.png      a carried job's layer: what it kept of earlier jobs' images
     OUT/conditions/depth16/<view>.png          uint16 depth, millimetres (0: background)
     OUT/conditions/control/<view>.png          the depth ControlNet image
     OUT/conditions/normal/<view>.png           camera-space normals as RGB
@@ -97,9 +98,21 @@ def rows(view, images, condition_files):
                 "conditions": dict(job.conditions),
                 **{f"{folder}_file": path for folder, path in condition_files.items()},
                 "job": job.hash,
+                **_carry_row(view.extra.get("carry"), index),
             }
         )
     return out
+
+
+def _carry_row(carried, index):
+    """The row keys of a carried image: the images it carried from, the share carried and its layer file."""
+    if not carried:
+        return {}
+    return {
+        "carried_from": [f"images/{name}" for name in carried["sources"][index]],
+        "carried_fraction": carried["carried_fraction"],
+        "carried_file": f"images/{carried['layers'][index]}",
+    }
 
 
 def save_record(out, job, job_rows):
@@ -138,28 +151,88 @@ def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
 
     Returns ``[(job, rows or the exception that stopped it)]``; each finished job's rows are also
     saved as its done record. A failing view fails its job only; a failing batched call, its jobs.
+    Jobs that carry (``carry_from``) are drawn after the others, one at a time in order, each over
+    what it carries from the jobs before it (drawn here, or finished in the output folder earlier).
     """
     from .views import draw_many, render_view, save_images
 
-    views, outcomes = [], {}
+    views, outcomes, drawn = [], {}, {}
     for job in jobs:
+        if job.carry_from:
+            continue
         try:
             view = render_view(job, renderer)
             views.append((view, write_view(view, out)))
         except Exception as exc:  # noqa: BLE001 - the job's failure, reported by the caller
             outcomes[job.hash] = exc
     try:
-        drawn = draw_many([view for view, _ in views], generator, batch_size, progress)
+        images_of = draw_many([view for view, _ in views], generator, batch_size, progress)
     except Exception as exc:  # noqa: BLE001 - e.g. out of memory: every job of the call fails
-        drawn = [exc] * len(views)
-    for (view, condition_files), images in zip(views, drawn, strict=True):
+        images_of = [exc] * len(views)
+    for (view, condition_files), images in zip(views, images_of, strict=True):
         job = view.job
         try:
             if isinstance(images, Exception):
                 raise images
             paths = save_images(images, job, make_folder(Path(out) / "images"))
-            outcomes[job.hash] = rows(view, [path.name for path in paths], condition_files)
-            save_record(out, job, outcomes[job.hash])
+            _finish(out, view, paths, condition_files, outcomes, drawn, images)
         except Exception as exc:  # noqa: BLE001
             outcomes[job.hash] = exc
+    for job in jobs:
+        if job.carry_from:
+            try:
+                _run_carried(job, renderer, generator, out, outcomes, drawn, progress)
+            except Exception as exc:  # noqa: BLE001 - the job's failure (or its source's), reported by the caller
+                outcomes[job.hash] = exc
     return [(job, outcomes[job.hash]) for job in jobs]
+
+
+def _finish(out, view, paths, condition_files, outcomes, drawn, images):
+    """A drawn job's rows and done record; its images kept for the jobs that carry from it."""
+    from .views import view_source
+
+    job = view.job
+    outcomes[job.hash] = rows(view, [path.name for path in paths], condition_files)
+    save_record(out, job, outcomes[job.hash])
+    drawn[job.hash] = view_source(view, images, paths)
+
+
+def _run_carried(job, renderer, generator, out, outcomes, drawn, progress):
+    """Render, draw over what it carries (:func:`sq2img.views.draw_carried`) and save one carrying job."""
+    from .views import draw_carried, render_view, save_images
+
+    sources = [drawn.get(digest) or finished_source(out, digest, renderer) for digest in job.carry_from]
+    view = render_view(job, renderer)
+    condition_files = write_view(view, out)
+    folder = make_folder(Path(out) / "images")
+    images = draw_carried(view, generator, folder, sources, job.carry_strength, progress=progress)
+    _finish(out, view, save_images(images, job, folder), condition_files, outcomes, drawn, images)
+
+
+def finished_source(out, job_hash, renderer):
+    """A job finished in ``out`` as a :class:`~sq2img.views.CarrySource`: its view rendered again, its images read.
+
+    Raises
+    ------
+    Sq2imgError
+        When the job has not finished there (it failed, or its files changed since).
+    """
+    from .metadata import open_image
+    from .views import Job, render_view, view_source
+
+    job_rows = None
+    try:
+        job = Job.from_dict(json.loads((Path(out) / RECORDS / f"{job_hash}.json").read_text())["job"])
+        job_rows = finished_rows(out, job) if job.hash == job_hash else None
+    except (OSError, ValueError, KeyError, TypeError, Sq2imgError):
+        pass  # not finished: said below
+    if job_rows is None:
+        raise Sq2imgError(
+            f"the job carries from job {job_hash[:12]}, which has not finished (it failed, or its files changed);"
+            " rerun the batch: that job runs again first"
+        )
+    images = []
+    for row in job_rows:
+        with open_image(Path(out) / row["file_name"]) as opened:
+            images.append(opened.convert("RGB"))
+    return view_source(render_view(job, renderer, preview=False), images, [row["file_name"] for row in job_rows])

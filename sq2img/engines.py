@@ -4,7 +4,8 @@ An engine is a class registered in :data:`ENGINES` with ``__init__(out, settings
 ``run(jobs) -> iterator of Outcome`` (in any order), ``warm_up(job)`` (load its pipeline in
 every worker) and ``close()``. Each worker holds one :class:`Worker`: a renderer and the loaded
 pipeline, kept across jobs; it runs jobs in chunks (:func:`chunks`) of up to ``batch_size``
-images, drawn in one diffusers call.
+images, drawn in one diffusers call; a carry group (views of one scene that agree) is one chunk, so
+one worker (one actor) draws it in its order.
 
 * ``local``: this process, jobs in order, the pipeline loaded once per model.
 * ``ray``: a Ray actor pool (``pip install 'sq2img[ray]'``), one :class:`Worker` per actor, each
@@ -83,17 +84,45 @@ def error_line(exc):
 
 def chunks(jobs, batch_size):
     """Jobs in run order (by model, then as given), cut into chunks of one model and at most
-    ``batch_size`` images (a job of more images is a chunk alone)."""
+    ``batch_size`` images (a job of more images is a chunk alone).
+
+    A carry group (jobs linked by ``carry_from``, :func:`sq2img.views.carry_jobs`) is never cut: it is
+    one chunk, whatever its images, so that one worker draws it in order and each job finds the
+    images it carries from.
+    """
     ordered = sorted(jobs, key=lambda job: repr(job.model_key))  # stable: file order within a model
     out, images = [], 0
-    for job in ordered:
-        if out and (out[-1].model_key != job.model_key or images + job.num_images > batch_size):
+    for unit in carry_units(ordered):
+        count = sum(job.num_images for job in unit)
+        if out and (out[-1].model_key != unit[0].model_key or images + count > batch_size):
             yield out
             out, images = [], 0
-        out.append(job)
-        images += job.num_images
+        out.extend(unit)
+        images += count
     if out:
         yield out
+
+
+def carry_units(jobs):
+    """``jobs`` as lists that run together: each carry group (linked by ``carry_from``), in order, at the place
+    of its first job; every other job alone."""
+    index = {job.hash: position for position, job in enumerate(jobs)}
+    parent = list(range(len(jobs)))
+
+    def root(position):
+        while parent[position] != position:
+            parent[position] = parent[parent[position]]
+            position = parent[position]
+        return position
+
+    for position, job in enumerate(jobs):
+        for source in job.carry_from:
+            if source in index:  # a source finished earlier is read from the output folder
+                parent[root(position)] = root(index[source])
+    units = {}
+    for position, job in enumerate(jobs):
+        units.setdefault(root(position), []).append(job)
+    return list(units.values())
 
 
 class Worker:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import limits
+from .camera import Camera
 from .devices import DEVICES, DTYPES
 from .errors import Sq2imgError
 from .generation.img2img import check_strength
@@ -175,6 +176,15 @@ class ImageRecord:
             init_image=init_image,
             strength=options.get("strength") if init_image is not None else None,
         )
+
+    def view_camera(self) -> Camera:
+        """The camera of the rendered view (:attr:`camera`, checked by :meth:`read`); needs one."""
+        view = self.camera
+        if view is None:
+            raise Sq2imgError("the image was drawn from given control images: its record has no camera")
+        up = tuple(view["up"]) if view.get("up") is not None else None
+        size = (view.get("width", 512), view.get("height", 512))
+        return Camera(tuple(view["position"]), tuple(view["look_at"]), view.get("fov_deg", 50.0), *size, up)
 
     @property
     def region_lock(self) -> dict:

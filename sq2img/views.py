@@ -26,7 +26,15 @@ from .generation.samplers import DEFAULT_SAMPLER
 from .metadata import file_sha256
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
-LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
+LATER_FIELDS = (  # hashed when set
+    "loras",
+    "model_config",
+    "controlnet_config",
+    "init_image_sha256",
+    "strength",
+    "carry_from",
+    "carry_strength",
+)
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,12 @@ class Job:
         scene, ``init_image_sha256`` is its file's hash when planned, checked when run.
     strength : float or None
         With ``init_image``, its denoising strength (None: the default, 0.75).
+    carry_from : list of str
+        Hashes of the jobs of its carry group drawn before it (:func:`carry_jobs`), in plan order:
+        the job keeps what their images show of its surfaces and draws only the pixels seen for
+        the first time (:func:`draw_carried`). Empty: drawn from noise alone.
+    carry_strength : float
+        With ``carry_from``, 0 to 1: how far the carried pixels are re-noised (0: pasted exactly).
 
     The fields are the job file's (flat JSON, named by its hash); :meth:`of` builds a job from the
     option values, and :meth:`model_spec`, :meth:`units` and :meth:`sampling` give them back, which
@@ -95,6 +109,8 @@ class Job:
     init_image: str | None = None
     init_image_sha256: str | None = None
     strength: float | None = None
+    carry_from: list = field(default_factory=list)
+    carry_strength: float = 0.0
 
     @classmethod
     def of(
@@ -219,6 +235,7 @@ class Job:
                 fail(key, "must be a non-empty string")
         if "width" not in self.camera_record or "height" not in self.camera_record:
             fail("camera_record", "needs the image's width and height")
+        self._check_carry(fail)
         try:
             for name in self.conditions:
                 get_condition(name)
@@ -230,6 +247,23 @@ class Job:
         except (Sq2imgError, TypeError, ValueError) as exc:
             raise Sq2imgError(f"{source}: {exc}") from None
         return self
+
+    def _check_carry(self, fail):
+        from .edit.carry import check_strength
+
+        hashes = self.carry_from
+        if not isinstance(hashes, list) or not all(isinstance(h, str) and len(h) == 64 for h in hashes):
+            fail("carry_from", "must list the hashes (64 hex digits) of the jobs it carries from")
+        if len(set(hashes)) != len(hashes):
+            fail("carry_from", "names a job twice")
+        if hashes and self.init_image is not None:
+            fail("carry_from", "and `init_image` do not combine: a carried view inpaints over earlier views")
+        try:
+            strength = check_strength(self.carry_strength, self.steps)
+        except Sq2imgError as exc:
+            fail("carry_strength", str(exc).removeprefix("carry_strength "))
+        if strength and not hashes:
+            fail("carry_strength", "needs `carry_from` (the jobs it carries from)")
 
     @functools.cached_property  # frozen: computed once
     def hash(self):
@@ -622,8 +656,42 @@ CARRY_SOURCES = ("all", "nearest")
 what is still missing) or ``nearest`` (the nearest camera's only)."""
 
 
+@dataclass(frozen=True)
+class CarrySource:
+    """Images drawn before over one render, to carry into later views.
+
+    Attributes
+    ----------
+    result : RenderResult
+        The render they were drawn over (``depth``, ``instances``, ``instance_ids``, ``K``,
+        ``camera_to_world``), or its files read back (:func:`sq2img.render.outputs.read_outputs`).
+    scene : sq2img.scene.Scene
+        The scene rendered (objects are matched by id, so it may be an earlier version of the target's).
+    images : list of PIL.Image
+        The images; a view's image ``i`` carries from image ``i`` (from the only one when there is one).
+    names : list of str
+        Their file names, recorded by the carried images as their sources (which must lie beside them).
+    """
+
+    result: object
+    scene: object
+    images: list
+    names: list
+
+    def pick(self, index: int) -> tuple:
+        """``(image, name)`` that a view's image ``index`` carries from."""
+        index = index if len(self.images) > 1 else 0
+        return self.images[index], self.names[index]
+
+
+def view_source(view: View, images: list, paths: list) -> CarrySource:
+    """A drawn view as a :class:`CarrySource`: its render, its job's scene, its images and their file names."""
+    return CarrySource(view.result, load_job_scene(view.job), list(images), [Path(path).name for path in paths])
+
+
 def carry_order(view, earlier):
-    """Indices of ``earlier`` views, nearest camera (by position, metres) first; ties keep their order."""
+    """Indices of ``earlier`` views (or :class:`CarrySource` s), nearest camera (by position, metres) first;
+    ties keep their order."""
     import numpy as np
 
     here = np.asarray(view.result.camera_to_world)[:3, 3]
@@ -631,81 +699,64 @@ def carry_order(view, earlier):
     return sorted(range(len(earlier)), key=lambda i: (distances[i], i))
 
 
-def carried_layers(view, earlier, earlier_images, sources=CARRY_SOURCES[0]):
-    """What ``view`` carries from ``earlier`` views: per image, its layer and the indices of the views it used.
+def carried_layers(view: View, sources: list, carry_sources: str = CARRY_SOURCES[0]) -> list:
+    """What ``view`` carries from ``sources``: per image of its job, its layer and the sources it used.
 
     Parameters
     ----------
     view : View
-        The view to draw (its render, ``view.result``).
-    earlier : list of View
-        Views drawn before it, of the same scene file.
-    earlier_images : list of list of PIL.Image
-        Their images; image ``i`` of ``view`` carries from image ``i`` of each.
-    sources : {"all", "nearest"}
+        The view to draw (its render, ``view.result``; its job's scene).
+    sources : list of CarrySource
+        Images drawn before it (:func:`view_source`, :func:`image_carry_sources`).
+    carry_sources : {"all", "nearest"}
         See :data:`CARRY_SOURCES`.
 
     Returns
     -------
-    list of ((H, W, 4) uint8, list of int)
-        Per image, the carried layer (:func:`sq2img.edit.carry.carried_layer`) and the indices into
-        ``earlier`` of the views that gave it pixels, in the order used.
+    list of ((H, W, 4) uint8 or None, list of int)
+        Per image, the carried layer (:func:`sq2img.edit.carry.carried_layer`; None when nothing
+        was carried) and the indices into ``sources`` of those that gave it pixels, in the order used.
     """
     import numpy as np
 
     from .edit.carry import carried_layer, carry
 
-    if sources not in CARRY_SOURCES:
-        raise Sq2imgError(f"`carry_sources` must be one of {', '.join(CARRY_SOURCES)}, got {sources!r}")
+    if carry_sources not in CARRY_SOURCES:
+        raise Sq2imgError(f"`carry_sources` must be one of {', '.join(CARRY_SOURCES)}, got {carry_sources!r}")
     scene = load_job_scene(view.job)
-    order = carry_order(view, earlier)[: 1 if sources == "nearest" else None]
+    order = carry_order(view, sources)[: 1 if carry_sources == "nearest" else None]
     results = []
-    for index in range(len(earlier_images[0]) if earlier_images else 0):
+    for index in range(view.job.num_images if sources else 0):
         layer, used = None, []
-        for source in order:
-            pixels = np.asarray(earlier_images[source][index].convert("RGB"))
-            found = carried_layer(carry(pixels, earlier[source].result, scene, view.result, scene))
+        for number in order:
+            source = sources[number]
+            pixels = np.asarray(source.pick(index)[0].convert("RGB"))
+            found = carried_layer(carry(pixels, source.result, source.scene, view.result, scene))
             fresh = found[..., 3] > 0 if layer is None else (found[..., 3] > 0) & (layer[..., 3] == 0)
             if fresh.any():
                 layer = found if layer is None else np.where(fresh[..., None], found, layer)
-                used.append(source)
+                used.append(number)
         results.append((layer, used))
     return results
 
 
-def draw_views(views, generator, out, progress=None, carry=False, carry_strength=0.0, carry_sources="all"):
-    """Draw and save prepared views in order: the per-view loop of ``render``. Their image paths, a list per view.
+def draw_carried(
+    view: View,
+    generator,
+    out,
+    sources: list,
+    strength: float = 0.0,
+    carry_sources: str = CARRY_SOURCES[0],
+    progress: object = None,
+) -> list:
+    """A view's images drawn over what it carries from ``sources``: only the pixels none of them showed
+    are generated, with the region lock's inpainting (:func:`sq2img.edit.lock.regenerate`).
 
-    With ``carry``, each view after the first keeps what earlier views' images show of its surfaces
-    (:func:`carried_layers`; views of one scene file) and draws only the pixels seen for the first
-    time, with the region lock's inpainting (:func:`sq2img.edit.lock.regenerate`); its layer is
-    written as ``<image stem>_carried.png`` and its record's ``carry`` names the images it carried
-    from. ``carry_strength`` in [0, 1] re-noises the carried pixels that much (0: pasted exactly).
+    Its layers are written as ``OUT/<image stem>_carried.png`` and its record's ``carry`` names the
+    sources' images (which must lie beside its images for ``reproduce``). A view that carries
+    nothing is drawn as :func:`draw` draws it. ``strength`` in [0, 1] re-noises the carried pixels
+    that much (0: pasted exactly; checked by the caller, :func:`sq2img.edit.carry.check_strength`).
     """
-    from .edit.carry import check_strength
-
-    if carry:
-        carry_strength = check_strength(carry_strength, views[0].job.steps if views else 1)
-        scenes = {view.job.scene for view in views}
-        if len(scenes) > 1:
-            raise Sq2imgError(f"`carry` carries between views of one scene, got {len(scenes)} scene files")
-    written, earlier, earlier_images = [], [], []
-    for view in views:
-        carried = carried_layers(view, earlier, earlier_images, carry_sources) if carry and earlier else []
-        if any(layer is not None for layer, _ in carried):
-            images = _draw_carried(view, generator, out, carried, (earlier_images, written), carry_strength, progress)
-        else:
-            images = draw(view, generator, progress=progress)
-        written.append(save_images(images, view.job, out))
-        earlier.append(view)
-        earlier_images.append(images)
-    return written
-
-
-def _draw_carried(view, generator, out, carried, earlier, strength, progress):
-    """A view's images drawn over what it carried: only the pixels no earlier view showed are generated.
-
-    ``earlier`` is ``(images, paths)`` of the earlier views, a list per view."""
     import numpy as np
     from PIL import Image
 
@@ -713,22 +764,24 @@ def _draw_carried(view, generator, out, carried, earlier, strength, progress):
     from .edit.lock import regenerate
     from .metadata import image_sha256, save_image
 
+    carried = carried_layers(view, sources, carry_sources)
+    if not any(layer is not None for layer, _ in carried):
+        return draw(view, generator, progress=progress)
     job = view.job
     size = (int(job.camera_record["width"]), int(job.camera_record["height"]))
     empty = np.zeros((size[1], size[0], 4), np.uint8)
     layers = [layer if layer is not None else empty for layer, _ in carried]
-    earlier_images, earlier_paths = earlier
-    sources = [[Path(earlier_paths[s][i]).name for s in used] for i, (_, used) in enumerate(carried)]
-    hashes = [[image_sha256(earlier_images[s][i]) for s in used] for i, (_, used) in enumerate(carried)]
+    picked = [[sources[number].pick(index) for number in used] for index, (_, used) in enumerate(carried)]
+    names = [[name for _, name in chosen] for chosen in picked]
+    hashes = [[image_sha256(image) for image, _ in chosen] for chosen in picked]
     layer_names = [f"{Path(name).stem}_carried.png" for name in job.image_names()]
-    view.extra["carry"] = carry_record(sources, hashes, layers, layer_names, strength)
+    view.extra["carry"] = carry_record(names, hashes, layers, layer_names, strength)
     for layer, name in zip(layers, layer_names, strict=True):
         save_image(Image.fromarray(layer), Path(out) / name)
     sampling, units = view_request(view, generator)
-    blank = [Image.new("RGB", size) for _ in layers]
     return regenerate(
         generator,
-        blank,
+        [Image.new("RGB", size) for _ in layers],
         view.controls,
         np.ones((size[1], size[0]), bool),
         sampling,
@@ -740,6 +793,206 @@ def _draw_carried(view, generator, out, carried, earlier, strength, progress):
         carry_strength=strength,
         progress=progress,
     )
+
+
+def draw_views(views, generator, out, progress=None, carry=False, carry_strength=0.0, carry_sources="all", given=()):
+    """Draw and save prepared views in order: the per-view loop of ``render``. Their image paths, a list per view.
+
+    With ``carry``, each view after the first keeps what earlier views' images show of its surfaces
+    (:func:`draw_carried`; views of one scene file) and draws only the pixels seen for the first
+    time. ``given`` (:class:`CarrySource` s, e.g. :func:`image_carry_sources`) are images drawn
+    before, by another run: every view carries from them too (first of all when none is nearer).
+    ``carry_strength`` in [0, 1] re-noises the carried pixels that much (0: pasted exactly).
+    """
+    from .edit.carry import check_strength
+
+    if carry or given:
+        carry_strength = check_strength(carry_strength, views[0].job.steps if views else 1)
+    if carry:
+        scenes = {view.job.scene for view in views}
+        if len(scenes) > 1:
+            raise Sq2imgError(f"`carry` carries between views of one scene, got {len(scenes)} scene files")
+    written, sources = [], list(given)
+    for view in views:
+        if sources:
+            images = draw_carried(view, generator, out, sources, carry_strength, carry_sources, progress)
+        else:
+            images = draw(view, generator, progress=progress)
+        written.append(save_images(images, view.job, out))
+        if carry:
+            sources.append(view_source(view, images, written[-1]))
+    return written
+
+
+def carry_group(job: Job) -> str:
+    """What the jobs of one carry group share: everything but the camera (and the carry itself).
+
+    One scene version, prompt, style, seed, image count, models, sampling and ControlNet units:
+    the views of one scene that should agree. As canonical JSON.
+    """
+    record = job.to_dict()
+    for key in ("scene", "camera", "camera_record", "stem", "carry_from", "carry_strength"):
+        record.pop(key)
+    return json.dumps(record, sort_keys=True, separators=(",", ":"))
+
+
+def carry_jobs(jobs: list, strength: float = 0.0) -> list:
+    """``jobs`` (in plan order) that carry: each carries from the jobs of its :func:`carry_group` before it.
+
+    The first job of a group is drawn from noise, as without carrying (the same job); each later
+    one gets ``carry_from`` (the earlier ones' hashes) and ``carry_strength``. As ``render --carry``
+    does for its views, so a batch's views of one scene agree. Repeated jobs stay repeated.
+    """
+    groups, carried, out = {}, {}, []
+    for job in jobs:
+        plain = dataclasses.replace(job, carry_from=[], carry_strength=0.0)
+        if plain.hash not in carried:
+            earlier = groups.setdefault(carry_group(plain), [])
+            carried[plain.hash] = (
+                dataclasses.replace(plain, carry_from=list(earlier), carry_strength=strength).check(
+                    f"{job.scene} camera {job.camera}"
+                )
+                if earlier
+                else plain
+            )
+            earlier.append(carried[plain.hash].hash)
+        out.append(carried[plain.hash])
+    return out
+
+
+# -- carrying an image drawn earlier (by another run) into a render ------------------------------
+def image_carry_sources(image_paths, scene_file, sampling: SamplingOptions, parameter: str = "carry_from") -> list:
+    """Images drawn earlier as :class:`CarrySource` s for views of ``scene_file`` drawn with ``sampling``.
+
+    Each image needs its sq2img record, the scene it was drawn from (``scene_file`` itself when
+    unchanged, else the recorded scene file beside the image) and its render: the render's files
+    beside it (``<view>_depth.npy``, ``_instances.png``, ``_instances.json``, ``_camera.json``, as
+    ``render`` writes them), else re-rendered from that scene and the recorded camera.
+
+    Raises
+    ------
+    Sq2imgError
+        One line naming ``parameter`` and the image: no sq2img metadata; drawn from given control
+        images; another style, prompt or negative prompt than ``sampling``'s; its scene not found or
+        sharing no object with ``scene_file``'s; its render files not those it was drawn over.
+    """
+    return [image_carry_source(path, scene_file, sampling, parameter) for path in image_paths]
+
+
+def image_carry_source(image_path, scene_file, sampling: SamplingOptions, parameter: str = "carry_from") -> CarrySource:
+    """One image of :func:`image_carry_sources`."""
+    from .metadata import open_image
+    from .record import read_record
+
+    path = Path(image_path)
+    try:
+        record = read_record(path)
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{exc}; `{parameter}` takes an image sq2img drew, with its metadata") from None
+    if record.scene is None or record.camera is None or record.render is None:
+        raise Sq2imgError(
+            f"{path}: drawn from given control images, not from a scene, so it has no geometry to carry;"
+            f" `{parameter}` takes an image sq2img rendered from a scene"
+        )
+    check_same_look(record, sampling, path, parameter)
+    source_file = _carry_source_scene(record, path, scene_file, parameter)
+    source_scene, target_scene = scene_and_hash(source_file)[0], scene_and_hash(scene_file)[0]
+    if not set(source_scene.ids) & set(target_scene.ids):
+        raise Sq2imgError(
+            f"{path}: its scene's objects ({', '.join(list(source_scene.ids)[:4])}) are none of {scene_file}'s"
+            f" ({', '.join(list(target_scene.ids)[:4])}), so nothing can be carried; drop `{parameter}` or carry"
+            " from an image of this scene"
+        )
+    with open_image(path, "carry source") as opened:
+        image = opened.convert("RGB")
+    result = _carry_source_render(record, path, source_scene, image, parameter)
+    return CarrySource(result, source_scene, [image], [path.name])
+
+
+def check_same_look(record, sampling: SamplingOptions, image_path, parameter: str = "carry_from") -> None:
+    """Refuse carrying an image drawn with another style, prompt or negative prompt than ``sampling``'s."""
+    from .text import terminal_safe
+
+    options = record.options
+    for key, theirs, ours in (
+        ("style", options.get("style"), sampling.style_name),
+        ("prompt", options.get("prompt") or "", sampling.prompt),
+        ("negative prompt", options.get("negative_prompt") or "", sampling.negative_prompt),
+    ):
+        if (theirs or None) != (ours or None):
+            shown = [terminal_safe(repr(value)[:60]) if value else "none" for value in (theirs, ours)]
+            raise Sq2imgError(
+                f"{image_path}: drawn with {key} {shown[0]}, this render with {shown[1]}: carrying across a"
+                f" {key} change mixes two looks; drop `{parameter}` or use the same {key}"
+            )
+
+
+def _carry_source_scene(record, image_path, scene_file, parameter):
+    """The scene file a source image was drawn from: ``scene_file`` when it is that scene, else the recorded
+    one beside the image."""
+    from .io import contained
+    from .metadata import file_sha256
+    from .text import terminal_safe
+
+    recorded = record.scene
+    candidates = [Path(scene_file)]
+    if isinstance(recorded.get("file"), str) and recorded["file"]:
+        candidates.append(contained(image_path.parent, recorded["file"], "recorded scene file"))
+    for candidate in candidates:
+        if candidate.is_file() and file_sha256(candidate) == recorded.get("sha256"):
+            return candidate
+    name = terminal_safe(recorded.get("file") or "(no name recorded)")
+    raise Sq2imgError(
+        f"{image_path}: drawn from the scene {name} (sha256 {str(recorded.get('sha256'))[:12]}), which is neither"
+        f" {scene_file} nor beside the image; put that scene file beside it to use it with `{parameter}`"
+    )
+
+
+def _carry_source_render(record, image_path, scene, image, parameter):
+    """A source image's render: its files beside it, else rendered again; checked against the image and record."""
+    from .io import contained
+    from .render import Renderer
+    from .render.outputs import read_outputs
+
+    stem = (record.extra.get("job") or {}).get("name")
+    result = None
+    if isinstance(stem, str) and stem:
+        contained(image_path.parent, f"{stem}_camera.json", "recorded view name")  # a plain name
+        result = read_outputs(image_path.parent, stem)
+    where = f"its render files {stem}_*" if result is not None else "its view rendered again"
+    if result is None:
+        with Renderer(record.render.get("backend")) as renderer:
+            result = renderer.render(scene, record.view_camera(), preview=False, normals=False)
+    shown = [entry["id"] for entry in result.instance_ids]
+    if shown != list(scene.ids):
+        raise Sq2imgError(
+            f"{image_path}: {where} show objects {shown[:4]}, its scene has {list(scene.ids)[:4]}: not the render it"
+            f" was drawn over; restore them, or delete them to render the view again, or drop `{parameter}`"
+        )
+    depth = result.depth.shape
+    if depth != (image.height, image.width) or result.instances.shape != depth:
+        raise Sq2imgError(
+            f"{image_path}: {where} are {depth[1]}x{depth[0]}, the image {image.width}x{image.height}: not the render"
+            f" it was drawn over; restore them, or delete them to render the view again, or drop `{parameter}`"
+        )
+    _check_source_depth(record, result, image_path, where, parameter)
+    return result
+
+
+def _check_source_depth(record, result, image_path, where, parameter):
+    """The depth must give the depth control image the image was drawn with (its recorded pixel hash)."""
+    from .generation import condition_images
+    from .metadata import image_sha256
+
+    unit = next((unit for unit in record.controlnets if unit.get("condition") == "depth"), None)
+    if unit is None:
+        return  # drawn without a depth unit: the instances and size were checked
+    (control,) = condition_images(result, ("depth",), record.render.get("encoding", "disparity")).values()
+    if image_sha256(control) != unit.get("control_sha256"):
+        raise Sq2imgError(
+            f"{image_path}: {where} give another depth than the one it was drawn with (its depth control image"
+            f" differs); restore them, or delete them to render the view again, or drop `{parameter}`"
+        )
 
 
 def job_fields(models: ModelSpec, units: tuple, sampling: SamplingOptions) -> dict:

@@ -395,11 +395,20 @@ def add_render_parser(sub):
         " generates only the pixels seen for the first time",
     )
     g.add_argument(
+        "--carry-from",
+        action="append",
+        metavar="IMAGE",
+        help="carry this image, drawn earlier (by another run, of this scene or an earlier version of it, with"
+        " the same prompt and style), into every view: its render files beside it, else rendered again from its"
+        " scene; it is copied beside the images, which record it as their source; repeatable",
+    )
+    g.add_argument(
         "--carry-strength",
         type=float,
         default=None,
         metavar="S",
-        help="with --carry, 0 to 1: 0 pastes the carried pixels exactly (default); more re-noises them that much",
+        help="with --carry or --carry-from, 0 to 1: 0 pastes the carried pixels exactly (default); more re-noises"
+        " them that much",
     )
     p.set_defaults(func=_cmd_render)
 
@@ -411,24 +420,49 @@ def _cmd_render(args):
 
     scene = load_scene(args.scene)
     models, units, sampling = generation_values(args, scene)
-    if args.carry_strength is not None and not args.carry:
-        raise Sq2imgError("--carry-strength is the strength of --carry; add --carry or drop it")
-    if args.carry:
+    carrying = args.carry or args.carry_from
+    if args.carry_strength is not None and not carrying:
+        raise Sq2imgError("--carry-strength is the strength of --carry or --carry-from; add one or drop it")
+    if carrying:
         from ..edit.carry import check_strength
 
+        flag = "--carry" if args.carry else "--carry-from"
         if sampling.init_image is not None:
-            raise Sq2imgError("--carry and --init-image do not combine: carried views inpaint over earlier views")
+            raise Sq2imgError(f"{flag} and --init-image do not combine: carried views inpaint over earlier views")
         args.carry_strength = check_strength(args.carry_strength or 0.0, sampling.steps, "--carry-strength")
     check_models(args, models.controlnets)
     cameras = _generation_cameras(args, scene)
     stems = view_stems(args.scene, [name for name, _ in cameras])
+    given = _carried_images(args, sampling) if args.carry_from else []
     with output_folder(args.out):
-        _render_and_generate(args, models, units, sampling, cameras, stems)
+        _render_and_generate(args, models, units, sampling, cameras, stems, given)
     return 0
 
 
-def _render_and_generate(args, models, units, sampling, cameras, stems):
-    """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images."""
+def _carried_images(args, sampling):
+    """The ``--carry-from`` images as carry sources (checked: nothing is written before), and where they go."""
+    from pathlib import Path
+
+    from ..views import image_carry_sources
+
+    sources = image_carry_sources(args.carry_from, args.scene, sampling, "--carry-from")
+    names = [Path(path).name for path in args.carry_from]
+    if len(set(names)) < len(names):
+        raise Sq2imgError("--carry-from: two images of one file name; the images record their sources by name")
+    for path in map(Path, args.carry_from):
+        target = Path(args.out) / path.name
+        if target.exists() and not target.samefile(path) and target.read_bytes() != path.read_bytes():
+            raise Sq2imgError(
+                f"--carry-from {path}: {target} is another file of that name, and the source must lie beside the"
+                " images it carries into; rename one of them or use another -o"
+            )
+    return [(source, Path(path)) for source, path in zip(sources, args.carry_from, strict=True)]
+
+
+def _render_and_generate(args, models, units, sampling, cameras, stems, given=()):
+    """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images.
+
+    ``given``: ``(CarrySource, path)`` of the ``--carry-from`` images, copied beside the images."""
     from pathlib import Path
 
     from tqdm.auto import tqdm
@@ -447,6 +481,13 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
     jobs = view_jobs(args.scene, cameras, stem=stems.get, encoding=args.depth_encoding, **fields)
     if not args.overwrite:
         check_new_images(jobs, args.out)
+    written_names = {name for job in jobs for name in job.image_names()}
+    for _, path in given:
+        if path.name in written_names:
+            raise Sq2imgError(
+                f"--carry-from {path}: this render writes an image of that name, and the source must lie beside"
+                " its images; use another -o (or another --seed or camera)"
+            )
     views = []
     # control images first: they are useful even without weights
     with Renderer(args.gl) as renderer, WarningLines():
@@ -455,10 +496,15 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
             written = ", ".join(str(Path(args.out) / control_file_name(job.name, name)) for name in conditions)
             size = f"{job.camera_record['width']}x{job.camera_record['height']}"
             echo(f"{job.camera} ({size}, {renderer.backend}): wrote {written} and depth")
+    from ..io import atomic_write_bytes
+
+    for _, path in given:  # beside the images that record it as their source, for reproduce
+        if not (Path(args.out) / path.name).exists():
+            atomic_write_bytes(Path(args.out) / path.name, path.read_bytes())
     generator = load_generator(models, progress=not args.quiet)
     total = len(views) * sampling.num_images * denoising_steps(sampling.steps, sampling.strength)
     with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar, WarningLines():
-        carry = {"carry": args.carry, "carry_strength": args.carry_strength or 0.0}
+        carry = {"carry": args.carry, "carry_strength": args.carry_strength or 0.0, "given": [s for s, _ in given]}
         for paths in draw_views(views, generator, args.out, progress=bar, **carry):
             for path in paths:
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))

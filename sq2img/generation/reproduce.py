@@ -66,15 +66,11 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
             f"{image_path}: its seg image is not beside it and was made with the seg map {terminal_safe(seg_map)},"
             " which is not recorded; restore the seg image"
         )
-    from ..camera import Camera
     from ..render import Renderer
     from ..scene import load_scene
     from ..views import render_scene_view
 
-    view = record.camera
-    up = tuple(view["up"]) if view.get("up") is not None else None
-    size = (view.get("width", 512), view.get("height", 512))
-    camera = Camera(tuple(view["position"]), tuple(view["look_at"]), view.get("fov_deg", 50.0), *size, up)
+    camera, view = record.view_camera(), record.camera
     scene, encoding = load_scene(scene_file), record.render["encoding"]
     with Renderer(record.render["backend"]) as renderer:
         rendered = render_scene_view(

@@ -136,6 +136,59 @@ def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth
     return paths
 
 
+VIEW_FILES = ("depth.npy", "instances.png", "instances.json", "camera.json")
+"""The files of a view that :func:`read_outputs` reads back (``<stem>_<name>``)."""
+
+
+def read_outputs(outdir, stem):
+    """A view's render read back from the files :func:`write_outputs` wrote: depth, instances and camera.
+
+    Parameters
+    ----------
+    outdir : str or Path
+    stem : str
+        The view's file prefix.
+
+    Returns
+    -------
+    RenderResult or None
+        ``depth`` (H, W) float32 metres, ``instances`` (H, W) uint16, ``instance_ids``, ``K``,
+        ``camera_to_world``, size and clipping planes (``normals`` and ``color`` None); None when
+        a file of :data:`VIEW_FILES` is missing.
+
+    Raises
+    ------
+    Sq2imgError
+        For a file that is there but cannot be read, naming it.
+    """
+    from pathlib import Path
+
+    from PIL import Image
+
+    from ..errors import Sq2imgError
+    from .renderer import RenderResult
+
+    paths = [Path(outdir) / f"{stem}_{name}" for name in VIEW_FILES]
+    if not all(path.is_file() for path in paths):
+        return None
+    depth_path, instances_path, ids_path, camera_path = paths
+    try:
+        depth = np.load(depth_path, allow_pickle=False)
+        with Image.open(instances_path) as image:
+            instances = np.asarray(image).astype(np.uint16)
+        ids = [{"id": e["id"], "label": e["label"]} for e in json.loads(ids_path.read_text())["instances"]]
+        camera = json.loads(camera_path.read_text())
+        K, pose = np.asarray(camera["K"], np.float64), np.asarray(camera["camera_to_world"], np.float64)
+        size, planes = (int(camera["width"]), int(camera["height"])), (float(camera["near"]), float(camera["far"]))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise Sq2imgError(
+            f"{outdir}/{stem}_*: cannot read the view's render files ({exc}); render the view again"
+        ) from None
+    if K.shape != (3, 3) or pose.shape != (4, 4):
+        raise Sq2imgError(f"{camera_path}: K must be 3x3 and camera_to_world 4x4; render the view again")
+    return RenderResult(depth.astype(np.float32), instances, ids, None, None, K, pose, *size, *planes)
+
+
 def _condition_files(result, outdir, stem, names, encoding, seg_map):
     """``{key: (path, image array or legend dict)}`` of the chosen conditions, all made up front."""
     from ..conditions import condition_array, condition_legend, get_condition
