@@ -409,3 +409,124 @@ def test_a_carried_view_reproduces_identically(carried_orbit, tmp_path, tiny_pip
     assert main(["reproduce", str(second), "-o", str(tmp_path / "again"), "-q", *tiny_pipeline_args]) == 0
     assert "(identical pixels; carried: " in capsys.readouterr().out
     assert np.array_equal(_pixels(tmp_path / "again" / second.name), _pixels(second))
+
+
+# -- carrying an image drawn by another run: render --carry-from ----------------------------------
+@pytest.fixture
+def source_folder(carried_orbit, small_scene, tmp_path):
+    """A copy of the orbit's first view (image and render files) with its scene beside it: an earlier run."""
+    import shutil
+
+    from sq2img.scene import save_scene
+
+    folder = tmp_path / "earlier"
+    folder.mkdir()
+    for path in carried_orbit.glob("scene_orbit_00_*"):
+        if not path.name.endswith("_carried.png"):
+            shutil.copy(path, folder / path.name)
+    save_scene(small_scene, folder / "scene.sq.json")
+    return folder
+
+
+def test_carry_from_an_earlier_runs_image_into_an_edited_scene(
+    source_folder, small_scene, tmp_path, tiny_pipeline_args, capsys, single_torch_thread
+):
+    """The moved plant and the rest come from the other run's image, reprojected; reproduce is identical."""
+    from sq2img.cli import main
+    from sq2img.metadata import read_metadata
+    from sq2img.render.outputs import read_outputs
+    from sq2img.scene import save_scene
+
+    moved = small_scene.move("plant", by=tuple(OFFSET))
+    save_scene(moved, tmp_path / "moved.sq.json")
+    source = next(source_folder.glob("scene_orbit_00_*seed3.png"))
+    out = tmp_path / "out"
+    argv = ["render", str(tmp_path / "moved.sq.json"), "--carry-from", str(source), "-o", str(out)]
+    assert main(argv + FAST + tiny_pipeline_args) == 0
+    image, layer = _pixels(out / "moved_front_seed3.png"), _pixels(out / "moved_front_seed3_carried.png", "RGBA")
+    expected = carry(
+        _pixels(source), _orbit_view(source_folder, "orbit_00"), small_scene, read_outputs(out, "moved_front"), moved
+    )
+    kept = layer[..., 3] > 0
+    assert np.array_equal(kept, expected.mask) and kept.mean() > 0.05
+    assert np.array_equal(image[kept], expected.image[kept])  # strength 0: the other run's pixels
+    assert read_metadata(out / "moved_front_seed3.png")["carry"]["sources"] == [[source.name]]
+    assert (out / source.name).read_bytes() == source.read_bytes()  # beside its carried image, for reproduce
+    capsys.readouterr()
+    again = tmp_path / "again"
+    assert main(["reproduce", str(out / "moved_front_seed3.png"), "-o", str(again), "-q", *tiny_pipeline_args]) == 0
+    assert "(identical pixels; carried: " in capsys.readouterr().out
+
+
+def _refused(argv, capsys, out):
+    """The CLI's exit status 2 with one line on stderr, nothing written: that line."""
+    from sq2img.cli import main
+
+    capsys.readouterr()
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1, error
+    assert not out.exists()
+    return error
+
+
+def test_carry_from_bad_sources_are_one_line_and_write_nothing(
+    source_folder, carried_orbit, small_scene, tmp_path, tiny_pipeline_args, capsys
+):
+    import dataclasses
+    import json
+
+    from PIL import Image
+
+    from sq2img.generation.options import SamplingOptions
+    from sq2img.scene import save_scene
+    from sq2img.views import image_carry_sources
+
+    source = next(source_folder.glob("scene_orbit_00_*seed3.png"))
+    scene_file, out = tmp_path / "scene.sq.json", tmp_path / "out"
+    save_scene(small_scene, scene_file)
+    base = ["render", str(scene_file), "-o", str(out), *FAST, *tiny_pipeline_args]
+
+    def refused(*flags, carried=source):
+        return _refused([*base, "--carry-from", str(carried), *flags], capsys, out)
+
+    Image.fromarray(_pixels(source)).save(tmp_path / "plain.png")  # the same pixels, without sq2img metadata
+    assert "no sq2img metadata" in refused(carried=tmp_path / "plain.png")
+    assert "drawn with style none, this render with 'watercolor'" in refused("--style", "watercolor")
+    assert "use the same style" in refused("--style", "watercolor")
+    assert "drawn with prompt 'a plant by a cabinet', this render with 'a red room'" in refused(
+        "--prompt", "a red room"
+    )
+    error = refused("--carry-strength", "1.5")
+    assert error.startswith("sq2img: error: --carry-strength must be a finite number from 0 to 1")
+
+    renamed = small_scene.replace(
+        objects=tuple(dataclasses.replace(obj, id=f"other_{obj.id}") for obj in small_scene.objects)
+    )
+    save_scene(renamed, tmp_path / "renamed.sq.json")
+    others = [*base[:1], str(tmp_path / "renamed.sq.json"), *base[2:], "--carry-from", str(source)]
+    assert "are none of" in _refused(others, capsys, out)
+
+    (source_folder / "scene.sq.json").rename(tmp_path / "kept.sq.json")  # the source's scene is not beside it
+    save_scene(small_scene.move("plant", by=(0.1, 0, 0)), scene_file)  # and the render's is another version
+    assert "neither" in refused() and "put that scene file beside it" in refused()
+    save_scene(small_scene, scene_file)
+    (tmp_path / "kept.sq.json").rename(source_folder / "scene.sq.json")
+
+    stem = source.name.rsplit("_seed", 1)[0]
+    depth = np.load(source_folder / f"{stem}_depth.npy")
+    np.save(source_folder / f"{stem}_depth.npy", np.where(depth > 0, depth + 0.5, 0))  # another render's depth
+    assert "give another depth than the one it was drawn with" in refused()
+    np.save(source_folder / f"{stem}_depth.npy", depth[:32, :32])
+    assert "are 32x32, the image 64x64" in refused()
+    np.save(source_folder / f"{stem}_depth.npy", depth)
+    instances = json.loads((source_folder / f"{stem}_instances.json").read_text())
+    instances["instances"][0]["id"] = "rug"
+    (source_folder / f"{stem}_instances.json").write_text(json.dumps(instances))
+    assert "show objects ['rug'" in refused()
+    for path in source_folder.glob(f"{stem}_*"):  # no render files: rendered again from its scene, and it works
+        if path.suffix != ".png" or "instances" in path.name:
+            path.unlink()
+    (found,) = image_carry_sources([source], scene_file, SamplingOptions(prompt="a plant by a cabinet", seed=3))
+    assert np.array_equal(found.result.instances, _orbit_view(carried_orbit, "orbit_00").instances)
+    assert found.names == [source.name] and np.array_equal(_pixels(source), np.asarray(found.images[0]))
