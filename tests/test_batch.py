@@ -298,3 +298,79 @@ def test_two_controlnets_batch_like_one(tiny_pipeline_dir):
 
 def pixels_of(image):
     return np.asarray(image.convert("RGB")).astype(int)
+
+
+# -- carry: views of one scene that agree ----------------------------------------------------------
+def test_carry_groups_the_views_of_one_scene_prompt_style_and_seed(tiny_pipeline_dir, tmp_path):
+    from sq2img.engines import chunks
+
+    plain = [job for _, job in read_jobs(sweep(tmp_path, tiny_pipeline_dir))]
+    jobs = [job for _, job in read_jobs(sweep(tmp_path, tiny_pipeline_dir, carry=True, carry_strength=0.5))]
+    assert [job.camera for job in jobs] == [job.camera for job in plain]
+    for seed in (0, 1):
+        front, first, second = [job for job in jobs if job.seed == seed]
+        assert front.hash == next(p.hash for p in plain if p.seed == seed)  # a group's first job: as without carry
+        assert front.carry_from == [] and front.carry_strength == 0
+        assert first.carry_from == [front.hash] and second.carry_from == [front.hash, first.hash]
+        assert second.carry_strength == 0.5
+    assert [len(chunk) for chunk in chunks(jobs, 1)] == [3, 3]  # a group is one chunk: one worker, in order
+    assert [len(chunk) for chunk in chunks(plain, 1)] == [1] * 6
+    written = tmp_path / "jobs.jsonl"
+    written.write_text("".join(json.dumps(job.to_dict()) + "\n" for job in jobs))
+    assert [job.hash for _, job in read_jobs(written)] == [job.hash for job in jobs]
+    written.write_text("".join(json.dumps(job.to_dict()) + "\n" for job in jobs[1:]))  # the group's first is gone
+    with pytest.raises(Exception, match=r"jobs.jsonl:1: `carry_from` names job \w{12}, which is not a job before it"):
+        read_jobs(written)
+    with pytest.raises(Exception, match="sweep.toml: carry_strength must be a finite number from 0 to 1"):
+        read_jobs(sweep(tmp_path, tiny_pipeline_dir, carry=True, carry_strength=1.5))
+    with pytest.raises(Exception, match="`carry_strength` is the strength of `carry`"):
+        read_jobs(sweep(tmp_path, tiny_pipeline_dir, carry_strength=0.5))
+
+
+def test_batch_carry_draws_each_view_over_the_earlier_ones_and_resumes(
+    tiny_pipeline_dir, tiny_pipeline_args, tmp_path, capsys
+):
+    from sq2img.edit.carry import carry
+    from sq2img.metadata import read_metadata
+    from sq2img.render import Renderer
+    from sq2img.views import load_job_scene
+
+    jobs_file, out = sweep(tmp_path, tiny_pipeline_dir, seeds=[0], carry=True), tmp_path / "out"
+    assert main(["batch", str(jobs_file), "-o", str(out), *RUN]) == 0
+    assert "3 done, 0 skipped, 0 failed" in capsys.readouterr().out
+    front, first, second = [job for _, job in read_jobs(jobs_file)]
+    images = {job.camera: out / "images" / job.image_names()[0] for job in (front, first, second)}
+    record = read_metadata(images["orbit_01"])["carry"]
+    assert record["sources"][0][0] in {images["front"].name, images["orbit_00"].name}
+    assert "carry" not in read_metadata(images["front"])
+    layer_file = out / "images" / record["layers"][0]
+    with Image.open(layer_file) as opened:
+        layer = np.asarray(opened.convert("RGBA"))
+    kept = layer[..., 3] > 0
+    assert kept.mean() > 0.05 and np.array_equal(pixels(images["orbit_01"])[kept], layer[kept][:, :3])
+    with Renderer("raycast") as renderer:  # what the first view carries: its render and the front image's
+        scene = load_job_scene(front)
+        source, target = (renderer.render(scene, job.camera_object(), preview=False) for job in (front, first))
+    expected = carry(pixels(images["front"]), source, scene, target, scene)
+    first_layer = out / "images" / read_metadata(images["orbit_00"])["carry"]["layers"][0]
+    with Image.open(first_layer) as opened:
+        assert np.array_equal(np.asarray(opened)[..., 3] > 0, expected.mask)
+    rows = {row["camera"]: row for row in map(json.loads, (out / "metadata.jsonl").read_text().splitlines())}
+    assert (
+        rows["orbit_00"]["carried_from"] == [f"images/{images['front'].name}"] and "carried_from" not in rows["front"]
+    )
+    assert rows["orbit_01"]["carried_file"] == f"images/{layer_file.name}"
+    before = {camera: pixels(path) for camera, path in images.items()}
+    images["orbit_01"].unlink()  # redone over its sources read back from the folder: the same pixels
+    assert main(["batch", str(jobs_file), "-o", str(out), *RUN]) == 0
+    assert "1 done, 2 skipped, 0 failed" in capsys.readouterr().out
+    assert np.array_equal(pixels(images["orbit_01"]), before["orbit_01"])
+    again = tmp_path / "again"
+    assert (
+        main(["reproduce", str(images["orbit_01"]), "--scene", str(SCENE), "-o", str(again), "-q", *tiny_pipeline_args])
+        == 0
+    )
+    assert "(identical pixels; carried: " in capsys.readouterr().out
+    datasets = pytest.importorskip("datasets", reason="datasets is in the test extra: pip install -e '.[test]'")
+    data = datasets.load_dataset("imagefolder", data_dir=str(out), split="train")  # rows with and without carry
+    assert len(data) == 3 and [value is None for value in data["carried_fraction"]].count(True) == 1  # the front
