@@ -374,3 +374,20 @@ def test_batch_carry_draws_each_view_over_the_earlier_ones_and_resumes(
     datasets = pytest.importorskip("datasets", reason="datasets is in the test extra: pip install -e '.[test]'")
     data = datasets.load_dataset("imagefolder", data_dir=str(out), split="train")  # rows with and without carry
     assert len(data) == 3 and [value is None for value in data["carried_fraction"]].count(True) == 1  # the front
+
+
+def test_ray_runs_a_carry_group_on_one_worker_with_the_local_pixels(ray_cluster, tiny_pipeline_dir, tmp_path):
+    from sq2img.engines import EngineSettings, get_engine
+
+    jobs = [job for _, job in read_jobs(sweep(tmp_path, tiny_pipeline_dir, seeds=[0, 1], carry=True))]
+    for engine_name, workers in (("ray", 2), ("local", None)):
+        settings = EngineSettings(gl="raycast", threads=1, workers=workers)
+        engine = get_engine(engine_name, tmp_path / engine_name, settings)
+        try:
+            outcomes = list(engine.run(jobs))
+        finally:
+            engine.close()
+        assert [outcome.error for outcome in outcomes] == [None] * 6
+    for job in jobs:  # two groups on two workers, each drawn in order: the local pixels
+        name = job.image_names()[0]
+        assert np.array_equal(pixels(tmp_path / "ray" / "images" / name), pixels(tmp_path / "local" / "images" / name))
