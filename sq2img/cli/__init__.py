@@ -11,13 +11,13 @@ import os
 import sys
 
 from .. import __version__
-from ..errors import Sq2imgError
+from ..errors import Problems, Sq2imgError
 from ..text import terminal_safe
 from .app import add_app_parser
 from .batch import add_batch_parser
-from .common import in_flags, library_noise
+from .common import add_console_options, in_flags, library_noise
 from .edit import add_edit_parser
-from .generation import add_render_parser, add_reproduce_parser, add_styles_parser
+from .generation import add_demo_model_parser, add_render_parser, add_reproduce_parser, add_styles_parser
 from .scenes import (
     add_decompose_parser,
     add_depth_parser,
@@ -37,6 +37,7 @@ _PARSERS = (
     add_render_parser,
     add_styles_parser,
     add_reproduce_parser,
+    add_demo_model_parser,
     add_edit_parser,
     add_batch_parser,
     add_app_parser,
@@ -74,8 +75,7 @@ def build_parser(argv=None):
     for add in _PARSERS:
         if chosen not in commands or _command_of(add) == chosen:
             add(sub)
-    for command in sub.choices.values():  # --debug also after the command; SUPPRESS keeps the global value
-        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    add_console_options(parser, sub.choices.values())  # -q and --debug before or after the command
     return parser
 
 
@@ -103,13 +103,29 @@ def main(argv=None):
     """Run the CLI; returns the exit status (0 ok, 2 user error)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_arguments(build_parser(argv), argv)
+    if not args.debug:
+        return _run(args)
+    previous = os.environ.get("SQ2IMG_DEBUG")
+    os.environ["SQ2IMG_DEBUG"] = "1"  # libraries' own progress bars show (sq2img.generation.models.DEBUG_ENV)
+    try:
+        return _run(args)
+    finally:
+        if previous is None:
+            os.environ.pop("SQ2IMG_DEBUG", None)
+        else:
+            os.environ["SQ2IMG_DEBUG"] = previous
+
+
+def _run(args):
+    """Run the parsed command: user errors as one line (exit 2), the traceback with ``--debug``."""
     try:
         with library_noise(args.debug):
             return args.func(args)
     except Sq2imgError as exc:
         if args.debug:
             raise
-        print(f"sq2img: error: {terminal_safe(in_flags(str(exc)))}", file=sys.stderr)
+        for line in exc.problems if isinstance(exc, Problems) else [str(exc)]:  # every problem, a line each
+            print(f"sq2img: error: {terminal_safe(in_flags(line))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sq2img: interrupted", file=sys.stderr)

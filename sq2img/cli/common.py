@@ -3,6 +3,7 @@
 import contextlib
 import sys
 
+from ..errors import Sq2imgError
 from ..text import terminal_safe
 
 # Library parameters and the flags that set them, so library errors name the flag the user typed.
@@ -14,6 +15,55 @@ FLAGS = {
 
 def echo(*parts):
     print(*(terminal_safe(part) for part in parts), flush=True)
+
+
+# -- console options shared by every command -----------------------------------------------------
+GENERATION_THREADS = (
+    "$SQ2IMG_THREADS, else torch's own: one per core; CPU pixels depend on it, and on a busy machine 1 is far faster"
+)
+
+
+def add_threads_option(p, default=None, default_text=GENERATION_THREADS):
+    """``--threads N``: torch CPU threads, the same option on every command that runs torch."""
+    p.add_argument(
+        "--threads", type=int, default=default, metavar="N", help=f"torch CPU threads (default: {default_text})"
+    )
+
+
+def apply_threads(args):
+    """Set torch's CPU threads from ``--threads``, else ``$SQ2IMG_THREADS``; neither: torch's own default.
+
+    Generation keeps torch's default where nothing is asked, as pixels depend on the thread count:
+    the same machine then draws (and reproduces) the same pixels whatever its load.
+    """
+    import os
+
+    from ..devices import THREADS_ENV, set_threads
+
+    if args.threads is not None and args.threads < 1:
+        raise Sq2imgError(f"--threads {args.threads}: must be at least 1: give a positive count")
+    if args.threads is not None or os.environ.get(THREADS_ENV, "").strip():
+        set_threads(args.threads)
+
+
+def add_console_options(parser, subcommands):
+    """``-q``/``--quiet`` and ``--debug`` on the top-level parser and after every subcommand.
+
+    A subcommand's own ``-q`` keeps its help; its default is suppressed (as ``--debug``'s), so
+    ``sq2img -q CMD`` and ``sq2img CMD -q`` both set ``args.quiet``.
+    """
+    import argparse
+
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars (every command)")
+    for command in subcommands:
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+        quiet = command._option_string_actions.get("--quiet")
+        if quiet is None:
+            command.add_argument(
+                "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress bars"
+            )
+        else:
+            quiet.default = argparse.SUPPRESS
 
 
 # -- depth ---------------------------------------------------------------------------------------
@@ -29,6 +79,12 @@ def add_camera_options(p, several=True):
     g.add_argument("--view", choices=("auto",), help="add a generated 3/4 view framing the whole scene")
     if several:
         g.add_argument("--orbit", type=int, default=0, metavar="N", help="add N views around the scene")
+        g.add_argument(
+            "--orbit-from",
+            choices=("auto", "inside", "outside"),
+            default="auto",
+            help="orbit views from inside the room (auto: when the scene has walls) or outside, around it",
+        )
     g.add_argument("--size", metavar="WxH", help="image size for every view (default: the camera's, or 512x512)")
 
 
@@ -54,6 +110,7 @@ def selected_cameras(args, scene):
         getattr(args, "orbit", 0),
         args.size,
         source=getattr(args, "scene", None),
+        orbit_from=getattr(args, "orbit_from", "auto"),
     )
 
 
@@ -68,12 +125,13 @@ def add_depth_encoding_option(parser):
 
 
 class WarningLines:
-    """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once."""
+    """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once
+    (:class:`DemoModelWarning`: every time, one per image)."""
 
     def __enter__(self):
         import warnings
 
-        from ..errors import Sq2imgWarning
+        from ..errors import DemoModelWarning, Sq2imgWarning
 
         self._context = warnings.catch_warnings()
         self._context.__enter__()
@@ -83,7 +141,8 @@ class WarningLines:
         def show(message, category, *rest, **kwargs):
             if not issubclass(category, Sq2imgWarning):
                 previous(message, category, *rest, **kwargs)
-            elif str(message) not in shown:  # e.g. the same unknown labels in every view: said once
+            elif str(message) not in shown or issubclass(category, DemoModelWarning):  # e.g. the same unknown labels
+                # in every view: said once; but every image of the demo model says that it is noise
                 shown.add(str(message))
                 from tqdm import tqdm
 
