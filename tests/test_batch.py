@@ -336,6 +336,8 @@ def test_batch_carry_draws_each_view_over_the_earlier_ones_and_resumes(
     from sq2img.views import load_job_scene
 
     jobs_file, out = sweep(tmp_path, tiny_pipeline_dir, seeds=[0], carry=True), tmp_path / "out"
+    assert main(["batch", str(jobs_file), "-o", str(out), "--dry-run"]) == 0
+    assert "3 jobs, 3 images, 2 of them carrying from earlier views (carry)" in capsys.readouterr().out
     assert main(["batch", str(jobs_file), "-o", str(out), *RUN]) == 0
     assert "3 done, 0 skipped, 0 failed" in capsys.readouterr().out
     front, first, second = [job for _, job in read_jobs(jobs_file)]

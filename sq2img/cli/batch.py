@@ -54,9 +54,12 @@ def _cmd_batch(args):
             print(f"sq2img: error: {terminal_safe(problem)}", file=sys.stderr)
         return 2
     if args.dry_run:
-        echo(f"{args.jobs}: {len(jobs)} jobs, {sum(job.num_images for _, job in jobs)} images")
+        carried = sum(1 for _, job in jobs if job.carry_from)
+        carrying = f", {carried} of them carrying from earlier views (carry)" if carried else ""
+        echo(f"{args.jobs}: {len(jobs)} jobs, {sum(job.num_images for _, job in jobs)} images{carrying}")
         for _, job in jobs[:5]:
-            echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}")
+            carry = f", carries from {len(job.carry_from)}" if job.carry_from else ""
+            echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}{carry}")
         if args.write_jobs:
             from ..io import atomic_write_text
 
