@@ -9,12 +9,14 @@ yields one :class:`Step` per ``render`` command (and writes ``save`` files in or
 
 import dataclasses
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 
-from ..errors import Sq2imgError
+from .. import contact
+from ..errors import Sq2imgError, Sq2imgWarning
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
 from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
@@ -153,6 +155,7 @@ class _Checker:
         lock=False,
         folder=".",
         carry=False,
+        physics=None,
     ):
         self.scene, self.source, self.folder = scene, source, Path(folder)
         self.failed_ids, self.imported = set(), {}
@@ -164,6 +167,9 @@ class _Checker:
         self.can_save = can_save
         self.deleted, self.render_lines, self.saved = {}, {}, {}
         self.pending, self.items = [], []
+        self.physics, self.contact = physics, physics or contact.ContactOptions()
+        self.physics_problems, self.changed = [], {}
+        self.checked, self.known_problems = scene, None
 
     def error(self, line, column, message):
         return EditError(self.source, line, column, message)
@@ -208,6 +214,31 @@ class _Checker:
             message = f"this edit makes {count} primitives, more than the {MAX_PRIMITIVES} sq2img renders"
             raise self.error(command.line, command.column, message)
 
+    def note_changes(self, command, before):
+        """Remember ``command`` as the last edit of the objects it changed (to locate physics problems)."""
+        unchanged = {id(obj) for obj in before.objects}
+        self.changed.update((obj.id, command) for obj in self.scene.objects if id(obj) not in unchanged)
+
+    def check_physics(self, command):
+        """At a ``render`` or ``save``: note the interpenetrations and floating objects new since the last one.
+
+        Each is located at the last edit of one of its objects since then (else at ``command``); the
+        input scene's own problems are not the script's. Only with ``physics`` options.
+        """
+        shapes = lambda scene: [(obj.id, obj.primitives) for obj in scene.objects]  # noqa: E731
+        if self.physics is None or shapes(self.checked) == shapes(self.scene):
+            return
+        if self.known_problems is None:
+            self.known_problems = {key for key, _ in contact.check_physics(self.checked, self.physics).problems}
+        problems = contact.check_physics(self.scene, self.physics).problems
+        step = f"render {command.name!r}" if isinstance(command, language.Render) else f"save {command.path!r}"
+        for key, line in problems:
+            if key not in self.known_problems:
+                edits = [self.changed[i] for i in key[1:] if i in self.changed]
+                where = max(edits, key=lambda edit: (edit.line, edit.column)) if edits else command
+                self.physics_problems.append(self.error(where.line, where.column, f"{line} (at {step})"))
+        self.checked, self.known_problems, self.changed = self.scene, {key for key, _ in problems}, {}
+
     def axis(self, name):
         return self.scene.up_vector if name == "up" else AXES[name]
 
@@ -221,6 +252,9 @@ class _Checker:
                 handler(command)
             if self.scene is not before:
                 self.check_objects(command, before)
+                self.note_changes(command, before)
+            if isinstance(command, (language.Render, language.Save)):
+                self.check_physics(command)
         except (EditError, _Skipped):
             self.scene = before
             new_id = getattr(command, "new_id", None) or getattr(command, "object_id", None)
@@ -291,8 +325,27 @@ class _Checker:
         self.pending = []
 
     def do_Move(self, command):
-        self.select(command.selection)
-        self.scene = self.scene.move(command.selection.text, by=command.by, to=command.to)
+        ids = self.select(command.selection)
+        if command.until_contact:
+            self.scene = contact.move_until_contact(self.scene, ids, command.by, self.contact)
+        else:
+            self.scene = self.scene.move(command.selection.text, by=command.by, to=command.to)
+
+    def do_Drop(self, command):
+        ids = self.select(command.selection)
+        try:
+            self.scene = contact.drop(self.scene, ids, self.contact)
+        except contact.NothingBelowError as exc:
+            raise self.error(command.line, command.argument_column, str(exc)) from None
+
+    def do_Place(self, command):
+        ids, targets = self.select(command.selection), self.select(command.target)
+        shared = [i for i in ids if i in targets]
+        if shared:
+            part = command.target.parts[0]
+            message = f"{shared[0]!r} cannot be placed on itself; name another object to place it on"
+            raise self.error(part.line, part.column, message)
+        self.scene = contact.place_on(self.scene, ids, targets, command.at, self.contact)
 
     def do_Rotate(self, command):
         self.select(command.selection)
@@ -442,6 +495,7 @@ def check_script(
     lock=False,
     folder=None,
     carry=False,
+    physics=None,
 ):
     """Replay a script on ``scene`` without rendering; return what running it will do.
 
@@ -469,6 +523,12 @@ def check_script(
     folder : path, optional
         Folder that ``add FILE.sq.json#OBJECT`` files are relative to and must stay inside;
         default the script file's folder, or the current one for text.
+    physics : sq2img.contact.ContactOptions, optional
+        Check the scene at every ``render`` and ``save`` for interpenetrations and floating objects
+        (:func:`sq2img.contact.check_physics`) new since the previous one (the input scene's own are
+        not the script's): each is one :class:`~sq2img.errors.Sq2imgWarning` located at the last
+        edit of its objects, or an error when ``physics.strict``. The precision of ``drop``,
+        ``place`` and ``until contact`` is these options' too. None (the default) checks nothing.
 
     Returns
     -------
@@ -484,7 +544,7 @@ def check_script(
         replay goes on; lines naming an object whose ``add`` failed are not reported again.
     """
     settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
-    return _replay(scene, script, source, cameras, styles, *settings, carry=carry).items
+    return _replay(scene, script, source, cameras, styles, *settings, carry=carry, physics=physics).items
 
 
 def apply_script(scene, script, *, source="<script>", cameras=None, styles=None, can_save=False, folder=None):
@@ -507,7 +567,21 @@ def apply_script(scene, script, *, source="<script>", cameras=None, styles=None,
 
 
 def _replay(
-    scene, script, source, cameras, styles, camera, prompt, negative, seed, style, can_save, lock, folder, carry=False
+    scene,
+    script,
+    source,
+    cameras,
+    styles,
+    camera,
+    prompt,
+    negative,
+    seed,
+    style,
+    can_save,
+    lock,
+    folder,
+    carry=False,
+    physics=None,
 ):
     """The :class:`_Checker` after every command of ``script`` (see :func:`check_script`)."""
     if folder is None:
@@ -517,7 +591,7 @@ def _replay(
     prompt = prompt if prompt is not None else scene.prompt
     negative = negative if negative is not None else scene.negative_prompt
     settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
-    checker = _Checker(scene, source, cameras, styles, *settings, carry=carry)
+    checker = _Checker(scene, source, cameras, styles, *settings, carry=carry, physics=physics)
     if style is not None and (styles is None or style not in styles):
         from ..styles import get_style
 
@@ -532,7 +606,10 @@ def _replay(
             errors.append(exc)
         except _Skipped:
             pass
-    language.raise_errors(errors)
+    strict = physics is not None and physics.strict
+    language.raise_errors(errors + checker.physics_problems if strict else errors)
+    for problem in sorted(checker.physics_problems, key=lambda problem: (problem.line, problem.column)):
+        warnings.warn(Sq2imgWarning(str(problem)), stacklevel=3)
     return checker
 
 

@@ -273,11 +273,14 @@ def _carried_layers(previous, view, step, region, image_paths, strength):
     return layers, carry_record(sources, hashes, layers, names, strength)
 
 
-def _generate_step(generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=()):
+def _generate_step(
+    generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=(), progress=None
+):
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked, carried or
     reused), its lock record, region and carried layers (empty unless carried).
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
+    ``progress`` (tqdm-like) advances once per denoising step, as for :func:`sq2img.views.draw`.
     """
     from ..views import draw, view_request
     from . import lock
@@ -287,7 +290,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin, carr
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
-        return draw(view, generator, style=_preset(step, styles)), record, None, []
+        return draw(view, generator, progress, style=_preset(step, styles)), record, None, []
     objects = lock.edited_objects(previous.step.scene, step.scene)
     from ..metadata import image_sha256
 
@@ -321,6 +324,7 @@ def _generate_step(generator, step, view, camera, previous, styles, margin, carr
         regions=view.regions,
         layers=layers or None,
         carry_strength=carry_strength,
+        progress=progress,
     )
     return images, record, region, layers
 
