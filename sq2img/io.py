@@ -22,8 +22,10 @@ import errno
 import fcntl
 import os
 import secrets
+import stat
 from pathlib import Path
 
+from . import limits
 from .errors import Sq2imgError
 from .text import terminal_safe
 
@@ -31,8 +33,8 @@ TEMP_MARK = ".sq2img-tmp-"
 LOCK_NAME = ".sq2img.lock"
 MAX_NAME_BYTES = 255 - len(TEMP_MARK) - 16 - 8  # room for the temporary name's dot, mark, token and suffix
 
-_held_locks = {}  # resolved folder -> [fd, depth]: re-entrant within a process
-_cleaned = set()  # folders already rid of stale temporaries in this run: a scan per write is O(files)
+_held_locks: dict[Path, list[int]] = {}  # resolved folder -> [fd, depth]: re-entrant within a process
+_cleaned: set[str] = set()  # folders already rid of stale temporaries in this run: a scan per write is O(files)
 
 
 def _reason(exc):
@@ -77,12 +79,13 @@ def check_writable(path):
         raise Sq2imgError(f"{path}: cannot write ({_reason(exc)}); choose another -o") from None
 
 
-def check_not_an_input(out, inputs):
-    """Refuse an output file that is one of the ``inputs`` (``{what: path or None}``, e.g. ``{"--labels": ...}``)."""
+def check_not_an_input(out, inputs, option="-o"):
+    """Refuse an output file that is one of the ``inputs`` (``{what: path or None}``, e.g. ``{"--labels": ...}``);
+    the error asks for another ``option``."""
     target = Path(out).resolve()
     for what, given in inputs.items():
         if given is not None and Path(given).resolve() == target:
-            raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another -o")
+            raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another {option}")
 
 
 def refuse_existing(paths, folder_parameter="out"):
@@ -251,6 +254,25 @@ def _acquire(folder, attempts=5):
     raise Sq2imgError(f"{folder}: the output folder's lock keeps changing; wait or choose another -o")
 
 
+def check_plain_name(name, what="file"):
+    """Refuse a ``name`` read from a file that is not a plain file name; returns it as shown in errors.
+
+    A plain name is a non-empty string of at most 255 bytes without separators, ``..``, NUL or other
+    control characters (a newline in a file name breaks every line-based listing of the folder).
+    """
+    shown = terminal_safe(repr(name)[:80])
+    if (
+        not isinstance(name, str)
+        or not name
+        or name in (".", "..")
+        or any(c in name for c in "/\\")
+        or any(ord(c) < 0x20 or ord(c) == 0x7F for c in name)
+        or len(name.encode("utf-8", "surrogatepass")) > 255
+    ):
+        raise Sq2imgError(f"{what} {shown} is not a plain file name; refusing to use it")
+    return shown
+
+
 def contained(folder, name, what="file"):
     """``folder / name`` for a ``name`` read from a file, which must be a plain file name inside ``folder``.
 
@@ -260,15 +282,7 @@ def contained(folder, name, what="file"):
         For anything but a non-empty string without separators, ``..`` or NUL, or a name that
         resolves (through symbolic links) outside ``folder``.
     """
-    shown = terminal_safe(repr(name)[:80])
-    if (
-        not isinstance(name, str)
-        or not name
-        or name in (".", "..")
-        or any(c in name for c in "/\\\0")
-        or len(os.fsencode(name)) > 255
-    ):
-        raise Sq2imgError(f"{what} {shown} is not a plain file name; refusing to use it")
+    shown = check_plain_name(name, what)
     folder = Path(folder)
     path = folder / name
     try:
@@ -280,12 +294,107 @@ def contained(folder, name, what="file"):
     return path
 
 
-def read_text(path, what):
-    """The UTF-8 text of ``path``; a one-line :class:`Sq2imgError` calling it ``what`` when missing or unreadable."""
+def inside(folder, relative, what="output file"):
+    """``folder / relative`` for a relative path (folders allowed) that must stay inside ``folder``.
+
+    Raises
+    ------
+    Sq2imgError
+        When a control character is in it or it resolves, through ``..`` or symbolic links already
+        in ``folder`` (``OUT/lnk -> /elsewhere``), outside ``folder``.
+    """
+    folder, relative = Path(folder), Path(relative)
+    shown = terminal_safe(repr(str(relative))[:80])
+    if any(ord(c) < 0x20 or ord(c) == 0x7F for c in str(relative)):
+        raise Sq2imgError(f"{what} {shown} has a control character (a newline, NUL); choose a plain name")
+    path = folder / relative
+    try:
+        ok = not relative.is_absolute() and path.resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError, ValueError):
+        ok = False
+    if not ok:
+        raise Sq2imgError(
+            f"{what} {shown} resolves outside {terminal_safe(folder)} (a symbolic link in it?); refusing to write it"
+        )
+    return path
+
+
+def check_input_file(path, what, limit):
+    """``path`` as a :class:`Path` if it is a regular file of at most ``limit`` bytes (symbolic links followed).
+
+    Devices (``/dev/zero``), FIFOs (a read would hang), sockets and folders are refused before
+    anything opens them; so is a file larger than ``limit`` (:mod:`sq2img.limits`), which would be
+    read into memory whole.
+
+    Raises
+    ------
+    Sq2imgError
+        One line naming ``path``, ``what`` it should be and the fix.
+    """
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8")
+        info = os.stat(path)
     except FileNotFoundError:
-        raise Sq2imgError(f"{path}: no such {what}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise Sq2imgError(f"{path}: cannot read {what} ({exc})") from None
+        raise Sq2imgError(f"{terminal_safe(path)}: no such {what}") from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
+        raise Sq2imgError(f"{terminal_safe(path)}: cannot read {what} ({_input_reason(exc)})") from None
+    _check_input_stat(path, info, what, limit)
+    return path
+
+
+def _input_reason(exc):
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)[:80]
+
+
+def _check_input_stat(path, info, what, limit):
+    if not stat.S_ISREG(info.st_mode):
+        kind = "a folder" if stat.S_ISDIR(info.st_mode) else "a device, FIFO or socket"
+        raise Sq2imgError(f"{terminal_safe(path)}: is {kind}, not a regular file; give the {what} as a file")
+    if info.st_size > limit:
+        _too_large(path, what, f"{info.st_size} bytes", limit)
+
+
+def _too_large(path, what, size, limit):
+    raise Sq2imgError(
+        f"{terminal_safe(path)}: the {what} is {size}, more than the {limit} bytes sq2img reads; give a smaller file"
+    )
+
+
+def read_input(path, what, limit):
+    """The bytes of the regular file ``path``, at most ``limit`` of them (see :func:`check_input_file`).
+
+    Opened without blocking (a FIFO swapped in after a check cannot hang the read) and checked on
+    the open file; a file that grows past ``limit`` while read is refused too.
+    """
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise Sq2imgError(f"{terminal_safe(path)}: no such {what}") from None
+    except (OSError, ValueError) as exc:
+        raise Sq2imgError(f"{terminal_safe(path)}: cannot read {what} ({_input_reason(exc)})") from None
+    try:
+        _check_input_stat(path, os.fstat(fd), what, limit)
+    except Sq2imgError:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as handle:
+        try:
+            data = handle.read(limit + 1)
+        except OSError as exc:
+            raise Sq2imgError(f"{terminal_safe(path)}: cannot read {what} ({_input_reason(exc)})") from None
+    if len(data) > limit:  # it grew while read
+        _too_large(path, what, f"over {limit} bytes", limit)
+    return data
+
+
+def read_text(path, what, limit=None, encoding="utf-8"):
+    """The text of ``path`` (a regular file of at most ``limit`` bytes, default
+    :data:`sq2img.limits.MAX_TEXT_FILE_BYTES`); one-line :class:`Sq2imgError` calling it ``what``."""
+    data = read_input(path, what, limits.MAX_TEXT_FILE_BYTES if limit is None else limit)
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        raise Sq2imgError(
+            f"{terminal_safe(path)}: not UTF-8 text (byte {exc.start} cannot be decoded); save the {what} as UTF-8"
+        ) from None

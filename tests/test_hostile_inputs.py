@@ -686,3 +686,417 @@ def test_usage_errors_are_one_bounded_escaped_line(argv, expected, capsys):
         main(argv)
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.count("\n") == 1 and expected in err and len(err) < 400
+
+
+# -- issue 29: batch, Ray, reproduce, edit and readers, as an attacker and a careless user ----------
+def full_job(tiny_pipeline_dir, **changes):
+    """A full job line (as ``--write-jobs`` writes it) of the tiny pipeline, with ``changes``."""
+    from sq2img.views import plan
+
+    (job,) = plan(
+        SCENE,
+        cameras=["front"],
+        prompts=["a room"],
+        seeds=[5],
+        size="64x64",
+        steps=2,
+        model=str(tiny_pipeline_dir / "model"),
+        controlnets={"depth": str(tiny_pipeline_dir / "controlnet")},
+    )
+    return {**job.to_dict(), **changes}
+
+
+def write_jobs(path, *jobs, text=None):
+    Path(path).write_text(text if text is not None else "".join(json.dumps(job) + "\n" for job in jobs))
+    return Path(path)
+
+
+@pytest.mark.parametrize("stem", ["/ABSOLUTE/victim", "../../escaped", "sub/x", "a\nb", "..", ""])
+def test_29_1_a_full_jobs_stem_is_a_plain_name_inside_out(tmp_path, capsys, tiny_pipeline_dir, stem):
+    victim = tmp_path / "victim_seed5.png"
+    victim.write_bytes(b"keep me")
+    stem = stem.replace("/ABSOLUTE", str(tmp_path))
+    jobs = write_jobs(tmp_path / "jobs.jsonl", full_job(tiny_pipeline_dir, stem=stem))
+    before = files_under(tmp_path)
+    for extra in (["--dry-run"], ["--gl", "raycast", "--quiet"]):
+        line = one_line_error(["batch", jobs, "-o", tmp_path / "out" / "deep", *extra], capsys)
+        assert f"{jobs}:1: `stem`" in line and "must be a plain file name" in line, line
+        assert "\n" not in line
+    assert files_under(tmp_path) == before and not (tmp_path / "out").exists()
+
+
+def test_29_1_images_are_only_saved_inside_their_folder(tmp_path, tiny_pipeline_dir):
+    from sq2img.views import Job, save_images
+
+    job = Job(**full_job(tiny_pipeline_dir))
+    (tmp_path / "out").mkdir()
+    with pytest.raises(Sq2imgError, match="not a plain file name"):
+        save_images([Image.new("RGB", (8, 8))], job, tmp_path / "out", names=["../escaped.png"])
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["out"]
+
+
+def test_29_2_the_local_ray_cluster_batch_starts_listens_on_loopback_only(tmp_path):
+    """Every listening socket of the cluster the ray engine starts (GCS, raylet, agents, the workers) is on
+    127.0.0.1: unauthenticated Ray runs code for whoever reaches it."""
+    ray = pytest.importorskip("ray")
+    psutil = pytest.importorskip("psutil")
+    import ipaddress
+
+    from sq2img.engines import EngineSettings, get_engine
+
+    if ray.is_initialized():
+        ray.shutdown()  # a cluster another test left: the engine must start its own
+    engine = get_engine("ray", tmp_path / "out", EngineSettings(gl="raycast", threads=1, workers=1))
+    try:
+        ray.get([actor.__ray_ready__.remote() for actor in engine._actors], timeout=300)  # the worker is up
+        me = psutil.Process()
+        tree = {me.pid} | {child.pid for child in me.children(recursive=True)}
+        listening = [
+            (conn.laddr.ip, conn.laddr.port, psutil.Process(conn.pid).name())
+            for conn in psutil.net_connections(kind="inet")
+            if conn.status == psutil.CONN_LISTEN and conn.pid in tree
+        ]
+        names = {name for *_, name in listening}
+        assert {"gcs_server", "raylet"} <= names and any("Worker" in name for name in names), listening
+        for ip, port, name in listening:
+            address = ipaddress.ip_address(ip)
+            address = getattr(address, "ipv4_mapped", None) or address  # ::ffff:127.0.0.1 is loopback too
+            assert address.is_loopback, f"{name} listens on {ip}:{port}"
+    finally:
+        engine.close()
+    assert not ray.is_initialized()
+
+
+def test_29_3_reproduce_never_opens_a_recorded_init_image_path(gallery, tmp_path, capsys, tiny_pipeline_args):
+    """Whatever ``init_image.path`` names (an image, a text file, nothing, a FIFO that would hang a reader), the
+    error is the same line: only the recorded name beside the image is looked at."""
+    shutil.copy(gallery, tmp_path / "secret.png")
+    (tmp_path / "notes.txt").write_text("not an image")
+    os.mkfifo(tmp_path / "fifo")
+    lines = set()
+    for target in ("secret.png", "notes.txt", "missing.png", "fifo"):
+        init = {"file": "photo.png", "path": str(tmp_path / target), "image_sha256": "0" * 64, "sha256": "0" * 64}
+        crafted = craft(gallery, gallery.parent / "crafted.png", lambda r, init=init: _with_init(r, init))
+        line = one_line_error(["reproduce", crafted, "-o", tmp_path / "again", *tiny_pipeline_args], capsys)
+        lines.add(line.replace(str(crafted), "IMAGE"))
+    assert len(lines) == 1 and "init image photo.png (img2img), which is not beside it" in lines.pop()
+    assert not (tmp_path / "again").exists()
+
+
+def _with_init(record, init):
+    record["init_image"] = init
+    record["options"]["strength"] = 0.5
+    return record
+
+
+@pytest.mark.parametrize("link", ["lnk", "steps"])
+def test_29_4_edit_never_writes_through_a_symbolic_link_in_out(tmp_path, capsys, link):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / link).symlink_to(elsewhere, target_is_directory=True)
+    (tmp_path / "e.sqe").write_text('save "lnk/x.sq.json"\nrender a\n' if link == "lnk" else "render a\n")
+    argv = ["edit", SCENE, tmp_path / "e.sqe", "-o", out, "--depth-only", "--gl", "raycast"]
+    line = one_line_error(argv, capsys)
+    assert "resolves outside" in line and "refusing to write it" in line
+    assert not list(elsewhere.iterdir()) and sorted(p.name for p in out.iterdir()) == [link]
+
+
+@pytest.mark.parametrize("name", ["a\\nb.sq.json", "a\0b.sq.json", "sub\\t/x.sq.json"])
+def test_29_4_and_13_a_saved_name_with_a_control_character_is_refused(tmp_path, capsys, name):
+    (tmp_path / "e.sqe").write_text(f'save "{name}"\nrender a\n')
+    argv = ["edit", SCENE, tmp_path / "e.sqe", "-o", tmp_path / "out", "--depth-only", "--gl", "raycast"]
+    line = one_line_error(argv, capsys)
+    assert "has a control character" in line and "e.sqe:1:" in line and "\0" not in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_29_4_run_script_saves_only_inside_its_folder(tmp_path):
+    from sq2img.edit import run_script
+    from sq2img.scene import load_scene
+
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "lnk").symlink_to(tmp_path, target_is_directory=True)
+    with pytest.raises(Sq2imgError, match="resolves outside"):
+        list(run_script(load_scene(SCENE), 'save "lnk/x.sq.json"\nrender a\n', outdir=tmp_path / "out"))
+    assert not (tmp_path / "x.sq.json").exists()
+
+
+def short_job(tiny_pipeline_dir, **values):
+    """A short job line of the tiny pipeline at 64x64, 2 steps."""
+    model, controlnet = str(tiny_pipeline_dir / "model"), str(tiny_pipeline_dir / "controlnet")
+    base = {"scene": str(SCENE), "camera": "front", "prompt": "a room", "size": "64x64", "steps": 2}
+    return {**base, "model": model, "controlnets": {"depth": controlnet}, **values}
+
+
+BATCH = ["--gl", "raycast", "--quiet", "--threads", "1"]
+
+
+def test_29_5_metadata_describes_every_image_after_runs_of_different_job_files(tmp_path, tiny_pipeline_dir):
+    out = tmp_path / "out"
+    first = write_jobs(tmp_path / "a.jsonl", short_job(tiny_pipeline_dir, seed=1), short_job(tiny_pipeline_dir, seed=2))
+    second = write_jobs(tmp_path / "b.jsonl", short_job(tiny_pipeline_dir, seed=3))
+    for jobs in (first, second, first):
+        assert main([str(a) for a in ["batch", jobs, "-o", out, *BATCH]]) == 0
+    rows = [json.loads(line) for line in (out / "metadata.jsonl").read_text().splitlines()]
+    images = sorted(f"images/{p.name}" for p in (out / "images").iterdir())
+    assert len(images) == 3 and [row["file_name"] for row in rows] == images
+    assert {row["seed"] for row in rows} == {1, 2, 3}
+    removed = next(row["file_name"] for row in rows if row["seed"] == 1)
+    (out / removed).unlink()  # an image of the first file removed by hand: its row goes at the next run
+    assert main([str(a) for a in ["batch", second, "-o", out, *BATCH]]) == 0
+    rows = [json.loads(line)["file_name"] for line in (out / "metadata.jsonl").read_text().splitlines()]
+    assert rows == [name for name in images if name != removed]
+
+
+def test_29_6_two_jobs_writing_one_image_are_refused_naming_both_lines(tmp_path, capsys, tiny_pipeline_dir):
+    one = full_job(tiny_pipeline_dir, stem="same")
+    other = {**one, "prompt": "another room", "seed": 4, "num_images": 2}  # images same_seed4 and same_seed5
+    jobs = write_jobs(tmp_path / "jobs.jsonl", one, one, other)  # a repeated job is one job, not a clash
+    line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert line.endswith(
+        f"{jobs}:1: writes images/same_seed5.png as line 3 does, with other values; give one of them another `stem`"
+    ), line
+    apart = write_jobs(tmp_path / "apart.jsonl", one, {**other, "seed": 6})
+    assert main(["batch", str(apart), "-o", str(tmp_path / "out"), "--dry-run"]) == 0
+
+
+def test_29_7_inputs_are_never_outputs(tmp_path, capsys, tiny_pipeline_dir):
+    jobs = write_jobs(tmp_path / "jobs.jsonl", short_job(tiny_pipeline_dir, seed=1))
+    scene = shutil.copy(SCENE, tmp_path / "room.sq.json")
+    own_scene = write_jobs(tmp_path / "own.jsonl", short_job(tiny_pipeline_dir, scene="room.sq.json"))
+    out = tmp_path / "out"
+    for job_file, target, message in [
+        (jobs, jobs, "is the job file and would be overwritten; choose another --write-jobs file"),
+        (own_scene, scene, "is the scene file and would be overwritten"),
+        (jobs, out / "metadata.jsonl", "is one of the files a batch into"),
+    ]:
+        before = files_under(tmp_path)
+        line = one_line_error(["batch", job_file, "-o", out, "--dry-run", "--write-jobs", target], capsys)
+        assert message in line and files_under(tmp_path) == before
+    out.mkdir()
+    for name in ("metadata.jsonl", "failed.jsonl"):
+        inside = shutil.copy(jobs, out / name)
+        before = files_under(tmp_path)
+        line = one_line_error(["batch", inside, "-o", out, *BATCH], capsys)
+        assert "the job file is one of the files a batch into" in line and "move it out" in line
+        assert files_under(tmp_path) == before
+        Path(inside).unlink()
+
+
+def test_29_8_units_replace_the_controlnet_saved_in_a_pipeline_folder(tmp_path, tiny_pipeline_dir, capsys):
+    from diffusers import ControlNetModel, StableDiffusionControlNetPipeline
+
+    from sq2img.generation.models import library_reason
+
+    saved = tmp_path / "controlnet_pipeline"
+    controlnet = ControlNetModel.from_pretrained(tiny_pipeline_dir / "controlnet")
+    pipeline = StableDiffusionControlNetPipeline.from_pretrained(tiny_pipeline_dir / "model", controlnet=controlnet)
+    pipeline.save_pretrained(saved, safe_serialization=True)
+    units = ["--condition", f"depth={tiny_pipeline_dir / 'controlnet'}:1.0"]
+    units += ["--condition", f"seg={tiny_pipeline_dir / 'controlnet_seg'}:0.5"]
+    images = []
+    for model in (saved, tiny_pipeline_dir / "model"):
+        out = tmp_path / model.name
+        argv = ["render", SCENE, "--camera", "front", "-o", out, *TINY, "--model", model, *units]
+        assert main([str(a) for a in argv]) == 0, capsys.readouterr().err
+        with Image.open(out / "living_room_front_seed1234.png") as image:
+            images.append(np.asarray(image.convert("RGB")))
+    assert np.array_equal(*images)  # the two units, not the folder's own ControlNet
+    listing = "[ControlNetModel(\n  (conv_in): Conv2d(4, 8)\n)] is of type: <class 'list'>, but should be <class 'X'>"
+    assert library_reason(ValueError(listing)) == "a component is of type: <class 'list'>, but should be <class 'X'>"
+
+
+def _many_instances(tmp, count=600, each=40):
+    """A cloud of ``count`` separate instances of ``each`` points (a labelled scan too many to decompose)."""
+    rng = np.random.default_rng(0)
+    centres = np.repeat(np.arange(count)[:, None] * [3.0, 0, 0], each, axis=0)
+    points = centres + rng.normal(size=(count * each, 3)) * 0.3
+    labels = np.repeat(np.arange(count), each)
+    np.savez(tmp / "many.npz", points=points, labels=labels)
+    np.save(tmp / "points.npy", points)
+    np.save(tmp / "labels.npy", labels)
+    return tmp / "many.npz"
+
+
+def test_29_9_the_number_of_objects_is_bounded_before_any_fit(tmp_path, capsys):
+    from sq2img.app.workspace import decompose_file
+    from sq2img.limits import MAX_OBJECTS
+
+    own = _many_instances(tmp_path)
+    for extra in ([own], [tmp_path / "points.npy", "--labels", tmp_path / "labels.npy"]):
+        argv = ["decompose", *extra, "-o", tmp_path / "o.sq.json", "--device", "cpu"]
+        line = one_line_error(argv, capsys)
+        assert f"600 objects to decompose, more than the {MAX_OBJECTS} sq2img fits in one run" in line
+    with pytest.raises(Sq2imgError, match="600 objects to decompose"):
+        decompose_file(own)  # the app's upload
+    assert not (tmp_path / "o.sq.json").exists()
+
+
+def test_29_10_a_dry_run_counts_the_grid_before_building_it_and_bounds_prompts(tmp_path, capsys):
+    from sq2img.limits import MAX_PROMPT_CHARS
+
+    seeds = list(range(6000))
+    sweep = tmp_path / "huge.toml"
+    sweep.write_text(f'scenes = ["{SCENE}"]\nprompts = {json.dumps([f"p{i}" for i in range(6000)])}\nseeds = {seeds}\n')
+    line = one_line_error(["batch", sweep, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert "the grid makes 36000000 jobs, more than the 1000000 a job file may make" in line
+    orbit = write_jobs(tmp_path / "orbit.jsonl", {"scene": str(SCENE), "camera": "orbit 300", "seeds": seeds})
+    assert "the grid makes 1800000 jobs" in one_line_error(["batch", orbit, "-o", tmp_path / "o", "--dry-run"], capsys)
+    long = "a room " * (MAX_PROMPT_CHARS // 7 + 1)
+    for key in ("prompt", "negative_prompt"):
+        jobs = write_jobs(tmp_path / "long.jsonl", {"scene": str(SCENE), key: long})
+        line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+        assert f"`{key}` has {len(long)} characters, more than the {MAX_PROMPT_CHARS} sq2img reads" in line, line
+    assert not (tmp_path / "out").exists()
+
+
+def _special_file_cases():
+    scene = ["--gl", "raycast"]
+    return {
+        "validate": lambda f, tmp: ["validate", f],
+        "info": lambda f, tmp: ["info", f],
+        "edit script": lambda f, tmp: ["edit", SCENE, f, "-o", tmp / "out", "--depth-only", *scene],
+        "seg map": lambda f, tmp: ["depth", SCENE, "--seg-map", f, "-o", tmp / "out", *scene],
+        "decompose": lambda f, tmp: ["decompose", f, "-o", tmp / "out" / "o.sq.json"],
+        "labels": lambda f, tmp: [
+            "decompose",
+            SCENE.parent / "point_clouds/armchair.ply",
+            "--labels",
+            f,
+            "-o",
+            tmp / "o",
+        ],
+        "job file": lambda f, tmp: ["batch", f, "-o", tmp / "out", "--dry-run"],
+        "reproduce": lambda f, tmp: ["reproduce", f, "-o", tmp / "out"],
+        "init image": lambda f, tmp: ["render", SCENE, "--init-image", f, "-o", tmp / "out", *scene],
+    }
+
+
+@pytest.mark.parametrize("kind", ["/dev/zero", "fifo", "folder"])
+@pytest.mark.parametrize("reader", list(_special_file_cases()))
+def test_29_11_readers_refuse_anything_but_a_regular_file(tmp_path, capsys, reader, kind):
+    special = {"fifo": tmp_path / "in.jsonl", "folder": tmp_path / "dir.jsonl"}.get(kind, Path(kind))
+    if kind == "fifo":
+        os.mkfifo(special)  # a reader that opens it would hang the test
+    elif kind == "folder":
+        special.mkdir()
+    argv = _special_file_cases()[reader](special, tmp_path)
+    status = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert status == 2 and "not a regular file" in err and "Traceback" not in err, err
+    assert not files_under(tmp_path / "out") and not (tmp_path / "o").exists()
+
+
+def test_29_11_every_file_read_is_capped(tmp_path, capsys, monkeypatch):
+    from sq2img import limits
+    from sq2img.io import read_input
+    from sq2img.segmentation import load_seg_map
+
+    monkeypatch.setattr(limits, "MAX_TEXT_FILE_BYTES", 1000)
+    line = one_line_error(["info", SCENE], capsys)
+    assert f"the scene file is {SCENE.stat().st_size} bytes, more than the 1000 bytes sq2img reads" in line
+    seg = tmp_path / "seg.json"
+    seg.write_text(json.dumps({"a" * 2000: "wall"}))
+    with pytest.raises(Sq2imgError, match="the seg map file is 2012 bytes, more than the 1000 bytes"):
+        load_seg_map(seg)
+    with pytest.raises(Sq2imgError, match="the job file is 11 bytes, more than the 10 bytes"):
+        read_input(write_jobs(tmp_path / "j.jsonl", text="0123456789\n"), "job file", 10)
+    assert limits.MAX_JOB_FILE_BYTES and limits.MAX_IMAGE_FILE_BYTES and limits.MAX_POINTS_FILE_BYTES
+
+
+def test_29_12_caption_wrapping_is_linear_in_a_long_word():
+    """A 20000-character word costs a few thousand measurements (it used to be cubic: 2000 characters, > 120 s)."""
+    from PIL import ImageFont
+
+    from sq2img.edit.sheet import _caption_lines
+
+    font = ImageFont.load_default()
+    calls = []
+    measure = font.getlength
+    counting = type("Counting", (), {"getlength": lambda self, text: calls.append(len(text)) or measure(text)})()
+    word = "(a" * 10000
+    lines = _caption_lines([word, "short words wrap as before"], counting, 256)
+    assert sum(calls) < 100 * len(word) and len(lines) <= 12  # characters measured: linear, not cubic
+    pieces = [line for line in lines if not line.startswith("...")]
+    assert all(measure(line) <= 256 for line in pieces) and word.startswith("".join(pieces[:3]))
+
+
+def test_29_12_prompt_nesting_is_bounded_before_any_work(tmp_path, capsys):
+    from sq2img.generation.prompts import parse_weights
+    from sq2img.limits import MAX_PROMPT_NESTING
+
+    assert parse_weights("(" * MAX_PROMPT_NESTING + "x" + ")" * MAX_PROMPT_NESTING)[0][0] == "x"
+    with pytest.raises(Sq2imgError, match=f"nests brackets more than {MAX_PROMPT_NESTING} deep"):
+        parse_weights("(a" * 100000 + ")" * 100000)
+    jobs = write_jobs(tmp_path / "jobs.jsonl", {"scene": str(SCENE), "prompt": "[(" * 40 + "room"})
+    line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert f"nests brackets more than {MAX_PROMPT_NESTING} deep" in line and f"{jobs}:1:" in line
+
+
+def _nan_fov(record):
+    return {**record, "camera_record": {**record["camera_record"], "fov_deg": float("nan")}}
+
+
+def _camera_value(key, value):
+    return lambda record: {**record, "camera_record": {**record["camera_record"], key: value}}
+
+
+BATCH_LINES = {
+    "10000-digit integer": ('{"scene": "SCENE", "seed": ' + "9" * 10000 + "}", "a 10000-digit integer"),
+    "100k-deep nesting": ("[" * 100000 + "]" * 100000, "JSON nested too deeply to be a job"),
+    "size 64": ('{"scene": "SCENE", "size": 64}', 'size must be "WxH" or [width, height], got 64'),
+    "style 5": ('{"scene": "SCENE", "style": 5}', "`style` must be a preset's name, got int 5"),
+    "orbit of 5000 digits": ('{"scene": "SCENE", "camera": "orbit ' + "9" * 5000 + '"}', "needs a whole number"),
+}
+FULL_JOBS = {
+    "NaN fov": (_nan_fov, "camera_record.fov_deg: must be a finite number"),
+    "position 1e308": (_camera_value("position", [1e308, 0, 0]), "camera_record.position[0]: must be <= 1e+06"),
+    "two-number position": (_camera_value("position", [1, 2]), "camera_record.position: must be a list of 3 numbers"),
+    "width '64'": (_camera_value("width", "64"), "camera_record.width: must be an integer, got '64'"),
+    "negative_prompt 5": (lambda r: {**r, "negative_prompt": 5}, "`negative_prompt` must be"),
+    "style [1]": (lambda r: {**r, "style": [1]}, "`style` must be a style preset's name or null, got list"),
+    "unknown style": (lambda r: {**r, "style": "no_such_style"}, "unknown style 'no_such_style'"),
+}
+
+
+@pytest.mark.parametrize("case", list(BATCH_LINES) + list(FULL_JOBS))
+def test_29_13_batch_dry_run_problems_are_one_line(tmp_path, capsys, tiny_pipeline_dir, case):
+    if case in BATCH_LINES:
+        text, expected = BATCH_LINES[case]
+        jobs = write_jobs(tmp_path / "jobs.jsonl", text=text.replace("SCENE", str(SCENE)) + "\n")
+    else:
+        change, expected = FULL_JOBS[case]
+        record = json.loads(json.dumps(full_job(tiny_pipeline_dir)))
+        jobs = tmp_path / "jobs.jsonl"
+        jobs.write_text(json.dumps(change(record), allow_nan=True) + "\n")
+    line = one_line_error(["batch", jobs, "-o", tmp_path / "out", "--dry-run"], capsys)
+    assert f"{jobs}:1: " in line and expected in line and len(line) < 400, line
+
+
+def test_29_13_toml_sweeps_and_seg_maps_too(tmp_path, capsys):
+    sweep = tmp_path / "deep.toml"
+    sweep.write_text("a = " + "[" * 100000 + "]" * 100000 + "\n")
+    assert "TOML nested too deeply" in one_line_error(["batch", sweep, "-o", tmp_path / "out", "--dry-run"], capsys)
+    for name, text, expected in [
+        ("deep.json", '{"labels": ' + "[" * 100000 + "]" * 100000 + "}", "JSON nested too deeply to be a seg map"),
+        ("big.json", '{"labels": {"a": ' + "9" * 10000 + "}}", "a 10000-digit integer; seg map numbers"),
+    ]:
+        (tmp_path / name).write_text(text)
+        argv = ["depth", SCENE, "--seg-map", tmp_path / name, "--gl", "raycast", "-o", tmp_path / "out"]
+        assert expected in one_line_error(argv, capsys)
+    assert not files_under(tmp_path / "out")
+
+
+def test_29_13_a_failing_jobs_line_escapes_control_characters(tmp_path, capsys, tiny_pipeline_dir):
+    hostile = short_job(tiny_pipeline_dir, model=str(tmp_path / "\x1b[31mno_such_model"))
+    jobs = write_jobs(tmp_path / "jobs.jsonl", hostile)
+    for quiet in ([], ["--quiet"]):
+        out = tmp_path / f"out{len(quiet)}"
+        assert main([str(a) for a in ["batch", jobs, "-o", out, "--gl", "raycast", "--threads", "1", *quiet]]) == 1
+        captured = capsys.readouterr()
+        shown = captured.out + captured.err
+        assert "\x1b" not in shown and "\\x1b[31mno_such_model" in shown and "failed:" in shown
+        (failed,) = [json.loads(line) for line in (out / "failed.jsonl").read_text().splitlines()]
+        assert failed["line"] == 1 and "\x1b" not in failed["error"]

@@ -45,8 +45,11 @@ def _cmd_batch(args):
     import json
 
     from ..batch import JobFileError, read_jobs, run_batch, unique_jobs
+    from ..dataset import check_not_an_output
     from ..engines import EngineSettings
 
+    if not args.dry_run:
+        check_not_an_output(args.jobs, args.out)
     try:
         jobs = unique_jobs(read_jobs(args.jobs))
     except JobFileError as exc:
@@ -54,12 +57,17 @@ def _cmd_batch(args):
             print(f"sq2img: error: {terminal_safe(problem)}", file=sys.stderr)
         return 2
     if args.dry_run:
-        echo(f"{args.jobs}: {len(jobs)} jobs, {sum(job.num_images for _, job in jobs)} images")
+        carried = sum(1 for _, job in jobs if job.carry_from)
+        carrying = f", {carried} of them carrying from earlier views (carry)" if carried else ""
+        echo(f"{args.jobs}: {len(jobs)} jobs, {sum(job.num_images for _, job in jobs)} images{carrying}")
         for _, job in jobs[:5]:
-            echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}")
+            carry = f", carries from {len(job.carry_from)}" if job.carry_from else ""
+            echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}{carry}")
         if args.write_jobs:
+            from ..batch import check_jobs_target
             from ..io import atomic_write_text
 
+            check_jobs_target(args.write_jobs, args.jobs, jobs, args.out)
             atomic_write_text(args.write_jobs, "".join(json.dumps(job.to_dict()) + "\n" for _, job in jobs))
             echo(f"wrote {args.write_jobs}")
         return 0

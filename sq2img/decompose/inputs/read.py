@@ -33,7 +33,8 @@ from sq2img.camera import gltf_from_scene
 from sq2img.decompose.inputs.label_names import NAME_PROPERTIES, decode_strings, instance_names, read_label_names
 from sq2img.decompose.inputs.ply import read_vertex_ply
 from sq2img.errors import Sq2imgError
-from sq2img.limits import MAX_COORDINATE, MIN_OBJECT_POINTS
+from sq2img.io import check_input_file
+from sq2img.limits import MAX_COORDINATE, MAX_POINTS_FILE_BYTES, MIN_OBJECT_POINTS, check_object_count
 
 if TYPE_CHECKING:
     import trimesh
@@ -259,11 +260,17 @@ def _point_labels(props):
     return labels, names
 
 
+def _regular_input(path: str | Path, what: str, fix: str = "check the path", missing: str = "no such file") -> Path:
+    """``path`` if it is a regular file within :data:`sq2img.limits.MAX_POINTS_FILE_BYTES` (not a device or FIFO)."""
+    path = Path(path)
+    if not path.exists():
+        _fail(path, missing, fix)
+    return check_input_file(path, what, MAX_POINTS_FILE_BYTES)
+
+
 def _read_cloud(path, count=4096, seed=0):
     """:func:`read_points` and the per-point names (N,) of a string label property (or None)."""
-    path = Path(path)
-    if not path.is_file():
-        _fail(path, "no such file", "check the path")
+    path = _regular_input(path, "point cloud or mesh")
     if path.stat().st_size == 0:
         _fail(path, "the file is empty", "give a non-empty point cloud or mesh")
     suffix = path.suffix.lower()
@@ -324,9 +331,7 @@ def read_labels(path: str | Path, expected: int) -> np.ndarray:
     -------
     (expected,) ndarray
     """
-    path = Path(path)
-    if not path.is_file():
-        _fail(path, "no such labels file", "check the --labels path")
+    path = _regular_input(path, "labels file", "check the --labels path", "no such labels file")
     if path.stat().st_size == 0:
         _fail(path, "the labels file is empty", "give one instance id per point")
     suffix = path.suffix.lower()
@@ -383,6 +388,7 @@ def _node_label(mesh):
 
 def _mesh_scene_objects(path, scene, total_points, seed):
     """One ObjectCloud per geometry node of a trimesh Scene, points shared by area."""
+    check_object_count(len(scene.graph.nodes_geometry), source=path)
     nodes = []
     for node in scene.graph.nodes_geometry:
         transform, geom_name = scene.graph[node]
@@ -423,16 +429,24 @@ def split_by_labels(
     objects = []
     taken: set[str] = set()
     names = names or {}
-    for value in np.unique(labels):
-        mask = labels == value
-        if mask.sum() < min_points:
+    labels = np.asarray(labels)
+    order = np.argsort(labels, kind="stable")  # one sort, not a mask per value: linear in ids, points in file order
+    values, starts = np.unique(labels[order], return_index=True)
+    for value, members in zip(values, np.split(order, starts[1:]), strict=True):
+        if len(members) < min_points:
             continue
         name = names.get(value)
         ident, label = (name, _label_name(name)) if name else (f"object_{value}", "object")
         objects.append(
-            ObjectCloud(_unique_id(ident, taken), label, points[mask], None if normals is None else normals[mask])
+            ObjectCloud(_unique_id(ident, taken), label, points[members], None if normals is None else normals[members])
         )
     return objects
+
+
+def check_instances(labels: np.ndarray, source: str | Path) -> None:
+    """Refuse labels of more objects than sq2img decomposes (:func:`sq2img.limits.check_object_count`), first."""
+    _, counts = np.unique(np.asarray(labels), return_counts=True)
+    check_object_count(int((counts >= MIN_OBJECT_POINTS).sum()), len(counts), source)
 
 
 def degeneracy(points: np.ndarray) -> tuple[str, str] | None:
@@ -528,8 +542,7 @@ def _from_gltf(obj, up):
 
 def _read_objects(path, labels_path, as_object, total_points, seed, label_names):
     suffix = path.suffix.lower()
-    if not path.is_file():
-        _fail(path, "no such file", "check the path")
+    path = _regular_input(path, "point cloud or mesh")
     if path.stat().st_size == 0:
         _fail(path, "the file is empty", "give a non-empty point cloud or mesh")
     if not as_object and labels_path is None and suffix in SCENE_SUFFIXES | {".obj"}:
@@ -542,8 +555,10 @@ def _read_objects(path, labels_path, as_object, total_points, seed, label_names)
     mapping = read_label_names(label_names) if label_names is not None else None
     if labels_path is not None:
         labels = read_labels(labels_path, len(points))
+        check_instances(labels, labels_path)
         return split_by_labels(points, normals, labels, names=instance_names(labels, None, mapping)), True
     if own_labels is not None and not as_object and len(np.unique(own_labels)) > 1:
         labels = np.asarray(own_labels)
+        check_instances(labels, path)
         return split_by_labels(points, normals, labels, names=instance_names(labels, point_names, mapping)), True
     return [ObjectCloud(_unique_id(path.stem, set()), "object", points, normals)], False
