@@ -408,7 +408,7 @@ def test_a_png_restores_its_settings_and_scene_with_its_edits(tiny_workspace, co
     (image,), _, _ = tiny_workspace.render(moved, TINY_VIEW, settings, TOKEN)
     restored = tiny_workspace.restore_image(image)
     assert (restored.prompt, restored.seed, restored.steps, restored.sampler) == ("a corner", 41, 3, "Euler a")
-    assert restored.size == TINY_VIEW.size and restored.conditions == {"depth": 1.0}
+    assert restored.size == TINY_VIEW.size and restored.camera == "front" and restored.conditions == {"depth": 1.0}
     assert restored.state.lines == moved.lines and restored.state.scene == moved.scene
     assert "2 edits" not in restored.scene_note and "1 edits" in restored.scene_note
     (plain,), _, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)

@@ -159,6 +159,11 @@ def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     _tab(browser, "Camera")
     _type(browser, "size", "64x64", enter=True)
     wait.until(lambda d: _status(d, "view_status") == "camera front")  # the scene's first camera, as the CLI
+    assert _value(browser, "prompt").startswith("the corner of a bright")  # the scene's prompt and seed
+    _settings(browser, True)
+    assert float(_value(browser, "seed")) == 42 and not _checked(browser, "random_seed")
+    _settings(browser, False)
+    wait.until(lambda d: not d.find_element(By.CSS_SELECTOR, "#azimuth input[type=range]").is_enabled())
     _tab(browser, "Edit")
     browser.find_element(By.CSS_SELECTOR, "#preview img").click()  # the centre: an object or the background
     wait.until(lambda d: _status(d, "edit_status").startswith(("picked ", "background")))
@@ -191,6 +196,14 @@ def _settings(driver, open_):
         toggle = driver.find_element(By.CSS_SELECTOR, "#settings > button, #settings .label-wrap")
         driver.execute_script("arguments[0].click()", toggle)  # not through a toast over it
         _Wait(driver, 10).until(lambda d: d.find_element(By.CSS_SELECTOR, "#steps input").is_displayed() == open_)
+
+
+def _value(driver, element_id):
+    return driver.find_element(By.CSS_SELECTOR, f"#{element_id} input, #{element_id} textarea").get_attribute("value")
+
+
+def _checked(driver, element_id):
+    return driver.find_element(By.CSS_SELECTOR, f"#{element_id} input[type=checkbox]").is_selected()
 
 
 def _exists(driver, element_id):
@@ -269,13 +282,22 @@ def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_
     np.save(tmp_path / "crate.npy", points)
     _tab(browser, "Camera")
     _type(browser, "size", "64x64", enter=True)
-    _Wait(browser, 60).until(lambda d: _status(d, "view_status") == "camera orbit")
+    _Wait(browser, 60).until(lambda d: _status(d, "view_status") == "camera front")  # corner's first camera
     _tab(browser, "Scene")
     before = _status(browser, "scene_status")
     browser.find_element(By.CSS_SELECTOR, "#upload input[type=file]").send_keys(str(tmp_path / "crate.npy"))
     _Wait(browser, 120).until(lambda d: _status(d, "scene_status") not in (before, ""))
     loaded = _status(browser, "scene_status")
     assert loaded.startswith("loaded crate.sq.json: 1 objects"), loaded
+    assert not _value(browser, "example")  # the example list no longer names an example
+    _tab(browser, "Camera")  # orbit: the sliders are live, and Enter in a slider's box applies it
+    wait = _Wait(browser, 60)
+    wait.until(lambda d: d.find_element(By.CSS_SELECTOR, "#azimuth input[type=range]").is_enabled())
+    before = browser.find_element(By.CSS_SELECTOR, "#preview img").get_attribute("src")
+    box = browser.find_element(By.CSS_SELECTOR, "#azimuth input[type=number]")
+    box.clear()
+    box.send_keys("10", Keys.ENTER)
+    wait.until(lambda d: d.find_element(By.CSS_SELECTOR, "#preview img").get_attribute("src") != before)
     _tab(browser, "Script")
     assert "# sq2img app: edits of crate.sq.json" in browser.find_element(By.ID, "script").text
 
@@ -333,10 +355,6 @@ def test_a_reload_keeps_the_edit_script_and_the_gallery(server, browser):
     _tab(browser, "Script")
     wait.until(lambda d: d.find_element(By.ID, "script").text == script)
     wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#gallery img")) == images)
-
-
-def _value(driver, element_id):
-    return driver.find_element(By.CSS_SELECTOR, f"#{element_id} input, #{element_id} textarea").get_attribute("value")
 
 
 def test_a_dropped_png_restores_its_seed_and_prompt(server, browser):

@@ -23,6 +23,14 @@ from .workspace import (
 )
 
 GRADIO_FOLDER = ".gradio"
+SLIDER_ENTER_JS = """() => {
+  // Enter in a slider's number box applies it as Tab does (Gradio's sliders act on blur, not Enter)
+  document.addEventListener("keydown", (event) => {
+    const box = event.target;
+    if (event.key !== "Enter" || !(box instanceof HTMLInputElement) || box.type !== "number") return;
+    if (box.closest(".block")?.querySelector("input[type=range]")) box.blur();
+  });
+}"""
 PROGRESS_SECONDS = 0.25
 """How often a render's status line is brought up to date."""
 
@@ -109,10 +117,10 @@ def build(workspace, scene_name=None):
                             height=120,
                         )
                         up_axis = gr.Radio(["z", "y"], value="z", label="up axis of an uploaded cloud")
-                    with gr.Tab("Camera", id="camera", elem_id="tab_camera"):
+                    with gr.Tab("Camera", id="camera", elem_id="tab_camera") as camera_tab:
                         view_status = _status_line("view_status")
                         camera = gr.Dropdown([ORBIT], value=ORBIT, label="camera", elem_id="camera")
-                        azimuth = gr.Slider(-180, 180, value=-60, step=1, label="azimuth")
+                        azimuth = gr.Slider(-180, 180, value=-60, step=1, label="azimuth", elem_id="azimuth")
                         elevation = gr.Slider(-89, 89, value=30, step=1, label="elevation")
                         distance = gr.Slider(0.3, 4, value=1.05, step=0.05, label="distance (x framing)")
                         fov = gr.Slider(10, 120, value=50, step=1, label="fov")
@@ -153,7 +161,7 @@ def build(workspace, scene_name=None):
                     negative = gr.Textbox(label="negative prompt")
                     style = gr.Dropdown(styles, value="(none)", label="style preset")
                     with gr.Row():
-                        random_seed = gr.Checkbox(True, label="random seed")
+                        random_seed = gr.Checkbox(True, label="random seed", elem_id="random_seed")
                         seed = gr.Number(0, label="seed", elem_id="seed")  # 1.5 is refused, not rounded
                     with gr.Row():
                         steps = gr.Number(SamplingOptions.steps, label="steps", elem_id="steps")
@@ -185,7 +193,20 @@ def build(workspace, scene_name=None):
                     metadata = gr.Code(language="json", interactive=False, show_label=False)
 
         view_inputs = [camera, azimuth, elevation, distance, fov, size]
-        scene_outputs = [model3d, picked, x, y, z, object_prompt, script, script_file, scene_file, camera]
+        orbit_sliders = [azimuth, elevation, distance, fov]  # off for a named camera: it has its own pose
+        scene_outputs = [
+            model3d,
+            picked,
+            x,
+            y,
+            z,
+            object_prompt,
+            script,
+            script_file,
+            scene_file,
+            camera,
+            *orbit_sliders,
+        ]
         view_outputs = [preview, depth, normal, seg, shown]
         load_outputs = [prompt, seed, random_seed, example]  # a loaded scene's: as the CLI would draw it
 
@@ -214,6 +235,7 @@ def build(workspace, scene_name=None):
             sqe, edited = workspace.downloads(app, session)
             fields = picked_fields(app) or (None, None, None, "")
             cameras = [ORBIT, *app.scene.cameras]
+            chosen = camera_name if camera_name in cameras else ORBIT
             return [
                 str(glb) if glb else None,
                 gr.update(choices=list(app.scene.ids), value=app.selected),
@@ -221,8 +243,13 @@ def build(workspace, scene_name=None):
                 app.script,
                 str(sqe),
                 str(edited),
-                gr.update(choices=cameras, value=camera_name if camera_name in cameras else ORBIT),
+                gr.update(choices=cameras, value=chosen),
+                *orbit_live(chosen),
             ]
+
+        def orbit_live(camera_name):
+            """The orbit sliders' updates: live for the orbit view only."""
+            return [gr.update(interactive=(camera_name or ORBIT) == ORBIT)] * len(orbit_sliders)
 
         def changed(change, say, tracked=False, fresh=None):
             """A handler applying ``change(app, *args) -> AppState``: every output, or the error alone (and a toast).
@@ -314,7 +341,10 @@ def build(workspace, scene_name=None):
             missing = [name for name in restored.conditions if name not in offered_units]
             note = f"; no ControlNet loaded for {', '.join(missing)}" if missing else ""
             message = f"restored {path.name} (seed {restored.seed}): {restored.scene_note}{note}"
-            example_value = new.name if restored.state is not None and new.name in examples else None
+            if restored.state is None:  # the scene shown stays, and so does the list's choice
+                example_value = gr.skip()
+            else:
+                example_value = new.name if new.name in examples else None
             unit_values = []
             for name in offered:
                 window = restored.control_windows.get(name)
@@ -370,24 +400,20 @@ def build(workspace, scene_name=None):
 
         def look(app, session, *view_values):
             if app.scene is None:
-                return [gr.skip()] * (len(view_outputs) + 2)
+                return [gr.skip()] * (len(view_outputs) + 2) + orbit_live(view_values[0])
             try:
                 outputs = looked(app, session, view_values)
-                return [*outputs, f"camera {view_values[0]}", shown_3d(app, outputs[-1])]
+                return [*outputs, f"camera {view_values[0]}", shown_3d(app, outputs[-1]), *orbit_live(view_values[0])]
             except Sq2imgError as exc:
-                return [gr.skip()] * len(view_outputs) + [_warned(exc), gr.skip()]
+                return [gr.skip()] * len(view_outputs) + [_warned(exc), gr.skip(), *orbit_live(view_values[0])]
 
-        orbit_sliders = (azimuth, elevation, distance, fov)
+        look_outputs = [*view_outputs, view_status, model3d, *orbit_sliders]
         for widget in orbit_sliders:
-            widget.release(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status, model3d])
-        camera.change(  # a named camera has its own pose: the orbit sliders would do nothing
-            lambda name: [gr.update(interactive=(name or ORBIT) == ORBIT)] * len(orbit_sliders),
-            inputs=[camera],
-            outputs=list(orbit_sliders),
-            queue=False,
-        )
-        camera.input(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status, model3d])
-        size.submit(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status, model3d])
+            widget.release(look, inputs=[state, token, *view_inputs], outputs=look_outputs)
+        camera.input(look, inputs=[state, token, *view_inputs], outputs=look_outputs)
+        # updates of a hidden tab's sliders can be lost (Gradio renders tabs lazily): set them when shown
+        camera_tab.select(orbit_live, inputs=[camera], outputs=orbit_sliders, queue=False)
+        size.submit(look, inputs=[state, token, *view_inputs], outputs=look_outputs)
 
         def render(request: gr.Request, app, session, items, *values):
             """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
@@ -551,8 +577,7 @@ def first_camera(state):
 def scene_defaults(state):
     """``(prompt, seed, random seed)`` of a loaded scene as the CLI takes them: its own, else a random seed."""
     scene = state.scene
-    seed = getattr(scene, "seed", None)
-    return [scene.prompt or "", seed if seed is not None else 0, seed is None]
+    return [scene.prompt or "", scene.seed if scene.seed is not None else 0, scene.seed is None]
 
 
 def _warned(exc):
@@ -636,6 +661,7 @@ def launch(workspace, scene_name=None, host="127.0.0.1", port=None, block=True, 
         ssr_mode=False,
         footer_links=[],
         theme=theme(),
+        js=SLIDER_ENTER_JS,
         max_file_size="200mb",
     )
     if block:  # until interrupted (Ctrl-C, or SIGTERM: SystemExit); then the server stops at once
