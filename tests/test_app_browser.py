@@ -290,8 +290,14 @@ def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_
     loaded = _status(browser, "scene_status")
     assert loaded.startswith("loaded crate.sq.json: 1 objects"), loaded
     assert not _value(browser, "example")  # the example list no longer names an example
-    _tab(browser, "Camera")  # orbit: the sliders are live, and Enter in a slider's box applies it
+    _tab(browser, "Camera")  # the decomposed scene's "auto" camera, as the CLI; orbit makes the sliders live
     wait = _Wait(browser, 60)
+    assert _value(browser, "camera") == "auto"
+    chooser = browser.find_element(By.CSS_SELECTOR, "#camera input")
+    chooser.click()
+    chooser.send_keys(Keys.CONTROL, "a")
+    chooser.send_keys("orbit", Keys.ENTER)
+    wait.until(lambda d: _status(d, "view_status") == "camera orbit")
     wait.until(lambda d: d.find_element(By.CSS_SELECTOR, "#azimuth input[type=range]").is_enabled())
     before = browser.find_element(By.CSS_SELECTOR, "#preview img").get_attribute("src")
     box = browser.find_element(By.CSS_SELECTOR, "#azimuth input[type=number]")
@@ -335,6 +341,12 @@ def test_progress_and_stop_then_another_render(server, browser):
 def test_a_reload_keeps_the_edit_script_and_the_gallery(server, browser):
     wait = _Wait(browser, 120)
     _tab(browser, "Scene")
+    browser.find_element(By.ID, "load").click()  # the upload cleared the example list: choose one first
+    wait.until(lambda d: _status(d, "scene_status").startswith("error: choose an example scene in the list first"))
+    chooser = browser.find_element(By.CSS_SELECTOR, "#example input")
+    chooser.click()
+    chooser.send_keys(Keys.CONTROL, "a")
+    chooser.send_keys("corner.sq.json", Keys.ENTER)
     browser.find_element(By.ID, "load").click()
     wait.until(lambda d: _status(d, "scene_status").startswith("loaded corner.sq.json"))
     _tab(browser, "Edit")

@@ -312,6 +312,8 @@ class Workspace:
         """The state of a scene of :meth:`examples` (``name`` must be one of them: nothing else is read)."""
         from ..scene import load_scene
 
+        if not name:
+            raise Sq2imgError(f"choose an example scene in the list first ({', '.join(self.examples())})")
         if name not in self.examples():
             raise Sq2imgError(f"unknown example {str(name)[:80]!r}; choose one of {', '.join(self.examples())}")
         return AppState.loaded(load_scene(self.scenes / name), name)
