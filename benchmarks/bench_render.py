@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sq2img.camera import Camera  # noqa: E402
-from sq2img.conditions import CONDITIONS, condition_array  # noqa: E402
 from sq2img.render import Renderer  # noqa: E402
+from sq2img.render.conditions import CONDITIONS, condition_array  # noqa: E402
 from sq2img.scene import Primitive, Scene, SceneObject, load_scene  # noqa: E402
 
 

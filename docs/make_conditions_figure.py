@@ -6,7 +6,7 @@
 import argparse
 from pathlib import Path
 
-from sq2img.conditions import condition_image
+from sq2img.render.conditions import condition_image
 from sq2img.edit.sheet import contact_sheet
 from sq2img.render import Renderer
 from sq2img.scene import load_scene

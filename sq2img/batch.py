@@ -55,7 +55,7 @@ class JobFileError(Sq2imgError):
 
 def parse_conditions(value, default_scale=1.0):
     """``{"depth": 1.0}``, ``["depth", "seg"]`` or ``"depth:1.0,seg:0.5"`` -> ``{condition: scale}``."""
-    from .conditions import get_condition
+    from .render.conditions import get_condition
 
     if isinstance(value, str):
         value = [part.strip() for part in value.split(",") if part.strip()]

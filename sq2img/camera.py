@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import Sq2imgError
+
 UP_VECTORS = {"z": (0.0, 0.0, 1.0), "y": (0.0, 1.0, 0.0)}
 
 
@@ -121,3 +123,32 @@ def orbit_cameras(bounds, up_axis="z", count=8, width=512, height=512, fov_deg=5
     """``count`` views evenly spaced around the box at one elevation, starting at the front."""
     azimuths = -90.0 + 360.0 * np.arange(int(count)) / int(count)
     return [view_from_angles(bounds, up_axis, a, elevation_deg, width, height, fov_deg) for a in azimuths]
+
+
+def clipping_planes(bounds, pose, margin=1.05, ratio=1e-3):
+    """``(near, far)`` that enclose ``bounds`` (2, 3) seen from camera-to-world ``pose`` (4, 4).
+
+    ``far`` is the deepest box corner (with a margin); ``near`` is ``ratio * far``, which keeps the
+    24-bit depth buffer's resolution near 1e-4 of the depth at typical room distances.
+    """
+    corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]], dtype=np.float64)
+    world_to_camera = np.linalg.inv(pose)
+    depths = -(corners @ world_to_camera[:3, :3].T + world_to_camera[:3, 3])[:, 2]
+    far = max(float(depths.max()) * margin, 1e-3)
+    return far * ratio, far
+
+
+def gltf_from_scene(up="z", metres_per_unit=1.0):
+    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
+
+    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
+    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
+    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
+    """
+    if up not in UP_VECTORS:
+        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
+    transform = np.eye(4)
+    if up == "z":
+        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    transform[:3, :3] *= metres_per_unit
+    return transform

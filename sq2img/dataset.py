@@ -43,7 +43,7 @@ def job_record_path(out, job):
 
 def _condition_arrays(result, encoding):
     """``{folder: array}`` of a rendered view: the training labels, whatever the job's ControlNets are."""
-    from .conditions import condition_array
+    from .render.conditions import condition_array
     from .render.outputs import depth_millimetres
 
     arrays = {
@@ -59,13 +59,13 @@ def _condition_arrays(result, encoding):
 
 def write_view(view, out):
     """Write a rendered :class:`~sq2img.views.View`'s condition images; their names relative to ``out``."""
-    from .render.outputs import _save_png
+    from .io import save_png
 
     files = {}
     for folder, array in _condition_arrays(view.result, view.job.encoding).items():
         name = f"conditions/{folder}/{view.job.view_name}.png"
         make_folder(Path(out) / "conditions" / folder)
-        _save_png(Path(out) / name, array)
+        save_png(Path(out) / name, array)
         files[folder] = name
     return files
 

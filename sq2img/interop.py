@@ -7,31 +7,15 @@ from pathlib import Path
 import numpy as np
 
 from . import limits
-from .camera import UP_VECTORS
+from .camera import camera_to_world, clipping_planes, gltf_from_scene
 from .errors import Sq2imgError
 from .io import atomic_path
+from .render.colors import object_color, srgb_to_linear
+from .rotation import matrix_to_quaternion
 from .scene import Primitive, Scene, SceneObject
 
 SUPERDEC_KEYS = ("scale", "rotation", "translation", "exponents", "exist")
 EXPORT_FORMATS = (".glb", ".gltf", ".obj", ".ply")
-
-# A colour per object when the scene gives none: a fixed palette keeps exports repeatable.
-PALETTE = (
-    (0.90, 0.60, 0.40),
-    (0.45, 0.65, 0.85),
-    (0.55, 0.78, 0.50),
-    (0.85, 0.45, 0.55),
-    (0.80, 0.75, 0.45),
-    (0.60, 0.50, 0.80),
-    (0.45, 0.75, 0.75),
-    (0.75, 0.60, 0.60),
-)
-
-
-def object_color(scene, index):
-    """RGB in [0, 1] of the ``index``-th object: its own colour, else one from :data:`PALETTE`."""
-    color = scene.objects[index].color
-    return color if color is not None else PALETTE[index % len(PALETTE)]
 
 
 @dataclass
@@ -149,28 +133,6 @@ def _orthonormal(rotation):
     return fixed
 
 
-def gltf_from_scene(up="z", metres_per_unit=1.0):
-    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
-
-    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
-    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
-    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
-    """
-    if up not in UP_VECTORS:
-        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
-    transform = np.eye(4)
-    if up == "z":
-        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
-    transform[:3, :3] *= metres_per_unit
-    return transform
-
-
-def srgb_to_linear(color):
-    """Linear RGB (3,) of an sRGB colour (3,) in [0, 1] (the IEC 61966-2-1 curve)."""
-    color = np.asarray(color, dtype=np.float64)
-    return np.where(color <= 0.04045, color / 12.92, ((color + 0.055) / 1.055) ** 2.4).tolist()
-
-
 def scene_meshes(scene, resolution=32):
     """One coloured trimesh per object, in scene order, as ``(object, mesh)`` pairs."""
     pairs = []
@@ -218,10 +180,6 @@ def gltf_cameras(scene):
         In the scene's camera order; node ``k`` has ``"camera": k``; both are named as the camera,
         or ``camera_<name>`` where an object has that id (trimesh names a camera's node after it).
     """
-    from .camera import camera_to_world
-    from .render.renderer import clipping_planes
-    from .rotation import matrix_to_quaternion
-
     to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)
     bounds = scene.bounds() if scene.objects else np.zeros((2, 3))
     cameras, nodes = [], []

@@ -178,6 +178,14 @@ def atomic_write_text(path, text):
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def save_png(path, array):
+    """Write an image array ((H, W) grey or uint16, (H, W, 3) RGB) to ``path`` as PNG, atomically."""
+    from PIL import Image
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(array).save(tmp, format="PNG")
+
+
 def _lock_holder(fd):
     with contextlib.suppress(OSError, ValueError):
         return int(os.pread(fd, 32, 0).decode().strip() or "0") or None

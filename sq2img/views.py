@@ -45,7 +45,7 @@ class Job:
     prompt, negative_prompt, style, seed, num_images, steps, guidance_scale, control_start, control_end, sampler
         As :meth:`sq2img.generation.Generator.generate`; image ``i`` uses seed ``seed + i``.
     conditions : dict of str to float
-        ControlNet units in order: condition name (:mod:`sq2img.conditions`) -> scale.
+        ControlNet units in order: condition name (:mod:`sq2img.render.conditions`) -> scale.
     controlnets : dict of str to str
         ControlNet hub id or folder by condition; a condition not named uses the default one.
     model : str or None
@@ -114,11 +114,11 @@ class Job:
 
     def check(self, source="job"):
         """Refuse values the runner cannot use, naming the key; returns the job."""
-        from .conditions import get_condition
         from .generation import check_options
         from .generation.lora import as_loras
         from .generation.samplers import sampler_key
         from .limits import check_seed
+        from .render.conditions import get_condition
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -445,9 +445,9 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
     ``view_files``: every file of the view (``render``'s flat layout, :func:`sq2img.render.write_outputs`:
     depth, instances, camera, conditions); False: its control images and region map only (an edit step).
     """
-    from .generation import control_file_name, region_map_name
     from .metadata import save_image
     from .render import write_outputs
+    from .render.outputs import control_file_name, region_map_name
 
     view = render_view(job, renderer, seg_map, record_paths, preview=view_files)
     if view_files:
@@ -467,8 +467,8 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
 def write_controls(view, out, stem):
     """Write a view's control images as ``OUT/<stem>_control.png`` (depth), ``OUT/<stem>_<condition>.png``;
     their names, also recorded in the view's metadata (``control_images``)."""
-    from .generation import control_file_name
     from .metadata import save_image
+    from .render.outputs import control_file_name
 
     names = {condition: control_file_name(stem, condition) for condition in view.controls}
     for condition, name in names.items():

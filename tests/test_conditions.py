@@ -10,12 +10,12 @@ from PIL import Image
 
 from sq2img.camera import Camera
 from sq2img.cli import main
-from sq2img.conditions import CONDITIONS, condition_image, condition_legend, get_condition, normal_image
 from sq2img.errors import Sq2imgError, Sq2imgWarning
 from sq2img.render import control_image
 from sq2img.render import platform as gl_platform
+from sq2img.render.conditions import CONDITIONS, condition_image, condition_legend, get_condition, normal_image
+from sq2img.render.segmentation import load_seg_map
 from sq2img.scene import Primitive, Scene, SceneObject
-from sq2img.segmentation import load_seg_map
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 GL = gl_platform.bound_platform() or ("egl" if gl_platform.gpu_egl_device_count() else "osmesa")
@@ -262,6 +262,6 @@ def test_write_outputs_makes_every_condition_before_writing(tmp_path, ray):
     ],
 )
 def test_label_lookup(label, expected):
-    from sq2img.segmentation import builtin_seg_map
+    from sq2img.render.segmentation import builtin_seg_map
 
     assert builtin_seg_map().lookup(label) == expected

@@ -9,8 +9,9 @@ from PIL import Image
 from sq2img import __version__, devices
 from sq2img import generation as generate
 from sq2img.errors import Sq2imgError
-from sq2img.generation import Generator, load_generator, model_family, reproduce
+from sq2img.generation import Generator, load_generator, model_family
 from sq2img.metadata import read_metadata, save_image
+from sq2img.reproduce import reproduce
 
 pytestmark = pytest.mark.usefixtures("single_torch_thread")
 FAST = {"steps": 2}

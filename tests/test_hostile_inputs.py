@@ -144,7 +144,7 @@ def test_1_reproduce_on_fuzzed_metadata_only_raises_the_projects_error(gallery, 
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
-    from sq2img.generation import reproduce
+    from sq2img.reproduce import reproduce
 
     base = read_metadata(gallery)
     paths = [(key,) for key in base] + [("options", k) for k in base["options"]] + [("model", k) for k in base["model"]]

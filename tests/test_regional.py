@@ -149,8 +149,8 @@ def test_regions_come_from_the_instance_map_of_described_objects():
 
 
 def test_regions_are_reproduced_from_the_saved_label_map(generator, regions, tmp_path):
-    from sq2img.generation import reproduce
     from sq2img.metadata import read_metadata, save_image
+    from sq2img.reproduce import reproduce
 
     control = np.full((64, 64, 3), 90, np.uint8)
     Image.fromarray(control).save(tmp_path / "v_control.png")

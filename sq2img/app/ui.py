@@ -28,7 +28,7 @@ def build(workspace, scene_name=None):
     """The page (a ``gr.Blocks``) over ``workspace``; ``scene_name`` (one of its examples) is loaded on open."""
     import gradio as gr
 
-    from ..conditions import CONDITIONS
+    from ..render.conditions import CONDITIONS
     from ..styles import load_styles
 
     try:

@@ -33,7 +33,7 @@ def _examples_folder():
 def _cmd_app(args):
     import importlib.util
 
-    from ..conditions import CONDITIONS
+    from ..render.conditions import CONDITIONS
 
     if importlib.util.find_spec("gradio") is None:
         raise Sq2imgError(INSTALL_HINT)

@@ -95,8 +95,8 @@ def _cmd_edit(args):
     from ..generation.samplers import sampler_key
     from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
+    from ..render.segmentation import resolve_seg_map
     from ..scene import load_scene
-    from ..segmentation import resolve_seg_map
 
     scene = load_scene(args.scene)
     views = selected_cameras(args, scene)

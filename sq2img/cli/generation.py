@@ -19,9 +19,9 @@ def _add_model_options(p, recorded=False):
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
-    from ..conditions import CONDITIONS
     from ..devices import DEVICES, DTYPES
     from ..generation import CONTROLNET_ENV, DEFAULT_CONTROLNETS, DEFAULT_MODEL, MODEL_ENV
+    from ..render.conditions import CONDITIONS
 
     model = "as recorded" if recorded else f"${MODEL_ENV}, else {DEFAULT_MODEL}"
     g = p.add_argument_group("model")
@@ -89,7 +89,7 @@ def _add_model_options(p, recorded=False):
 
 def add_condition_option(p):
     """``--condition NAME[=ID][:SCALE]``, repeatable: the ControlNet units of ``render`` and ``edit``."""
-    from ..conditions import CONDITIONS
+    from ..render.conditions import CONDITIONS
 
     p.add_argument(
         "--condition",
@@ -105,7 +105,7 @@ def add_condition_option(p):
 
 def _parse_condition(text):
     """``(name, controlnet or None, scale or None)`` of a ``--condition``: ``seg``, ``seg:0.6``, ``seg=ID:0.6``."""
-    from ..conditions import get_condition
+    from ..render.conditions import get_condition
 
     spec, scale = text, None
     head, colon, tail = text.rpartition(":")
@@ -387,10 +387,10 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
 
     from tqdm.auto import tqdm
 
-    from ..generation import control_file_name
     from ..generation.img2img import denoising_steps
     from ..render import Renderer
-    from ..segmentation import resolve_seg_map
+    from ..render.outputs import control_file_name
+    from ..render.segmentation import resolve_seg_map
     from ..views import check_new_images, draw, prepare, save_images, view_jobs
 
     conditions = tuple(controlnets)
@@ -472,8 +472,8 @@ def add_reproduce_parser(sub):
 
 
 def _cmd_reproduce(args):
-    from ..conditions import CONDITIONS
-    from ..generation import reproduce
+    from ..render.conditions import CONDITIONS
+    from ..reproduce import reproduce
 
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     with WarningLines():

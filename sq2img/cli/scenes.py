@@ -182,7 +182,7 @@ def add_depth_parser(sub):
 
 def _condition_names(text):
     """``"depth,seg"`` -> ``["depth", "seg"]``, each checked (with a suggestion) before anything renders."""
-    from ..conditions import get_condition
+    from ..render.conditions import get_condition
 
     names = [name.strip() for name in text.split(",") if name.strip()]
     if not names:
@@ -195,8 +195,8 @@ def _cmd_depth(args):
 
     from ..io import output_folder
     from ..render import Renderer, view_stems, write_outputs
+    from ..render.segmentation import resolve_seg_map
     from ..scene import load_scene
-    from ..segmentation import resolve_seg_map
 
     conditions = _condition_names(args.conditions)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None

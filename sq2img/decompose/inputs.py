@@ -477,7 +477,7 @@ def read_objects(path, labels_path=None, as_object=False, total_points=65536, se
         the file itself (a string ``label`` property) are used too.
     up : {"z", "y"}
         Up axis of the scene to build. glTF files (+Y up, metres) are turned into that frame (the
-        inverse of :func:`sq2img.interop.gltf_from_scene`); other formats fix no frame and are read
+        inverse of :func:`sq2img.camera.gltf_from_scene`); other formats fix no frame and are read
         as they are.
 
     Returns
@@ -494,7 +494,7 @@ def read_objects(path, labels_path=None, as_object=False, total_points=65536, se
 
 def _from_gltf(obj, up):
     """``obj`` read from a glTF file (+Y up, metres) in the frame of a scene with up axis ``up``."""
-    from sq2img.interop import gltf_from_scene
+    from sq2img.camera import gltf_from_scene
 
     rotation = gltf_from_scene(up)[:3, :3].T  # a rotation: its inverse is its transpose
     normals = None if obj.normals is None else obj.normals @ rotation.T

@@ -97,7 +97,7 @@ def step_paths(step, num_images):
 
 def regions_path(step):
     """Relative path of a step's per-object prompt regions, ``NN_<name>_regions.png``."""
-    from ..generation import region_map_name
+    from ..render.outputs import region_map_name
 
     return Path(region_map_name(step.stem))
 
@@ -109,7 +109,7 @@ def mask_path(step):
 
 def control_paths(step, conditions):
     """``{condition: relative path}`` of a step's control images (``NN_<name>_control.png`` for depth)."""
-    from ..generation import control_file_name
+    from ..render.outputs import control_file_name
 
     return {condition: Path(control_file_name(step.stem, condition)) for condition in conditions}
 
@@ -228,7 +228,7 @@ def step_job(step, scene_file, camera_name, camera, conditions, encoding, option
 
 def _seg_map_name(seg_map, conditions):
     """The seg map's file name for metadata when a custom one made the seg condition, else None."""
-    from ..segmentation import SegMap
+    from ..render.segmentation import SegMap
 
     if seg_map is not None and "seg" in conditions and seg_map.source != SegMap().source:
         return Path(seg_map.source).name
@@ -355,10 +355,10 @@ def write_edit_sequence(
     encoding : str
         Depth control-image encoding (see :func:`sq2img.render.control_image`).
     conditions : tuple of str, optional
-        The control images to write per step (:mod:`sq2img.conditions`); default the generator's
+        The control images to write per step (:mod:`sq2img.render.conditions`); default the generator's
         ControlNet units, else depth only.
     seg_map : SegMap, optional
-        Label table of the seg condition (:func:`sq2img.segmentation.resolve_seg_map`).
+        Label table of the seg condition (:func:`sq2img.render.segmentation.resolve_seg_map`).
     generator : sq2img.generation.Generator or None
         None writes control images only (``--depth-only``).
     generation_options : dict, optional

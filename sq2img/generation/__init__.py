@@ -6,12 +6,12 @@
 - :mod:`.generator`: the :class:`Generator` (one pipeline per process, :func:`load_generator`);
 - :mod:`.inpainting`: the ControlNet inpainting pipeline over the same components;
 - :mod:`.img2img`: the ControlNet img2img pipeline over them too, and the :class:`InitImage`;
-- :mod:`.reproduce`: regenerating an image from its PNG metadata.
 
 >>> generator = load_generator(device="cuda")
 >>> (image,) = generator.generate(control_image, "a living room", seed=1)
 """
 
+from ..render.outputs import control_file_name, region_map_name
 from .controls import as_control_image, condition_images, render_controls
 from .generator import Generator, clear_generators, load_generator
 from .img2img import DEFAULT_STRENGTH, InitImage, img2img_pipeline
@@ -31,7 +31,6 @@ from .models import (
 )
 from .options import DEFAULTS, check_options, check_size, round_size
 from .regional import RegionalPrompts
-from .reproduce import control_file_name, region_map_name, reproduce
 
 __all__ = [
     "CONTROLNET_ENV",
@@ -62,6 +61,5 @@ __all__ = [
     "region_map_name",
     "resolve_controlnets",
     "render_controls",
-    "reproduce",
     "round_size",
 ]

@@ -50,12 +50,12 @@ def render_controls(
 
 
 def condition_images(result, conditions, encoding="disparity", seg_map=None):
-    """``{condition: PIL.Image}`` of a render result for each of ``conditions`` (:mod:`sq2img.conditions`).
+    """``{condition: PIL.Image}`` of a render result for each of ``conditions`` (:mod:`sq2img.render.conditions`).
 
     ``encoding`` is the depth condition's, ``seg_map`` the seg condition's label table (None: the
     built-in one); each condition gets the options it takes.
     """
-    from ..conditions import condition_image, get_condition
+    from ..render.conditions import condition_image, get_condition
 
     given = {"encoding": encoding, "seg_map": seg_map}
     images = {}

@@ -98,7 +98,7 @@ class Generator:
         ``StableDiffusionXLControlNetPipeline``.
     controlnets : str, path, or dict of str to (str, path or None), optional
         The ControlNet units: a dict from condition name (``depth``, ``seg``, ``normal``, see
-        :mod:`sq2img.conditions`) to a hub id, folder or single file, None for the ControlNet saved
+        :mod:`sq2img.render.conditions`) to a hub id, folder or single file, None for the ControlNet saved
         in the model folder at that unit's position (a saved ControlNet pipeline), else the family's
         default (:data:`~sq2img.generation.models.DEFAULT_CONTROLNETS`); the dict's order is the units'.
         A single id or folder is the depth ControlNet; None is depth with its default
@@ -274,7 +274,7 @@ class Generator:
         Parameters
         ----------
         control_image : PIL.Image, path, (H, W, 3) uint8 array, or a dict or list of them
-            The control image of each unit (see :mod:`sq2img.conditions`): a dict by condition, a
+            The control image of each unit (see :mod:`sq2img.render.conditions`): a dict by condition, a
             list in unit order, or one image when there is one unit. All of one size.
         prompt, negative_prompt : str
             Of any length (chunks of 75 tokens) with A1111 weights, ``(word:1.2)``, ``(word)``,

@@ -11,22 +11,25 @@ import json
 
 import numpy as np
 
-from ..io import atomic_path, atomic_write_text
+from ..io import atomic_path, atomic_write_text, save_png
+from .conditions import DEPTH_ENCODINGS, condition_array, condition_legend, depth_image, get_condition, valid_depth
 
-ENCODINGS = ("disparity", "linear")  # as sq2img.conditions.DEPTH_ENCODINGS
+ENCODINGS = DEPTH_ENCODINGS
 MAX_MILLIMETRES = np.iinfo(np.uint16).max
 
 
-def valid_depth(depth):
-    """Mask (H, W) of pixels that hit something (finite depth > 0)."""
-    depth = np.asarray(depth)
-    return np.isfinite(depth) & (depth > 0)
+def control_file_name(stem, condition):
+    """A view's control image file for ``condition``: ``<stem>_<suffix>.png`` (``_control.png`` for depth)."""
+    return f"{stem}_{get_condition(condition).file_suffix}.png"
+
+
+def region_map_name(stem):
+    """The file name of a view's per-object prompt regions (a label image): ``<stem>_regions.png``."""
+    return f"{stem}_regions.png"
 
 
 def control_image(depth, encoding="disparity"):
-    """The depth condition's image of a depth map; see :func:`sq2img.conditions.depth_image`."""
-    from ..conditions import depth_image
-
+    """The depth condition's image of a depth map; see :func:`sq2img.render.conditions.depth_image`."""
     return depth_image(depth, encoding)
 
 
@@ -35,13 +38,6 @@ def depth_millimetres(depth):
     depth = np.asarray(depth, dtype=np.float64)
     mm = np.where(valid_depth(depth), np.round(depth * 1000.0), 0.0)
     return np.clip(mm, 0, MAX_MILLIMETRES).astype(np.uint16)
-
-
-def _save_png(path, array):
-    from PIL import Image
-
-    with atomic_path(path) as tmp:
-        Image.fromarray(array).save(tmp, format="PNG")
 
 
 def _save_npy(path, array):
@@ -94,11 +90,11 @@ def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth
     encoding : {"disparity", "linear"}
         Encoding of the depth condition (``<stem>_control.png``).
     conditions : iterable of str
-        Condition images to write (see :data:`sq2img.conditions.CONDITIONS`): ``depth`` as
+        Condition images to write (see :data:`sq2img.render.conditions.CONDITIONS`): ``depth`` as
         ``<stem>_control.png``, the others as ``<stem>_<name>.png``, with a legend
         ``<stem>_<name>.json`` for those that have one (``seg``).
     seg_map : SegMap, path or None
-        Label table of the ``seg`` condition (see :func:`sq2img.segmentation.resolve_seg_map`).
+        Label table of the ``seg`` condition (see :func:`sq2img.render.segmentation.resolve_seg_map`).
 
     Returns
     -------
@@ -121,24 +117,23 @@ def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth
         "camera": outdir / f"{stem}_camera.json",
     }
     _save_npy(paths["depth"], np.asarray(result.depth, dtype=np.float32))
-    _save_png(paths["depth16"], depth_millimetres(result.depth))
+    save_png(paths["depth16"], depth_millimetres(result.depth))
     for path, content in images.values():
         if isinstance(content, dict):
             atomic_write_text(path, json.dumps(content, indent=2) + "\n")
         else:
-            _save_png(path, content)
-    _save_png(paths["instances"], np.asarray(result.instances, dtype=np.uint16))
+            save_png(path, content)
+    save_png(paths["instances"], np.asarray(result.instances, dtype=np.uint16))
     atomic_write_text(paths["instances_json"], json.dumps(instance_record(result), indent=2) + "\n")
     if result.color is not None:
         paths["preview"] = outdir / f"{stem}_preview.png"
-        _save_png(paths["preview"], result.color)
+        save_png(paths["preview"], result.color)
     atomic_write_text(paths["camera"], json.dumps(camera_record(result), indent=2) + "\n")
     return paths
 
 
 def _condition_files(result, outdir, stem, names, encoding, seg_map):
     """``{key: (path, image array or legend dict)}`` of the chosen conditions, all made up front."""
-    from ..conditions import condition_array, condition_legend, get_condition
 
     chosen = [get_condition(name) for name in dict.fromkeys(names)]  # unknown names fail here
     files = {}

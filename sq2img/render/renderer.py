@@ -10,10 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import camera_to_world, intrinsics
+from ..camera import camera_to_world, clipping_planes, intrinsics
 from ..errors import Sq2imgError
-from ..interop import object_color
 from ..limits import check_primitive_count
+from .colors import object_color
 from .meshes import MeshCache
 from .platform import resolve_backend
 
@@ -61,19 +61,6 @@ class RenderResult:
     height: int
     near: float
     far: float
-
-
-def clipping_planes(bounds, pose, margin=1.05, ratio=1e-3):
-    """``(near, far)`` that enclose ``bounds`` (2, 3) seen from camera-to-world ``pose`` (4, 4).
-
-    ``far`` is the deepest box corner (with a margin); ``near`` is ``ratio * far``, which keeps the
-    24-bit depth buffer's resolution near 1e-4 of the depth at typical room distances.
-    """
-    corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]], dtype=np.float64)
-    world_to_camera = np.linalg.inv(pose)
-    depths = -(corners @ world_to_camera[:3, :3].T + world_to_camera[:3, 3])[:, 2]
-    far = max(float(depths.max()) * margin, 1e-3)
-    return far * ratio, far
 
 
 def enclosing_box(primitives):

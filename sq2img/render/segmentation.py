@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Sq2imgError
-from .io import read_text
+from ..errors import Sq2imgError
+from ..io import read_text
 
 PALETTE_NAME = "ADE20K-150"
 BLACK = (0, 0, 0)
@@ -51,7 +51,7 @@ def ade20k_palette():
 
 @functools.cache
 def _ade20k():
-    return json.loads(resources.files(__package__).joinpath("data/ade20k.json").read_text(encoding="utf-8"))
+    return json.loads(resources.files("sq2img").joinpath("data/ade20k.json").read_text(encoding="utf-8"))
 
 
 def normalise_label(label):
@@ -160,7 +160,7 @@ def _parse_document(data, source):
 @functools.cache
 def builtin_seg_map():
     """The table shipped in the package (``sq2img/data/seg_labels.json``)."""
-    text = resources.files(__package__).joinpath("data/seg_labels.json").read_text(encoding="utf-8")
+    text = resources.files("sq2img").joinpath("data/seg_labels.json").read_text(encoding="utf-8")
     return _parse_document(json.loads(text), "sq2img built-in table")
 
 

@@ -8,7 +8,7 @@ image; :data:`CONDITIONS` is the registry. Adding a type is one function and one
 - ``normal``: camera-space normals in the convention of ``lllyasviel/control_v11p_sd15_normalbae``
   (see :func:`normal_image`).
 - ``seg``: ADE20K classes in the palette of ``lllyasviel/control_v11p_sd15_seg``
-  (see :mod:`sq2img.segmentation`; option ``seg_map``).
+  (see :mod:`sq2img.render.segmentation`; option ``seg_map``).
 - ``edges``: white lines on black where objects, depth or surface orientation change, for edge
   ControlNets such as ``lllyasviel/control_v11p_sd15_canny`` (see :func:`edge_image`).
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import Sq2imgError, Sq2imgWarning
-from .render.outputs import valid_depth
+from ..errors import Sq2imgError, Sq2imgWarning
+from .segmentation import legend, resolve_seg_map, seg_colors
 
 DEPTH_ENCODINGS = ("disparity", "linear")
 EDGE_DEPTH_STEP = 0.04  # relative depth jump between neighbours that makes an edge
@@ -68,6 +68,12 @@ class Condition:
 
 
 # -- depth ---------------------------------------------------------------------------------------
+def valid_depth(depth):
+    """Mask (H, W) of pixels that hit something (finite depth > 0)."""
+    depth = np.asarray(depth)
+    return np.isfinite(depth) & (depth > 0)
+
+
 def depth_image(depth, encoding="disparity"):
     """ControlNet depth conditioning image.
 
@@ -143,7 +149,6 @@ def _normal(result):
 
 # -- seg -----------------------------------------------------------------------------------------
 def _seg(result, seg_map=None):
-    from .segmentation import resolve_seg_map, seg_colors
 
     table = resolve_seg_map(seg_map)
     image, unknown = seg_colors(result.instances, result.instance_ids, table)
@@ -160,7 +165,6 @@ def _seg(result, seg_map=None):
 
 
 def _seg_legend(result, seg_map=None):
-    from .segmentation import legend, resolve_seg_map
 
     return legend(result.instances, result.instance_ids, resolve_seg_map(seg_map))
 

@@ -9,9 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import Sq2imgError
-from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
-from ..metadata import (
+from .errors import Sq2imgError
+from .generation.controls import as_control_image
+from .generation.generator import load_generator
+from .generation.models import local_sha256, saved_controlnets
+from .generation.regional import RegionalPrompts
+from .io import atomic_write_bytes, contained, output_folder, refuse_existing
+from .metadata import (
     METADATA_KEY,
     attach_metadata,
     checked_record,
@@ -21,23 +25,8 @@ from ..metadata import (
     read_metadata,
     save_image,
 )
-from ..text import terminal_safe
-from .controls import as_control_image
-from .generator import load_generator
-from .models import local_sha256, saved_controlnets
-from .regional import RegionalPrompts
-
-
-def control_file_name(stem, condition):
-    """A view's control image file for ``condition``: ``<stem>_<suffix>.png`` (``_control.png`` for depth)."""
-    from ..conditions import get_condition
-
-    return f"{stem}_{get_condition(condition).file_suffix}.png"
-
-
-def region_map_name(stem):
-    """The file name of a view's per-object prompt regions (a label image): ``<stem>_regions.png``."""
-    return f"{stem}_regions.png"
+from .render.outputs import control_file_name, region_map_name
+from .text import terminal_safe
 
 
 def recorded_units(record):
@@ -81,10 +70,10 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
             f"{image_path}: its seg image is not beside it and was made with the seg map {terminal_safe(seg_map)},"
             " which is not recorded; restore the seg image"
         )
-    from ..camera import Camera
-    from ..render import Renderer
-    from ..scene import load_scene
-    from ..views import render_scene_view
+    from .camera import Camera
+    from .render import Renderer
+    from .scene import load_scene
+    from .views import render_scene_view
 
     view = record["camera"]
     up = tuple(view["up"]) if view.get("up") is not None else None
@@ -152,7 +141,7 @@ def _recorded_init_image(record, image_path, init_image=None):
     ``init_image`` (a path) when given, else the recorded file name beside the image, else the
     recorded absolute path (``record_paths``).
     """
-    from .img2img import InitImage
+    from .generation.img2img import InitImage
 
     recorded = record.get("init_image")
     if recorded is None:
@@ -208,8 +197,8 @@ def recorded_job(record, units, generator, image_path, init_path=None):
     cannot change the pixels. An image made from control images alone (no scene) has a job with
     ``scene`` None and only a size for a camera; an img2img image's job starts from ``init_path``.
     """
-    from ..views import CAMERA_KEYS, Job
-    from .samplers import sampler_key
+    from .generation.samplers import sampler_key
+    from .views import CAMERA_KEYS, Job
 
     options, scene = record["options"], record.get("scene") or {}
     camera = {key: value for key, value in (record.get("camera") or {}).items() if key in CAMERA_KEYS}
@@ -256,8 +245,8 @@ def _recorded_loras(record, override, image_path):
     A local LoRA is found by its recorded absolute path when its file's SHA-256 is the recorded one;
     hub ones (``owner/repo``) load by id.
     """
-    from .checkpoints import file_sha256
-    from .lora import Lora, lora_file
+    from .generation.checkpoints import file_sha256
+    from .generation.lora import Lora, lora_file
 
     if override is not None:
         return list(override)
@@ -289,7 +278,7 @@ def _relocked(generator, record, units, controls, regions, locked):
     mode, previous, region, _ = locked
     if mode == "unchanged":
         return attach_metadata(previous.copy(), record)
-    from ..edit.lock import regenerate
+    from .edit.lock import regenerate
 
     options = record["options"]
     settings = {
@@ -387,7 +376,7 @@ def reproduce(
     _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record["model"]
-    from ..edit.lock import locked_start
+    from .edit.lock import locked_start
 
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
     generator = None
@@ -431,7 +420,7 @@ def reproduce(
         )
     with output_folder(out_dir):
         if locked is None:
-            from ..views import View, draw
+            from .views import View, draw
 
             job = recorded_job(record, units, generator, image_path, init_path)
             given = {condition: control for condition, (control, _) in controls.items()}
