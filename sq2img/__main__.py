@@ -1,3 +1,3 @@
-from .cli import _entry
+from .cli import entry
 
-_entry()
+entry()

@@ -71,7 +71,9 @@ def check_integer(value, parameter, low, high, names=None):
     if not whole and isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(value):
         whole = value == int(value)
     if not (whole and low <= value <= high):
-        raise Sq2imgError(f"{_name(parameter, names)} must be a whole number from {low} to {high}, got {_short(value)}")
+        raise Sq2imgError(
+            f"{_name(parameter, names)} must be a whole number from {low} to {high}, got {short_repr(value)}"
+        )
     return int(value)
 
 
@@ -79,16 +81,16 @@ def check_number(value, parameter, low, high, names=None):
     """``value`` as a finite float in ``[low, high]``, else :class:`Sq2imgError` naming ``parameter``."""
     name = _name(parameter, names)
     if not isinstance(value, Real) or isinstance(value, bool):
-        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {_short(value)}")
+        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {short_repr(value)}")
     if _is_integer(value) and not low <= value <= high:  # before float(): a huge int would overflow
-        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {_short(value)}")
+        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {short_repr(value)}")
     value = float(value)
     if not (math.isfinite(value) and low <= value <= high):
-        raise Sq2imgError(f"{name} must be a finite number from {low:g} to {high:g}, got {_short(value)}")
+        raise Sq2imgError(f"{name} must be a finite number from {low:g} to {high:g}, got {short_repr(value)}")
     return value
 
 
-def _short(value, length=40):
+def short_repr(value, length=40):
     """``repr(value)`` cut to ``length`` characters (a 5000-digit number or a huge string stays one short line)."""
     from .text import terminal_safe
 
@@ -151,6 +153,29 @@ def check_generation(
     if seed is not None:
         checked["seed"] = check_seed(seed, checked["num_images"], names)
     return checked
+
+
+def denoising_steps(steps, strength=None):
+    """The denoising steps a call runs: ``int(steps * strength)`` of ``steps`` for img2img (as diffusers),
+    all of them without a ``strength`` (text-to-image)."""
+    return steps if strength is None else min(int(steps * strength), steps)
+
+
+def check_strength(strength, steps, names=None):
+    """``strength`` as a float in (0, 1] that leaves at least one denoising step of ``steps``.
+
+    Raises
+    ------
+    Sq2imgError
+        Naming ``strength`` (or its entry in ``names``).
+    """
+    name = (names or {}).get("strength", "`strength`")
+    value = check_number(strength, name, 0.0, 1.0)
+    if denoising_steps(steps, value) < 1:
+        raise Sq2imgError(
+            f"{name} {value:g} of {steps} steps leaves no denoising step (steps x strength < 1); raise it or the steps"
+        )
+    return value
 
 
 def check_primitive_count(count, source=None):

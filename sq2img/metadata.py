@@ -230,16 +230,14 @@ def checked_record(record, source):
         checked = limits.check_generation(*(values.get(key) for key in OPTION_KEYS), names=_PREFIXED)
         checked["seed"] = limits.check_seed(options.get("seed"), 1, names=_PREFIXED)
         if options.get("sampler") is not None:
-            from .generation.samplers import sampler_name
+            from .sampler_names import sampler_name
 
             checked["sampler"] = sampler_name(_field(options, "sampler", str, source))
         width, height = limits.check_size(options.get("width"), options.get("height"), names=_PREFIXED)
         for index, unit in enumerate(units or []):
             limits.check_number(unit["scale"], f"controlnets[{index}].scale", 0.0, limits.MAX_CONTROLNET_SCALE)
         if "strength" in options or record.get("init_image") is not None:
-            from .generation.img2img import check_strength
-
-            strength = check_strength(options.get("strength"), checked["steps"], names=_PREFIXED)
+            strength = limits.check_strength(options.get("strength"), checked["steps"], names=_PREFIXED)
     except Sq2imgError as exc:
         raise Sq2imgError(f"{source}: sq2img metadata {exc}; the image was altered") from None
     if units is not None:

@@ -197,7 +197,7 @@ def recorded_job(record, units, generator, image_path, init_path=None):
     cannot change the pixels. An image made from control images alone (no scene) has a job with
     ``scene`` None and only a size for a camera; an img2img image's job starts from ``init_path``.
     """
-    from .generation.samplers import sampler_key
+    from .sampler_names import sampler_key
     from .views import CAMERA_KEYS, Job
 
     options, scene = record["options"], record.get("scene") or {}

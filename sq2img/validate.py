@@ -33,7 +33,7 @@ def _describe(value):
         return type(value).__name__
     if isinstance(value, bool):
         return str(value).lower()
-    return limits._short(value)
+    return limits.short_repr(value)
 
 
 def _is_number(value):

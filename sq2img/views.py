@@ -22,7 +22,7 @@ from pathlib import Path
 
 from .errors import Sq2imgError
 from .generation.options import DEFAULTS
-from .generation.samplers import DEFAULT_SAMPLER
+from .sampler_names import DEFAULT_SAMPLER
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
@@ -116,9 +116,9 @@ class Job:
         """Refuse values the runner cannot use, naming the key; returns the job."""
         from .generation import check_options
         from .generation.lora import as_loras
-        from .generation.samplers import sampler_key
         from .limits import check_seed
         from .render.conditions import get_condition
+        from .sampler_names import sampler_key
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -161,7 +161,8 @@ class Job:
             check_seed(self.seed, self.num_images)
             sampler_key(self.sampler)
             if self.init_image is not None:
-                from .generation.img2img import DEFAULT_STRENGTH, check_strength
+                from .generation.img2img import DEFAULT_STRENGTH
+                from .limits import check_strength
 
                 check_strength(DEFAULT_STRENGTH if self.strength is None else self.strength, self.steps)
             if "position" in self.camera_record:

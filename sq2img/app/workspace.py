@@ -108,7 +108,7 @@ class Workspace:
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
         self.generator = None  # the last one used (the process-wide one of load_generator)
         self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
-        self._previous = OrderedDict()  # session token -> the last render (edit.session._Rendered), latest last
+        self._previous = OrderedDict()  # session token -> the last render (edit.session.RenderedStep), latest last
 
     # -- files -------------------------------------------------------------------------------
     def examples(self):
@@ -338,9 +338,9 @@ class Workspace:
         else:
             images, record = draw(view_files, generator, progress), None
         paths = save_images(images, job, folder)
-        from ..edit.session import _Rendered
+        from ..edit.session import RenderedStep
 
-        self._previous[token] = _Rendered(self._step(state, job), camera, view_files.result, images, paths)
+        self._previous[token] = RenderedStep(self._step(state, job), camera, view_files.result, images, paths)
         self._previous.move_to_end(token)
         while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
             self._previous.popitem(last=False)
@@ -377,13 +377,13 @@ class Workspace:
         A locked render's blend mask is written beside its images (``01_<name>_mask.png``).
         """
         from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
-        from ..edit.session import _generate_step
+        from ..edit.session import render_step
         from ..metadata import save_image
 
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job)
         view_files.extra["edit"] = {"step": 1, "name": step.name, "commands": list(state.lines), "lock": True}
-        images, record, region = _generate_step(generator, step, view_files, camera, previous, None, DEFAULT_MARGIN)
+        images, record, region = render_step(generator, step, view_files, camera, previous, None, DEFAULT_MARGIN)
         if record["mode"] == "locked":
             from PIL import Image
 

@@ -10,9 +10,9 @@ import argparse
 import os
 import sys
 
-from .. import __version__
 from ..errors import Sq2imgError
 from ..text import terminal_safe
+from ..version import __version__
 from .app import add_app_parser
 from .batch import add_batch_parser
 from .common import in_flags, library_noise
@@ -125,7 +125,8 @@ def _terminated(signum, frame):
     raise SystemExit(128 + signum)
 
 
-def _entry():
+def entry():
+    """The ``sq2img`` console script and ``python -m sq2img``: :func:`main` with SIGTERM unwinding, then exit."""
     import signal
 
     signal.signal(signal.SIGTERM, _terminated)
@@ -133,4 +134,4 @@ def _entry():
 
 
 if __name__ == "__main__":
-    _entry()
+    entry()

@@ -9,7 +9,7 @@ INSTALL_HINT = "the app needs Gradio: pip install 'sq2img[app]' (in a checkout: 
 
 
 def add_app_parser(sub):
-    from .generation import _add_model_options
+    from .generation import add_model_options
 
     p = sub.add_parser("app", help="a local web app: load, look at, edit and render scenes in the browser")
     p.add_argument("scene", nargs="?", help="a .sq.json file to open; its folder's scenes are offered as examples")
@@ -20,7 +20,7 @@ def add_app_parser(sub):
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, help="port (default: the first free one from 7860)")
     add_gl_option(p)
-    _add_model_options(p)
+    add_model_options(p)
     p.set_defaults(func=_cmd_app)
 
 

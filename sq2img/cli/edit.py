@@ -92,10 +92,10 @@ def _cmd_edit(args):
         write_edit_sequence,
     )
     from ..generation import check_options, check_size
-    from ..generation.samplers import sampler_key
     from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
     from ..render.segmentation import resolve_seg_map
+    from ..sampler_names import sampler_key
     from ..scene import load_scene
 
     scene = load_scene(args.scene)

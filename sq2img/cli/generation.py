@@ -13,7 +13,7 @@ from .common import (
 )
 
 
-def _add_model_options(p, recorded=False):
+def add_model_options(p, recorded=False):
     """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
     ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
 
@@ -145,7 +145,7 @@ def control_units(args):
 def add_generation_options(p):
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
     from ..generation import DEFAULTS
-    from ..generation.samplers import SAMPLERS
+    from ..sampler_names import SAMPLERS
 
     g = p.add_argument_group("generation")
     g.add_argument("--prompt", help="what to draw (default: the scene's prompt)")
@@ -192,7 +192,7 @@ def add_generation_options(p):
     _add_overwrite_option(g)
     if "--size" not in p._option_string_actions:  # normally it comes with add_camera_options
         g.add_argument("--size", metavar="WxH", help="image size, multiples of 8 (default: the camera's, rounded to 8)")
-    _add_model_options(p)
+    add_model_options(p)
 
 
 def add_init_image_options(p):
@@ -217,7 +217,8 @@ def add_init_image_options(p):
 
 def init_image_strength(args):
     """``(init image path or None, strength or None)`` of ``args``, checked before anything is written."""
-    from ..generation.img2img import DEFAULT_STRENGTH, InitImage, check_strength
+    from ..generation.img2img import DEFAULT_STRENGTH, InitImage
+    from ..limits import check_strength
 
     if args.init_image is None:
         if args.strength is not None:
@@ -301,7 +302,7 @@ def unit_flags(args):
 def _generation_settings(args, scene, scales):
     """Keyword arguments of :meth:`Generator.generate` from ``args``; the scene gives the default prompt and seed."""
     from ..generation import check_options
-    from ..generation.samplers import sampler_key
+    from ..sampler_names import sampler_key
     from ..styles import get_style
 
     prompt = args.prompt if args.prompt is not None else scene.prompt
@@ -387,7 +388,7 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
 
     from tqdm.auto import tqdm
 
-    from ..generation.img2img import denoising_steps
+    from ..limits import denoising_steps
     from ..render import Renderer
     from ..render.outputs import control_file_name
     from ..render.segmentation import resolve_seg_map
@@ -467,7 +468,7 @@ def add_reproduce_parser(sub):
         help="the init image of an img2img image (default: the recorded name beside the image)",
     )
     _add_overwrite_option(p)
-    _add_model_options(p, recorded=True)
+    add_model_options(p, recorded=True)
     p.set_defaults(func=_cmd_reproduce)
 
 

@@ -338,7 +338,7 @@ class _Builder:
     def build(self, tree):
         meta = tree.meta
         text = self.lines[meta.line - 1][meta.column - 1 :]
-        text = re.sub(r"\s+", " ", _strip_comment(text)).strip()
+        text = re.sub(r"\s+", " ", strip_comment(text)).strip()
         first = next(tree.scan_values(lambda value: hasattr(value, "column")), None)
         argument_column = first.column if first is not None else meta.column
         where = {"line": meta.line, "column": meta.column, "text": text, "argument_column": argument_column}
@@ -445,7 +445,7 @@ class _Builder:
         return Describe(self.selection(args[0]), prompt, **where)
 
 
-def _strip_comment(text):
+def strip_comment(text):
     """``text`` up to a ``#`` that is outside double quotes and not that of ``FILE.sq.json#OBJECT``."""
     match = re.match(r'(?:[^"#]|"(?:\\.|[^"\\])*"|(?<=\.sq\.json)#)*', text)
     return match.group(0)

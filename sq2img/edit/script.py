@@ -123,7 +123,7 @@ class _Skipped(Exception):
 
 def _intended_id(line):
     """The id a line that failed to parse meant to add (``add ID ...``, ``add F.sq.json#ID [as ID]``), or None."""
-    words = language._strip_comment(line).split()
+    words = language.strip_comment(line).split()
     if len(words) < 2 or words[0] != "add":
         return None
     if "as" in words[2:-1]:

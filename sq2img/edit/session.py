@@ -243,7 +243,7 @@ def _preset(step, styles):
 
 
 @dataclass
-class _Rendered:
+class RenderedStep:
     """The previous generated step, what region locking compares against."""
 
     step: Step
@@ -266,7 +266,7 @@ def _reused(previous, extra):
     return images
 
 
-def _generate_step(generator, step, view, camera, previous, styles, margin):
+def render_step(generator, step, view, camera, previous, styles, margin):
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked or reused),
     its lock record and region.
 
@@ -443,16 +443,14 @@ def write_edit_sequence(
 
                 commands = [command.text for command in item.commands_since_previous]
                 view.extra["edit"] = {"step": item.index, "name": item.name, "commands": commands, "lock": item.lock}
-                images, files.lock, region = _generate_step(
-                    generator, item, view, camera, previous, styles, lock_margin
-                )
+                images, files.lock, region = render_step(generator, item, view, camera, previous, styles, lock_margin)
                 save_images(images, job, outdir, names=image_paths)
                 files.images = list(image_paths)
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
                     _save_png(mask_picture(region, files.lock["feather_px"]), outdir / files.mask)
                     tiles = [outlined(image, region, tile_width) for image in images]
-                previous = _Rendered(item, camera, view.result, images, files.images)
+                previous = RenderedStep(item, camera, view.result, images, files.images)
             written.append(files)
             columns.append((item.caption, [control, *(tiles or images)]))
             bar.update(1)

@@ -14,13 +14,15 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
 
-from .. import __version__, limits
+from .. import limits
 from ..devices import resolve_placement
 from ..errors import Sq2imgError
+from ..limits import check_strength, denoising_steps
 from ..metadata import attach_metadata, image_sha256
+from ..version import __version__
 from . import models
 from .controls import as_control_image, render_controls
-from .img2img import DEFAULT_STRENGTH, InitImage, check_strength, denoising_steps, img2img_pipeline
+from .img2img import DEFAULT_STRENGTH, InitImage, img2img_pipeline
 from .inpainting import inpaint_pipeline
 from .options import (
     DEFAULTS,

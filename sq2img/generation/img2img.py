@@ -93,31 +93,6 @@ class InitImage:
         return {**entry, "path": self.path} if self.path else entry
 
 
-def denoising_steps(steps, strength=None):
-    """The denoising steps a call runs: ``int(steps * strength)`` of ``steps`` for img2img (as diffusers),
-    all of them without a ``strength`` (text-to-image)."""
-    return steps if strength is None else min(int(steps * strength), steps)
-
-
-def check_strength(strength, steps, names=None):
-    """``strength`` as a float in (0, 1] that leaves at least one denoising step of ``steps``.
-
-    Raises
-    ------
-    Sq2imgError
-        Naming ``strength`` (or its entry in ``names``).
-    """
-    from ..limits import check_number
-
-    name = (names or {}).get("strength", "`strength`")
-    value = check_number(strength, name, 0.0, 1.0)
-    if denoising_steps(steps, value) < 1:
-        raise Sq2imgError(
-            f"{name} {value:g} of {steps} steps leaves no denoising step (steps x strength < 1); raise it or the steps"
-        )
-    return value
-
-
 def img2img_pipeline(pipeline):
     """The ControlNet img2img pipeline sharing every component of a loaded ControlNet ``pipeline``.
 
