@@ -20,8 +20,13 @@ import json
 import tomllib
 from pathlib import Path
 
+from .dataset import dataset_folders, finished_rows, write_metadata
+from .engines import EngineSettings, get_engine
 from .errors import Sq2imgError
-from .views import Job, plan
+from .io import atomic_write_text, output_folder, read_text, remove_stale_temporaries
+from .render.conditions import get_condition
+from .styles import get_style
+from .views import Job, job_init_image, load_job_scene, plan
 
 GRID_KEYS = {"scenes": "scene", "cameras": "camera", "prompts": "prompt", "styles": "style", "seeds": "seed"}
 OPTION_KEYS = (
@@ -55,8 +60,6 @@ class JobFileError(Sq2imgError):
 
 def parse_conditions(value, default_scale=1.0):
     """``{"depth": 1.0}``, ``["depth", "seg"]`` or ``"depth:1.0,seg:0.5"`` -> ``{condition: scale}``."""
-    from .render.conditions import get_condition
-
     if isinstance(value, str):
         value = [part.strip() for part in value.split(",") if part.strip()]
     if isinstance(value, list):
@@ -93,8 +96,6 @@ def _entry_jobs(entry, folder, source):
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise Sq2imgError(f"`seed` must be a whole number, got {seed!r}")
     if grid["styles"] != [None]:
-        from .styles import get_style
-
         for style in grid["styles"]:
             get_style(style)
     conditions = entry.pop("conditions", [{"depth": 1.0}])
@@ -151,8 +152,6 @@ def _read_jsonl(path, text):
                 }
                 if relative:
                     job = Job.from_dict({**data, **relative}, where)
-                from .views import job_init_image, load_job_scene
-
                 load_job_scene(job)  # exists, parses, unchanged
                 if job.init_image is not None:
                     job_init_image(job)
@@ -182,8 +181,6 @@ def _read_toml(path, text):
 
 def read_jobs(path):
     """The jobs of a job file, as ``[(line or None, Job)]``; :class:`JobFileError` lists every problem."""
-    from .io import read_text
-
     path = Path(path)
     text = read_text(path, "job file")
     if path.suffix == ".toml":
@@ -230,8 +227,6 @@ class Summary:
 
 
 def _write_failed(out, failures):
-    from .io import atomic_write_text
-
     path = Path(out) / "failed.jsonl"
     if failures:
         atomic_write_text(path, "".join(json.dumps(entry) + "\n" for entry in failures))
@@ -249,10 +244,6 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
     import time
 
     from tqdm.auto import tqdm
-
-    from .dataset import dataset_folders, finished_rows, write_metadata
-    from .engines import EngineSettings, get_engine
-    from .io import output_folder, remove_stale_temporaries
 
     settings = settings or EngineSettings()
     jobs = unique_jobs(jobs)

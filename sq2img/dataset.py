@@ -25,7 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import Sq2imgError
-from .io import atomic_write_text, make_folder
+from .io import atomic_write_text, make_folder, save_png
+from .metadata import read_metadata
+from .render.conditions import condition_array
+from .render.outputs import camera_record, depth_millimetres, instance_record
+from .views import draw_many, render_view, save_images
 
 CONDITION_FOLDERS = ("depth16", "control", "normal", "seg", "instances")
 RECORDS = ".jobs"
@@ -43,9 +47,6 @@ def job_record_path(out, job):
 
 def _condition_arrays(result, encoding):
     """``{folder: array}`` of a rendered view: the training labels, whatever the job's ControlNets are."""
-    from .render.conditions import condition_array
-    from .render.outputs import depth_millimetres
-
     arrays = {
         "depth16": depth_millimetres(result.depth),
         "control": condition_array(result, "depth", encoding=encoding),
@@ -59,8 +60,6 @@ def _condition_arrays(result, encoding):
 
 def write_view(view, out):
     """Write a rendered :class:`~sq2img.views.View`'s condition images; their names relative to ``out``."""
-    from .io import save_png
-
     files = {}
     for folder, array in _condition_arrays(view.result, view.job.encoding).items():
         name = f"conditions/{folder}/{view.job.view_name}.png"
@@ -72,8 +71,6 @@ def write_view(view, out):
 
 def rows(view, images, condition_files):
     """The metadata rows of a job's images (one per image)."""
-    from .render.outputs import camera_record, instance_record
-
     job, camera = view.job, camera_record(view.result)
     objects = [entry for entry in instance_record(view.result)["instances"] if entry["pixels"] > 0]
     out = []
@@ -110,8 +107,6 @@ def save_record(out, job, job_rows):
 
 def finished_rows(out, job):
     """The job's rows if its outputs exist and verify (each image records the job's hash), else None."""
-    from .metadata import read_metadata
-
     path = job_record_path(out, job)
     try:
         job_rows = json.loads(path.read_text())["rows"]
@@ -139,8 +134,6 @@ def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
     Returns ``[(job, rows or the exception that stopped it)]``; each finished job's rows are also
     saved as its done record. A failing view fails its job only; a failing batched call, its jobs.
     """
-    from .views import draw_many, render_view, save_images
-
     views, outcomes = [], {}
     for job in jobs:
         try:

@@ -21,8 +21,11 @@ over the same chunks (CPU sums also depend on the batch).
 
 from dataclasses import asdict, dataclass
 
+from .dataset import run_jobs
 from .errors import Sq2imgError
+from .render import Renderer
 from .text import terminal_safe
+from .views import Job, job_generator
 
 RAY_WORKERS = 2  # the ray engine's default pool
 
@@ -109,9 +112,6 @@ class Worker:
         self._generator(job_dict)
 
     def _generator(self, job_dict):
-        from .render import Renderer
-        from .views import Job, job_generator
-
         job = Job.from_dict(job_dict)
         if self._renderer is None:
             self._renderer = Renderer(self.settings.gl).__enter__()
@@ -120,9 +120,6 @@ class Worker:
 
     def run(self, job_dicts):
         """Run a chunk of jobs of one model (:func:`chunks`); an :class:`Outcome` per job."""
-        from .dataset import run_jobs
-        from .views import Job
-
         jobs = [Job.from_dict(job_dict) for job_dict in job_dicts]
         try:
             generator = self._generator(job_dicts[0])

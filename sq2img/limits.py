@@ -11,6 +11,7 @@ import math
 from numbers import Integral, Real
 
 from .errors import Sq2imgError
+from .text import terminal_safe
 
 MAX_IMAGE_SIDE = 8192
 """Largest width or height of a rendered or generated image, pixels."""
@@ -92,8 +93,6 @@ def check_number(value, parameter, low, high, names=None):
 
 def short_repr(value, length=40):
     """``repr(value)`` cut to ``length`` characters (a 5000-digit number or a huge string stays one short line)."""
-    from .text import terminal_safe
-
     if _is_integer(value) and abs(value) > 10**length:  # str() of over 4300 digits raises: count them from bits
         if value.bit_length() < 14000:
             return f"a {len(str(abs(value)))}-digit number"

@@ -12,8 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from . import limits
+from .devices import DEVICES, DTYPES
 from .errors import Sq2imgError
 from .io import atomic_path
+from .render.outputs import ENCODINGS
+from .render.platform import BACKENDS
+from .sampler_names import sampler_name
+from .scene import camera_to_dict, dumps_scene
+from .validate import check_camera_document
 
 METADATA_KEY = "sq2img"
 PARAMETERS_KEY = "parameters"
@@ -204,11 +210,6 @@ def checked_record(record, source):
     Sq2imgError
         ``"<source>: sq2img metadata ...: <what is wrong>"``.
     """
-    from .devices import DEVICES, DTYPES
-    from .render.outputs import ENCODINGS
-    from .render.platform import BACKENDS
-    from .validate import check_camera_document
-
     if not isinstance(record, dict):
         raise Sq2imgError(f"{source}: sq2img metadata must be a JSON object; the image was altered")
     units = _field(record, "controlnets", list, source, required=False)
@@ -230,8 +231,6 @@ def checked_record(record, source):
         checked = limits.check_generation(*(values.get(key) for key in OPTION_KEYS), names=_PREFIXED)
         checked["seed"] = limits.check_seed(options.get("seed"), 1, names=_PREFIXED)
         if options.get("sampler") is not None:
-            from .sampler_names import sampler_name
-
             checked["sampler"] = sampler_name(_field(options, "sampler", str, source))
         width, height = limits.check_size(options.get("width"), options.get("height"), names=_PREFIXED)
         for index, unit in enumerate(units or []):
@@ -334,8 +333,6 @@ def scene_metadata(scene, camera, camera_name, scene_file, backend, encoding, re
     The scene file is recorded by name and SHA-256 (no folder: images are shared); ``record_paths``
     adds its absolute path.
     """
-    from .scene import camera_to_dict, dumps_scene
-
     if scene_file is not None:
         scene_entry = recorded_file(scene_file, record_paths)
     else:

@@ -9,9 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .camera import Camera
+from .edit.lock import locked_start, regenerate
 from .errors import Sq2imgError
 from .generation.controls import as_control_image
 from .generation.generator import load_generator
+from .generation.img2img import InitImage
+from .generation.lora import Lora, lora_file
 from .generation.models import local_sha256, saved_controlnets
 from .generation.regional import RegionalPrompts
 from .io import atomic_write_bytes, contained, output_folder, refuse_existing
@@ -25,8 +29,12 @@ from .metadata import (
     read_metadata,
     save_image,
 )
+from .render import Renderer
 from .render.outputs import control_file_name, region_map_name
+from .sampler_names import sampler_key
+from .scene import load_scene
 from .text import terminal_safe
+from .views import CAMERA_KEYS, Job, View, draw, render_scene_view
 
 
 def recorded_units(record):
@@ -70,11 +78,6 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
             f"{image_path}: its seg image is not beside it and was made with the seg map {terminal_safe(seg_map)},"
             " which is not recorded; restore the seg image"
         )
-    from .camera import Camera
-    from .render import Renderer
-    from .scene import load_scene
-    from .views import render_scene_view
-
     view = record["camera"]
     up = tuple(view["up"]) if view.get("up") is not None else None
     size = (view.get("width", 512), view.get("height", 512))
@@ -141,8 +144,6 @@ def _recorded_init_image(record, image_path, init_image=None):
     ``init_image`` (a path) when given, else the recorded file name beside the image, else the
     recorded absolute path (``record_paths``).
     """
-    from .generation.img2img import InitImage
-
     recorded = record.get("init_image")
     if recorded is None:
         if init_image is not None:
@@ -197,9 +198,6 @@ def recorded_job(record, units, generator, image_path, init_path=None):
     cannot change the pixels. An image made from control images alone (no scene) has a job with
     ``scene`` None and only a size for a camera; an img2img image's job starts from ``init_path``.
     """
-    from .sampler_names import sampler_key
-    from .views import CAMERA_KEYS, Job
-
     options, scene = record["options"], record.get("scene") or {}
     camera = {key: value for key, value in (record.get("camera") or {}).items() if key in CAMERA_KEYS}
     camera.update(width=options["width"], height=options["height"])
@@ -246,7 +244,6 @@ def _recorded_loras(record, override, image_path):
     hub ones (``owner/repo``) load by id.
     """
     from .generation.checkpoints import file_sha256
-    from .generation.lora import Lora, lora_file
 
     if override is not None:
         return list(override)
@@ -278,8 +275,6 @@ def _relocked(generator, record, units, controls, regions, locked):
     mode, previous, region, _ = locked
     if mode == "unchanged":
         return attach_metadata(previous.copy(), record)
-    from .edit.lock import regenerate
-
     options = record["options"]
     settings = {
         "seed": options["seed"],
@@ -376,8 +371,6 @@ def reproduce(
     _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record["model"]
-    from .edit.lock import locked_start
-
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
     generator = None
     if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
@@ -420,8 +413,6 @@ def reproduce(
         )
     with output_folder(out_dir):
         if locked is None:
-            from .views import View, draw
-
             job = recorded_job(record, units, generator, image_path, init_path)
             given = {condition: control for condition, (control, _) in controls.items()}
             (image,) = draw(View(job, None, given, {}, regions), generator)

@@ -20,9 +20,20 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .camera import Camera
 from .errors import Sq2imgError
+from .generation import check_options, check_size, load_generator, render_controls, round_size
+from .generation.img2img import DEFAULT_STRENGTH, InitImage
+from .generation.lora import as_loras
 from .generation.options import DEFAULTS
-from .sampler_names import DEFAULT_SAMPLER
+from .io import refuse_existing
+from .limits import check_seed, check_strength
+from .metadata import file_sha256, save_image
+from .render import file_stem, select_cameras, write_outputs
+from .render.conditions import get_condition
+from .render.outputs import control_file_name, region_map_name
+from .sampler_names import DEFAULT_SAMPLER, sampler_key
+from .scene import camera_to_dict, load_scene
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = ("loras", "model_config", "controlnet_config", "init_image_sha256", "strength")  # hashed when set
@@ -114,11 +125,6 @@ class Job:
 
     def check(self, source="job"):
         """Refuse values the runner cannot use, naming the key; returns the job."""
-        from .generation import check_options
-        from .generation.lora import as_loras
-        from .limits import check_seed
-        from .render.conditions import get_condition
-        from .sampler_names import sampler_key
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -161,15 +167,10 @@ class Job:
             check_seed(self.seed, self.num_images)
             sampler_key(self.sampler)
             if self.init_image is not None:
-                from .generation.img2img import DEFAULT_STRENGTH
-                from .limits import check_strength
-
                 check_strength(DEFAULT_STRENGTH if self.strength is None else self.strength, self.steps)
             if "position" in self.camera_record:
                 self.camera_object()
             else:  # control images given (reproduce): a size only
-                from .generation import check_size
-
                 check_size(self.camera_record.get("width"), self.camera_record.get("height"))
             as_loras(self.loras)
         except (Sq2imgError, TypeError, ValueError) as exc:
@@ -193,8 +194,6 @@ class Job:
     @property
     def name(self):
         """The output file prefix."""
-        from .render import file_stem
-
         return self.stem or f"{file_stem(self.scene, self.camera)}_{self.hash[:12]}"
 
     @property
@@ -203,8 +202,6 @@ class Job:
 
         Jobs that differ only in prompt, seed or sampling share their view's files.
         """
-        from .render import file_stem
-
         record = [self.scene_sha256, self.camera_record, self.encoding]
         digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
         return f"{file_stem(self.scene, self.camera)}_{digest[:12]}"
@@ -223,15 +220,11 @@ class Job:
         )
 
     def camera_object(self):
-        from .camera import Camera
-
         record = dict(self.camera_record)
         for key in ("position", "look_at", "up"):
             if record.get(key) is not None:
                 record[key] = tuple(float(v) for v in record[key])
         camera = Camera(**record)
-        from .generation import check_size
-
         check_size(int(camera.width), int(camera.height))
         return camera
 
@@ -296,9 +289,6 @@ def plan(
     -------
     list of Job
     """
-    from .generation import round_size
-    from .render import select_cameras
-
     if isinstance(scenes, (str, Path)):
         scenes = [scenes]
     jobs = []
@@ -332,9 +322,6 @@ def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
     ``prompt``, ``negative_prompt`` and ``seed`` default to the scene's (seed 0 when unset);
     ``stem`` is None or a function of the camera name; ``fields`` are further :class:`Job` fields.
     """
-    from .generation import check_size
-    from .scene import camera_to_dict
-
     scene, digest = scene_and_hash(scene_file)
     prompt = prompt if prompt is not None else scene.prompt
     if not prompt:
@@ -343,8 +330,6 @@ def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
     fields = {k: v for k, v in fields.items() if v is not None}
     fields.setdefault("negative_prompt", scene.negative_prompt or "")
     if fields.get("init_image") is not None:
-        from .generation.img2img import InitImage
-
         fields["init_image"] = str(fields["init_image"])
         fields["init_image_sha256"] = InitImage.from_file(fields["init_image"]).sha256  # readable, and its hash
     jobs = []
@@ -390,9 +375,6 @@ def scene_and_hash(path):
 
 @functools.lru_cache(maxsize=8)
 def _parsed_scene(key, path):
-    from .metadata import file_sha256
-    from .scene import load_scene
-
     return load_scene(path), file_sha256(path)
 
 
@@ -412,8 +394,6 @@ def render_scene_view(
     scene, camera, camera_name, scene_file, renderer, conditions, encoding="disparity", seg_map=None, **options
 ):
     """A :class:`View` (``job`` None) of one scene view: :func:`sq2img.generation.render_controls`."""
-    from .generation import render_controls
-
     return View(
         None,
         *render_controls(scene, camera, camera_name, scene_file, renderer, conditions, encoding, seg_map, **options),
@@ -446,10 +426,6 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
     ``view_files``: every file of the view (``render``'s flat layout, :func:`sq2img.render.write_outputs`:
     depth, instances, camera, conditions); False: its control images and region map only (an edit step).
     """
-    from .metadata import save_image
-    from .render import write_outputs
-    from .render.outputs import control_file_name, region_map_name
-
     view = render_view(job, renderer, seg_map, record_paths, preview=view_files)
     if view_files:
         write_outputs(view.result, out, job.name, job.encoding, tuple(job.conditions), seg_map)
@@ -468,9 +444,6 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
 def write_controls(view, out, stem):
     """Write a view's control images as ``OUT/<stem>_control.png`` (depth), ``OUT/<stem>_<condition>.png``;
     their names, also recorded in the view's metadata (``control_images``)."""
-    from .metadata import save_image
-    from .render.outputs import control_file_name
-
     names = {condition: control_file_name(stem, condition) for condition in view.controls}
     for condition, name in names.items():
         save_image(view.controls[condition], Path(out) / name)
@@ -502,8 +475,6 @@ def generation_options(job, record_paths=False):
 
 def job_init_image(job, record_paths=False):
     """The job's init image (:class:`~sq2img.generation.InitImage`), refusing a file changed since planning."""
-    from .generation.img2img import InitImage
-
     init = InitImage.from_file(job.init_image, record_paths)
     if init.sha256 != job.init_image_sha256:
         raise Sq2imgError(
@@ -550,15 +521,11 @@ def draw_many(views, generator, batch_size=1, progress=None):
 
 def check_new_images(jobs, out):
     """Refuse jobs whose images (``OUT/<name>_seed<n>.png``) an earlier run wrote: they are not replaced silently."""
-    from .io import refuse_existing
-
     refuse_existing([Path(out) / name for job in jobs for name in job.image_names()])
 
 
 def save_images(images, job, out, names=None):
     """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
-    from .metadata import save_image
-
     names = names or job.image_names()
     return [save_image(image, Path(out) / name) for image, name in zip(images, names, strict=True)]
 
@@ -571,8 +538,6 @@ def run(job, renderer, generator, out, progress=None, seg_map=None):
 
 def job_generator(job, device="auto", dtype="auto", cpu_offload=False, offline=None, progress=True):
     """The process-wide generator a job needs (:func:`sq2img.generation.load_generator`)."""
-    from .generation import load_generator
-
     controlnets = {condition: job.controlnets.get(condition) for condition in job.conditions}
     return load_generator(
         job.model,

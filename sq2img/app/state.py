@@ -14,6 +14,7 @@ the loaded scene with the script replayed by :func:`sq2img.edit.apply_script`, s
 import math
 from dataclasses import dataclass, replace
 
+from ..edit import apply_script
 from ..errors import Sq2imgError
 
 SCRIPT_HEADER = "# sq2img app: edits of {name}\n"
@@ -62,8 +63,6 @@ class AppState:
 
 def with_lines(state, lines, selected=None):
     """``state`` with the script ``lines``: the scene is the loaded one with every line replayed."""
-    from ..edit import apply_script
-
     state.require_scene()
     scene = apply_script(state.base, "\n".join(lines), source="edit")
     picked = selected if selected is not None else state.selected

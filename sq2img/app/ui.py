@@ -9,7 +9,11 @@ served (:func:`launch`), so no other file can be read or written through the pag
 import os
 from pathlib import Path
 
+from ..cli.common import in_flags
 from ..errors import Sq2imgError
+from ..render.conditions import CONDITIONS
+from ..styles import load_styles
+from ..text import terminal_safe
 from . import state as edits
 from .workspace import ORBIT, RenderSettings, View, Workspace, metadata_text, picked_fields
 
@@ -17,9 +21,6 @@ GRADIO_FOLDER = ".gradio"
 
 
 def _message(exc):
-    from ..cli.common import in_flags
-    from ..text import terminal_safe
-
     text = terminal_safe(in_flags(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__))
     return "error: " + (text if len(text) <= 400 else text[:400] + "...")
 
@@ -27,9 +28,6 @@ def _message(exc):
 def build(workspace, scene_name=None):
     """The page (a ``gr.Blocks``) over ``workspace``; ``scene_name`` (one of its examples) is loaded on open."""
     import gradio as gr
-
-    from ..render.conditions import CONDITIONS
-    from ..styles import load_styles
 
     try:
         styles = ["(none)", *load_styles()]

@@ -15,8 +15,21 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..camera import view_from_angles
+from ..edit import Step
+from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
+from ..edit.session import RenderedStep, render_step
 from ..errors import Sq2imgError
-from .state import AppState, selector
+from ..generation import check_options, check_size, condition_images, load_generator, round_size
+from ..interop import export_scene
+from ..io import atomic_path
+from ..limits import SEED_RANGE, check_number, check_seed
+from ..metadata import METADATA_KEY, save_image
+from ..render import Renderer, parse_size
+from ..scene import load_scene, save_scene
+from ..styles import get_style
+from ..views import draw, job_generator, prepare, save_images, view_jobs
+from .state import AppState, object_centre, selector
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
 ORBIT = "orbit"
@@ -67,8 +80,6 @@ class Preview:
 
 
 def _random_seed():
-    from ..limits import SEED_RANGE
-
     return secrets.randbelow(SEED_RANGE[1] - 64)
 
 
@@ -130,8 +141,6 @@ class Workspace:
     # -- loading -----------------------------------------------------------------------------
     def load_example(self, name):
         """The state of a scene of :meth:`examples` (``name`` must be one of them: nothing else is read)."""
-        from ..scene import load_scene
-
         if name not in self.examples():
             raise Sq2imgError(f"unknown example {str(name)[:80]!r}; choose one of {', '.join(self.examples())}")
         return AppState.loaded(load_scene(self.scenes / name), name)
@@ -141,8 +150,6 @@ class Workspace:
 
         Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis.
         """
-        from ..scene import load_scene
-
         if not path:
             raise Sq2imgError("no file uploaded")
         path = Path(path)
@@ -159,8 +166,6 @@ class Workspace:
     def renderer(self):
         """The app's renderer; only for functions run by :meth:`on_gl_thread`."""
         if self._renderer is None:
-            from ..render import Renderer
-
             self._renderer = Renderer(self.gl)
         return self._renderer
 
@@ -179,11 +184,6 @@ class Workspace:
 
     def camera(self, state, view):
         """``(name, Camera)`` of ``view`` for the current scene, at the view's size (multiples of 8)."""
-        from ..camera import view_from_angles
-        from ..generation import check_size
-        from ..limits import check_number
-        from ..render import parse_size
-
         scene = state.require_scene()
         width, height = parse_size(view.size)
         if max(width, height) > MAX_APP_SIDE:
@@ -207,8 +207,6 @@ class Workspace:
         """A :class:`Preview` of the current scene from ``view``."""
         from PIL import Image
 
-        from ..generation import condition_images
-
         name, camera = self.camera(state, view)
         result = self.on_gl_thread(lambda renderer: renderer.render(state.scene, camera))
         controls = condition_images(result, PREVIEW_CONDITIONS)
@@ -229,8 +227,6 @@ class Workspace:
 
     def export_glb(self, state, token):
         """The current scene as a GLB in the session folder (for the 3D view); None for an empty scene."""
-        from ..interop import export_scene
-
         scene = state.require_scene()
         if not scene.objects:
             return None
@@ -238,9 +234,6 @@ class Workspace:
 
     def downloads(self, state, token):
         """``(script.sqe, scene.sq.json)`` of the current state, written into the session folder."""
-        from ..io import atomic_path
-        from ..scene import save_scene
-
         folder = self.session_folder(token)
         state.require_scene()
         stem = state.name.removesuffix(SCENE_SUFFIX) or "scene"
@@ -269,9 +262,6 @@ class Workspace:
 
     def _generator(self, job=None):
         """The process-wide generator of ``job`` (:func:`sq2img.views.job_generator`); None: the depth one."""
-        from ..generation import load_generator
-        from ..views import job_generator
-
         options = (self.device, self.dtype, self.cpu_offload, self.offline)
         with self._loading:
             if job is None:
@@ -293,9 +283,6 @@ class Workspace:
         (list of Path, dict, int)
             The images, the first one's metadata and the seed used.
         """
-        from ..scene import save_scene
-        from ..views import draw, prepare, save_images, view_jobs
-
         scene = state.require_scene()
         name, camera = self.camera(state, view)
         seed = _random_seed() if settings.seed is None else settings.seed
@@ -307,14 +294,9 @@ class Workspace:
         prompt = settings.prompt.strip() or scene.prompt
         if not prompt:
             raise Sq2imgError("no prompt: write what to draw in the prompt box")
-        from ..generation import check_options, round_size
-        from ..limits import check_seed
-
         check_options(settings.steps, settings.guidance_scale, conditions, 0.0, 1.0, 1)
         check_seed(seed)
         if settings.style:
-            from ..styles import get_style
-
             get_style(settings.style)
         camera = camera.with_size(*round_size(camera.width, camera.height))
         save_scene(scene, scene_file)
@@ -338,14 +320,10 @@ class Workspace:
         else:
             images, record = draw(view_files, generator, progress), None
         paths = save_images(images, job, folder)
-        from ..edit.session import RenderedStep
-
         self._previous[token] = RenderedStep(self._step(state, job), camera, view_files.result, images, paths)
         self._previous.move_to_end(token)
         while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
             self._previous.popitem(last=False)
-        from ..metadata import METADATA_KEY
-
         metadata = json.loads(images[0].info[METADATA_KEY])
         if record is not None:
             metadata["region_lock"] = record
@@ -354,8 +332,6 @@ class Workspace:
     @staticmethod
     def _step(state, job):
         """The render as an edit :class:`~sq2img.edit.Step`: what the region lock compares."""
-        from ..edit import Step
-
         return Step(
             1,
             job.name,
@@ -376,10 +352,6 @@ class Workspace:
 
         A locked render's blend mask is written beside its images (``01_<name>_mask.png``).
         """
-        from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
-        from ..edit.session import render_step
-        from ..metadata import save_image
-
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job)
         view_files.extra["edit"] = {"step": 1, "name": step.name, "commands": list(state.lines), "lock": True}
@@ -416,8 +388,6 @@ def metadata_text(metadata):
 
 def picked_fields(state):
     """``(x, y, z, prompt)`` of the picked object, for the edit fields."""
-    from .state import object_centre
-
     centre = object_centre(state)
     if centre is None:
         return None

@@ -3,14 +3,14 @@
 from pathlib import Path
 
 from ..errors import Sq2imgError
+from ..scene import load_scene
 from .common import add_gl_option, echo
+from .generation import add_model_options
 
 INSTALL_HINT = "the app needs Gradio: pip install 'sq2img[app]' (in a checkout: pip install -e '.[app]')"
 
 
 def add_app_parser(sub):
-    from .generation import add_model_options
-
     p = sub.add_parser("app", help="a local web app: load, look at, edit and render scenes in the browser")
     p.add_argument("scene", nargs="?", help="a .sq.json file to open; its folder's scenes are offered as examples")
     p.add_argument(
@@ -44,8 +44,6 @@ def _cmd_app(args):
         scene = Path(args.scene)
         if not scene.is_file() or not scene.name.endswith(".sq.json"):
             raise Sq2imgError(f"{args.scene}: no such .sq.json file")
-        from ..scene import load_scene
-
         load_scene(scene)  # a broken scene fails here, with its line, not in the page
         scene_name = scene.name
     scenes = Path(args.scenes) if args.scenes else scene.parent if args.scene else _examples_folder()

@@ -2,12 +2,13 @@
 
 import sys
 
+from ..devices import DEVICES, DTYPES, resolve_placement
+from ..io import atomic_write_text
 from ..text import terminal_safe
 from .common import WarningLines, add_gl_option, echo
 
 
 def add_batch_parser(sub):
-    from ..devices import DEVICES, DTYPES
     from ..engines import ENGINES
 
     p = sub.add_parser(
@@ -63,14 +64,10 @@ def _cmd_batch(args):
         for _, job in jobs[:5]:
             echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}")
         if args.write_jobs:
-            from ..io import atomic_write_text
-
             atomic_write_text(args.write_jobs, "".join(json.dumps(job.to_dict()) + "\n" for _, job in jobs))
             echo(f"wrote {args.write_jobs}")
         return 0
     if args.engine == "local":  # ray workers may have GPUs this machine lacks
-        from ..devices import resolve_placement
-
         resolve_placement(args.device, args.dtype, args.cpu_offload)
     settings = EngineSettings(
         args.device,

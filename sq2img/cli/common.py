@@ -3,6 +3,7 @@
 import contextlib
 import sys
 
+from ..errors import Sq2imgWarning
 from ..text import terminal_safe
 
 # Library parameters and the flags that set them, so library errors name the flag the user typed.
@@ -72,8 +73,6 @@ class WarningLines:
 
     def __enter__(self):
         import warnings
-
-        from ..errors import Sq2imgWarning
 
         self._context = warnings.catch_warnings()
         self._context.__enter__()

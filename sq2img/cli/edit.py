@@ -1,6 +1,10 @@
 """The ``edit`` command: an edit script applied to a scene, one rendered (and generated) view per step."""
 
 from ..errors import Sq2imgError
+from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
+from ..sampler_names import sampler_key
+from ..scene import load_scene
+from ..text import terminal_safe
 from .common import (
     FLAGS,
     WarningLines,
@@ -68,7 +72,6 @@ def _checked_plan(args, scene, cameras, settings):
     from pathlib import Path
 
     from ..edit import EditErrors, check_script
-    from ..text import terminal_safe
 
     try:
         return check_script(scene, Path(args.script), cameras=cameras, **settings)
@@ -92,11 +95,8 @@ def _cmd_edit(args):
         write_edit_sequence,
     )
     from ..generation import check_options, check_size
-    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
     from ..render.segmentation import resolve_seg_map
-    from ..sampler_names import sampler_key
-    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     views = selected_cameras(args, scene)

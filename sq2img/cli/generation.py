@@ -1,6 +1,12 @@
 """Image generation commands: ``render``, ``styles``, ``reproduce``, and the options ``edit`` shares."""
 
-from ..errors import Sq2imgError
+from ..devices import DEVICES, DTYPES, resolve_placement
+from ..errors import ModelUnavailable, Sq2imgError
+from ..io import output_folder
+from ..limits import check_seed, check_strength, denoising_steps, random_seed
+from ..sampler_names import SAMPLERS, sampler_key
+from ..scene import load_scene
+from ..styles import get_style, load_styles, prompts_folder
 from ..text import terminal_safe
 from .common import (
     FLAGS,
@@ -19,7 +25,6 @@ def add_model_options(p, recorded=False):
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
-    from ..devices import DEVICES, DTYPES
     from ..generation import CONTROLNET_ENV, DEFAULT_CONTROLNETS, DEFAULT_MODEL, MODEL_ENV
     from ..render.conditions import CONDITIONS
 
@@ -145,7 +150,6 @@ def control_units(args):
 def add_generation_options(p):
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
     from ..generation import DEFAULTS
-    from ..sampler_names import SAMPLERS
 
     g = p.add_argument_group("generation")
     g.add_argument("--prompt", help="what to draw (default: the scene's prompt)")
@@ -218,7 +222,6 @@ def add_init_image_options(p):
 def init_image_strength(args):
     """``(init image path or None, strength or None)`` of ``args``, checked before anything is written."""
     from ..generation.img2img import DEFAULT_STRENGTH, InitImage
-    from ..limits import check_strength
 
     if args.init_image is None:
         if args.strength is not None:
@@ -273,8 +276,6 @@ def check_models(args, controlnets):
     Reads configs only; a model that is not available yet is reported when it is loaded, after
     the control images are written (they are useful without weights).
     """
-    from ..devices import resolve_placement
-    from ..errors import ModelUnavailable
     from ..generation.lora import local_lora_file
     from ..generation.models import base_model, resolve_controlnets
 
@@ -302,8 +303,6 @@ def unit_flags(args):
 def _generation_settings(args, scene, scales):
     """Keyword arguments of :meth:`Generator.generate` from ``args``; the scene gives the default prompt and seed."""
     from ..generation import check_options
-    from ..sampler_names import sampler_key
-    from ..styles import get_style
 
     prompt = args.prompt if args.prompt is not None else scene.prompt
     if not prompt:
@@ -331,8 +330,6 @@ def chosen_seed(seed, scene_seed, count=1):
 
     Checked so that the ``count`` images' seeds ``seed .. seed + count - 1`` are all valid.
     """
-    from ..limits import check_seed, random_seed
-
     seed = seed if seed is not None else scene_seed
     if seed is None or seed == -1:
         seed = random_seed(count)
@@ -366,9 +363,7 @@ def add_render_parser(sub):
 
 
 def _cmd_render(args):
-    from ..io import output_folder
     from ..render import view_stems
-    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     controlnets, scales = control_units(args)
@@ -388,7 +383,6 @@ def _render_and_generate(args, scene, settings, cameras, stems, controlnets):
 
     from tqdm.auto import tqdm
 
-    from ..limits import denoising_steps
     from ..render import Renderer
     from ..render.outputs import control_file_name
     from ..render.segmentation import resolve_seg_map
@@ -437,8 +431,6 @@ def add_styles_parser(sub):
 
 
 def _cmd_styles(args):
-    from ..styles import get_style, load_styles, prompts_folder
-
     if args.name:
         style = get_style(args.name)
         echo(f"{style.name}: {style.description}\n  prompt:   {style.template}\n  negative: {style.negative_prompt}")

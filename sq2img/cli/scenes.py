@@ -2,7 +2,10 @@
 
 import sys
 
+from ..camera import auto_camera
 from ..errors import Sq2imgError
+from ..io import check_not_an_input, output_folder
+from ..scene import SceneFormatError, load_scene, save_scene
 from ..text import terminal_safe
 from .common import WarningLines, add_camera_options, add_depth_encoding_option, add_gl_option, echo, selected_cameras
 
@@ -19,8 +22,6 @@ def _format_vector(values):
 
 
 def _cmd_info(args):
-    from ..scene import load_scene
-
     scene = load_scene(args.scene)
     primitive_count = sum(len(o.primitives) for o in scene.objects)
     counts = f"{len(scene.objects)} objects, {primitive_count} primitives"
@@ -51,8 +52,6 @@ def add_validate_parser(sub):
 
 
 def _cmd_validate(args):
-    from ..scene import SceneFormatError, load_scene
-
     failed = 0
     for path in args.scenes:
         try:
@@ -82,7 +81,6 @@ def add_export_parser(sub):
 
 def _cmd_export(args):
     from ..interop import export_scene
-    from ..scene import load_scene
 
     path = export_scene(load_scene(args.scene), args.output, resolution=args.resolution)
     echo(f"wrote {path}")
@@ -100,10 +98,7 @@ def add_import_superdec_parser(sub):
 
 
 def _cmd_import_superdec(args):
-    from ..camera import auto_camera
     from ..interop import import_superdec
-    from ..io import check_not_an_input
-    from ..scene import save_scene
 
     check_not_an_input(args.out, {"input": args.npz})
     scene, report = import_superdec(args.npz, up=args.up, min_size=args.min_size)
@@ -193,10 +188,8 @@ def _condition_names(text):
 def _cmd_depth(args):
     from tqdm import tqdm
 
-    from ..io import output_folder
     from ..render import Renderer, view_stems, write_outputs
     from ..render.segmentation import resolve_seg_map
-    from ..scene import load_scene
 
     conditions = _condition_names(args.conditions)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from importlib import resources
 
 from ..errors import Sq2imgError
+from ..io import read_text
 from ..limits import SEED_RANGE
 from ..validate import EXPONENT_RANGE
 
@@ -528,8 +529,6 @@ def parse_script(text, source="<script>"):
 def read_script(path):
     """Read and parse an ``.sqe`` file (errors name the file)."""
     from pathlib import Path
-
-    from ..io import read_text
 
     path = Path(path)
     return parse_script(read_text(path, "edit script"), source=str(path))

@@ -15,6 +15,13 @@ import json
 
 import numpy as np
 
+from ..errors import Sq2imgError
+from ..generation import Inpainting
+from ..io import contained
+from ..limits import MAX_LOCK_MARGIN, check_number
+from ..metadata import METADATA_KEY, attach_metadata, image_sha256, open_image
+from ..text import terminal_safe
+
 DEFAULT_MARGIN = 0.03
 """Margin of ``sq2img edit --lock`` as a fraction of the image's shorter side: 15.4 px at 512, 3.8 at 128."""
 DEFAULT_MARGIN_PX = 16  # pixel-level default of change_region and regenerate (a 512-pixel image's margin)
@@ -24,9 +31,6 @@ DEFAULT_DEPTH_TOLERANCE = 1e-3  # metres; renders of unchanged geometry agree fa
 # -- regions ------------------------------------------------------------------------------------
 def check_margin(margin, parameter="lock_margin", names=None):
     """``margin`` as a float fraction in [0, :data:`sq2img.limits.MAX_LOCK_MARGIN`], else one line saying so."""
-    from ..errors import Sq2imgError
-    from ..limits import MAX_LOCK_MARGIN, check_number
-
     try:
         return check_number(margin, parameter, 0, MAX_LOCK_MARGIN, names)
     except Sq2imgError as exc:
@@ -227,11 +231,6 @@ def locked_start(record, image_path):
     Sq2imgError
         When one of them is missing or changed, saying the image was region-locked and what it needs.
     """
-    from ..errors import Sq2imgError
-    from ..io import contained
-    from ..metadata import image_sha256, open_image
-    from ..text import terminal_safe
-
     lock = (record.get("edit") or {}).get("region_lock") or {}
     mode = lock.get("mode")
     if mode not in ("locked", "unchanged"):
@@ -317,9 +316,6 @@ def regenerate(
         With metadata; the record's ``model.pipeline`` names the inpainting pipeline.
     """
     from PIL import Image
-
-    from ..generation import Inpainting
-    from ..metadata import METADATA_KEY, attach_metadata
 
     region = np.asarray(region, dtype=bool)
     previous_images = tuple(image.convert("RGB") for image in previous_images)

@@ -15,9 +15,12 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 import numpy as np
 
 from ..errors import Sq2imgError
+from ..interop import gltf_from_scene
+from ..io import read_text
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
-from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
+from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, load_scene, save_scene, scene_to_dict
+from ..styles import get_style, load_styles
 from ..validate import MAX_NAME_LENGTH, check_scene_document
 from . import language
 from .language import EditError
@@ -93,8 +96,6 @@ class Step:
         prompt, negative = self.free_text_prompt(), self.negative or ""
         if self.style is None or not self.style_preset:
             return prompt, negative
-        from ..styles import get_style
-
         preset = styles[self.style] if styles is not None and self.style in styles else get_style(self.style)
         return preset.apply(prompt, negative)
 
@@ -233,12 +234,8 @@ class _Checker:
     def do_SetStyle(self, command):
         if command.preset:
             if self.styles is None:
-                from ..styles import load_styles
-
                 self.styles = load_styles()
             if command.style not in self.styles:
-                from ..styles import get_style
-
                 try:
                     get_style(command.style)
                 except Sq2imgError as exc:
@@ -319,8 +316,6 @@ class _Checker:
 
     def imported_scene(self, command):
         """The scene file of an ``add FILE#OBJECT``: relative to the script's folder and inside it."""
-        from ..scene import load_scene
-
         where = (command.line, command.argument_column)
         if not _is_inside(command.path):
             message = f"{command.path!r} must be relative to the script's folder ({self.folder}), without '..'"
@@ -376,8 +371,6 @@ def placed_object(obj, source, scene, at=None):
     With ``at`` None it stays where it is in its own scene (converted: a cm scene's object is scaled
     to a m scene's units, a y-up scene's turned to z up).
     """
-    from ..interop import gltf_from_scene
-
     factor = source.metres_per_unit / scene.metres_per_unit
     turn = gltf_from_scene(scene.up)[:3, :3].T @ gltf_from_scene(source.up)[:3, :3]  # source frame -> scene frame
     rotation = tuple(float(v) for v in matrix_to_quaternion(turn))
@@ -395,8 +388,6 @@ def placed_object(obj, source, scene, at=None):
 def _commands(script, source):
     """``(commands, parse errors, source, lines)`` of a script given as text, a path or commands."""
     if isinstance(script, os.PathLike):
-        from ..io import read_text
-
         source, script = str(script), read_text(script, "edit script")
     if isinstance(script, str):
         lines = script.replace("\r\n", "\n").split("\n")
@@ -492,8 +483,6 @@ def _replay(scene, script, source, cameras, styles, camera, prompt, negative, se
     settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
     checker = _Checker(scene, source, cameras, styles, *settings)
     if style is not None and (styles is None or style not in styles):
-        from ..styles import get_style
-
         get_style(style)  # an unknown preset fails before the script runs
     checker.failed_ids |= {_intended_id(lines[e.line - 1]) for e in errors if 0 < e.line <= len(lines)} - {None}
     for command in commands:

@@ -20,11 +20,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..io import atomic_path, output_folder
+from ..generation import round_size
+from ..generation.options import DEFAULTS, by_unit
+from ..io import atomic_path, output_folder, refuse_existing
+from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
+from ..metadata import METADATA_KEY, attach_metadata, image_sha256
+from ..render import select_cameras
+from ..render.outputs import control_file_name, region_map_name
+from ..render.segmentation import SegMap
 from ..scene import save_scene
-from .lock import DEFAULT_MARGIN
+from ..views import draw, generation_options, prepare, render_scene_view, save_images, view_jobs, write_controls
+from . import lock
+from .lock import DEFAULT_MARGIN, check_margin, mask_picture
 from .script import Step
-from .sheet import contact_sheet
+from .sheet import contact_sheet, outlined
 
 CONTACT_SHEET = "contact_sheet.png"
 STEPS_FOLDER = "steps"
@@ -64,9 +73,6 @@ def resolve_cameras(scene, default=None, size=None, multiple=1):
     -------
     (dict of str to Camera, str)
     """
-    from ..generation import round_size
-    from ..render import select_cameras
-
     cameras = dict(select_cameras(scene, all_cameras=True, view="auto" if scene.objects else None, size=size))
     if default is None:
         default = select_cameras(scene, size=size)[0]
@@ -97,8 +103,6 @@ def step_paths(step, num_images):
 
 def regions_path(step):
     """Relative path of a step's per-object prompt regions, ``NN_<name>_regions.png``."""
-    from ..render.outputs import region_map_name
-
     return Path(region_map_name(step.stem))
 
 
@@ -109,8 +113,6 @@ def mask_path(step):
 
 def control_paths(step, conditions):
     """``{condition: relative path}`` of a step's control images (``NN_<name>_control.png`` for depth)."""
-    from ..render.outputs import control_file_name
-
     return {condition: Path(control_file_name(step.stem, condition)) for condition in conditions}
 
 
@@ -148,8 +150,6 @@ def check_new_images(plan, outdir, num_images=1):
     Control images, step scenes and the contact sheet are rewritten; images are kept unless the
     caller passes ``overwrite`` (as ``sq2img render`` keeps its ``_seed<n>.png``).
     """
-    from ..io import refuse_existing
-
     steps = [item for item in plan if isinstance(item, Step)]
     refuse_existing([Path(outdir) / path for step in steps for path in step_paths(step, num_images)[2]], "outdir")
 
@@ -166,8 +166,6 @@ def check_prompts(plan, source="<script>"):
 
 def check_seeds(plan, source="<script>", num_images=1):
     """Refuse a step whose seeds ``seed .. seed + num_images - 1`` leave :data:`sq2img.limits.SEED_RANGE`."""
-    from ..limits import check_seed
-
     for item in plan:
         if isinstance(item, Step):
             try:
@@ -202,9 +200,6 @@ def step_job(step, scene_file, camera_name, camera, conditions, encoding, option
 
     ``options`` are keyword options of :meth:`Generator.generate` (steps, controlnet_scale, ...).
     """
-    from ..generation.options import DEFAULTS, by_unit
-    from ..views import view_jobs
-
     unknown = sorted(set(options) - {*JOB_OPTIONS, "controlnet_scale"})
     if unknown:
         known = ", ".join([*JOB_OPTIONS, "controlnet_scale"])
@@ -228,8 +223,6 @@ def step_job(step, scene_file, camera_name, camera, conditions, encoding, option
 
 def _seg_map_name(seg_map, conditions):
     """The seg map's file name for metadata when a custom one made the seg condition, else None."""
-    from ..render.segmentation import SegMap
-
     if seg_map is not None and "seg" in conditions and seg_map.source != SegMap().source:
         return Path(seg_map.source).name
     return None
@@ -257,8 +250,6 @@ def _reused(previous, extra):
     """Copies of the previous images (same pixels), their metadata updated to this step's."""
     import json
 
-    from ..metadata import METADATA_KEY, attach_metadata
-
     images = []
     for image in previous.images:
         record = {**json.loads(image.info[METADATA_KEY]), **extra}
@@ -272,9 +263,6 @@ def render_step(generator, step, view, camera, previous, styles, margin):
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
     """
-    from ..views import draw, generation_options
-    from . import lock
-
     extra = view.extra
     reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)
     if reason is not None:
@@ -282,8 +270,6 @@ def render_step(generator, step, view, camera, previous, styles, margin):
         extra["edit"]["region_lock"] = record
         return draw(view, generator, style=_preset(step, styles)), record, None
     objects = lock.edited_objects(previous.step.scene, step.scene)
-    from ..metadata import image_sha256
-
     pixels = lock.margin_pixels(margin, camera.width, camera.height)
     region = lock.change_region(previous.render, view.result, pixels, objects=objects)
     record = {"mode": "locked", "reason": None, "margin": margin, "margin_px": pixels, "feather_px": pixels}
@@ -386,11 +372,6 @@ def write_edit_sequence(
     """
     from tqdm.auto import tqdm
 
-    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer
-    from ..views import prepare, render_scene_view, save_images, write_controls
-    from .lock import check_margin
-    from .sheet import outlined
-
     lock_margin = check_margin(lock_margin)
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
@@ -439,8 +420,6 @@ def write_edit_sequence(
             files = StepFiles(item, name, scene_path, paths[shown])
             images, tiles = [], []
             if generator is not None:
-                from .lock import mask_picture
-
                 commands = [command.text for command in item.commands_since_previous]
                 view.extra["edit"] = {"step": item.index, "name": item.name, "commands": commands, "lock": item.lock}
                 images, files.lock, region = render_step(generator, item, view, camera, previous, styles, lock_margin)

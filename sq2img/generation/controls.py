@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import Sq2imgError
 from ..metadata import open_image, scene_metadata
+from ..render.conditions import condition_image, get_condition
 from .regional import RegionalPrompts
 
 
@@ -55,8 +56,6 @@ def condition_images(result, conditions, encoding="disparity", seg_map=None):
     ``encoding`` is the depth condition's, ``seg_map`` the seg condition's label table (None: the
     built-in one); each condition gets the options it takes.
     """
-    from ..render.conditions import condition_image, get_condition
-
     given = {"encoding": encoding, "seg_map": seg_map}
     images = {}
     for name in conditions:

@@ -19,11 +19,15 @@ from ..devices import resolve_placement
 from ..errors import Sq2imgError
 from ..limits import check_strength, denoising_steps
 from ..metadata import attach_metadata, image_sha256
+from ..render import Renderer
+from ..styles import Style, get_style
 from ..version import __version__
 from . import models
+from .checkpoints import is_checkpoint_file
 from .controls import as_control_image, render_controls
 from .img2img import DEFAULT_STRENGTH, InitImage, img2img_pipeline
 from .inpainting import inpaint_pipeline
+from .lora import as_loras, load_loras, lora_record
 from .options import (
     DEFAULTS,
     by_unit,
@@ -32,6 +36,9 @@ from .options import (
     pipeline_arguments,
     round_size,
 )
+from .prompts import prompt_embeddings
+from .regional import regional_attention, regional_embeddings
+from .samplers import sampler_key, sampler_name, scheduler_for
 
 
 def _progress_bar(total, disable):
@@ -150,8 +157,6 @@ class Generator:
         model_config=None,
         controlnet_config=None,
     ):
-        from .lora import as_loras, load_loras
-
         self.model = models.base_model(model)
         self.device, self.dtype, torch_dtype = resolve_placement(device, dtype, cpu_offload)
         self.cpu_offload = bool(cpu_offload)
@@ -211,9 +216,6 @@ class Generator:
         (a single file: its own SHA-256 and config source; absolute paths with ``record_paths``),
         revision, A1111 model hash (single files), pipeline, device, dtype, and the LoRAs
         (:func:`~sq2img.generation.lora.lora_record`)."""
-        from .checkpoints import is_checkpoint_file
-        from .lora import lora_record
-
         single_file = is_checkpoint_file(self.model)
         return {
             "model": models.model_record(self.model, self.record_paths),
@@ -246,8 +248,6 @@ class Generator:
     def units(self, controls, scales, control_start, control_end):
         """The metadata record of each ControlNet unit: condition, model, revision, scale, window, control hash
         (a single-file ControlNet: its SHA-256 and config source too)."""
-        from .checkpoints import is_checkpoint_file
-
         return [
             {
                 "condition": condition,
@@ -352,9 +352,6 @@ class Generator:
     ):
         """The checked pipeline calls of :meth:`generate` (same parameters), one :class:`ImageCall` per
         image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
-        from ..styles import Style, get_style
-        from .samplers import sampler_key, sampler_name, scheduler_for
-
         sampler = sampler_key(sampler)
         controls = [
             as_control_image(image) for image in by_unit(control_image, self.conditions, "control_image", False)
@@ -455,8 +452,6 @@ class Generator:
         batched VAE decode can move a few pixel values by one). A batched image records ``batch``
         (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
         """
-        from .samplers import scheduler_for
-
         total = sum(denoising_steps(call.options["steps"], call.options.get("strength")) for call in calls)
         bar = progress if progress is not None else _progress_bar(total, not self.progress)
         images = []
@@ -537,11 +532,7 @@ class Generator:
         regional prompts' concatenated, and the context installs masked cross-attention.
         """
         if regions is None:
-            from .prompts import prompt_embeddings
-
             return prompt_embeddings(self.pipeline, self.family, [prompt], negative_prompt)[0], nullcontext
-        from .regional import regional_attention, regional_embeddings
-
         embeddings, tokens = regional_embeddings(self.pipeline, self.family, prompt, negative_prompt, regions)
         scale = self.pipeline.vae_scale_factor
         latent = (options["height"] // scale, options["width"] // scale)
@@ -589,8 +580,6 @@ class Generator:
         metadata also records the scene hash and the camera. Objects with a ``prompt`` get it inside
         their instance masks (:class:`~sq2img.generation.regional.RegionalPrompts`).
         """
-        from ..render import Renderer
-
         prompt = prompt if prompt is not None else scene.prompt
         if not prompt:
             raise Sq2imgError('no prompt: pass `prompt` or set "prompt" in the scene file')
@@ -633,8 +622,6 @@ def load_generator(
     The CLI, ``reproduce`` and ``edit`` go through here, so a process loads the weights once. Only
     the latest generator is kept, so switching models frees the previous one.
     """
-    from .lora import as_loras
-
     choices = models.controlnet_choices(controlnets)
     placement = resolve_placement(device, dtype, cpu_offload)[:2]
     loras = as_loras(loras)

@@ -15,6 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import Sq2imgError, Sq2imgWarning
+from ..metadata import image_sha256, open_image
+from .controls import as_control_image
+from .models import derived_pipeline
 
 DEFAULT_STRENGTH = 0.75
 """A1111's default denoising strength: how far the init image is noised before denoising (1: fully)."""
@@ -46,8 +49,6 @@ class InitImage:
         """Read a PNG/JPEG once (bytes hashed, pixels decoded); a one-line error if it is unreadable."""
         import hashlib
 
-        from ..metadata import open_image
-
         path = Path(path)
         with open_image(path, "init image") as opened:
             try:
@@ -61,8 +62,6 @@ class InitImage:
     @classmethod
     def of(cls, source, record_paths=False):
         """An :class:`InitImage` from one, a path, a PIL image or an (H, W, 3) uint8 array."""
-        from .controls import as_control_image
-
         if isinstance(source, cls):
             return source
         if isinstance(source, (str, Path)):
@@ -86,8 +85,6 @@ class InitImage:
 
     def record(self):
         """What metadata records: file name and SHA-256 (like a scene file), pixel hash and size."""
-        from ..metadata import image_sha256
-
         entry = {"file": self.file, "sha256": self.sha256, "image_sha256": image_sha256(self.image)}
         entry["size"] = list(self.image.size)
         return {**entry, "path": self.path} if self.path else entry
@@ -101,8 +98,6 @@ def img2img_pipeline(pipeline):
     and dtype stay those of ``pipeline``.
     """
     from diffusers import StableDiffusionControlNetImg2ImgPipeline, StableDiffusionXLControlNetImg2ImgPipeline
-
-    from .models import derived_pipeline
 
     return derived_pipeline(
         pipeline, StableDiffusionControlNetImg2ImgPipeline, StableDiffusionXLControlNetImg2ImgPipeline, "img2img"

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import Sq2imgError
+from .models import derived_pipeline
 
 
 @dataclass(frozen=True)
@@ -66,8 +67,6 @@ def inpaint_pipeline(pipeline):
     weights are loaded or copied, and device and dtype stay those of ``pipeline``.
     """
     from diffusers import StableDiffusionControlNetInpaintPipeline, StableDiffusionXLControlNetInpaintPipeline
-
-    from .models import derived_pipeline
 
     return derived_pipeline(
         pipeline, StableDiffusionControlNetInpaintPipeline, StableDiffusionXLControlNetInpaintPipeline, "inpainting"

@@ -11,6 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ModelUnavailable, Sq2imgError, reason
+from ..limits import check_number
+from . import models
+from .checkpoints import file_sha256
 
 LORA_FILE = "pytorch_lora_weights.safetensors"  # what diffusers' save_lora_weights writes
 MAX_LORAS = 16
@@ -50,8 +53,6 @@ def as_loras(loras, names=None):
     """``loras`` as a tuple of checked :class:`Lora`: each a Lora, a ``PATH_OR_ID[:WEIGHT]`` string, a
     ``(source, weight)`` pair or a ``{"model": ..., "weight": ...}`` record. ``names`` maps parameters
     in errors (``loras[0].weight``) to what the caller calls them."""
-    from ..limits import check_number
-
     checked = []
     for index, item in enumerate(loras or ()):
         if isinstance(item, Lora):
@@ -112,8 +113,6 @@ def lora_file(lora, offline=None):
     Sq2imgError
         As :func:`local_lora_file`, and for LoRAs the hub cannot give (:class:`~sq2img.errors.ModelUnavailable`).
     """
-    from . import models
-
     local_file = local_lora_file(lora)
     if local_file is not None:
         return local_file
@@ -189,9 +188,6 @@ def _quiet_diffusers():
 def lora_record(lora, file, record_paths=False):
     """What an image records about a LoRA: A1111 name, source (a local one by name, or absolute path with
     ``record_paths``), the file's SHA-256, hub revision and weight."""
-    from . import models
-    from .checkpoints import file_sha256
-
     local = models.is_local(lora.source)
     repo, filename = _hub_parts(lora.source)
     return {

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from ..errors import ModelUnavailable, Sq2imgError
+from ..metadata import file_sha256
 from . import checkpoints
 
 DEFAULT_MODEL = "stable-diffusion-v1-5/stable-diffusion-v1-5"
@@ -300,8 +301,6 @@ def model_record(name, record_paths=True):
 def local_sha256(name, filename):
     """What identifies a local model without its path: SHA-256 of a folder's ``filename``, or of a
     single-file checkpoint itself; None for hub ids."""
-    from ..metadata import file_sha256
-
     if checkpoints.is_checkpoint_file(name):
         return checkpoints.file_sha256(name)
     path = Path(str(name)).expanduser() / filename

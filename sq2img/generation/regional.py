@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import Sq2imgError
+from .prompts import prompt_embeddings
 
 MAX_REGIONS = 254  # labels are stored as uint8, 0 being the global prompt
 
@@ -194,8 +195,6 @@ def regional_embeddings(pipeline, family, prompt, negative_prompt, regions):
     SDXL's pooled embeddings (the global prompt's), in place of ``prompt`` and ``negative_prompt``;
     and ``T``, the tokens per segment.
     """
-    from .prompts import prompt_embeddings
-
     texts = [prompt, *regions.prompts]
     encoded, tokens = prompt_embeddings(pipeline, family, texts, negative_prompt)
     positive, negative = encoded["prompt_embeds"], encoded["negative_prompt_embeds"]

@@ -9,6 +9,7 @@ import re
 
 from ..camera import auto_camera, orbit_cameras
 from ..errors import Sq2imgError
+from ..io import check_file_name
 from ..limits import MAX_IMAGE_SIDE, MAX_VIEWS, check_size
 from ..text import terminal_safe
 
@@ -133,8 +134,6 @@ def view_stems(scene_path, camera_names):
     Sq2imgError
         Naming both cameras, or a stem too long for a file name.
     """
-    from ..io import check_file_name
-
     stems, owners = {}, {}
     for name in camera_names:
         stem = file_stem(scene_path, name)

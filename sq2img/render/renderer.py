@@ -14,6 +14,7 @@ from ..camera import camera_to_world, clipping_planes, intrinsics
 from ..errors import Sq2imgError
 from ..limits import check_primitive_count
 from .colors import object_color
+from .gl import GLBackend
 from .meshes import MeshCache
 from .platform import resolve_backend
 
@@ -108,8 +109,6 @@ class Renderer:
 
             self._backend = RaycastBackend(device=device, dtype=dtype)
         else:
-            from .gl import GLBackend
-
             self._backend = GLBackend(self.backend, self.meshes, level_of_detail)
 
     @property
