@@ -40,6 +40,7 @@ demo: setup
 
 lint: setup
 	$(VENV)/bin/ruff check sq2img tests benchmarks
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -1,12 +1,17 @@
 """Torch devices and dtypes chosen by name, for generation and decomposition alike."""
 
+from typing import TYPE_CHECKING
+
 from sq2img.errors import Sq2imgError
+
+if TYPE_CHECKING:
+    import torch
 
 DEVICES = ("auto", "cuda", "mps", "cpu")
 DTYPES = ("auto", "fp16", "bf16", "fp32")
 
 
-def resolve_device(device="auto"):
+def resolve_device(device: str = "auto") -> str:
     """The torch device name for ``device``: ``auto`` picks cuda, then mps, then cpu; ``cuda:N`` one GPU."""
     import torch
 
@@ -27,7 +32,7 @@ def resolve_device(device="auto"):
     return device
 
 
-def resolve_dtype(dtype, device):
+def resolve_dtype(dtype: str, device: str) -> "tuple[str, torch.dtype]":
     """``(name, torch.dtype)`` for ``dtype`` on ``device``: ``auto`` is fp16 on GPUs, fp32 on CPU."""
     import torch
 
@@ -40,7 +45,9 @@ def resolve_dtype(dtype, device):
     return dtype, {"fp16": torch.float16, "bf16": torch.bfloat16, "fp32": torch.float32}[dtype]
 
 
-def resolve_placement(device="auto", dtype="auto", cpu_offload=False):
+def resolve_placement(
+    device: str = "auto", dtype: str = "auto", cpu_offload: bool = False
+) -> "tuple[str, str, torch.dtype]":
     """``(device, dtype name, torch.dtype)`` for a pipeline, refusing what this machine cannot do.
 
     Cheap (no model is touched), so commands call it before writing anything: a ``cuda`` device, an
@@ -59,7 +66,7 @@ def resolve_placement(device="auto", dtype="auto", cpu_offload=False):
 THREADS_ENV = "SQ2IMG_THREADS"
 
 
-def available_cpus():
+def available_cpus() -> int:
     """CPUs this process may run on (its affinity mask, else the machine's count)."""
     import os
 
@@ -85,7 +92,7 @@ def _running_now(samples=3):
     return statistics.median(counts)
 
 
-def default_threads(cpus=None, load=None):
+def default_threads(cpus: int | None = None, load: float | None = None) -> int:
     """Torch CPU threads that hold up when other processes use the machine.
 
     torch's default (one thread per core) collapses on a shared machine: its threads meet at a
@@ -118,7 +125,7 @@ def default_threads(cpus=None, load=None):
     return max(1, min(cpus, cpus - int(round(load))))
 
 
-def resolve_threads(threads=None):
+def resolve_threads(threads: int | str | None = None) -> int:
     """Torch CPU threads: ``threads`` if given, else ``$SQ2IMG_THREADS``, else :func:`default_threads`.
 
     Raises
@@ -142,7 +149,7 @@ def resolve_threads(threads=None):
     return count
 
 
-def set_threads(threads=None):
+def set_threads(threads: int | str | None = None) -> int:
     """Set torch's intra-op CPU threads (see :func:`resolve_threads`); returns the count set."""
     import torch
 

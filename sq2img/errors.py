@@ -22,7 +22,7 @@ class Sq2imgWarning(UserWarning):
     """Something the user may want to fix that does not stop the work (one line, e.g. unknown seg labels)."""
 
 
-def reason(exc, length=160):
+def reason(exc: BaseException, length: int = 160) -> str:
     """The first line of ``exc``'s message, at most ``length`` characters (its type's name when it has none),
     to quote a library's error inside a one-line message."""
     text = str(exc)

@@ -22,24 +22,32 @@ import errno
 import fcntl
 import os
 import secrets
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import Sq2imgError
 from .text import terminal_safe
+
+if TYPE_CHECKING:
+    import numpy as np
+
+StrPath = str | os.PathLike[str]
+"""A file or folder path, as a string or a :class:`~pathlib.Path`."""
 
 TEMP_MARK = ".sq2img-tmp-"
 LOCK_NAME = ".sq2img.lock"
 MAX_NAME_BYTES = 255 - len(TEMP_MARK) - 16 - 8  # room for the temporary name's dot, mark, token and suffix
 
-_held_locks = {}  # resolved folder -> [fd, depth]: re-entrant within a process
-_cleaned = set()  # folders already rid of stale temporaries in this run: a scan per write is O(files)
+_held_locks: dict[Path, list[int]] = {}  # resolved folder -> [fd, depth]: re-entrant within a process
+_cleaned: set[str] = set()  # folders already rid of stale temporaries in this run: a scan per write is O(files)
 
 
 def _reason(exc):
     return exc.strerror or (str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__)
 
 
-def check_file_name(name, what="output file name"):
+def check_file_name(name: object, what: str = "output file name") -> None:
     """Refuse a file name too long for the file system once the temporary-file prefix is added."""
     if len(os.fsencode(str(name))) > MAX_NAME_BYTES:
         raise Sq2imgError(
@@ -48,7 +56,7 @@ def check_file_name(name, what="output file name"):
         )
 
 
-def make_folder(folder, what="output folder"):
+def make_folder(folder: StrPath, what: str = "output folder") -> Path:
     """Create ``folder`` (and parents); one-line :class:`Sq2imgError` when it cannot be."""
     folder = Path(folder)
     try:
@@ -62,7 +70,7 @@ def make_folder(folder, what="output folder"):
     return folder
 
 
-def check_writable(path):
+def check_writable(path: StrPath) -> None:
     """Refuse, before slow work, an output file ``path`` whose folder cannot be created or written."""
     path = Path(path)
     check_file_name(path.name)
@@ -77,7 +85,7 @@ def check_writable(path):
         raise Sq2imgError(f"{path}: cannot write ({_reason(exc)}); choose another -o") from None
 
 
-def check_not_an_input(out, inputs):
+def check_not_an_input(out: StrPath, inputs: Mapping[str, StrPath | None]) -> None:
     """Refuse an output file that is one of the ``inputs`` (``{what: path or None}``, e.g. ``{"--labels": ...}``)."""
     target = Path(out).resolve()
     for what, given in inputs.items():
@@ -85,7 +93,7 @@ def check_not_an_input(out, inputs):
             raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another -o")
 
 
-def refuse_existing(paths, folder_parameter="out"):
+def refuse_existing(paths: Iterable[StrPath], folder_parameter: str = "out") -> None:
     """Refuse to replace images an earlier run wrote: raise unless none of ``paths`` exists.
 
     Generated images are never replaced silently; the caller's ``overwrite`` parameter says
@@ -100,7 +108,7 @@ def refuse_existing(paths, folder_parameter="out"):
         )
 
 
-def remove_stale_temporaries(folder):
+def remove_stale_temporaries(folder: StrPath) -> int:
     """Delete temporary files of our naming pattern in ``folder`` that no live writer holds; returns how many."""
     removed = 0
     try:
@@ -135,7 +143,7 @@ def _clean_once(folder):
 
 
 @contextlib.contextmanager
-def atomic_path(path):
+def atomic_path(path: StrPath) -> Iterator[Path]:
     """Yield a temporary path beside ``path`` that replaces ``path`` when the block succeeds.
 
     The temporary file keeps ``path``'s suffix so writers that infer a format from it still work.
@@ -167,18 +175,18 @@ def atomic_path(path):
             os.close(fd)
 
 
-def atomic_write_bytes(path, data):
+def atomic_write_bytes(path: StrPath, data: bytes) -> None:
     """Write ``data`` (bytes) to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
 
 
-def atomic_write_text(path, text):
+def atomic_write_text(path: StrPath, text: str) -> None:
     """Write ``text`` (str, UTF-8) to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def save_png(path, array):
+def save_png(path: StrPath, array: "np.ndarray") -> None:
     """Write an image array ((H, W) grey or uint16, (H, W, 3) RGB) to ``path`` as PNG, atomically."""
     from PIL import Image
 
@@ -193,7 +201,7 @@ def _lock_holder(fd):
 
 
 @contextlib.contextmanager
-def output_folder(folder):
+def output_folder(folder: StrPath) -> Iterator[Path]:
     """Create ``folder`` and hold its lock file ``.sq2img.lock`` for the block (re-entrant in one process).
 
     Stale temporary files in the folder are removed once the lock is held; the lock file is
@@ -259,7 +267,7 @@ def _acquire(folder, attempts=5):
     raise Sq2imgError(f"{folder}: the output folder's lock keeps changing; wait or choose another -o")
 
 
-def contained(folder, name, what="file"):
+def contained(folder: StrPath, name: object, what: str = "file") -> Path:
     """``folder / name`` for a ``name`` read from a file, which must be a plain file name inside ``folder``.
 
     Raises
@@ -288,7 +296,7 @@ def contained(folder, name, what="file"):
     return path
 
 
-def read_text(path, what):
+def read_text(path: StrPath, what: str) -> str:
     """The UTF-8 text of ``path``; a one-line :class:`Sq2imgError` calling it ``what`` when missing or unreadable."""
     path = Path(path)
     try:

@@ -8,10 +8,15 @@ CLI passes its flag names through ``names`` where they differ. The bounds are st
 """
 
 import math
+from collections.abc import Mapping
 from numbers import Integral, Real
+from typing import Any
 
 from .errors import Sq2imgError
 from .text import terminal_safe
+
+Names = Mapping[str, str] | None
+"""How an error names each parameter where it differs from its own name (the CLI's flags)."""
 
 MAX_IMAGE_SIDE = 8192
 """Largest width or height of a rendered or generated image, pixels."""
@@ -62,14 +67,18 @@ def _is_integer(value):
     return isinstance(value, Integral) and not isinstance(value, bool)
 
 
-def check_integer(value, parameter, low, high, names=None):
+def _is_real(value):
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def check_integer(value: Any, parameter: str, low: int, high: int, names: Names = None) -> int:
     """``value`` as an int in ``[low, high]``, else :class:`Sq2imgError` naming ``parameter``.
 
     Accepts ints and integral floats (``30.0`` from JSON); refuses bools, strings, NaN and huge
     values without converting them (a 5000-digit int is never formatted in full).
     """
     whole = _is_integer(value)
-    if not whole and isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(value):
+    if not whole and _is_real(value) and math.isfinite(value):
         whole = value == int(value)
     if not (whole and low <= value <= high):
         raise Sq2imgError(
@@ -78,10 +87,10 @@ def check_integer(value, parameter, low, high, names=None):
     return int(value)
 
 
-def check_number(value, parameter, low, high, names=None):
+def check_number(value: Any, parameter: str, low: float, high: float, names: Names = None) -> float:
     """``value`` as a finite float in ``[low, high]``, else :class:`Sq2imgError` naming ``parameter``."""
     name = _name(parameter, names)
-    if not isinstance(value, Real) or isinstance(value, bool):
+    if not _is_real(value):
         raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {short_repr(value)}")
     if _is_integer(value) and not low <= value <= high:  # before float(): a huge int would overflow
         raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {short_repr(value)}")
@@ -91,7 +100,7 @@ def check_number(value, parameter, low, high, names=None):
     return value
 
 
-def short_repr(value, length=40):
+def short_repr(value: Any, length: int = 40) -> str:
     """``repr(value)`` cut to ``length`` characters (a 5000-digit number or a huge string stays one short line)."""
     if _is_integer(value) and abs(value) > 10**length:  # str() of over 4300 digits raises: count them from bits
         if value.bit_length() < 14000:
@@ -101,7 +110,7 @@ def short_repr(value, length=40):
     return terminal_safe(text if len(text) <= length else text[: length - 3] + "...")
 
 
-def check_size(width, height, names=None):
+def check_size(width: Any, height: Any, names: Names = None) -> tuple[int, int]:
     """``(width, height)`` as ints, each 1 to :data:`MAX_IMAGE_SIDE` and at most :data:`MAX_PIXELS` in all."""
     width = check_integer(width, "width", 1, MAX_IMAGE_SIDE, names)
     height = check_integer(height, "height", 1, MAX_IMAGE_SIDE, names)
@@ -113,7 +122,7 @@ def check_size(width, height, names=None):
     return width, height
 
 
-def check_seed(seed, count=1, names=None):
+def check_seed(seed: Any, count: int = 1, names: Names = None) -> int:
     """``seed`` as an int such that ``seed .. seed + count - 1`` all lie in :data:`SEED_RANGE`."""
     low, high = SEED_RANGE
     seed = check_integer(seed, "seed", low, high, names)
@@ -124,7 +133,7 @@ def check_seed(seed, count=1, names=None):
     return seed
 
 
-def random_seed(count=1):
+def random_seed(count: int = 1) -> int:
     """A random seed (A1111's seed -1) such that ``seed .. seed + count - 1`` all lie in :data:`SEED_RANGE`."""
     import secrets
 
@@ -133,10 +142,17 @@ def random_seed(count=1):
 
 
 def check_generation(
-    steps, guidance_scale, controlnet_scale, control_start, control_end, num_images, seed=None, names=None
-):
+    steps: Any,
+    guidance_scale: Any,
+    controlnet_scale: Any,
+    control_start: Any,
+    control_end: Any,
+    num_images: Any,
+    seed: Any = None,
+    names: Names = None,
+) -> dict[str, Any]:
     """Checked generation options as a dict (ints and floats), refused one at a time with the parameter's name."""
-    checked = {
+    checked: dict[str, Any] = {
         "steps": check_integer(steps, "steps", 1, MAX_STEPS, names),
         "guidance_scale": check_number(guidance_scale, "guidance_scale", 0.0, MAX_GUIDANCE_SCALE, names),
         "controlnet_scale": check_number(controlnet_scale, "controlnet_scale", 0.0, MAX_CONTROLNET_SCALE, names),
@@ -154,13 +170,13 @@ def check_generation(
     return checked
 
 
-def denoising_steps(steps, strength=None):
+def denoising_steps(steps: int, strength: float | None = None) -> int:
     """The denoising steps a call runs: ``int(steps * strength)`` of ``steps`` for img2img (as diffusers),
     all of them without a ``strength`` (text-to-image)."""
     return steps if strength is None else min(int(steps * strength), steps)
 
 
-def check_strength(strength, steps, names=None):
+def check_strength(strength: Any, steps: int, names: Names = None) -> float:
     """``strength`` as a float in (0, 1] that leaves at least one denoising step of ``steps``.
 
     Raises
@@ -177,7 +193,7 @@ def check_strength(strength, steps, names=None):
     return value
 
 
-def check_primitive_count(count, source=None):
+def check_primitive_count(count: int, source: Any = None) -> None:
     """Refuse a scene of more than :data:`MAX_PRIMITIVES` primitives."""
     if count > MAX_PRIMITIVES:
         where = f"{source}: " if source else ""

@@ -12,6 +12,7 @@ import numpy as np
 from .camera import Camera
 from .edit.lock import locked_start, regenerate
 from .errors import Sq2imgError
+from .generation import checkpoints
 from .generation.controls import as_control_image
 from .generation.generator import load_generator
 from .generation.img2img import InitImage
@@ -243,8 +244,6 @@ def _recorded_loras(record, override, image_path):
     A local LoRA is found by its recorded absolute path when its file's SHA-256 is the recorded one;
     hub ones (``owner/repo``) load by id.
     """
-    from .generation.checkpoints import file_sha256
-
     if override is not None:
         return list(override)
     recorded = record["model"].get("loras") or []
@@ -257,7 +256,7 @@ def _recorded_loras(record, override, image_path):
             raise Sq2imgError(f"{image_path}: sq2img metadata model.loras[{index}] is not a LoRA record; altered")
         lora = Lora(entry["model"], entry.get("weight", 1.0))
         path = Path(entry["model"])
-        if path.is_absolute() and path.exists() and file_sha256(lora_file(lora)) == entry["sha256"]:
+        if path.is_absolute() and path.exists() and checkpoints.file_sha256(lora_file(lora)) == entry["sha256"]:
             loras.append(lora)
         elif not path.is_absolute() and "/" in entry["model"]:
             loras.append(lora)  # a hub id

@@ -1,9 +1,10 @@
 """Rotations as unit quaternions (w, x, y, z; Hamilton convention) and 3x3 matrices."""
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def quaternion_to_matrix(q):
+def quaternion_to_matrix(q: ArrayLike) -> np.ndarray:
     """Rotation matrices of quaternions.
 
     Parameters
@@ -27,7 +28,7 @@ def quaternion_to_matrix(q):
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
-def matrix_to_quaternion(matrix):
+def matrix_to_quaternion(matrix: ArrayLike) -> np.ndarray:
     """Quaternions (w >= 0) of rotation matrices, shape (..., 3, 3) -> (..., 4).
 
     Uses Shepperd's method: the largest of the four candidate pivots keeps it stable for every
@@ -71,7 +72,7 @@ def matrix_to_quaternion(matrix):
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def quaternion_multiply(a, b):
+def quaternion_multiply(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Hamilton product ``a ⊗ b`` of (..., 4) quaternions (apply ``b`` first, then ``a``)."""
     aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
     bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
@@ -86,7 +87,7 @@ def quaternion_multiply(a, b):
     )
 
 
-def axis_angle_quaternion(axis, degrees):
+def axis_angle_quaternion(axis: ArrayLike, degrees: float) -> np.ndarray:
     """Quaternion of a rotation by ``degrees`` about ``axis`` (3,), right-handed."""
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
@@ -94,6 +95,6 @@ def axis_angle_quaternion(axis, degrees):
     return np.concatenate([[np.cos(half)], np.sin(half) * axis])
 
 
-def axis_angle_matrix(axis, degrees):
+def axis_angle_matrix(axis: ArrayLike, degrees: float) -> np.ndarray:
     """(3, 3) rotation matrix of a rotation by ``degrees`` about ``axis``."""
     return quaternion_to_matrix(axis_angle_quaternion(axis, degrees))

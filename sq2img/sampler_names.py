@@ -31,7 +31,7 @@ SAMPLERS = {
 DEFAULT_SAMPLER = "unipc"
 
 
-def sampler_key(name):
+def sampler_key(name: str | None) -> str:
     """The :data:`SAMPLERS` key of ``name`` (any case, A1111 spelling or key; None: the default).
 
     Raises
@@ -49,6 +49,6 @@ def sampler_key(name):
     raise Sq2imgError(f"`sampler` {str(name)!r} is not one sq2img knows; {hint} ({', '.join(SAMPLERS)})")
 
 
-def sampler_name(name):
+def sampler_name(name: str | None) -> str:
     """The A1111 spelling of a sampler (``"DPM++ 2M Karras"``), what images record."""
     return SAMPLERS[sampler_key(name)][0]

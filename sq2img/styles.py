@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import Sq2imgError
+from .io import StrPath
 
 ENV_VARIABLE = "SQ2IMG_PROMPTS"
 PLACEHOLDER = "{prompt}"
@@ -43,14 +44,14 @@ class Style:
     description: str = ""
     source: Path | None = None
 
-    def apply(self, prompt, negative_prompt=""):
+    def apply(self, prompt: str | None, negative_prompt: str | None = "") -> tuple[str, str]:
         """The ``(prompt, negative_prompt)`` pair after applying this preset to the user's pair."""
         styled = self.template.replace(PLACEHOLDER, prompt or "").strip(" ,")
         negatives = [text for text in (negative_prompt, self.negative_prompt) if text]
         return styled, ", ".join(negatives)
 
 
-def prompts_folder():
+def prompts_folder() -> Path:
     """The presets folder: ``$SQ2IMG_PROMPTS``, else ``<repository>/prompts``."""
     override = os.environ.get(ENV_VARIABLE)
     return Path(override) if override else Path(__file__).resolve().parent.parent / "prompts"
@@ -67,7 +68,7 @@ def _read_document(path):
         raise Sq2imgError(f"{path}: invalid TOML: {exc}") from None
 
 
-def read_style(path):
+def read_style(path: StrPath) -> Style:
     """Read one preset file into a :class:`Style`; one-line :class:`Sq2imgError` on problems."""
     path = Path(path)
     document = _read_document(path)
@@ -82,7 +83,7 @@ def read_style(path):
     return Style(path.stem, template, negative, str(document.get("description", "")), path)
 
 
-def load_styles(folder=None):
+def load_styles(folder: StrPath | None = None) -> dict[str, Style]:
     """Every preset in ``folder`` (default :func:`prompts_folder`), as a dict name -> Style, sorted by name."""
     folder = Path(folder) if folder is not None else prompts_folder()
     if not folder.is_dir():
@@ -91,7 +92,7 @@ def load_styles(folder=None):
     return {path.stem: read_style(path) for path in paths}
 
 
-def get_style(name, folder=None):
+def get_style(name: str, folder: StrPath | None = None) -> Style:
     """The preset called ``name``; unknown names raise :class:`Sq2imgError` with a did-you-mean."""
     styles = load_styles(folder)
     if name in styles:

@@ -16,7 +16,7 @@ def _escape(match):
     return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
 
 
-def terminal_safe(text):
+def terminal_safe(text: object) -> str:
     """``text`` (any object, via ``str``) with control and bidirectional-override characters escaped.
 
     ``"\\x1b[31mred"`` becomes ``"\\\\x1b[31mred"``: printable text is kept, escapes are shown, never

@@ -22,7 +22,7 @@ from sq2img.decompose.structure import grow, prune
 from sq2img.decompose.weights_io import DEFAULT_WEIGHTS, load_model
 from sq2img.errors import Sq2imgError
 
-_MODEL_CACHE = {}
+_MODEL_CACHE: dict = {}
 # Shape exponent of k-means starts on the object's box axes (kmeans_frame="object"): furniture
 # parts are mostly boxes.
 _OBJECT_FRAME_EXPONENT = 0.2

@@ -601,7 +601,7 @@ class Generator:
 
 
 # -- one pipeline per process --------------------------------------------------------------------
-_SHARED = {}
+_SHARED: dict = {}
 
 
 def load_generator(

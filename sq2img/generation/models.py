@@ -47,7 +47,7 @@ def is_offline(offline=None):
 # -- reaching the hub -----------------------------------------------------------------------------
 HUB_PROBE_TIMEOUT = 1.5  # seconds; huggingface_hub itself retries an unreachable hub for ~25 s
 HUB_PROBE_TTL = 60.0  # a long-running process asks again after this many seconds
-_HUB_PROBES = {}
+_HUB_PROBES: dict = {}
 
 
 def hub_reachable(timeout=HUB_PROBE_TIMEOUT):

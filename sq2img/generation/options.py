@@ -2,11 +2,13 @@
 ControlNet pipeline call shares (text-to-image, inpainting, img2img).
 """
 
+from typing import Any
+
 from .. import limits
 from ..errors import Sq2imgError
 
 # Generation options and their defaults (the CLI's defaults too).
-DEFAULTS = {
+DEFAULTS: dict[str, Any] = {
     "steps": 30,
     "guidance_scale": 7.5,
     "controlnet_scale": 1.0,
