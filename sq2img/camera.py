@@ -5,9 +5,12 @@ Conventions (those of OpenGL and pyrender): in camera coordinates the camera loo
 corner, ``u`` grows rightwards and ``v`` downwards.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import Sq2imgError
 
@@ -39,17 +42,17 @@ class Camera:
     height: int = 512
     up: tuple | None = None
 
-    def with_size(self, width, height):
+    def with_size(self, width: int, height: int) -> Camera:
         """The same camera with another image size (the vertical fov is kept)."""
         return Camera(self.position, self.look_at, self.fov_deg, int(width), int(height), self.up)
 
 
-def up_vector(up_axis):
+def up_vector(up_axis: str) -> np.ndarray:
     """Unit up vector (3,) of a scene up axis name, ``"z"`` or ``"y"``."""
     return np.array(UP_VECTORS[up_axis])
 
 
-def camera_to_world(camera, up_axis="z"):
+def camera_to_world(camera: Camera, up_axis: str = "z") -> np.ndarray:
     """Camera-to-world transform, shape (4, 4).
 
     Parameters
@@ -78,7 +81,7 @@ def camera_to_world(camera, up_axis="z"):
     return pose
 
 
-def intrinsics(camera):
+def intrinsics(camera: Camera) -> np.ndarray:
     """Pixel intrinsics ``K`` (3, 3) with square pixels and the principal point at the centre."""
     focal = (camera.height / 2) / np.tan(np.radians(camera.fov_deg) / 2)
     return np.array([[focal, 0, camera.width / 2], [0, focal, camera.height / 2], [0, 0, 1.0]])
@@ -98,7 +101,16 @@ def _framing_distance(radius, camera_fov_deg, width, height, margin):
     return margin * radius / np.sin(min(vertical, horizontal))
 
 
-def view_from_angles(bounds, up_axis, azimuth_deg, elevation_deg, width=512, height=512, fov_deg=50.0, margin=1.05):
+def view_from_angles(
+    bounds: ArrayLike,
+    up_axis: str,
+    azimuth_deg: float,
+    elevation_deg: float,
+    width: int = 512,
+    height: int = 512,
+    fov_deg: float = 50.0,
+    margin: float = 1.05,
+) -> Camera:
     """Camera looking at the centre of ``bounds`` (2, 3) from the given azimuth and elevation.
 
     Azimuth is measured in the horizontal plane from the first horizontal axis (x) towards the
@@ -114,18 +126,30 @@ def view_from_angles(bounds, up_axis, azimuth_deg, elevation_deg, width=512, hei
     return Camera(tuple(position.tolist()), tuple(centre.tolist()), float(fov_deg), int(width), int(height))
 
 
-def auto_camera(bounds, up_axis="z", width=512, height=512, fov_deg=50.0):
+def auto_camera(
+    bounds: ArrayLike, up_axis: str = "z", width: int = 512, height: int = 512, fov_deg: float = 50.0
+) -> Camera:
     """A 3/4 view from the front-right, 30 degrees above the horizon, framing the whole box."""
     return view_from_angles(bounds, up_axis, -60.0, 30.0, width, height, fov_deg)
 
 
-def orbit_cameras(bounds, up_axis="z", count=8, width=512, height=512, fov_deg=50.0, elevation_deg=25.0):
+def orbit_cameras(
+    bounds: ArrayLike,
+    up_axis: str = "z",
+    count: int = 8,
+    width: int = 512,
+    height: int = 512,
+    fov_deg: float = 50.0,
+    elevation_deg: float = 25.0,
+) -> list[Camera]:
     """``count`` views evenly spaced around the box at one elevation, starting at the front."""
     azimuths = -90.0 + 360.0 * np.arange(int(count)) / int(count)
     return [view_from_angles(bounds, up_axis, a, elevation_deg, width, height, fov_deg) for a in azimuths]
 
 
-def clipping_planes(bounds, pose, margin=1.05, ratio=1e-3):
+def clipping_planes(
+    bounds: np.ndarray, pose: np.ndarray, margin: float = 1.05, ratio: float = 1e-3
+) -> tuple[float, float]:
     """``(near, far)`` that enclose ``bounds`` (2, 3) seen from camera-to-world ``pose`` (4, 4).
 
     ``far`` is the deepest box corner (with a margin); ``near`` is ``ratio * far``, which keeps the
@@ -138,7 +162,7 @@ def clipping_planes(bounds, pose, margin=1.05, ratio=1e-3):
     return far * ratio, far
 
 
-def gltf_from_scene(up="z", metres_per_unit=1.0):
+def gltf_from_scene(up: str = "z", metres_per_unit: float = 1.0) -> np.ndarray:
     """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
 
     glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:

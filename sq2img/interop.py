@@ -1,18 +1,24 @@
 """Exchange with other tools: the official SuperDec ``.npz`` output, and mesh exports for Blender."""
 
+from __future__ import annotations
+
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import limits
 from .camera import camera_to_world, clipping_planes, gltf_from_scene
 from .errors import Sq2imgError
-from .io import atomic_path
+from .io import StrPath, atomic_path
 from .render.colors import object_color, srgb_to_linear
 from .rotation import matrix_to_quaternion
 from .scene import Primitive, Scene, SceneObject
+
+if TYPE_CHECKING:
+    import trimesh
 
 SUPERDEC_KEYS = ("scale", "rotation", "translation", "exponents", "exist")
 EXPORT_FORMATS = (".glb", ".gltf", ".obj", ".ply")
@@ -26,7 +32,7 @@ class ImportReport:
     not_existing: int = 0
     dropped: dict = field(default_factory=dict)  # reason -> count
 
-    def summary(self):
+    def summary(self) -> str:
         parts = [f"kept {self.kept} primitives", f"{self.not_existing} with exist <= 0.5 skipped"]
         parts += [f"dropped {n} ({reason})" for reason, n in self.dropped.items() if n]
         return ", ".join(parts)
@@ -74,7 +80,7 @@ def _checked_shapes(path, data):
     return arrays, batch
 
 
-def import_superdec(path, up="y", min_size=1e-3):
+def import_superdec(path: StrPath, up: str = "y", min_size: float = 1e-3) -> tuple[Scene, ImportReport]:
     """Read the official SuperDec output format into a :class:`Scene`.
 
     Parameters
@@ -99,7 +105,8 @@ def import_superdec(path, up="y", min_size=1e-3):
     if len(names) != batch:
         raise Sq2imgError(f"{path}: 'names' has {len(names)} entries but there are {batch} objects")
     report = ImportReport(dropped={"non-finite values": 0, f"largest semi-axis < {min_size:g}": 0})
-    objects, used = [], set()
+    objects: list[SceneObject] = []
+    used: set[str] = set()
     for b in range(batch):
         prims = []
         for p in range(arrays["scale"].shape[1]):
@@ -133,7 +140,7 @@ def _orthonormal(rotation):
     return fixed
 
 
-def scene_meshes(scene, resolution=32):
+def scene_meshes(scene: Scene, resolution: int = 32) -> list[tuple[SceneObject, trimesh.Trimesh]]:
     """One coloured trimesh per object, in scene order, as ``(object, mesh)`` pairs."""
     pairs = []
     for index, obj in enumerate(scene.objects):
@@ -166,7 +173,7 @@ def _gltf_scene(scene, pairs):
     return export
 
 
-def gltf_cameras(scene):
+def gltf_cameras(scene: Scene) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The scene's cameras as glTF ``cameras`` and the ``nodes`` that place them (glTF's frame).
 
     A glTF camera looks down its node's -Z with +Y up, as :func:`sq2img.camera.camera_to_world`
@@ -220,7 +227,7 @@ def _add_cameras(tree, cameras, nodes):
     tree["scenes"][0]["nodes"] = list(tree["scenes"][0].get("nodes", [])) + list(range(first, first + len(nodes)))
 
 
-def export_scene(scene, path, resolution=32):
+def export_scene(scene: Scene, path: StrPath, resolution: int = 32) -> Path:
     """Write the meshed scene to ``.glb``/``.gltf``/``.obj`` (one named node per object) or ``.ply``.
 
     glTF files are in glTF's frame, +Y up in metres (:func:`gltf_from_scene`), with each object's
@@ -238,7 +245,7 @@ def export_scene(scene, path, resolution=32):
         raise Sq2imgError(f"{path}: the scene has no objects to export")
     resolution = limits.check_integer(resolution, "resolution", limits.MIN_RESOLUTION, limits.MAX_RESOLUTION)
     pairs = scene_meshes(scene, resolution)
-    options = {}
+    options: dict[str, Any] = {}
     if suffix == ".ply":
         export = trimesh.util.concatenate([mesh for _, mesh in pairs])
     elif suffix == ".obj":

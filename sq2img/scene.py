@@ -5,22 +5,30 @@ new scene, so edit sequences keep every intermediate state and primitives can ke
 The file format is documented in ``docs/scene-format.md``.
 """
 
+from __future__ import annotations
+
 import dataclasses
 import difflib
 import fnmatch
 import json
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import superquadric
 from .camera import UP_VECTORS, Camera
 from .errors import Sq2imgError
-from .io import atomic_write_text
+from .io import StrPath, atomic_write_text
 from .rotation import axis_angle_quaternion, matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
 from .validate import FORMAT_NAME, FORMAT_VERSION, check_scene_document
+
+if TYPE_CHECKING:
+    import trimesh
 
 METRES_PER_UNIT = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
@@ -29,7 +37,7 @@ AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 class SceneFormatError(Sq2imgError):
     """A scene document with problems; ``problems`` lists each as ``"<file>: <path>: <message>"``."""
 
-    def __init__(self, problems):
+    def __init__(self, problems: Iterable[str]) -> None:
         self.problems = list(problems)
         more = f" (and {len(self.problems) - 1} more problems)" if len(self.problems) > 1 else ""
         super().__init__(self.problems[0] + more)
@@ -65,8 +73,15 @@ class Primitive:
     translation: tuple = (0.0, 0.0, 0.0)
 
     @classmethod
-    def from_arrays(cls, scale, exponents, rotation=None, translation=(0.0, 0.0, 0.0)):
+    def from_arrays(
+        cls,
+        scale: ArrayLike,
+        exponents: ArrayLike,
+        rotation: ArrayLike | None = None,
+        translation: ArrayLike = (0.0, 0.0, 0.0),
+    ) -> Primitive:
         """Build from arrays; ``rotation`` is a (3, 3) matrix, a (4,) quaternion or None."""
+        quaternion: ArrayLike
         if rotation is None:
             quaternion = (1.0, 0.0, 0.0, 0.0)
         else:
@@ -77,27 +92,33 @@ class Primitive:
         return cls(_floats(scale), _floats(exponents), _floats(quaternion), _floats(translation))
 
     @property
-    def rotation_matrix(self):
+    def rotation_matrix(self) -> np.ndarray:
         """(3, 3) local-to-world rotation."""
         return quaternion_to_matrix(self.rotation)
 
     @property
-    def transform(self):
+    def transform(self) -> np.ndarray:
         """(4, 4) local-to-world transform."""
         pose = np.eye(4)
         pose[:3, :3] = self.rotation_matrix
         pose[:3, 3] = self.translation
         return pose
 
-    def mesh(self, resolution=32):
+    def mesh(self, resolution: int = 32) -> trimesh.Trimesh:
         """Watertight world-space mesh (see :func:`sq2img.superquadric.mesh`)."""
         return superquadric.mesh(self.scale, self.exponents, self.rotation_matrix, self.translation, resolution)
 
-    def bounds(self):
+    def bounds(self) -> np.ndarray:
         """(2, 3) axis-aligned world bounds."""
         return superquadric.bounds(self.scale, self.exponents, self.rotation_matrix, self.translation)
 
-    def transformed(self, rotation_quaternion, pivot, factors=(1.0, 1.0, 1.0), offset=(0.0, 0.0, 0.0)):
+    def transformed(
+        self,
+        rotation_quaternion: ArrayLike,
+        pivot: ArrayLike,
+        factors: ArrayLike = (1.0, 1.0, 1.0),
+        offset: ArrayLike = (0.0, 0.0, 0.0),
+    ) -> Primitive:
         """This primitive scaled by world-axis ``factors`` and rotated about ``pivot``, then moved.
 
         Non-uniform factors scale each local axis by how much the factors stretch it, which is exact
@@ -141,16 +162,16 @@ class SceneObject:
     color: tuple | None = None
     prompt: str | None = None
 
-    def bounds(self):
+    def bounds(self) -> np.ndarray:
         """(2, 3) axis-aligned world bounds of all primitives."""
         boxes = np.stack([p.bounds() for p in self.primitives])
         return np.stack([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
 
-    def mesh(self, resolution=32):
+    def mesh(self, resolution: int = 32) -> trimesh.Trimesh:
         """One trimesh with every primitive's mesh (primitives may overlap; not a boolean union)."""
         import trimesh
 
-        return trimesh.util.concatenate([p.mesh(resolution) for p in self.primitives])
+        return cast("trimesh.Trimesh", trimesh.util.concatenate([p.mesh(resolution) for p in self.primitives]))
 
 
 @dataclass(frozen=True)
@@ -177,28 +198,28 @@ class Scene:
 
     # -- queries -----------------------------------------------------------------------------
     @property
-    def ids(self):
+    def ids(self) -> list[str]:
         """Object ids in file order."""
         return [obj.id for obj in self.objects]
 
     @property
-    def up_vector(self):
+    def up_vector(self) -> np.ndarray:
         """(3,) unit up vector."""
         return np.array(UP_VECTORS[self.up])
 
     @property
-    def metres_per_unit(self):
+    def metres_per_unit(self) -> float:
         """Length of one scene unit in metres."""
         return METRES_PER_UNIT[self.units]
 
-    def object(self, object_id):
+    def object(self, object_id: str) -> SceneObject:
         """The object with ``object_id``; :class:`SelectionError` with suggestions if absent."""
         for obj in self.objects:
             if obj.id == object_id:
                 return obj
         raise SelectionError(f"unknown object {object_id!r}{self._suggest(object_id)}")
 
-    def bounds(self, ids=None):
+    def bounds(self, ids: Iterable[str] | None = None) -> np.ndarray:
         """(2, 3) bounds of the objects ``ids`` (all by default)."""
         chosen = [self.object(i) for i in ids] if ids is not None else list(self.objects)
         if not chosen:
@@ -210,7 +231,7 @@ class Scene:
         close = difflib.get_close_matches(name, self.ids, n=1, cutoff=0.6)
         return f" (did you mean {close[0]!r}?)" if close else f" (objects: {', '.join(self.ids[:8]) or 'none'})"
 
-    def select(self, selection):
+    def select(self, selection: str) -> list[str]:
         """Object ids matched by a selection, in scene order.
 
         Parameters
@@ -249,7 +270,7 @@ class Scene:
         return {self.object(part).id}
 
     # -- edits (each returns a new Scene) ------------------------------------------------------
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> Scene:
         """A copy with fields replaced (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
@@ -267,7 +288,7 @@ class Scene:
 
         return self._map_objects(ids, change)
 
-    def move(self, selection, by=None, to=None):
+    def move(self, selection: str, by: ArrayLike | None = None, to: ArrayLike | None = None) -> Scene:
         """Translate the selection ``by`` a vector, or so that its bounds centre lands ``to`` a point."""
         if (by is None) == (to is None):
             raise Sq2imgError("move needs exactly one of 'by' (a vector) or 'to' (a point)")
@@ -275,7 +296,7 @@ class Scene:
             by = np.asarray(to, dtype=np.float64) - self.bounds(self.select(selection)).mean(axis=0)
         return self._transform(selection, offset=_floats(by))
 
-    def rotate(self, selection, degrees, axis="up"):
+    def rotate(self, selection: str, degrees: float, axis: str | ArrayLike = "up") -> Scene:
         """Rotate the selection by ``degrees`` about ``axis`` (up|x|y|z or a vector) through its centre."""
         if isinstance(axis, str):
             if axis != "up" and axis not in AXES:
@@ -283,32 +304,32 @@ class Scene:
             axis = self.up_vector if axis == "up" else AXES[axis]
         return self._transform(selection, rotation=_floats(axis_angle_quaternion(axis, degrees)))
 
-    def scale(self, selection, factor):
+    def scale(self, selection: str, factor: float | Sequence[float] | np.ndarray) -> Scene:
         """Scale the selection about its centre by one factor or three per-axis factors (> 0)."""
         factors = np.broadcast_to(np.asarray(factor, dtype=np.float64), (3,))
         if not np.all(np.isfinite(factors)) or np.any(factors <= 0):
             raise Sq2imgError(f"scale factors must be finite and > 0, got {factor}")
         return self._transform(selection, factors=_floats(factors))
 
-    def add(self, obj):
+    def add(self, obj: SceneObject) -> Scene:
         """Append ``obj``; its id must be new."""
         if obj.id in self.ids:
             raise Sq2imgError(f"an object with id {obj.id!r} already exists; choose another id")
         return self.replace(objects=self.objects + (obj,))
 
-    def copy(self, source_id, new_id, offset=(0.0, 0.0, 0.0)):
+    def copy(self, source_id: str, new_id: str, offset: ArrayLike = (0.0, 0.0, 0.0)) -> Scene:
         """Add a duplicate of ``source_id`` named ``new_id``, translated by ``offset``."""
         source = self.object(source_id)
         moved = tuple(p.transformed((1.0, 0.0, 0.0, 0.0), p.translation, offset=offset) for p in source.primitives)
         return self.add(dataclasses.replace(source, id=new_id, primitives=moved))
 
-    def describe(self, selection, prompt):
+    def describe(self, selection: str, prompt: str | None) -> Scene:
         """Give every object of the selection its own ``prompt`` (None removes it)."""
         if prompt is not None and (not isinstance(prompt, str) or not prompt.strip()):
             raise Sq2imgError(f"an object's prompt must be a non-empty string or None, got {prompt!r}")
         return self._map_objects(self.select(selection), lambda obj: dataclasses.replace(obj, prompt=prompt))
 
-    def delete(self, selection):
+    def delete(self, selection: str) -> Scene:
         """Remove every object of the selection."""
         ids = set(self.select(selection))
         return self.replace(objects=tuple(obj for obj in self.objects if obj.id not in ids))
@@ -332,7 +353,7 @@ def _camera_from_dict(data):
     )
 
 
-def scene_from_dict(data, source="<dict>"):
+def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
     """Build a :class:`Scene` from a parsed document, validating it first.
 
     Raises
@@ -372,7 +393,7 @@ def scene_from_dict(data, source="<dict>"):
     )
 
 
-def camera_to_dict(camera):
+def camera_to_dict(camera: Camera) -> dict[str, Any]:
     """The JSON form of a :class:`~sq2img.camera.Camera` (as in a scene's ``cameras``)."""
     out = {
         "position": list(camera.position),
@@ -386,9 +407,9 @@ def camera_to_dict(camera):
     return out
 
 
-def scene_to_dict(scene):
+def scene_to_dict(scene: Scene) -> dict[str, Any]:
     """The JSON document of a scene (inverse of :func:`scene_from_dict`)."""
-    out = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "units": scene.units, "up": scene.up}
+    out: dict[str, Any] = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "units": scene.units, "up": scene.up}
     for key in ("prompt", "negative_prompt", "seed"):
         if getattr(scene, key) is not None:
             out[key] = getattr(scene, key)
@@ -418,7 +439,7 @@ def _reject_constant(name):
     return float(name.replace("Infinity", "inf"))
 
 
-def read_scene_document(path):
+def read_scene_document(path: StrPath) -> Any:
     """Parse a scene file's JSON, turning I/O and syntax errors into one-line :class:`Sq2imgError`."""
     path = Path(path)
     try:
@@ -449,7 +470,7 @@ class _HugeNumber(ValueError):
 MAX_DIGITS = 1000
 
 
-def parse_json(text, source):
+def parse_json(text: str, source: object) -> Any:
     """``json.loads(text)`` with NaN/Infinity kept for validation; errors become one line naming ``source``."""
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_int=_parse_int)
@@ -463,7 +484,7 @@ def parse_json(text, source):
         raise Sq2imgError(f"{source}: JSON nested too deeply to be a scene; check the file") from None
 
 
-def load_scene(path):
+def load_scene(path: StrPath) -> Scene:
     """Read and validate a ``.sq.json`` file.
 
     Raises
@@ -476,12 +497,12 @@ def load_scene(path):
     return scene_from_dict(read_scene_document(path), source=str(path))
 
 
-def dumps_scene(scene):
+def dumps_scene(scene: Scene) -> str:
     """The scene as formatted JSON text (what :func:`save_scene` writes)."""
     return json.dumps(scene_to_dict(scene), indent=2, allow_nan=False) + "\n"
 
 
-def save_scene(scene, path):
+def save_scene(scene: Scene, path: StrPath) -> None:
     """Write ``scene`` to ``path`` atomically (temp file + rename), after checking it is a valid scene.
 
     Raises

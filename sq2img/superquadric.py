@@ -13,12 +13,18 @@ primitives. Powers are taken in log space so exponents down to 0.02 and scales f
 give finite results everywhere, including the centre, the poles and the seam.
 """
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import trimesh
 
 _LOG_MAX = 700.0  # exp(700) is finite in float64; F is clipped there instead of overflowing
 
 
-def signed_power(x, p):
+def signed_power(x: ArrayLike, p: ArrayLike) -> np.ndarray:
     """``sign(x) * |x| ** p``, exactly 0 at 0 for any ``p > 0``."""
     x = np.asarray(x, dtype=np.float64)
     return np.sign(x) * np.abs(x) ** p
@@ -36,7 +42,7 @@ def _log_inside_outside(points, scale, exponents):
     return np.logaddexp(xy, log_ratio[..., 2] * (2 / e1))
 
 
-def inside_outside(points, scale, exponents):
+def inside_outside(points: ArrayLike, scale: ArrayLike, exponents: ArrayLike) -> np.ndarray:
     """Inside–outside function F of local points.
 
     Parameters
@@ -56,7 +62,7 @@ def inside_outside(points, scale, exponents):
     return np.exp(np.minimum(_log_inside_outside(points, scale, exponents), _LOG_MAX))
 
 
-def radial_distance(points, scale, exponents):
+def radial_distance(points: ArrayLike, scale: ArrayLike, exponents: ArrayLike) -> np.ndarray:
     """Radial distance ``|x| * |1 - F(x)^(-e1/2)|`` (Eq. 2 of the SuperDec paper).
 
     The distance from ``x`` to the surface along the ray from the centre through ``x``. Since F is
@@ -86,7 +92,7 @@ def radial_distance(points, scale, exponents):
     return np.where(at_centre, np.min(np.broadcast_to(scale, distance.shape + (3,)), axis=-1), distance)
 
 
-def to_local(points, rotation, translation):
+def to_local(points: ArrayLike, rotation: ArrayLike, translation: ArrayLike) -> np.ndarray:
     """World points into the local frames of many primitives.
 
     Parameters
@@ -109,7 +115,7 @@ def to_local(points, rotation, translation):
     return np.einsum("pnk,pkj->pnj", offsets, np.asarray(rotation, dtype=np.float64))
 
 
-def surface_points(eta, omega, scale, exponents):
+def surface_points(eta: ArrayLike, omega: ArrayLike, scale: ArrayLike, exponents: ArrayLike) -> np.ndarray:
     """Explicit form of the surface with signed powers.
 
     Parameters
@@ -200,7 +206,7 @@ def _profile_grid(scale, exponents, resolution):
     A superquadric is the spherical product ``(a1 m1 h1, a2 m1 h2, a3 m2)`` of these two unit
     superellipses (exponents e1 and e2), so any parametrisation of the curves gives surface points.
     """
-    a1, a2, a3 = (float(v) for v in scale)
+    a1, a2, a3 = (float(v) for v in np.asarray(scale))
     e1, e2 = (float(v) for v in exponents)
     quarter = resolution // 4
     around = _superellipse_quadrant(a1, a2, e2, quarter)
@@ -212,7 +218,13 @@ def _profile_grid(scale, exponents, resolution):
     return rings, loop
 
 
-def mesh(scale, exponents, rotation=None, translation=None, resolution=32):
+def mesh(
+    scale: ArrayLike,
+    exponents: ArrayLike,
+    rotation: ArrayLike | None = None,
+    translation: ArrayLike | None = None,
+    resolution: int = 32,
+) -> "trimesh.Trimesh":
     """Watertight triangle mesh of one superquadric.
 
     Vertices lie exactly on the surface, spaced evenly in arc length along the latitude and
@@ -240,7 +252,7 @@ def mesh(scale, exponents, rotation=None, translation=None, resolution=32):
 
     resolution = max(8, int(resolution) // 4 * 4)
     rings, loop = _profile_grid(scale, exponents, resolution)
-    a1, a2, a3 = (float(v) for v in scale)
+    a1, a2, a3 = (float(v) for v in np.asarray(scale))
     grid = np.stack(
         [
             a1 * rings[:, None, 0] * loop[None, :, 0],
@@ -274,7 +286,13 @@ def _grid_faces(n_rings, n_around):
     return np.concatenate(faces)
 
 
-def sample_surface(scale, exponents, count, seed=None, resolution=96):
+def sample_surface(
+    scale: ArrayLike,
+    exponents: ArrayLike,
+    count: int,
+    seed: int | np.random.Generator | None = None,
+    resolution: int = 96,
+) -> np.ndarray:
     """Near-uniform random points on the surface of one superquadric (local frame).
 
     Points are drawn area-uniformly on a fine mesh and pushed radially onto the exact surface,
@@ -309,7 +327,7 @@ def sample_surface(scale, exponents, count, seed=None, resolution=96):
     return project_to_surface(points, scale, exponents)
 
 
-def project_to_surface(points, scale, exponents):
+def project_to_surface(points: ArrayLike, scale: ArrayLike, exponents: ArrayLike) -> np.ndarray:
     """Move local points along the ray from the centre onto the surface (centre stays put)."""
     points = np.asarray(points, dtype=np.float64)
     e1 = np.asarray(exponents, dtype=np.float64)[..., 0]
@@ -318,7 +336,7 @@ def project_to_surface(points, scale, exponents):
     return points * factor[..., None]
 
 
-def volume(scale, exponents):
+def volume(scale: ArrayLike, exponents: ArrayLike) -> np.ndarray:
     """Closed-form volume ``2 a1 a2 a3 e1 e2 B(e1/2 + 1, e1) B(e2/2, e2/2)`` (Jaklič et al. 2000).
 
     Parameters
@@ -354,7 +372,7 @@ def _dual_norm(values, exponent):
     return largest * np.sum((values / safe[..., None]) ** dual, axis=-1) ** (1.0 / dual)
 
 
-def support(directions, scale, exponents):
+def support(directions: ArrayLike, scale: ArrayLike, exponents: ArrayLike) -> np.ndarray:
     """Support function ``max over the surface of <d, x>`` of one superquadric (local frame).
 
     The superquadric is the unit ball of the nested norm ``|| (||(x/a1, y/a2)||_(2/e2), z/a3) ||_(2/e1)``,
@@ -371,12 +389,14 @@ def support(directions, scale, exponents):
     (...) ndarray
     """
     scaled = np.asarray(directions, dtype=np.float64) * np.asarray(scale, dtype=np.float64)
-    e1, e2 = (float(v) for v in exponents)
+    e1, e2 = (float(v) for v in np.asarray(exponents))
     ring = _dual_norm(scaled[..., :2], e2)
     return _dual_norm(np.stack([ring, scaled[..., 2]], axis=-1), e1)
 
 
-def bounds(scale, exponents, rotation=None, translation=None):
+def bounds(
+    scale: ArrayLike, exponents: ArrayLike, rotation: ArrayLike | None = None, translation: ArrayLike | None = None
+) -> np.ndarray:
     """Exact axis-aligned bounds of one placed superquadric, shape (2, 3) (min row, max row).
 
     The half-extent along world axis k is the support function in the direction ``R^T e_k``.

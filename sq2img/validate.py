@@ -7,6 +7,7 @@ JSON Schema cannot say well: finite numbers, non-zero quaternions, unique ids, r
 
 import math
 from numbers import Real
+from typing import Any
 
 from . import limits
 
@@ -179,14 +180,14 @@ def _angle_deg(a, b):
     return math.degrees(math.acos(min(1.0, dot / norms)))
 
 
-def check_camera_document(data, path="camera"):
+def check_camera_document(data: object, path: str = "camera") -> list[str]:
     """All problems of one camera's JSON (as in a scene's ``cameras`` or an image's metadata record)."""
-    problems = []
+    problems: list[str] = []
     _check_camera(data, path, problems)
     return problems
 
 
-def check_scene_document(data):
+def check_scene_document(data: object) -> list[str]:
     """All problems of a parsed scene document.
 
     Parameters
@@ -199,12 +200,12 @@ def check_scene_document(data):
     list of str
         ``"<json path>: <message>"`` entries; empty when the document is valid.
     """
-    problems = []
+    problems: list[str] = []
     if not isinstance(data, dict):
         return [f'(top level): must be a JSON object with "format": "{FORMAT_NAME}", got {_describe(data)}']
     if data.get("format") != FORMAT_NAME:
         problems.append(f'format: must be "{FORMAT_NAME}", got {_describe(data.get("format"))}')
-    version = data.get("version")
+    version: Any = data.get("version")
     if _number(version, "version", problems, minimum=1, integer=True) and version > FORMAT_VERSION:
         problems.append(f"version: {version} is newer than this sq2img reads ({FORMAT_VERSION}); upgrade sq2img")
     _unknown_keys(data, _TOP_KEYS, "", problems)
@@ -222,7 +223,7 @@ def check_scene_document(data):
     if not isinstance(objects, list):
         problems.append(f"objects: must be a list of objects, got {_describe(objects)}")
     else:
-        seen_ids = {}
+        seen_ids: dict = {}
         for i, obj in enumerate(objects):
             _check_object(obj, f"objects[{i}]", problems, seen_ids)
         lists = [o.get("primitives") for o in objects if isinstance(o, dict)]
