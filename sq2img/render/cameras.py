@@ -4,21 +4,28 @@ Shared by every command that renders (``depth``, ``generate``, ``edit``), so ``-
 ``--all-cameras``, ``--view``, ``--orbit`` and ``--size`` mean the same everywhere.
 """
 
+from __future__ import annotations
+
 import difflib
 import re
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
-from ..camera import auto_camera, orbit_cameras
+from ..camera import Camera, auto_camera, orbit_cameras
 from ..errors import Sq2imgError
-from ..io import check_file_name
+from ..io import StrPath, check_file_name
 from ..limits import MAX_IMAGE_SIDE, MAX_VIEWS, check_size
 from ..text import terminal_safe
+
+if TYPE_CHECKING:
+    from ..scene import Scene
 
 VIEWS = ("auto",)
 MAX_SIZE = MAX_IMAGE_SIDE
 DEFAULT_SIZE = (512, 512)
 
 
-def parse_size(text):
+def parse_size(text: str) -> tuple[int, int]:
     """``"WxH"`` -> ``(width, height)`` in pixels (each 1 .. 8192)."""
     match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
     if not match:
@@ -49,7 +56,15 @@ def _framing_box(scene, source):
     return scene.bounds()
 
 
-def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=None, source=None):
+def select_cameras(
+    scene: Scene,
+    names: Sequence[str] = (),
+    all_cameras: bool = False,
+    view: str | None = None,
+    orbit: int = 0,
+    size: tuple[int, int] | str | None = None,
+    source: str | None = None,
+) -> list[tuple[str, Camera]]:
     """The ``(name, Camera)`` views a command renders.
 
     Parameters
@@ -111,7 +126,7 @@ def select_cameras(scene, names=(), all_cameras=False, view=None, orbit=0, size=
     return unique
 
 
-def file_stem(scene_path, camera_name):
+def file_stem(scene_path: StrPath, camera_name: str) -> str:
     """``<scene>_<camera>`` with the ``.sq.json`` suffix dropped and unsafe characters replaced."""
     from pathlib import Path
 
@@ -123,7 +138,7 @@ def file_stem(scene_path, camera_name):
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{name}_{camera_name}")
 
 
-def view_stems(scene_path, camera_names):
+def view_stems(scene_path: StrPath, camera_names: Iterable[str]) -> dict[str, str]:
     """``{camera name: file stem}`` for the views of one run, refusing two cameras that share a stem.
 
     ``"x y"`` and ``"x_y"`` both become ``<scene>_x_y``; writing both would silently overwrite one
@@ -134,7 +149,8 @@ def view_stems(scene_path, camera_names):
     Sq2imgError
         Naming both cameras, or a stem too long for a file name.
     """
-    stems, owners = {}, {}
+    stems: dict[str, str] = {}
+    owners: dict[str, str] = {}
     for name in camera_names:
         stem = file_stem(scene_path, name)
         check_file_name(f"{stem}_instances.json", "file name")

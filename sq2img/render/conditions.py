@@ -15,16 +15,25 @@ image; :data:`CONDITIONS` is the registry. Adding a type is one function and one
 This module knows render results and nothing of diffusion.
 """
 
+from __future__ import annotations
+
 import difflib
 import inspect
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import Sq2imgError, Sq2imgWarning
 from .segmentation import legend, resolve_seg_map, seg_colors
+
+if TYPE_CHECKING:
+    import PIL.Image
+
+    from .renderer import RenderResult
 
 DEPTH_ENCODINGS = ("disparity", "linear")
 EDGE_DEPTH_STEP = 0.04  # relative depth jump between neighbours that makes an edge
@@ -57,24 +66,24 @@ class Condition:
     legend: Callable | None = None
 
     @property
-    def options(self):
+    def options(self) -> tuple[str, ...]:
         """Names of the keyword options ``make`` accepts."""
         parameters = list(inspect.signature(self.make).parameters.values())[1:]
         return tuple(p.name for p in parameters if p.kind is p.KEYWORD_ONLY or p.kind is p.POSITIONAL_OR_KEYWORD)
 
     @property
-    def file_suffix(self):
+    def file_suffix(self) -> str:
         return self.suffix or self.name
 
 
 # -- depth ---------------------------------------------------------------------------------------
-def valid_depth(depth):
+def valid_depth(depth: ArrayLike) -> np.ndarray:
     """Mask (H, W) of pixels that hit something (finite depth > 0)."""
     depth = np.asarray(depth)
     return np.isfinite(depth) & (depth > 0)
 
 
-def depth_image(depth, encoding="disparity"):
+def depth_image(depth: ArrayLike, encoding: str = "disparity") -> np.ndarray:
     """ControlNet depth conditioning image.
 
     Parameters
@@ -109,7 +118,7 @@ def _depth(result, encoding="disparity"):
 
 
 # -- normal --------------------------------------------------------------------------------------
-def normal_image(normals):
+def normal_image(normals: ArrayLike) -> np.ndarray:
     """Normal map in the NormalBae convention of ``control_v11p_sd15_normalbae``.
 
     The ControlNet 1.1 normal model reads normals as its annotator (Bae et al., ScanNet protocol)
@@ -170,7 +179,7 @@ def _seg_legend(result, seg_map=None):
 
 
 # -- edges ---------------------------------------------------------------------------------------
-def edge_image(depth, instances, normals):
+def edge_image(depth: ArrayLike, instances: ArrayLike, normals: ArrayLike | None) -> np.ndarray:
     """White (255) one-pixel lines on black where neighbouring pixels differ in object, depth or orientation.
 
     A pixel is on an edge when its right or lower neighbour belongs to another object (or the
@@ -188,10 +197,8 @@ def edge_image(depth, instances, normals):
     cos_crease = np.cos(np.radians(EDGE_CREASE_DEGREES))
     edge = np.zeros(depth.shape, dtype=bool)
     for axis in (0, 1):
-        a = [slice(None), slice(None)]
-        b = [slice(None), slice(None)]
-        a[axis], b[axis] = slice(None, -1), slice(1, None)
-        a, b = tuple(a), tuple(b)
+        a = tuple(slice(None, -1) if i == axis else slice(None) for i in range(2))
+        b = tuple(slice(1, None) if i == axis else slice(None) for i in range(2))
         hit = valid_depth(depth[a]) & valid_depth(depth[b])
         with np.errstate(divide="ignore", invalid="ignore"):
             step = np.abs(depth[a] - depth[b]) / np.minimum(depth[a], depth[b])
@@ -218,7 +225,7 @@ CONDITIONS = {
 }
 
 
-def get_condition(name):
+def get_condition(name: str) -> Condition:
     """The registered :class:`Condition` called ``name``; :class:`Sq2imgError` with a suggestion otherwise."""
     if name in CONDITIONS:
         return CONDITIONS[name]
@@ -234,14 +241,14 @@ def _check_options(condition, options):
         raise Sq2imgError(f"condition {condition.name!r} takes no option {unknown[0]!r} (options: {accepted})")
 
 
-def condition_array(result, name, **options):
+def condition_array(result: RenderResult, name: str, **options: Any) -> np.ndarray:
     """The (H, W, 3) uint8 image of condition ``name`` for ``result`` (see :data:`CONDITIONS`)."""
     condition = get_condition(name)
     _check_options(condition, options)
     return condition.make(result, **options)
 
 
-def condition_image(result, name, **options):
+def condition_image(result: RenderResult, name: str, **options: Any) -> PIL.Image.Image:
     """The image of condition ``name`` for a render result, as an RGB ``PIL.Image``.
 
     Parameters
@@ -258,7 +265,7 @@ def condition_image(result, name, **options):
     return Image.fromarray(condition_array(result, name, **options))  # (H, W, 3) uint8: RGB
 
 
-def condition_legend(result, name, **options):
+def condition_legend(result: RenderResult, name: str, **options: Any) -> dict[str, Any] | None:
     """The legend document of condition ``name`` (``seg``'s classes), or None for a type without one."""
     condition = get_condition(name)
     _check_options(condition, options)

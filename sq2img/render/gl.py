@@ -10,15 +10,23 @@ Primitives far from the camera are meshed more coarsely (level of detail), keepi
 of their outlines under half a pixel.
 """
 
+from __future__ import annotations
+
 import ctypes
 import math
 import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import Sq2imgError
-from .meshes import concatenate_arrays
+from .meshes import MeshCache, concatenate_arrays
 from .platform import DEBIAN_PACKAGES, import_pyrender
+
+if TYPE_CHECKING:
+    from ..scene import Primitive, SceneObject
 
 BACKGROUND = (1.0, 1.0, 1.0)
 _SUBPIXEL_SAG = 0.5  # allowed chord error of a primitive's outline, in pixels
@@ -134,7 +142,9 @@ void main() {
 """
 
 
-def level_of_detail(primitives, world_to_camera, focal, resolution, near):
+def level_of_detail(
+    primitives: Sequence[Primitive], world_to_camera: np.ndarray, focal: float, resolution: int, near: float
+) -> list[int]:
     """Mesh resolution per primitive: enough segments that its outline sags at most half a pixel.
 
     A circle of radius ``R`` pixels drawn with ``n`` segments sags ``R (1 - cos(pi / n)) ~ R pi^2 / (2 n^2)``,
@@ -370,7 +380,7 @@ class GLBackend:
         Coarser meshes for primitives that are small on screen (see :func:`level_of_detail`).
     """
 
-    def __init__(self, platform, meshes, level_of_detail=True):
+    def __init__(self, platform: str, meshes: MeshCache, level_of_detail: bool = True) -> None:
         self.platform = platform
         self.meshes = meshes
         self.level_of_detail = level_of_detail
@@ -407,7 +417,19 @@ class GLBackend:
         faces = np.concatenate([f + o for (_, _, f), o in zip(parts, offsets, strict=True)])
         return geometry, (vertices, instances, shapes, faces)
 
-    def render(self, objects, colors, pose, K, width, height, near, far, preview=True, normals=True):
+    def render(
+        self,
+        objects: Sequence[SceneObject],
+        colors: Sequence[ArrayLike],
+        pose: np.ndarray,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        near: float,
+        far: float,
+        preview: bool = True,
+        normals: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Render one view.
 
         Parameters
@@ -443,9 +465,9 @@ class GLBackend:
         geometry, arrays = self._frame_geometry(objects, view, K, near)
         if arrays is not None:
             self._depth_pass.upload(geometry, *arrays)
-        depth, instances, normals = self._depth_pass.draw(projection @ view, view, int(width), int(height), normals)
+        depth, instances, normal_map = self._depth_pass.draw(projection @ view, view, int(width), int(height), normals)
         color = self._render_preview(objects, colors, pose, K, width, height, near, far) if preview else None
-        return depth, instances, normals, color
+        return depth, instances, normal_map, color
 
     def _preview_mesh(self, objects, colors):
         """All objects as one vertex-coloured pyrender mesh (one node: pyrender's cost is per node)."""
@@ -488,11 +510,11 @@ class GLBackend:
         color, _ = self._preview.render(scene)
         return np.ascontiguousarray(color)
 
-    def close(self):
+    def close(self) -> None:
         """Release the GL contexts."""
         if self._depth_pass is not None:
             self._depth_pass.close()
-            self._depth_pass = None
+            self._depth_pass = None  # type: ignore[assignment]  # closed: render no more
         if self._preview is not None:
             # OffscreenRenderer.delete() would terminate a shared EGL display: release its parts here
             self._preview._platform.make_current()

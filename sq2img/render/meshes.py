@@ -4,11 +4,21 @@ An edited scene shares every untouched primitive with the original, so re-render
 meshes only the primitives that changed.
 """
 
+from __future__ import annotations
+
 from collections import OrderedDict
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..limits import MAX_PRIMITIVES, MAX_RESOLUTION, MIN_RESOLUTION, PROGRESS_PRIMITIVES, check_integer
+
+if TYPE_CHECKING:
+    from ..scene import Primitive
+
+MeshArrays = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""``(vertices (V, 3) float32, normals (V, 3) float32, faces (F, 3) uint32)`` of one mesh."""
 
 
 class MeshCache:
@@ -28,13 +38,13 @@ class MeshCache:
         How many primitives have been meshed so far (cache misses).
     """
 
-    def __init__(self, resolution=32, capacity=2 * MAX_PRIMITIVES):
+    def __init__(self, resolution: int = 32, capacity: int = 2 * MAX_PRIMITIVES) -> None:
         self.resolution = check_integer(resolution, "resolution", MIN_RESOLUTION, MAX_RESOLUTION)
         self.capacity = int(capacity)
         self.meshings = 0
-        self._entries = OrderedDict()
+        self._entries: OrderedDict[tuple[Primitive, int], MeshArrays] = OrderedDict()
 
-    def get(self, primitive, resolution=None):
+    def get(self, primitive: Primitive, resolution: int | None = None) -> MeshArrays:
         """``(vertices (V, 3) float32, normals (V, 3) float32, faces (F, 3) uint32)`` of a primitive.
 
         ``resolution`` defaults to the cache's; levels of detail below it are cached separately.
@@ -56,7 +66,7 @@ class MeshCache:
             self._entries.popitem(last=False)
         return entry
 
-    def get_many(self, primitives, levels=None):
+    def get_many(self, primitives: Sequence[Primitive], levels: Sequence[int | None] | None = None) -> list[MeshArrays]:
         """:meth:`get` for each primitive (at ``levels``, default the cache's resolution), in order.
 
         A tqdm bar shows the meshing when more than :data:`sq2img.limits.PROGRESS_PRIMITIVES`
@@ -71,12 +81,12 @@ class MeshCache:
             pairs = tqdm(pairs, total=len(levels), desc="meshing", unit="primitive", leave=False)
         return [self.get(p, level) for p, level in pairs]
 
-    def object_arrays(self, primitives):
+    def object_arrays(self, primitives: Sequence[Primitive]) -> MeshArrays:
         """The meshes of several primitives concatenated into one ``(vertices, normals, faces)``."""
         return concatenate_arrays(self.get_many(primitives))
 
 
-def concatenate_arrays(parts):
+def concatenate_arrays(parts: Sequence[MeshArrays]) -> MeshArrays:
     """Several ``(vertices, normals, faces)`` meshes as one, face indices offset."""
     offsets = np.cumsum([0] + [len(v) for v, _, _ in parts[:-1]]).astype(np.uint32)
     vertices = np.concatenate([v for v, _, _ in parts])

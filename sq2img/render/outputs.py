@@ -7,33 +7,43 @@ foreground, where the objects are. ``linear`` (1 - normalised depth) spreads the
 depth range, which keeps far walls and floors distinguishable in deep rooms.
 """
 
+from __future__ import annotations
+
 import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from ..io import atomic_path, atomic_write_text, save_png
+from ..io import StrPath, atomic_path, atomic_write_text, save_png
 from .conditions import DEPTH_ENCODINGS, condition_array, condition_legend, depth_image, get_condition, valid_depth
+from .segmentation import SegMap
+
+if TYPE_CHECKING:
+    from .renderer import RenderResult
 
 ENCODINGS = DEPTH_ENCODINGS
 MAX_MILLIMETRES = np.iinfo(np.uint16).max
 
 
-def control_file_name(stem, condition):
+def control_file_name(stem: str, condition: str) -> str:
     """A view's control image file for ``condition``: ``<stem>_<suffix>.png`` (``_control.png`` for depth)."""
     return f"{stem}_{get_condition(condition).file_suffix}.png"
 
 
-def region_map_name(stem):
+def region_map_name(stem: str) -> str:
     """The file name of a view's per-object prompt regions (a label image): ``<stem>_regions.png``."""
     return f"{stem}_regions.png"
 
 
-def control_image(depth, encoding="disparity"):
+def control_image(depth: ArrayLike, encoding: str = "disparity") -> np.ndarray:
     """The depth condition's image of a depth map; see :func:`sq2img.render.conditions.depth_image`."""
     return depth_image(depth, encoding)
 
 
-def depth_millimetres(depth):
+def depth_millimetres(depth: ArrayLike) -> np.ndarray:
     """Depth in metres (H, W) -> uint16 millimetres, 0 for the background, saturating at 65.535 m."""
     depth = np.asarray(depth, dtype=np.float64)
     mm = np.where(valid_depth(depth), np.round(depth * 1000.0), 0.0)
@@ -45,7 +55,7 @@ def _save_npy(path, array):
         np.save(tmp, array)
 
 
-def camera_record(result):
+def camera_record(result: RenderResult) -> dict[str, Any]:
     """The ``camera.json`` document: intrinsics, extrinsics (metres), size and clipping planes."""
     opencv = result.camera_to_world @ np.diag([1.0, -1.0, -1.0, 1.0])
     return {
@@ -62,7 +72,7 @@ def camera_record(result):
     }
 
 
-def instance_record(result):
+def instance_record(result: RenderResult) -> dict[str, Any]:
     """The ``instances.json`` document: index -> id and label, with each index's pixel count."""
     counts = np.bincount(result.instances.ravel(), minlength=len(result.instance_ids) + 1)
     return {
@@ -74,7 +84,14 @@ def instance_record(result):
     }
 
 
-def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth",), seg_map=None):
+def write_outputs(
+    result: RenderResult,
+    outdir: StrPath,
+    stem: str,
+    encoding: str = "disparity",
+    conditions: Sequence[str] = ("depth",),
+    seg_map: SegMap | StrPath | dict[str, Any] | None = None,
+) -> dict[str, Path]:
     """Write every file of one rendered view, each atomically.
 
     Every condition image is made before the first file is written, so an unknown condition or a

@@ -4,10 +4,13 @@ PyOpenGL binds to one platform when ``OpenGL`` is first imported, read from ``PY
 So the choice is made here, before anything imports OpenGL, and it holds for the whole process.
 """
 
+from __future__ import annotations
+
 import ctypes
 import ctypes.util
 import os
 import sys
+from typing import Any
 
 from ..errors import Sq2imgError
 
@@ -21,7 +24,7 @@ _LIBRARIES = {"osmesa": ("OSMesa", "libOSMesa.so.8", "libOSMesa.so.6"), "egl": (
 _EGL_EXTENSIONS = 0x3055
 
 
-def requested_backend(name=None):
+def requested_backend(name: str | None = None) -> str:
     """The backend asked for, validated.
 
     An explicit ``osmesa``, ``egl`` or ``raycast`` wins; ``auto`` or None defer to ``$SQ2IMG_GL``
@@ -48,7 +51,7 @@ def _load_library(platform):
     return None
 
 
-def gpu_egl_device_count():
+def gpu_egl_device_count() -> int:
     """Number of EGL devices backed by a GPU (software devices such as llvmpipe are not counted).
 
     Uses ``eglQueryDevicesEXT`` through ctypes, so it does not import PyOpenGL. 0 when libEGL or
@@ -79,13 +82,13 @@ def gpu_egl_device_count():
     return gpus
 
 
-def bound_platform():
+def bound_platform() -> str | None:
     """The GL platform PyOpenGL is already bound to in this process (``"osmesa"``/``"egl"``), or None."""
     current = os.environ.get("PYOPENGL_PLATFORM")
     return current if "OpenGL" in sys.modules and current in ("osmesa", "egl") else None
 
 
-def resolve_backend(name=None):
+def resolve_backend(name: str | None = None) -> str:
     """The concrete backend for a request.
 
     ``auto`` becomes the platform this process already uses, else ``egl`` when a GPU EGL device is
@@ -97,7 +100,7 @@ def resolve_backend(name=None):
     return name
 
 
-def import_pyrender(platform):
+def import_pyrender(platform: str) -> Any:
     """Import pyrender bound to ``platform`` (``"osmesa"`` or ``"egl"``).
 
     Raises
@@ -121,7 +124,7 @@ def import_pyrender(platform):
     import numpy as np
 
     if not hasattr(np, "infty"):
-        np.infty = np.inf  # pyrender 0.1.45 still uses np.infty, removed in numpy 2
+        np.infty = np.inf  # type: ignore[attr-defined]  # pyrender 0.1.45 still uses np.infty, removed in numpy 2
     import pyrender
 
     return pyrender

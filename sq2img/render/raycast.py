@@ -13,8 +13,17 @@ are processed in chunks so memory stays bounded. Exponents above 2 (non-convex s
 handled by the coarse sampling alone and may miss features thinner than the sample spacing.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from ..scene import SceneObject
 
 SAMPLES = 8  # coarse samples per ray-primitive pair
 GOLDEN_STEPS = 24
@@ -184,12 +193,24 @@ class RaycastBackend:
         float64 by default (the ray caster is the reference the GL backends are tested against).
     """
 
-    def __init__(self, device="cpu", dtype=None):
+    def __init__(self, device: str | torch.device = "cpu", dtype: torch.dtype | None = None) -> None:
         self.device = torch.device(device)
         self.dtype = dtype or torch.float64
 
     @torch.no_grad()
-    def render(self, objects, colors, pose, K, width, height, near, far, preview=True, normals=True):
+    def render(
+        self,
+        objects: Sequence[SceneObject],
+        colors: Sequence[ArrayLike],
+        pose: np.ndarray,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        near: float,
+        far: float,
+        preview: bool = True,
+        normals: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Same contract as :meth:`sq2img.render.gl.GLBackend.render`."""
         dtype, device = self.dtype, self.device
         prims = _primitive_arrays(objects, dtype, device)
@@ -216,20 +237,20 @@ class RaycastBackend:
         rays = hit.nonzero()[:, 0]
         if normals or preview:
             world_normals = _surface_normals(prims, eye + depth[rays, None] * directions[rays], owner[rays])
-        camera_normals = None
+        camera_normals: np.ndarray | None = None
         if normals:
             rotation = torch.as_tensor(pose[:3, :3], dtype=dtype, device=device)
             opencv = torch.tensor([1.0, -1.0, -1.0], dtype=dtype, device=device)
-            camera_normals = torch.zeros((width * height, 3), dtype=dtype, device=device)
-            camera_normals[rays] = (world_normals @ rotation) * opencv
-            camera_normals = camera_normals.reshape(height, width, 3).cpu().numpy().astype(np.float32)
+            normal_rows = torch.zeros((width * height, 3), dtype=dtype, device=device)
+            normal_rows[rays] = (world_normals @ rotation) * opencv
+            camera_normals = normal_rows.reshape(height, width, 3).cpu().numpy().astype(np.float32)
         color = None
         if preview:
-            color = self._shade(prims, directions, rays, owner, world_normals, colors, pose).reshape(height, width, 3)
-            color = color.cpu().numpy()
+            shaded = self._shade(prims, directions, rays, owner, world_normals, colors, pose)
+            color = shaded.reshape(height, width, 3).cpu().numpy()
         depth = torch.where(hit, depth, torch.zeros_like(depth)).reshape(height, width)
-        instances = instances.reshape(height, width).cpu().numpy().astype(np.uint16)
-        return depth.cpu().numpy().astype(np.float32), instances, camera_normals, color
+        index_map = instances.reshape(height, width).cpu().numpy().astype(np.uint16)
+        return depth.cpu().numpy().astype(np.float32), index_map, camera_normals, color
 
     def _hit_chunk(self, prims, eye, directions, owners, near, far):
         rotation = prims["rotation"][owners]
@@ -265,7 +286,7 @@ class RaycastBackend:
         out[rays] = (rgb.clamp(0, 1) * 255).round().to(torch.uint8)
         return out
 
-    def close(self):
+    def close(self) -> None:
         """Nothing to release."""
 
 

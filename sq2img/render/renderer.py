@@ -5,18 +5,26 @@ bounds, delegates the pixels to a backend (pyrender on OSMesa/EGL, or the GL-fre
 converts depth to metres.
 """
 
+from __future__ import annotations
+
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..camera import camera_to_world, clipping_planes, intrinsics
+from ..camera import Camera, camera_to_world, clipping_planes, intrinsics
 from ..errors import Sq2imgError
 from ..limits import check_primitive_count
 from .colors import object_color
 from .gl import GLBackend
 from .meshes import MeshCache
 from .platform import resolve_backend
+
+if TYPE_CHECKING:
+    from ..scene import Primitive, Scene
+    from .raycast import RaycastBackend
 
 MAX_OBJECTS = int(np.iinfo(np.uint16).max)  # instance indices are uint16, 0 is the background
 
@@ -54,7 +62,7 @@ class RenderResult:
     depth: np.ndarray
     instances: np.ndarray
     instance_ids: list
-    normals: np.ndarray
+    normals: np.ndarray | None
     color: np.ndarray | None
     K: np.ndarray
     camera_to_world: np.ndarray
@@ -64,7 +72,7 @@ class RenderResult:
     far: float
 
 
-def enclosing_box(primitives):
+def enclosing_box(primitives: Sequence[Primitive]) -> np.ndarray:
     """(2, 3) box around the oriented boxes ``R diag(scale) [-1, 1]^3 + t`` of primitives.
 
     Looser than :meth:`Scene.bounds` for rotated primitives but needs no meshing, which makes it
@@ -100,10 +108,20 @@ class Renderer:
     ...     result = renderer.render(scene, scene.cameras["front"])
     """
 
-    def __init__(self, backend="auto", resolution=32, level_of_detail=True, device="cpu", dtype=None):
+    def __init__(
+        self,
+        backend: str = "auto",
+        resolution: int = 32,
+        level_of_detail: bool = True,
+        device: str = "cpu",
+        dtype: Any = None,
+    ) -> None:
         self.backend = resolve_backend(backend)
         self.meshes = MeshCache(resolution)
-        self._boxes = OrderedDict()  # object primitives -> enclosing box
+        self._boxes: OrderedDict[tuple[Primitive, ...], np.ndarray] = (
+            OrderedDict()
+        )  # object primitives -> enclosing box
+        self._backend: GLBackend | RaycastBackend
         if self.backend == "raycast":
             from .raycast import RaycastBackend
 
@@ -112,7 +130,7 @@ class Renderer:
             self._backend = GLBackend(self.backend, self.meshes, level_of_detail)
 
     @property
-    def meshings(self):
+    def meshings(self) -> int:
         """Number of primitives meshed so far (a re-render after an edit adds only the changed ones)."""
         return self.meshes.meshings
 
@@ -128,7 +146,7 @@ class Renderer:
         boxes = np.stack(boxes)
         return np.stack([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
 
-    def render(self, scene, camera, preview=True, normals=True):
+    def render(self, scene: Scene, camera: Camera, preview: bool = True, normals: bool = True) -> RenderResult:
         """Render ``scene`` from ``camera``.
 
         Parameters
@@ -157,14 +175,14 @@ class Renderer:
         if objects:
             near, far = clipping_planes(self._scene_box(objects), pose)
             colors = [object_color(scene, i) for i in range(len(objects))]
-            depth, instances, normals, color = self._backend.render(
+            depth, instances, normal_map, color = self._backend.render(
                 objects, colors, pose, K, width, height, near, far, preview, normals
             )
         else:
             near, far = 1e-3, 1.0
             depth = np.zeros((height, width), np.float32)
             instances = np.zeros((height, width), np.uint16)
-            normals = np.zeros((height, width, 3), np.float32) if normals else None
+            normal_map = np.zeros((height, width, 3), np.float32) if normals else None
             color = np.full((height, width, 3), 255, np.uint8) if preview else None
         metres = scene.metres_per_unit
         metric_pose = pose.copy()
@@ -173,7 +191,7 @@ class Renderer:
             depth=(depth * np.float32(metres)).astype(np.float32, copy=False),
             instances=instances,
             instance_ids=[{"id": o.id, "label": o.label} for o in objects],
-            normals=normals,
+            normals=normal_map,
             color=color,
             K=K,
             camera_to_world=metric_pose,
@@ -183,12 +201,12 @@ class Renderer:
             far=far * metres,
         )
 
-    def close(self):
+    def close(self) -> None:
         """Release the backend's resources (the GL context)."""
         self._backend.close()
 
-    def __enter__(self):
+    def __enter__(self) -> Renderer:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.close()

@@ -17,18 +17,23 @@ in the ``fallback`` class (``box`` unless the file says otherwise) and named in 
 Pixels where nothing is hit get ``background``: a class, or ``null`` for black (no class).
 """
 
+from __future__ import annotations
+
 import difflib
 import functools
 import json
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import Sq2imgError
-from ..io import read_text
+from ..io import StrPath, read_text
 
 PALETTE_NAME = "ADE20K-150"
 BLACK = (0, 0, 0)
@@ -36,13 +41,13 @@ _FILE_KEYS = {"labels", "fallback", "background"}
 
 
 @functools.cache
-def ade20k_classes():
+def ade20k_classes() -> tuple[str, ...]:
     """The 150 ADE20K class names, in index order (tuple of str)."""
     return tuple(entry["name"] for entry in _ade20k()["classes"])
 
 
 @functools.cache
-def ade20k_palette():
+def ade20k_palette() -> np.ndarray:
     """(150, 3) uint8 RGB colour of each ADE20K class index (read-only)."""
     palette = np.array([entry["color"] for entry in _ade20k()["classes"]], dtype=np.uint8)
     palette.setflags(write=False)
@@ -54,7 +59,7 @@ def _ade20k():
     return json.loads(resources.files("sq2img").joinpath("data/ade20k.json").read_text(encoding="utf-8"))
 
 
-def normalise_label(label):
+def normalise_label(label: object) -> str:
     """``"Dining_Chair-2"`` -> ``"dining chair"``: lower case, separators as spaces, no trailing number."""
     text = re.sub(r"[_\-\s]+", " ", str(label).lower()).strip()
     return re.sub(r"(\s*\d+)+$", "", text).strip() or text
@@ -81,7 +86,7 @@ class SegMap:
     background: str | None = None
     source: str = "sq2img built-in table"
 
-    def lookup(self, label):
+    def lookup(self, label: str) -> tuple[str, bool]:
         """``(class name, known)`` for an object label; unknown labels get the fallback class."""
         classes = set(ade20k_classes())
         for key in _candidates(label):
@@ -91,7 +96,7 @@ class SegMap:
                 return key, True
         return self.fallback, False
 
-    def merged(self, other):
+    def merged(self, other: SegMap) -> SegMap:
         """This table with ``other``'s entries, fallback and background on top."""
         return SegMap({**self.labels, **other.labels}, other.fallback, other.background, other.source)
 
@@ -110,7 +115,7 @@ def _candidates(label):
     return list(dict.fromkeys(keys))
 
 
-def class_index(name):
+def class_index(name: str) -> int:
     """Index of an ADE20K class name; :class:`Sq2imgError` with a suggestion when unknown."""
     classes = ade20k_classes()
     key = str(name).strip().lower()
@@ -158,13 +163,13 @@ def _parse_document(data, source):
 
 
 @functools.cache
-def builtin_seg_map():
+def builtin_seg_map() -> SegMap:
     """The table shipped in the package (``sq2img/data/seg_labels.json``)."""
     text = resources.files("sq2img").joinpath("data/seg_labels.json").read_text(encoding="utf-8")
     return _parse_document(json.loads(text), "sq2img built-in table")
 
 
-def load_seg_map(path):
+def load_seg_map(path: StrPath) -> SegMap:
     """Read a seg map file (JSON) and lay it over the built-in table.
 
     Raises
@@ -182,7 +187,7 @@ def load_seg_map(path):
     return builtin_seg_map().merged(_parse_document(data, str(path)))
 
 
-def resolve_seg_map(seg_map=None):
+def resolve_seg_map(seg_map: SegMap | StrPath | dict[str, Any] | None = None) -> SegMap:
     """A :class:`SegMap` from None (built-in), a SegMap, a path, or a dict in the file's form."""
     if seg_map is None:
         return builtin_seg_map()
@@ -193,7 +198,7 @@ def resolve_seg_map(seg_map=None):
     return load_seg_map(seg_map)
 
 
-def object_classes(instance_ids, seg_map):
+def object_classes(instance_ids: Sequence[Mapping[str, Any]], seg_map: SegMap) -> tuple[np.ndarray, list[str]]:
     """ADE20K class index per object (1-based order of ``instance_ids``) and the labels not in the table.
 
     Returns
@@ -211,7 +216,9 @@ def object_classes(instance_ids, seg_map):
     return np.asarray(indices, dtype=np.int64), unknown
 
 
-def seg_colors(instances, instance_ids, seg_map):
+def seg_colors(
+    instances: ArrayLike, instance_ids: Sequence[Mapping[str, Any]], seg_map: SegMap
+) -> tuple[np.ndarray, list[str]]:
     """(H, W, 3) uint8 ADE20K colours of a (H, W) instance map, and the labels that fell back."""
     indices, unknown = object_classes(instance_ids, seg_map)
     background = BLACK if seg_map.background is None else tuple(ade20k_palette()[class_index(seg_map.background)])
@@ -219,11 +226,11 @@ def seg_colors(instances, instance_ids, seg_map):
     return table[np.asarray(instances, dtype=np.int64)], unknown
 
 
-def legend(instances, instance_ids, seg_map):
+def legend(instances: ArrayLike, instance_ids: Sequence[Mapping[str, Any]], seg_map: SegMap) -> dict[str, Any]:
     """The ``_seg.json`` document: every class drawn, its colour and objects, and the fallbacks."""
     indices, unknown = object_classes(instance_ids, seg_map)
     counts = np.bincount(np.asarray(instances, dtype=np.int64).ravel(), minlength=len(instance_ids) + 1)
-    classes = {}
+    classes: dict[int, Any] = {}
     for i, (entry, index) in enumerate(zip(instance_ids, indices, strict=True), start=1):
         item = classes.setdefault(
             int(index),
