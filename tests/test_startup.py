@@ -85,3 +85,34 @@ def test_decompose_of_a_ply_point_cloud_imports_no_trimesh(tmp_path):
     modules = _imported(["decompose", "cloud.ply", "-o", "cloud.sq.json", "--no-refine"], tmp_path)
     assert "trimesh" not in modules
     assert not modules & {"diffusers", "transformers", "accelerate", "sklearn"}
+
+
+def test_import_sq2img_is_cheap_and_gives_the_main_names_lazily():
+    probe = (
+        "import json, sys, sq2img\n"
+        "before = sorted(m for m in sys.modules if m.startswith('sq2img') or m.split('.')[0] in ('torch', 'numpy'))\n"
+        "names = dir(sq2img)\n"
+        "scene = sq2img.Scene\n"
+        "torch = 'torch' in sys.modules\n"
+        "print(json.dumps({'before': before, 'names': names, 'scene': scene.__module__, 'torch': torch}))"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["before"] == ["sq2img", "sq2img.version"]  # nothing but the version until a name is used
+    assert {"Scene", "Camera", "load_scene", "decompose_object", "Renderer", "Generator", "run_script"} <= set(
+        report["names"]
+    )
+    assert report["scene"] == "sq2img.scene" and not report["torch"]  # the core needs no torch
+
+
+def test_every_top_level_name_resolves_to_its_module():
+    import sq2img
+
+    for name in sq2img.__all__:
+        value = getattr(sq2img, name)
+        assert value is not None
+    assert sq2img.superquadric.__name__ == "sq2img.superquadric"
+    assert sq2img.decompose_scan.__module__ == "sq2img.decompose.scan"
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        _ = sq2img.nothing
