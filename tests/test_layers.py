@@ -126,23 +126,12 @@ def test_no_import_points_up():
     assert not upward, "imports pointing up a layer:\n" + "\n".join(upward)
 
 
-# Private names still crossing, each to be made public by the work that owns the module (issue 25,
-# the decompose split); an entry that no longer matches fails below, so the list only shrinks.
-KNOWN_PRIVATE = {
-    ("sq2img.decompose.scan", "sq2img.decompose.pipeline", "_fitted_objects"),
-    ("sq2img.decompose.scan", "sq2img.decompose.pipeline", "_settings"),
-}
-
-
 def private(name):
     return name.startswith("_") and not name.startswith("__")
 
 
 def test_no_private_name_crosses_modules():
-    named = [f for f in IMPORTS if f.name and private(f.name) and f.target != f.source]
-    crossing = [f"{where(f)}'s {f.name}" for f in named if (f.source, f.target, f.name) not in KNOWN_PRIVATE]
-    stale = KNOWN_PRIVATE - {(f.source, f.target, f.name) for f in named}
-    assert not stale, f"KNOWN_PRIVATE entries no longer found (remove them): {sorted(stale)}"
+    crossing = [f"{where(f)}'s {f.name}" for f in IMPORTS if f.name and private(f.name) and f.target != f.source]
     for module in MODULES:  # ``module._name`` on a module imported as ``module``
         bound = {f.bound: f.target for f in IMPORTS if f.source == module and f.bound}
         for node in ast.walk(parse(module)):

@@ -58,7 +58,7 @@ class ImageCall:
     options: dict  # as recorded: steps, guidance_scale, width, height, ...
     units: list  # as recorded: scale, start, end, ... of each ControlNet unit
     regional: object  # context for the call (per-object prompts)
-    inpaint: tuple | None  # (previous image, mask)
+    inpaint: tuple | None  # (previous image, mask, strength)
     record: dict  # the image's metadata
     label: str  # "image i/n", for the progress bar
     batchable: bool  # no per-object prompts, no inpainting, no init image, not SDXL with several ControlNets
@@ -431,7 +431,7 @@ class Generator:
                 options,
                 units,
                 regional,
-                inpaint and (inpaint.images[index], mask),
+                inpaint and (inpaint.images[index], mask, float(inpaint.strength)),
                 record,
                 f"image {index + 1}/{num_images}",
                 regions is None and inpaint is None and init is None and (self.family != "sdxl" or len(units) == 1),
@@ -448,9 +448,10 @@ class Generator:
         Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
         (no per-object prompts, no inpainting; for SDXL one ControlNet, as diffusers' SDXL pipeline
         takes a batch of one image per unit only) share one denoising loop, each image from its own
-        seed's noise (:meth:`_draw_batch`: SD images equal one-at-a-time calls on the CPU; SDXL's
-        batched VAE decode can move a few pixel values by one). A batched image records ``batch``
-        (its loop's size and its place in it). ``progress`` as for :meth:`generate`.
+        seed's noise. A batched image is one-at-a-time's only up to rounding, not bit for bit: the
+        batched UNet and ControlNets run other kernels (:meth:`_draw_batch`; docs/batch.md states
+        the tested tolerance). It records ``batch`` (its loop's size and its place in it).
+        ``progress`` as for :meth:`generate`.
         """
         total = sum(denoising_steps(call.options["steps"], call.options.get("strength")) for call in calls)
         bar = progress if progress is not None else _progress_bar(total, not self.progress)
@@ -489,9 +490,11 @@ class Generator:
     def _draw_batch(self, group, arguments, bar):
         """One denoising loop for several compatible calls (seeds, prompts and control images as lists).
 
-        Each prompt is encoded alone and (SD 1.x/2.x) each image decoded alone, as in its own call:
-        a batched text-encoder or VAE pass changes float sums in the last bits, the batched UNet and
-        ControlNets (on the CPU, measured) do not, so the images equal one-at-a-time calls.
+        Each prompt is encoded alone and (SD 1.x/2.x) each image decoded alone, as in its own call,
+        so only the denoising loop runs batched. Its UNet and ControlNets still run matrix kernels
+        chosen by the batch's shape, whose float sums differ in the last bits: on the CPUs measured
+        an image moved by 1 level in 1-2 of 4096 pixels (some CPUs: none), SDXL's batched decode
+        a few more.
         """
 
         def advance(pipeline, step, timestep, tensors):
@@ -540,21 +543,21 @@ class Generator:
         return embeddings, lambda: regional_attention(self.pipeline, segments, tokens)
 
     def draw(self, control, arguments, inpaint=None, start=None):
-        """One pipeline call: text-to-image, with ``inpaint = (previous, mask)`` the inpainting call,
+        """One pipeline call: text-to-image, with ``inpaint = (previous, mask, strength)`` the inpainting call,
         with ``start = (init image, strength)`` the img2img call.
 
         ``control`` is one image (one unit) or a list (several); ``arguments`` come from
-        :func:`pipeline_arguments`. Inpainting runs at full strength, so the masked region is drawn
-        from the seed's noise like a new image. Returns a PIL image.
+        :func:`pipeline_arguments`. Inpainting at strength 1 draws the masked region from the seed's
+        noise like a new image. Returns a PIL image.
         """
         if start is not None:
             image, strength = start
             return self.img2img_pipeline(image=image, control_image=control, strength=strength, **arguments).images[0]
         if inpaint is None:
             return self.pipeline(image=control, **arguments).images[0]
-        previous, mask = inpaint
+        previous, mask, strength = inpaint
         return self.inpainting_pipeline(
-            image=previous, mask_image=mask, control_image=control, strength=1.0, **arguments
+            image=previous, mask_image=mask, control_image=control, strength=strength, **arguments
         ).images[0]
 
     def generate_scene(

@@ -26,15 +26,15 @@ and never worse than the input.
 
 import torch
 
-from sq2img.decompose import geometry
-from sq2img.decompose.metrics import PROXY_SAMPLES, chamfer_proxy, mutual_nearest
-from sq2img.decompose.primitives import Fit
+from sq2img.decompose.fit import geometry
+from sq2img.decompose.fit.metrics import PROXY_SAMPLES, chamfer_proxy, mutual_nearest
+from sq2img.decompose.fit.primitives import Fit, PrimitiveBatch
 
 _E_LOW, _E_HIGH = 0.1, 1.9
 _S_LOW, _S_HIGH = 2e-3, 1.0
 
 
-def exponent_logit(exponents):
+def exponent_logit(exponents: torch.Tensor) -> torch.Tensor:
     """Inverse of the exponent map ``0.1 + 1.8 * sigmoid(u)``; exponents are clipped inside."""
     unit = ((exponents - _E_LOW) / (_E_HIGH - _E_LOW)).clamp(1e-3, 1 - 1e-3)
     return torch.log(unit) - torch.log1p(-unit)
@@ -50,13 +50,15 @@ def _increment_rotation(omega):
     return geometry.quaternion_to_matrix(q)
 
 
-def radial_assignment(points, primitives, active=None):
+def radial_assignment(
+    points: torch.Tensor, primitives: PrimitiveBatch, active: torch.Tensor | None = None
+) -> torch.Tensor:
     """Index of the primitive with the smallest radial distance to each point.
 
     Parameters
     ----------
     points : (B, N, 3) torch.Tensor
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
     active : (B, P) bool torch.Tensor, optional
         Primitives allowed to take points (at least one per object; default ``primitives.active``).
 
@@ -77,20 +79,20 @@ def _radial_labels(points, scale, exponents, rotation, translation, active):
 class _State:
     """Parameters of every primitive: theta (B, P, 11) relative to a base rotation and centre."""
 
-    def __init__(self, scale, exponents, rotation, translation):
+    def __init__(self, scale: torch.Tensor, exponents: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor):
         self.log_scale = torch.log(scale.clamp(_S_LOW, _S_HIGH))
         self.exp_logit = exponent_logit(exponents)
         self.rotation = rotation
         self.translation = translation
 
-    def theta(self):
+    def theta(self) -> torch.Tensor:
         zeros = torch.zeros_like(self.translation)
         return torch.cat([self.log_scale, self.exp_logit, zeros, zeros], -1)
 
-    def apply(self, delta, accept):
+    def apply(self, delta: torch.Tensor, accept: torch.Tensor) -> None:
         """Move accepted primitives (accept (B, P) bool) by ``delta`` (B, P, 11)."""
         delta = delta * accept[..., None]
-        self.log_scale = (self.log_scale + delta[..., 0:3]).clamp(torch.log(torch.tensor(_S_LOW)), 0.0)
+        self.log_scale = (self.log_scale + delta[..., 0:3]).clamp(float(torch.log(torch.tensor(_S_LOW))), 0.0)
         self.exp_logit = (self.exp_logit + delta[..., 3:5]).clamp(-7.0, 7.0)
         self.rotation = self.rotation @ _increment_rotation(delta[..., 5:8])
         # Re-orthonormalise so float32 round-off does not accumulate into shear.
@@ -98,7 +100,7 @@ class _State:
         self.rotation = u @ vh
         self.translation = self.translation + delta[..., 8:11]
 
-    def arrays(self):
+    def arrays(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         return torch.exp(self.log_scale), _exponents(self.exp_logit), self.rotation, self.translation
 
 
@@ -307,26 +309,26 @@ def _correspondences(samples, points, valid, active):
 
 
 def levenberg_marquardt(
-    points,
-    primitives,
-    valid=None,
-    iterations=12,
-    reassign_every=3,
-    surface_samples=64,
-    damping=1e-2,
-    radial_weight=0.5,
-    plane_weight=1.0,
-    surface_weight=1.0,
-    dtype=torch.float64,
-    tolerance=0.0,
-):
+    points: torch.Tensor,
+    primitives: PrimitiveBatch,
+    valid: torch.Tensor | None = None,
+    iterations: int = 12,
+    reassign_every: int = 3,
+    surface_samples: int = 64,
+    damping: float = 1e-2,
+    radial_weight: float = 0.5,
+    plane_weight: float = 1.0,
+    surface_weight: float = 1.0,
+    dtype: torch.dtype = torch.float64,
+    tolerance: float = 0.0,
+) -> Fit:
     """Refine superquadrics of a batch of objects with LM (see the module docstring).
 
     Parameters
     ----------
     points : (B, N, 3) torch.Tensor
         Normalised input points (padding allowed, see ``valid``).
-    primitives : sq2img.decompose.primitives.PrimitiveBatch
+    primitives : sq2img.decompose.fit.primitives.PrimitiveBatch
         The start; only its active primitives are refined, the others are left untouched and take
         no points. Its ``assignment`` (e.g. the network's), when given, is the initial
         point-to-primitive assignment; else the radial-distance one. Exponents are kept in
@@ -352,7 +354,7 @@ def levenberg_marquardt(
 
     Returns
     -------
-    sq2img.decompose.primitives.Fit
+    sq2img.decompose.fit.primitives.Fit
         The refined primitives (same shapes; primitives left without points are deactivated; no
         assignment), their proxy ``chamfer`` and the start's ``start_chamfer`` (B,), and the final
         point-to-primitive ``label`` (B, N).
