@@ -11,8 +11,9 @@ DEVICES = ("auto", "cuda", "mps", "cpu")
 DTYPES = ("auto", "fp16", "bf16", "fp32")
 
 
-def resolve_device(device: str = "auto") -> str:
-    """The torch device name for ``device``: ``auto`` picks cuda, then mps, then cpu; ``cuda:N`` one GPU."""
+def resolve_device(device: "str | torch.device" = "auto") -> str:
+    """The torch device name for ``device`` (a name or a ``torch.device``): ``auto`` picks cuda, then mps,
+    then cpu; ``cuda:N`` one GPU."""
     import torch
 
     kind, _, index = str(device).partition(":")
@@ -29,7 +30,7 @@ def resolve_device(device: str = "auto") -> str:
         raise Sq2imgError(f"--device {device}: torch sees {count} CUDA GPU(s); use cuda:0 to cuda:{count - 1}")
     if device == "mps" and not torch.backends.mps.is_available():
         raise Sq2imgError("--device mps: Apple MPS is not available; use --device cpu (or auto)")
-    return device
+    return str(device)
 
 
 def resolve_dtype(dtype: str, device: str) -> "tuple[str, torch.dtype]":

@@ -113,6 +113,6 @@ def test_every_top_level_name_resolves_to_its_module():
         value = getattr(sq2img, name)
         assert value is not None
     assert sq2img.superquadric.__name__ == "sq2img.superquadric"
-    assert sq2img.decompose_scan.__module__ == "sq2img.decompose.scan"
+    assert sq2img.decompose_scan is sq2img.decompose.decompose_scan
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         _ = sq2img.nothing
