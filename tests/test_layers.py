@@ -14,7 +14,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "sq2img"
 
 # Lowest first. A module is in the layer of its longest matching entry (``sq2img.render`` covers
-# render/*); a new module needs an entry here.
+# render/*; ``sq2img`` is the package's __init__ alone); a new module needs an entry here.
 LAYERS = {
     "core": (
         "sq2img",  # the package: its version and a lazy table of the main names (no imports)
@@ -98,7 +98,7 @@ IMPORTS = [found for module in MODULES for found in imports_of(module)]
 
 
 def layer_of(module):
-    prefixes = [p for p in RANK if module == p or module.startswith(p + ".")]
+    prefixes = [p for p in RANK if module == p or (p != "sq2img" and module.startswith(p + "."))]
     return RANK[max(prefixes, key=len)] if prefixes else None
 
 

@@ -355,7 +355,7 @@ class Workspace:
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job)
         view_files.extra["edit"] = {"step": 1, "name": step.name, "commands": list(state.lines), "lock": True}
-        images, record, region = render_step(generator, step, view_files, camera, previous, None, DEFAULT_MARGIN)
+        images, record, region, _ = render_step(generator, step, view_files, camera, previous, None, DEFAULT_MARGIN)
         if record["mode"] == "locked":
             from PIL import Image
 
