@@ -20,15 +20,16 @@ from ..edit import Step
 from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
 from ..edit.session import RenderedStep, render_step
 from ..errors import Sq2imgError
-from ..generation import check_options, check_size, condition_images, load_generator, round_size
+from ..generation import check_size, condition_images, load_generator, round_size
+from ..generation.options import ModelSpec, SamplingOptions, units_for
 from ..interop import export_scene
 from ..io import atomic_path
-from ..limits import SEED_RANGE, check_number, check_seed
+from ..limits import SEED_RANGE, check_number
 from ..metadata import METADATA_KEY, save_image
 from ..render import Renderer, parse_size
 from ..scene import load_scene, save_scene
 from ..styles import get_style
-from ..views import draw, job_generator, prepare, save_images, view_jobs
+from ..views import draw, job_fields, prepare, save_images, view_jobs
 from .state import AppState, object_centre, selector
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
@@ -92,28 +93,19 @@ class Workspace:
         Folder whose ``*.sq.json`` files the page offers as examples.
     out : path
         The only folder the app writes (one subfolder per page session).
-    model, controlnets, device, dtype, cpu_offload, offline
-        As :func:`sq2img.generation.load_generator` (``controlnets``: condition -> id or folder).
+    models : ModelSpec, optional
+        The base model, the ControlNet of each condition that has one chosen (others: the
+        family's default), LoRAs, device, dtype, offload (:class:`~sq2img.generation.options.ModelSpec`).
+        A render uses the spec's ControlNets of its conditions.
     gl : str or None
         The renderer's backend (:class:`sq2img.render.Renderer`).
     """
 
-    def __init__(
-        self,
-        scenes,
-        out,
-        model=None,
-        controlnets=None,
-        device="auto",
-        dtype="auto",
-        cpu_offload=False,
-        offline=None,
-        gl=None,
-    ):
+    def __init__(self, scenes, out, models: ModelSpec | None = None, gl: str | None = None):
         self.scenes = Path(scenes).resolve()
         self.out = Path(out).resolve()
-        self.model, self.controlnets = model, dict(controlnets or {})
-        self.device, self.dtype, self.cpu_offload, self.offline, self.gl = device, dtype, cpu_offload, offline, gl
+        self.models = models or ModelSpec()
+        self.gl = gl
         self._renderer = None
         # GL contexts belong to a thread: every render runs in this one thread, one at a time
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
@@ -261,13 +253,14 @@ class Workspace:
         return thread
 
     def _generator(self, job=None):
-        """The process-wide generator of ``job`` (:func:`sq2img.views.job_generator`); None: the depth one."""
-        options = (self.device, self.dtype, self.cpu_offload, self.offline)
+        """The process-wide generator of ``job`` (placed as :attr:`models` says); None: the depth one."""
+        models = self.models
+        if job is None:
+            spec = models.replace(controlnets={"depth": models.controlnets.get("depth")})
+        else:
+            spec = job.model_spec(models.device, models.dtype, models.cpu_offload, models.offline)
         with self._loading:
-            if job is None:
-                self.generator = load_generator(self.model, {"depth": self.controlnets.get("depth")}, *options, False)
-            else:
-                self.generator = job_generator(job, *options, progress=False)
+            self.generator = load_generator(spec, progress=False)
         return self.generator
 
     def render(self, state, view, settings, token, progress=None):
@@ -294,25 +287,21 @@ class Workspace:
         prompt = settings.prompt.strip() or scene.prompt
         if not prompt:
             raise Sq2imgError("no prompt: write what to draw in the prompt box")
-        check_options(settings.steps, settings.guidance_scale, conditions, 0.0, 1.0, 1)
-        check_seed(seed)
-        if settings.style:
-            get_style(settings.style)
-        camera = camera.with_size(*round_size(camera.width, camera.height))
-        save_scene(scene, scene_file)
-        (job,) = view_jobs(
-            scene_file,
-            [(name, camera)],
+        sampling = SamplingOptions(
             prompt=prompt,
             negative_prompt=settings.negative_prompt,
             style=settings.style or None,
             seed=seed,
-            steps=int(settings.steps),
-            guidance_scale=float(settings.guidance_scale),
-            conditions=conditions,
-            controlnets={c: self.controlnets[c] for c in conditions if self.controlnets.get(c)},
-            model=self.model,
+            steps=settings.steps,
+            guidance_scale=settings.guidance_scale,
         )
+        units = units_for(conditions, conditions)
+        if settings.style:
+            get_style(settings.style)
+        camera = camera.with_size(*round_size(camera.width, camera.height))
+        save_scene(scene, scene_file)
+        models = self.models.replace(controlnets={c: self.models.controlnets.get(c) for c in conditions})
+        (job,) = view_jobs(scene_file, [(name, camera)], **job_fields(models, units, sampling))
         generator = self._generator(job)
         view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
         if settings.lock:

@@ -396,10 +396,10 @@ def recorded_layer(record, image_path):
     Sq2imgError
         Naming the first file that is missing or changed, and what to do.
     """
-    carried = record.get("carry")
+    carried = record.carry
     if not carried:
         return None
-    index = int(record["options"].get("image_index", 0))
+    index = int(record.options.get("image_index", 0))
     what = f"{image_path}: a carried image ({100 * carried['carried_fraction']:.1f}% of its pixels carried)"
     try:
         name, digest = carried["layers"][index], carried["layers_sha256"][index]

@@ -18,9 +18,9 @@ from ..errors import Sq2imgError, Sq2imgWarning
 from ..metadata import image_sha256, open_image
 from .controls import as_control_image
 from .models import derived_pipeline
+from .options import DEFAULT_STRENGTH
 
-DEFAULT_STRENGTH = 0.75
-"""A1111's default denoising strength: how far the init image is noised before denoising (1: fully)."""
+__all__ = ["DEFAULT_STRENGTH", "InitImage", "img2img_pipeline"]
 
 
 @dataclass(frozen=True)
