@@ -16,6 +16,7 @@ import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from . import limits
 from .devices import DEVICES, DTYPES
@@ -157,7 +158,7 @@ class ImageRecord:
         """The ControlNet units the image was drawn with (their recorded models' names as ``model``)."""
         return tuple(ControlUnit.from_record(unit) for unit in self.controlnets)
 
-    def sampling(self, init_image: object = None) -> SamplingOptions:
+    def sampling(self, init_image: Any = None) -> SamplingOptions:
         """This image's own request: its (styled) prompts, its seed, one image of its size.
 
         Drawing it again draws this image. Pass an img2img image's start as ``init_image``.
@@ -168,7 +169,7 @@ class ImageRecord:
             negative_prompt=self.negative_prompt,
             steps=options["steps"],
             guidance_scale=options["guidance_scale"],
-            sampler=options.get("sampler"),  # None (records before samplers): UniPC
+            sampler=options.get("sampler"),  # type: ignore[arg-type]  # None (records before samplers): UniPC
             seed=options["seed"],
             width=options["width"],
             height=options["height"],
@@ -183,7 +184,7 @@ class ImageRecord:
 
     # -- reading -------------------------------------------------------------------------------
     @classmethod
-    def read(cls, data: object, source: object) -> "ImageRecord":
+    def read(cls, data: Any, source: Any) -> "ImageRecord":
         """A record from an image's JSON, checked field by field before anything uses it.
 
         Everything ``reproduce`` reads is checked here: types, the generation options against

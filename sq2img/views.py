@@ -19,6 +19,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 from .camera import Camera
 from .edit.carry import carried_layer, carry, carry_record, check_strength
@@ -527,7 +528,7 @@ def job_init_image(job, record_paths=False):
 def view_request(view: View, generator, style: object = None) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
     """The job's request for a prepared view: ``(SamplingOptions, units)`` of :meth:`Generator.generate
     <sq2img.generation.Generator.generate>` (its init image read; ``style`` instead of the job's)."""
-    job = view.job
+    job = cast(Job, view.job)  # a job's view: an edit step's (no job) is drawn by the edit session
     if tuple(generator.conditions) != tuple(job.conditions):
         raise Sq2imgError(
             f"the generator's ControlNets ({', '.join(generator.conditions)}) are not the job's"

@@ -111,7 +111,8 @@ class Workspace:
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
         self.generator = None  # the last one used (the process-wide one of load_generator)
         self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
-        self._previous = OrderedDict()  # session token -> the last render (edit.session.RenderedStep), latest last
+        # session token -> the last render (edit.session.RenderedStep), latest last
+        self._previous: OrderedDict = OrderedDict()
 
     # -- files -------------------------------------------------------------------------------
     def examples(self):

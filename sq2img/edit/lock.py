@@ -12,6 +12,7 @@ the region, so every pixel there is the previous image's.
 """
 
 import json
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -290,7 +291,7 @@ def lock_note(record):
 # -- regenerating a region -----------------------------------------------------------------------
 def regenerate(
     generator,
-    previous_images: list,
+    previous_images: Sequence,
     control_image: object,
     region: np.ndarray,
     prompt: object,

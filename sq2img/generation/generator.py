@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 from ..devices import resolve_placement
 from ..errors import Sq2imgError
@@ -55,13 +56,13 @@ def _progress_bar(total, disable):
 class ImageCall:
     """One image's pipeline call, checked and not yet run (:meth:`Generator.image_calls`)."""
 
-    control: object  # PIL.Image, or a list of them in unit order
+    control: Any  # PIL.Image, or a list of them in unit order
     prompt: str  # styled
     negative_prompt: str
     seed: int
     sampling: SamplingOptions  # the request's, its size resolved
-    units: tuple  # the request's ControlUnits
-    regional: object  # context for the call (per-object prompts)
+    units: Sequence  # the request's ControlUnits
+    regional: Any  # context for the call (per-object prompts)
     inpaint: tuple | None  # (previous image, mask, strength)
     record: ImageRecord  # the image's metadata
     label: str  # "image i/n", for the progress bar
@@ -118,7 +119,7 @@ class Generator:
         unavailable.
     """
 
-    def __init__(self, model: ModelSpec | str | None = None, *args: object, progress: bool = True, **kwargs: object):
+    def __init__(self, model: ModelSpec | str | None = None, *args: Any, progress: bool = True, **kwargs: Any):
         spec = _model_spec(model, args, kwargs)
         self.spec = spec
         self.model = models.base_model(spec.model)
@@ -240,16 +241,16 @@ class Generator:
 
     def generate(
         self,
-        control_image: object,
+        control_image: Any,
         prompt: str | SamplingOptions | None = None,
         negative_prompt: str = "",
         *,
         units: Sequence[ControlUnit] | None = None,
-        progress: object = None,
+        progress: Any = None,
         extra_metadata: dict | None = None,
-        inpaint: object = None,
-        regions: object = None,
-        **keywords: object,
+        inpaint: Any = None,
+        regions: Any = None,
+        **keywords: Any,
     ) -> list:
         """Generate images guided by control images, one per ControlNet unit.
 
@@ -323,7 +324,7 @@ class Generator:
         prompt: str | SamplingOptions | None = None,
         negative_prompt: str = "",
         units: Sequence[ControlUnit] | None = None,
-        **keywords: object,
+        **keywords: Any,
     ) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
         """``(SamplingOptions, units)`` of :meth:`generate`'s arguments: given as values, or built from the
         prompt text and keywords (:class:`SamplingOptions` fields and ``controlnet_scale``,
@@ -354,12 +355,12 @@ class Generator:
 
     def image_calls(
         self,
-        control_image: object,
+        control_image: Any,
         sampling: SamplingOptions,
         units: Sequence[ControlUnit],
         extra_metadata: dict | None = None,
-        inpaint: object = None,
-        regions: object = None,
+        inpaint: Any = None,
+        regions: Any = None,
     ) -> list[ImageCall]:
         """The checked pipeline calls of :meth:`generate` (a request as values, :meth:`request`), one
         :class:`ImageCall` per image, for :meth:`draw_calls` to run (several requests' calls can run batched)."""
@@ -374,7 +375,7 @@ class Generator:
         if sampling.width is None:
             width, height = round_size(*controls[0].size)
             sampling = sampling.replace(width=width, height=height)
-        width, height, num_images = sampling.width, sampling.height, sampling.num_images
+        width, height, num_images = sampling.width, sampling.height, sampling.num_images  # type: ignore[assignment]
         if inpaint is not None:
             inpaint.check(num_images)
         init = self._init_image(sampling.init_image, inpaint)
@@ -595,10 +596,10 @@ class Generator:
 
 
 # -- one pipeline per process --------------------------------------------------------------------
-_SHARED = {}
+_SHARED: dict = {}
 
 
-def _model_spec(model: object, args: tuple, kwargs: dict) -> ModelSpec:
+def _model_spec(model: Any, args: tuple, kwargs: dict) -> ModelSpec:
     """The :class:`ModelSpec` of :class:`Generator`'s and :func:`load_generator`'s arguments: a spec,
     or its fields (``model, controlnets, device, dtype, cpu_offload, offline`` in that order, then by name)."""
     if isinstance(model, ModelSpec):
@@ -608,9 +609,7 @@ def _model_spec(model: object, args: tuple, kwargs: dict) -> ModelSpec:
     return ModelSpec(model, *args, **kwargs)
 
 
-def load_generator(
-    model: ModelSpec | str | None = None, *args: object, progress: bool = True, **kwargs: object
-) -> Generator:
+def load_generator(model: ModelSpec | str | None = None, *args: Any, progress: bool = True, **kwargs: Any) -> Generator:
     """A :class:`Generator` shared within the process: the same :class:`ModelSpec` returns the same object.
 
     Takes a spec or its fields, as :class:`Generator` does. The CLI, ``reproduce`` and ``edit`` go

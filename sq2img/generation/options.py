@@ -16,11 +16,12 @@ Each converts to and from its part of the image record (:mod:`sq2img.record`).
 
 import dataclasses
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Any
 
 from .. import limits
 from ..devices import check_device_name, check_dtype_name
@@ -38,10 +39,11 @@ DEFAULT_STRENGTH = 0.75
 # -- sizes ---------------------------------------------------------------------------------------
 def round_size(width: int, height: int, multiple: int = 8) -> tuple[int, int]:
     """``(width, height)`` rounded to the nearest multiple of ``multiple`` (at least one multiple)."""
-    return tuple(max(multiple, int(round(v / multiple)) * multiple) for v in (width, height))
+    rounded_width, rounded_height = (max(multiple, int(round(v / multiple)) * multiple) for v in (width, height))
+    return rounded_width, rounded_height
 
 
-def check_size(width: int, height: int, names: dict | None = None) -> tuple[int, int]:
+def check_size(width: int, height: int, names: Mapping[str, str] | None = None) -> tuple[int, int]:
     """``(width, height)`` as ints: positive multiples of 8 (what the VAE needs) within :mod:`sq2img.limits`
     (errors call ``width`` and ``height`` by ``names``)."""
     if isinstance(width, int) and isinstance(height, int) and (width <= 0 or height <= 0 or width % 8 or height % 8):
@@ -72,7 +74,7 @@ def _named(parameter: str) -> str:
     return _NAMES.get().get(parameter, parameter)
 
 
-def _text(value: object, parameter: str, optional: bool = False) -> str | None:
+def _text(value: Any, parameter: str, optional: bool = False) -> str | None:
     """``value`` as a string (a path as its string), else :class:`Sq2imgError` naming ``parameter``."""
     if value is None and optional:
         return None
@@ -157,7 +159,7 @@ class ModelSpec:
         """The units' conditions, in unit order."""
         return tuple(self.controlnets)
 
-    def replace(self, **changes: object) -> "ModelSpec":
+    def replace(self, **changes: Any) -> "ModelSpec":
         """A copy with ``changes`` applied (and checked)."""
         return dataclasses.replace(self, **changes)
 
@@ -228,7 +230,7 @@ class ControlUnit:
 
 def units_for(
     conditions: Sequence[str],
-    controlnet_scale: object = 1.0,
+    controlnet_scale: Any = 1.0,
     control_start: float = 0.0,
     control_end: float = 1.0,
 ) -> tuple[ControlUnit, ...]:
@@ -279,7 +281,7 @@ class SamplingOptions:
 
     prompt: str = ""
     negative_prompt: str = ""
-    style: object = None
+    style: Any = None
     steps: int = 30
     guidance_scale: float = 7.5
     sampler: str = DEFAULT_SAMPLER
@@ -287,7 +289,7 @@ class SamplingOptions:
     width: int | None = None
     height: int | None = None
     num_images: int = 1
-    init_image: object = None
+    init_image: Any = None
     strength: float | None = None
 
     def __post_init__(self) -> None:
@@ -322,7 +324,7 @@ class SamplingOptions:
         """The style's name (what records and jobs keep), or None."""
         return getattr(self.style, "name", self.style)
 
-    def replace(self, **changes: object) -> "SamplingOptions":
+    def replace(self, **changes: Any) -> "SamplingOptions":
         """A copy with ``changes`` applied (and checked)."""
         return dataclasses.replace(self, **changes)
 
@@ -346,7 +348,7 @@ class SamplingOptions:
         }
 
     @classmethod
-    def from_record(cls, options: dict, init_image: object = None) -> "SamplingOptions":
+    def from_record(cls, options: dict, init_image: Any = None) -> "SamplingOptions":
         """The request's options from a record's ``options`` (inverse of :meth:`to_record`).
 
         A record holds its init image's hashes only: pass the image as ``init_image`` for an
@@ -360,8 +362,8 @@ class SamplingOptions:
             style=options.get("style"),
             steps=options["steps"],
             guidance_scale=options["guidance_scale"],
-            sampler=options.get("sampler"),
-            seed=options.get("base_seed", options.get("seed")),
+            sampler=options.get("sampler"),  # type: ignore[arg-type]  # None: the default, filled in when checked
+            seed=options.get("base_seed", options.get("seed")),  # type: ignore[arg-type]  # None: the default, filled in when checked
             width=options.get("width"),
             height=options.get("height"),
             num_images=options.get("num_images", 1),
@@ -376,7 +378,7 @@ UNIT_KEYWORDS = ("controlnet_scale", "control_start", "control_end")
 """The keyword options of :meth:`Generator.generate` that make its :class:`ControlUnit` s (:func:`units_for`)."""
 
 
-def _known_keys(cls: type, record: object, what: str) -> dict:
+def _known_keys(cls: type, record: Any, what: str) -> dict:
     """``record`` as keyword arguments of ``cls``, refusing what is not a JSON object or names no field."""
     if not isinstance(record, dict):
         raise Sq2imgError(f"a {what} is a JSON object, got {type(record).__name__}")
@@ -427,7 +429,7 @@ def unit_arguments(units: Sequence) -> dict:
     return {key: value[0] if len(units) == 1 else value for key, value in values.items()}
 
 
-def by_unit(value: object, conditions: Sequence[str], what: str, broadcast: bool) -> list:
+def by_unit(value: Any, conditions: Sequence[str], what: str, broadcast: bool) -> list:
     """``value`` as a list in unit order, from a dict by condition, a list in order, or one value.
 
     One value is used for every unit when ``broadcast`` (a scale), else only when there is one
