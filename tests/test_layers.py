@@ -111,9 +111,27 @@ def test_every_module_has_a_layer():
     assert not missing, f"modules without a layer: {', '.join(missing)}; add them to LAYERS in {Path(__file__).name}"
 
 
-def test_imports_name_existing_modules():
+def defined_names(module):
+    """Names ``module`` defines at module level, or None when it makes names on demand (``__getattr__``)."""
+    names = set()
+    for node in ast.walk(parse(module)):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Import | ast.ImportFrom):
+            names |= {(alias.asname or alias.name).split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            names.add(node.id)
+    return None if "__getattr__" in names else names
+
+
+def test_imports_name_existing_modules_and_names():
     gone = [where(found) for found in IMPORTS if found.target not in MODULES]
-    assert not gone, "imports of modules that do not exist:\n" + "\n".join(gone)
+    for found in IMPORTS:
+        if found.name and found.target in MODULES:
+            names = defined_names(found.target)
+            if names is not None and found.name not in names:
+                gone.append(f"{where(found)}'s {found.name}, which {file_of(found.target)} does not define")
+    assert not gone, "imports of modules or names that do not exist:\n" + "\n".join(gone)
 
 
 def test_no_import_points_up():

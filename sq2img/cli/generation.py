@@ -502,7 +502,7 @@ def add_reproduce_parser(sub):
 
 
 def _cmd_reproduce(args):
-    from ..generation import reproduce
+    from ..reproduce import reproduce
     from ..render.conditions import CONDITIONS
 
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
