@@ -502,8 +502,8 @@ def add_reproduce_parser(sub):
 
 
 def _cmd_reproduce(args):
-    from ..reproduce import reproduce
     from ..render.conditions import CONDITIONS
+    from ..reproduce import reproduce
 
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     with WarningLines():
