@@ -1,7 +1,7 @@
 """Image generation commands: ``render``, ``styles``, ``reproduce``, and the options ``edit`` shares."""
 
 from ..devices import DEVICES, DTYPES, resolve_placement
-from ..errors import ModelUnavailable, Sq2imgError
+from ..errors import Sq2imgError, gather, raise_problems
 from ..io import output_folder
 from ..limits import check_seed, denoising_steps, random_seed
 from ..sampler_names import SAMPLERS
@@ -14,6 +14,8 @@ from .common import (
     add_camera_options,
     add_depth_encoding_option,
     add_gl_option,
+    add_threads_option,
+    apply_threads,
     echo,
     selected_cameras,
 )
@@ -21,7 +23,7 @@ from .common import (
 
 def add_model_options(p, recorded=False):
     """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
-    ``--dtype``, ``--cpu-offload``, ``--offline``, ``--quiet``.
+    ``--dtype``, ``--cpu-offload``, ``--offline``, ``--threads``, ``--quiet``.
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
@@ -78,6 +80,7 @@ def add_model_options(p, recorded=False):
         "--cpu-offload", action="store_true", help="keep models on the CPU, each moved to the GPU while it runs"
     )
     g.add_argument("--offline", action="store_true", default=None, help="never download (as HF_HUB_OFFLINE=1)")
+    add_threads_option(g)
     g.add_argument(
         "-q",
         "--quiet",
@@ -322,25 +325,25 @@ def generator_from_args(args, controlnets: dict):
 
 
 def check_models(args, controlnets: dict) -> None:
-    """Refuse, before anything is written, a device, dtype or offload this machine lacks, ControlNets that
-    do not fit the base (or have no default), and missing local LoRAs.
+    """Refuse, before anything is written and with every problem at once (exit 2): a device, dtype or
+    offload this machine lacks, a base model or ControlNet that cannot be had (a missing local path,
+    a hub id neither cached nor reachable) or does not fit, and LoRAs that cannot be had (a hub LoRA
+    is fetched now, before the pipeline loads).
 
-    Reads configs only; a model that is not available yet is reported when it is loaded, after
-    the control images are written (they are useful without weights).
+    Reads configs only (and LoRA files), no model weights.
     """
-    from ..generation.lora import local_lora_file
-    from ..generation.models import base_model, resolve_controlnets
+    from ..generation.lora import lora_file
+    from ..generation.models import base_model, check_model_choices
 
-    spec = model_spec(args, controlnets)
-    resolve_placement(spec.device, spec.dtype, spec.cpu_offload)
-    for lora in spec.loras:
-        local_lora_file(lora)
-    try:
-        resolve_controlnets(
-            base_model(spec.model), controlnets, spec.offline, spec.model_config, spec.controlnet_config
-        )
-    except ModelUnavailable:
-        pass
+    problems: list[str] = []
+    spec = gather(problems, model_spec, args, controlnets)
+    if spec is not None:
+        gather(problems, resolve_placement, spec.device, spec.dtype, spec.cpu_offload)
+        for lora in spec.loras:
+            gather(problems, lora_file, lora, spec.offline)
+        configs = (spec.model_config, spec.controlnet_config)
+        gather(problems, check_model_choices, base_model(spec.model), controlnets, spec.offline, *configs)
+    raise_problems(problems)
 
 
 def unit_flags(args):
@@ -406,22 +409,35 @@ def add_render_parser(sub):
 def _cmd_render(args):
     from ..render import view_stems
 
+    apply_threads(args)
     scene = load_scene(args.scene)
-    models, units, sampling = generation_values(args, scene)
-    if args.carry_strength is not None and not args.carry:
-        raise Sq2imgError("--carry-strength is the strength of --carry; add --carry or drop it")
-    if args.carry:
-        from ..edit.carry import check_strength
-
-        if sampling.init_image is not None:
-            raise Sq2imgError("--carry and --init-image do not combine: carried views inpaint over earlier views")
-        args.carry_strength = check_strength(args.carry_strength or 0.0, sampling.steps, "--carry-strength")
-    check_models(args, models.controlnets)
-    cameras = _generation_cameras(args, scene)
+    problems = []  # every problem of the options and models, one run, before anything is written
+    chosen = gather(problems, control_units, args)
+    values = gather(problems, generation_values, args, scene) if chosen else None
+    if values:
+        models, units, sampling = values
+        args.carry_strength = gather(problems, _carry_strength, args, sampling.steps, sampling.init_image)
+    if chosen:
+        gather(problems, check_models, args, chosen[0])
+    cameras = gather(problems, _generation_cameras, args, scene)
+    raise_problems(problems)
     stems = view_stems(args.scene, [name for name, _ in cameras])
     with output_folder(args.out):
         _render_and_generate(args, models, units, sampling, cameras, stems)
     return 0
+
+
+def _carry_strength(args, steps, init_image):
+    """``--carry-strength`` checked against ``--carry`` and ``--init-image`` (None without ``--carry``)."""
+    if args.carry_strength is not None and not args.carry:
+        raise Sq2imgError("--carry-strength is the strength of --carry; add --carry or drop it")
+    if not args.carry:
+        return args.carry_strength
+    from ..edit.carry import check_strength
+
+    if init_image is not None:
+        raise Sq2imgError("--carry and --init-image do not combine: carried views inpaint over earlier views")
+    return check_strength(args.carry_strength or 0.0, steps, "--carry-strength")
 
 
 def _render_and_generate(args, models, units, sampling, cameras, stems):
@@ -459,6 +475,27 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
         for paths in draw_views(views, generator, args.out, progress=bar, **carry):
             for path in paths:
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
+
+
+def add_demo_model_parser(sub):
+    p = sub.add_parser(
+        "demo-model",
+        help="write a tiny random SD + ControlNet pipeline that runs every generation command offline (draws noise)",
+    )
+    p.add_argument("folder", help="a new folder: gets model/, controlnet/, controlnet_seg/ and a README")
+    p.set_defaults(func=_cmd_demo_model)
+
+
+def _cmd_demo_model(args):
+    from ..generation.demo_model import write_demo_model
+
+    folder, written = write_demo_model(args.folder)
+    state = "wrote" if written else "already there:"
+    echo(f"{state} {folder} (model/, controlnet/, controlnet_seg/: random weights, this model draws noise)")
+    flags = f"--model {folder / 'model'} --controlnet {folder / 'controlnet'}"
+    echo(f"try: sq2img render examples/living_room.sq.json {flags} --size 64x64 --steps 2 -o out/demo-offline")
+    echo(f"(or set SQ2IMG_MODEL={folder / 'model'} SQ2IMG_CONTROLNET={folder / 'controlnet'} for every command)")
+    return 0
 
 
 def add_styles_parser(sub):
@@ -505,6 +542,7 @@ def _cmd_reproduce(args):
     from ..render.conditions import CONDITIONS
     from ..reproduce import reproduce
 
+    apply_threads(args)
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     with WarningLines():
         path, identical = reproduce(

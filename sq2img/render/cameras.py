@@ -11,7 +11,9 @@ import re
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
-from ..camera import Camera, auto_camera, orbit_cameras
+import numpy as np
+
+from ..camera import Camera, auto_camera, inside_orbit_cameras, orbit_cameras, room_interior
 from ..errors import Sq2imgError
 from ..io import StrPath, check_file_name
 from ..limits import MAX_IMAGE_SIDE, MAX_VIEWS, check_size
@@ -56,6 +58,31 @@ def _framing_box(scene, source):
     return scene.bounds()
 
 
+WALL_LABEL = "wall"  # objects so labelled bound a room (the decomposer's shell names its walls so too)
+ORBITS = ("auto", "inside", "outside")
+
+
+def _orbit(scene, source, count, width, height, orbit_from="auto"):
+    """``--orbit N`` views: from inside a room (a scene with walls) unless ``orbit_from`` is "outside".
+
+    Outside a room the orbit would see mostly the backs of its walls; inside, each view looks at
+    the furniture (the objects that are not walls, floor or ceiling) from the room's inner ellipse.
+    """
+    if orbit_from not in ORBITS:
+        raise Sq2imgError(f"`orbit_from` must be one of {', '.join(ORBITS)}, got {orbit_from!r}")
+    walls = [o.id for o in scene.objects if o.label == WALL_LABEL]
+    if orbit_from == "outside" or (orbit_from == "auto" and not walls):
+        return orbit_cameras(_framing_box(scene, source), scene.up, count, width, height)
+    if not walls:
+        raise Sq2imgError(f"{source or 'the scene'}: orbit from inside needs walls (objects labelled 'wall')")
+    interior = room_interior(scene.bounds(), [scene.bounds([wall]) for wall in walls], scene.up)
+    furniture = [o.id for o in scene.objects if o.label not in (WALL_LABEL, "floor", "ceiling")]
+    # the furniture's middle: the median of its centres (a baseboard along two walls does not pull it)
+    centres = np.array([scene.bounds([o]).mean(axis=0) for o in furniture]) if furniture else interior
+    middle = np.median(centres, axis=0)
+    return inside_orbit_cameras(interior, np.stack([middle, middle]), scene.up, count, width, height)
+
+
 def select_cameras(
     scene: Scene,
     names: Sequence[str] = (),
@@ -64,6 +91,7 @@ def select_cameras(
     orbit: int = 0,
     size: tuple[int, int] | str | None = None,
     source: str | None = None,
+    orbit_from: str = "auto",
 ) -> list[tuple[str, Camera]]:
     """The ``(name, Camera)`` views a command renders.
 
@@ -78,6 +106,9 @@ def select_cameras(
         Add a generated 3/4 elevated view framing the whole scene, named ``auto``.
     orbit : int
         Add this many views evenly spaced around the scene, named ``orbit_00`` ...
+    orbit_from : {"auto", "inside", "outside"}
+        Where orbit views stand: "auto" (default) inside the room when the scene has walls (objects
+        labelled ``wall``), else outside, around the whole scene.
     size : (width, height), "WxH" or None
         Override every camera's image size; generated views are 512x512 otherwise.
     source : str, optional
@@ -118,7 +149,7 @@ def select_cameras(
     if view == "auto":
         chosen.append(("auto", auto_camera(_framing_box(scene, source), scene.up, width, height)))
     if orbit:
-        cameras = orbit_cameras(_framing_box(scene, source), scene.up, orbit, width, height)
+        cameras = _orbit(scene, source, orbit, width, height, orbit_from)
         chosen.extend((f"orbit_{i:02d}", camera) for i, camera in enumerate(cameras))
     unique = list(dict(chosen).items())  # first occurrence wins; names are unique per scene
     if size is not None:
