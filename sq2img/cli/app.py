@@ -2,7 +2,11 @@
 
 from pathlib import Path
 
+from ..app.workspace import KEEP_HOURS, Workspace
 from ..errors import Sq2imgError
+from ..generation.options import ModelSpec
+from ..limits import check_number
+from ..render.conditions import CONDITIONS
 from ..scene import load_scene
 from .common import add_gl_option, apply_threads, echo
 from .generation import add_model_options
@@ -19,6 +23,13 @@ def add_app_parser(sub):
     p.add_argument("-o", "--out", default="out/app", help="the only folder the app writes (default: out/app)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, help="port (default: the first free one from 7860)")
+    p.add_argument(
+        "--keep-sessions",
+        type=float,
+        default=KEEP_HOURS,
+        metavar="HOURS",
+        help=f"remove page sessions' folders (edits, renders) unused this long (default {KEEP_HOURS:g} hours)",
+    )
     add_gl_option(p)
     add_model_options(p)
     p.set_defaults(func=_cmd_app)
@@ -33,13 +44,12 @@ def _examples_folder():
 def _cmd_app(args):
     import importlib.util
 
-    from ..render.conditions import CONDITIONS
-
     if importlib.util.find_spec("gradio") is None:
         raise Sq2imgError(INSTALL_HINT)
     apply_threads(args)
     if args.port is not None and not 1 <= args.port <= 65535:
         raise Sq2imgError(f"--port {args.port}: give a port from 1 to 65535")
+    check_number(args.keep_sessions, "keep_hours", 0.01, 24 * 365, {"keep_hours": "--keep-sessions"})
     scene_name = None
     if args.scene:
         scene = Path(args.scene)
@@ -53,8 +63,6 @@ def _cmd_app(args):
     if args.scene and scene.resolve().parent != scenes.resolve():
         raise Sq2imgError(f"{args.scene}: the scene must be in the --scenes folder {scenes}")
     from ..app.ui import launch
-    from ..app.workspace import Workspace
-    from ..generation.options import ModelSpec
 
     controlnets = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     models = ModelSpec(
@@ -65,7 +73,7 @@ def _cmd_app(args):
         args.cpu_offload,
         args.offline,
     )
-    workspace = Workspace(scenes, args.out, models, args.gl)
+    workspace = Workspace(scenes, args.out, models, args.gl, args.keep_sessions)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         echo(f"sq2img: warning: serving on {args.host}: anyone who can reach it can use the app")
     import faulthandler

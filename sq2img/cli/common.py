@@ -3,6 +3,7 @@
 import contextlib
 import sys
 
+from ..contact import ContactOptions
 from ..devices import THREADS_ENV, set_threads
 from ..errors import DemoModelWarning, Sq2imgError, Sq2imgWarning
 from ..text import terminal_safe
@@ -121,6 +122,36 @@ def add_depth_encoding_option(parser):
         default="disparity",
         help="control image: disparity (inverse depth, as MiDaS-trained ControlNets expect; default) or linear",
     )
+
+
+def add_physics_options(p):
+    """``--strict-physics`` and the tolerances of the interpenetration and floating checks (:mod:`sq2img.contact`)."""
+    g = p.add_argument_group("physics")
+    g.add_argument(
+        "--strict-physics",
+        action="store_true",
+        help="interpenetrating or floating objects are errors (exit 2, nothing written), not warnings",
+    )
+    g.add_argument(
+        "--contact-tolerance",
+        type=float,
+        default=ContactOptions.contact_tolerance,
+        metavar="M",
+        help="objects may interpenetrate by up to M metres, e.g. legs in a rug (default %(default)s)",
+    )
+    g.add_argument(
+        "--float-tolerance",
+        type=float,
+        default=ContactOptions.float_tolerance,
+        metavar="M",
+        help="objects may float up to M metres above what is below them (default %(default)s)",
+    )
+
+
+def contact_options(args):
+    """The :class:`~sq2img.contact.ContactOptions` of the options of :func:`add_physics_options`."""
+    tolerances = {"contact_tolerance": args.contact_tolerance, "float_tolerance": args.float_tolerance}
+    return ContactOptions(**tolerances, strict=args.strict_physics)
 
 
 class WarningLines:

@@ -262,18 +262,21 @@ def _carried_layers(previous, view, step, region, image_paths, strength):
     return layers, carry_record(sources, hashes, layers, names, strength)
 
 
-def render_step(generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=()):
+def render_step(
+    generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=(), progress=None
+):
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked, carried or
     reused), its lock record, region and carried layers (empty unless carried).
 
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
+    ``progress`` (tqdm-like) advances once per denoising step, as for :func:`sq2img.views.draw`.
     """
     extra = view.extra
     reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
-        return draw(view, generator, style=_preset(step, styles)), record, None, []
+        return draw(view, generator, progress, style=_preset(step, styles)), record, None, []
     objects = lock.edited_objects(previous.step.scene, step.scene)
     pixels = lock.margin_pixels(margin, camera.width, camera.height)
     region = lock.change_region(previous.render, view.result, pixels, objects=objects)
@@ -305,6 +308,7 @@ def render_step(generator, step, view, camera, previous, styles, margin, carry_s
         regions=view.regions,
         layers=layers or None,
         carry_strength=carry_strength,
+        progress=progress,
     )
     return images, record, region, layers
 
