@@ -192,8 +192,6 @@ def test_no_import_cycles():
 
 
 @pytest.mark.parametrize("layer", NAMES)
-def test_the_table_names_modules_that_exist_or_are_planned(layer):
-    # every entry is a module or package of the tree, except the names other work adds
-    planned = {"sq2img.contact", "sq2img.record"}
-    unknown = [p for p in LAYERS[layer] if p not in MODULES and p not in planned]
+def test_the_table_names_modules_that_exist(layer):
+    unknown = [p for p in LAYERS[layer] if p not in MODULES]
     assert not unknown, f"LAYERS[{layer!r}] names modules that do not exist: {', '.join(unknown)}"
