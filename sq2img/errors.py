@@ -9,6 +9,11 @@ Library messages name the parameters to change in backticks (```controlnet_scale
 ``--controlnet-seg``).
 """
 
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
 
 class Sq2imgError(Exception):
     """A problem with the user's input or environment, reported as one line."""
@@ -21,13 +26,13 @@ class ModelUnavailable(Sq2imgError):
 class Problems(Sq2imgError):
     """Every problem one check found, one line each (``problems``): the CLI prints them all, exit 2."""
 
-    def __init__(self, problems):
+    def __init__(self, problems: Iterable[str]) -> None:
         self.problems = list(problems)
         more = f" (and {len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
         super().__init__(self.problems[0] + more)
 
 
-def gather(problems, check, *args, **kwargs):
+def gather(problems: list[str], check: Callable[..., T], *args: Any, **kwargs: Any) -> T | None:
     """``check(*args, **kwargs)``, or None with its :class:`Sq2imgError` lines added to ``problems`` (a list).
 
     So that one run reports every problem of a command's inputs instead of the first.
@@ -41,7 +46,7 @@ def gather(problems, check, *args, **kwargs):
     return None
 
 
-def raise_problems(problems):
+def raise_problems(problems: Sequence[str]) -> None:
     """Raise :class:`Problems` of ``problems`` when there are any (a lone one as itself, one line)."""
     if problems:
         raise Problems(problems)

@@ -12,7 +12,7 @@ import numpy as np
 from . import limits
 from .camera import camera_to_world, clipping_planes, gltf_from_scene
 from .errors import Sq2imgError
-from .io import StrPath, atomic_path
+from .io import StrPath, atomic_path, check_input_file
 from .render.colors import object_color, srgb_to_linear
 from .rotation import matrix_to_quaternion
 from .scene import Primitive, Scene, SceneObject
@@ -49,6 +49,8 @@ def _object_id(name, used):
 
 def _read_npz(path):
     path = Path(path)
+    if path.exists():
+        check_input_file(path, "SuperDec .npz file", limits.MAX_POINTS_FILE_BYTES)
     try:
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:

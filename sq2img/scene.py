@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import superquadric
+from . import limits, superquadric
 from .camera import UP_VECTORS, Camera
 from .errors import Sq2imgError
-from .io import StrPath, atomic_write_text
+from .io import StrPath, atomic_write_text, read_input
 from .rotation import axis_angle_quaternion, matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
 from .validate import FORMAT_NAME, FORMAT_VERSION, check_scene_document
 
@@ -326,7 +326,7 @@ class Scene:
         """Add a duplicate of ``source_id`` named ``new_id``, translated by ``offset``."""
         return self.add(dataclasses.replace(_translated(self.object(source_id), offset), id=new_id))
 
-    def translate(self, ids, by):
+    def translate(self, ids: Iterable[str], by: ArrayLike) -> Scene:
         """Translate the objects ``ids`` (exact ids, not a selection pattern) by the vector ``by``."""
         for object_id in ids:
             self.object(object_id)  # an unknown id fails here, with a suggestion
@@ -461,16 +461,17 @@ def _reject_constant(name):
 def read_scene_document(path: StrPath) -> Any:
     """Parse a scene file's JSON, turning I/O and syntax errors into one-line :class:`Sq2imgError`."""
     path = Path(path)
+    if not path.exists():
+        raise Sq2imgError(f"{path}: no such file")
+    data = read_input(
+        path, "scene file", limits.MAX_TEXT_FILE_BYTES
+    )  # a regular file, bounded: not /dev/zero or a FIFO
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark (Windows editors) is accepted
-    except FileNotFoundError:
-        raise Sq2imgError(f"{path}: no such file") from None
+        text = data.decode("utf-8-sig")  # a UTF-8 byte-order mark (Windows editors) is accepted
     except UnicodeDecodeError as exc:
         raise Sq2imgError(
             f"{path}: not UTF-8 text (byte {exc.start} cannot be decoded); save the scene file as UTF-8"
         ) from None
-    except OSError as exc:
-        raise Sq2imgError(f"{path}: cannot read scene file ({exc.strerror or type(exc).__name__})") from None
     return parse_json(text, path)
 
 
@@ -489,18 +490,34 @@ class _HugeNumber(ValueError):
 MAX_DIGITS = 1000
 
 
-def parse_json(text: str, source: object) -> Any:
-    """``json.loads(text)`` with NaN/Infinity kept for validation; errors become one line naming ``source``."""
+def loads_bounded(text: str | bytes, what: str = "scene") -> Any:
+    """``json.loads(text)`` for text anyone can write (scenes, job lines, seg maps), NaN/Infinity kept for
+    validation; :class:`json.JSONDecodeError` passes through (callers say where).
+
+    Raises
+    ------
+    Sq2imgError
+        For an integer of more than :data:`MAX_DIGITS` digits (``int()`` of thousands is slow, and
+        refused past 4300) or nesting too deep for the parser, naming ``what`` the text should be.
+    """
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_int=_parse_int)
-    except json.JSONDecodeError as exc:
-        raise Sq2imgError(f"{source}:{exc.lineno}:{exc.colno}: invalid JSON: {exc.msg}") from None
     except _HugeNumber as exc:
         raise Sq2imgError(
-            f"{source}: a {exc.digits}-digit integer; scene numbers are far smaller (see docs/scene-format.md)"
+            f"a {exc.digits}-digit integer; {what} numbers are far smaller (see docs/scene-format.md#bounds)"
         ) from None
     except RecursionError:
-        raise Sq2imgError(f"{source}: JSON nested too deeply to be a scene; check the file") from None
+        raise Sq2imgError(f"JSON nested too deeply to be a {what}; check the file") from None
+
+
+def parse_json(text: str | bytes, source: object, what: str = "scene") -> Any:
+    """:func:`loads_bounded` of ``text``; errors become one line naming ``source``."""
+    try:
+        return loads_bounded(text, what)
+    except json.JSONDecodeError as exc:
+        raise Sq2imgError(f"{source}:{exc.lineno}:{exc.colno}: invalid JSON: {exc.msg}") from None
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{source}: {exc}") from None
 
 
 def load_scene(path: StrPath) -> Scene:

@@ -442,7 +442,7 @@ def bounds(
     return np.stack([centre - half, centre + half], axis=-2)
 
 
-def gauge_gradient(points, scale, exponents):
+def gauge_gradient(points: ArrayLike, scale: ArrayLike, exponents: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The gauge ``G = F^(e1/2)`` of local points and its gradient.
 
     G is the nested norm whose unit ball is the superquadric: 1 on the surface, homogeneous of

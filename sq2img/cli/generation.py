@@ -2,7 +2,7 @@
 
 from ..devices import DEVICES, DTYPES, resolve_placement
 from ..errors import Sq2imgError, gather, raise_problems
-from ..io import output_folder
+from ..io import atomic_write_bytes, output_folder
 from ..limits import check_seed, denoising_steps, random_seed
 from ..sampler_names import SAMPLERS
 from ..scene import load_scene
@@ -397,11 +397,20 @@ def add_render_parser(sub):
         " generates only the pixels seen for the first time",
     )
     g.add_argument(
+        "--carry-from",
+        action="append",
+        metavar="IMAGE",
+        help="carry this image, drawn earlier (by another run, of this scene or an earlier version of it, with"
+        " the same prompt and style), into every view: its render files beside it, else rendered again from its"
+        " scene; it is copied beside the images, which record it as their source; repeatable",
+    )
+    g.add_argument(
         "--carry-strength",
         type=float,
         default=None,
         metavar="S",
-        help="with --carry, 0 to 1: 0 pastes the carried pixels exactly (default); more re-noises them that much",
+        help="with --carry or --carry-from, 0 to 1: 0 pastes the carried pixels exactly (default); more re-noises"
+        " them that much",
     )
     p.set_defaults(func=_cmd_render)
 
@@ -414,34 +423,61 @@ def _cmd_render(args):
     problems = []  # every problem of the options and models, one run, before anything is written
     chosen = gather(problems, control_units, args)
     values = gather(problems, generation_values, args, scene) if chosen else None
+    given = []
     if values:
         models, units, sampling = values
         args.carry_strength = gather(problems, _carry_strength, args, sampling.steps, sampling.init_image)
+        if args.carry_from:
+            given = gather(problems, _carried_images, args, sampling) or []
     if chosen:
         gather(problems, check_models, args, chosen[0])
     cameras = gather(problems, _generation_cameras, args, scene)
     raise_problems(problems)
     stems = view_stems(args.scene, [name for name, _ in cameras])
     with output_folder(args.out):
-        _render_and_generate(args, models, units, sampling, cameras, stems)
+        _render_and_generate(args, models, units, sampling, cameras, stems, given)
     return 0
 
 
 def _carry_strength(args, steps, init_image):
-    """``--carry-strength`` checked against ``--carry`` and ``--init-image`` (None without ``--carry``)."""
-    if args.carry_strength is not None and not args.carry:
-        raise Sq2imgError("--carry-strength is the strength of --carry; add --carry or drop it")
-    if not args.carry:
+    """``--carry-strength`` checked against ``--carry``, ``--carry-from`` and ``--init-image`` (None without them)."""
+    carrying = args.carry or args.carry_from
+    if args.carry_strength is not None and not carrying:
+        raise Sq2imgError("--carry-strength is the strength of --carry or --carry-from; add one or drop it")
+    if not carrying:
         return args.carry_strength
     from ..edit.carry import check_strength
 
     if init_image is not None:
-        raise Sq2imgError("--carry and --init-image do not combine: carried views inpaint over earlier views")
+        flag = "--carry" if args.carry else "--carry-from"
+        raise Sq2imgError(f"{flag} and --init-image do not combine: carried views inpaint over earlier views")
     return check_strength(args.carry_strength or 0.0, steps, "--carry-strength")
 
 
-def _render_and_generate(args, models, units, sampling, cameras, stems):
-    """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images."""
+def _carried_images(args, sampling):
+    """The ``--carry-from`` images as carry sources (checked: nothing is written before), and where they go."""
+    from pathlib import Path
+
+    from ..views import image_carry_sources
+
+    sources = image_carry_sources(args.carry_from, args.scene, sampling, "--carry-from")
+    names = [Path(path).name for path in args.carry_from]
+    if len(set(names)) < len(names):
+        raise Sq2imgError("--carry-from: two images of one file name; the images record their sources by name")
+    for path in map(Path, args.carry_from):
+        target = Path(args.out) / path.name
+        if target.exists() and not target.samefile(path) and target.read_bytes() != path.read_bytes():
+            raise Sq2imgError(
+                f"--carry-from {path}: {target} is another file of that name, and the source must lie beside the"
+                " images it carries into; rename one of them or use another -o"
+            )
+    return [(source, Path(path)) for source, path in zip(sources, args.carry_from, strict=True)]
+
+
+def _render_and_generate(args, models, units, sampling, cameras, stems, given=()):
+    """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images.
+
+    ``given``: ``(CarrySource, path)`` of the ``--carry-from`` images, copied beside the images."""
     from pathlib import Path
 
     from tqdm.auto import tqdm
@@ -460,6 +496,13 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
     jobs = view_jobs(args.scene, cameras, stem=stems.get, encoding=args.depth_encoding, **fields)
     if not args.overwrite:
         check_new_images(jobs, args.out)
+    written_names = {name for job in jobs for name in job.image_names()}
+    for _, path in given:
+        if path.name in written_names:
+            raise Sq2imgError(
+                f"--carry-from {path}: this render writes an image of that name, and the source must lie beside"
+                " its images; use another -o (or another --seed or camera)"
+            )
     views = []
     # control images first: they are useful even without weights
     with Renderer(args.gl) as renderer, WarningLines():
@@ -468,10 +511,13 @@ def _render_and_generate(args, models, units, sampling, cameras, stems):
             written = ", ".join(str(Path(args.out) / control_file_name(job.name, name)) for name in conditions)
             size = f"{job.camera_record['width']}x{job.camera_record['height']}"
             echo(f"{job.camera} ({size}, {renderer.backend}): wrote {written} and depth")
+    for _, path in given:  # beside the images that record it as their source, for reproduce
+        if not (Path(args.out) / path.name).exists():
+            atomic_write_bytes(Path(args.out) / path.name, path.read_bytes())
     generator = load_generator(models, progress=not args.quiet)
     total = len(views) * sampling.num_images * denoising_steps(sampling.steps, sampling.strength)
     with tqdm(total=total, desc="generating", unit="step", disable=args.quiet) as bar, WarningLines():
-        carry = {"carry": args.carry, "carry_strength": args.carry_strength or 0.0}
+        carry = {"carry": args.carry, "carry_strength": args.carry_strength or 0.0, "given": [s for s, _ in given]}
         for paths in draw_views(views, generator, args.out, progress=bar, **carry):
             for path in paths:
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))

@@ -23,7 +23,7 @@ from pathlib import Path
 from ..errors import Sq2imgError
 from ..generation import round_size
 from ..generation.options import ModelSpec, SamplingOptions, units_for
-from ..io import atomic_path, output_folder, refuse_existing
+from ..io import atomic_path, inside, output_folder, refuse_existing
 from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
 from ..metadata import METADATA_KEY, attach_metadata, image_sha256
 from ..render import select_cameras
@@ -148,7 +148,7 @@ def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",
     keep = {Path(p).resolve() for p in protected}
     seen = {}
     for relative in _planned_outputs(plan, num_images, conditions):
-        target = (outdir / relative).resolve()
+        target = inside(outdir, relative).resolve()  # no symbolic link in OUT (OUT/steps too) leads elsewhere
         if target in keep:
             raise Sq2imgError(f"{outdir / relative}: would overwrite the input file; choose another -o or save name")
         if target in seen:

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import Sq2imgError
 from ..io import StrPath, read_text
+from ..scene import loads_bounded
 
 PALETTE_NAME = "ADE20K-150"
 BLACK = (0, 0, 0)
@@ -181,7 +182,9 @@ def load_seg_map(path: StrPath) -> SegMap:
     path = Path(path)
     text = read_text(path, "seg map file")
     try:
-        data = json.loads(text)
+        data = loads_bounded(text, "seg map")
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{path}: {exc}") from None
     except json.JSONDecodeError as exc:
         raise Sq2imgError(f"{path}:{exc.lineno}:{exc.colno}: invalid JSON in seg map file: {exc.msg}") from None
     return builtin_seg_map().merged(_parse_document(data, str(path)))

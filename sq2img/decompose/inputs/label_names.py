@@ -18,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from sq2img import limits
 from sq2img.errors import Sq2imgError
+from sq2img.io import read_input
 
 NAME_PROPERTIES = ("label", "name", "category", "class", "semantic")
 
@@ -62,9 +64,9 @@ def read_label_names(path: str | Path) -> dict[str, str]:
         Missing or malformed file (one line naming the file, the line or the key).
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise Sq2imgError(f"{path}: no such label names file: check the --label-names path")
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = read_input(path, "label names file", limits.MAX_TEXT_FILE_BYTES).decode("utf-8", errors="replace")
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
