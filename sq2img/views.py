@@ -346,6 +346,8 @@ def plan(
         then a function ``(scene_file, camera_name) -> str``.
     **options
         Further :class:`Job` fields (steps, guidance_scale, num_images, model, controlnets, ...).
+        ``controlnets`` (condition -> id or folder) applies to each unit set that has the
+        condition; a condition no set has is refused.
 
     Returns
     -------
@@ -356,6 +358,11 @@ def plan(
 
     if isinstance(scenes, (str, Path)):
         scenes = [scenes]
+    controlnets = options.pop("controlnets", {})
+    if isinstance(controlnets, dict):  # anything else is refused by Job.check, naming the key
+        unused = sorted(set(controlnets) - {name for units in conditions for name in units})
+        if unused:
+            raise Sq2imgError(f"`controlnets` names {unused[0]!r}, which no set of `conditions` has")
     jobs = []
     for scene_file in scenes:
         scene, _ = scene_and_hash(scene_file)
@@ -375,10 +382,19 @@ def plan(
                             style=style,
                             seed=seed,
                             conditions=units,
+                            controlnets=unit_controlnets(controlnets, units),
                             stem=stem and (lambda name, scene_file=scene_file: stem(scene_file, name)),
                             **options,
                         )
     return jobs
+
+
+def unit_controlnets(controlnets, units):
+    """The entries of ``controlnets`` (condition -> id or folder) for the conditions of ``units``;
+    anything but a dict is returned as it is, for :meth:`Job.check` to refuse."""
+    if not isinstance(controlnets, dict):
+        return controlnets
+    return {condition: choice for condition, choice in controlnets.items() if condition in units}
 
 
 def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):

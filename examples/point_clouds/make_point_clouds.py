@@ -9,18 +9,25 @@ another primitive of the same object dropped, floor and walls seen from inside t
 * ``living_room_labelled.ply``: the furniture only, with an ``instance`` vertex property and a
   ``label`` string property naming each object's category (``sq2img decompose
   living_room_labelled.ply -o room.sq.json`` gives objects ``sofa``, ``table``, ...);
-* ``armchair.ply``: one object (``sq2img decompose armchair.ply -o armchair.sq.json``).
+* ``armchair.ply``: one object (``sq2img decompose armchair.ply -o armchair.sq.json``);
+* ``living_room_scan_instances.npy`` and ``living_room_scan_names.json``: the scan's instance id
+  per point (uint8, one per vertex of ``living_room_scan.ply``, in order) and a name per id, as
+  another tool's segmentation would give them (``sq2img decompose living_room_scan.ply --labels
+  living_room_scan_instances.npy --label-names living_room_scan_names.json -o room.sq.json``).
 
-Usage: ``python examples/point_clouds/make_point_clouds.py`` (rewrites the three files).
+Usage: ``python examples/point_clouds/make_point_clouds.py`` (rewrites the five files).
 """
 
 from pathlib import Path
+
+import io
+import json
 
 import numpy as np
 import trimesh
 
 from sq2img import superquadric
-from sq2img.io import atomic_write_bytes
+from sq2img.io import atomic_write_bytes, atomic_write_text
 from sq2img.scene import load_scene
 
 HERE = Path(__file__).resolve().parent
@@ -76,6 +83,24 @@ def ply_bytes(points, instance=None, names=None):
     return ("\n".join(header + ["end_header"]) + "\n").encode() + table.tobytes()
 
 
+def scan_names(scene):
+    """Instance id (text) -> name of each object of the scan, numbered per label as exporters do
+    (``wall.001``, ``wall.002``; a label that occurs once keeps its name)."""
+    labels = [obj.label for obj in scene.objects]
+    names, seen = {}, {}
+    for index, label in enumerate(labels):
+        seen[label] = seen.get(label, 0) + 1
+        names[str(index)] = f"{label}.{seen[label]:03d}" if labels.count(label) > 1 else label
+    return names
+
+
+def npy_bytes(array):
+    """``array`` as the bytes of a ``.npy`` file."""
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
+
+
 def main():
     rng = np.random.default_rng(2026)
     scene = load_scene(SCENE)
@@ -90,6 +115,9 @@ def main():
     atomic_write_bytes(HERE / "living_room_scan.ply", ply_bytes(everything))
     atomic_write_bytes(HERE / "living_room_labelled.ply", ply_bytes(labelled, instance, names))
     atomic_write_bytes(HERE / "armchair.ply", ply_bytes(clouds["armchair"]))
+    scan_instances = np.repeat(np.arange(len(clouds), dtype=np.uint8), [len(c) for c in clouds.values()])
+    atomic_write_bytes(HERE / "living_room_scan_instances.npy", npy_bytes(scan_instances))
+    atomic_write_text(HERE / "living_room_scan_names.json", json.dumps(scan_names(scene), indent=1) + "\n")
     print(f"wrote {len(everything)} + {len(labelled)} + {len(clouds['armchair'])} points to {HERE}")
 
 

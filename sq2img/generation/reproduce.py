@@ -6,6 +6,7 @@ name in it stays a plain name inside the output folder (writing) or the image's 
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from ..text import terminal_safe
 from .controls import as_control_image
 from .generator import load_generator
 from .lora import lora_file
-from .models import check_model_choices, local_sha256, saved_controlnets
+from .models import CONTROLNET_ENV, MODEL_ENV, check_model_choices, local_sha256, saved_controlnets
 from .options import ModelSpec
 from .regional import RegionalPrompts
 
@@ -164,12 +165,25 @@ def _recorded_init_image(record, image_path, init_image=None):
     )
 
 
+def environment_model(variable):
+    """``[the model $variable names]`` (``SQ2IMG_MODEL``, ``SQ2IMG_CONTROLNET``), or ``[]`` when unset."""
+    value = os.environ.get(variable, "").strip()
+    return [value] if value else []
+
+
+def controlnet_candidates(base, condition):
+    """Where a ControlNet recorded by name may be: saved in the ``base`` model folder, or for depth
+    the one ``$SQ2IMG_CONTROLNET`` names (list of str)."""
+    saved = saved_controlnets(base) if base else []
+    return saved + (environment_model(CONTROLNET_ENV) if condition == "depth" else [])
+
+
 def _recorded_model(name, digest, role, override, image_path, condition=None, candidates=()):
     """The model to load: ``override``, else the recorded hub id or local folder or file.
 
     A local one is found by its recorded absolute path, else among ``candidates`` (the ControlNets
-    saved in the base model's folder), when its SHA-256 (a folder's config, a file's bytes) still
-    is the recorded one.
+    saved in the base model's folder, the models ``$SQ2IMG_MODEL`` and ``$SQ2IMG_CONTROLNET``
+    name), when its SHA-256 (a folder's config, a file's bytes) still is the recorded one.
     """
     if override:
         return override
@@ -381,6 +395,7 @@ def reproduce(
             "model",
             model,
             image_path,
+            candidates=environment_model(MODEL_ENV),
         )
         chosen = {
             unit["condition"]: gather(
@@ -392,7 +407,7 @@ def reproduce(
                 overrides.get(unit["condition"]),
                 image_path,
                 unit["condition"],
-                saved_controlnets(base) if base else (),
+                controlnet_candidates(base, unit["condition"]),
             )
             for unit in units
         }
