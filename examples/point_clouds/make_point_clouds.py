@@ -18,10 +18,9 @@ another primitive of the same object dropped, floor and walls seen from inside t
 Usage: ``python examples/point_clouds/make_point_clouds.py`` (rewrites the five files).
 """
 
-from pathlib import Path
-
 import io
 import json
+from pathlib import Path
 
 import numpy as np
 import trimesh
