@@ -298,3 +298,20 @@ def test_two_controlnets_batch_like_one(tiny_pipeline_dir):
 
 def pixels_of(image):
     return np.asarray(image.convert("RGB")).astype(int)
+
+
+def test_sweep_controlnets_go_to_the_condition_sets_that_have_them(tiny_pipeline_dir, tmp_path):
+    depth, seg = tiny_pipeline_dir / "controlnet", tiny_pipeline_dir / "controlnet_seg"
+    path = tmp_path / "sweep.toml"
+    lines = [
+        f'scenes = ["{SCENE}"]',
+        'cameras = ["front"]',
+        "conditions = [{ depth = 1.0 }, { depth = 0.8, seg = 0.5 }]",
+        f'controlnets = {{ depth = "{depth}", seg = "{seg}" }}',
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    jobs = [job for _, job in read_jobs(path)]
+    assert [job.controlnets for job in jobs] == [{"depth": str(depth)}, {"depth": str(depth), "seg": str(seg)}]
+    path.write_text("\n".join([*lines[:3], f'controlnets = {{ depth = "{depth}", normal = "{seg}" }}']) + "\n")
+    with pytest.raises(Exception, match="`controlnets` names 'normal', which no set of `conditions` has"):
+        read_jobs(path)

@@ -97,6 +97,20 @@ def test_reproduce_asks_for_every_unrecorded_model_in_one_run(render, capsys):
     assert "set --model to it" in lines[0] and "set --controlnet to it" in lines[1]
 
 
+def test_reproduce_finds_the_models_the_environment_names(render, tiny_pipeline_dir, monkeypatch, capsys):
+    """A local model recorded by name is $SQ2IMG_MODEL's / $SQ2IMG_CONTROLNET's when its config is the recorded one."""
+    _, out = render("--camera", "front", "--seed", "9")
+    image = str(out / "living_room_front_seed9.png")
+    monkeypatch.setenv("SQ2IMG_MODEL", str(tiny_pipeline_dir / "model"))
+    monkeypatch.setenv("SQ2IMG_CONTROLNET", str(tiny_pipeline_dir / "controlnet"))
+    assert main(["reproduce", image, "-o", str(out.parent / "again"), "-q"]) == 0
+    assert "identical pixels" in capsys.readouterr().out
+    monkeypatch.delenv("SQ2IMG_CONTROLNET")
+    assert main(["reproduce", image, "-o", str(out.parent / "third"), "-q"]) == 2
+    (line,) = capsys.readouterr().err.splitlines()  # the model is found; the ControlNet is asked for
+    assert "set --controlnet to it" in line
+
+
 def test_style_preset_text_reaches_the_prompt(render):
     _, out = render("--camera", "front", "--prompt", "a lounge", "--style", "industrial")
     record = read_metadata(out / "living_room_front_seed1234.png")
