@@ -9,7 +9,7 @@ from sq2img.decompose.settings import DecomposeSettings, preset_for
 from sq2img.devices import set_threads
 from sq2img.errors import Sq2imgError
 from sq2img.io import check_not_an_input, check_writable
-from sq2img.scene import save_scene
+from sq2img.scene import Scene, save_scene
 
 
 def _say_segmentation(found: ScanSegmentation, say: Callable[[str], object]) -> None:
@@ -32,6 +32,19 @@ def settings_from_args(args: argparse.Namespace, objects: int, preset: str | Non
         changes.update(refine=False, init=("network",))
     preset = preset or preset_for(objects)
     return DecomposeSettings.preset(preset, **changes)
+
+
+def _checked_physics(scene: Scene, settling: bool, say: Callable[[str], object]) -> tuple[Scene, str]:
+    """The scene (settled with ``settling``) and the line saying how many of its objects interpenetrate or float."""
+    from sq2img.contact import check_physics, settle
+
+    if settling:
+        settled = settle(scene)
+        moved = sum(a.primitives != b.primitives for a, b in zip(scene.objects, settled.objects, strict=True))
+        say(f"--settle: dropped {moved} floating objects onto what is below them")
+        scene = settled
+    hint = "" if settling else "; --settle drops floating ones, sq2img validate --physical lists them"
+    return scene, f"physics: {check_physics(scene).summary()}{hint}"
 
 
 def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
@@ -73,8 +86,10 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
         scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
     if not scene.objects:
         raise Sq2imgError(f"{args.input}: no primitives could be fitted: check the input holds surface points")
+    scene, physics = _checked_physics(scene, args.settle, say)
     save_scene(scene, args.out)
     count = sum(len(o.primitives) for o in scene.objects)
     say(f"{args.input}: {len(scene.objects)} objects, {count} primitives")
+    say(physics)
     say(f"wrote {args.out}")
     return 0
