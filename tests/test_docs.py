@@ -42,7 +42,9 @@ SKIPPED = {
     ),
     r"--model saved_controlnet_pipeline/": "a saved ControlNet pipeline folder (tests/test_model_loading.py)",
 }
-DOCUMENTED_STATUS = {}  # command -> exit status, for commands the docs show failing
+DOCUMENTED_STATUS = {  # command -> exit status, for commands the docs show failing
+    "sq2img validate --physical --strict-physics examples/physics/corner_lifted.sq.json": 2,
+}
 TINY = ["--size", "64x64", "--steps", "2"]
 GENERATING = ("render", "edit")  # commands that take --size and --steps
 EXTRA_CONDITIONS = ("seg", "normal", "edges")  # drawn with the demo model's second ControlNet
@@ -127,6 +129,8 @@ def test_every_skip_names_a_command():
     commands = [shlex.join(argv) for document in DOCUMENTS for _, argv in shell_commands(document)]
     for pattern in SKIPPED:
         assert any(re.search(pattern, command) for command in commands), f"no command matches {pattern!r}"
+    for command in DOCUMENTED_STATUS:
+        assert command in commands, f"no document shows `{command}`"
 
 
 def test_blocks_shown_as_files_are_those_files():
