@@ -4,12 +4,14 @@ An engine is a class registered in :data:`ENGINES` with ``__init__(out, settings
 ``run(jobs) -> iterator of Outcome`` (in any order), ``warm_up(job)`` (load its pipeline in
 every worker) and ``close()``. Each worker holds one :class:`Worker`: a renderer and the loaded
 pipeline, kept across jobs; it runs jobs in chunks (:func:`chunks`) of up to ``batch_size``
-images, drawn in one diffusers call.
+images, drawn in one diffusers call; a carry group (views of one scene that agree) is one chunk, so
+one worker (one actor) draws it in its order.
 
 * ``local``: this process, jobs in order, the pipeline loaded once per model.
 * ``ray``: a Ray actor pool (``pip install 'sq2img[ray]'``), one :class:`Worker` per actor, each
   with its own pipeline (``gpus_per_worker`` GPUs, or CPU); a local Ray is started unless
-  ``ray_address`` names a cluster (or this process is already connected to one). Workers write
+  ``ray_address`` names a cluster (or this process is already connected to one). The local one
+  listens on 127.0.0.1 only (no dashboard); a joined cluster's security is its own (one warning). Workers write
   into ``out`` themselves, so on a cluster ``out`` and the scene files must be on a file system
   every node sees at the same path.
 
@@ -21,9 +23,12 @@ kernels, whose float sums round differently: the images then agree only up to a 
 pixels (docs/batch.md).
 """
 
+import contextlib
+import os
+import warnings
 from dataclasses import asdict, dataclass
 
-from .errors import Sq2imgError
+from .errors import Sq2imgError, Sq2imgWarning
 from .text import terminal_safe
 
 RAY_WORKERS = 2  # the ray engine's default pool
@@ -83,17 +88,45 @@ def error_line(exc):
 
 def chunks(jobs, batch_size):
     """Jobs in run order (by model, then as given), cut into chunks of one model and at most
-    ``batch_size`` images (a job of more images is a chunk alone)."""
+    ``batch_size`` images (a job of more images is a chunk alone).
+
+    A carry group (jobs linked by ``carry_from``, :func:`sq2img.views.carry_jobs`) is never cut: it is
+    one chunk, whatever its images, so that one worker draws it in order and each job finds the
+    images it carries from.
+    """
     ordered = sorted(jobs, key=lambda job: repr(job.model_key))  # stable: file order within a model
     out, images = [], 0
-    for job in ordered:
-        if out and (out[-1].model_key != job.model_key or images + job.num_images > batch_size):
+    for unit in carry_units(ordered):
+        count = sum(job.num_images for job in unit)
+        if out and (out[-1].model_key != unit[0].model_key or images + count > batch_size):
             yield out
             out, images = [], 0
-        out.append(job)
-        images += job.num_images
+        out.extend(unit)
+        images += count
     if out:
         yield out
+
+
+def carry_units(jobs):
+    """``jobs`` as lists that run together: each carry group (linked by ``carry_from``), in order, at the place
+    of its first job; every other job alone."""
+    index = {job.hash: position for position, job in enumerate(jobs)}
+    parent = list(range(len(jobs)))
+
+    def root(position):
+        while parent[position] != position:
+            parent[position] = parent[parent[position]]
+            position = parent[position]
+        return position
+
+    for position, job in enumerate(jobs):
+        for source in job.carry_from:
+            if source in index:  # a source finished earlier is read from the output folder
+                parent[root(position)] = root(index[source])
+    units = {}
+    for position, job in enumerate(jobs):
+        units.setdefault(root(position), []).append(job)
+    return list(units.values())
 
 
 class Worker:
@@ -168,6 +201,37 @@ class LocalEngine:
         self.worker.close()
 
 
+LOOPBACK = "127.0.0.1"
+JOINED_CLUSTER = (
+    "joining the Ray cluster at {}: who can reach it and run code on it is that cluster's own security"
+    " (sq2img only secures the clusters it starts, which listen on 127.0.0.1)"
+)
+SINGLE_MACHINE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # Ray's switch: 0 keeps 127.0.0.1 as the node address
+
+
+@contextlib.contextmanager
+def _single_machine_ray():
+    """Within the block, Ray starts a single-machine cluster whose servers all listen on 127.0.0.1.
+
+    Ray replaces a node address of 127.0.0.1 by the machine's routable one unless clusters are
+    switched off (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, read once when Ray is imported): the
+    variable is set for the processes it starts (GCS, raylet, agents; workers inherit the raylet's),
+    and Ray's copy of it for this process.
+    """
+    from ray._private import ray_constants  # no public switch: checked by tests/test_hostile_inputs.py
+
+    saved_env, saved = os.environ.get(SINGLE_MACHINE), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[SINGLE_MACHINE], ray_constants.ENABLE_RAY_CLUSTER = "0", False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+        if saved_env is None:
+            os.environ.pop(SINGLE_MACHINE, None)
+        else:
+            os.environ[SINGLE_MACHINE] = saved_env
+
+
 RAY_MISSING = "the ray engine needs Ray: pip install 'sq2img[ray]' (or pip install ray), or use --engine local"
 
 
@@ -191,8 +255,6 @@ class RayEngine:
         self._actors = [self._new_actor() for _ in range(workers)]
 
     def _connect(self, settings, workers):
-        import os
-
         ray = self._ray
         passed = ("HF_HUB_OFFLINE", "PYOPENGL_PLATFORM", "SQ2IMG_GL", "SQ2IMG_PROMPTS")
         passed += () if settings.ray_address else ("PYTHONPATH",)  # this machine's paths: a local Ray only
@@ -200,9 +262,11 @@ class RayEngine:
         options = {"runtime_env": {"env_vars": env}, "log_to_driver": False, "logging_level": "ERROR"}
         try:
             if settings.ray_address:
+                warnings.warn(JOINED_CLUSTER.format(terminal_safe(settings.ray_address)), Sq2imgWarning, stacklevel=2)
                 ray.init(address=settings.ray_address, **options)
-            else:  # a local cluster just big enough for the pool (Ray finds this machine's GPUs)
-                ray.init(num_cpus=workers, include_dashboard=False, **options)
+            else:  # a local cluster just big enough for the pool (Ray finds this machine's GPUs), loopback only
+                with _single_machine_ray():
+                    ray.init(num_cpus=workers, _node_ip_address=LOOPBACK, include_dashboard=False, **options)
         except ConnectionError as exc:
             raise Sq2imgError(
                 f"`ray_address` {settings.ray_address!r}: no Ray cluster there ({error_line(exc)})"

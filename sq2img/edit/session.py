@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..io import atomic_path, output_folder
+from ..io import atomic_path, inside, output_folder
 from ..scene import save_scene
 from .lock import DEFAULT_MARGIN
 from .script import Step
@@ -145,7 +145,7 @@ def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",
     keep = {Path(p).resolve() for p in protected}
     seen = {}
     for relative in _planned_outputs(plan, num_images, conditions):
-        target = (outdir / relative).resolve()
+        target = inside(outdir, relative).resolve()  # no symbolic link in OUT (OUT/steps too) leads elsewhere
         if target in keep:
             raise Sq2imgError(f"{outdir / relative}: would overwrite the input file; choose another -o or save name")
         if target in seen:
