@@ -41,6 +41,9 @@ SKIPPED = {
         "(tests/test_model_loading.py loads single files with --model-config)"
     ),
     r"--model saved_controlnet_pipeline/": "a saved ControlNet pipeline folder (tests/test_model_loading.py)",
+    r"^sq2img render moved\.sq\.json --carry-from": (
+        "stands for an edited copy of a scene whose image has the original scene beside it (tests/test_carry.py)"
+    ),
 }
 DOCUMENTED_STATUS = {  # command -> exit status, for commands the docs show failing
     "sq2img validate --physical --strict-physics examples/physics/corner_lifted.sq.json": 2,
