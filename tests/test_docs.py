@@ -9,7 +9,8 @@ out/...png``). Generation runs on the demo model (``sq2img demo-model``: ``$SQ2I
 ``$SQ2IMG_CONTROLNET``, as a user without weights would) and is made small: ``--size 64x64
 --steps 2`` appended to ``render`` and ``edit``, ``size`` and ``steps`` set in the copied sweep,
 the demo model's second ControlNet for ``seg``, ``normal`` and ``edges`` units, ``--threads 1``
-for ``decompose``. Each command must exit 0 (or its documented status); commands that cannot run
+for ``decompose``; a single-file ``--model FILE.safetensors`` is the demo model written as one file,
+its configs given by ``--model-config``. Each command must exit 0 (or its documented status); commands that cannot run
 here are in :data:`SKIPPED`, each with its reason.
 """
 
@@ -36,9 +37,9 @@ SKIPPED = {
     r"--engine ray --ray-address auto": "needs a running Ray cluster (tests/test_batch.py joins one)",
     r"--lora owner/|--lora some-user/": "a hub LoRA id, and the tests are offline (tests/test_model_loading.py)",
     r"--condition seg=my/seg-controlnet": "a hub ControlNet id, and the tests are offline (test_multi_controlnet.py)",
-    r"--model \S*(dreamshaper_8|juggernautXL)\.safetensors": (
-        "a community single-file checkpoint, whose configs are not cached offline "
-        "(tests/test_model_loading.py loads single files with --model-config)"
+    r"--model .?(~/models/dreamshaper_8|juggernautXL)\.safetensors": (
+        "a community checkpoint in the user's home folder, or an SDXL one; the README's "
+        "dreamshaper_8.safetensors runs (a single file of the demo model)"
     ),
     r"--model saved_controlnet_pipeline/": "a saved ControlNet pipeline folder (tests/test_model_loading.py)",
     r"^sq2img render moved\.sq\.json --carry-from": (
@@ -161,7 +162,21 @@ def offline_argv(argv, demo):
             extra += [f"--controlnet-{condition}", str(demo / "controlnet_seg")]
     if command == "decompose":
         extra += ["--threads", "1"]
-    return [*argv, *extra]
+    return [*argv, *extra, *single_file_checkpoints(argv, demo)]
+
+
+def single_file_checkpoints(argv, demo):
+    """Write the single-file checkpoint a command names by a relative ``--model`` path: the demo
+    model in the original (LDM) layout community checkpoints ship in (:mod:`tests.ldm_format`);
+    returns the flag that gives its configs offline (``--model-config``)."""
+    from tests.ldm_format import save_ldm_checkpoint
+
+    for option, value in zip(argv[:-1], argv[1:], strict=True):
+        if option == "--model" and value.endswith(".safetensors") and not value.startswith(("/", "~")):
+            if not Path(value).exists():
+                save_ldm_checkpoint(demo / "model", Path(value))
+            return ["--model-config", str(demo / "model")]
+    return []
 
 
 def expanded(argv):
