@@ -990,10 +990,9 @@ def test_29_11_readers_refuse_anything_but_a_regular_file(tmp_path, capsys, read
 
 
 def test_29_11_every_file_read_is_capped(tmp_path, capsys, monkeypatch):
-    from sq2img.render.segmentation import load_seg_map
-
     from sq2img import limits
     from sq2img.io import read_input
+    from sq2img.render.segmentation import load_seg_map
 
     monkeypatch.setattr(limits, "MAX_TEXT_FILE_BYTES", 1000)
     line = one_line_error(["info", SCENE], capsys)
