@@ -26,6 +26,7 @@ import numpy as np
 import trimesh
 
 from sq2img import superquadric
+from sq2img.decompose.scenes.rooms import scan_ply_bytes as ply_bytes  # the scans' PLY layout, one writer
 from sq2img.io import atomic_write_bytes, atomic_write_text
 from sq2img.scene import load_scene
 
@@ -54,32 +55,6 @@ def object_points(obj, rng, centre):
     points = points[outer]
     points = points[rng.permutation(len(points))[:count]]
     return points + rng.normal(scale=NOISE, size=points.shape)
-
-
-def ply_bytes(points, instance=None, names=None):
-    """Binary little-endian PLY of float32 x, y, z (and an int32 ``instance`` property).
-
-    ``names`` (one string per point) become a ``label`` property (``list uchar uchar``), padded
-    with spaces to one length as trimesh reads a binary list of one length only.
-    """
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if instance is not None:
-        fields.append(("instance", "<i4"))
-    width = max((len(n) for n in names), default=0) if names is not None else 0
-    if names is not None:
-        fields += [("count", "u1"), ("label", "u1", (width,))]
-    table = np.zeros(len(points), dtype=fields)
-    table["x"], table["y"], table["z"] = points.T
-    if instance is not None:
-        table["instance"] = instance
-    if names is not None:
-        table["count"] = width
-        table["label"] = np.frombuffer("".join(n.ljust(width) for n in names).encode(), np.uint8).reshape(-1, width)
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}"]
-    kinds = {"<f4": "float", "<i4": "int"}
-    header += [f"property {kinds[f[1]]} {f[0]}" for f in fields if f[0] not in ("count", "label")]
-    header += ["property list uchar uchar label"] if names is not None else []
-    return ("\n".join(header + ["end_header"]) + "\n").encode() + table.tobytes()
 
 
 def scan_names(scene):
