@@ -6,3 +6,6 @@
   view runner (:mod:`sq2img.views`);
 - :mod:`.ui`: the Gradio layout and wiring (Gradio is the optional extra ``app``).
 """
+
+KEEP_HOURS = 24.0
+"""Default age (hours) after which an unused page session's folder is removed."""

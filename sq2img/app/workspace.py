@@ -33,6 +33,7 @@ from ..render.conditions import CONDITIONS
 from ..scene import dumps_scene, load_scene, save_scene, scene_from_dict, scene_to_dict
 from ..styles import get_style
 from ..views import draw, job_fields, prepare, save_images, view_jobs
+from . import KEEP_HOURS
 from .state import AppState, object_centre, selector, with_lines
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
@@ -46,7 +47,6 @@ MAX_SESSIONS = 16
 SESSION_FILE = "session.json"
 """A page session's state in its folder: what a reload of the page (same browser) restores."""
 SESSION_FORMAT = "sq2img.app-session"
-KEEP_HOURS = 24.0
 """Default age after which a session folder nobody used is removed (``sq2img app --keep-sessions``)."""
 PRUNE_SECONDS = 600
 """Old session folders are looked for at most this often (on a new page)."""

@@ -2,11 +2,9 @@
 
 from pathlib import Path
 
-from ..app.workspace import KEEP_HOURS, Workspace
+from ..app import KEEP_HOURS
 from ..errors import Sq2imgError
-from ..generation.options import ModelSpec
 from ..limits import check_number
-from ..render.conditions import CONDITIONS
 from ..scene import load_scene
 from .common import add_gl_option, apply_threads, echo
 from .generation import add_model_options
@@ -62,7 +60,11 @@ def _cmd_app(args):
         raise Sq2imgError(f"--scenes {scenes}: no such folder")
     if args.scene and scene.resolve().parent != scenes.resolve():
         raise Sq2imgError(f"{args.scene}: the scene must be in the --scenes folder {scenes}")
+    # the page's stack (render, generation, workflows) loads only for this command: `sq2img info` stays fast
     from ..app.ui import launch
+    from ..app.workspace import Workspace
+    from ..generation.options import ModelSpec
+    from ..render.conditions import CONDITIONS
 
     controlnets = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     models = ModelSpec(
