@@ -56,6 +56,8 @@ def test_scene_commands_import_no_torch_and_no_model_stack(argv, scene_file, tmp
     modules = _imported([scene_file if a == "SCENE" else a for a in argv], tmp_path)
     assert not modules & (MODEL_STACK | {"torch", "safetensors", "gradio"})
     assert not any(m.startswith("sq2img.decompose") for m in modules)
+    higher = ("sq2img.generation", "sq2img.edit", "sq2img.app.", "sq2img.views", "sq2img.reproduce")
+    assert not [m for m in modules if m.startswith(higher)]  # the parser's modules load no command's stack
 
 
 def test_depth_imports_no_model_code(scene_file, tmp_path):
