@@ -797,7 +797,7 @@ def _faces_room(points, owners, prims, scene, room_, gap=0.03):
 def scan_ply_bytes(points, instance=None, names=None) -> bytes:
     """Binary PLY of ``points`` (N, 3) with an optional int ``instance`` property and string ``label``
     property (``names``, one per point), as the project's example scans are written."""
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    fields: list[tuple] = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if instance is not None:
         fields.append(("instance", "<i4"))
     width = max((len(n) for n in names), default=0) if names is not None else 0
