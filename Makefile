@@ -71,6 +71,7 @@ demo-offline: setup
 
 lint: setup
 	$(VENV)/bin/ruff check sq2img tests benchmarks
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -26,13 +26,16 @@ import json
 import tomllib
 from pathlib import Path
 
-from .dataset import check_not_an_output
+from .dataset import check_not_an_output, dataset_folders, finished_rows, write_metadata
+from .engines import EngineSettings, get_engine
 from .errors import Sq2imgError, reason
-from .io import check_not_an_input
+from .io import atomic_write_text, check_not_an_input, output_folder, read_text, remove_stale_temporaries
 from .limits import MAX_JOB_FILE_BYTES, MAX_VIEWS, check_number, check_prompt
+from .render.conditions import get_condition
 from .scene import loads_bounded
+from .styles import get_style
 from .text import terminal_safe
-from .views import Job, carry_jobs, plan
+from .views import Job, carry_jobs, job_init_image, load_job_scene, parse_camera_spec, plan, scene_and_hash
 
 GRID_KEYS = {"scenes": "scene", "cameras": "camera", "prompts": "prompt", "styles": "style", "seeds": "seed"}
 NOT_OPTIONS = (
@@ -65,8 +68,6 @@ class JobFileError(Sq2imgError):
 
 def parse_conditions(value, default_scale=1.0):
     """``{"depth": 1.0}``, ``["depth", "seg"]`` or ``"depth:1.0,seg:0.5"`` -> ``{condition: scale}``."""
-    from .conditions import get_condition
-
     if isinstance(value, str):
         value = [part.strip() for part in value.split(",") if part.strip()]
     if isinstance(value, list):
@@ -111,8 +112,6 @@ def _entry_jobs(entry, folder, source, budget=MAX_JOBS):
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise Sq2imgError(f"`seed` must be a whole number, got {seed!r}")
     if grid["styles"] != [None]:
-        from .styles import get_style
-
         for style in grid["styles"]:
             get_style(style)
     conditions = entry.pop("conditions", [{"depth": 1.0}])
@@ -141,7 +140,6 @@ def _entry_jobs(entry, folder, source, budget=MAX_JOBS):
 def _check_grid_size(scenes, grid, condition_sets, budget):
     """Refuse a grid of more than ``budget`` jobs, counted from its lists (``orbit N`` is N views, ``all``
     a scene's cameras), before any is built: 36 M jobs are gigabytes of objects."""
-    from .views import parse_camera_spec, scene_and_hash
 
     def views(spec, scene_file):
         chosen = parse_camera_spec(spec) if spec is not None else {}
@@ -203,12 +201,8 @@ def _read_jsonl(path, text):
                 }
                 if relative:
                     job = Job.from_dict({**data, **relative}, where)
-                from .views import job_init_image, load_job_scene
-
                 load_job_scene(job)  # exists, parses, unchanged
                 if job.style is not None and job.style not in styles_seen:
-                    from .styles import get_style
-
                     get_style(job.style)  # a known preset (read once per name)
                     styles_seen.add(job.style)
                 if job.init_image is not None:
@@ -243,8 +237,6 @@ def _read_toml(path, text):
 
 def read_jobs(path):
     """The jobs of a job file, as ``[(line or None, Job)]``; :class:`JobFileError` lists every problem."""
-    from .io import read_text
-
     path = Path(path)
     text = read_text(path, "job file", MAX_JOB_FILE_BYTES)
     if path.suffix == ".toml":
@@ -360,8 +352,6 @@ class Summary:
 
 
 def _write_failed(out, failures):
-    from .io import atomic_write_text
-
     path = Path(out) / "failed.jsonl"
     if failures:
         atomic_write_text(path, "".join(json.dumps(entry) + "\n" for entry in failures))
@@ -380,10 +370,6 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
     import time
 
     from tqdm.auto import tqdm
-
-    from .dataset import dataset_folders, finished_rows, write_metadata
-    from .engines import EngineSettings, get_engine
-    from .io import output_folder, remove_stale_temporaries
 
     settings = settings or EngineSettings()
     jobs = unique_jobs(jobs)

@@ -5,9 +5,12 @@ Conventions (those of OpenGL and pyrender): in camera coordinates the camera loo
 corner, ``u`` grows rightwards and ``v`` downwards.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import Sq2imgError
 
@@ -39,33 +42,17 @@ class Camera:
     height: int = 512
     up: tuple | None = None
 
-    def with_size(self, width, height):
+    def with_size(self, width: int, height: int) -> Camera:
         """The same camera with another image size (the vertical fov is kept)."""
         return Camera(self.position, self.look_at, self.fov_deg, int(width), int(height), self.up)
 
 
-def up_vector(up_axis):
+def up_vector(up_axis: str) -> np.ndarray:
     """Unit up vector (3,) of a scene up axis name, ``"z"`` or ``"y"``."""
     return np.array(UP_VECTORS[up_axis])
 
 
-def gltf_from_scene(up="z", metres_per_unit=1.0):
-    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
-
-    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
-    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
-    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
-    """
-    if up not in UP_VECTORS:
-        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
-    transform = np.eye(4)
-    if up == "z":
-        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
-    transform[:3, :3] *= metres_per_unit
-    return transform
-
-
-def camera_to_world(camera, up_axis="z"):
+def camera_to_world(camera: Camera, up_axis: str = "z") -> np.ndarray:
     """Camera-to-world transform, shape (4, 4).
 
     Parameters
@@ -94,7 +81,7 @@ def camera_to_world(camera, up_axis="z"):
     return pose
 
 
-def intrinsics(camera):
+def intrinsics(camera: Camera) -> np.ndarray:
     """Pixel intrinsics ``K`` (3, 3) with square pixels and the principal point at the centre."""
     focal = (camera.height / 2) / np.tan(np.radians(camera.fov_deg) / 2)
     return np.array([[focal, 0, camera.width / 2], [0, focal, camera.height / 2], [0, 0, 1.0]])
@@ -114,7 +101,16 @@ def _framing_distance(radius, camera_fov_deg, width, height, margin):
     return margin * radius / np.sin(min(vertical, horizontal))
 
 
-def view_from_angles(bounds, up_axis, azimuth_deg, elevation_deg, width=512, height=512, fov_deg=50.0, margin=1.05):
+def view_from_angles(
+    bounds: ArrayLike,
+    up_axis: str,
+    azimuth_deg: float,
+    elevation_deg: float,
+    width: int = 512,
+    height: int = 512,
+    fov_deg: float = 50.0,
+    margin: float = 1.05,
+) -> Camera:
     """Camera looking at the centre of ``bounds`` (2, 3) from the given azimuth and elevation.
 
     Azimuth is measured in the horizontal plane from the first horizontal axis (x) towards the
@@ -130,18 +126,59 @@ def view_from_angles(bounds, up_axis, azimuth_deg, elevation_deg, width=512, hei
     return Camera(tuple(position.tolist()), tuple(centre.tolist()), float(fov_deg), int(width), int(height))
 
 
-def auto_camera(bounds, up_axis="z", width=512, height=512, fov_deg=50.0):
+def auto_camera(
+    bounds: ArrayLike, up_axis: str = "z", width: int = 512, height: int = 512, fov_deg: float = 50.0
+) -> Camera:
     """A 3/4 view from the front-right, 30 degrees above the horizon, framing the whole box."""
     return view_from_angles(bounds, up_axis, -60.0, 30.0, width, height, fov_deg)
 
 
-def orbit_cameras(bounds, up_axis="z", count=8, width=512, height=512, fov_deg=50.0, elevation_deg=25.0):
+def orbit_cameras(
+    bounds: ArrayLike,
+    up_axis: str = "z",
+    count: int = 8,
+    width: int = 512,
+    height: int = 512,
+    fov_deg: float = 50.0,
+    elevation_deg: float = 25.0,
+) -> list[Camera]:
     """``count`` views evenly spaced around the box at one elevation, starting at the front."""
     azimuths = -90.0 + 360.0 * np.arange(int(count)) / int(count)
     return [view_from_angles(bounds, up_axis, a, elevation_deg, width, height, fov_deg) for a in azimuths]
 
 
-def room_interior(room_bounds, walls, up_axis="z"):
+def clipping_planes(
+    bounds: np.ndarray, pose: np.ndarray, margin: float = 1.05, ratio: float = 1e-3
+) -> tuple[float, float]:
+    """``(near, far)`` that enclose ``bounds`` (2, 3) seen from camera-to-world ``pose`` (4, 4).
+
+    ``far`` is the deepest box corner (with a margin); ``near`` is ``ratio * far``, which keeps the
+    24-bit depth buffer's resolution near 1e-4 of the depth at typical room distances.
+    """
+    corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]], dtype=np.float64)
+    world_to_camera = np.linalg.inv(pose)
+    depths = -(corners @ world_to_camera[:3, :3].T + world_to_camera[:3, 3])[:, 2]
+    far = max(float(depths.max()) * margin, 1e-3)
+    return far * ratio, far
+
+
+def gltf_from_scene(up: str = "z", metres_per_unit: float = 1.0) -> np.ndarray:
+    """(4, 4) transform from a scene's frame to glTF's (+Y up, metres).
+
+    glTF fixes its frame (+Y up, +Z forward, metres), so a z-up scene is turned -90 degrees about x:
+    scene ``(x, y, z)`` becomes glTF ``(x, z, -y)``, which Blender's importer turns back into
+    ``(x, y, z)``. A y-up scene keeps its axes. Its inverse reads a glTF file into a scene frame.
+    """
+    if up not in UP_VECTORS:
+        raise Sq2imgError(f"unknown up axis {up!r}; use 'z' or 'y'")
+    transform = np.eye(4)
+    if up == "z":
+        transform[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    transform[:3, :3] *= metres_per_unit
+    return transform
+
+
+def room_interior(room_bounds: ArrayLike, walls: ArrayLike, up_axis: str = "z") -> np.ndarray:
     """(2, 3) box inside a room: ``room_bounds`` cut at the inner face of each wall.
 
     ``walls`` are the (2, 3) bounds of the room's walls; a wall's thin horizontal axis tells which
@@ -161,8 +198,16 @@ def room_interior(room_bounds, walls, up_axis="z"):
 
 
 def inside_orbit_cameras(
-    interior, target, up_axis="z", count=8, width=512, height=512, fov_deg=60.0, reach=0.8, eye_level=0.55
-):
+    interior: ArrayLike,
+    target: ArrayLike,
+    up_axis: str = "z",
+    count: int = 8,
+    width: int = 512,
+    height: int = 512,
+    fov_deg: float = 60.0,
+    reach: float = 0.8,
+    eye_level: float = 0.55,
+) -> list[Camera]:
     """``count`` views from inside a room, evenly spaced around it, each looking at ``target``'s centre.
 
     Parameters

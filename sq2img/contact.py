@@ -780,7 +780,7 @@ class PhysicsReport:
         """``(key, line)`` of every problem; the key (``("floats", id)``, ``("interpenetrate", a, b)``) names it."""
         unit = self.metres_per_unit
         contact = _length(self.options.contact_tolerance)
-        out = []
+        out: list[tuple[tuple, str]] = []
         for pair in self.interpenetrations:
             line = (
                 f"{pair.first} and {pair.second} interpenetrate by {_length(pair.depth * unit)}"
@@ -977,16 +977,16 @@ def move_until_contact(
     Scene
     """
     options = options or ContactOptions()
-    by = np.asarray(by, dtype=np.float64)
-    length = float(np.linalg.norm(by))
+    vector = np.asarray(by, dtype=np.float64)
+    length = float(np.linalg.norm(vector))
     if not math.isfinite(length) or length == 0:
-        raise Sq2imgError(f"`by` must be a finite, non-zero vector to move until contact, got {tuple(by.tolist())}")
+        raise Sq2imgError(f"`by` must be a finite, non-zero vector to move until contact, got {tuple(vector.tolist())}")
     lengths = _Lengths.of(scene, options)
     prims = _primitives(scene.objects, lengths.spacing)
     movers = _indices(scene, ids)
     others = [k for k in range(len(scene.objects)) if k not in movers]
-    hit = _sweep(prims, movers, others, by / length, length, lengths)
-    return scene.translate([scene.objects[m].id for m in movers], by * (min(hit.distance, length) / length))
+    hit = _sweep(prims, movers, others, vector / length, length, lengths)
+    return scene.translate([scene.objects[m].id for m in movers], vector * (min(hit.distance, length) / length))
 
 
 def settle(scene: Scene, options: ContactOptions | None = None) -> Scene:

@@ -27,6 +27,10 @@ import numpy as np
 
 from .errors import Sq2imgError
 from .io import atomic_write_text, make_folder
+from .metadata import open_image, read_metadata
+from .render.conditions import condition_array
+from .render.outputs import camera_record, depth_millimetres, instance_record, save_png
+from .views import Job, draw_carried, draw_many, render_view, save_images, view_source
 
 CONDITION_FOLDERS = ("depth16", "control", "normal", "seg", "instances")
 RECORDS = ".jobs"
@@ -55,9 +59,6 @@ def job_record_path(out, job):
 
 def _condition_arrays(result, encoding):
     """``{folder: array}`` of a rendered view: the training labels, whatever the job's ControlNets are."""
-    from .conditions import condition_array
-    from .render.outputs import depth_millimetres
-
     arrays = {
         "depth16": depth_millimetres(result.depth),
         "control": condition_array(result, "depth", encoding=encoding),
@@ -71,21 +72,17 @@ def _condition_arrays(result, encoding):
 
 def write_view(view, out):
     """Write a rendered :class:`~sq2img.views.View`'s condition images; their names relative to ``out``."""
-    from .render.outputs import _save_png
-
     files = {}
     for folder, array in _condition_arrays(view.result, view.job.encoding).items():
         name = f"conditions/{folder}/{view.job.view_name}.png"
         make_folder(Path(out) / "conditions" / folder)
-        _save_png(Path(out) / name, array)
+        save_png(Path(out) / name, array)
         files[folder] = name
     return files
 
 
 def rows(view, images, condition_files):
     """The metadata rows of a job's images (one per image)."""
-    from .render.outputs import camera_record, instance_record
-
     job, camera = view.job, camera_record(view.result)
     objects = [entry for entry in instance_record(view.result)["instances"] if entry["pixels"] > 0]
     out = []
@@ -134,8 +131,6 @@ def save_record(out, job, job_rows):
 
 def finished_rows(out, job):
     """The job's rows if its outputs exist and verify (each image records the job's hash), else None."""
-    from .metadata import read_metadata
-
     path = job_record_path(out, job)
     try:
         job_rows = json.loads(path.read_text())["rows"]
@@ -196,8 +191,6 @@ def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
     Jobs that carry (``carry_from``) are drawn after the others, one at a time in order, each over
     what it carries from the jobs before it (drawn here, or finished in the output folder earlier).
     """
-    from .views import draw_many, render_view, save_images
-
     views, outcomes, drawn = [], {}, {}
     for job in jobs:
         if job.carry_from:
@@ -231,8 +224,6 @@ def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
 
 def _finish(out, view, paths, condition_files, outcomes, drawn, images):
     """A drawn job's rows and done record; its images kept for the jobs that carry from it."""
-    from .views import view_source
-
     job = view.job
     outcomes[job.hash] = rows(view, [path.name for path in paths], condition_files)
     save_record(out, job, outcomes[job.hash])
@@ -241,8 +232,6 @@ def _finish(out, view, paths, condition_files, outcomes, drawn, images):
 
 def _run_carried(job, renderer, generator, out, outcomes, drawn, progress):
     """Render, draw over what it carries (:func:`sq2img.views.draw_carried`) and save one carrying job."""
-    from .views import draw_carried, render_view, save_images
-
     sources = [drawn.get(digest) or finished_source(out, digest, renderer) for digest in job.carry_from]
     view = render_view(job, renderer)
     condition_files = write_view(view, out)
@@ -259,9 +248,6 @@ def finished_source(out, job_hash, renderer):
     Sq2imgError
         When the job has not finished there (it failed, or its files changed since).
     """
-    from .metadata import open_image
-    from .views import Job, render_view, view_source
-
     job_rows = None
     try:
         job = Job.from_dict(json.loads((Path(out) / RECORDS / f"{job_hash}.json").read_text())["job"])

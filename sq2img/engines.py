@@ -28,8 +28,11 @@ import os
 import warnings
 from dataclasses import asdict, dataclass
 
+from .dataset import run_jobs
 from .errors import Sq2imgError, Sq2imgWarning
+from .render import Renderer
 from .text import terminal_safe
+from .views import Job, job_generator
 
 RAY_WORKERS = 2  # the ray engine's default pool
 
@@ -144,9 +147,6 @@ class Worker:
         self._generator(job_dict)
 
     def _generator(self, job_dict):
-        from .render import Renderer
-        from .views import Job, job_generator
-
         job = Job.from_dict(job_dict)
         if self._renderer is None:
             self._renderer = Renderer(self.settings.gl).__enter__()
@@ -155,9 +155,6 @@ class Worker:
 
     def run(self, job_dicts):
         """Run a chunk of jobs of one model (:func:`chunks`); an :class:`Outcome` per job."""
-        from .dataset import run_jobs
-        from .views import Job
-
         jobs = [Job.from_dict(job_dict) for job_dict in job_dicts]
         try:
             generator = self._generator(job_dicts[0])

@@ -23,11 +23,19 @@ import fcntl
 import os
 import secrets
 import stat
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import limits
 from .errors import Sq2imgError
 from .text import terminal_safe
+
+if TYPE_CHECKING:
+    import numpy as np
+
+StrPath = str | os.PathLike[str]
+"""A file or folder path, as a string or a :class:`~pathlib.Path`."""
 
 TEMP_MARK = ".sq2img-tmp-"
 LOCK_NAME = ".sq2img.lock"
@@ -41,7 +49,7 @@ def _reason(exc):
     return exc.strerror or (str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__)
 
 
-def check_file_name(name, what="output file name"):
+def check_file_name(name: object, what: str = "output file name") -> None:
     """Refuse a file name too long for the file system once the temporary-file prefix is added."""
     if len(os.fsencode(str(name))) > MAX_NAME_BYTES:
         raise Sq2imgError(
@@ -50,7 +58,7 @@ def check_file_name(name, what="output file name"):
         )
 
 
-def make_folder(folder, what="output folder"):
+def make_folder(folder: StrPath, what: str = "output folder") -> Path:
     """Create ``folder`` (and parents); one-line :class:`Sq2imgError` when it cannot be."""
     folder = Path(folder)
     try:
@@ -64,7 +72,7 @@ def make_folder(folder, what="output folder"):
     return folder
 
 
-def check_writable(path):
+def check_writable(path: StrPath) -> None:
     """Refuse, before slow work, an output file ``path`` whose folder cannot be created or written."""
     path = Path(path)
     check_file_name(path.name)
@@ -79,7 +87,7 @@ def check_writable(path):
         raise Sq2imgError(f"{path}: cannot write ({_reason(exc)}); choose another -o") from None
 
 
-def check_not_an_input(out, inputs, option="-o"):
+def check_not_an_input(out: StrPath, inputs: Mapping[str, StrPath | None], option: str = "-o") -> None:
     """Refuse an output file that is one of the ``inputs`` (``{what: path or None}``, e.g. ``{"--labels": ...}``);
     the error asks for another ``option``."""
     target = Path(out).resolve()
@@ -88,7 +96,7 @@ def check_not_an_input(out, inputs, option="-o"):
             raise Sq2imgError(f"{out}: is the {what} file and would be overwritten; choose another {option}")
 
 
-def refuse_existing(paths, folder_parameter="out"):
+def refuse_existing(paths: Iterable[StrPath], folder_parameter: str = "out") -> None:
     """Refuse to replace images an earlier run wrote: raise unless none of ``paths`` exists.
 
     Generated images are never replaced silently; the caller's ``overwrite`` parameter says
@@ -103,7 +111,7 @@ def refuse_existing(paths, folder_parameter="out"):
         )
 
 
-def remove_stale_temporaries(folder):
+def remove_stale_temporaries(folder: StrPath) -> int:
     """Delete temporary files of our naming pattern in ``folder`` that no live writer holds; returns how many."""
     removed = 0
     try:
@@ -138,7 +146,7 @@ def _clean_once(folder):
 
 
 @contextlib.contextmanager
-def atomic_path(path):
+def atomic_path(path: StrPath) -> Iterator[Path]:
     """Yield a temporary path beside ``path`` that replaces ``path`` when the block succeeds.
 
     The temporary file keeps ``path``'s suffix so writers that infer a format from it still work.
@@ -170,15 +178,23 @@ def atomic_path(path):
             os.close(fd)
 
 
-def atomic_write_bytes(path, data):
+def atomic_write_bytes(path: StrPath, data: bytes) -> None:
     """Write ``data`` (bytes) to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
 
 
-def atomic_write_text(path, text):
+def atomic_write_text(path: StrPath, text: str) -> None:
     """Write ``text`` (str, UTF-8) to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_png(path: StrPath, array: "np.ndarray") -> None:
+    """Write an image array ((H, W) grey or uint16, (H, W, 3) RGB) to ``path`` as PNG, atomically."""
+    from PIL import Image
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(array).save(tmp, format="PNG")
 
 
 def _lock_holder(fd):
@@ -188,7 +204,7 @@ def _lock_holder(fd):
 
 
 @contextlib.contextmanager
-def output_folder(folder):
+def output_folder(folder: StrPath) -> Iterator[Path]:
     """Create ``folder`` and hold its lock file ``.sq2img.lock`` for the block (re-entrant in one process).
 
     Stale temporary files in the folder are removed once the lock is held; the lock file is
@@ -254,7 +270,7 @@ def _acquire(folder, attempts=5):
     raise Sq2imgError(f"{folder}: the output folder's lock keeps changing; wait or choose another -o")
 
 
-def check_plain_name(name, what="file"):
+def check_plain_name(name: object, what: str = "file") -> str:
     """Refuse a ``name`` read from a file that is not a plain file name; returns it as shown in errors.
 
     A plain name is a non-empty string of at most 255 bytes without separators, ``..``, NUL or other
@@ -273,7 +289,7 @@ def check_plain_name(name, what="file"):
     return shown
 
 
-def contained(folder, name, what="file"):
+def contained(folder: StrPath, name: object, what: str = "file") -> Path:
     """``folder / name`` for a ``name`` read from a file, which must be a plain file name inside ``folder``.
 
     Raises
@@ -284,7 +300,7 @@ def contained(folder, name, what="file"):
     """
     shown = check_plain_name(name, what)
     folder = Path(folder)
-    path = folder / name
+    path = folder / str(name)  # a plain name: a str
     try:
         inside = path.resolve().is_relative_to(folder.resolve())
     except (OSError, RuntimeError, ValueError):
@@ -294,7 +310,7 @@ def contained(folder, name, what="file"):
     return path
 
 
-def inside(folder, relative, what="output file"):
+def inside(folder: StrPath, relative: StrPath, what: str = "output file") -> Path:
     """``folder / relative`` for a relative path (folders allowed) that must stay inside ``folder``.
 
     Raises
@@ -319,7 +335,7 @@ def inside(folder, relative, what="output file"):
     return path
 
 
-def check_input_file(path, what, limit):
+def check_input_file(path: StrPath, what: str, limit: int) -> Path:
     """``path`` as a :class:`Path` if it is a regular file of at most ``limit`` bytes (symbolic links followed).
 
     Devices (``/dev/zero``), FIFOs (a read would hang), sockets and folders are refused before
@@ -360,7 +376,7 @@ def _too_large(path, what, size, limit):
     )
 
 
-def read_input(path, what, limit):
+def read_input(path: StrPath, what: str, limit: int) -> bytes:
     """The bytes of the regular file ``path``, at most ``limit`` of them (see :func:`check_input_file`).
 
     Opened without blocking (a FIFO swapped in after a check cannot hang the read) and checked on
@@ -388,7 +404,7 @@ def read_input(path, what, limit):
     return data
 
 
-def read_text(path, what, limit=None, encoding="utf-8"):
+def read_text(path: StrPath, what: str, limit: int | None = None, encoding: str = "utf-8") -> str:
     """The text of ``path`` (a regular file of at most ``limit`` bytes, default
     :data:`sq2img.limits.MAX_TEXT_FILE_BYTES`); one-line :class:`Sq2imgError` calling it ``what``."""
     data = read_input(path, what, limits.MAX_TEXT_FILE_BYTES if limit is None else limit)

@@ -8,9 +8,15 @@ CLI passes its flag names through ``names`` where they differ. The bounds are st
 """
 
 import math
+from collections.abc import Mapping
 from numbers import Integral, Real
+from typing import Any
 
 from .errors import Sq2imgError
+from .text import terminal_safe
+
+Names = Mapping[str, str] | None
+"""How an error names each parameter where it differs from its own name (the CLI's flags)."""
 
 MAX_IMAGE_SIDE = 8192
 """Largest width or height of a rendered or generated image, pixels."""
@@ -80,37 +86,41 @@ def _is_integer(value):
     return isinstance(value, Integral) and not isinstance(value, bool)
 
 
-def check_integer(value, parameter, low, high, names=None):
+def _is_real(value):
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def check_integer(value: Any, parameter: str, low: int, high: int, names: Names = None) -> int:
     """``value`` as an int in ``[low, high]``, else :class:`Sq2imgError` naming ``parameter``.
 
     Accepts ints and integral floats (``30.0`` from JSON); refuses bools, strings, NaN and huge
     values without converting them (a 5000-digit int is never formatted in full).
     """
     whole = _is_integer(value)
-    if not whole and isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(value):
+    if not whole and _is_real(value) and math.isfinite(value):
         whole = value == int(value)
     if not (whole and low <= value <= high):
-        raise Sq2imgError(f"{_name(parameter, names)} must be a whole number from {low} to {high}, got {_short(value)}")
+        raise Sq2imgError(
+            f"{_name(parameter, names)} must be a whole number from {low} to {high}, got {short_repr(value)}"
+        )
     return int(value)
 
 
-def check_number(value, parameter, low, high, names=None):
+def check_number(value: Any, parameter: str, low: float, high: float, names: Names = None) -> float:
     """``value`` as a finite float in ``[low, high]``, else :class:`Sq2imgError` naming ``parameter``."""
     name = _name(parameter, names)
-    if not isinstance(value, Real) or isinstance(value, bool):
-        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {_short(value)}")
+    if not _is_real(value):
+        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {short_repr(value)}")
     if _is_integer(value) and not low <= value <= high:  # before float(): a huge int would overflow
-        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {_short(value)}")
+        raise Sq2imgError(f"{name} must be a number from {low:g} to {high:g}, got {short_repr(value)}")
     value = float(value)
     if not (math.isfinite(value) and low <= value <= high):
-        raise Sq2imgError(f"{name} must be a finite number from {low:g} to {high:g}, got {_short(value)}")
+        raise Sq2imgError(f"{name} must be a finite number from {low:g} to {high:g}, got {short_repr(value)}")
     return value
 
 
-def _short(value, length=40):
+def short_repr(value: Any, length: int = 40) -> str:
     """``repr(value)`` cut to ``length`` characters (a 5000-digit number or a huge string stays one short line)."""
-    from .text import terminal_safe
-
     if _is_integer(value) and abs(value) > 10**length:  # str() of over 4300 digits raises: count them from bits
         if value.bit_length() < 14000:
             return f"a {len(str(abs(value)))}-digit number"
@@ -119,7 +129,7 @@ def _short(value, length=40):
     return terminal_safe(text if len(text) <= length else text[: length - 3] + "...")
 
 
-def check_size(width, height, names=None):
+def check_size(width: Any, height: Any, names: Names = None) -> tuple[int, int]:
     """``(width, height)`` as ints, each 1 to :data:`MAX_IMAGE_SIDE` and at most :data:`MAX_PIXELS` in all."""
     width = check_integer(width, "width", 1, MAX_IMAGE_SIDE, names)
     height = check_integer(height, "height", 1, MAX_IMAGE_SIDE, names)
@@ -131,7 +141,7 @@ def check_size(width, height, names=None):
     return width, height
 
 
-def check_seed(seed, count=1, names=None):
+def check_seed(seed: Any, count: int = 1, names: Names = None) -> int:
     """``seed`` as an int such that ``seed .. seed + count - 1`` all lie in :data:`SEED_RANGE`."""
     low, high = SEED_RANGE
     seed = check_integer(seed, "seed", low, high, names)
@@ -142,7 +152,7 @@ def check_seed(seed, count=1, names=None):
     return seed
 
 
-def random_seed(count=1):
+def random_seed(count: int = 1) -> int:
     """A random seed (A1111's seed -1) such that ``seed .. seed + count - 1`` all lie in :data:`SEED_RANGE`."""
     import secrets
 
@@ -150,7 +160,30 @@ def random_seed(count=1):
     return low + secrets.randbelow(high - low - count + 2)
 
 
-def check_primitive_count(count, source=None):
+def denoising_steps(steps: int, strength: float | None = None) -> int:
+    """The denoising steps a call runs: ``int(steps * strength)`` of ``steps`` for img2img (as diffusers),
+    all of them without a ``strength`` (text-to-image)."""
+    return steps if strength is None else min(int(steps * strength), steps)
+
+
+def check_strength(strength: Any, steps: int, names: Names = None) -> float:
+    """``strength`` as a float in (0, 1] that leaves at least one denoising step of ``steps``.
+
+    Raises
+    ------
+    Sq2imgError
+        Naming ``strength`` (or its entry in ``names``).
+    """
+    name = (names or {}).get("strength", "`strength`")
+    value = check_number(strength, name, 0.0, 1.0)
+    if denoising_steps(steps, value) < 1:
+        raise Sq2imgError(
+            f"{name} {value:g} of {steps} steps leaves no denoising step (steps x strength < 1); raise it or the steps"
+        )
+    return value
+
+
+def check_primitive_count(count: int, source: Any = None) -> None:
     """Refuse a scene of more than :data:`MAX_PRIMITIVES` primitives."""
     if count > MAX_PRIMITIVES:
         where = f"{source}: " if source else ""
@@ -160,7 +193,7 @@ def check_primitive_count(count, source=None):
         )
 
 
-def check_object_count(objects, ids=0, source=None):
+def check_object_count(objects: int, ids: int = 0, source: Any = None) -> None:
     """Refuse more than :data:`MAX_OBJECTS` objects to decompose or :data:`MAX_INSTANCE_IDS` instance ids,
     before any object is split off or fitted."""
     where = f"{source}: " if source else ""
@@ -176,12 +209,12 @@ def check_object_count(objects, ids=0, source=None):
         )
 
 
-def check_prompt(text, parameter="prompt", allow_none=False):
+def check_prompt(text: Any, parameter: str = "prompt", allow_none: bool = False) -> str | None:
     """``text`` as a prompt: a string of at most :data:`MAX_PROMPT_CHARS` characters (None when ``allow_none``)."""
     if text is None and allow_none:
         return None
     if not isinstance(text, str):
-        raise Sq2imgError(f"`{parameter}` must be text, got {_short(text)}")
+        raise Sq2imgError(f"`{parameter}` must be text, got {short_repr(text)}")
     if len(text) > MAX_PROMPT_CHARS:
         raise Sq2imgError(
             f"`{parameter}` has {len(text)} characters, more than the {MAX_PROMPT_CHARS} sq2img reads; shorten it"

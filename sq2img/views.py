@@ -19,14 +19,25 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
+from .camera import Camera
+from .edit.carry import carried_layer, carry, carry_record, check_strength
+from .edit.lock import regenerate
 from .errors import Sq2imgError
+from .generation import check_size, condition_images, load_generator, render_controls, round_size
+from .generation.img2img import InitImage
 from .generation.options import ControlUnit, ModelSpec, SamplingOptions
 from .generation.prompts import parse_weights
-from .generation.samplers import DEFAULT_SAMPLER
-from .io import MAX_NAME_BYTES, check_plain_name, contained
+from .io import MAX_NAME_BYTES, check_plain_name, contained, refuse_existing
 from .limits import check_prompt
-from .metadata import file_sha256
+from .metadata import file_sha256, image_sha256, open_image, save_image
+from .record import read_record
+from .render import Renderer, file_stem, select_cameras, write_outputs
+from .render.conditions import get_condition
+from .render.outputs import control_file_name, read_outputs, region_map_name
+from .sampler_names import DEFAULT_SAMPLER
+from .scene import camera_to_dict, load_scene
 from .text import terminal_safe
 from .validate import check_camera_document
 
@@ -60,7 +71,7 @@ class Job:
     prompt, negative_prompt, style, seed, num_images, steps, guidance_scale, control_start, control_end, sampler
         As :meth:`sq2img.generation.Generator.generate`; image ``i`` uses seed ``seed + i``.
     conditions : dict of str to float
-        ControlNet units in order: condition name (:mod:`sq2img.conditions`) -> scale.
+        ControlNet units in order: condition name (:mod:`sq2img.render.conditions`) -> scale.
     control_windows : dict of str to [float, float]
         Units whose guidance window is their own: condition -> ``[start, end]`` (fractions of the
         denoising); the others use ``control_start`` / ``control_end``. Empty (the usual case) when
@@ -216,7 +227,6 @@ class Job:
 
     def check(self, source: str = "job") -> "Job":
         """Refuse values the runner cannot use, naming the key; returns the job."""
-        from .conditions import get_condition
 
         def fail(key, problem):
             raise Sq2imgError(f"{source}: `{key}` {problem}")
@@ -295,8 +305,6 @@ class Job:
             fail("stem", f"{shown} is too long: image file names may have at most {MAX_NAME_BYTES} bytes")
 
     def _check_carry(self, fail):
-        from .edit.carry import check_strength
-
         hashes = self.carry_from
         if not isinstance(hashes, list) or not all(isinstance(h, str) and len(h) == 64 for h in hashes):
             fail("carry_from", "must list the hashes (64 hex digits) of the jobs it carries from")
@@ -328,8 +336,6 @@ class Job:
     @property
     def name(self):
         """The output file prefix."""
-        from .render import file_stem
-
         return self.stem or f"{file_stem(self.scene, self.camera)}_{self.hash[:12]}"
 
     @property
@@ -338,8 +344,6 @@ class Job:
 
         Jobs that differ only in prompt, seed or sampling share their view's files.
         """
-        from .render import file_stem
-
         record = [self.scene_sha256, self.camera_record, self.encoding]
         digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
         return f"{file_stem(self.scene, self.camera)}_{digest[:12]}"
@@ -358,15 +362,11 @@ class Job:
         )
 
     def camera_object(self):
-        from .camera import Camera
-
         record = dict(self.camera_record)
         for key in ("position", "look_at", "up"):
             if record.get(key) is not None:
                 record[key] = tuple(float(v) for v in record[key])
         camera = Camera(**record)
-        from .generation import check_size
-
         check_size(int(camera.width), int(camera.height))
         return camera
 
@@ -432,16 +432,20 @@ def plan(
         then a function ``(scene_file, camera_name) -> str``.
     **options
         Further :class:`Job` fields (steps, guidance_scale, num_images, model, controlnets, ...).
+        ``controlnets`` (condition -> id or folder) applies to each unit set that has the
+        condition; a condition no set has is refused.
 
     Returns
     -------
     list of Job
     """
-    from .generation import round_size
-    from .render import select_cameras
-
     if isinstance(scenes, (str, Path)):
         scenes = [scenes]
+    controlnets = options.pop("controlnets", {})
+    if isinstance(controlnets, dict):  # anything else is refused by Job.check, naming the key
+        unused = sorted(set(controlnets) - {name for units in conditions for name in units})
+        if unused:
+            raise Sq2imgError(f"`controlnets` names {unused[0]!r}, which no set of `conditions` has")
     jobs = []
     for scene_file in scenes:
         scene, _ = scene_and_hash(scene_file)
@@ -461,10 +465,19 @@ def plan(
                             style=style,
                             seed=seed,
                             conditions=units,
+                            controlnets=unit_controlnets(controlnets, units),
                             stem=stem and (lambda name, scene_file=scene_file: stem(scene_file, name)),
                             **options,
                         )
     return jobs
+
+
+def unit_controlnets(controlnets, units):
+    """The entries of ``controlnets`` (condition -> id or folder) for the conditions of ``units``;
+    anything but a dict is returned as it is, for :meth:`Job.check` to refuse."""
+    if not isinstance(controlnets, dict):
+        return controlnets
+    return {condition: choice for condition, choice in controlnets.items() if condition in units}
 
 
 def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
@@ -473,9 +486,6 @@ def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
     ``prompt``, ``negative_prompt`` and ``seed`` default to the scene's (seed 0 when unset);
     ``stem`` is None or a function of the camera name; ``fields`` are further :class:`Job` fields.
     """
-    from .generation import check_size
-    from .scene import camera_to_dict
-
     scene, digest = scene_and_hash(scene_file)
     prompt = prompt if prompt is not None else scene.prompt
     if not prompt:
@@ -484,8 +494,6 @@ def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
     fields = {k: v for k, v in fields.items() if v is not None}
     fields.setdefault("negative_prompt", scene.negative_prompt or "")
     if fields.get("init_image") is not None:
-        from .generation.img2img import InitImage
-
         fields["init_image"] = str(fields["init_image"])
         fields["init_image_sha256"] = InitImage.from_file(fields["init_image"]).sha256  # readable, and its hash
     jobs = []
@@ -531,9 +539,6 @@ def scene_and_hash(path):
 
 @functools.lru_cache(maxsize=8)
 def _parsed_scene(key, path):
-    from .metadata import file_sha256
-    from .scene import load_scene
-
     return load_scene(path), file_sha256(path)
 
 
@@ -553,8 +558,6 @@ def render_scene_view(
     scene, camera, camera_name, scene_file, renderer, conditions, encoding="disparity", seg_map=None, **options
 ):
     """A :class:`View` (``job`` None) of one scene view: :func:`sq2img.generation.render_controls`."""
-    from .generation import render_controls
-
     return View(
         None,
         *render_controls(scene, camera, camera_name, scene_file, renderer, conditions, encoding, seg_map, **options),
@@ -587,10 +590,6 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
     ``view_files``: every file of the view (``render``'s flat layout, :func:`sq2img.render.write_outputs`:
     depth, instances, camera, conditions); False: its control images and region map only (an edit step).
     """
-    from .generation import control_file_name, region_map_name
-    from .metadata import save_image
-    from .render import write_outputs
-
     view = render_view(job, renderer, seg_map, record_paths, preview=view_files)
     if view_files:
         write_outputs(view.result, out, job.name, job.encoding, tuple(job.conditions), seg_map)
@@ -609,9 +608,6 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
 def write_controls(view, out, stem):
     """Write a view's control images as ``OUT/<stem>_control.png`` (depth), ``OUT/<stem>_<condition>.png``;
     their names, also recorded in the view's metadata (``control_images``)."""
-    from .generation import control_file_name
-    from .metadata import save_image
-
     names = {condition: control_file_name(stem, condition) for condition in view.controls}
     for condition, name in names.items():
         save_image(view.controls[condition], Path(out) / name)
@@ -621,8 +617,6 @@ def write_controls(view, out, stem):
 
 def job_init_image(job, record_paths=False):
     """The job's init image (:class:`~sq2img.generation.InitImage`), refusing a file changed since planning."""
-    from .generation.img2img import InitImage
-
     init = InitImage.from_file(job.init_image, record_paths)
     if init.sha256 != job.init_image_sha256:
         raise Sq2imgError(
@@ -634,7 +628,7 @@ def job_init_image(job, record_paths=False):
 def view_request(view: View, generator, style: object = None) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
     """The job's request for a prepared view: ``(SamplingOptions, units)`` of :meth:`Generator.generate
     <sq2img.generation.Generator.generate>` (its init image read; ``style`` instead of the job's)."""
-    job = view.job
+    job = cast(Job, view.job)  # a job's view: an edit step's (no job) is drawn by the edit session
     if tuple(generator.conditions) != tuple(job.conditions):
         raise Sq2imgError(
             f"the generator's ControlNets ({', '.join(generator.conditions)}) are not the job's"
@@ -669,15 +663,11 @@ def draw_many(views: list, generator, batch_size: int = 1, progress: object = No
 
 def check_new_images(jobs, out):
     """Refuse jobs whose images (``OUT/<name>_seed<n>.png``) an earlier run wrote: they are not replaced silently."""
-    from .io import refuse_existing
-
     refuse_existing([Path(out) / name for job in jobs for name in job.image_names()])
 
 
 def save_images(images, job, out, names=None):
     """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
-    from .metadata import save_image
-
     names = names or job.image_names()
     paths = [contained(out, str(name), "image name") for name in names]  # never outside OUT, even for a hand-made job
     return [save_image(image, path) for image, path in zip(images, paths, strict=True)]
@@ -698,8 +688,6 @@ def job_generator(
     progress: bool = True,
 ):
     """The process-wide generator a job needs (:func:`sq2img.generation.load_generator`)."""
-    from .generation import load_generator
-
     return load_generator(job.model_spec(device, dtype, cpu_offload, offline), progress=progress)
 
 
@@ -772,14 +760,12 @@ def carried_layers(view: View, sources: list, carry_sources: str = CARRY_SOURCES
     """
     import numpy as np
 
-    from .edit.carry import carried_layer, carry
-
     if carry_sources not in CARRY_SOURCES:
         raise Sq2imgError(f"`carry_sources` must be one of {', '.join(CARRY_SOURCES)}, got {carry_sources!r}")
     scene = load_job_scene(view.job)
     order = carry_order(view, sources)[: 1 if carry_sources == "nearest" else None]
     results = []
-    for index in range(view.job.num_images if sources else 0):
+    for index in range(cast(Job, view.job).num_images if sources else 0):
         layer, used = None, []
         for number in order:
             source = sources[number]
@@ -813,14 +799,10 @@ def draw_carried(
     import numpy as np
     from PIL import Image
 
-    from .edit.carry import carry_record
-    from .edit.lock import regenerate
-    from .metadata import image_sha256, save_image
-
     carried = carried_layers(view, sources, carry_sources)
     if not any(layer is not None for layer, _ in carried):
         return draw(view, generator, progress=progress)
-    job = view.job
+    job = cast(Job, view.job)  # a job's view (carried views are jobs' views)
     size = (int(job.camera_record["width"]), int(job.camera_record["height"]))
     empty = np.zeros((size[1], size[0], 4), np.uint8)
     layers = [layer if layer is not None else empty for layer, _ in carried]
@@ -857,8 +839,6 @@ def draw_views(views, generator, out, progress=None, carry=False, carry_strength
     before, by another run: every view carries from them too (first of all when none is nearer).
     ``carry_strength`` in [0, 1] re-noises the carried pixels that much (0: pasted exactly).
     """
-    from .edit.carry import check_strength
-
     if carry or given:
         carry_strength = check_strength(carry_strength, views[0].job.steps if views else 1)
     if carry:
@@ -896,7 +876,9 @@ def carry_jobs(jobs: list, strength: float = 0.0) -> list:
     one gets ``carry_from`` (the earlier ones' hashes) and ``carry_strength``. As ``render --carry``
     does for its views, so a batch's views of one scene agree. Repeated jobs stay repeated.
     """
-    groups, carried, out = {}, {}, []
+    groups: dict = {}
+    carried: dict = {}
+    out: list = []
     for job in jobs:
         plain = dataclasses.replace(job, carry_from=[], carry_strength=0.0)
         if plain.hash not in carried:
@@ -934,9 +916,6 @@ def image_carry_sources(image_paths, scene_file, sampling: SamplingOptions, para
 
 def image_carry_source(image_path, scene_file, sampling: SamplingOptions, parameter: str = "carry_from") -> CarrySource:
     """One image of :func:`image_carry_sources`."""
-    from .metadata import open_image
-    from .record import read_record
-
     path = Path(image_path)
     try:
         record = read_record(path)
@@ -964,8 +943,6 @@ def image_carry_source(image_path, scene_file, sampling: SamplingOptions, parame
 
 def check_same_look(record, sampling: SamplingOptions, image_path, parameter: str = "carry_from") -> None:
     """Refuse carrying an image drawn with another style, prompt or negative prompt than ``sampling``'s."""
-    from .text import terminal_safe
-
     options = record.options
     for key, theirs, ours in (
         ("style", options.get("style"), sampling.style_name),
@@ -983,10 +960,6 @@ def check_same_look(record, sampling: SamplingOptions, image_path, parameter: st
 def _carry_source_scene(record, image_path, scene_file, parameter):
     """The scene file a source image was drawn from: ``scene_file`` when it is that scene, else the recorded
     one beside the image."""
-    from .io import contained
-    from .metadata import file_sha256
-    from .text import terminal_safe
-
     recorded = record.scene
     candidates = [Path(scene_file)]
     if isinstance(recorded.get("file"), str) and recorded["file"]:
@@ -1003,10 +976,6 @@ def _carry_source_scene(record, image_path, scene_file, parameter):
 
 def _carry_source_render(record, image_path, scene, image, parameter):
     """A source image's render: its files beside it, else rendered again; checked against the image and record."""
-    from .io import contained
-    from .render import Renderer
-    from .render.outputs import read_outputs
-
     stem = (record.extra.get("job") or {}).get("name")
     result = None
     if isinstance(stem, str) and stem:
@@ -1034,9 +1003,6 @@ def _carry_source_render(record, image_path, scene, image, parameter):
 
 def _check_source_depth(record, result, image_path, where, parameter):
     """The depth must give the depth control image the image was drawn with (its recorded pixel hash)."""
-    from .generation import condition_images
-    from .metadata import image_sha256
-
     unit = next((unit for unit in record.controlnets if unit.get("condition") == "depth"), None)
     if unit is None:
         return  # drawn without a depth unit: the instances and size were checked

@@ -144,7 +144,7 @@ def test_1_reproduce_on_fuzzed_metadata_only_raises_the_projects_error(gallery, 
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
-    from sq2img.generation import reproduce
+    from sq2img.reproduce import reproduce
 
     base = read_metadata(gallery)
     paths = [(key,) for key in base] + [("options", k) for k in base["options"]] + [("model", k) for k in base["model"]]
@@ -992,7 +992,7 @@ def test_29_11_readers_refuse_anything_but_a_regular_file(tmp_path, capsys, read
 def test_29_11_every_file_read_is_capped(tmp_path, capsys, monkeypatch):
     from sq2img import limits
     from sq2img.io import read_input
-    from sq2img.segmentation import load_seg_map
+    from sq2img.render.segmentation import load_seg_map
 
     monkeypatch.setattr(limits, "MAX_TEXT_FILE_BYTES", 1000)
     line = one_line_error(["info", SCENE], capsys)

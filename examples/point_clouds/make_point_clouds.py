@@ -9,18 +9,25 @@ another primitive of the same object dropped, floor and walls seen from inside t
 * ``living_room_labelled.ply``: the furniture only, with an ``instance`` vertex property and a
   ``label`` string property naming each object's category (``sq2img decompose
   living_room_labelled.ply -o room.sq.json`` gives objects ``sofa``, ``table``, ...);
-* ``armchair.ply``: one object (``sq2img decompose armchair.ply -o armchair.sq.json``).
+* ``armchair.ply``: one object (``sq2img decompose armchair.ply -o armchair.sq.json``);
+* ``living_room_scan_instances.npy`` and ``living_room_scan_names.json``: the scan's instance id
+  per point (uint8, one per vertex of ``living_room_scan.ply``, in order) and a name per id, as
+  another tool's segmentation would give them (``sq2img decompose living_room_scan.ply --labels
+  living_room_scan_instances.npy --label-names living_room_scan_names.json -o room.sq.json``).
 
-Usage: ``python examples/point_clouds/make_point_clouds.py`` (rewrites the three files).
+Usage: ``python examples/point_clouds/make_point_clouds.py`` (rewrites the five files).
 """
 
+import io
+import json
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
 from sq2img import superquadric
-from sq2img.io import atomic_write_bytes
+from sq2img.decompose.scenes.rooms import scan_ply_bytes as ply_bytes  # the scans' PLY layout, one writer
+from sq2img.io import atomic_write_bytes, atomic_write_text
 from sq2img.scene import load_scene
 
 HERE = Path(__file__).resolve().parent
@@ -50,30 +57,22 @@ def object_points(obj, rng, centre):
     return points + rng.normal(scale=NOISE, size=points.shape)
 
 
-def ply_bytes(points, instance=None, names=None):
-    """Binary little-endian PLY of float32 x, y, z (and an int32 ``instance`` property).
+def scan_names(scene):
+    """Instance id (text) -> name of each object of the scan, numbered per label as exporters do
+    (``wall.001``, ``wall.002``; a label that occurs once keeps its name)."""
+    labels = [obj.label for obj in scene.objects]
+    names, seen = {}, {}
+    for index, label in enumerate(labels):
+        seen[label] = seen.get(label, 0) + 1
+        names[str(index)] = f"{label}.{seen[label]:03d}" if labels.count(label) > 1 else label
+    return names
 
-    ``names`` (one string per point) become a ``label`` property (``list uchar uchar``), padded
-    with spaces to one length as trimesh reads a binary list of one length only.
-    """
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if instance is not None:
-        fields.append(("instance", "<i4"))
-    width = max((len(n) for n in names), default=0) if names is not None else 0
-    if names is not None:
-        fields += [("count", "u1"), ("label", "u1", (width,))]
-    table = np.zeros(len(points), dtype=fields)
-    table["x"], table["y"], table["z"] = points.T
-    if instance is not None:
-        table["instance"] = instance
-    if names is not None:
-        table["count"] = width
-        table["label"] = np.frombuffer("".join(n.ljust(width) for n in names).encode(), np.uint8).reshape(-1, width)
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}"]
-    kinds = {"<f4": "float", "<i4": "int"}
-    header += [f"property {kinds[f[1]]} {f[0]}" for f in fields if f[0] not in ("count", "label")]
-    header += ["property list uchar uchar label"] if names is not None else []
-    return ("\n".join(header + ["end_header"]) + "\n").encode() + table.tobytes()
+
+def npy_bytes(array):
+    """``array`` as the bytes of a ``.npy`` file."""
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
 
 
 def main():
@@ -90,6 +89,9 @@ def main():
     atomic_write_bytes(HERE / "living_room_scan.ply", ply_bytes(everything))
     atomic_write_bytes(HERE / "living_room_labelled.ply", ply_bytes(labelled, instance, names))
     atomic_write_bytes(HERE / "armchair.ply", ply_bytes(clouds["armchair"]))
+    scan_instances = np.repeat(np.arange(len(clouds), dtype=np.uint8), [len(c) for c in clouds.values()])
+    atomic_write_bytes(HERE / "living_room_scan_instances.npy", npy_bytes(scan_instances))
+    atomic_write_text(HERE / "living_room_scan_names.json", json.dumps(scan_names(scene), indent=1) + "\n")
     print(f"wrote {len(everything)} + {len(labelled)} + {len(clouds['armchair'])} points to {HERE}")
 
 

@@ -17,9 +17,28 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
+from ..camera import gltf_from_scene, view_from_angles
+from ..edit import Step
+from ..edit.lock import DEFAULT_MARGIN, mask_picture
+from ..edit.session import RenderedStep, layer_path, render_step
 from ..errors import Sq2imgError
+from ..generation import check_size, condition_images, load_generator, round_size
 from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
-from .state import AppState, selector
+from ..interop import export_scene
+from ..io import atomic_path, atomic_write_text, make_folder
+from ..limits import SEED_RANGE, check_number, denoising_steps
+from ..metadata import METADATA_KEY, file_sha256, save_image
+from ..record import read_record
+from ..render import Renderer, parse_size
+from ..render.conditions import CONDITIONS
+from ..scene import dumps_scene, load_scene, save_scene, scene_from_dict, scene_to_dict
+from ..styles import get_style
+from ..text import terminal_safe
+from ..views import draw, job_fields, prepare, save_images, view_jobs
+from . import KEEP_HOURS
+from .state import AppState, object_centre, selector, with_lines
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
 ORBIT = "orbit"
@@ -32,7 +51,6 @@ MAX_SESSIONS = 16
 SESSION_FILE = "session.json"
 """A page session's state in its folder: what a reload of the page (same browser) restores."""
 SESSION_FORMAT = "sq2img.app-session"
-KEEP_HOURS = 24.0
 """Default age after which a session folder nobody used is removed (``sq2img app --keep-sessions``)."""
 PRUNE_SECONDS = 600
 """Old session folders are looked for at most this often (on a new page)."""
@@ -170,8 +188,6 @@ def _is_token(text):
 
 
 def _random_seed():
-    from ..limits import SEED_RANGE
-
     return secrets.randbelow(SEED_RANGE[1] - 64)
 
 
@@ -195,8 +211,6 @@ class Workspace:
     def __init__(
         self, scenes, out, models: ModelSpec | None = None, gl: str | None = None, keep_hours: float = KEEP_HOURS
     ):
-        from ..limits import check_number
-
         self.keep_hours = check_number(keep_hours, "keep_hours", 0.01, 24 * 365)
         self._pruned = 0.0  # monotonic time of the last look for old sessions
         self.scenes = Path(scenes).resolve()
@@ -208,18 +222,17 @@ class Workspace:
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
         self.generator = None  # the last one used (the process-wide one of load_generator)
         self._loading = threading.Lock()  # one pipeline load at a time (the warm-up's or a render's)
-        self._previous = OrderedDict()  # session token -> the last render (edit.session._Rendered), latest last
+        # session token -> the last render (edit.session.RenderedStep), latest last
+        self._previous: OrderedDict = OrderedDict()
         self._drawing = threading.Lock()  # one render draws at a time (one pipeline); the others wait, stoppable
         self._renders = ThreadPoolExecutor(max_workers=RENDER_THREADS, thread_name_prefix="sq2img-app-render")
-        self._running = {}  # session token -> RenderProgress of its render
-        self._clients = {}  # Gradio session (a browser tab) -> the session token it renders for
+        self._running: dict = {}  # session token -> RenderProgress of its render
+        self._clients: dict = {}  # Gradio session (a browser tab) -> the session token it renders for
         self._running_lock = threading.Lock()
 
     # -- files -------------------------------------------------------------------------------
     def conditions(self):
         """The conditions the page offers: depth (its default ControlNet) and those given a ControlNet."""
-        from ..conditions import CONDITIONS
-
         return [c for c in CONDITIONS if c == "depth" or self.models.controlnets.get(c)]
 
     def examples(self):
@@ -261,9 +274,6 @@ class Workspace:
 
     def save_session(self, token, state, gallery=None):
         """Write the page's scene, edit script and gallery (paths; None: as saved) into its session folder."""
-        from ..io import atomic_write_text, make_folder
-        from ..scene import scene_to_dict
-
         if state.base is None:
             return
         folder = self.session_folder(token)
@@ -290,9 +300,6 @@ class Workspace:
 
     def restore_session(self, token):
         """``(AppState, gallery paths)`` saved by :meth:`save_session`, or None (no such session, or unreadable)."""
-        from ..scene import scene_from_dict
-        from .state import with_lines
-
         record = self._session_record(token)
         if not record:
             return None
@@ -310,8 +317,6 @@ class Workspace:
     # -- loading -----------------------------------------------------------------------------
     def load_example(self, name):
         """The state of a scene of :meth:`examples` (``name`` must be one of them: nothing else is read)."""
-        from ..scene import load_scene
-
         if not name:
             raise Sq2imgError(f"choose an example scene in the list first ({', '.join(self.examples())})")
         if name not in self.examples():
@@ -323,8 +328,6 @@ class Workspace:
 
         Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis.
         """
-        from ..scene import load_scene
-
         if not path:
             raise Sq2imgError("no file uploaded")
         path = Path(path)
@@ -339,8 +342,6 @@ class Workspace:
 
     def restore_image(self, path, original_name=None):
         """The :class:`Restored` settings of a PNG that sq2img drew (its record: :func:`sq2img.record.read_record`)."""
-        from ..record import read_record
-
         name = Path(original_name or path).name
         try:
             record = read_record(path)
@@ -367,11 +368,6 @@ class Workspace:
 
     def _recorded_state(self, record):
         """``(AppState or None, note)``: the image's scene among the examples, by SHA-256, edits replayed."""
-        from ..metadata import file_sha256
-        from ..scene import dumps_scene
-        from ..text import terminal_safe
-        from .state import with_lines
-
         scene = record.scene or {}
         if not scene.get("sha256"):
             return None, "it was drawn from control images, not a scene"
@@ -407,8 +403,6 @@ class Workspace:
     def renderer(self):
         """The app's renderer; only for functions run by :meth:`on_gl_thread`."""
         if self._renderer is None:
-            from ..render import Renderer
-
             self._renderer = Renderer(self.gl)
         return self._renderer
 
@@ -430,11 +424,6 @@ class Workspace:
 
     def camera(self, state, view):
         """``(name, Camera)`` of ``view`` for the current scene, at the view's size (multiples of 8)."""
-        from ..camera import view_from_angles
-        from ..generation import check_size
-        from ..limits import check_number
-        from ..render import parse_size
-
         scene = state.require_scene()
         width, height = parse_size(view.size)
         if max(width, height) > MAX_APP_SIDE:
@@ -458,8 +447,6 @@ class Workspace:
         """A :class:`Preview` of the current scene from ``view``."""
         from PIL import Image
 
-        from ..generation import condition_images
-
         name, camera = self.camera(state, view)
         result = self.on_gl_thread(lambda renderer: renderer.render(state.scene, camera))
         controls = condition_images(result, PREVIEW_CONDITIONS)
@@ -480,8 +467,6 @@ class Workspace:
 
     def export_glb(self, state, token):
         """The current scene as a GLB in the session folder (for the 3D view); None for an empty scene."""
-        from ..interop import export_scene
-
         scene = state.require_scene()
         if not scene.objects:
             return None
@@ -489,9 +474,6 @@ class Workspace:
 
     def downloads(self, state, token):
         """``(script.sqe, scene.sq.json)`` of the current state, written into the session folder."""
-        from ..io import atomic_path
-        from ..scene import save_scene
-
         folder = self.session_folder(token)
         state.require_scene()
         stem = state.name.removesuffix(SCENE_SUFFIX) or "scene"
@@ -520,8 +502,6 @@ class Workspace:
 
     def _generator(self, job=None):
         """The process-wide generator of ``job`` (placed as :attr:`models` says); None: the depth one."""
-        from ..generation import load_generator
-
         models = self.models
         if job is None:
             spec = models.replace(controlnets={"depth": models.controlnets.get("depth")})
@@ -584,9 +564,6 @@ class Workspace:
         (list of Path, dict, int)
             The images, the first one's metadata and the seed used.
         """
-        from ..scene import save_scene
-        from ..views import draw, prepare, save_images, view_jobs
-
         scene = state.require_scene()
         name, camera = self.camera(state, view)
         seed = _random_seed() if settings.seed is None else settings.seed
@@ -598,10 +575,6 @@ class Workspace:
         prompt = settings.prompt.strip() or scene.prompt
         if not prompt:
             raise Sq2imgError("no prompt: write what to draw in the prompt box")
-        from ..generation import round_size
-        from ..generation.img2img import denoising_steps
-        from ..views import job_fields
-
         sampling = SamplingOptions(
             prompt=prompt,
             negative_prompt=settings.negative_prompt,
@@ -624,8 +597,6 @@ class Workspace:
             hint = f"start the app with --controlnet-{missing[0]}"
             raise Sq2imgError(f"no ControlNet for {missing[0]!r} was loaded: {hint}")
         if settings.style:
-            from ..styles import get_style
-
             get_style(settings.style)
         camera = camera.with_size(*round_size(camera.width, camera.height))
         save_scene(scene, scene_file)
@@ -648,16 +619,12 @@ class Workspace:
                 images, record = draw(view_files, generator, progress), None
             progress.check()  # a stop during the last step's decode: nothing saved either
         paths = save_images(images, job, folder)
-        from ..edit.session import _Rendered
-
-        self._previous[token] = _Rendered(
+        self._previous[token] = RenderedStep(
             self._step(state, job, settings.carry), camera, view_files.result, images, paths
         )
         self._previous.move_to_end(token)
         while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
             self._previous.popitem(last=False)
-        from ..metadata import METADATA_KEY
-
         metadata = json.loads(images[0].info[METADATA_KEY])
         if record is not None:
             metadata["region_lock"] = record
@@ -676,8 +643,6 @@ class Workspace:
     @staticmethod
     def _step(state, job, carry=False):
         """The render as an edit :class:`~sq2img.edit.Step`: what the region lock (and carry) compares."""
-        from ..edit import Step
-
         return Step(
             1,
             job.name,
@@ -700,16 +665,12 @@ class Workspace:
         A locked render's blend mask is written beside its images (``01_<name>_mask.png``); a
         carried one's layers too (``<image stem>_carried.png``, what it kept of the previous images).
         """
-        from ..edit.lock import DEFAULT_MARGIN, mask_picture
-        from ..edit.session import _generate_step, layer_path
-        from ..metadata import save_image
-
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job, carry)
         view_files.extra["edit"].update(step=1, name=step.name, commands=list(state.lines), lock=True)
         folder = self.session_folder(token)
         names = job.image_names()
-        images, record, region, layers = _generate_step(
+        images, record, region, layers = render_step(
             generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, image_paths=names, progress=progress
         )
         if record["mode"] == "locked":
@@ -738,9 +699,6 @@ def edit_record(state, scene_file):
     ``script`` is the ``.sqe`` text the page offers (replayed on ``base`` it gives the scene drawn),
     ``scene`` and ``scene_sha256`` name and hash the drawn scene file (the downloaded edited scene).
     """
-    from ..metadata import file_sha256
-    from ..scene import dumps_scene
-
     return {
         "app": True,
         "base": state.name,
@@ -775,10 +733,6 @@ def model3d_camera(camera, scene):
     orbits the model's centre, so it looks along the camera's direction from the camera's distance
     to its ``look_at`` (the same view when the camera looks at the scene's centre).
     """
-    import numpy as np
-
-    from ..camera import gltf_from_scene
-
     to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)[:3, :3]
     offset = to_gltf @ (np.asarray(camera.position, float) - np.asarray(camera.look_at, float))
     radius = float(np.linalg.norm(offset))
@@ -796,8 +750,6 @@ def metadata_text(metadata):
 
 def picked_fields(state):
     """``(x, y, z, prompt)`` of the picked object, for the edit fields."""
-    from .state import object_centre
-
     centre = object_centre(state)
     if centre is None:
         return None

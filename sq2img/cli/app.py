@@ -2,16 +2,17 @@
 
 from pathlib import Path
 
-from ..app.workspace import KEEP_HOURS
+from ..app import KEEP_HOURS
 from ..errors import Sq2imgError
+from ..limits import check_number
+from ..scene import load_scene
 from .common import add_gl_option, apply_threads, echo
+from .generation import add_model_options
 
 INSTALL_HINT = "the app needs Gradio: pip install 'sq2img[app]' (in a checkout: pip install -e '.[app]')"
 
 
 def add_app_parser(sub):
-    from .generation import _add_model_options
-
     p = sub.add_parser("app", help="a local web app: load, look at, edit and render scenes in the browser")
     p.add_argument("scene", nargs="?", help="a .sq.json file to open; its folder's scenes are offered as examples")
     p.add_argument(
@@ -28,7 +29,7 @@ def add_app_parser(sub):
         help=f"remove page sessions' folders (edits, renders) unused this long (default {KEEP_HOURS:g} hours)",
     )
     add_gl_option(p)
-    _add_model_options(p)
+    add_model_options(p)
     p.set_defaults(func=_cmd_app)
 
 
@@ -41,23 +42,17 @@ def _examples_folder():
 def _cmd_app(args):
     import importlib.util
 
-    from ..conditions import CONDITIONS
-
     if importlib.util.find_spec("gradio") is None:
         raise Sq2imgError(INSTALL_HINT)
     apply_threads(args)
     if args.port is not None and not 1 <= args.port <= 65535:
         raise Sq2imgError(f"--port {args.port}: give a port from 1 to 65535")
-    from ..limits import check_number
-
     check_number(args.keep_sessions, "keep_hours", 0.01, 24 * 365, {"keep_hours": "--keep-sessions"})
     scene_name = None
     if args.scene:
         scene = Path(args.scene)
         if not scene.is_file() or not scene.name.endswith(".sq.json"):
             raise Sq2imgError(f"{args.scene}: no such .sq.json file")
-        from ..scene import load_scene
-
         load_scene(scene)  # a broken scene fails here, with its line, not in the page
         scene_name = scene.name
     scenes = Path(args.scenes) if args.scenes else scene.parent if args.scene else _examples_folder()
@@ -65,9 +60,11 @@ def _cmd_app(args):
         raise Sq2imgError(f"--scenes {scenes}: no such folder")
     if args.scene and scene.resolve().parent != scenes.resolve():
         raise Sq2imgError(f"{args.scene}: the scene must be in the --scenes folder {scenes}")
+    # the page's stack (render, generation, workflows) loads only for this command: `sq2img info` stays fast
     from ..app.ui import launch
     from ..app.workspace import Workspace
     from ..generation.options import ModelSpec
+    from ..render.conditions import CONDITIONS
 
     controlnets = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     models = ModelSpec(

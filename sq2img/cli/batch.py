@@ -2,12 +2,13 @@
 
 import sys
 
+from ..devices import DEVICES, DTYPES, resolve_placement
+from ..io import atomic_write_text
 from ..text import terminal_safe
 from .common import WarningLines, add_gl_option, add_threads_option, echo
 
 
 def add_batch_parser(sub):
-    from ..devices import DEVICES, DTYPES
     from ..engines import ENGINES
 
     p = sub.add_parser(
@@ -65,15 +66,12 @@ def _cmd_batch(args):
             echo(f"  {job.name}: {job.camera}, seed {job.seed}, {job.prompt[:60]!r}, {dict(job.conditions)}{carry}")
         if args.write_jobs:
             from ..batch import check_jobs_target
-            from ..io import atomic_write_text
 
             check_jobs_target(args.write_jobs, args.jobs, jobs, args.out)
             atomic_write_text(args.write_jobs, "".join(json.dumps(job.to_dict()) + "\n" for _, job in jobs))
             echo(f"wrote {args.write_jobs}")
         return 0
     if args.engine == "local":  # ray workers may have GPUs this machine lacks
-        from ..devices import resolve_placement
-
         resolve_placement(args.device, args.dtype, args.cpu_offload)
     settings = EngineSettings(
         args.device,

@@ -3,7 +3,9 @@
 import contextlib
 import sys
 
-from ..errors import Sq2imgError
+from ..contact import ContactOptions
+from ..devices import THREADS_ENV, set_threads
+from ..errors import DemoModelWarning, Sq2imgError, Sq2imgWarning
 from ..text import terminal_safe
 
 # Library parameters and the flags that set them, so library errors name the flag the user typed.
@@ -37,8 +39,6 @@ def apply_threads(args):
     the same machine then draws (and reproduces) the same pixels whatever its load.
     """
     import os
-
-    from ..devices import THREADS_ENV, set_threads
 
     if args.threads is not None and args.threads < 1:
         raise Sq2imgError(f"--threads {args.threads}: must be at least 1: give a positive count")
@@ -126,8 +126,6 @@ def add_depth_encoding_option(parser):
 
 def add_physics_options(p):
     """``--strict-physics`` and the tolerances of the interpenetration and floating checks (:mod:`sq2img.contact`)."""
-    from ..contact import ContactOptions
-
     g = p.add_argument_group("physics")
     g.add_argument(
         "--strict-physics",
@@ -152,8 +150,6 @@ def add_physics_options(p):
 
 def contact_options(args):
     """The :class:`~sq2img.contact.ContactOptions` of the options of :func:`add_physics_options`."""
-    from ..contact import ContactOptions
-
     tolerances = {"contact_tolerance": args.contact_tolerance, "float_tolerance": args.float_tolerance}
     return ContactOptions(**tolerances, strict=args.strict_physics)
 
@@ -164,8 +160,6 @@ class WarningLines:
 
     def __enter__(self):
         import warnings
-
-        from ..errors import DemoModelWarning, Sq2imgWarning
 
         self._context = warnings.catch_warnings()
         self._context.__enter__()

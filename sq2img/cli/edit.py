@@ -1,6 +1,9 @@
 """The ``edit`` command: an edit script applied to a scene, one rendered (and generated) view per step."""
 
 from ..errors import Sq2imgError
+from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
+from ..scene import load_scene
+from ..text import terminal_safe
 from .common import (
     FLAGS,
     WarningLines,
@@ -86,7 +89,6 @@ def _checked_plan(args, scene, cameras, settings):
     from pathlib import Path
 
     from ..edit import EditErrors, check_script
-    from ..text import terminal_safe
 
     try:
         with WarningLines():  # what an edit made interpenetrate or float: one line each
@@ -111,10 +113,8 @@ def _cmd_edit(args):
         write_edit_sequence,
     )
     from ..generation import check_size
-    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
     from ..render import Renderer, parse_size
-    from ..scene import load_scene
-    from ..segmentation import resolve_seg_map
+    from ..render.segmentation import resolve_seg_map
 
     apply_threads(args)
     scene = load_scene(args.scene)

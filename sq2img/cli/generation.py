@@ -1,6 +1,12 @@
 """Image generation commands: ``render``, ``styles``, ``reproduce``, and the options ``edit`` shares."""
 
-from ..errors import Sq2imgError
+from ..devices import DEVICES, DTYPES, resolve_placement
+from ..errors import Sq2imgError, gather, raise_problems
+from ..io import atomic_write_bytes, output_folder
+from ..limits import check_seed, denoising_steps, random_seed
+from ..sampler_names import SAMPLERS
+from ..scene import load_scene
+from ..styles import get_style, load_styles, prompts_folder
 from ..text import terminal_safe
 from .common import (
     FLAGS,
@@ -15,15 +21,14 @@ from .common import (
 )
 
 
-def _add_model_options(p, recorded=False):
+def add_model_options(p, recorded=False):
     """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
     ``--dtype``, ``--cpu-offload``, ``--offline``, ``--threads``, ``--quiet``.
 
     With ``recorded``, the defaults are None: "as recorded in the image" (for ``reproduce``).
     """
-    from ..conditions import CONDITIONS
-    from ..devices import DEVICES, DTYPES
     from ..generation import CONTROLNET_ENV, DEFAULT_CONTROLNETS, DEFAULT_MODEL, MODEL_ENV
+    from ..render.conditions import CONDITIONS
 
     model = "as recorded" if recorded else f"${MODEL_ENV}, else {DEFAULT_MODEL}"
     g = p.add_argument_group("model")
@@ -92,7 +97,7 @@ def _add_model_options(p, recorded=False):
 
 def add_condition_option(p):
     """``--condition NAME[=ID][:SCALE]``, repeatable: the ControlNet units of ``render`` and ``edit``."""
-    from ..conditions import CONDITIONS
+    from ..render.conditions import CONDITIONS
 
     p.add_argument(
         "--condition",
@@ -108,7 +113,7 @@ def add_condition_option(p):
 
 def _parse_condition(text):
     """``(name, controlnet or None, scale or None)`` of a ``--condition``: ``seg``, ``seg:0.6``, ``seg=ID:0.6``."""
-    from ..conditions import get_condition
+    from ..render.conditions import get_condition
 
     spec, scale = text, None
     head, colon, tail = text.rpartition(":")
@@ -148,7 +153,6 @@ def control_units(args):
 def add_generation_options(p):
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
     from ..generation.options import ControlUnit, SamplingOptions
-    from ..generation.samplers import SAMPLERS
 
     g = p.add_argument_group("generation")
     g.add_argument("--prompt", help="what to draw (default: the scene's prompt)")
@@ -195,7 +199,7 @@ def add_generation_options(p):
     _add_overwrite_option(g)
     if "--size" not in p._option_string_actions:  # normally it comes with add_camera_options
         g.add_argument("--size", metavar="WxH", help="image size, multiples of 8 (default: the camera's, rounded to 8)")
-    _add_model_options(p)
+    add_model_options(p)
 
 
 def add_init_image_options(p):
@@ -280,7 +284,6 @@ def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed:
     those flags. The seed is ``seed`` when given, else :func:`chosen_seed` of ``--seed`` and ``scene_seed``;
     ``styled`` False leaves ``--style`` out (``edit``: each step has its own)."""
     from ..generation.options import SamplingOptions, parameter_names
-    from ..styles import get_style
 
     check_init_image(args)
     with parameter_names({**FLAGS, "strength": "--strength"}):
@@ -329,12 +332,10 @@ def check_models(args, controlnets: dict) -> None:
 
     Reads configs only (and LoRA files), no model weights.
     """
-    from ..devices import resolve_placement
-    from ..errors import gather, raise_problems
     from ..generation.lora import lora_file
     from ..generation.models import base_model, check_model_choices
 
-    problems = []
+    problems: list[str] = []
     spec = gather(problems, model_spec, args, controlnets)
     if spec is not None:
         gather(problems, resolve_placement, spec.device, spec.dtype, spec.cpu_offload)
@@ -359,8 +360,6 @@ def chosen_seed(seed, scene_seed, count=1):
 
     Checked so that the ``count`` images' seeds ``seed .. seed + count - 1`` are all valid.
     """
-    from ..limits import check_seed, random_seed
-
     seed = seed if seed is not None else scene_seed
     if seed is None or seed == -1:
         seed = random_seed(count)
@@ -417,10 +416,7 @@ def add_render_parser(sub):
 
 
 def _cmd_render(args):
-    from ..errors import gather, raise_problems
-    from ..io import output_folder
     from ..render import view_stems
-    from ..scene import load_scene
 
     apply_threads(args)
     scene = load_scene(args.scene)
@@ -486,10 +482,10 @@ def _render_and_generate(args, models, units, sampling, cameras, stems, given=()
 
     from tqdm.auto import tqdm
 
-    from ..generation import control_file_name, load_generator
-    from ..generation.img2img import denoising_steps
+    from ..generation import load_generator
     from ..render import Renderer
-    from ..segmentation import resolve_seg_map
+    from ..render.outputs import control_file_name
+    from ..render.segmentation import resolve_seg_map
     from ..views import check_new_images, draw_views, job_fields, prepare, view_jobs
 
     conditions = models.conditions
@@ -515,8 +511,6 @@ def _render_and_generate(args, models, units, sampling, cameras, stems, given=()
             written = ", ".join(str(Path(args.out) / control_file_name(job.name, name)) for name in conditions)
             size = f"{job.camera_record['width']}x{job.camera_record['height']}"
             echo(f"{job.camera} ({size}, {renderer.backend}): wrote {written} and depth")
-    from ..io import atomic_write_bytes
-
     for _, path in given:  # beside the images that record it as their source, for reproduce
         if not (Path(args.out) / path.name).exists():
             atomic_write_bytes(Path(args.out) / path.name, path.read_bytes())
@@ -557,8 +551,6 @@ def add_styles_parser(sub):
 
 
 def _cmd_styles(args):
-    from ..styles import get_style, load_styles, prompts_folder
-
     if args.name:
         style = get_style(args.name)
         echo(f"{style.name}: {style.description}\n  prompt:   {style.template}\n  negative: {style.negative_prompt}")
@@ -588,13 +580,13 @@ def add_reproduce_parser(sub):
         help="the init image of an img2img image (default: the recorded name beside the image)",
     )
     _add_overwrite_option(p)
-    _add_model_options(p, recorded=True)
+    add_model_options(p, recorded=True)
     p.set_defaults(func=_cmd_reproduce)
 
 
 def _cmd_reproduce(args):
-    from ..conditions import CONDITIONS
-    from ..generation import reproduce
+    from ..render.conditions import CONDITIONS
+    from ..reproduce import reproduce
 
     apply_threads(args)
     overrides = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}

@@ -2,7 +2,11 @@
 
 import sys
 
+from ..camera import auto_camera
+from ..contact import check_physics
 from ..errors import Sq2imgError
+from ..io import check_not_an_input, output_folder
+from ..scene import SceneFormatError, load_scene, save_scene
 from ..text import terminal_safe
 from .common import (
     WarningLines,
@@ -29,8 +33,6 @@ def _format_vector(values):
 
 
 def _cmd_info(args):
-    from ..scene import load_scene
-
     scene = load_scene(args.scene)
     primitive_count = sum(len(o.primitives) for o in scene.objects)
     counts = f"{len(scene.objects)} objects, {primitive_count} primitives"
@@ -67,8 +69,6 @@ def add_validate_parser(sub):
 
 
 def _cmd_validate(args):
-    from ..scene import SceneFormatError, load_scene
-
     options = contact_options(args) if args.physical else None
     failed = 0
     for path in args.scenes:
@@ -94,8 +94,6 @@ def _physics_lines(path, scene, options):
     """Print the scene's interpenetrations and floating objects (``options`` None: none checked); return them."""
     if options is None:
         return []
-    from ..contact import check_physics
-
     lines = check_physics(scene, options).lines()
     kind = "" if options.strict else "warning: "
     for line in lines:
@@ -116,7 +114,6 @@ def add_export_parser(sub):
 
 def _cmd_export(args):
     from ..interop import export_scene
-    from ..scene import load_scene
 
     path = export_scene(load_scene(args.scene), args.output, resolution=args.resolution)
     echo(f"wrote {path}")
@@ -134,10 +131,7 @@ def add_import_superdec_parser(sub):
 
 
 def _cmd_import_superdec(args):
-    from ..camera import auto_camera
     from ..interop import import_superdec
-    from ..io import check_not_an_input
-    from ..scene import save_scene
 
     check_not_an_input(args.out, {"input": args.npz})
     scene, report = import_superdec(args.npz, up=args.up, min_size=args.min_size)
@@ -213,7 +207,7 @@ def add_depth_parser(sub):
 
 def _condition_names(text):
     """``"depth,seg"`` -> ``["depth", "seg"]``, each checked (with a suggestion) before anything renders."""
-    from ..conditions import get_condition
+    from ..render.conditions import get_condition
 
     names = [name.strip() for name in text.split(",") if name.strip()]
     if not names:
@@ -224,10 +218,8 @@ def _condition_names(text):
 def _cmd_depth(args):
     from tqdm import tqdm
 
-    from ..io import output_folder
     from ..render import Renderer, view_stems, write_outputs
-    from ..scene import load_scene
-    from ..segmentation import resolve_seg_map
+    from ..render.segmentation import resolve_seg_map
 
     conditions = _condition_names(args.conditions)
     seg_map = resolve_seg_map(args.seg_map) if "seg" in conditions or args.seg_map else None

@@ -122,7 +122,7 @@ def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
     """
     if device in (None, "auto"):
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    return torch.device(devices.resolve_device(device))
+    return torch.device(devices.resolve_device(str(device)))
 
 
 def cached_model(weights: str | Path | None, device: torch.device | str) -> SuperDec:

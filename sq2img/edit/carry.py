@@ -18,6 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import Sq2imgError
+from ..io import contained
+from ..limits import check_number
+from ..metadata import image_sha256, open_image
+from ..text import terminal_safe
 
 # Ordered so that a pixel's code is BACKGROUND minus the number of tests it passed (see carry).
 CARRIED, OCCLUDED, OUTSIDE, NEW_OBJECT, BACKGROUND = range(5)
@@ -339,8 +343,6 @@ def check_strength(strength, steps, parameter="carry_strength"):
     Sq2imgError
         Naming ``parameter``.
     """
-    from ..limits import check_number
-
     value = check_number(strength, parameter, 0.0, 1.0)
     if value > 0 and int(int(steps) * value) < 1:
         raise Sq2imgError(
@@ -394,10 +396,6 @@ def recorded_layer(record, image_path):
     Sq2imgError
         Naming the first file that is missing or changed, and what to do.
     """
-    from ..io import contained
-    from ..metadata import image_sha256, open_image
-    from ..text import terminal_safe
-
     carried = record.carry
     if not carried:
         return None

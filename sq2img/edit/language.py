@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from importlib import resources
 
 from ..errors import Sq2imgError
+from ..io import read_text
 from ..limits import SEED_RANGE
 from ..validate import EXPONENT_RANGE
 
@@ -370,7 +371,7 @@ class _Builder:
     def build(self, tree):
         meta = tree.meta
         text = self.lines[meta.line - 1][meta.column - 1 :]
-        text = re.sub(r"\s+", " ", _strip_comment(text)).strip()
+        text = re.sub(r"\s+", " ", strip_comment(text)).strip()
         first = next(tree.scan_values(lambda value: hasattr(value, "column")), None)
         argument_column = first.column if first is not None else meta.column
         where = {"line": meta.line, "column": meta.column, "text": text, "argument_column": argument_column}
@@ -488,7 +489,7 @@ class _Builder:
         return Describe(self.selection(args[0]), prompt, **where)
 
 
-def _strip_comment(text):
+def strip_comment(text):
     """``text`` up to a ``#`` that is outside double quotes and not that of ``FILE.sq.json#OBJECT``."""
     match = re.match(r'(?:[^"#]|"(?:\\.|[^"\\])*"|(?<=\.sq\.json)#)*', text)
     return match.group(0)
@@ -571,8 +572,6 @@ def parse_script(text, source="<script>"):
 def read_script(path):
     """Read and parse an ``.sqe`` file (errors name the file)."""
     from pathlib import Path
-
-    from ..io import read_text
 
     path = Path(path)
     return parse_script(read_text(path, "edit script"), source=str(path))

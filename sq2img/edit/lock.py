@@ -12,8 +12,16 @@ the region, so every pixel there is the previous image's.
 """
 
 import json
+from collections.abc import Sequence
 
 import numpy as np
+
+from ..errors import Sq2imgError
+from ..generation import Inpainting
+from ..io import contained
+from ..limits import MAX_LOCK_MARGIN, check_number
+from ..metadata import METADATA_KEY, attach_metadata, image_sha256, open_image
+from ..text import terminal_safe
 
 DEFAULT_MARGIN = 0.03
 """Margin of ``sq2img edit --lock`` as a fraction of the image's shorter side: 15.4 px at 512, 3.8 at 128."""
@@ -24,9 +32,6 @@ DEFAULT_DEPTH_TOLERANCE = 1e-3  # metres; renders of unchanged geometry agree fa
 # -- regions ------------------------------------------------------------------------------------
 def check_margin(margin, parameter="lock_margin", names=None):
     """``margin`` as a float fraction in [0, :data:`sq2img.limits.MAX_LOCK_MARGIN`], else one line saying so."""
-    from ..errors import Sq2imgError
-    from ..limits import MAX_LOCK_MARGIN, check_number
-
     try:
         return check_number(margin, parameter, 0, MAX_LOCK_MARGIN, names)
     except Sq2imgError as exc:
@@ -239,11 +244,6 @@ def locked_start(record, image_path):
     Sq2imgError
         When one of them is missing or changed, saying the image was region-locked and what it needs.
     """
-    from ..errors import Sq2imgError
-    from ..io import contained
-    from ..metadata import image_sha256, open_image
-    from ..text import terminal_safe
-
     lock = record.region_lock
     mode = lock.get("mode")
     if mode not in ("locked", "unchanged"):
@@ -291,7 +291,7 @@ def lock_note(record):
 # -- regenerating a region -----------------------------------------------------------------------
 def regenerate(
     generator,
-    previous_images: list,
+    previous_images: Sequence,
     control_image: object,
     region: np.ndarray,
     prompt: object,
@@ -347,9 +347,6 @@ def regenerate(
         With metadata; the record's ``model.pipeline`` names the inpainting pipeline.
     """
     from PIL import Image
-
-    from ..generation import Inpainting
-    from ..metadata import METADATA_KEY, attach_metadata
 
     region = np.asarray(region, dtype=bool)
     previous_images = tuple(image.convert("RGB") for image in previous_images)

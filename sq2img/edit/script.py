@@ -17,10 +17,12 @@ import numpy as np
 
 from .. import contact
 from ..errors import Sq2imgError, Sq2imgWarning
-from ..io import inside
+from ..interop import gltf_from_scene
+from ..io import inside, read_text
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
-from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, save_scene, scene_to_dict
+from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, load_scene, save_scene, scene_to_dict
+from ..styles import get_style, load_styles
 from ..text import terminal_safe
 from ..validate import MAX_NAME_LENGTH, check_scene_document
 from . import language
@@ -101,8 +103,6 @@ class Step:
         prompt, negative = self.free_text_prompt(), self.negative or ""
         if self.style is None or not self.style_preset:
             return prompt, negative
-        from ..styles import get_style
-
         preset = styles[self.style] if styles is not None and self.style in styles else get_style(self.style)
         return preset.apply(prompt, negative)
 
@@ -131,7 +131,7 @@ class _Skipped(Exception):
 
 def _intended_id(line):
     """The id a line that failed to parse meant to add (``add ID ...``, ``add F.sq.json#ID [as ID]``), or None."""
-    words = language._strip_comment(line).split()
+    words = language.strip_comment(line).split()
     if len(words) < 2 or words[0] != "add":
         return None
     if "as" in words[2:-1]:
@@ -287,12 +287,8 @@ class _Checker:
     def do_SetStyle(self, command):
         if command.preset:
             if self.styles is None:
-                from ..styles import load_styles
-
                 self.styles = load_styles()
             if command.style not in self.styles:
-                from ..styles import get_style
-
                 try:
                     get_style(command.style)
                 except Sq2imgError as exc:
@@ -396,8 +392,6 @@ class _Checker:
 
     def imported_scene(self, command):
         """The scene file of an ``add FILE#OBJECT``: relative to the script's folder and inside it."""
-        from ..scene import load_scene
-
         where = (command.line, command.argument_column)
         if any(ord(c) < 0x20 or ord(c) == 0x7F for c in command.path):
             shown = terminal_safe(repr(command.path)[:60])
@@ -461,8 +455,6 @@ def placed_object(obj, source, scene, at=None):
     With ``at`` None it stays where it is in its own scene (converted: a cm scene's object is scaled
     to a m scene's units, a y-up scene's turned to z up).
     """
-    from ..interop import gltf_from_scene
-
     factor = source.metres_per_unit / scene.metres_per_unit
     turn = gltf_from_scene(scene.up)[:3, :3].T @ gltf_from_scene(source.up)[:3, :3]  # source frame -> scene frame
     rotation = tuple(float(v) for v in matrix_to_quaternion(turn))
@@ -480,8 +472,6 @@ def placed_object(obj, source, scene, at=None):
 def _commands(script, source):
     """``(commands, parse errors, source, lines)`` of a script given as text, a path or commands."""
     if isinstance(script, os.PathLike):
-        from ..io import read_text
-
         source, script = str(script), read_text(script, "edit script")
     if isinstance(script, str):
         lines = script.replace("\r\n", "\n").split("\n")
@@ -603,8 +593,6 @@ def _replay(
     settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
     checker = _Checker(scene, source, cameras, styles, *settings, carry=carry, physics=physics)
     if style is not None and (styles is None or style not in styles):
-        from ..styles import get_style
-
         get_style(style)  # an unknown preset fails before the script runs
     checker.failed_ids |= {_intended_id(lines[e.line - 1]) for e in errors if 0 < e.line <= len(lines)} - {None}
     for command in commands:

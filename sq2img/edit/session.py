@@ -21,11 +21,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import Sq2imgError
-from ..io import atomic_path, inside, output_folder
+from ..generation import round_size
+from ..generation.options import ModelSpec, SamplingOptions, units_for
+from ..io import atomic_path, inside, output_folder, refuse_existing
+from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
+from ..metadata import METADATA_KEY, attach_metadata, image_sha256
+from ..render import select_cameras
+from ..render.outputs import control_file_name, region_map_name
+from ..render.segmentation import SegMap
 from ..scene import save_scene
-from .lock import DEFAULT_MARGIN
+from ..views import draw, job_fields, prepare, render_scene_view, save_images, view_jobs, view_request, write_controls
+from . import lock
+from .carry import carried_layer, carry, carry_record, check_strength
+from .lock import DEFAULT_MARGIN, check_margin, mask_picture
 from .script import Step
-from .sheet import contact_sheet
+from .sheet import contact_sheet, outlined
 
 CONTACT_SHEET = "contact_sheet.png"
 STEPS_FOLDER = "steps"
@@ -68,9 +78,6 @@ def resolve_cameras(scene, default=None, size=None, multiple=1):
     -------
     (dict of str to Camera, str)
     """
-    from ..generation import round_size
-    from ..render import select_cameras
-
     cameras = dict(select_cameras(scene, all_cameras=True, view="auto" if scene.objects else None, size=size))
     if default is None:
         default = select_cameras(scene, size=size)[0]
@@ -101,8 +108,6 @@ def step_paths(step, num_images):
 
 def regions_path(step):
     """Relative path of a step's per-object prompt regions, ``NN_<name>_regions.png``."""
-    from ..generation import region_map_name
-
     return Path(region_map_name(step.stem))
 
 
@@ -118,8 +123,6 @@ def layer_path(image_path):
 
 def control_paths(step, conditions):
     """``{condition: relative path}`` of a step's control images (``NN_<name>_control.png`` for depth)."""
-    from ..generation import control_file_name
-
     return {condition: Path(control_file_name(step.stem, condition)) for condition in conditions}
 
 
@@ -159,8 +162,6 @@ def check_new_images(plan, outdir, num_images=1):
     Control images, step scenes and the contact sheet are rewritten; images are kept unless the
     caller passes ``overwrite`` (as ``sq2img render`` keeps its ``_seed<n>.png``).
     """
-    from ..io import refuse_existing
-
     steps = [item for item in plan if isinstance(item, Step)]
     refuse_existing([Path(outdir) / path for step in steps for path in step_paths(step, num_images)[2]], "outdir")
 
@@ -177,8 +178,6 @@ def check_prompts(plan, source="<script>"):
 
 def check_seeds(plan, source="<script>", num_images=1):
     """Refuse a step whose seeds ``seed .. seed + num_images - 1`` leave :data:`sq2img.limits.SEED_RANGE`."""
-    from ..limits import check_seed
-
     for item in plan:
         if isinstance(item, Step):
             try:
@@ -197,9 +196,6 @@ def _save_png(image, path):
 def step_job(step: Step, scene_file, camera_name: str, camera, units: tuple, encoding: str, sampling, models=None):
     """The step's view as a :class:`sq2img.views.Job`: the step's scene file, prompt, negative prompt,
     style and seed over ``sampling`` (steps, guidance, sampler, images, init image), at the camera's size."""
-    from ..generation.options import ModelSpec
-    from ..views import job_fields, view_jobs
-
     step_sampling = sampling.replace(
         prompt=step.free_text_prompt() or "",
         negative_prompt=step.negative or "",
@@ -216,8 +212,6 @@ def step_job(step: Step, scene_file, camera_name: str, camera, units: tuple, enc
 
 def _seg_map_name(seg_map, conditions):
     """The seg map's file name for metadata when a custom one made the seg condition, else None."""
-    from ..segmentation import SegMap
-
     if seg_map is not None and "seg" in conditions and seg_map.source != SegMap().source:
         return Path(seg_map.source).name
     return None
@@ -231,7 +225,7 @@ def _preset(step, styles):
 
 
 @dataclass
-class _Rendered:
+class RenderedStep:
     """The previous generated step, what region locking compares against."""
 
     step: Step
@@ -245,8 +239,6 @@ def _reused(previous, extra):
     """Copies of the previous images (same pixels), their metadata updated to this step's."""
     import json
 
-    from ..metadata import METADATA_KEY, attach_metadata
-
     images = []
     for image in previous.images:
         record = {**json.loads(image.info[METADATA_KEY]), **extra}
@@ -257,9 +249,6 @@ def _reused(previous, extra):
 def _carried_layers(previous, view, step, region, image_paths, strength):
     """A carried step's layers (what it keeps of the previous images inside ``region``) and its carry record."""
     import numpy as np
-
-    from ..metadata import image_sha256
-    from .carry import carried_layer, carry, carry_record
 
     layers = []
     for image in previous.images:
@@ -273,7 +262,7 @@ def _carried_layers(previous, view, step, region, image_paths, strength):
     return layers, carry_record(sources, hashes, layers, names, strength)
 
 
-def _generate_step(
+def render_step(
     generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=(), progress=None
 ):
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked, carried or
@@ -282,9 +271,6 @@ def _generate_step(
     ``margin`` is a fraction of the image's shorter side; the record keeps it and its pixels.
     ``progress`` (tqdm-like) advances once per denoising step, as for :func:`sq2img.views.draw`.
     """
-    from ..views import draw, view_request
-    from . import lock
-
     extra = view.extra
     reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)
     if reason is not None:
@@ -292,8 +278,6 @@ def _generate_step(
         extra["edit"]["region_lock"] = record
         return draw(view, generator, progress, style=_preset(step, styles)), record, None, []
     objects = lock.edited_objects(previous.step.scene, step.scene)
-    from ..metadata import image_sha256
-
     pixels = lock.margin_pixels(margin, camera.width, camera.height)
     region = lock.change_region(previous.render, view.result, pixels, objects=objects)
     record = {"mode": "locked", "reason": None, "margin": margin, "margin_px": pixels, "feather_px": pixels}
@@ -374,10 +358,10 @@ def write_edit_sequence(
     encoding : str
         Depth control-image encoding (see :func:`sq2img.render.control_image`).
     conditions : tuple of str, optional
-        The control images to write per step (:mod:`sq2img.conditions`); default the generator's
+        The control images to write per step (:mod:`sq2img.render.conditions`); default the generator's
         ControlNet units, else depth only.
     seg_map : SegMap, optional
-        Label table of the seg condition (:func:`sq2img.segmentation.resolve_seg_map`).
+        Label table of the seg condition (:func:`sq2img.render.segmentation.resolve_seg_map`).
     generator : sq2img.generation.Generator or None
         None writes control images only (``--depth-only``).
     sampling : SamplingOptions, optional
@@ -411,20 +395,11 @@ def write_edit_sequence(
     """
     from tqdm.auto import tqdm
 
-    from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer
-    from ..views import prepare, render_scene_view, save_images, write_controls
-    from .lock import check_margin
-    from .sheet import outlined
-
     lock_margin = check_margin(lock_margin)
     if generator is not None and any(item.carry for item in plan if isinstance(item, Step)):
-        from .carry import check_strength
-
         carry_strength = check_strength(carry_strength, sampling.steps if sampling is not None else 20)
     tile_width = check_integer(tile_width, "tile_width", MIN_TILE_WIDTH, MAX_TILE_WIDTH)
     outdir = Path(outdir)
-    from ..generation.options import SamplingOptions, units_for
-
     sampling = sampling or SamplingOptions()
     num_images = sampling.num_images if generator is not None else 0
     if conditions is None:
@@ -471,11 +446,9 @@ def write_edit_sequence(
             files = StepFiles(item, name, scene_path, paths[shown])
             images, tiles = [], []
             if generator is not None:
-                from .lock import mask_picture
-
                 commands = [command.text for command in item.commands_since_previous]
                 view.extra["edit"] = {"step": item.index, "name": item.name, "commands": commands, "lock": item.lock}
-                images, files.lock, region, layers = _generate_step(
+                images, files.lock, region, layers = render_step(
                     generator, item, view, camera, previous, styles, lock_margin, carry_strength, image_paths
                 )
                 save_images(images, job, outdir, names=image_paths)
@@ -488,7 +461,7 @@ def write_edit_sequence(
                     for layer, path in zip(layers, files.layers, strict=True):
                         _save_png(layer, outdir / path)
                     tiles = [outlined(image, region, tile_width) for image in images]
-                previous = _Rendered(item, camera, view.result, images, files.images)
+                previous = RenderedStep(item, camera, view.result, images, files.images)
             written.append(files)
             columns.append((item.caption, [control, *(tiles or images)]))
             bar.update(1)

@@ -17,6 +17,8 @@ import os
 from pathlib import Path
 
 from ..errors import Sq2imgError
+from ..io import TEMP_MARK, make_folder
+from .models import component_bars_hidden
 
 # Written into each folder of the demo model; its presence is what marks a model as the demo one.
 DEMO_MARK = "sq2img_demo_model.json"
@@ -90,7 +92,7 @@ def save_sd_with_controlnet(root: Path, vae, text_encoder, tokenizer, unet, cont
         feature_extractor=None,
         requires_safety_checker=False,
     )
-    pipeline.save_pretrained(root / "model", safe_serialization=True)
+    pipeline.save_pretrained(root / "model", safe_serialization=True)  # type: ignore[attr-defined]  # diffusers: lazily typed
     controlnet.save_pretrained(root / "controlnet", safe_serialization=True)
     return root
 
@@ -103,8 +105,6 @@ def build_demo_model(root: str | Path, mark: bool = True) -> Path:
     noise, and ``root/README.md`` says what the folders are; the test suite builds it unmarked, to
     keep its output about what each test checks. Returns ``root`` as a Path.
     """
-    from .models import component_bars_hidden
-
     root = Path(root).expanduser()
     with component_bars_hidden():
         _build(root)
@@ -183,8 +183,6 @@ def write_demo_model(root: str | Path) -> tuple[Path, bool]:
     """
     import shutil
     import tempfile
-
-    from ..io import TEMP_MARK, make_folder
 
     root = Path(root).expanduser()
     if is_complete_demo_model(root):

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from ..errors import ModelUnavailable, Sq2imgError, gather, raise_problems
+from ..metadata import file_sha256
 from . import checkpoints
 
 DEFAULT_MODEL = "stable-diffusion-v1-5/stable-diffusion-v1-5"
@@ -47,7 +48,7 @@ def is_offline(offline=None):
 # -- reaching the hub -----------------------------------------------------------------------------
 HUB_PROBE_TIMEOUT = 1.5  # seconds; huggingface_hub itself retries an unreachable hub for ~25 s
 HUB_PROBE_TTL = 60.0  # a long-running process asks again after this many seconds
-_HUB_PROBES = {}
+_HUB_PROBES: dict = {}
 
 
 def hub_reachable(timeout=HUB_PROBE_TIMEOUT):
@@ -327,8 +328,6 @@ def model_record(name, record_paths=True):
 def local_sha256(name, filename):
     """What identifies a local model without its path: SHA-256 of a folder's ``filename``, or of a
     single-file checkpoint itself; None for hub ids."""
-    from ..metadata import file_sha256
-
     if checkpoints.is_checkpoint_file(name):
         return checkpoints.file_sha256(name)
     path = Path(str(name)).expanduser() / filename

@@ -7,41 +7,49 @@ foreground, where the objects are. ``linear`` (1 - normalised depth) spreads the
 depth range, which keeps far walls and floors distinguishable in deep rooms.
 """
 
+from __future__ import annotations
+
 import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from ..io import atomic_path, atomic_write_text
+from ..errors import Sq2imgError
+from ..io import StrPath, atomic_path, atomic_write_text, save_png
+from .conditions import DEPTH_ENCODINGS, condition_array, condition_legend, depth_image, get_condition, valid_depth
+from .renderer import RenderResult
+from .segmentation import SegMap
 
-ENCODINGS = ("disparity", "linear")  # as sq2img.conditions.DEPTH_ENCODINGS
+if TYPE_CHECKING:
+    from .renderer import RenderResult
+
+ENCODINGS = DEPTH_ENCODINGS
 MAX_MILLIMETRES = np.iinfo(np.uint16).max
 
 
-def valid_depth(depth):
-    """Mask (H, W) of pixels that hit something (finite depth > 0)."""
-    depth = np.asarray(depth)
-    return np.isfinite(depth) & (depth > 0)
+def control_file_name(stem: str, condition: str) -> str:
+    """A view's control image file for ``condition``: ``<stem>_<suffix>.png`` (``_control.png`` for depth)."""
+    return f"{stem}_{get_condition(condition).file_suffix}.png"
 
 
-def control_image(depth, encoding="disparity"):
-    """The depth condition's image of a depth map; see :func:`sq2img.conditions.depth_image`."""
-    from ..conditions import depth_image
+def region_map_name(stem: str) -> str:
+    """The file name of a view's per-object prompt regions (a label image): ``<stem>_regions.png``."""
+    return f"{stem}_regions.png"
 
+
+def control_image(depth: ArrayLike, encoding: str = "disparity") -> np.ndarray:
+    """The depth condition's image of a depth map; see :func:`sq2img.render.conditions.depth_image`."""
     return depth_image(depth, encoding)
 
 
-def depth_millimetres(depth):
+def depth_millimetres(depth: ArrayLike) -> np.ndarray:
     """Depth in metres (H, W) -> uint16 millimetres, 0 for the background, saturating at 65.535 m."""
     depth = np.asarray(depth, dtype=np.float64)
     mm = np.where(valid_depth(depth), np.round(depth * 1000.0), 0.0)
     return np.clip(mm, 0, MAX_MILLIMETRES).astype(np.uint16)
-
-
-def _save_png(path, array):
-    from PIL import Image
-
-    with atomic_path(path) as tmp:
-        Image.fromarray(array).save(tmp, format="PNG")
 
 
 def _save_npy(path, array):
@@ -49,7 +57,7 @@ def _save_npy(path, array):
         np.save(tmp, array)
 
 
-def camera_record(result):
+def camera_record(result: RenderResult) -> dict[str, Any]:
     """The ``camera.json`` document: intrinsics, extrinsics (metres), size and clipping planes."""
     opencv = result.camera_to_world @ np.diag([1.0, -1.0, -1.0, 1.0])
     return {
@@ -66,7 +74,7 @@ def camera_record(result):
     }
 
 
-def instance_record(result):
+def instance_record(result: RenderResult) -> dict[str, Any]:
     """The ``instances.json`` document: index -> id and label, with each index's pixel count."""
     counts = np.bincount(result.instances.ravel(), minlength=len(result.instance_ids) + 1)
     return {
@@ -78,7 +86,14 @@ def instance_record(result):
     }
 
 
-def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth",), seg_map=None):
+def write_outputs(
+    result: RenderResult,
+    outdir: StrPath,
+    stem: str,
+    encoding: str = "disparity",
+    conditions: Sequence[str] = ("depth",),
+    seg_map: SegMap | StrPath | dict[str, Any] | None = None,
+) -> dict[str, Path]:
     """Write every file of one rendered view, each atomically.
 
     Every condition image is made before the first file is written, so an unknown condition or a
@@ -94,11 +109,11 @@ def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth
     encoding : {"disparity", "linear"}
         Encoding of the depth condition (``<stem>_control.png``).
     conditions : iterable of str
-        Condition images to write (see :data:`sq2img.conditions.CONDITIONS`): ``depth`` as
+        Condition images to write (see :data:`sq2img.render.conditions.CONDITIONS`): ``depth`` as
         ``<stem>_control.png``, the others as ``<stem>_<name>.png``, with a legend
         ``<stem>_<name>.json`` for those that have one (``seg``).
     seg_map : SegMap, path or None
-        Label table of the ``seg`` condition (see :func:`sq2img.segmentation.resolve_seg_map`).
+        Label table of the ``seg`` condition (see :func:`sq2img.render.segmentation.resolve_seg_map`).
 
     Returns
     -------
@@ -121,17 +136,17 @@ def write_outputs(result, outdir, stem, encoding="disparity", conditions=("depth
         "camera": outdir / f"{stem}_camera.json",
     }
     _save_npy(paths["depth"], np.asarray(result.depth, dtype=np.float32))
-    _save_png(paths["depth16"], depth_millimetres(result.depth))
+    save_png(paths["depth16"], depth_millimetres(result.depth))
     for path, content in images.values():
         if isinstance(content, dict):
             atomic_write_text(path, json.dumps(content, indent=2) + "\n")
         else:
-            _save_png(path, content)
-    _save_png(paths["instances"], np.asarray(result.instances, dtype=np.uint16))
+            save_png(path, content)
+    save_png(paths["instances"], np.asarray(result.instances, dtype=np.uint16))
     atomic_write_text(paths["instances_json"], json.dumps(instance_record(result), indent=2) + "\n")
     if result.color is not None:
         paths["preview"] = outdir / f"{stem}_preview.png"
-        _save_png(paths["preview"], result.color)
+        save_png(paths["preview"], result.color)
     atomic_write_text(paths["camera"], json.dumps(camera_record(result), indent=2) + "\n")
     return paths
 
@@ -140,7 +155,7 @@ VIEW_FILES = ("depth.npy", "instances.png", "instances.json", "camera.json")
 """The files of a view that :func:`read_outputs` reads back (``<stem>_<name>``)."""
 
 
-def read_outputs(outdir, stem):
+def read_outputs(outdir: StrPath, stem: str) -> RenderResult | None:
     """A view's render read back from the files :func:`write_outputs` wrote: depth, instances and camera.
 
     Parameters
@@ -165,9 +180,6 @@ def read_outputs(outdir, stem):
 
     from PIL import Image
 
-    from ..errors import Sq2imgError
-    from .renderer import RenderResult
-
     paths = [Path(outdir) / f"{stem}_{name}" for name in VIEW_FILES]
     if not all(path.is_file() for path in paths):
         return None
@@ -191,7 +203,6 @@ def read_outputs(outdir, stem):
 
 def _condition_files(result, outdir, stem, names, encoding, seg_map):
     """``{key: (path, image array or legend dict)}`` of the chosen conditions, all made up front."""
-    from ..conditions import condition_array, condition_legend, get_condition
 
     chosen = [get_condition(name) for name in dict.fromkeys(names)]  # unknown names fail here
     files = {}

@@ -6,13 +6,30 @@ name in it stays a plain name inside the output folder (writing) or the image's 
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import Sq2imgError, gather, raise_problems
-from ..io import atomic_write_bytes, contained, output_folder, refuse_existing
-from ..metadata import (
+from .edit.carry import recorded_layer
+from .edit.lock import locked_start, regenerate
+from .errors import Sq2imgError, gather, raise_problems
+from .generation import checkpoints
+from .generation.controls import as_control_image
+from .generation.generator import load_generator
+from .generation.img2img import InitImage
+from .generation.lora import Lora, lora_file
+from .generation.models import (
+    CONTROLNET_ENV,
+    MODEL_ENV,
+    check_model_choices,
+    local_sha256,
+    saved_controlnets,
+)
+from .generation.options import ModelSpec
+from .generation.regional import RegionalPrompts
+from .io import atomic_write_bytes, contained, output_folder, refuse_existing
+from .metadata import (
     METADATA_KEY,
     attach_metadata,
     file_sha256,
@@ -20,26 +37,12 @@ from ..metadata import (
     open_image,
     save_image,
 )
-from ..record import ImageRecord, read_record
-from ..text import terminal_safe
-from .controls import as_control_image
-from .generator import load_generator
-from .lora import lora_file
-from .models import check_model_choices, local_sha256, saved_controlnets
-from .options import ModelSpec
-from .regional import RegionalPrompts
-
-
-def control_file_name(stem, condition):
-    """A view's control image file for ``condition``: ``<stem>_<suffix>.png`` (``_control.png`` for depth)."""
-    from ..conditions import get_condition
-
-    return f"{stem}_{get_condition(condition).file_suffix}.png"
-
-
-def region_map_name(stem):
-    """The file name of a view's per-object prompt regions (a label image): ``<stem>_regions.png``."""
-    return f"{stem}_regions.png"
+from .record import ImageRecord, read_record
+from .render import Renderer
+from .render.outputs import control_file_name, region_map_name
+from .scene import load_scene
+from .text import terminal_safe
+from .views import CAMERA_KEYS, Job, View, draw, render_scene_view
 
 
 def _recorded_scene(record, image_path, scene_file, missing):
@@ -79,10 +82,6 @@ def _rerendered(record, image_path, conditions, missing, scene_file=None):
             f"{image_path}: its seg image is not beside it and was made with the seg map {terminal_safe(seg_map)},"
             " which is not recorded; restore the seg image"
         )
-    from ..render import Renderer
-    from ..scene import load_scene
-    from ..views import render_scene_view
-
     camera, view = record.view_camera(), record.camera
     scene, encoding = load_scene(scene_file), record.render["encoding"]
     with Renderer(record.render["backend"]) as renderer:
@@ -148,8 +147,6 @@ def _recorded_init_image(record, image_path, init_image=None):
     arbitrary files, and every way the recorded name can fail (missing, not an image, other pixels)
     is one message, so a crafted record learns nothing about the file system.
     """
-    from .img2img import InitImage
-
     recorded = record.init_image
     if recorded is None:
         if init_image is not None:
@@ -177,12 +174,25 @@ def _recorded_init_image(record, image_path, init_image=None):
     )
 
 
+def environment_model(variable):
+    """``[the model $variable names]`` (``SQ2IMG_MODEL``, ``SQ2IMG_CONTROLNET``), or ``[]`` when unset."""
+    value = os.environ.get(variable, "").strip()
+    return [value] if value else []
+
+
+def controlnet_candidates(base, condition):
+    """Where a ControlNet recorded by name may be: saved in the ``base`` model folder, or for depth
+    the one ``$SQ2IMG_CONTROLNET`` names (list of str)."""
+    saved = saved_controlnets(base) if base else []
+    return saved + (environment_model(CONTROLNET_ENV) if condition == "depth" else [])
+
+
 def _recorded_model(name, digest, role, override, image_path, condition=None, candidates=()):
     """The model to load: ``override``, else the recorded hub id or local folder or file.
 
     A local one is found by its recorded absolute path, else among ``candidates`` (the ControlNets
-    saved in the base model's folder), when its SHA-256 (a folder's config, a file's bytes) still
-    is the recorded one.
+    saved in the base model's folder, the models ``$SQ2IMG_MODEL`` and ``$SQ2IMG_CONTROLNET``
+    name), when its SHA-256 (a folder's config, a file's bytes) still is the recorded one.
     """
     if override:
         return override
@@ -207,8 +217,6 @@ def recorded_job(record: ImageRecord, generator, image_path, init_path=None):
     cannot change the pixels. An image made from control images alone (no scene) has a job with
     ``scene`` None and only a size for a camera; an img2img image's job starts from ``init_path``.
     """
-    from ..views import CAMERA_KEYS, Job
-
     sampling = record.sampling(init_image=init_path)
     scene = record.scene or {}
     camera = {key: value for key, value in (record.camera or {}).items() if key in CAMERA_KEYS}
@@ -242,9 +250,6 @@ def _recorded_loras(record, override, image_path):
     A local LoRA is found by its recorded absolute path when its file's SHA-256 is the recorded one;
     hub ones (``owner/repo``) load by id.
     """
-    from .checkpoints import file_sha256
-    from .lora import Lora
-
     if override is not None:
         return list(override)
     recorded = record.model.get("loras") or []
@@ -257,7 +262,7 @@ def _recorded_loras(record, override, image_path):
             raise Sq2imgError(f"{image_path}: sq2img metadata model.loras[{index}] is not a LoRA record; altered")
         lora = Lora(entry["model"], entry.get("weight", 1.0))
         path = Path(entry["model"])
-        if path.is_absolute() and path.exists() and file_sha256(lora_file(lora)) == entry["sha256"]:
+        if path.is_absolute() and path.exists() and checkpoints.file_sha256(lora_file(lora)) == entry["sha256"]:
             loras.append(lora)
         elif not path.is_absolute() and "/" in entry["model"]:
             loras.append(lora)  # a hub id
@@ -274,8 +279,6 @@ def _relocked(generator, record, controls, regions, locked, carried=None):
     region redrawn over the previous image, or for an unchanged step that image itself. A carried step
     (``carried`` from :func:`sq2img.edit.carry.recorded_layer`) pastes its layer first, as it was made."""
     from PIL import Image
-
-    from ..edit.lock import regenerate
 
     if locked is None:  # a carried view: everything it did not carry was drawn, over nothing
         layer = carried[0]
@@ -378,9 +381,6 @@ def reproduce(
     _, init_path = _recorded_init_image(record, image_path, init_image)  # its pixels checked
     overrides = {"depth": controlnets} if isinstance(controlnets, (str, Path)) else dict(controlnets or {})
     recorded = record.model
-    from ..edit.carry import recorded_layer
-    from ..edit.lock import locked_start
-
     locked = locked_start(record, image_path)  # a region-locked edit step starts from the previous image
     carried = recorded_layer(record, image_path)  # a carried image needs its sources and layer beside it
     generator = None
@@ -394,6 +394,7 @@ def reproduce(
             "model",
             model,
             image_path,
+            candidates=environment_model(MODEL_ENV),
         )
         chosen = {
             unit["condition"]: gather(
@@ -405,7 +406,7 @@ def reproduce(
                 overrides.get(unit["condition"]),
                 image_path,
                 unit["condition"],
-                saved_controlnets(base) if base else (),
+                controlnet_candidates(base, unit["condition"]),
             )
             for unit in units
         }
@@ -428,8 +429,6 @@ def reproduce(
         generator = load_generator(spec, progress=progress)
     with output_folder(out_dir):
         if locked is None and carried is None:
-            from ..views import View, draw
-
             job = recorded_job(record, generator, image_path, init_path)
             given = {condition: control for condition, (control, _) in controls.items()}
             (image,) = draw(View(job, None, given, {}, regions), generator)
