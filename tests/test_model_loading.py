@@ -388,7 +388,7 @@ def test_batch_jobs_carry_loras_and_old_job_names_stay(files, tiny_pipeline_dir,
     import json
 
     new = ("scene", "loras", "model_config", "controlnet_config", "sampler", "init_image", "init_image_sha256")
-    new += ("strength", "carry_from", "carry_strength")
+    new += ("strength", "carry_from", "carry_strength", "control_windows")
     before = {key: value for key, value in job.to_dict().items() if key not in new}
     canonical = json.dumps(before, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     assert job.hash == hashlib.sha256(canonical.encode()).hexdigest()  # unset new fields: the names jobs had before
