@@ -5,34 +5,42 @@ chunks (atomically); :func:`read_metadata` reads the record back, so an image ca
 from its file. :func:`scene_metadata` is the scene, camera and rendering part of a record.
 """
 
+from __future__ import annotations
+
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import limits
 from .errors import Sq2imgError
-from .io import atomic_path, check_input_file
+from .io import StrPath, atomic_path, check_input_file
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from PIL import Image
 
 METADATA_KEY = "sq2img"
 PARAMETERS_KEY = "parameters"
 SAMPLER = "UniPC"  # what records written before options.sampler existed were made with
 
 
-def image_sha256(image):
+def image_sha256(image: Image.Image) -> str:
     """SHA-256 of an image's RGB pixels and size (independent of PNG compression)."""
     array = np.asarray(image.convert("RGB"))
     return hashlib.sha256(f"{array.shape}".encode() + array.tobytes()).hexdigest()
 
 
-def file_sha256(path):
+def file_sha256(path: StrPath) -> str:
     """SHA-256 of a file's bytes (read in chunks: checkpoints are gigabytes)."""
     with open(path, "rb") as handle:
         return hashlib.file_digest(handle, "sha256").hexdigest()
 
 
-def infotext_value(text):
+def infotext_value(text: object) -> str:
     """A value as A1111 writes it in infotext: JSON-quoted when it holds a comma, colon, quote or newline."""
     text = str(text)
     return json.dumps(text, ensure_ascii=False) if any(c in text for c in ',:"\n') else text
@@ -41,7 +49,7 @@ def infotext_value(text):
 CHECKPOINT_SUFFIXES = (".safetensors", ".ckpt", ".pt", ".pth", ".bin")
 
 
-def a1111_model_name(model):
+def a1111_model_name(model: object) -> str:
     """A recorded model as A1111 names it: a file by its name without the extension, an absolute path by
     its last component, a hub id or folder name as given."""
     path = Path(str(model))
@@ -54,7 +62,7 @@ def _unit_field(text):
     return "".join("_" if c in ',:"\n' else c for c in str(text))
 
 
-def controlnet_unit_text(index, unit):
+def controlnet_unit_text(index: int, unit: dict[str, Any]) -> str:
     """One ControlNet unit in the A1111 ControlNet extension's infotext form (what it pastes back).
 
     ``ControlNet 0: "Module: none, Model: control_v11f1p_sd15_depth [HASH], Weight: 1, Resize Mode:
@@ -80,7 +88,7 @@ def controlnet_unit_text(index, unit):
     return f"ControlNet {index}: " + json.dumps(", ".join(f"{k}: {v}" for k, v in fields.items()), ensure_ascii=False)
 
 
-def region_lock_text(record):
+def region_lock_text(record: dict[str, Any]) -> list[str]:
     """The ``Region lock`` infotext field of a region-locked edit step (empty list for other images).
 
     ``Region lock: "Mode: locked, Regenerated: 4.2%, Margin: 16, Previous: 01_first.png, Mask:
@@ -100,7 +108,7 @@ def region_lock_text(record):
     return ["Region lock: " + json.dumps(text, ensure_ascii=False)]
 
 
-def carry_text(record):
+def carry_text(record: dict[str, Any]) -> list[str]:
     """The ``Carry`` infotext field of a carried image (empty list for other images).
 
     ``Carry: "Source: 01_first.png, Source hash: 3f2a..., Strength: 0, Carried: 12.3%"``: the
@@ -122,12 +130,12 @@ def carry_text(record):
     return ["Carry: " + json.dumps(text, ensure_ascii=False)]
 
 
-def lora_tags(loras):
+def lora_tags(loras: Iterable[dict[str, Any]]) -> str:
     """A1111's prompt tags for a record's LoRAs: ``<lora:detail:0.7> <lora:style:1>``."""
     return " ".join(f"<lora:{lora['name']}:{lora['weight']:g}>" for lora in loras)
 
 
-def parameters_text(record):
+def parameters_text(record: dict[str, Any]) -> str:
     """The A1111-style ``parameters`` text of a metadata record: A1111's fields in its order, one
     ``ControlNet N`` field per unit (the ControlNet extension's form), the region lock of an edit step."""
     options, model = record["options"], record["model"]
@@ -152,14 +160,14 @@ def parameters_text(record):
     return "\n".join(lines)
 
 
-def attach_metadata(image, record):
+def attach_metadata(image: Image.Image, record: dict[str, Any]) -> Image.Image:
     """Store ``record`` (dict) and its A1111 text in ``image.info``; returns ``image``."""
     image.info[PARAMETERS_KEY] = parameters_text(record)
     image.info[METADATA_KEY] = json.dumps(record, sort_keys=True)
     return image
 
 
-def save_image(image, path):
+def save_image(image: Image.Image, path: StrPath) -> Path:
     """Write ``image`` as PNG atomically, with ``image.info``'s ``parameters`` and ``sq2img`` as text chunks."""
     from PIL.PngImagePlugin import PngInfo
 
@@ -172,7 +180,7 @@ def save_image(image, path):
     return Path(path)
 
 
-def open_image(path, what="image"):
+def open_image(path: StrPath, what: str = "image") -> Image.Image:
     """Open a PNG/JPEG lazily after checking its size against :mod:`sq2img.limits`; one-line errors."""
     from PIL import Image
 
@@ -195,7 +203,7 @@ def open_image(path, what="image"):
     return image
 
 
-def read_metadata(path):
+def read_metadata(path: StrPath) -> dict[str, Any]:
     """The ``sq2img`` record (dict) stored in a PNG written by :func:`save_image`."""
     with open_image(path) as image:
         text = image.info.get(METADATA_KEY)

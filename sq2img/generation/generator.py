@@ -9,13 +9,15 @@ A1111 weights (:mod:`.prompts`). Each image carries its metadata in ``image.info
 image (:mod:`sq2img.generation.img2img`).
 """
 
+from __future__ import annotations
+
 import os
 import warnings
 from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..devices import resolve_placement
 from ..errors import DemoModelWarning, Sq2imgError
@@ -46,6 +48,10 @@ from .options import (
 from .prompts import prompt_embeddings
 from .regional import regional_attention, regional_embeddings
 from .samplers import scheduler_for
+
+if TYPE_CHECKING:
+    from ..camera import Camera
+    from ..scene import Scene
 
 
 def _progress_bar(total, disable):
@@ -162,22 +168,22 @@ class Generator:
         self.spec = self.spec.replace(record_paths=bool(value))
 
     @property
-    def conditions(self):
+    def conditions(self) -> tuple[str, ...]:
         """The conditions of the ControlNet units, in unit order (tuple of str)."""
         return tuple(self.controlnets)
 
     @cached_property
-    def inpainting_pipeline(self):
+    def inpainting_pipeline(self) -> Any:
         """The ControlNet inpainting pipeline over this generator's components (built on first use)."""
         return inpaint_pipeline(self.pipeline)
 
     @cached_property
-    def img2img_pipeline(self):
+    def img2img_pipeline(self) -> Any:
         """The ControlNet img2img pipeline over this generator's components (built on first use)."""
         return img2img_pipeline(self.pipeline)
 
     @cached_property
-    def model_hashes(self):
+    def model_hashes(self) -> tuple[str | None, dict[str, str | None]]:
         """A1111's hashes of the models' files: ``(base model hash or None, {condition: ControlNet hash or None})``.
 
         See :func:`~sq2img.generation.models.model_hash` and :func:`~sq2img.generation.models.controlnet_hash`;
@@ -187,7 +193,7 @@ class Generator:
         return models.model_hash(self.model), controlnets
 
     @property
-    def info(self):
+    def info(self) -> dict[str, Any]:
         """What metadata records about the base model: hub id, or folder name with its config's SHA-256
         (a single file: its own SHA-256 and config source; absolute paths with ``record_paths``),
         revision, A1111 model hash (single files), pipeline, device, dtype, and the LoRAs
@@ -436,7 +442,7 @@ class Generator:
             for index in range(num_images)
         ]
 
-    def draw_calls(self, calls, progress=None, batch_size=1):
+    def draw_calls(self, calls: Sequence[ImageCall], progress: Any = None, batch_size: int = 1) -> list[Any]:
         """Run :meth:`image_calls`' calls in order; their images, with metadata attached.
 
         Up to ``batch_size`` consecutive calls that differ only in prompts, seed and control images
@@ -542,7 +548,7 @@ class Generator:
         segments = regions.query_segments(*latent, self.pipeline._execution_device)
         return embeddings, lambda: regional_attention(self.pipeline, segments, tokens)
 
-    def draw(self, control, arguments, inpaint=None, start=None):
+    def draw(self, control: Any, arguments: dict[str, Any], inpaint: Any = None, start: Any = None) -> Any:
         """One pipeline call: text-to-image, with ``inpaint = (previous, mask, strength)`` the inpainting call,
         with ``start = (init image, strength)`` the img2img call.
 
@@ -562,18 +568,18 @@ class Generator:
 
     def generate_scene(
         self,
-        scene,
-        camera,
-        prompt=None,
-        negative_prompt=None,
+        scene: Scene,
+        camera: Camera,
+        prompt: str | None = None,
+        negative_prompt: str | None = None,
         *,
-        seed=None,
-        renderer=None,
-        encoding="disparity",
-        scene_file=None,
-        camera_name=None,
-        **options,
-    ):
+        seed: int | None = None,
+        renderer: Renderer | None = None,
+        encoding: str = "disparity",
+        scene_file: str | os.PathLike[str] | None = None,
+        camera_name: str | None = None,
+        **options: Any,
+    ) -> list:
         """Render ``scene`` from ``camera`` into the units' control images, then :meth:`generate` from them.
 
         ``prompt``, ``negative_prompt`` and ``seed`` default to the scene's own (seed 0 when unset);
@@ -649,6 +655,6 @@ def load_generator(model: ModelSpec | str | None = None, *args: Any, progress: b
     return generator
 
 
-def clear_generators():
+def clear_generators() -> None:
     """Forget the shared generator (frees its memory once no one else holds it)."""
     _SHARED.clear()

@@ -6,12 +6,15 @@ active together, each scaled by its weight (A1111's ``<lora:name:weight>``). Eac
 them (name, file hash, weight), so ``reproduce`` loads the same ones.
 """
 
+import os
+from collections.abc import Iterable
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ..errors import ModelUnavailable, Sq2imgError, reason
-from ..limits import check_number
+from ..limits import Names, check_number
 from . import models
 from .checkpoints import file_sha256
 
@@ -28,13 +31,13 @@ class Lora:
     weight: float = 1.0
 
     @property
-    def name(self):
+    def name(self) -> str:
         """A1111's name for it: a file's stem (``detail.safetensors`` -> ``detail``), else the folder's or repo's."""
         path = Path(self.source)
         return path.stem if path.suffix.lower() == ".safetensors" else path.name
 
 
-def parse_lora(text):
+def parse_lora(text: object) -> Lora:
     """A :class:`Lora` from ``PATH_OR_ID[:WEIGHT]`` (``detail.safetensors:0.7``); a ':' not before a number is
     part of the path."""
     source, weight = str(text), 1.0
@@ -49,7 +52,7 @@ def parse_lora(text):
     return Lora(source, weight)
 
 
-def as_loras(loras, names=None):
+def as_loras(loras: Iterable[Any] | None, names: Names = None) -> tuple[Lora, ...]:
     """``loras`` as a tuple of checked :class:`Lora`: each a Lora, a ``PATH_OR_ID[:WEIGHT]`` string, a
     ``(source, weight)`` pair or a ``{"model": ..., "weight": ...}`` record. ``names`` maps parameters
     in errors (``loras[0].weight``) to what the caller calls them."""
@@ -78,7 +81,7 @@ def _hub_parts(source):
     return "/".join(parts[:2]), ("/".join(parts[2:]) or None)
 
 
-def local_lora_file(lora):
+def local_lora_file(lora: Lora) -> Path | None:
     """The ``.safetensors`` file of a local ``lora`` (itself, or the one in its folder); None for a hub id.
 
     Touches no network, so callers check LoRAs with it before doing any work.
@@ -105,7 +108,7 @@ def local_lora_file(lora):
     return None
 
 
-def lora_file(lora, offline=None):
+def lora_file(lora: Lora, offline: bool | None = None) -> Path:
     """The local ``.safetensors`` file of ``lora``: :func:`local_lora_file`, or downloaded from the hub.
 
     Raises
@@ -135,7 +138,7 @@ def lora_file(lora, offline=None):
         ) from exc
 
 
-def load_loras(pipeline, loras, offline=None):
+def load_loras(pipeline: Any, loras: Iterable[Lora], offline: bool | None = None) -> list[tuple[Lora, Path]]:
     """Load ``loras`` (checked :class:`Lora` s) into ``pipeline`` as adapters scaled by their weights.
 
     Returns ``[(Lora, file)]``, the file each was loaded from.
@@ -185,7 +188,7 @@ def _quiet_diffusers():
         logging.set_verbosity(level)
 
 
-def lora_record(lora, file, record_paths=False):
+def lora_record(lora: Lora, file: str | os.PathLike[str], record_paths: bool = False) -> dict[str, Any]:
     """What an image records about a LoRA: A1111 name, source (a local one by name, or absolute path with
     ``record_paths``), the file's SHA-256, hub revision and weight."""
     local = models.is_local(lora.source)

@@ -11,7 +11,9 @@ import json
 import os
 import re
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from ..errors import ModelUnavailable, Sq2imgError, gather, raise_problems
 from ..metadata import file_sha256
@@ -33,12 +35,12 @@ DEFAULT_CONTROLNETS = {
 }
 
 
-def base_model(model=None):
+def base_model(model: object = None) -> str:
     """The base model to use: ``model``, else ``$SQ2IMG_MODEL``, else :data:`DEFAULT_MODEL` (str)."""
     return str(model or os.environ.get(MODEL_ENV) or DEFAULT_MODEL)
 
 
-def is_offline(offline=None):
+def is_offline(offline: bool | None = None) -> bool:
     """Whether downloads are off: ``offline`` when given, else the ``HF_HUB_OFFLINE`` variable."""
     if offline is not None:
         return bool(offline)
@@ -51,7 +53,7 @@ HUB_PROBE_TTL = 60.0  # a long-running process asks again after this many second
 _HUB_PROBES: dict = {}
 
 
-def hub_reachable(timeout=HUB_PROBE_TIMEOUT):
+def hub_reachable(timeout: float = HUB_PROBE_TIMEOUT) -> bool:
     """Whether the Hugging Face hub answers an HTTP request within ``timeout`` s.
 
     Asked through huggingface_hub's own session (its endpoint, proxies and certificates), in a
@@ -83,7 +85,7 @@ def hub_reachable(timeout=HUB_PROBE_TIMEOUT):
     return _HUB_PROBES[endpoint][1]
 
 
-def is_local(name):
+def is_local(name: object) -> bool:
     """Whether ``name`` is an existing folder or file (so loading it needs no hub)."""
     return Path(str(name)).expanduser().exists()
 
@@ -112,7 +114,7 @@ def missing_path(name: object, parameter: str) -> Sq2imgError:
     return Sq2imgError(f"no such file or folder: {name} ({parameter}); check the path, or give a hub id (owner/name)")
 
 
-def local_files_only(offline=None, *names):
+def local_files_only(offline: bool | None = None, *names: object) -> bool:
     """Whether loads must stay in the cache: downloads are off, or the hub cannot be reached.
 
     The hub is probed (at most :data:`HUB_PROBE_TIMEOUT` s, once a minute) only when downloads
@@ -125,31 +127,33 @@ def local_files_only(offline=None, *names):
     return not hub_reachable()
 
 
-def hub_state(offline):
+def hub_state(offline: bool | None) -> str:
     """Why the hub was not asked: downloads off (``offline``/HF_HUB_OFFLINE), or the hub could not be reached."""
     if is_offline(offline):
         return "downloads are off (`offline` or HF_HUB_OFFLINE)"
     return "the Hub could not be reached"
 
 
-def hub_cache_folder():
+def hub_cache_folder() -> str:
     """The Hugging Face hub cache folder that downloads go to and offline loads look in."""
     from huggingface_hub import constants
 
     return constants.HF_HUB_CACHE
 
 
-def parameter_for(condition=None):
+def parameter_for(condition: str | None = None) -> str:
     """How errors name the parameter choosing a model: ```model``` (None) or ```controlnets['seg']```."""
     return "`model`" if condition is None else f"`controlnets[{condition!r}]`"
 
 
-def config_parameter(role):
+def config_parameter(role: str) -> str:
     """The parameter giving a single-file checkpoint's configs: ```model_config``` or ```controlnet_config```."""
     return "`model_config`" if role == "model" else "`controlnet_config`"
 
 
-def unavailable(name, role, offline, reason=None, condition=None):
+def unavailable(
+    name: object, role: str, offline: bool | None, reason: str | None = None, condition: str | None = None
+) -> ModelUnavailable:
     """The one-line error for a model that is neither a local folder nor obtainable from the hub.
 
     ``reason`` None means the hub could not be reached (or was not asked, when offline);
@@ -167,7 +171,7 @@ def unavailable(name, role, offline, reason=None, condition=None):
     )
 
 
-def hub_failure_reason(exc):
+def hub_failure_reason(exc: BaseException) -> str | None:
     """None when the hub was unreachable or not asked (offline), else a short description of ``exc``."""
     from huggingface_hub import errors as hub_errors
 
@@ -176,7 +180,14 @@ def hub_failure_reason(exc):
     return f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
 
 
-def read_model_config(name, filename, role="model", offline=None, condition=None, parameter=None):
+def read_model_config(
+    name: str | os.PathLike[str],
+    filename: str,
+    role: str = "model",
+    offline: bool | None = None,
+    condition: str | None = None,
+    parameter: str | None = None,
+) -> dict[str, Any]:
     """The JSON config ``filename`` of a model given as a local folder or a hub id.
 
     Hub ids are read through the hub cache (downloading only that small file when online);
@@ -214,14 +225,26 @@ def read_model_config(name, filename, role="model", offline=None, condition=None
         raise Sq2imgError(f"{path}: unreadable {role} config ({exc}); re-download it or fix the folder") from None
 
 
-def config_source(name, config=None, role="model", condition=None):
+def config_source(
+    name: str | os.PathLike[str],
+    config: str | os.PathLike[str] | None = None,
+    role: str = "model",
+    condition: str | None = None,
+) -> str:
     """Where ``name``'s configs are read: ``name`` itself, or for a single-file checkpoint its config source."""
     if not checkpoints.is_checkpoint_file(name):
         return str(name)
     return checkpoints.config_source(name, config, role, parameter_for(condition), config_parameter(role))
 
 
-def read_config(name, filename, role="model", offline=None, condition=None, config=None):
+def read_config(
+    name: str | os.PathLike[str],
+    filename: str,
+    role: str = "model",
+    offline: bool | None = None,
+    condition: str | None = None,
+    config: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
     """:func:`read_model_config` of a folder or hub id, or of a single-file checkpoint's config source.
 
     ``config`` is the folder or hub id with the configs of a checkpoint file (None: inferred from
@@ -246,7 +269,9 @@ def read_config(name, filename, role="model", offline=None, condition=None, conf
         ) from None
 
 
-def model_family(model, offline=None, config=None):
+def model_family(
+    model: str | os.PathLike[str], offline: bool | None = None, config: str | os.PathLike[str] | None = None
+) -> tuple[str, dict[str, Any]]:
     """``"sdxl"`` or ``"sd"`` for a base model, from its own ``model_index.json`` and UNet config.
 
     A single-file checkpoint's come from its config source (``config``, else inferred).
@@ -263,7 +288,7 @@ def model_family(model, offline=None, config=None):
     return ("sdxl" if is_xl else "sd"), unet
 
 
-def default_controlnet(family, condition="depth"):
+def default_controlnet(family: str, condition: str = "depth") -> str:
     """The ControlNet a ``condition`` gets when none is given: the family's default (``$SQ2IMG_CONTROLNET`` for depth).
 
     Raises
@@ -284,7 +309,7 @@ def default_controlnet(family, condition="depth"):
     return defaults[condition]
 
 
-def controlnet_choices(controlnets):
+def controlnet_choices(controlnets: Any) -> dict[str, Any]:
     """``controlnets`` as a dict of condition name to ControlNet (hub id, folder or None for the default).
 
     A single id or folder (str or path) is the depth ControlNet; None is depth with its default.
@@ -298,14 +323,14 @@ def controlnet_choices(controlnets):
     return choices
 
 
-def dtype_keyword():
+def dtype_keyword() -> str:
     """``from_pretrained``'s dtype argument: ``dtype`` in recent diffusers, ``torch_dtype`` before."""
     from diffusers.utils import deprecation_utils
 
     return "dtype" if hasattr(deprecation_utils, "_resolve_dtype") else "torch_dtype"
 
 
-def hub_revision(name, filename, cache_dir=None):
+def hub_revision(name: object, filename: str, cache_dir: str | os.PathLike[str] | None = None) -> str | None:
     """The commit of the cached hub snapshot holding ``name``'s ``filename``; None for local models and uncached ids."""
     if is_local(name):
         return None
@@ -317,7 +342,7 @@ def hub_revision(name, filename, cache_dir=None):
     return Path(path).parent.name
 
 
-def model_record(name, record_paths=True):
+def model_record(name: object, record_paths: bool = True) -> str:
     """How a model is recorded: hub ids as given; folders and files by name (absolute path with ``record_paths``)."""
     path = Path(str(name)).expanduser()
     if not path.exists():
@@ -325,7 +350,7 @@ def model_record(name, record_paths=True):
     return str(path.resolve()) if record_paths else path.resolve().name
 
 
-def local_sha256(name, filename):
+def local_sha256(name: str | os.PathLike[str], filename: str) -> str | None:
     """What identifies a local model without its path: SHA-256 of a folder's ``filename``, or of a
     single-file checkpoint itself; None for hub ids."""
     if checkpoints.is_checkpoint_file(name):
@@ -338,7 +363,7 @@ def local_sha256(name, filename):
 WEIGHTS_NAMES = ("diffusion_pytorch_model.safetensors", "diffusion_pytorch_model.fp16.safetensors")
 
 
-def weights_file(name):
+def weights_file(name: str | os.PathLike[str]) -> Path | None:
     """The one safetensors weights file of a ControlNet: the file itself, the folder's, or the cached hub
     snapshot's (``diffusion_pytorch_model[.fp16].safetensors``); None when sharded or not on disk."""
     path = Path(name).expanduser()
@@ -356,7 +381,7 @@ def weights_file(name):
     return None
 
 
-def a1111_short_hash(path):
+def a1111_short_hash(path: str | os.PathLike[str]) -> str:
     """The 8-hex-digit hash A1111's ControlNet extension names model files by (``name [hash]``):
     SHA-256 of the 64 KiB at offset 1 MiB (A1111's original ``model_hash``); cheap for any size."""
     import hashlib
@@ -366,19 +391,19 @@ def a1111_short_hash(path):
         return hashlib.sha256(handle.read(0x10000)).hexdigest()[:8]
 
 
-def a1111_model_hash(path):
+def a1111_model_hash(path: str | os.PathLike[str]) -> str:
     """A1111's ``Model hash`` of a checkpoint file: the first 10 hex digits of its SHA-256 (what civitai
     matches); the SHA-256 is the one the single-file record has, computed once per file version."""
     return checkpoints.file_sha256(path)[:10]
 
 
-def model_hash(name):
+def model_hash(name: str | os.PathLike[str]) -> str | None:
     """A1111's ``Model hash`` of a base model: for a single checkpoint file; None for diffusers folders and
     hub ids, which have no one file A1111 would hash (their record has the config SHA-256 or the revision)."""
     return a1111_model_hash(name) if checkpoints.is_checkpoint_file(name) else None
 
 
-def controlnet_hash(name):
+def controlnet_hash(name: str | os.PathLike[str]) -> str | None:
     """The ControlNet extension's short hash of a ControlNet's weights file (:func:`weights_file`), or None."""
     path = weights_file(name)
     return a1111_short_hash(path) if path is not None else None
@@ -389,7 +414,7 @@ def controlnet_hash(name):
 LOAD_ERRORS = (OSError, ValueError, ImportError, AttributeError, KeyError)
 
 
-def library_reason(exc, length=200):
+def library_reason(exc: BaseException, length: int = 200) -> str:
     """The telling line of a library's error: its first, unless that opens a module's multi-line repr
     (``[ControlNetModel(`` ... ``)] is of type: <class 'list'>, but should be ...``), then its last."""
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
@@ -400,7 +425,9 @@ def library_reason(exc, length=200):
     return lines[0][:length]
 
 
-def load_error(role, name, exc, offline, condition=None):
+def load_error(
+    role: str, name: str | os.PathLike[str], exc: BaseException, offline: bool | None, condition: str | None = None
+) -> Sq2imgError:
     """The one-line error for a ``from_pretrained`` of ``name`` that raised ``exc`` (one of :data:`LOAD_ERRORS`)."""
     reason = library_reason(exc)
     if checkpoints.is_checkpoint_file(name):
@@ -417,7 +444,15 @@ def load_error(role, name, exc, offline, condition=None):
     return unavailable(name, role, offline, reason, condition)
 
 
-def check_pairing(model, family, unet_config, controlnet, offline, condition="depth", controlnet_config=None):
+def check_pairing(
+    model: object,
+    family: str,
+    unet_config: dict[str, Any],
+    controlnet: str | os.PathLike[str],
+    offline: bool | None,
+    condition: str = "depth",
+    controlnet_config: str | os.PathLike[str] | None = None,
+) -> None:
     """Refuse a ControlNet built for another base (their cross-attention widths differ)."""
     config = read_config(controlnet, "config.json", "controlnet", offline, condition, controlnet_config)
     base_width, control_width = unet_config.get("cross_attention_dim"), config.get("cross_attention_dim")
@@ -429,7 +464,7 @@ def check_pairing(model, family, unet_config, controlnet, offline, condition="de
         )
 
 
-def saved_controlnets(model):
+def saved_controlnets(model: object) -> list[str]:
     """The ControlNets saved inside a base model folder (``controlnet/``, then ``controlnet_1/``, ...).
 
     That is what ``save_pretrained`` of a ControlNet pipeline writes (one folder per unit of a
@@ -445,7 +480,13 @@ def saved_controlnets(model):
     return saved
 
 
-def resolve_controlnets(model, controlnets=None, offline=None, model_config=None, controlnet_config=None):
+def resolve_controlnets(
+    model: str | os.PathLike[str],
+    controlnets: Any = None,
+    offline: bool | None = None,
+    model_config: str | os.PathLike[str] | None = None,
+    controlnet_config: str | os.PathLike[str] | None = None,
+) -> tuple[str, dict[str, str], dict[str, Any]]:
     """The base's family and the ControlNet of each condition, checked against the base.
 
     Reads configs only (no weights), so it is cheap enough to run before anything is written.
@@ -475,7 +516,13 @@ def resolve_controlnets(model, controlnets=None, offline=None, model_config=None
     return family, resolved, unet_config
 
 
-def check_model_choices(model, controlnets=None, offline=None, model_config=None, controlnet_config=None):
+def check_model_choices(
+    model: str | os.PathLike[str],
+    controlnets: Any = None,
+    offline: bool | None = None,
+    model_config: str | os.PathLike[str] | None = None,
+    controlnet_config: str | os.PathLike[str] | None = None,
+) -> None:
     """Refuse, with every problem at once, a base model and ControlNets that cannot be had or do not fit.
 
     As :func:`resolve_controlnets` (configs only, no weights: cheap enough before any work), but a
@@ -505,7 +552,7 @@ def check_model_choices(model, controlnets=None, offline=None, model_config=None
 FP16_FILE = re.compile(r"\.fp16(-\d+-of-\d+)?\.safetensors$")  # diffusers' variant names, sharded too
 
 
-def hub_files(name, offline=None):
+def hub_files(name: object, offline: bool | None = None) -> list[str]:
     """The files of hub repository ``name``: listed by the hub when reachable, else the cached snapshot's."""
     from huggingface_hub import list_repo_files, snapshot_download
 
@@ -521,7 +568,7 @@ def hub_files(name, offline=None):
     return [path.relative_to(snapshot).as_posix() for path in snapshot.rglob("*") if path.is_file()]
 
 
-def weights_variant(name, torch_dtype, offline=None):
+def weights_variant(name: str | os.PathLike[str], torch_dtype: Any, offline: bool | None = None) -> str | None:
     """``"fp16"`` when loading in float16 and the folder or hub repository ``name`` has fp16 weight files.
 
     Those are half the download and load straight into fp16; without them (or in other dtypes,
@@ -537,7 +584,7 @@ def weights_variant(name, torch_dtype, offline=None):
 
 
 # -- loading -------------------------------------------------------------------------------------
-def load_errors(name):
+def load_errors(name: object) -> tuple[type[BaseException], ...]:
     """What loading ``name`` raises for a broken or foreign model: :data:`LOAD_ERRORS`, and for a single file
     diffusers' missing-component error and RuntimeError (weights whose shapes do not fit the configs)."""
     if not checkpoints.is_checkpoint_file(name):
@@ -547,7 +594,13 @@ def load_errors(name):
     return (*LOAD_ERRORS, SingleFileComponentError, RuntimeError)
 
 
-def load_controlnet(controlnet, torch_dtype, offline, condition="depth", config=None):
+def load_controlnet(
+    controlnet: str | os.PathLike[str],
+    torch_dtype: Any,
+    offline: bool | None,
+    condition: str = "depth",
+    config: str | os.PathLike[str] | None = None,
+) -> Any:
     """One ``ControlNetModel``: a diffusers folder or hub id (its fp16 variant where it has one), or a single file."""
     from diffusers import ControlNetModel
 
@@ -563,7 +616,15 @@ def load_controlnet(controlnet, torch_dtype, offline, condition="depth", config=
         raise load_error("controlnet", controlnet, exc, offline, condition) from exc
 
 
-def load_pipeline(model, family, controlnets, torch_dtype, offline, model_config=None, controlnet_config=None):
+def load_pipeline(
+    model: str | os.PathLike[str],
+    family: str,
+    controlnets: dict[str, str],
+    torch_dtype: Any,
+    offline: bool | None,
+    model_config: str | os.PathLike[str] | None = None,
+    controlnet_config: str | os.PathLike[str] | None = None,
+) -> Any:
     """The ControlNet pipeline of ``family`` (SD or SDXL) for ``model`` and ``controlnets``, UniPC scheduler.
 
     ``controlnets`` maps conditions to ids, folders or single files: one gives a plain
@@ -582,7 +643,7 @@ DEBUG_ENV = "SQ2IMG_DEBUG"  # set by the CLI's --debug: libraries' own progress 
 
 
 @contextlib.contextmanager
-def component_bars_hidden():
+def component_bars_hidden() -> Iterator[None]:
     """diffusers' and transformers' own bars ("Loading pipeline components", shards) hidden in the block.
 
     sq2img's bars cover the work; with ``$SQ2IMG_DEBUG`` set (``--debug``) they show. The
@@ -637,7 +698,7 @@ def _load_pipeline(model, family, controlnets, torch_dtype, offline, model_confi
     return pipeline
 
 
-def multi_controlnet(controlnets):
+def multi_controlnet(controlnets: list[Any]) -> Any:
     """diffusers' ``MultiControlNetModel`` of loaded ControlNets (units in order)."""
     try:
         from diffusers import MultiControlNetModel
@@ -647,7 +708,7 @@ def multi_controlnet(controlnets):
     return MultiControlNetModel(controlnets)
 
 
-def derived_pipeline(pipeline, sd_class, sdxl_class, purpose):
+def derived_pipeline(pipeline: Any, sd_class: Any, sdxl_class: Any, purpose: str) -> Any:
     """``sd_class`` or ``sdxl_class`` (by ``pipeline``'s family) built on a loaded ControlNet ``pipeline``'s components.
 
     diffusers' ``from_pipe``: no weights are loaded or copied, device and dtype stay ``pipeline``'s.

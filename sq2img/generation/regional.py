@@ -17,13 +17,22 @@ The region map is a label image, 0 for the global prompt and ``k`` for region ``
 render's instance map (:meth:`RegionalPrompts.from_render`), so the masks follow the objects.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import Sq2imgError
 from .prompts import prompt_embeddings
+
+if TYPE_CHECKING:
+    from PIL import Image
+
+    from ..scene import Scene
 
 MAX_REGIONS = 254  # labels are stored as uint8, 0 being the global prompt
 
@@ -47,7 +56,7 @@ class RegionalPrompts:
     objects: tuple = ()
 
     @classmethod
-    def from_render(cls, scene, result):
+    def from_render(cls, scene: Scene, result: Any) -> RegionalPrompts | None:
         """The regions of ``scene``'s objects that have a ``prompt``, from a render's instance map.
 
         Returns None when no object in view has a prompt.
@@ -66,7 +75,7 @@ class RegionalPrompts:
             raise Sq2imgError(f"{len(prompts)} described objects in view; at most {MAX_REGIONS} have their own prompt")
         return cls(lookup[result.instances], tuple(prompts), tuple(objects))
 
-    def check(self, width, height):
+    def check(self, width: int, height: int) -> None:
         """Raise :class:`Sq2imgError` unless the label map is ``height`` x ``width`` with a prompt per label."""
         if self.labels.shape != (height, width):
             raise Sq2imgError(
@@ -76,13 +85,13 @@ class RegionalPrompts:
         if int(self.labels.max(initial=0)) > len(self.prompts):
             raise Sq2imgError(f"region map has label {int(self.labels.max())} but only {len(self.prompts)} prompts")
 
-    def image(self):
+    def image(self) -> Image.Image:
         """The label map as a PIL "L" image (what is saved beside generated images)."""
         from PIL import Image
 
         return Image.fromarray(self.labels)
 
-    def record(self):
+    def record(self) -> list[dict[str, Any]]:
         """The metadata entry: per region its object, prompt and share of the pixels."""
         return [
             {"object": obj, "prompt": prompt, "fraction": float(np.mean(self.labels == k))}
@@ -91,7 +100,7 @@ class RegionalPrompts:
             )
         ]
 
-    def query_segments(self, latent_height, latent_width, device="cpu"):
+    def query_segments(self, latent_height: int, latent_width: int, device: Any = "cpu") -> dict[int, list[Any]]:
         """Which queries read which prompt, at every UNet resolution.
 
         Starting at the latent size and halving (rounding up, as the UNet's strided convolutions
@@ -136,14 +145,22 @@ class RegionalAttnProcessor:
         Tokens per prompt segment (77 for CLIP).
     """
 
-    def __init__(self, segments, tokens):
+    def __init__(self, segments: dict[int, list[Any]], tokens: int) -> None:
         from diffusers.models.attention_processor import AttnProcessor2_0
 
         self.segments = segments
         self.tokens = tokens
         self.inner = AttnProcessor2_0()
 
-    def __call__(self, attn, hidden_states, encoder_hidden_states=None, attention_mask=None, temb=None, **kwargs):
+    def __call__(
+        self,
+        attn: Any,
+        hidden_states: Any,
+        encoder_hidden_states: Any = None,
+        attention_mask: Any = None,
+        temb: Any = None,
+        **kwargs: Any,
+    ) -> Any:
         if encoder_hidden_states is None:
             return self.inner(attn, hidden_states, None, attention_mask, temb)
         parts = self.segments.get(hidden_states.shape[1]) if hidden_states.ndim == 3 else None
@@ -164,14 +181,14 @@ class RegionalAttnProcessor:
         return output
 
 
-def attention_models(pipeline):
+def attention_models(pipeline: Any) -> list[Any]:
     """The models whose cross-attention reads the text: the UNet and each ControlNet."""
     controlnet = pipeline.controlnet
     return [pipeline.unet, *getattr(controlnet, "nets", [controlnet])]
 
 
 @contextmanager
-def regional_attention(pipeline, segments, tokens):
+def regional_attention(pipeline: Any, segments: dict[int, list[Any]], tokens: int) -> Iterator[RegionalAttnProcessor]:
     """Within the block, every cross-attention layer (``attn2``) of ``pipeline`` is a :class:`RegionalAttnProcessor`."""
     processor = RegionalAttnProcessor(segments, tokens)
     saved = [(model, model.attn_processors) for model in attention_models(pipeline)]
@@ -186,7 +203,9 @@ def regional_attention(pipeline, segments, tokens):
             model.set_attn_processor(processors)
 
 
-def regional_embeddings(pipeline, family, prompt, negative_prompt, regions):
+def regional_embeddings(
+    pipeline: Any, family: str, prompt: str, negative_prompt: str, regions: RegionalPrompts
+) -> tuple[dict[str, Any], int]:
     """Pipeline keyword arguments carrying the global and regional prompts as concatenated embeddings.
 
     Every prompt is encoded as :func:`sq2img.generation.prompts.prompt_embeddings` does (chunks of
