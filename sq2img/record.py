@@ -12,6 +12,8 @@ scale and window in ``options``) as the current form.
 (1.0, 1)
 """
 
+from __future__ import annotations
+
 import dataclasses
 import hashlib
 from dataclasses import dataclass, field
@@ -28,7 +30,7 @@ from .metadata import file_sha256, read_metadata
 from .render.outputs import ENCODINGS
 from .render.platform import BACKENDS
 from .sampler_names import sampler_name
-from .scene import camera_to_dict, dumps_scene
+from .scene import Scene, camera_to_dict, dumps_scene
 from .validate import check_camera_document
 
 RECORD_VERSION = 1
@@ -116,7 +118,7 @@ class ImageRecord:
 
     # -- building and writing ----------------------------------------------------------------
     @classmethod
-    def of(cls, data: dict) -> "ImageRecord":
+    def of(cls, data: dict) -> ImageRecord:
         """A record from its JSON form as it is (no checks): known keys become fields, others ``extra``."""
         known = {f.name for f in dataclasses.fields(cls)} - {"extra", "record_version"}
         values = {key: value for key, value in data.items() if key in known}
@@ -152,7 +154,7 @@ class ImageRecord:
                 data[name] = getattr(self, name)
         return {**data, **self.extra}
 
-    def merged(self, changes: dict) -> "ImageRecord":
+    def merged(self, changes: dict) -> ImageRecord:
         """A copy with ``changes`` (JSON keys, e.g. ``{"batch": ...}``) set over the record's."""
         return ImageRecord.of({**self.to_json(), **changes})
 
@@ -196,7 +198,7 @@ class ImageRecord:
 
     # -- reading -------------------------------------------------------------------------------
     @classmethod
-    def read(cls, data: Any, source: Any) -> "ImageRecord":
+    def read(cls, data: Any, source: Any) -> ImageRecord:
         """A record from an image's JSON, checked field by field before anything uses it.
 
         Everything ``reproduce`` reads is checked here: types, the generation options against
@@ -414,7 +416,13 @@ def recorded_file(path: str | Path, record_paths: bool = False) -> dict:
 
 
 def scene_metadata(
-    scene, camera, camera_name: str | None, scene_file, backend: str, encoding: str, record_paths: bool = False
+    scene: Scene,
+    camera: Camera,
+    camera_name: str | None,
+    scene_file: str | Path | None,
+    backend: str,
+    encoding: str,
+    record_paths: bool = False,
 ) -> dict:
     """The scene, camera and rendering part of an image's record (its ``scene``, ``camera``, ``render``).
 

@@ -270,7 +270,7 @@ class Job:
             self.units()
             self._sampling(self.init_image)  # the file is read when the job runs (job_init_image)
             for key in ("prompt", "negative_prompt"):
-                parse_weights(check_prompt(getattr(self, key), key))  # weights and nesting, before any work
+                parse_weights(check_prompt(getattr(self, key), key))  # type: ignore[arg-type]  # str: allow_none is off
             if "position" in self.camera_record:
                 self.camera_object()
             self.model_spec()

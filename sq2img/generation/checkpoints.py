@@ -9,6 +9,7 @@ loading any tensor, so the kind and the configs are checked before anything is w
 
 import functools
 import hashlib
+import os
 from pathlib import Path
 
 from ..errors import Sq2imgError, reason
@@ -25,7 +26,7 @@ CONTROLNET_KINDS = {
 }
 
 
-def is_checkpoint_file(name):
+def is_checkpoint_file(name: object) -> bool:
     """Whether ``name`` is an existing file (a single-file checkpoint) rather than a folder or hub id."""
     return Path(str(name)).expanduser().is_file()
 
@@ -51,7 +52,7 @@ class _Shapes:
         return SimpleNamespace(shape=tuple(self._handle.get_slice(key).get_shape()))
 
 
-def checkpoint_kind(path, parameter):
+def checkpoint_kind(path: str | os.PathLike[str], parameter: str) -> str:
     """diffusers' kind of a single-file checkpoint (``"v1"``, ``"xl_base"``, ``"controlnet"``, ...).
 
     Reads the safetensors header only. ``parameter`` names the option in errors (```model```).
@@ -89,7 +90,13 @@ def checkpoint_kind(path, parameter):
         ) from None
 
 
-def config_source(path, config, role, parameter, config_parameter):
+def config_source(
+    path: str | os.PathLike[str],
+    config: str | os.PathLike[str] | None,
+    role: str,
+    parameter: str,
+    config_parameter: str,
+) -> str:
     """The diffusers folder or hub id whose configs describe the checkpoint file ``path``.
 
     ``config`` (given by the user) wins; else diffusers' default repository for the file's kind
@@ -129,7 +136,7 @@ def _sha256(path, size, mtime_ns):
     return digest.hexdigest()
 
 
-def file_sha256(path):
+def file_sha256(path: str | os.PathLike[str]) -> str:
     """SHA-256 of a checkpoint file (A1111's full model hash), computed once per file version in a process."""
     path = Path(path).expanduser().resolve()
     stat = path.stat()

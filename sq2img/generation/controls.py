@@ -4,7 +4,11 @@
 images' metadata; :func:`as_control_image` takes a control image given by the caller instead.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -14,8 +18,15 @@ from ..record import scene_metadata
 from ..render.conditions import condition_image, get_condition
 from .regional import RegionalPrompts
 
+if TYPE_CHECKING:
+    from PIL import Image
 
-def as_control_image(control):
+    from ..camera import Camera
+    from ..render import Renderer
+    from ..scene import Scene
+
+
+def as_control_image(control: Any) -> Image.Image:
     """An RGB ``PIL.Image`` from a PIL image, a path, or a (H, W) / (H, W, 3) uint8 array."""
     from PIL import Image
 
@@ -34,8 +45,16 @@ def as_control_image(control):
 
 
 def render_controls(
-    scene, camera, camera_name, scene_file, renderer, conditions, encoding="disparity", seg_map=None, **options
-):
+    scene: Scene,
+    camera: Camera,
+    camera_name: str | None,
+    scene_file: Any,
+    renderer: Renderer,
+    conditions: Iterable[str],
+    encoding: str = "disparity",
+    seg_map: Any = None,
+    **options: Any,
+) -> tuple[Any, dict[str, Image.Image], dict[str, Any], RegionalPrompts | None]:
     """Render one view into what generating it needs: ``(result, controls, extra, regions)``.
 
     The one place a view becomes control images (``{condition: PIL.Image}``, :func:`condition_images`),
@@ -51,7 +70,9 @@ def render_controls(
     return result, controls, extra, RegionalPrompts.from_render(scene, result)
 
 
-def condition_images(result, conditions, encoding="disparity", seg_map=None):
+def condition_images(
+    result: Any, conditions: Iterable[str], encoding: str = "disparity", seg_map: Any = None
+) -> dict[str, Image.Image]:
     """``{condition: PIL.Image}`` of a render result for each of ``conditions`` (:mod:`sq2img.render.conditions`).
 
     ``encoding`` is the depth condition's, ``seg_map`` the seg condition's label table (None: the

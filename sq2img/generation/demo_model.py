@@ -15,6 +15,7 @@ further: a 64x64 image in 2 steps takes well under a second on a CPU.
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 from ..errors import Sq2imgError
 from ..io import TEMP_MARK, make_folder
@@ -62,7 +63,7 @@ def write_char_tokenizer(folder: Path) -> int:
     return len(vocab)
 
 
-def random_controlnet(unet, seed: int | None = None):
+def random_controlnet(unet: Any, seed: int | None = None) -> Any:
     """A ControlNet for ``unet`` whose zero convolutions are random (so its control image matters)."""
     import torch
     from diffusers import ControlNetModel
@@ -77,7 +78,9 @@ def random_controlnet(unet, seed: int | None = None):
     return controlnet
 
 
-def save_sd_with_controlnet(root: Path, vae, text_encoder, tokenizer, unet, controlnet) -> Path:
+def save_sd_with_controlnet(
+    root: Path, vae: Any, text_encoder: Any, tokenizer: Any, unet: Any, controlnet: Any
+) -> Path:
     """Save an SD 1.5-style pipeline of these components (UniPC, no safety checker) to ``root/model``
     and ``controlnet`` to ``root/controlnet``, both as safetensors; returns ``root``."""
     from diffusers import StableDiffusionPipeline, UniPCMultistepScheduler

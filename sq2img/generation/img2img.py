@@ -10,15 +10,21 @@ from pure noise.
 >>> (image,) = generator.generate(control, "a cosy room", init_image=init, strength=0.6)
 """
 
+from __future__ import annotations
+
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ..errors import Sq2imgError, Sq2imgWarning
 from ..metadata import image_sha256, open_image
 from .controls import as_control_image
 from .models import derived_pipeline
 from .options import DEFAULT_STRENGTH
+
+if TYPE_CHECKING:
+    from PIL import Image
 
 __all__ = ["DEFAULT_STRENGTH", "InitImage", "img2img_pipeline"]
 
@@ -39,13 +45,13 @@ class InitImage:
         The file's absolute path, recorded only with ``record_paths``.
     """
 
-    image: object
+    image: Image.Image
     file: str | None = None
     sha256: str | None = None
     path: str | None = None
 
     @classmethod
-    def from_file(cls, path, record_paths=False):
+    def from_file(cls, path: str | Path, record_paths: bool = False) -> InitImage:
         """Read a PNG/JPEG once (bytes hashed, pixels decoded); a one-line error if it is unreadable."""
         import hashlib
 
@@ -60,7 +66,7 @@ class InitImage:
         return cls(image, path.name, digest, absolute)
 
     @classmethod
-    def of(cls, source, record_paths=False):
+    def of(cls, source: Any, record_paths: bool = False) -> InitImage:
         """An :class:`InitImage` from one, a path, a PIL image or an (H, W, 3) uint8 array."""
         if isinstance(source, cls):
             return source
@@ -68,7 +74,7 @@ class InitImage:
             return cls.from_file(source, record_paths)
         return cls(as_control_image(source))  # same rules as a control image's pixels
 
-    def at_size(self, width, height):
+    def at_size(self, width: int, height: int) -> Image.Image:
         """The image at ``width`` x ``height``: as is, else resized (Lanczos), with a :class:`Sq2imgWarning`."""
         from PIL import Image
 
@@ -81,16 +87,16 @@ class InitImage:
             Sq2imgWarning,
             stacklevel=3,
         )
-        return self.image.resize((width, height), Image.LANCZOS)
+        return self.image.resize((width, height), Image.LANCZOS)  # type: ignore[attr-defined]  # Resampling.LANCZOS's alias
 
-    def record(self):
+    def record(self) -> dict[str, Any]:
         """What metadata records: file name and SHA-256 (like a scene file), pixel hash and size."""
-        entry = {"file": self.file, "sha256": self.sha256, "image_sha256": image_sha256(self.image)}
+        entry: dict[str, Any] = {"file": self.file, "sha256": self.sha256, "image_sha256": image_sha256(self.image)}
         entry["size"] = list(self.image.size)
         return {**entry, "path": self.path} if self.path else entry
 
 
-def img2img_pipeline(pipeline):
+def img2img_pipeline(pipeline: Any) -> Any:
     """The ControlNet img2img pipeline sharing every component of a loaded ControlNet ``pipeline``.
 
     ``StableDiffusionXLControlNetPipeline`` gives ``StableDiffusionXLControlNetImg2ImgPipeline``,

@@ -5,12 +5,18 @@ loaded or copied); an :class:`Inpainting` passed to :meth:`Generator.generate
 <sq2img.generation.Generator.generate>` selects that pipeline's call instead of text-to-image.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import Sq2imgError
 from .models import derived_pipeline
+
+if TYPE_CHECKING:
+    from PIL import Image
 
 
 @dataclass(frozen=True)
@@ -33,13 +39,13 @@ class Inpainting:
     region: np.ndarray
     strength: float = 1.0
 
-    def mask(self, cell_px):
+    def mask(self, cell_px: int) -> Image.Image:
         """The pipeline's mask: a PIL "L" image, white on the latent cells the region touches."""
         from PIL import Image
 
         return Image.fromarray(latent_cells(self.region, cell_px).astype(np.uint8) * 255)
 
-    def check(self, count):
+    def check(self, count: int) -> None:
         """Raise :class:`Sq2imgError` unless there are ``count`` images, all of the region's size."""
         size = (self.region.shape[1], self.region.shape[0])
         if not 0 < self.strength <= 1:
@@ -51,7 +57,7 @@ class Inpainting:
             raise Sq2imgError(f"previous images are {sizes}, the region {size}; inpainting needs the same size")
 
 
-def latent_cells(region, cell_px=8):
+def latent_cells(region: np.ndarray, cell_px: int = 8) -> np.ndarray:
     """``region`` (H, W) bool grown to whole ``cell_px`` squares, so its latent-resolution mask loses nothing.
 
     ``cell_px`` is the VAE's downsampling factor (8 for SD and SDXL): the pipeline samples the mask
@@ -66,7 +72,7 @@ def latent_cells(region, cell_px=8):
     return np.repeat(np.repeat(cells, cell_px, axis=0), cell_px, axis=1)[:height, :width]
 
 
-def inpaint_pipeline(pipeline):
+def inpaint_pipeline(pipeline: Any) -> Any:
     """The ControlNet inpainting pipeline sharing every component of a loaded ControlNet ``pipeline``.
 
     ``StableDiffusionXLControlNetPipeline`` gives ``StableDiffusionXLControlNetInpaintPipeline``,

@@ -216,7 +216,9 @@ def read_model_config(
         from huggingface_hub import hf_hub_download
 
         try:
-            path = hf_hub_download(repo_id=str(name), filename=filename, local_files_only=local_files_only(offline))
+            path = hf_hub_download(  # type: ignore[assignment]  # a str path; Path(path) below takes either
+                repo_id=str(name), filename=filename, local_files_only=local_files_only(offline)
+            )
         except Exception as exc:  # hub errors have many types (HTTP, validation, cache); all mean "not available"
             raise unavailable(name, role, offline, hub_failure_reason(exc), condition) from exc
     try:
@@ -330,7 +332,7 @@ def dtype_keyword() -> str:
     return "dtype" if hasattr(deprecation_utils, "_resolve_dtype") else "torch_dtype"
 
 
-def hub_revision(name: object, filename: str, cache_dir: str | os.PathLike[str] | None = None) -> str | None:
+def hub_revision(name: object, filename: str, cache_dir: str | Path | None = None) -> str | None:
     """The commit of the cached hub snapshot holding ``name``'s ``filename``; None for local models and uncached ids."""
     if is_local(name):
         return None
@@ -533,7 +535,7 @@ def check_model_choices(
     sq2img.errors.Problems
         One line per model that is missing, unreadable or built for another base.
     """
-    problems = []
+    problems: list[str] = []
     found = gather(problems, model_family, model, offline, model_config)
     family, unet_config = found if found else (None, None)
     saved = saved_controlnets(model) if found else []
@@ -703,7 +705,7 @@ def multi_controlnet(controlnets: list[Any]) -> Any:
     try:
         from diffusers import MultiControlNetModel
     except ImportError:  # diffusers before 0.31 exports it from its pipelines only
-        from diffusers.pipelines.controlnet import MultiControlNetModel
+        from diffusers.pipelines.controlnet import MultiControlNetModel  # type: ignore[attr-defined,no-redef]  # the old location
 
     return MultiControlNetModel(controlnets)
 

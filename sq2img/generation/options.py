@@ -390,7 +390,9 @@ def _known_keys(cls: type, record: Any, what: str) -> dict:
 
 
 # -- pipeline arguments --------------------------------------------------------------------------
-def pipeline_arguments(embeddings: dict, seed: int, sampling: "SamplingOptions", units: Sequence, bar=None) -> dict:
+def pipeline_arguments(
+    embeddings: dict, seed: int, sampling: "SamplingOptions", units: Sequence, bar: Any = None
+) -> dict:
     """Keyword arguments shared by every ControlNet pipeline call (text-to-image and inpainting).
 
     ``embeddings`` are the prompts' (:func:`sq2img.generation.prompts.prompt_embeddings`:

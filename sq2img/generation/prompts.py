@@ -17,6 +17,8 @@ the embeddings diffusers' own ``encode_prompt`` gives it. Nothing is ever evalua
 """
 
 import re
+from collections.abc import Sequence
+from typing import Any
 
 from ..errors import Sq2imgError
 from ..limits import MAX_PROMPT_CHUNKS, MAX_PROMPT_NESTING
@@ -40,7 +42,7 @@ _ATTENTION = re.compile(
 _BREAK = re.compile(r"\s*\bBREAK\b\s*", re.S)
 
 
-def parse_weights(text):
+def parse_weights(text: str) -> list[tuple[Any, ...]]:
     """The ``(text, weight)`` fragments of a prompt in A1111's weighting syntax (list of tuples).
 
     Neighbouring fragments of equal weight are merged; ``BREAK`` becomes a ``("BREAK", -1.0)``
@@ -52,6 +54,9 @@ def parse_weights(text):
         For a weight outside [0, :data:`MAX_WEIGHT`], or brackets nested deeper than
         :data:`sq2img.limits.MAX_PROMPT_NESTING` (which keeps the parse linear in the prompt).
     """
+    fragments: list[list[Any]]  # [text, weight], weights scaled in place
+    round_open: list[int]
+    square_open: list[int]
     fragments, round_open, square_open = [], [], []
 
     def multiply(start, factor):
@@ -86,7 +91,7 @@ def parse_weights(text):
         multiply(start, 1.1)
     for start in square_open:
         multiply(start, 1 / 1.1)
-    merged = []
+    merged: list[list[Any]] = []
     for piece, weight in fragments:
         if merged and merged[-1][1] == weight and weight >= 0:
             merged[-1][0] += piece
@@ -107,13 +112,13 @@ def _weight(text, prompt):
     return weight
 
 
-def sequence_length(tokenizer):
+def sequence_length(tokenizer: Any) -> int:
     """Tokens per encoded chunk: the tokenizer's ``model_max_length`` (77 for CLIP)."""
     length = tokenizer.model_max_length
     return int(length) if 2 < length <= 1024 else CHUNK_TOKENS + 2
 
 
-def token_chunks(tokenizer, text):
+def token_chunks(tokenizer: Any, text: str) -> list[tuple[list[int], list[float]]]:
     """``[(token ids, weights), ...]``: the prompt's tokens (no BOS/EOS) in chunks of at most 75.
 
     An empty prompt is one empty chunk.
@@ -125,6 +130,8 @@ def token_chunks(tokenizer, text):
     ids_of = tokenizer(texts, add_special_tokens=False, truncation=False, verbose=False).input_ids if texts else []
     encoded = iter(ids_of)
     comma = tokenizer.get_vocab().get(",</w>")
+    ids: list[int]
+    weights: list[float]
     chunks, ids, weights = [], [], []
 
     def close(keep=None):
@@ -149,7 +156,7 @@ def token_chunks(tokenizer, text):
     return chunks
 
 
-def chunk_inputs(tokenizer, chunks, count):
+def chunk_inputs(tokenizer: Any, chunks: Sequence[tuple[list[int], list[float]]], count: int) -> tuple[Any, Any, Any]:
     """``(ids, weights, mask)`` tensors of shape (count, 77): each chunk as BOS, tokens, EOS, padding.
 
     Chunks after the given ones are empty (BOS, EOS, padding), what the negative prompt is padded with.
@@ -195,7 +202,9 @@ def _weighted(hidden, weights):
     return (scaled * ratio).to(hidden.dtype)
 
 
-def prompt_embeddings(pipeline, family, prompts, negative_prompt=""):
+def prompt_embeddings(
+    pipeline: Any, family: str, prompts: Sequence[str], negative_prompt: str = ""
+) -> tuple[dict[str, Any], int]:
     """Pipeline keyword arguments carrying ``prompts`` and ``negative_prompt`` as embeddings.
 
     Parameters
@@ -247,9 +256,9 @@ def prompt_embeddings(pipeline, family, prompts, negative_prompt=""):
     positive, negative = hidden[:-1], hidden[-1:]
     arguments = {"prompt_embeds": positive, "negative_prompt_embeds": negative}
     if family == "sdxl":
-        negative_pooled = pooled[-1:]
+        negative_pooled = pooled[-1:]  # type: ignore[index]  # SDXL's second encoder always gives pooled
         if not negative_prompt and pipeline.config.get("force_zeros_for_empty_prompt", False):
             negative, negative_pooled = torch.zeros_like(negative), torch.zeros_like(negative_pooled)
         arguments["negative_prompt_embeds"] = negative
-        arguments.update(pooled_prompt_embeds=pooled[:-1], negative_pooled_prompt_embeds=negative_pooled)
+        arguments.update(pooled_prompt_embeds=pooled[:-1], negative_pooled_prompt_embeds=negative_pooled)  # type: ignore[index]
     return arguments, tokens

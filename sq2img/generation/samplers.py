@@ -10,12 +10,14 @@ Karras`` in the infotext, ``options.sampler`` in the JSON).
 DPMSolverMultistepScheduler {...}
 """
 
+from typing import Any
+
 from ..sampler_names import DEFAULT_SAMPLER, SAMPLERS, sampler_key, sampler_name
 
 __all__ = ["DEFAULT_SAMPLER", "SAMPLERS", "sampler_key", "sampler_name", "scheduler_for"]
 
 
-def scheduler_for(name, config):
+def scheduler_for(name: str | None, config: Any) -> Any:
     """A new diffusers scheduler for sampler ``name``, from a pipeline's scheduler ``config``.
 
     Each call gets its own scheduler (multistep schedulers keep state between steps), so calls with
@@ -30,4 +32,4 @@ def scheduler_for(name, config):
     accepted = inspect.signature(scheduler_class.__init__).parameters
     # only the settings this scheduler takes: diffusers warns about each other one (another scheduler's)
     shared = {key: value for key, value in dict(config).items() if key in accepted}
-    return scheduler_class.from_config({**shared, **settings})
+    return scheduler_class.from_config({**shared, **settings})  # type: ignore[dict-item]  # SAMPLERS' settings are dicts
