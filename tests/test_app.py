@@ -234,6 +234,24 @@ def test_region_lock_redraws_only_what_an_edit_changed(tiny_workspace, corner):
     assert 0 < (before != after).any(axis=2).mean() <= lock["regenerated_fraction"]
 
 
+def test_carry_keeps_the_moved_objects_pixels_from_the_previous_image(tiny_workspace, corner):
+    from PIL import Image
+
+    settings = RenderSettings(prompt="a corner", steps=2, seed=3, carry=True)
+    (first,), record, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    assert record["region_lock"] == {"mode": "full", "reason": "first step"}
+    moved = edits.move(corner, "plant", 0.2, 0.1, 0.45)
+    (second,), record, _ = tiny_workspace.render(moved, TINY_VIEW, settings, TOKEN)
+    lock, carried = record["region_lock"], record["carry"]
+    assert lock["mode"] == "locked" and lock["carried_fraction"] > 0 and carried["sources"] == [[str(first)]]
+    layer = tiny_workspace.out / TOKEN / carried["layers"][0]
+    assert layer.is_file() and (tiny_workspace.out / TOKEN / lock["mask"]).is_file()
+    kept = np.asarray(Image.open(layer))[..., 3] > 0  # the carried pixels are the layer's, not redrawn
+    assert kept.any()
+    after = np.asarray(Image.open(second).convert("RGB")).astype(int)
+    assert np.abs(after[kept] - np.asarray(Image.open(layer).convert("RGB"))[kept]).max() <= 2
+
+
 @pytest.mark.parametrize(
     ("settings", "message"),
     [
@@ -341,3 +359,66 @@ def test_an_edited_render_records_its_script_and_the_downloaded_scene(tiny_works
     assert edited.name == "corner_edited.sq.json" == metadata["scene"]["file"] == metadata["edit"]["scene"]
     assert metadata["scene"]["sha256"] == metadata["edit"]["scene_sha256"] == file_sha256(edited)
     assert metadata["edit"]["script"] == moved.script and metadata["edit"]["base"] == "corner.sq.json"
+
+
+def test_reproduce_of_an_edited_render_takes_the_downloaded_scene_or_names_it(
+    tiny_workspace, corner, tmp_path, tiny_pipeline_args, capsys
+):
+    from sq2img.cli import main
+
+    moved = edits.move(corner, "plant", 0.3, 0.0, 0.4)
+    (image,), _, _ = tiny_workspace.render(moved, TINY_VIEW, RenderSettings(prompt="a corner", steps=2, seed=1), TOKEN)
+    _, edited = tiny_workspace.downloads(moved, TOKEN)
+    alone = tmp_path / "alone"  # the image downloaded alone: no control images beside it
+    alone.mkdir()
+    shutil.copy(image, alone / image.name)
+    again = tmp_path / "again"
+    argv = ["reproduce", str(alone / image.name), "-o", str(again), "-q", *tiny_pipeline_args]
+    capsys.readouterr()
+    assert main([*argv, "--scene", str(EXAMPLES / "corner.sq.json")]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1
+    assert "corner_edited.sq.json" in message and "edited scene" in message and "download" in message
+    assert main(argv) == 2 and "corner_edited.sq.json" in capsys.readouterr().err
+    assert main([*argv, "--scene", str(edited)]) == 0
+    assert (again / image.name).is_file()
+
+
+def test_a_units_own_guidance_window_reaches_the_image_record(tiny_workspace, corner):
+    settings = RenderSettings(prompt="a corner", steps=2, seed=1, control_windows={"depth": (0.0, 0.5)})
+    _, metadata, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    (unit,) = metadata["controlnets"]
+    assert (unit["condition"], unit["start"], unit["end"]) == ("depth", 0.0, 0.5)
+
+
+def test_the_3d_view_looks_along_the_chosen_camera(corner):
+    from sq2img.app.workspace import model3d_camera
+    from sq2img.camera import Camera
+
+    scene = corner.scene  # z-up: glTF's (x, y, z) is the scene's (x, z, -y)
+    from_front = Camera(position=(0.0, -2.0, 0.5), look_at=(0.0, 0.0, 0.5))
+    assert model3d_camera(from_front, scene) == pytest.approx((90.0, 90.0, 2.0))
+    from_side_above = Camera(position=(1.0, 0.0, 1.0), look_at=(0.0, 0.0, 0.0))
+    assert model3d_camera(from_side_above, scene) == pytest.approx((0.0, 45.0, 2**0.5), abs=1e-3)
+
+
+def test_a_png_restores_its_settings_and_scene_with_its_edits(tiny_workspace, corner, tmp_path):
+    moved = edits.move(corner, "plant", 0.3, 0.0, 0.4)
+    settings = RenderSettings(prompt="a corner", steps=3, seed=41, sampler="Euler a")
+    (image,), _, _ = tiny_workspace.render(moved, TINY_VIEW, settings, TOKEN)
+    restored = tiny_workspace.restore_image(image)
+    assert (restored.prompt, restored.seed, restored.steps, restored.sampler) == ("a corner", 41, 3, "Euler a")
+    assert restored.size == TINY_VIEW.size and restored.camera == "front" and restored.conditions == {"depth": 1.0}
+    assert restored.state.lines == moved.lines and restored.state.scene == moved.scene
+    assert "2 edits" not in restored.scene_note and "1 edits" in restored.scene_note
+    (plain,), _, _ = tiny_workspace.render(corner, TINY_VIEW, settings, TOKEN)
+    again = tiny_workspace.restore_image(plain)
+    assert again.state.name == "corner.sq.json" and not again.state.lines
+    (tiny_workspace.scenes / "corner.sq.json").unlink()  # the page no longer has the scene
+    lost = tiny_workspace.restore_image(image)
+    assert lost.state is None and lost.seed == 41
+    assert "corner_edited.sq.json" in lost.scene_note and "edited scene" in lost.scene_note
+    not_png = tmp_path / "x.png"
+    not_png.write_bytes(b"nope")
+    with pytest.raises(Sq2imgError, match="x.png"):
+        tiny_workspace.restore_image(not_png)
