@@ -139,17 +139,7 @@ class ImageRecord:
             "controlnets": list(self.controlnets),
             **({"control_images": self.control_images} if self.control_images else {}),
         }
-        for name in (
-            "scene",
-            "camera",
-            "render",
-            "regions",
-            "region_map",
-            "region_map_sha256",
-            "init_image",
-            "edit",
-            "carry",
-        ):
+        for name in OPTIONAL_FIELDS:
             if getattr(self, name) is not None:
                 data[name] = getattr(self, name)
         return {**data, **self.extra}
