@@ -18,7 +18,7 @@ each split holds every kind with both scan modes.
 Units are metres, up is +z, the floor's top face is ``z = 0``.
 """
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,7 +148,9 @@ def _legs(hx, hy, height, thickness, inset=0.0, round_=False):
     ]
 
 
-def bed(rng, width=None, length=None):
+def bed(
+    rng: np.random.Generator, width: float | None = None, length: float | None = None
+) -> tuple[list[tuple[str, Primitive]], tuple[float, float]]:
     """A 5-part bed (frame, mattress, headboard, two pillows); headboard at +y. Local frame."""
     w = width or rng.uniform(1.4, 1.8)
     ln = length or rng.uniform(1.95, 2.1)
@@ -164,7 +166,7 @@ def bed(rng, width=None, length=None):
     return parts, (w, ln + 0.06)
 
 
-def nightstand(rng):
+def nightstand(rng: np.random.Generator) -> tuple[list[tuple[str, Primitive]], tuple[float, float], float]:
     """A nightstand (body, drawer handle at -y); returns parts, footprint (w, d) and top height."""
     w, d, h = rng.uniform(0.4, 0.5), rng.uniform(0.35, 0.42), rng.uniform(0.5, 0.6)
     parts = [
@@ -174,7 +176,7 @@ def nightstand(rng):
     return parts, (w, d), h
 
 
-def lamp(rng):
+def lamp(rng: np.random.Generator) -> list[tuple[str, Primitive]]:
     """A table lamp: base, stem, shade (3 parts)."""
     base_r, stem_h, shade_h = rng.uniform(0.07, 0.09), rng.uniform(0.2, 0.3), rng.uniform(0.16, 0.2)
     return [
@@ -184,7 +186,7 @@ def lamp(rng):
     ]
 
 
-def wardrobe(rng):
+def wardrobe(rng: np.random.Generator) -> tuple[list[tuple[str, Primitive]], tuple[float, float]]:
     """A wardrobe: body and two door handles at -y (3 parts); footprint (w, d)."""
     w, d, h = rng.uniform(1.0, 1.6), rng.uniform(0.55, 0.62), rng.uniform(1.9, 2.2)
     parts = [("body", _box(0, 0, h / 2, w / 2, d / 2, h / 2))]
@@ -193,7 +195,9 @@ def wardrobe(rng):
     return parts, (w, d)
 
 
-def table(rng, width, depth, height, round_legs=False):
+def table(
+    rng: np.random.Generator, width: float, depth: float, height: float, round_legs: bool = False
+) -> list[tuple[str, Primitive]]:
     """A table: top and four legs (5 parts)."""
     top = rng.uniform(0.03, 0.045)
     leg = rng.uniform(0.04, 0.06)
@@ -201,7 +205,9 @@ def table(rng, width, depth, height, round_legs=False):
     return parts + _legs(width / 2, depth / 2, height - top, leg, 0.03, round_legs)
 
 
-def chair(rng, seat_height=None):
+def chair(
+    rng: np.random.Generator, seat_height: float | None = None
+) -> tuple[list[tuple[str, Primitive]], tuple[float, float]]:
     """A chair: seat, back (at +y), four legs (6 parts); footprint (w, d)."""
     w, d = rng.uniform(0.42, 0.5), rng.uniform(0.42, 0.5)
     sh = seat_height or rng.uniform(0.44, 0.48)
@@ -213,7 +219,7 @@ def chair(rng, seat_height=None):
     return parts + _legs(w / 2, d / 2, sh - seat_t, leg), (w, d)
 
 
-def office_chair(rng):
+def office_chair(rng: np.random.Generator) -> tuple[list[tuple[str, Primitive]], tuple[float, float]]:
     """An office chair: base, column, seat, back at +y (4 parts); footprint (w, d)."""
     w = rng.uniform(0.48, 0.56)
     return [
@@ -224,7 +230,7 @@ def office_chair(rng):
     ], (0.6, 0.6)
 
 
-def sofa(rng, seats=None):
+def sofa(rng: np.random.Generator, seats: int | None = None) -> tuple[list[tuple[str, Primitive]], tuple[float, float]]:
     """A sofa: base, back (+y), two arms, ``seats`` seat cushions (5-7 parts); footprint (w, d)."""
     seats = seats or int(rng.integers(2, 4))
     w, d = rng.uniform(0.7, 0.8) * seats + 0.3, rng.uniform(0.85, 0.95)
@@ -247,13 +253,15 @@ def sofa(rng, seats=None):
     return parts, (w, d)
 
 
-def armchair(rng):
+def armchair(rng: np.random.Generator) -> tuple[list[tuple[str, Primitive]], tuple[float, float]]:
     """An armchair: base, back, two arms, cushion (5 parts); footprint (w, d)."""
     parts, (w, d) = sofa(rng, seats=1)
     return parts, (w, d)
 
 
-def bookshelf(rng, shelves=None):
+def bookshelf(
+    rng: np.random.Generator, shelves: int | None = None
+) -> tuple[list[tuple[str, Primitive]], tuple[float, float], list[float], float]:
     """A bookshelf open at -y: two sides, ``shelves`` boards and a back (5-8 parts); footprint, board heights."""
     shelves = shelves or int(rng.integers(3, 6))
     w, d, h = rng.uniform(0.7, 1.0), rng.uniform(0.28, 0.35), rng.uniform(1.5, 2.0)
@@ -266,7 +274,7 @@ def bookshelf(rng, shelves=None):
     return parts, (w, d), [z + t / 2 for z in heights], w - 2 * t
 
 
-def books(rng, width, depth):
+def books(rng: np.random.Generator, width: float, depth: float) -> list[tuple[str, Primitive]]:
     """A row of 3-6 upright books filling part of a shelf ``width`` wide (one part each)."""
     count = int(rng.integers(3, 7))
     x, parts = -width / 2 + 0.02, []
@@ -277,7 +285,7 @@ def books(rng, width, depth):
     return parts
 
 
-def monitor(rng):
+def monitor(rng: np.random.Generator) -> list[tuple[str, Primitive]]:
     """A monitor: stand base, neck, screen (3 parts)."""
     w, h = rng.uniform(0.5, 0.65), rng.uniform(0.3, 0.38)
     return [
@@ -287,7 +295,7 @@ def monitor(rng):
     ]
 
 
-def plant(rng, small=False):
+def plant(rng: np.random.Generator, small: bool = False) -> list[tuple[str, Primitive]]:
     """A pot plant: pot and foliage (2 parts)."""
     r, h = (rng.uniform(0.05, 0.06), 0.1) if small else (rng.uniform(0.1, 0.16), rng.uniform(0.2, 0.3))
     return [
@@ -296,12 +304,14 @@ def plant(rng, small=False):
     ]
 
 
-def rug(rng, width, depth, label="rug"):
+def rug(rng: np.random.Generator, width: float, depth: float, label: str = "rug") -> list[tuple[str, Primitive]]:
     """A rug or mat: one 1 cm slab."""
     return [(label, _box(0, 0, 0.005, width / 2, depth / 2, 0.005))]
 
 
-def cabinet(rng, width, depth, height, handles=1, top=True):
+def cabinet(
+    rng: np.random.Generator, width: float, depth: float, height: float, handles: int = 1, top: bool = True
+) -> list[tuple[str, Primitive]]:
     """A cabinet: body, optional worktop, ``handles`` handles at -y (2-4 parts)."""
     parts = [("body", _box(0, 0, (height - 0.04 * top) / 2, width / 2, depth / 2, (height - 0.04 * top) / 2))]
     if top:
@@ -312,7 +322,7 @@ def cabinet(rng, width, depth, height, handles=1, top=True):
     return parts
 
 
-def wall_thing(kind, rng):
+def wall_thing(kind: str, rng: np.random.Generator) -> tuple[list[tuple[str, Primitive]], float]:
     """Something hung on a wall, its back at local y = 0 facing -y: (parts, width, height)."""
     if kind == "painting":
         w, h = rng.uniform(0.5, 1.0), rng.uniform(0.4, 0.7)
@@ -644,7 +654,7 @@ def room(seed: int, kind: str | None = None) -> Room:
     return Room(kind, seed, scene, tuple(builder.truth), mode, scanners)
 
 
-def rooms(seeds) -> list:
+def rooms(seeds: Iterable[int]) -> list[Room]:
     """:func:`room` of every seed in ``seeds`` (e.g. :data:`TUNING_SEEDS`)."""
     return [room(int(s)) for s in seeds]
 
@@ -724,7 +734,9 @@ def _cells(points, eye, degrees):
     return row * 100000 + col, dist
 
 
-def room_scan(room_: Room, mode: str | None = None, noise: float = NOISE, seed: int = 0):
+def room_scan(
+    room_: Room, mode: str | None = None, noise: float = NOISE, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A scan of a room: its outer surfaces sampled with noise, and the ground truth of every point.
 
     Parameters
@@ -794,7 +806,7 @@ def _faces_room(points, owners, prims, scene, room_, gap=0.03):
     return keep
 
 
-def scan_ply_bytes(points, instance=None, names=None) -> bytes:
+def scan_ply_bytes(points: np.ndarray, instance: np.ndarray | None = None, names: Sequence[str] | None = None) -> bytes:
     """Binary PLY of ``points`` (N, 3) with an optional int ``instance`` property and string ``label``
     property (``names``, one per point), as the project's example scans are written."""
     fields: list[tuple] = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
