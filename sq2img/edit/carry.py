@@ -13,7 +13,12 @@ Conventions are those of ``<stem>_camera.json``: ``K`` in OpenCV pixels with pix
 ``+0.5``, ``camera_to_world`` with OpenGL camera axes in metres, depth as z-depth in metres.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +27,13 @@ from ..io import contained
 from ..limits import check_number
 from ..metadata import image_sha256, open_image
 from ..text import terminal_safe
+
+if TYPE_CHECKING:
+    from PIL import Image
+
+    from ..record import ImageRecord
+    from ..render import RenderResult
+    from ..scene import Scene, SceneObject
 
 # Ordered so that a pixel's code is BACKGROUND minus the number of tests it passed (see carry).
 CARRIED, OCCLUDED, OUTSIDE, NEW_OBJECT, BACKGROUND = range(5)
@@ -83,7 +95,7 @@ def _box_corners(primitive):
     return np.hstack([points, np.ones((8, 1))])
 
 
-def object_motion(before, after, tolerance=SHAPE_TOLERANCE):
+def object_motion(before: SceneObject, after: SceneObject, tolerance: float = SHAPE_TOLERANCE) -> np.ndarray | None:
     """The motion of one object between two scenes, or None when it changed shape.
 
     Parameters
@@ -116,7 +128,7 @@ def object_motion(before, after, tolerance=SHAPE_TOLERANCE):
     return motion
 
 
-def object_motions(source_scene, target_scene):
+def object_motions(source_scene: Scene, target_scene: Scene) -> dict[str, np.ndarray]:
     """Metric motions of the objects that the two scenes share and that kept their shape.
 
     Parameters
@@ -197,7 +209,14 @@ def _pixel_maps(source, target, motions):
     return rows.astype(np.float32), indices
 
 
-def carry(source_image, source, source_scene, target, target_scene, depth_tolerance=DEFAULT_DEPTH_TOLERANCE):
+def carry(
+    source_image: np.ndarray,
+    source: RenderResult,
+    source_scene: Scene,
+    target: RenderResult,
+    target_scene: Scene,
+    depth_tolerance: float = DEFAULT_DEPTH_TOLERANCE,
+) -> Carried:
     """Carry ``source_image`` into the target view.
 
     Parameters
@@ -306,7 +325,7 @@ def _sample(image, source, su, sv, source_depth, wanted, in_frame, tolerance):
 
 
 # -- carried layers: what an edit step or a view pastes, as a file --------------------------------
-def carried_layer(carried, region=None):
+def carried_layer(carried: Carried, region: np.ndarray | None = None) -> np.ndarray:
     """The pixels to paste as an RGBA image: the carried colours, alpha 255 where carried (inside ``region``).
 
     Parameters
@@ -325,17 +344,17 @@ def carried_layer(carried, region=None):
     return np.dstack([rgb, np.where(where, np.uint8(255), np.uint8(0))])
 
 
-def layer_sha256(layer):
+def layer_sha256(layer: np.ndarray | Image.Image) -> str:
     """SHA-256 of a carried layer's RGBA pixels and shape (independent of PNG compression)."""
     import hashlib
 
     array = np.asarray(layer)
     if array.ndim != 3 or array.shape[2] != 4:
-        array = np.asarray(layer.convert("RGBA"))
+        array = np.asarray(layer.convert("RGBA"))  # type: ignore[union-attr]  # only a PIL image is not RGBA
     return hashlib.sha256(f"{array.shape}".encode() + array.tobytes()).hexdigest()
 
 
-def check_strength(strength, steps, parameter="carry_strength"):
+def check_strength(strength: object, steps: int, parameter: str = "carry_strength") -> float:
     """``strength`` as a float in [0, 1] that, when above 0, leaves at least one of ``steps`` denoising steps.
 
     Raises
@@ -353,7 +372,13 @@ def check_strength(strength, steps, parameter="carry_strength"):
 
 
 # -- the record: what a carried image was made from, and reproducing it ---------------------------
-def carry_record(sources, sources_sha256, layers, layer_names, strength):
+def carry_record(
+    sources: Sequence[Sequence[str]],
+    sources_sha256: Sequence[Sequence[str]],
+    layers: Sequence[np.ndarray],
+    layer_names: Sequence[str],
+    strength: float,
+) -> dict[str, Any]:
     """The ``carry`` entry of a carried image's metadata (lists by ``options.image_index``).
 
     Parameters
@@ -384,7 +409,7 @@ def carry_record(sources, sources_sha256, layers, layer_names, strength):
     }
 
 
-def recorded_layer(record, image_path):
+def recorded_layer(record: ImageRecord, image_path: Path) -> tuple[np.ndarray, list[Path]] | None:
     """The carried layer a carried image was made from, read beside it: ``(layer (H, W, 4) uint8, files)``.
 
     None for an image whose record has no ``carry``. The image's sources (the images it carried
@@ -431,7 +456,7 @@ def recorded_layer(record, image_path):
     return layer, files
 
 
-def carry_note(record):
+def carry_note(record: dict[str, Any]) -> str:
     """How ``reproduce`` describes a carried image's start (empty for other images)."""
     carried = record.get("carry") or {}
     if not carried:

@@ -11,8 +11,12 @@ the region, so every pixel there is the previous image's.
 >>> (image,) = regenerate(generator, [previous], control, region, "a living room", seed=5)
 """
 
+from __future__ import annotations
+
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,6 +27,17 @@ from ..limits import MAX_LOCK_MARGIN, check_number
 from ..metadata import METADATA_KEY, attach_metadata, image_sha256, open_image
 from ..text import terminal_safe
 
+if TYPE_CHECKING:
+    from PIL import Image
+
+    from ..camera import Camera
+    from ..generation import Generator, SamplingOptions
+    from ..limits import Names
+    from ..record import ImageRecord
+    from ..render import RenderResult
+    from ..scene import Scene
+    from .script import Step
+
 DEFAULT_MARGIN = 0.03
 """Margin of ``sq2img edit --lock`` as a fraction of the image's shorter side: 15.4 px at 512, 3.8 at 128."""
 DEFAULT_MARGIN_PX = 16  # pixel-level default of change_region and regenerate (a 512-pixel image's margin)
@@ -30,7 +45,7 @@ DEFAULT_DEPTH_TOLERANCE = 1e-3  # metres; renders of unchanged geometry agree fa
 
 
 # -- regions ------------------------------------------------------------------------------------
-def check_margin(margin, parameter="lock_margin", names=None):
+def check_margin(margin: object, parameter: str = "lock_margin", names: Names = None) -> float:
     """``margin`` as a float fraction in [0, :data:`sq2img.limits.MAX_LOCK_MARGIN`], else one line saying so."""
     try:
         return check_number(margin, parameter, 0, MAX_LOCK_MARGIN, names)
@@ -40,7 +55,7 @@ def check_margin(margin, parameter="lock_margin", names=None):
         ) from None
 
 
-def margin_pixels(margin, width, height):
+def margin_pixels(margin: float, width: int, height: int) -> float:
     """A lock margin given as a fraction of the image's shorter side, in pixels of a ``width`` x ``height`` image."""
     return float(margin) * min(int(width), int(height))
 
@@ -53,7 +68,7 @@ def _object_codes(result, names):
     return lookup[result.instances]
 
 
-def dilate(region, radius_px):
+def dilate(region: np.ndarray, radius_px: float) -> np.ndarray:
     """``region`` (H, W) bool grown by a disc of ``radius_px`` pixels (Euclidean)."""
     from scipy.ndimage import distance_transform_edt
 
@@ -63,7 +78,13 @@ def dilate(region, radius_px):
     return distance_transform_edt(~region) <= radius_px
 
 
-def change_region(before, after, margin_px=DEFAULT_MARGIN_PX, depth_tolerance=DEFAULT_DEPTH_TOLERANCE, objects=()):
+def change_region(
+    before: RenderResult,
+    after: RenderResult,
+    margin_px: float = DEFAULT_MARGIN_PX,
+    depth_tolerance: float = DEFAULT_DEPTH_TOLERANCE,
+    objects: Iterable[str] = (),
+) -> np.ndarray:
     """The pixels an edit changed, dilated by a margin.
 
     Instance masks are compared by object id, so deleting or adding an object (which renumbers the
@@ -97,14 +118,14 @@ def change_region(before, after, margin_px=DEFAULT_MARGIN_PX, depth_tolerance=DE
     return dilate(changed, margin_px)
 
 
-def edited_objects(before, after):
+def edited_objects(before: Scene, after: Scene) -> list[str]:
     """Ids of objects added, deleted or changed between two scenes (``Scene``), sorted."""
     old = {obj.id: obj for obj in before.objects}
     new = {obj.id: obj for obj in after.objects}
     return sorted(name for name in old.keys() | new.keys() if old.get(name) != new.get(name))
 
 
-def feather(region, width_px):
+def feather(region: np.ndarray, width_px: float) -> np.ndarray:
     """Blend weights that ramp from the region's edge inwards.
 
     Parameters
@@ -128,7 +149,9 @@ def feather(region, width_px):
     return np.clip(distance / width_px, 0.0, 1.0).astype(np.float32)
 
 
-def composite(previous, generated, weights):
+def composite(
+    previous: np.ndarray | Image.Image, generated: np.ndarray | Image.Image, weights: np.ndarray
+) -> np.ndarray:
     """Blend ``generated`` into ``previous``: ``previous * (1 - w) + generated * w``, rounded.
 
     Parameters
@@ -152,18 +175,18 @@ def composite(previous, generated, weights):
     return np.where(alpha > 0, blended, previous)
 
 
-def mask_image(weights):
+def mask_image(weights: np.ndarray) -> np.ndarray:
     """(H, W) uint8 of blend weights, rounded up: 0 exactly where the previous pixels are kept."""
     return np.ceil(np.asarray(weights, dtype=np.float64) * 255).clip(0, 255).astype(np.uint8)
 
 
-def blend_weights(region, feather_px, layer=None):
+def blend_weights(region: np.ndarray, feather_px: float, layer: np.ndarray | Image.Image | None = None) -> np.ndarray:
     """A locked step's blend weights: :func:`feather` of ``region``, 0 where a carried ``layer`` (RGBA) keeps pixels."""
     weights = feather(region, feather_px)
     return weights if layer is None else np.where(np.asarray(layer)[..., 3] > 0, np.float32(0), weights)
 
 
-def mask_picture(region, feather_px, layer=None):
+def mask_picture(region: np.ndarray, feather_px: float, layer: np.ndarray | Image.Image | None = None) -> Image.Image:
     """A locked step's mask file picture (PIL "L"): its blend weights (:func:`blend_weights`), nonzero exactly
     on the pixels drawn."""
     from PIL import Image
@@ -172,7 +195,9 @@ def mask_picture(region, feather_px, layer=None):
 
 
 # -- when a step may be locked ------------------------------------------------------------------
-def full_regeneration_reason(previous, step, previous_camera=None, camera=None):
+def full_regeneration_reason(
+    previous: Step | None, step: Step, previous_camera: Camera | None = None, camera: Camera | None = None
+) -> str | None:
     """Why ``step`` must be regenerated in full, or None when it can be region-locked.
 
     Parameters
@@ -211,7 +236,7 @@ def full_regeneration_reason(previous, step, previous_camera=None, camera=None):
     return None
 
 
-def describe(step, record):
+def describe(step: Step, record: dict[str, Any]) -> str:
     """The line the CLI prints for a step, e.g. ``step 3 'moved': locked, 4.2% of pixels regenerated``.
 
     ``record`` is the step's lock record: ``mode`` (locked, unchanged or full), ``reason`` (of a
@@ -231,7 +256,9 @@ def describe(step, record):
 
 
 # -- reproducing a locked step ------------------------------------------------------------------
-def locked_start(record, image_path):
+def locked_start(
+    record: ImageRecord, image_path: Path
+) -> tuple[str, Image.Image, np.ndarray | None, list[Path]] | None:
     """What reproducing a region-locked image starts from: ``(mode, previous image, region or None, files)``.
 
     ``mode`` is the record's (``locked``: redraw ``region`` over the previous image; ``unchanged``:
@@ -276,7 +303,7 @@ def locked_start(record, image_path):
     return mode, previous, region, files
 
 
-def lock_note(record):
+def lock_note(record: dict[str, Any]) -> str:
     """How ``reproduce`` describes a region-locked image's start (empty for other images)."""
     lock = (record.get("edit") or {}).get("region_lock") or {}
     index = int(record["options"].get("image_index", 0))
@@ -290,11 +317,11 @@ def lock_note(record):
 
 # -- regenerating a region -----------------------------------------------------------------------
 def regenerate(
-    generator,
+    generator: Generator,
     previous_images: Sequence,
     control_image: object,
     region: np.ndarray,
-    prompt: object,
+    prompt: str | SamplingOptions | None,
     negative_prompt: str = "",
     *,
     units: tuple | None = None,
@@ -305,7 +332,7 @@ def regenerate(
     carry_strength: float = 0.0,
     progress: object = None,
     **keywords: object,
-) -> list:
+) -> list[Image.Image]:
     """Redraw ``region`` of each previous image; pixels outside it stay exactly as they were.
 
     With carried ``layers`` (:func:`sq2img.edit.carry.carried_layer`) the region's carried pixels

@@ -4,7 +4,15 @@ Every image is resized to the tile width (keeping its aspect ratio), so a sheet 
 exactly ``n * tile_width`` pixels wide.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from PIL import Image, ImageFont
 
 MAX_CAPTION_LINES = 12
 PADDING = 4
@@ -73,7 +81,12 @@ def _caption_lines(caption, font, width):
     return lines
 
 
-def contact_sheet(columns, tile_width=256, font=None, background=(255, 255, 255)):
+def contact_sheet(
+    columns: Sequence[tuple[Sequence[str], Sequence[np.ndarray | Image.Image]]],
+    tile_width: int = 256,
+    font: ImageFont.ImageFont | ImageFont.FreeTypeFont | None = None,
+    background: tuple[int, int, int] = (255, 255, 255),
+) -> Image.Image:
     """Lay steps out side by side.
 
     Parameters
@@ -101,7 +114,7 @@ def contact_sheet(columns, tile_width=256, font=None, background=(255, 255, 255)
     if tile_width < 16:
         raise ValueError(f"tile_width must be at least 16 pixels, got {tile_width}")
     font = font or ImageFont.load_default(size=max(10, tile_width // 22))
-    ascent, descent = font.getmetrics()
+    ascent, descent = font.getmetrics()  # type: ignore[union-attr]  # Pillow's default is a FreeTypeFont
     line_height = ascent + descent + 2
     captions = [_caption_lines(caption, font, tile_width - 2 * PADDING) for caption, _ in columns]
     band = max(len(lines) for lines in captions) * line_height + 2 * PADDING
@@ -123,7 +136,13 @@ def contact_sheet(columns, tile_width=256, font=None, background=(255, 255, 255)
     return sheet
 
 
-def outlined(image, region, tile_width, colour=(255, 40, 40), thickness=2):
+def outlined(
+    image: np.ndarray | Image.Image,
+    region: np.ndarray,
+    tile_width: int,
+    colour: tuple[int, int, int] = (255, 40, 40),
+    thickness: int = 2,
+) -> Image.Image:
     """``image`` fitted to ``tile_width`` with the outline of ``region`` (H, W) bool drawn on it.
 
     The outline is drawn after resizing, so it stays ``thickness`` pixels wide at any image size;
