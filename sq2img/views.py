@@ -17,9 +17,10 @@ import dataclasses
 import functools
 import hashlib
 import json
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import cast
+from typing import TYPE_CHECKING, Any, cast
 
 from .camera import Camera
 from .edit.carry import carried_layer, carry, carry_record, check_strength
@@ -29,10 +30,10 @@ from .generation import check_size, condition_images, load_generator, render_con
 from .generation.img2img import InitImage
 from .generation.options import ControlUnit, ModelSpec, SamplingOptions
 from .generation.prompts import parse_weights
-from .io import MAX_NAME_BYTES, check_plain_name, contained, refuse_existing
+from .io import MAX_NAME_BYTES, StrPath, check_plain_name, contained, refuse_existing
 from .limits import check_prompt
 from .metadata import file_sha256, image_sha256, open_image, save_image
-from .record import read_record
+from .record import ImageRecord, read_record
 from .render import Renderer, file_stem, select_cameras, write_outputs
 from .render.conditions import get_condition
 from .render.outputs import control_file_name, read_outputs, region_map_name
@@ -40,6 +41,15 @@ from .sampler_names import DEFAULT_SAMPLER
 from .scene import camera_to_dict, load_scene
 from .text import terminal_safe
 from .validate import check_camera_document
+
+if TYPE_CHECKING:
+    from PIL import Image
+
+    from .generation import Generator
+    from .generation.regional import RegionalPrompts
+    from .render import RenderResult
+    from .render.segmentation import SegMap
+    from .scene import Scene
 
 CAMERA_KEYS = ("position", "look_at", "fov_deg", "width", "height", "up")
 LATER_FIELDS = (  # hashed when set
@@ -197,12 +207,12 @@ class Job:
             strength=self.strength,
         )
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         """The job as JSON-ready values (inverse of :meth:`from_dict`)."""
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @classmethod
-    def from_dict(cls, data, source="job"):
+    def from_dict(cls, data: dict[str, Any], source: str = "job") -> "Job":
         """A checked job from a dict (a job file line, a worker's message); errors name ``source`` and the key."""
         if not isinstance(data, dict):
             raise Sq2imgError(f"{source}: a job is a JSON object, got {type(data).__name__}")
@@ -308,7 +318,7 @@ class Job:
             fail("carry_strength", "needs `carry_from` (the jobs it carries from)")
 
     @functools.cached_property  # frozen: computed once
-    def hash(self):
+    def hash(self) -> str:
         """SHA-256 of the canonical JSON of everything that decides the pixels (not the scene's path)."""
         record = self.to_dict()
         record.pop("scene")  # the content hash stands for it: moving the scene folder keeps the names
@@ -322,22 +332,22 @@ class Job:
         return hashlib.sha256(canonical.encode()).hexdigest()
 
     @property
-    def name(self):
+    def name(self) -> str:
         """The output file prefix."""
-        return self.stem or f"{file_stem(self.scene, self.camera)}_{self.hash[:12]}"
+        return self.stem or f"{file_stem(self.scene, self.camera)}_{self.hash[:12]}"  # type: ignore[arg-type]  # a job without a scene file (an edit step) has a stem
 
     @property
-    def view_name(self):
+    def view_name(self) -> str:
         """The prefix of the view's condition images: ``<scene>_<camera>_<hash[:12]>`` of scene, camera, encoding.
 
         Jobs that differ only in prompt, seed or sampling share their view's files.
         """
         record = [self.scene_sha256, self.camera_record, self.encoding]
         digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
-        return f"{file_stem(self.scene, self.camera)}_{digest[:12]}"
+        return f"{file_stem(self.scene, self.camera)}_{digest[:12]}"  # type: ignore[arg-type]  # views are of scene files
 
     @property
-    def model_key(self):
+    def model_key(self) -> tuple:
         """What a worker must have loaded to run the job (jobs with one key share a pipeline)."""
         controlnets = tuple(sorted((k, v or "") for k, v in self.controlnets.items()))
         return (
@@ -349,7 +359,7 @@ class Job:
             self.controlnet_config,
         )
 
-    def camera_object(self):
+    def camera_object(self) -> Camera:
         record = dict(self.camera_record)
         for key in ("position", "look_at", "up"):
             if record.get(key) is not None:
@@ -358,7 +368,7 @@ class Job:
         check_size(int(camera.width), int(camera.height))
         return camera
 
-    def image_names(self):
+    def image_names(self) -> list[str]:
         """The images' file names: ``<name>_seed<seed + i>.png``."""
         return [f"{self.name}_seed{self.seed + index}.png" for index in range(self.num_images)]
 
@@ -370,7 +380,7 @@ def _shown(value, length=60):
     return terminal_safe(text if len(text) <= length else text[: length - 3] + "...")
 
 
-def parse_camera_spec(spec):
+def parse_camera_spec(spec: object) -> dict[str, Any]:
     """``"front"`` / ``"auto"`` / ``"all"`` / ``"orbit 8"`` -> keyword arguments of :func:`select_cameras`."""
     text = str(spec).strip()
     words = text.split()
@@ -390,16 +400,16 @@ def parse_camera_spec(spec):
 
 
 def plan(
-    scenes,
-    cameras=(None,),
-    prompts=(None,),
-    styles=(None,),
-    seeds=(None,),
-    conditions=({"depth": ControlUnit.scale},),
-    size=None,
-    stem=None,
-    **options,
-):
+    scenes: str | Path | Sequence[str | Path],
+    cameras: Sequence[str | None] = (None,),
+    prompts: Sequence[str | None] = (None,),
+    styles: Sequence[str | None] = (None,),
+    seeds: Sequence[int | None] = (None,),
+    conditions: Sequence[dict[str, float]] = ({"depth": ControlUnit.scale},),
+    size: tuple[int, int] | str | None = None,
+    stem: Callable[..., str] | None = None,
+    **options: Any,
+) -> list[Job]:
     """The jobs of a grid: scenes x cameras x prompts x styles x seeds x condition sets, in that order.
 
     Parameters
@@ -437,7 +447,7 @@ def plan(
     jobs = []
     for scene_file in scenes:
         scene, _ = scene_and_hash(scene_file)
-        views = {}
+        views: dict[str, Any] = {}
         for spec in cameras:
             chosen = parse_camera_spec(spec) if spec is not None else {}
             for name, camera in select_cameras(scene, size=size, source=str(scene_file), **chosen):
@@ -460,7 +470,7 @@ def plan(
     return jobs
 
 
-def unit_controlnets(controlnets, units):
+def unit_controlnets(controlnets: object, units: Iterable[str]) -> object:
     """The entries of ``controlnets`` (condition -> id or folder) for the conditions of ``units``;
     anything but a dict is returned as it is, for :meth:`Job.check` to refuse."""
     if not isinstance(controlnets, dict):
@@ -468,7 +478,14 @@ def unit_controlnets(controlnets, units):
     return {condition: choice for condition, choice in controlnets.items() if condition in units}
 
 
-def view_jobs(scene_file, views, prompt=None, seed=None, stem=None, **fields):
+def view_jobs(
+    scene_file: StrPath,
+    views: Iterable[tuple[str, Camera]],
+    prompt: str | None = None,
+    seed: int | None = None,
+    stem: Callable[[str], str] | None = None,
+    **fields: Any,
+) -> list[Job]:
     """One :class:`Job` per ``(camera name, Camera)`` of ``views`` (sizes as given), each checked.
 
     ``prompt``, ``negative_prompt`` and ``seed`` default to the scene's (seed 0 when unset);
@@ -507,13 +524,13 @@ class View:
     """A job's rendered view: what :func:`draw` needs beside the generator."""
 
     job: Job | None  # None for an edit step's view
-    result: object  # RenderResult
+    result: "RenderResult"
     controls: dict  # condition -> PIL.Image, as written
     extra: dict  # the scene/camera/files part of the images' metadata
-    regions: object  # RegionalPrompts or None
+    regions: "RegionalPrompts | None"
 
 
-def scene_and_hash(path):
+def scene_and_hash(path: StrPath) -> "tuple[Scene, str]":
     """``(Scene, sha256)`` of a scene file, parsed once per file version (jobs of one scene share it)."""
     import os
 
@@ -530,7 +547,7 @@ def _parsed_scene(key, path):
     return load_scene(path), file_sha256(path)
 
 
-def load_job_scene(job):
+def load_job_scene(job: Job) -> "Scene":
     """The job's scene, refusing a file whose content changed since the job was planned."""
     if job.scene is None or job.scene_sha256 is None:
         raise Sq2imgError("the job has no scene file to render (its control images were given)")
@@ -543,8 +560,16 @@ def load_job_scene(job):
 
 
 def render_scene_view(
-    scene, camera, camera_name, scene_file, renderer, conditions, encoding="disparity", seg_map=None, **options
-):
+    scene: "Scene",
+    camera: Camera,
+    camera_name: str,
+    scene_file: StrPath | None,
+    renderer: Renderer,
+    conditions: Iterable[str],
+    encoding: str = "disparity",
+    seg_map: "SegMap | StrPath | dict[str, Any] | None" = None,
+    **options: Any,
+) -> View:
     """A :class:`View` (``job`` None) of one scene view: :func:`sq2img.generation.render_controls`."""
     return View(
         None,
@@ -552,7 +577,13 @@ def render_scene_view(
     )
 
 
-def render_view(job, renderer, seg_map=None, record_paths=False, preview=True):
+def render_view(
+    job: Job,
+    renderer: Renderer,
+    seg_map: "SegMap | StrPath | dict[str, Any] | None" = None,
+    record_paths: bool = False,
+    preview: bool = True,
+) -> View:
     """Render the job's view into its control images (nothing written): a :class:`View`."""
     scene = load_job_scene(job)
     view = render_scene_view(
@@ -572,7 +603,15 @@ def render_view(job, renderer, seg_map=None, record_paths=False, preview=True):
     return view
 
 
-def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=False, view_files=True):
+def prepare(
+    job: Job,
+    renderer: Renderer,
+    out: StrPath,
+    seg_map: "SegMap | StrPath | dict[str, Any] | None" = None,
+    seg_map_name: str | None = None,
+    record_paths: bool = False,
+    view_files: bool = True,
+) -> View:
     """Render the job's view and write its files into ``out``: a :class:`View`.
 
     ``view_files``: every file of the view (``render``'s flat layout, :func:`sq2img.render.write_outputs`:
@@ -593,7 +632,7 @@ def prepare(job, renderer, out, seg_map=None, seg_map_name=None, record_paths=Fa
     return view
 
 
-def write_controls(view, out, stem):
+def write_controls(view: View, out: StrPath, stem: str) -> dict[str, str]:
     """Write a view's control images as ``OUT/<stem>_control.png`` (depth), ``OUT/<stem>_<condition>.png``;
     their names, also recorded in the view's metadata (``control_images``)."""
     names = {condition: control_file_name(stem, condition) for condition in view.controls}
@@ -603,7 +642,7 @@ def write_controls(view, out, stem):
     return names
 
 
-def job_init_image(job, record_paths=False):
+def job_init_image(job: Job, record_paths: bool = False) -> InitImage:
     """The job's init image (:class:`~sq2img.generation.InitImage`), refusing a file changed since planning."""
     init = InitImage.from_file(job.init_image, record_paths)
     if init.sha256 != job.init_image_sha256:
@@ -613,7 +652,9 @@ def job_init_image(job, record_paths=False):
     return init
 
 
-def view_request(view: View, generator, style: object = None) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
+def view_request(
+    view: View, generator: "Generator", style: object = None
+) -> tuple[SamplingOptions, tuple[ControlUnit, ...]]:
     """The job's request for a prepared view: ``(SamplingOptions, units)`` of :meth:`Generator.generate
     <sq2img.generation.Generator.generate>` (its init image read; ``style`` instead of the job's)."""
     job = cast(Job, view.job)  # a job's view: an edit step's (no job) is drawn by the edit session
@@ -626,7 +667,7 @@ def view_request(view: View, generator, style: object = None) -> tuple[SamplingO
     return (sampling.replace(style=style) if style else sampling), job.units()
 
 
-def draw(view: View, generator, progress: object = None, style: object = None) -> list:
+def draw(view: View, generator: "Generator", progress: object = None, style: object = None) -> list:
     """The diffusers call of a prepared view: its images (PIL, with metadata attached).
 
     ``style``: a :class:`~sq2img.styles.Style` to use for the job's ``style`` name (default: the preset
@@ -638,7 +679,7 @@ def draw(view: View, generator, progress: object = None, style: object = None) -
     )
 
 
-def draw_many(views: list, generator, batch_size: int = 1, progress: object = None) -> list:
+def draw_many(views: list, generator: "Generator", batch_size: int = 1, progress: object = None) -> list:
     """The images of several prepared views (a list per view), up to ``batch_size`` images per diffusers
     call (:meth:`sq2img.generation.Generator.draw_calls`)."""
     calls = [
@@ -649,19 +690,28 @@ def draw_many(views: list, generator, batch_size: int = 1, progress: object = No
     return [[next(images) for _ in view_calls] for view_calls in calls]
 
 
-def check_new_images(jobs, out):
+def check_new_images(jobs: Iterable[Job], out: StrPath) -> None:
     """Refuse jobs whose images (``OUT/<name>_seed<n>.png``) an earlier run wrote: they are not replaced silently."""
     refuse_existing([Path(out) / name for job in jobs for name in job.image_names()])
 
 
-def save_images(images, job, out, names=None):
+def save_images(
+    images: "Sequence[Image.Image]", job: Job, out: StrPath, names: Sequence[str] | None = None
+) -> list[Path]:
     """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
     names = names or job.image_names()
     paths = [contained(out, str(name), "image name") for name in names]  # never outside OUT, even for a hand-made job
     return [save_image(image, path) for image, path in zip(images, paths, strict=True)]
 
 
-def run(job, renderer, generator, out, progress=None, seg_map=None):
+def run(
+    job: Job,
+    renderer: Renderer,
+    generator: "Generator",
+    out: StrPath,
+    progress: object = None,
+    seg_map: "SegMap | StrPath | dict[str, Any] | None" = None,
+) -> list[Path]:
     """Render, write the control images, generate and save one job into ``out``; the image paths."""
     view = prepare(job, renderer, out, seg_map)
     return save_images(draw(view, generator, progress), job, out)
@@ -674,7 +724,7 @@ def job_generator(
     cpu_offload: bool = False,
     offline: bool | None = None,
     progress: bool = True,
-):
+) -> "Generator":
     """The process-wide generator a job needs (:func:`sq2img.generation.load_generator`)."""
     return load_generator(job.model_spec(device, dtype, cpu_offload, offline), progress=progress)
 
@@ -702,7 +752,7 @@ class CarrySource:
         Their file names, recorded by the carried images as their sources (which must lie beside them).
     """
 
-    result: object
+    result: "RenderResult"
     scene: object
     images: list
     names: list
@@ -715,10 +765,12 @@ class CarrySource:
 
 def view_source(view: View, images: list, paths: list) -> CarrySource:
     """A drawn view as a :class:`CarrySource`: its render, its job's scene, its images and their file names."""
-    return CarrySource(view.result, load_job_scene(view.job), list(images), [Path(path).name for path in paths])
+    return CarrySource(
+        view.result, load_job_scene(cast(Job, view.job)), list(images), [Path(path).name for path in paths]
+    )
 
 
-def carry_order(view, earlier):
+def carry_order(view: View, earlier: "Sequence[View | CarrySource]") -> list[int]:
     """Indices of ``earlier`` views (or :class:`CarrySource` s), nearest camera (by position, metres) first;
     ties keep their order."""
     import numpy as np
@@ -750,7 +802,7 @@ def carried_layers(view: View, sources: list, carry_sources: str = CARRY_SOURCES
 
     if carry_sources not in CARRY_SOURCES:
         raise Sq2imgError(f"`carry_sources` must be one of {', '.join(CARRY_SOURCES)}, got {carry_sources!r}")
-    scene = load_job_scene(view.job)
+    scene = load_job_scene(cast(Job, view.job))
     order = carry_order(view, sources)[: 1 if carry_sources == "nearest" else None]
     results = []
     for index in range(cast(Job, view.job).num_images if sources else 0):
@@ -769,8 +821,8 @@ def carried_layers(view: View, sources: list, carry_sources: str = CARRY_SOURCES
 
 def draw_carried(
     view: View,
-    generator,
-    out,
+    generator: "Generator",
+    out: StrPath,
     sources: list,
     strength: float = 0.0,
     carry_sources: str = CARRY_SOURCES[0],
@@ -818,7 +870,16 @@ def draw_carried(
     )
 
 
-def draw_views(views, generator, out, progress=None, carry=False, carry_strength=0.0, carry_sources="all", given=()):
+def draw_views(
+    views: Sequence[View],
+    generator: "Generator",
+    out: StrPath,
+    progress: object = None,
+    carry: bool = False,
+    carry_strength: float = 0.0,
+    carry_sources: str = "all",
+    given: "Sequence[CarrySource]" = (),
+) -> list[list[Path]]:
     """Draw and save prepared views in order: the per-view loop of ``render``. Their image paths, a list per view.
 
     With ``carry``, each view after the first keeps what earlier views' images show of its surfaces
@@ -828,9 +889,9 @@ def draw_views(views, generator, out, progress=None, carry=False, carry_strength
     ``carry_strength`` in [0, 1] re-noises the carried pixels that much (0: pasted exactly).
     """
     if carry or given:
-        carry_strength = check_strength(carry_strength, views[0].job.steps if views else 1)
+        carry_strength = check_strength(carry_strength, cast(Job, views[0].job).steps if views else 1)
     if carry:
-        scenes = {view.job.scene for view in views}
+        scenes = {cast(Job, view.job).scene for view in views}
         if len(scenes) > 1:
             raise Sq2imgError(f"`carry` carries between views of one scene, got {len(scenes)} scene files")
     written, sources = [], list(given)
@@ -839,7 +900,7 @@ def draw_views(views, generator, out, progress=None, carry=False, carry_strength
             images = draw_carried(view, generator, out, sources, carry_strength, carry_sources, progress)
         else:
             images = draw(view, generator, progress=progress)
-        written.append(save_images(images, view.job, out))
+        written.append(save_images(images, cast(Job, view.job), out))
         if carry:
             sources.append(view_source(view, images, written[-1]))
     return written
@@ -884,7 +945,9 @@ def carry_jobs(jobs: list, strength: float = 0.0) -> list:
 
 
 # -- carrying an image drawn earlier (by another run) into a render ------------------------------
-def image_carry_sources(image_paths, scene_file, sampling: SamplingOptions, parameter: str = "carry_from") -> list:
+def image_carry_sources(
+    image_paths: Iterable[StrPath], scene_file: StrPath, sampling: SamplingOptions, parameter: str = "carry_from"
+) -> list:
     """Images drawn earlier as :class:`CarrySource` s for views of ``scene_file`` drawn with ``sampling``.
 
     Each image needs its sq2img record, the scene it was drawn from (``scene_file`` itself when
@@ -902,7 +965,9 @@ def image_carry_sources(image_paths, scene_file, sampling: SamplingOptions, para
     return [image_carry_source(path, scene_file, sampling, parameter) for path in image_paths]
 
 
-def image_carry_source(image_path, scene_file, sampling: SamplingOptions, parameter: str = "carry_from") -> CarrySource:
+def image_carry_source(
+    image_path: StrPath, scene_file: StrPath, sampling: SamplingOptions, parameter: str = "carry_from"
+) -> CarrySource:
     """One image of :func:`image_carry_sources`."""
     path = Path(image_path)
     try:
@@ -929,7 +994,9 @@ def image_carry_source(image_path, scene_file, sampling: SamplingOptions, parame
     return CarrySource(result, source_scene, [image], [path.name])
 
 
-def check_same_look(record, sampling: SamplingOptions, image_path, parameter: str = "carry_from") -> None:
+def check_same_look(
+    record: ImageRecord, sampling: SamplingOptions, image_path: StrPath, parameter: str = "carry_from"
+) -> None:
     """Refuse carrying an image drawn with another style, prompt or negative prompt than ``sampling``'s."""
     options = record.options
     for key, theirs, ours in (
