@@ -24,12 +24,13 @@ as ``FILE:LINE: problem`` (TOML: ``FILE: key: problem``), before anything render
 import dataclasses
 import json
 import tomllib
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from .dataset import check_not_an_output, dataset_folders, finished_rows, write_metadata
 from .engines import EngineSettings, get_engine
 from .errors import Sq2imgError, reason
-from .io import atomic_write_text, check_not_an_input, output_folder, read_text, remove_stale_temporaries
+from .io import StrPath, atomic_write_text, check_not_an_input, output_folder, read_text, remove_stale_temporaries
 from .limits import MAX_JOB_FILE_BYTES, MAX_VIEWS, check_number, check_prompt
 from .render.conditions import get_condition
 from .scene import loads_bounded
@@ -60,13 +61,13 @@ MAX_JOBS = 1_000_000
 class JobFileError(Sq2imgError):
     """A job file with problems; ``problems`` lists one line each."""
 
-    def __init__(self, problems):
+    def __init__(self, problems: list[str]):
         self.problems = problems
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         super().__init__(problems[0] + more)
 
 
-def parse_conditions(value, default_scale=1.0):
+def parse_conditions(value: object, default_scale: float = 1.0) -> dict[str, float]:
     """``{"depth": 1.0}``, ``["depth", "seg"]`` or ``"depth:1.0,seg:0.5"`` -> ``{condition: scale}``."""
     if isinstance(value, str):
         value = [part.strip() for part in value.split(",") if part.strip()]
@@ -235,7 +236,7 @@ def _read_toml(path, text):
         return [], [f"{path}: {exc}"]
 
 
-def read_jobs(path):
+def read_jobs(path: StrPath) -> list[tuple[int | None, Job]]:
     """The jobs of a job file, as ``[(line or None, Job)]``; :class:`JobFileError` lists every problem."""
     path = Path(path)
     text = read_text(path, "job file", MAX_JOB_FILE_BYTES)
@@ -257,10 +258,10 @@ def read_jobs(path):
     return jobs
 
 
-def refuse_shared_outputs(path, jobs):
+def refuse_shared_outputs(path: StrPath, jobs: Sequence[tuple[int | None, Job]]) -> None:
     """Refuse two different jobs that would write one image (same ``stem``, overlapping seeds), naming both
     lines: each run would overwrite the other's image and neither would ever count as done."""
-    by_name = {}
+    by_name: dict[str, dict[str, tuple[int | None, Job]]] = {}
     for line, job in jobs:
         by_name.setdefault(job.name, {}).setdefault(job.hash, (line, job))  # a repeated job is one job
     problems = []
@@ -278,12 +279,12 @@ def refuse_shared_outputs(path, jobs):
         raise JobFileError(problems)
 
 
-def check_jobs_target(target, job_file, jobs, out):
+def check_jobs_target(target: StrPath, job_file: StrPath, jobs: Sequence[tuple[int | None, Job]], out: StrPath) -> None:
     """Refuse writing expanded jobs (``--write-jobs``) over an input (the job file, a scene or init image
     of its ``[(line, Job)]``) or over a file a batch into ``out`` writes."""
     inputs = {Path(job_file): "job"}
     for _, job in jobs:
-        inputs.setdefault(Path(job.scene), "scene")
+        inputs.setdefault(Path(job.scene), "scene")  # type: ignore[arg-type]  # batch jobs are of scene files
         if job.init_image is not None:
             inputs.setdefault(Path(job.init_image), "init image")
     for path, what in inputs.items():
@@ -323,7 +324,7 @@ def _carry_problems(jobs, path):
     return problems
 
 
-def unique_jobs(jobs):
+def unique_jobs(jobs: Iterable[tuple[int | None, Job]]) -> list[tuple[int | None, Job]]:
     """Drop repeated jobs (same hash), keeping the first; ``[(line, Job)]``."""
     seen, out = set(), []
     for line, job in jobs:
@@ -337,14 +338,14 @@ def unique_jobs(jobs):
 class Summary:
     """Counts and speed of a batch run."""
 
-    def __init__(self, done, skipped, failed, images, seconds):
+    def __init__(self, done: int, skipped: int, failed: int, images: int, seconds: float):
         self.done, self.skipped, self.failed, self.images, self.seconds = done, skipped, failed, images, seconds
 
     @property
-    def images_per_minute(self):
+    def images_per_minute(self) -> float:
         return 60.0 * self.images / self.seconds if self.seconds > 0 else 0.0
 
-    def line(self):
+    def line(self) -> str:
         return (
             f"{self.done} done, {self.skipped} skipped, {self.failed} failed;"
             f" {self.images} images in {self.seconds:.1f} s ({self.images_per_minute:.1f} images/minute)"
@@ -359,7 +360,14 @@ def _write_failed(out, failures):
         path.unlink()  # this run redid them all
 
 
-def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print):
+def run_batch(
+    jobs: Sequence[tuple[int | None, Job]],
+    out: Path,
+    engine: str = "local",
+    settings: EngineSettings | None = None,
+    progress: bool = True,
+    log: Callable[[str], object] = print,
+) -> Summary:
     """Run ``[(line, Job)]`` into the dataset folder ``out`` (:mod:`sq2img.dataset`), resumably.
 
     Jobs whose outputs exist and verify are skipped; each failing job goes to ``OUT/failed.jsonl``
@@ -400,8 +408,8 @@ def run_batch(jobs, out, engine="local", settings=None, progress=True, log=print
                                 message = terminal_safe(f"{where} ({job.name}) failed: {outcome.error}")
                                 (tqdm.write if progress else log)(message)
                             else:
-                                rows[job.hash] = outcome.rows
-                                images += len(outcome.rows)
+                                rows[job.hash] = outcome.rows  # type: ignore[assignment]  # no error: rows
+                                images += len(outcome.rows)  # type: ignore[arg-type]  # as above
                             bar.update()
                 finally:
                     runner.close()

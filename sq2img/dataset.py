@@ -21,28 +21,34 @@ after its images, and only while each image still carries the job's hash (:func:
 """
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from .errors import Sq2imgError
-from .io import atomic_write_text, make_folder
+from .io import StrPath, atomic_write_text, make_folder
 from .metadata import open_image, read_metadata
+from .render import Renderer
 from .render.conditions import condition_array
 from .render.outputs import camera_record, depth_millimetres, instance_record, save_png
-from .views import Job, draw_carried, draw_many, render_view, save_images, view_source
+from .views import CarrySource, Job, View, draw_carried, draw_many, render_view, save_images, view_source
+
+if TYPE_CHECKING:
+    from .generation import Generator
 
 CONDITION_FOLDERS = ("depth16", "control", "normal", "seg", "instances")
 RECORDS = ".jobs"
 
 
-def dataset_folders(out):
+def dataset_folders(out: Path) -> list[Path]:
     """The folders of the layout under ``out`` (existing or not)."""
     out = Path(out)
     return [out / "images", *(out / "conditions" / name for name in CONDITION_FOLDERS), out / RECORDS]
 
 
-def check_not_an_output(path, out, what="job file"):
+def check_not_an_output(path: StrPath, out: StrPath, what: str = "job file") -> None:
     """Refuse an input file that a run into the dataset folder ``out`` would overwrite or delete:
     ``metadata.jsonl``, ``failed.jsonl`` or anything under the layout's folders."""
     path, out = Path(path).resolve(), Path(out).resolve()
@@ -53,7 +59,7 @@ def check_not_an_output(path, out, what="job file"):
         )
 
 
-def job_record_path(out, job):
+def job_record_path(out: StrPath, job: Job) -> Path:
     return Path(out) / RECORDS / f"{job.hash}.json"
 
 
@@ -70,20 +76,21 @@ def _condition_arrays(result, encoding):
     return arrays
 
 
-def write_view(view, out):
+def write_view(view: View, out: StrPath) -> dict[str, str]:
     """Write a rendered :class:`~sq2img.views.View`'s condition images; their names relative to ``out``."""
     files = {}
-    for folder, array in _condition_arrays(view.result, view.job.encoding).items():
-        name = f"conditions/{folder}/{view.job.view_name}.png"
+    job = cast(Job, view.job)  # a dataset view is a job's
+    for folder, array in _condition_arrays(view.result, job.encoding).items():
+        name = f"conditions/{folder}/{job.view_name}.png"
         make_folder(Path(out) / "conditions" / folder)
         save_png(Path(out) / name, array)
         files[folder] = name
     return files
 
 
-def rows(view, images, condition_files):
+def rows(view: View, images: Sequence[str], condition_files: dict[str, str]) -> list[dict[str, Any]]:
     """The metadata rows of a job's images (one per image)."""
-    job, camera = view.job, camera_record(view.result)
+    job, camera = cast(Job, view.job), camera_record(view.result)
     objects = [entry for entry in instance_record(view.result)["instances"] if entry["pixels"] > 0]
     out = []
     for index, name in enumerate(images):
@@ -99,7 +106,7 @@ def rows(view, images, condition_files):
                 "camera_to_world": camera["camera_to_world"],
                 "width": camera["width"],
                 "height": camera["height"],
-                "scene": Path(job.scene).name,
+                "scene": Path(job.scene).name,  # type: ignore[arg-type]  # dataset jobs are of scene files
                 "scene_sha256": job.scene_sha256,
                 "labels": sorted({entry["label"] for entry in objects}),
                 "objects": [{"index": e["index"], "id": e["id"], "label": e["label"]} for e in objects],
@@ -123,13 +130,13 @@ def _carry_row(carried, index):
     }
 
 
-def save_record(out, job, job_rows):
+def save_record(out: StrPath, job: Job, job_rows: list[dict[str, Any]]) -> None:
     """Mark the job done: its rows, written after every file they name."""
     make_folder(Path(out) / RECORDS)
     atomic_write_text(job_record_path(out, job), json.dumps({"job": job.to_dict(), "rows": job_rows}) + "\n")
 
 
-def finished_rows(out, job):
+def finished_rows(out: StrPath, job: Job) -> list[dict[str, Any]] | None:
     """The job's rows if its outputs exist and verify (each image records the job's hash), else None."""
     path = job_record_path(out, job)
     try:
@@ -146,7 +153,7 @@ def finished_rows(out, job):
     return job_rows
 
 
-def write_metadata(out, new_rows):
+def write_metadata(out: StrPath, new_rows: list[dict[str, Any]]) -> None:
     """Merge ``new_rows`` into ``OUT/metadata.jsonl`` by image, atomically.
 
     Rows of earlier runs (other job files into the same folder) are kept while their image is still
@@ -160,7 +167,7 @@ def write_metadata(out, new_rows):
     atomic_write_text(out / "metadata.jsonl", "".join(line + "\n" for line in lines))
 
 
-def read_metadata_rows(out):
+def read_metadata_rows(out: StrPath) -> list[dict[str, Any]]:
     """The rows of ``OUT/metadata.jsonl`` that name an image of ``images/`` (none when it is missing);
     lines that are not such rows (a hand edit) are dropped, not fatal: the file is rebuilt from them."""
     path = Path(out) / "metadata.jsonl"
@@ -183,7 +190,14 @@ def read_metadata_rows(out):
     return rows
 
 
-def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
+def run_jobs(
+    jobs: Sequence[Job],
+    renderer: Renderer,
+    generator: "Generator",
+    out: StrPath,
+    batch_size: int = 1,
+    progress: object = None,
+) -> list[tuple[Job, list[dict[str, Any]] | Exception]]:
     """Run jobs into the dataset layout, up to ``batch_size`` images per diffusers call.
 
     Returns ``[(job, rows or the exception that stopped it)]``; each finished job's rows are also
@@ -191,6 +205,7 @@ def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
     Jobs that carry (``carry_from``) are drawn after the others, one at a time in order, each over
     what it carries from the jobs before it (drawn here, or finished in the output folder earlier).
     """
+    drawn: dict[str, Any]
     views, outcomes, drawn = [], {}, {}
     for job in jobs:
         if job.carry_from:
@@ -205,7 +220,7 @@ def run_jobs(jobs, renderer, generator, out, batch_size=1, progress=None):
     except Exception as exc:  # noqa: BLE001 - e.g. out of memory: every job of the call fails
         images_of = [exc] * len(views)
     for (view, condition_files), images in zip(views, images_of, strict=True):
-        job = view.job
+        job = cast(Job, view.job)
         try:
             if isinstance(images, Exception):
                 raise images
@@ -240,7 +255,7 @@ def _run_carried(job, renderer, generator, out, outcomes, drawn, progress):
     _finish(out, view, save_images(images, job, folder), condition_files, outcomes, drawn, images)
 
 
-def finished_source(out, job_hash, renderer):
+def finished_source(out: StrPath, job_hash: str, renderer: Renderer) -> CarrySource:
     """A job finished in ``out`` as a :class:`~sq2img.views.CarrySource`: its view rendered again, its images read.
 
     Raises

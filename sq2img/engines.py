@@ -26,10 +26,13 @@ pixels (docs/batch.md).
 import contextlib
 import os
 import warnings
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 from .dataset import run_jobs
 from .errors import Sq2imgError, Sq2imgWarning
+from .io import StrPath
 from .render import Renderer
 from .text import terminal_safe
 from .views import Job, job_generator
@@ -81,7 +84,7 @@ class Outcome:
     error: str | None = None
 
 
-def error_line(exc):
+def error_line(exc: BaseException) -> str:
     """One line for a failed job: our message, or the exception type and first line (out of memory, ...)."""
     if isinstance(exc, Sq2imgError):
         return terminal_safe(str(exc))
@@ -89,7 +92,7 @@ def error_line(exc):
     return terminal_safe(f"{type(exc).__name__}: {first}" if first else type(exc).__name__)
 
 
-def chunks(jobs, batch_size):
+def chunks(jobs: Sequence[Job], batch_size: int) -> Iterator[list[Job]]:
     """Jobs in run order (by model, then as given), cut into chunks of one model and at most
     ``batch_size`` images (a job of more images is a chunk alone).
 
@@ -98,6 +101,7 @@ def chunks(jobs, batch_size):
     images it carries from.
     """
     ordered = sorted(jobs, key=lambda job: repr(job.model_key))  # stable: file order within a model
+    out: list[Job]
     out, images = [], 0
     for unit in carry_units(ordered):
         count = sum(job.num_images for job in unit)
@@ -110,7 +114,7 @@ def chunks(jobs, batch_size):
         yield out
 
 
-def carry_units(jobs):
+def carry_units(jobs: Sequence[Job]) -> list[list[Job]]:
     """``jobs`` as lists that run together: each carry group (linked by ``carry_from``), in order, at the place
     of its first job; every other job alone."""
     index = {job.hash: position for position, job in enumerate(jobs)}
@@ -126,7 +130,7 @@ def carry_units(jobs):
         for source in job.carry_from:
             if source in index:  # a source finished earlier is read from the output folder
                 parent[root(position)] = root(index[source])
-    units = {}
+    units: dict[int, list[Job]] = {}
     for position, job in enumerate(jobs):
         units.setdefault(root(position), []).append(job)
     return list(units.values())
@@ -135,14 +139,14 @@ def carry_units(jobs):
 class Worker:
     """Runs jobs into ``out`` with one renderer and the pipeline the jobs need, kept between jobs."""
 
-    def __init__(self, out, settings):
+    def __init__(self, out: StrPath, settings: EngineSettings):
         import torch
 
         self.out, self.settings, self._renderer = str(out), settings, None
         self._threads = torch.get_num_threads()  # restored by close (the local engine shares its process)
         torch.set_num_threads(settings.threads)
 
-    def load(self, job_dict):
+    def load(self, job_dict: dict[str, Any]) -> None:
         """Start the renderer and load the pipeline ``job_dict`` needs, without running it."""
         self._generator(job_dict)
 
@@ -153,20 +157,20 @@ class Worker:
         s = self.settings
         return job_generator(job, s.device, s.dtype, s.cpu_offload, s.offline, progress=False)
 
-    def run(self, job_dicts):
+    def run(self, job_dicts: Sequence[dict[str, Any]]) -> list[Outcome]:
         """Run a chunk of jobs of one model (:func:`chunks`); an :class:`Outcome` per job."""
         jobs = [Job.from_dict(job_dict) for job_dict in job_dicts]
         try:
             generator = self._generator(job_dicts[0])
         except Exception as exc:  # noqa: BLE001 - any failure (a model missing, out of memory) is the jobs', not the batch's
             return [Outcome(job.hash, error=error_line(exc)) for job in jobs]
-        results = run_jobs(jobs, self._renderer, generator, self.out, self.settings.batch_size)
+        results = run_jobs(jobs, self._renderer, generator, self.out, self.settings.batch_size)  # type: ignore[arg-type]  # load() started it
         return [
             Outcome(job.hash, error=error_line(result)) if isinstance(result, Exception) else Outcome(job.hash, result)
             for job, result in results
         ]
 
-    def close(self):
+    def close(self) -> None:
         import torch
 
         if self._renderer is not None:
@@ -178,7 +182,7 @@ class Worker:
 class LocalEngine:
     """Jobs one chunk after another in this process; jobs that share a model are run together."""
 
-    def __init__(self, out, settings):
+    def __init__(self, out: StrPath, settings: EngineSettings):
         for name, value in (("ray_address", settings.ray_address), ("gpus_per_worker", settings.gpus_per_worker)):
             if value:
                 raise Sq2imgError(f"`{name}` is a setting of the ray engine; the local engine runs in this process")
@@ -186,15 +190,15 @@ class LocalEngine:
             raise Sq2imgError(f"the local engine is one worker, got `workers` {settings.workers}; use the ray engine")
         self.worker, self.batch_size = Worker(out, settings), settings.batch_size
 
-    def warm_up(self, job):
+    def warm_up(self, job: Job) -> None:
         """Load the pipeline ``job`` needs (for timing runs without the load)."""
         self.worker.load(job.to_dict())
 
-    def run(self, jobs):
+    def run(self, jobs: Sequence[Job]) -> Iterator[Outcome]:
         for chunk in chunks(jobs, self.batch_size):
             yield from self.worker.run([job.to_dict() for job in chunk])
 
-    def close(self):
+    def close(self) -> None:
         self.worker.close()
 
 
@@ -235,7 +239,7 @@ RAY_MISSING = "the ray engine needs Ray: pip install 'sq2img[ray]' (or pip insta
 class RayEngine:
     """A pool of Ray actors, each a :class:`Worker` with its own loaded pipeline (kept across jobs)."""
 
-    def __init__(self, out, settings):
+    def __init__(self, out: StrPath, settings: EngineSettings):
         try:
             import ray
         except ImportError:
@@ -282,20 +286,21 @@ class RayEngine:
                     f" GPUs each); the Ray cluster has {resources.get(kind, 0):g}: lower `workers` or add nodes"
                 )
 
-    def warm_up(self, job):
+    def warm_up(self, job: Job) -> None:
         """Load the pipeline ``job`` needs in every worker (for timing runs without the load)."""
-        self._ray.get([actor.load.remote(job.to_dict()) for actor in self._actors])
+        self._ray.get([actor.load.remote(job.to_dict()) for actor in self._actors])  # type: ignore[attr-defined]  # Ray actors
 
-    def run(self, jobs):
+    def run(self, jobs: Sequence[Job]) -> Iterator[Outcome]:
         """Each idle worker takes the next chunk; a worker that dies (killed, out of host memory) fails its
         chunk's jobs and is replaced, so the batch goes on."""
         ray = self._ray
         pending = list(chunks(jobs, self.batch_size))[::-1]  # popped from the end: in order
+        running: dict[Any, tuple[Any, list[Job]]]
         running, idle = {}, list(self._actors)
         while pending or running:
             while idle and pending:
                 actor, chunk = idle.pop(), pending.pop()
-                running[actor.run.remote([job.to_dict() for job in chunk])] = (actor, chunk)
+                running[actor.run.remote([job.to_dict() for job in chunk])] = (actor, chunk)  # type: ignore[attr-defined]  # Ray actor
             (ready,), _ = ray.wait(list(running), num_returns=1)
             actor, chunk = running.pop(ready)
             try:
@@ -308,7 +313,7 @@ class RayEngine:
             idle.append(actor)
             yield from outcomes
 
-    def close(self):
+    def close(self) -> None:
         for actor in getattr(self, "_actors", []):
             self._ray.kill(actor)
         self._actors = []
@@ -317,10 +322,10 @@ class RayEngine:
             self._started = False
 
 
-ENGINES = {"local": LocalEngine, "ray": RayEngine}
+ENGINES: dict[str, type[LocalEngine] | type[RayEngine]] = {"local": LocalEngine, "ray": RayEngine}
 
 
-def get_engine(name, out, settings):
+def get_engine(name: str, out: StrPath, settings: EngineSettings) -> LocalEngine | RayEngine:
     """A started engine by name (see :data:`ENGINES`)."""
     if name not in ENGINES:
         raise Sq2imgError(f"unknown engine {name!r}; use one of {', '.join(ENGINES)}")

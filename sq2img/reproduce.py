@@ -7,7 +7,9 @@ name in it stays a plain name inside the output folder (writing) or the image's 
 import dataclasses
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -28,7 +30,7 @@ from .generation.models import (
 )
 from .generation.options import ModelSpec
 from .generation.regional import RegionalPrompts
-from .io import atomic_write_bytes, contained, output_folder, refuse_existing
+from .io import StrPath, atomic_write_bytes, contained, output_folder, refuse_existing
 from .metadata import (
     METADATA_KEY,
     attach_metadata,
@@ -43,6 +45,9 @@ from .render.outputs import control_file_name, region_map_name
 from .scene import load_scene
 from .text import terminal_safe
 from .views import CAMERA_KEYS, Job, View, draw, render_scene_view
+
+if TYPE_CHECKING:
+    from .generation import Generator
 
 
 def _recorded_scene(record, image_path, scene_file, missing):
@@ -162,13 +167,13 @@ def _recorded_init_image(record, image_path, init_image=None):
     )
 
 
-def environment_model(variable):
+def environment_model(variable: str) -> list[str]:
     """``[the model $variable names]`` (``SQ2IMG_MODEL``, ``SQ2IMG_CONTROLNET``), or ``[]`` when unset."""
     value = os.environ.get(variable, "").strip()
     return [value] if value else []
 
 
-def controlnet_candidates(base, condition):
+def controlnet_candidates(base: str | None, condition: str) -> list[str]:
     """Where a ControlNet recorded by name may be: saved in the ``base`` model folder, or for depth
     the one ``$SQ2IMG_CONTROLNET`` names (list of str)."""
     saved = saved_controlnets(base) if base else []
@@ -198,7 +203,7 @@ def _recorded_model(name, digest, role, override, image_path, condition=None, ca
     )
 
 
-def recorded_job(record: ImageRecord, generator, image_path, init_path=None):
+def recorded_job(record: ImageRecord, generator: "Generator", image_path: Path, init_path: Path | None = None) -> Job:
     """The recorded generation as a :class:`sq2img.views.Job` of the loaded models (one image).
 
     The prompts are the recorded ones with any style already applied, so a changed style preset
@@ -290,23 +295,23 @@ def _relocked(generator, record, controls, regions, locked, carried=None):
 
 
 def reproduce(
-    image_path,
-    out_dir,
-    model=None,
-    controlnets=None,
-    device=None,
-    dtype=None,
-    cpu_offload=False,
-    offline=None,
-    progress=True,
-    scene_file=None,
-    record_paths=False,
-    loras=None,
-    model_config=None,
-    controlnet_config=None,
-    overwrite=False,
-    init_image=None,
-):
+    image_path: StrPath,
+    out_dir: StrPath,
+    model: StrPath | None = None,
+    controlnets: str | Path | dict[str, str | Path] | None = None,
+    device: str | None = None,
+    dtype: str | None = None,
+    cpu_offload: bool = False,
+    offline: bool | None = None,
+    progress: bool = True,
+    scene_file: StrPath | None = None,
+    record_paths: bool = False,
+    loras: Sequence[Any] | None = None,
+    model_config: StrPath | None = None,
+    controlnet_config: StrPath | None = None,
+    overwrite: bool = False,
+    init_image: StrPath | None = None,
+) -> tuple[Path, bool]:
     """Regenerate an image written by ``sq2img render`` (or ``edit``) from the metadata in its PNG.
 
     The control images saved beside it are reused (their pixels are checked against the recorded
@@ -373,7 +378,7 @@ def reproduce(
     carried = recorded_layer(record, image_path)  # a carried image needs its sources and layer beside it
     generator = None
     if locked is None or locked[0] == "locked":  # an unchanged step is the previous image: no model needed
-        problems = []  # every model to give, in one run
+        problems: list[str] = []  # every model to give, in one run
         base = gather(
             problems,
             _recorded_model,
@@ -417,9 +422,9 @@ def reproduce(
         generator = load_generator(spec, progress=progress)
     with output_folder(out_dir):
         if locked is None and carried is None:
-            job = recorded_job(record, generator, image_path, init_path)
+            job = recorded_job(record, cast("Generator", generator), image_path, init_path)
             given = {condition: control for condition, (control, _) in controls.items()}
-            (image,) = draw(View(job, None, given, {}, regions), generator)
+            (image,) = draw(View(job, None, given, {}, regions), cast("Generator", generator))  # type: ignore[arg-type]  # no render: drawn from the recorded control images
         else:
             image = _relocked(generator, record, controls, regions, locked, carried)
         fresh = ImageRecord.of(json.loads(image.info[METADATA_KEY])) if generator is not None else record
@@ -434,8 +439,8 @@ def reproduce(
                 atomic_write_bytes(outputs[condition], path.read_bytes())
         files = [*(locked[3] if locked else ()), *(carried[1] if carried else ())]
         copies = {path.name: path for path in files}  # a locked step's previous image, mask; a carried one's layer
-        if init_path is not None and record.init_image.get("file"):
-            copies[record.init_image["file"]] = init_path
+        if init_path is not None and record.init_image.get("file"):  # type: ignore[union-attr]  # init_path: it has one
+            copies[record.init_image["file"]] = init_path  # type: ignore[index]  # as above
         for name, path in copies.items():  # beside the copy too, so that it reproduces as well
             target = contained(out_dir, name, "recorded file")
             if name != image_path.name and target.resolve() != path.resolve():
