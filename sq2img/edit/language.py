@@ -9,11 +9,12 @@ import difflib
 import functools
 import math
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import resources
 
 from ..errors import Sq2imgError
-from ..io import read_text
+from ..io import StrPath, read_text
 from ..limits import SEED_RANGE
 from ..validate import EXPONENT_RANGE
 
@@ -27,12 +28,12 @@ MAX_ERRORS = 20
 class EditError(Sq2imgError):
     """A problem in an edit script, reported as ``<file>:<line>:<column>: <message>``."""
 
-    def __init__(self, source, line, column, message):
+    def __init__(self, source: str, line: int, column: int, message: str):
         self.source, self.line, self.column, self.message = source, line, column, message
         super().__init__(f"{source}:{line}:{column}: {message}")
 
     @property
-    def errors(self):
+    def errors(self) -> "tuple[EditError, ...]":
         """Every problem found (this one alone; see :class:`EditErrors`)."""
         return (self,)
 
@@ -48,7 +49,7 @@ class EditErrors(EditError):
     checker stopped at :data:`MAX_ERRORS` and the script may hold further problems.
     """
 
-    def __init__(self, errors, more=False):
+    def __init__(self, errors: Iterable[EditError], more: bool = False):
         self._errors, self.more = tuple(errors), bool(more)
         first = self._errors[0]
         super().__init__(first.source, first.line, first.column, first.message)
@@ -56,21 +57,21 @@ class EditErrors(EditError):
         self.args = (f"{first} (and {count} more errors)",)
 
     @property
-    def errors(self):
+    def errors(self) -> tuple[EditError, ...]:
         return self._errors
 
     def __reduce__(self):
         return type(self), (self._errors, self.more)
 
     @property
-    def summary(self):
+    def summary(self) -> str:
         """``<file>: N errors`` (``first N errors`` when the checker stopped early)."""
         if self.more:
             return f"{self.source}: stopped after the first {len(self._errors)} errors; fix these and run again"
         return f"{self.source}: {len(self._errors)} errors; fix them and run again"
 
 
-def raise_errors(errors):
+def raise_errors(errors: Iterable[EditError]) -> None:
     """Raise the problems found: nothing for none, the :class:`EditError` for one, else :class:`EditErrors`."""
     errors = sorted(errors, key=lambda error: (error.line, error.column))
     if len(errors) == 1:
@@ -96,7 +97,7 @@ class Selection:
     parts: tuple
 
     @property
-    def text(self):
+    def text(self) -> str:
         return ", ".join(part.text for part in self.parts)
 
 
@@ -489,10 +490,10 @@ class _Builder:
         return Describe(self.selection(args[0]), prompt, **where)
 
 
-def strip_comment(text):
+def strip_comment(text: str) -> str:
     """``text`` up to a ``#`` that is outside double quotes and not that of ``FILE.sq.json#OBJECT``."""
     match = re.match(r'(?:[^"#]|"(?:\\.|[^"\\])*"|(?<=\.sq\.json)#)*', text)
-    return match.group(0)
+    return match.group(0)  # type: ignore[union-attr]  # a starred pattern matches any text
 
 
 def _parse_lines(text, source, lines):
@@ -516,7 +517,7 @@ def _parse_lines(text, source, lines):
     return errors, _parser().parse("\n".join(lines) + "\n")
 
 
-def parse_commands(text, source="<script>"):
+def parse_commands(text: str, source: str = "<script>") -> tuple[list[Command], list[EditError]]:
     """Every command that parses, and the problems of the others: ``(commands, errors)``.
 
     What :func:`parse_script` raises is ``errors``; :func:`sq2img.edit.check_script` goes on to
@@ -543,7 +544,7 @@ def parse_commands(text, source="<script>"):
     return commands, errors
 
 
-def parse_script(text, source="<script>"):
+def parse_script(text: str, source: str = "<script>") -> list[Command]:
     """Parse edit-script text into commands.
 
     Parameters
@@ -569,7 +570,7 @@ def parse_script(text, source="<script>"):
     return commands
 
 
-def read_script(path):
+def read_script(path: StrPath) -> list[Command]:
     """Read and parse an ``.sqe`` file (errors name the file)."""
     from pathlib import Path
 

@@ -10,19 +10,21 @@ yields one :class:`Step` per ``render`` command (and writes ``save`` files in or
 import dataclasses
 import os
 import warnings
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath, PureWindowsPath
+from typing import Any
 
 import numpy as np
 
 from .. import contact
 from ..errors import Sq2imgError, Sq2imgWarning
 from ..interop import gltf_from_scene
-from ..io import inside, read_text
+from ..io import StrPath, inside, read_text
 from ..limits import MAX_PRIMITIVES
 from ..rotation import axis_angle_quaternion, matrix_to_quaternion
 from ..scene import AXES, Primitive, Scene, SceneObject, SelectionError, load_scene, save_scene, scene_to_dict
-from ..styles import get_style, load_styles
+from ..styles import Style, get_style, load_styles
 from ..text import terminal_safe
 from ..validate import MAX_NAME_LENGTH, check_scene_document
 from . import language
@@ -76,23 +78,23 @@ class Step:
     carry: bool = False
 
     @property
-    def stem(self):
+    def stem(self) -> str:
         """File-name stem ``NN_<name>``."""
         return f"{self.index:02d}_{self.name}"
 
     @property
-    def caption(self):
+    def caption(self) -> list[str]:
         """Lines describing the step: its name, then the commands since the previous render."""
         return [self.name] + [command.text for command in self.commands_since_previous]
 
-    def free_text_prompt(self):
+    def free_text_prompt(self) -> str | None:
         """The prompt with a free-text style appended (a preset style is left to the generator)."""
         prompt = self.prompt or ""
         if self.style is None or self.style_preset:
             return prompt
         return f"{prompt}, {self.style}" if prompt else self.style
 
-    def styled_prompts(self, styles=None):
+    def styled_prompts(self, styles: dict[str, Style] | None = None) -> tuple[str | None, str]:
         """The ``(prompt, negative)`` pair with the style applied.
 
         Parameters
@@ -449,7 +451,9 @@ class _Checker:
         self.items.append(SaveAction(Path(command.path), self.scene, command))
 
 
-def placed_object(obj, source, scene, at=None):
+def placed_object(
+    obj: SceneObject, source: Scene, scene: Scene, at: Sequence[float] | np.ndarray | None = None
+) -> SceneObject:
     """``obj`` of the scene ``source`` in the frame and units of ``scene``, its bounds centre ``at`` a point.
 
     With ``at`` None it stays where it is in its own scene (converted: a cm scene's object is scaled
@@ -480,23 +484,23 @@ def _commands(script, source):
 
 
 def check_script(
-    scene,
-    script,
+    scene: Scene,
+    script: str | os.PathLike[str] | Sequence[language.Command],
     *,
-    source="<script>",
-    cameras=None,
-    styles=None,
-    camera=None,
-    prompt=None,
-    negative=None,
-    seed=None,
-    style=None,
-    can_save=True,
-    lock=False,
-    folder=None,
-    carry=False,
-    physics=None,
-):
+    source: str = "<script>",
+    cameras: Iterable[str] | None = None,
+    styles: dict[str, Style] | None = None,
+    camera: str | None = None,
+    prompt: str | None = None,
+    negative: str | None = None,
+    seed: int | None = None,
+    style: str | None = None,
+    can_save: bool = True,
+    lock: bool = False,
+    folder: StrPath | None = None,
+    carry: bool = False,
+    physics: contact.ContactOptions | None = None,
+) -> list[Step | SaveAction]:
     """Replay a script on ``scene`` without rendering; return what running it will do.
 
     Parameters
@@ -547,7 +551,16 @@ def check_script(
     return _replay(scene, script, source, cameras, styles, *settings, carry=carry, physics=physics).items
 
 
-def apply_script(scene, script, *, source="<script>", cameras=None, styles=None, can_save=False, folder=None):
+def apply_script(
+    scene: Scene,
+    script: str | os.PathLike[str] | Sequence[language.Command],
+    *,
+    source: str = "<script>",
+    cameras: Iterable[str] | None = None,
+    styles: dict[str, Style] | None = None,
+    can_save: bool = False,
+    folder: StrPath | None = None,
+) -> Scene:
     """The scene after every command of a script, checked as :func:`check_script` does (nothing is written).
 
     What an editor that records its edits as script lines shows: replaying the lines on the
@@ -611,7 +624,13 @@ def _replay(
     return checker
 
 
-def run_script(scene, script, *, outdir=None, **settings):
+def run_script(
+    scene: Scene,
+    script: str | os.PathLike[str] | Sequence[language.Command],
+    *,
+    outdir: StrPath | None = None,
+    **settings: Any,
+) -> Iterator[Step]:
     """Check a whole script, then yield one :class:`Step` per ``render`` command.
 
     The check happens when this function is called, so errors surface before the first step.
