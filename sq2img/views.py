@@ -696,7 +696,7 @@ def check_new_images(jobs: Iterable[Job], out: StrPath) -> None:
 
 
 def save_images(
-    images: "Sequence[Image.Image]", job: Job, out: StrPath, names: Sequence[str] | None = None
+    images: "Sequence[Image.Image]", job: Job, out: StrPath, names: Sequence[StrPath] | None = None
 ) -> list[Path]:
     """Write a job's images as ``OUT/<name>_seed<n>.png`` (or ``names``), atomically; their paths."""
     names = names or job.image_names()

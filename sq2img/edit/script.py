@@ -65,7 +65,7 @@ class Step:
 
     index: int
     name: str
-    scene: object
+    scene: Scene
     camera: str | None
     prompt: str | None
     negative: str | None
@@ -114,7 +114,7 @@ class SaveAction:
     """A ``save`` command: write ``scene`` to ``path`` (relative to the output folder)."""
 
     path: Path
-    scene: object
+    scene: Scene
     command: object
 
 

@@ -17,25 +17,47 @@ checked in full before the first file is written.
 """
 
 import contextlib
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
+from ..camera import Camera
 from ..errors import Sq2imgError
 from ..generation import round_size
-from ..generation.options import ModelSpec, SamplingOptions, units_for
-from ..io import atomic_path, inside, output_folder, refuse_existing
+from ..generation.options import ControlUnit, ModelSpec, SamplingOptions, units_for
+from ..io import StrPath, atomic_path, inside, output_folder, refuse_existing
 from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
 from ..metadata import METADATA_KEY, attach_metadata, image_sha256
-from ..render import select_cameras
+from ..render import Renderer, select_cameras
 from ..render.outputs import control_file_name, region_map_name
 from ..render.segmentation import SegMap
-from ..scene import save_scene
-from ..views import draw, job_fields, prepare, render_scene_view, save_images, view_jobs, view_request, write_controls
+from ..scene import Scene, save_scene
+from ..styles import Style
+from ..views import (
+    Job,
+    View,
+    draw,
+    job_fields,
+    prepare,
+    render_scene_view,
+    save_images,
+    view_jobs,
+    view_request,
+    write_controls,
+)
 from . import lock
 from .carry import carried_layer, carry, carry_record, check_strength
 from .lock import DEFAULT_MARGIN, check_margin, mask_picture
-from .script import Step
+from .script import SaveAction, Step
 from .sheet import contact_sheet, outlined
+
+if TYPE_CHECKING:
+    import numpy as np
+    from PIL import Image
+
+    from ..generation import Generator
+    from ..render import RenderResult
 
 CONTACT_SHEET = "contact_sheet.png"
 STEPS_FOLDER = "steps"
@@ -58,7 +80,12 @@ class StepFiles:
     """A carried step's layers (``NN_<name>_carried.png``), one per image."""
 
 
-def resolve_cameras(scene, default=None, size=None, multiple=1):
+def resolve_cameras(
+    scene: Scene,
+    default: tuple[str, Camera] | None = None,
+    size: tuple[int, int] | str | None = None,
+    multiple: int = 1,
+) -> tuple[dict[str, Camera], str]:
     """The cameras an edit script may name, and the name of the default one.
 
     Parameters
@@ -88,7 +115,7 @@ def resolve_cameras(scene, default=None, size=None, multiple=1):
     return cameras, name
 
 
-def step_scene(step):
+def step_scene(step: Step) -> Scene:
     """The step's scene with its prompt, negative prompt and seed, so ``sq2img render`` can redo the step.
 
     A free-text style is part of the prompt; a preset style is not a scene field (pass ``--style``).
@@ -98,7 +125,7 @@ def step_scene(step):
     )
 
 
-def step_paths(step, num_images):
+def step_paths(step: Step, num_images: int) -> tuple[Path, Path, list[Path]]:
     """``(scene, control, images)`` relative paths of a step's files."""
     images = (
         [Path(f"{step.stem}.png")] if num_images == 1 else [Path(f"{step.stem}_{k}.png") for k in range(num_images)]
@@ -106,22 +133,22 @@ def step_paths(step, num_images):
     return Path(STEPS_FOLDER) / f"{step.stem}.sq.json", Path(f"{step.stem}_control.png"), images
 
 
-def regions_path(step):
+def regions_path(step: Step) -> Path:
     """Relative path of a step's per-object prompt regions, ``NN_<name>_regions.png``."""
     return Path(region_map_name(step.stem))
 
 
-def mask_path(step):
+def mask_path(step: Step) -> Path:
     """Relative path of a region-locked step's mask, ``NN_<name>_mask.png``."""
     return Path(f"{step.stem}_mask.png")
 
 
-def layer_path(image_path):
+def layer_path(image_path: StrPath) -> Path:
     """Relative path of a carried step's layer for one of its images: ``<image stem>_carried.png``."""
     return Path(image_path).with_name(f"{Path(image_path).stem}_carried.png")
 
 
-def control_paths(step, conditions):
+def control_paths(step: Step, conditions: Iterable[str]) -> dict[str, Path]:
     """``{condition: relative path}`` of a step's control images (``NN_<name>_control.png`` for depth)."""
     return {condition: Path(control_file_name(step.stem, condition)) for condition in conditions}
 
@@ -142,11 +169,17 @@ def _planned_outputs(plan, num_images, conditions):
     return paths
 
 
-def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",)):
+def check_outputs(
+    plan: Sequence[Step | SaveAction],
+    outdir: Path,
+    protected: Iterable[StrPath] = (),
+    num_images: int = 1,
+    conditions: Iterable[str] = ("depth",),
+) -> None:
     """Refuse a plan that would overwrite a ``protected`` file (the input scene) or write one file twice."""
     outdir = Path(outdir)
     keep = {Path(p).resolve() for p in protected}
-    seen = {}
+    seen: dict[Path, Path] = {}
     for relative in _planned_outputs(plan, num_images, conditions):
         target = inside(outdir, relative).resolve()  # no symbolic link in OUT (OUT/steps too) leads elsewhere
         if target in keep:
@@ -156,7 +189,7 @@ def check_outputs(plan, outdir, protected=(), num_images=1, conditions=("depth",
         seen[target] = relative
 
 
-def check_new_images(plan, outdir, num_images=1):
+def check_new_images(plan: Sequence[Step | SaveAction], outdir: Path, num_images: int = 1) -> None:
     """Refuse a plan whose step images (``NN_<name>.png``) an earlier run wrote into ``outdir``.
 
     Control images, step scenes and the contact sheet are rewritten; images are kept unless the
@@ -166,7 +199,7 @@ def check_new_images(plan, outdir, num_images=1):
     refuse_existing([Path(outdir) / path for step in steps for path in step_paths(step, num_images)[2]], "outdir")
 
 
-def check_prompts(plan, source="<script>"):
+def check_prompts(plan: Sequence[Step | SaveAction], source: str = "<script>") -> None:
     """Refuse a plan with a step that has nothing to generate from (no prompt and no free-text style)."""
     for item in plan:
         if isinstance(item, Step) and not item.free_text_prompt():
@@ -176,7 +209,7 @@ def check_prompts(plan, source="<script>"):
             )
 
 
-def check_seeds(plan, source="<script>", num_images=1):
+def check_seeds(plan: Sequence[Step | SaveAction], source: str = "<script>", num_images: int = 1) -> None:
     """Refuse a step whose seeds ``seed .. seed + num_images - 1`` leave :data:`sq2img.limits.SEED_RANGE`."""
     for item in plan:
         if isinstance(item, Step):
@@ -193,7 +226,16 @@ def _save_png(image, path):
         (image if isinstance(image, Image.Image) else Image.fromarray(image)).save(tmp, format="PNG")
 
 
-def step_job(step: Step, scene_file, camera_name: str, camera, units: tuple, encoding: str, sampling, models=None):
+def step_job(
+    step: Step,
+    scene_file: StrPath,
+    camera_name: str,
+    camera: Camera,
+    units: tuple,
+    encoding: str,
+    sampling: SamplingOptions,
+    models: ModelSpec | None = None,
+) -> Job:
     """The step's view as a :class:`sq2img.views.Job`: the step's scene file, prompt, negative prompt,
     style and seed over ``sampling`` (steps, guidance, sampler, images, init image), at the camera's size."""
     step_sampling = sampling.replace(
@@ -229,8 +271,8 @@ class RenderedStep:
     """The previous generated step, what region locking compares against."""
 
     step: Step
-    camera: object
-    render: object
+    camera: Camera
+    render: "RenderResult"
     images: list
     paths: list
 
@@ -263,8 +305,17 @@ def _carried_layers(previous, view, step, region, image_paths, strength):
 
 
 def render_step(
-    generator, step, view, camera, previous, styles, margin, carry_strength=0.0, image_paths=(), progress=None
-):
+    generator: "Generator",
+    step: Step,
+    view: View,
+    camera: Camera,
+    previous: RenderedStep | None,
+    styles: dict[str, Style] | None,
+    margin: float,
+    carry_strength: float = 0.0,
+    image_paths: Sequence[Path] = (),
+    progress: object = None,
+) -> "tuple[list[Image.Image], dict[str, Any], np.ndarray | None, list[np.ndarray]]":
     """A step's images (regenerated in full by :func:`sq2img.views.draw`, region-locked, carried or
     reused), its lock record, region and carried layers (empty unless carried).
 
@@ -272,11 +323,13 @@ def render_step(
     ``progress`` (tqdm-like) advances once per denoising step, as for :func:`sq2img.views.draw`.
     """
     extra = view.extra
-    reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)
+    record: dict[str, Any]
+    reason = lock.full_regeneration_reason(previous and previous.step, step, previous and previous.camera, camera)  # type: ignore[arg-type]  # a RenderedStep is truthy
     if reason is not None:
         record = {"mode": "full", "reason": reason}
         extra["edit"]["region_lock"] = record
         return draw(view, generator, progress, style=_preset(step, styles)), record, None, []
+    previous = cast(RenderedStep, previous)  # not None: a first step is regenerated in full
     objects = lock.edited_objects(previous.step.scene, step.scene)
     pixels = lock.margin_pixels(margin, camera.width, camera.height)
     region = lock.change_region(previous.render, view.result, pixels, objects=objects)
@@ -314,26 +367,26 @@ def render_step(
 
 
 def write_edit_sequence(
-    plan,
-    outdir,
+    plan: Sequence[Step | SaveAction],
+    outdir: StrPath,
     *,
-    renderer,
-    cameras,
-    default_camera,
-    encoding="disparity",
-    conditions=None,
-    seg_map=None,
-    generator=None,
-    sampling=None,
-    units=None,
-    styles=None,
-    tile_width=256,
-    protected=(),
-    progress=True,
-    lock_margin=DEFAULT_MARGIN,
-    overwrite=False,
-    carry_strength=0.0,
-):
+    renderer: Renderer,
+    cameras: dict[str, Camera],
+    default_camera: str,
+    encoding: str = "disparity",
+    conditions: Sequence[str] | None = None,
+    seg_map: SegMap | StrPath | dict[str, Any] | None = None,
+    generator: "Generator | None" = None,
+    sampling: SamplingOptions | None = None,
+    units: Sequence[ControlUnit] | None = None,
+    styles: dict[str, Style] | None = None,
+    tile_width: int = 256,
+    protected: Iterable[StrPath] = (),
+    progress: bool = True,
+    lock_margin: float = DEFAULT_MARGIN,
+    overwrite: bool = False,
+    carry_strength: float = 0.0,
+) -> list[StepFiles]:
     """Render (and generate) every step of a checked plan and write the output folder.
 
     A step with ``lock`` on whose camera, prompt, negative prompt, style and seed equal the
@@ -444,6 +497,7 @@ def write_edit_sequence(
             shown = "depth" if "depth" in view.controls else conditions[0]  # the control image on the contact sheet
             control = view.controls[shown]
             files = StepFiles(item, name, scene_path, paths[shown])
+            images: list[Image.Image]
             images, tiles = [], []
             if generator is not None:
                 commands = [command.text for command in item.commands_since_previous]
@@ -456,11 +510,11 @@ def write_edit_sequence(
                 if files.lock["mode"] == "locked":
                     files.mask = mask_path(item)
                     kept = layers[0] if layers else None
-                    _save_png(mask_picture(region, files.lock["feather_px"], kept), outdir / files.mask)
+                    _save_png(mask_picture(region, files.lock["feather_px"], kept), outdir / files.mask)  # type: ignore[arg-type]  # locked: a region
                     files.layers = [layer_path(path) for path in image_paths] if layers else []
                     for layer, path in zip(layers, files.layers, strict=True):
                         _save_png(layer, outdir / path)
-                    tiles = [outlined(image, region, tile_width) for image in images]
+                    tiles = [outlined(image, region, tile_width) for image in images]  # type: ignore[arg-type]  # as above
                 previous = RenderedStep(item, camera, view.result, images, files.images)
             written.append(files)
             columns.append((item.caption, [control, *(tiles or images)]))
