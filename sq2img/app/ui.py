@@ -16,9 +16,26 @@ from ..sampler_names import SAMPLERS
 from ..styles import load_styles
 from ..text import terminal_safe
 from . import state as edits
-from .workspace import ORBIT, RenderSettings, Stopped, View, Workspace, metadata_text, picked_fields
+from .workspace import (
+    ORBIT,
+    RenderSettings,
+    Stopped,
+    View,
+    Workspace,
+    metadata_text,
+    model3d_camera,
+    picked_fields,
+)
 
 GRADIO_FOLDER = ".gradio"
+SLIDER_ENTER_JS = """() => {
+  // Enter in a slider's number box applies it as Tab does (Gradio's sliders act on blur, not Enter)
+  document.addEventListener("keydown", (event) => {
+    const box = event.target;
+    if (event.key !== "Enter" || !(box instanceof HTMLInputElement) || box.type !== "number") return;
+    if (box.closest(".block")?.querySelector("input[type=range]")) box.blur();
+  });
+}"""
 PROGRESS_SECONDS = 0.25
 """How often a render's status line is brought up to date."""
 
@@ -92,16 +109,16 @@ def build(workspace, scene_name=None):
                         )
                         load_button = gr.Button("Load example", elem_id="load", variant="primary")
                         upload = gr.File(
-                            label="or upload a .sq.json, a point cloud or a mesh (decomposed)",
+                            label="or upload a .sq.json, a cloud or mesh (decomposed), or an sq2img PNG (its settings)",
                             file_count="single",
                             elem_id="upload",
                             height=120,
                         )
                         up_axis = gr.Radio(["z", "y"], value="z", label="up axis of an uploaded cloud")
-                    with gr.Tab("Camera", id="camera", elem_id="tab_camera"):
+                    with gr.Tab("Camera", id="camera", elem_id="tab_camera") as camera_tab:
                         view_status = _status_line("view_status")
                         camera = gr.Dropdown([ORBIT], value=ORBIT, label="camera", elem_id="camera")
-                        azimuth = gr.Slider(-180, 180, value=-60, step=1, label="azimuth")
+                        azimuth = gr.Slider(-180, 180, value=-60, step=1, label="azimuth", elem_id="azimuth")
                         elevation = gr.Slider(-89, 89, value=30, step=1, label="elevation")
                         distance = gr.Slider(0.3, 4, value=1.05, step=0.05, label="distance (x framing)")
                         fov = gr.Slider(10, 120, value=50, step=1, label="fov")
@@ -142,7 +159,7 @@ def build(workspace, scene_name=None):
                     negative = gr.Textbox(label="negative prompt")
                     style = gr.Dropdown(styles, value="(none)", label="style preset")
                     with gr.Row():
-                        random_seed = gr.Checkbox(True, label="random seed")
+                        random_seed = gr.Checkbox(True, label="random seed", elem_id="random_seed")
                         seed = gr.Number(0, label="seed", elem_id="seed")  # 1.5 is refused, not rounded
                     with gr.Row():
                         steps = gr.Number(SamplingOptions.steps, label="steps", elem_id="steps")
@@ -152,22 +169,44 @@ def build(workspace, scene_name=None):
                         sampler = gr.Dropdown([SAMPLERS[key][0] for key in SAMPLERS], value="UniPC", label="sampler")
                     offered = workspace.conditions()  # only conditions with a ControlNet loaded
                     conditions = gr.CheckboxGroup(offered, value=["depth"], label="conditions", elem_id="conditions")
-                    scales = [gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} strength") for name in offered]
-                    with gr.Row():
-                        control_start = gr.Slider(0, 1, value=0.0, step=0.05, label="ControlNet start")
-                        control_end = gr.Slider(0, 1, value=1.0, step=0.05, label="ControlNet end")
+                    units = []  # per ControlNet: strength, start, end (fractions of the denoising)
+                    for name in offered:
+                        with gr.Row():
+                            units += [
+                                gr.Slider(0, 2, value=1.0, step=0.05, label=f"{name} strength", min_width=90),
+                                gr.Slider(0, 1, value=0.0, step=0.05, label=f"{name} start", min_width=70),
+                                gr.Slider(0, 1, value=1.0, step=0.05, label=f"{name} end", min_width=70),
+                            ]
                     with gr.Row():
                         init_image = gr.Image(
                             label="init image (img2img; empty: from noise)", type="filepath", elem_id="init_image"
                         )
                         strength = gr.Slider(0.05, 1, value=0.75, step=0.05, label="init image strength")
-                    lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
+                    with gr.Row():
+                        lock = gr.Checkbox(False, label="region lock (redraw only what the edits changed)")
+                        carry = gr.Checkbox(
+                            False, label="carry from the previous image (keep moved objects' pixels)", elem_id="carry"
+                        )
                 with gr.Accordion("metadata of the latest image", open=False):
                     metadata = gr.Code(language="json", interactive=False, show_label=False)
 
         view_inputs = [camera, azimuth, elevation, distance, fov, size]
-        scene_outputs = [model3d, picked, x, y, z, object_prompt, script, script_file, scene_file, camera]
+        orbit_sliders = [azimuth, elevation, distance, fov]  # off for a named camera: it has its own pose
+        scene_outputs = [
+            model3d,
+            picked,
+            x,
+            y,
+            z,
+            object_prompt,
+            script,
+            script_file,
+            scene_file,
+            camera,
+            *orbit_sliders,
+        ]
         view_outputs = [preview, depth, normal, seg, shown]
+        load_outputs = [prompt, seed, random_seed, example]  # a loaded scene's: as the CLI would draw it
 
         def view_of(values):
             return View(values[0] or ORBIT, *values[1:5], size=values[5])
@@ -177,12 +216,24 @@ def build(workspace, scene_name=None):
             shot = workspace.preview(app, view_of(view_values))
             return [shot.preview, shot.controls["depth"], shot.controls["normal"], shot.controls["seg"], shot]
 
+        def shown_3d(app, shot, glb=None):
+            """The 3D view's update: looking along the preview's camera (``glb``: a new model too)."""
+            position = model3d_camera(shot.camera, app.scene)
+            return (
+                gr.update(camera_position=position) if glb is None else gr.update(value=glb, camera_position=position)
+            )
+
+        def with_3d(app, outputs):
+            """``described + looked`` outputs with the 3D view following the preview's camera."""
+            return [shown_3d(app, outputs[-1], outputs[0]), *outputs[1:]]
+
         def described(app, session, camera_name):
             """The outputs of ``scene_outputs`` for the current scene."""
             glb = workspace.export_glb(app, session)
             sqe, edited = workspace.downloads(app, session)
             fields = picked_fields(app) or (None, None, None, "")
             cameras = [ORBIT, *app.scene.cameras]
+            chosen = camera_name if camera_name in cameras else ORBIT
             return [
                 str(glb) if glb else None,
                 gr.update(choices=list(app.scene.ids), value=app.selected),
@@ -190,24 +241,37 @@ def build(workspace, scene_name=None):
                 app.script,
                 str(sqe),
                 str(edited),
-                gr.update(choices=cameras, value=camera_name if camera_name in cameras else ORBIT),
+                gr.update(choices=cameras, value=chosen),
+                *orbit_live(chosen),
             ]
 
-        def changed(change, say, tracked=False):
+        def orbit_live(camera_name):
+            """The orbit sliders' updates: live for the orbit view only."""
+            return [gr.update(interactive=(camera_name or ORBIT) == ORBIT)] * len(orbit_sliders)
+
+        def changed(change, say, tracked=False, fresh=None):
             """A handler applying ``change(app, *args) -> AppState``: every output, or the error alone (and a toast).
 
             ``tracked``: the page shows the change's tqdm bars (decomposition) as its progress.
+            ``fresh`` ("example" or "upload"): a scene loaded, shown as the CLI would draw it (its first
+            camera, prompt and seed) with :data:`load_outputs` too; an upload clears the example list.
             """
+            extra = len(load_outputs) if fresh else 0
 
             def handle(app, session, *values):
                 view_values, args = values[: len(view_inputs)], values[len(view_inputs) :]
                 session = session or workspace.new_token()
                 try:
                     new = change(app, *args)
-                    outputs = described(new, session, view_values[0]) + looked(new, session, view_values)
+                    if fresh:
+                        view_values = (first_camera(new), *view_values[1:])
+                    outputs = with_3d(new, described(new, session, view_values[0]) + looked(new, session, view_values))
                 except Sq2imgError as exc:
-                    return [app, session, _warned(exc)] + [gr.skip()] * (len(scene_outputs) + len(view_outputs))
+                    skipped = len(scene_outputs) + len(view_outputs) + extra
+                    return [app, session, _warned(exc)] + [gr.skip()] * skipped
                 workspace.save_session(session, new)
+                if fresh:
+                    outputs += [*scene_defaults(new), None if fresh == "upload" else gr.skip()]
                 return [new, session, say(new)] + outputs
 
             if not tracked:
@@ -218,12 +282,12 @@ def build(workspace, scene_name=None):
 
             return handle_tracked
 
-        def wire(trigger, change, inputs, say=None, tracked=False, status=edit_status):
+        def wire(trigger, change, inputs, say=None, tracked=False, status=edit_status, fresh=None):
             """``trigger`` applies ``change``; its result or error goes to ``status`` (the panel's line)."""
             trigger(
-                changed(change, say or (lambda app: f"{app.lines[-1]}" if app.lines else "ok"), tracked),
+                changed(change, say or (lambda app: f"{app.lines[-1]}" if app.lines else "ok"), tracked, fresh),
                 inputs=[state, token, *view_inputs, *inputs],
-                outputs=[state, token, status, *scene_outputs, *view_outputs],
+                outputs=[state, token, status, *scene_outputs, *view_outputs, *(load_outputs if fresh else [])],
                 show_progress="minimal",
             )
 
@@ -232,16 +296,80 @@ def build(workspace, scene_name=None):
             return f"loaded {app.name}: {len(app.scene.objects)} objects, {count} primitives"
 
         load = (lambda app, name: workspace.load_example(name), [example], loaded_message)
-        wire(load_button.click, *load, status=scene_status)
+        wire(load_button.click, *load, status=scene_status, fresh="example")
+
+        def uploaded(file):
+            return None if file is None else Path(file if isinstance(file, str) else file.name)
 
         def load_upload(app, file, up):
-            if file is None:
-                return app
-            path = Path(file if isinstance(file, str) else file.name)
-            return workspace.load_upload(path, path.name, up)
+            path = uploaded(file)
+            return app if path is None else workspace.load_upload(path, path.name, up)
 
-        wire(upload.upload, load_upload, [upload, up_axis], loaded_message, tracked=True, status=scene_status)
-        wire(move_button.click, edits.move, [picked, x, y, z])
+        load_scene_file = changed(load_upload, loaded_message, fresh="upload")
+        settings_outputs = [negative, sampler, steps, guidance, size, conditions, *units]
+
+        def upload_any(app, session, *values, progress=gr.Progress(track_tqdm=True)):  # noqa: B008
+            """An uploaded scene, cloud or mesh is loaded; an sq2img PNG restores its settings and scene."""
+            path = uploaded(values[len(view_inputs)])
+            if path is None or path.suffix.lower() != ".png":
+                return load_scene_file(app, session, *values) + [gr.skip()] * len(settings_outputs)
+            return restore_png(app, session or workspace.new_token(), path, values[: len(view_inputs)])
+
+        def restore_png(app, session, path, view_values):
+            skipped = [gr.skip()] * (len(scene_outputs) + len(view_outputs))
+            try:
+                restored = workspace.restore_image(path, path.name)
+                new = restored.state or app
+                view_values = (restored.camera, *view_values[1:5], restored.size)
+                if new.scene is not None:
+                    scene_view = with_3d(
+                        new, described(new, session, restored.camera) + looked(new, session, view_values)
+                    )
+                else:
+                    scene_view = skipped
+            except Sq2imgError as exc:
+                return [app, session, _warned(exc), *skipped] + [gr.skip()] * (
+                    len(load_outputs) + len(settings_outputs)
+                )
+            if restored.state is not None:
+                workspace.save_session(session, new)
+            else:
+                gr.Warning(f"{path.name}: {restored.scene_note}")
+            offered_units = {name: restored.conditions[name] for name in offered if name in restored.conditions}
+            missing = [name for name in restored.conditions if name not in offered_units]
+            note = f"; no ControlNet loaded for {', '.join(missing)}" if missing else ""
+            message = f"restored {path.name} (seed {restored.seed}): {restored.scene_note}{note}"
+            if restored.state is None:  # the scene shown stays, and so does the list's choice
+                example_value = gr.skip()
+            else:
+                example_value = new.name if new.name in examples else None
+            unit_values = []
+            for name in offered:
+                window = restored.control_windows.get(name)
+                unit_values += [restored.conditions.get(name, gr.skip()), *(window or [gr.skip()] * 2)]
+            settings = [
+                restored.negative_prompt,
+                restored.sampler,
+                restored.steps,
+                restored.guidance_scale,
+                restored.size,
+                list(offered_units),
+                *unit_values,
+            ]
+            return [new, session, message, *scene_view, restored.prompt, restored.seed, False, example_value, *settings]
+
+        upload.upload(
+            upload_any,
+            inputs=[state, token, *view_inputs, upload, up_axis],
+            outputs=[state, token, scene_status, *scene_outputs, *view_outputs, *load_outputs, *settings_outputs],
+            show_progress="minimal",
+        )
+        move = (edits.move, [picked, x, y, z])
+        wire(move_button.click, *move)
+        for box in (x, y, z):  # Enter in a number box applies its row
+            wire(box.submit, *move)
+        wire(degrees.submit, edits.rotate, [picked, degrees, axis])
+        wire(factor.submit, edits.scale, [picked, factor])
         wire(drop_button.click, edits.drop, [picked])
         wire(place_button.click, edits.place_on, [picked, target])
         wire(rotate_button.click, edits.rotate, [picked, degrees, axis])
@@ -270,23 +398,27 @@ def build(workspace, scene_name=None):
 
         def look(app, session, *view_values):
             if app.scene is None:
-                return [gr.skip()] * len(view_outputs) + [gr.skip()]
+                return [gr.skip()] * (len(view_outputs) + 2) + orbit_live(view_values[0])
             try:
-                return looked(app, session, view_values) + [f"camera {view_values[0]}"]
+                outputs = looked(app, session, view_values)
+                return [*outputs, f"camera {view_values[0]}", shown_3d(app, outputs[-1]), *orbit_live(view_values[0])]
             except Sq2imgError as exc:
-                return [gr.skip()] * len(view_outputs) + [_warned(exc)]
+                return [gr.skip()] * len(view_outputs) + [_warned(exc), gr.skip(), *orbit_live(view_values[0])]
 
-        for widget in (azimuth, elevation, distance, fov):
-            widget.release(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
-        camera.input(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
-        size.submit(look, inputs=[state, token, *view_inputs], outputs=[*view_outputs, view_status])
+        look_outputs = [*view_outputs, view_status, model3d, *orbit_sliders]
+        for widget in orbit_sliders:
+            widget.release(look, inputs=[state, token, *view_inputs], outputs=look_outputs)
+        camera.input(look, inputs=[state, token, *view_inputs], outputs=look_outputs)
+        # updates of a hidden tab's sliders can be lost (Gradio renders tabs lazily): set them when shown
+        camera_tab.select(orbit_live, inputs=[camera], outputs=orbit_sliders, queue=False)
+        size.submit(look, inputs=[state, token, *view_inputs], outputs=look_outputs)
 
         def render(request: gr.Request, app, session, items, *values):
             """A generator: the render's progress (``image k/n, step N/M``) while it draws, then its images."""
             view_values, values = values[: len(view_inputs)], values[len(view_inputs) :]
             text, negative_text, preset, is_random, seed_value, step_count, cfg, chosen, locked = values[:9]
-            picked_sampler, image_count, start, end, init, init_strength = values[9:15]
-            unit_scales = dict(zip(offered, values[15:], strict=True))
+            picked_sampler, image_count, init, init_strength, carried = values[9:14]
+            unit_values = {name: values[14 + 3 * i : 17 + 3 * i] for i, name in enumerate(offered)}  # strength, window
             session = session or workspace.new_token()
             try:
                 settings = RenderSettings(
@@ -296,12 +428,14 @@ def build(workspace, scene_name=None):
                     seed=None if is_random else _whole(seed_value, "seed"),
                     steps=_whole(step_count, "steps"),
                     guidance_scale=float(cfg),
-                    conditions={name: float(unit_scales[name]) for name in offered if name in (chosen or [])},
+                    conditions={name: float(unit_values[name][0]) for name in offered if name in (chosen or [])},
                     lock=bool(locked),
+                    carry=bool(carried),
                     sampler=picked_sampler or "UniPC",
                     num_images=_whole(image_count, "images"),
-                    control_start=float(start),
-                    control_end=float(end),
+                    control_windows={
+                        name: (float(unit_values[name][1]), float(unit_values[name][2])) for name in offered
+                    },
                     init_image=init or None,
                     strength=float(init_strength) if init else None,
                 )
@@ -354,11 +488,10 @@ def build(workspace, scene_name=None):
                 lock,
                 sampler,
                 images,
-                control_start,
-                control_end,
                 init_image,
                 strength,
-                *scales,
+                carry,
+                *units,
             ],
             outputs=[token, gallery_items, gallery, metadata, seed, render_status],
             show_progress="hidden",  # the status line says the step; the gallery stays usable
@@ -403,20 +536,46 @@ def build(workspace, scene_name=None):
                 elif scene_name:
                     app, items = workspace.load_example(scene_name), []
                     message = loaded_message(app)
+                    view_values = (first_camera(app), *view_values[1:])
                 else:
-                    return [gr.skip(), session, session, gr.skip(), *skipped]
-                outputs = described(app, session, view_values[0]) + looked(app, session, view_values)
+                    return [gr.skip(), session, session, gr.skip(), *skipped, *defaults_skipped]
+                outputs = with_3d(app, described(app, session, view_values[0]) + looked(app, session, view_values))
             except Sq2imgError as exc:
-                return [gr.skip(), session, session, _warned(exc), *skipped]
+                return [gr.skip(), session, session, _warned(exc), *skipped, *defaults_skipped]
             workspace.save_session(session, app, [Path(p) for p in items])
-            return [app, session, session, message, *outputs, items, items]
+            defaults = defaults_skipped if restored else scene_defaults(app)
+            return [app, session, session, message, *outputs, items, items, *defaults]
 
+        defaults_skipped = [gr.skip()] * 3
         page.load(
             open_page,
             inputs=[saved_token, *view_inputs],
-            outputs=[state, token, saved_token, edit_status, *scene_outputs, *view_outputs, gallery_items, gallery],
+            outputs=[
+                state,
+                token,
+                saved_token,
+                edit_status,
+                *scene_outputs,
+                *view_outputs,
+                gallery_items,
+                gallery,
+                prompt,
+                seed,
+                random_seed,
+            ],
         )
     return page
+
+
+def first_camera(state):
+    """The camera the CLI draws a scene from by default: its first one, else the orbit view."""
+    return next(iter(state.scene.cameras), ORBIT) if state.scene is not None else ORBIT
+
+
+def scene_defaults(state):
+    """``(prompt, seed, random seed)`` of a loaded scene as the CLI takes them: its own, else a random seed."""
+    scene = state.scene
+    return [scene.prompt or "", scene.seed if scene.seed is not None else 0, scene.seed is None]
 
 
 def _warned(exc):
@@ -500,6 +659,7 @@ def launch(workspace, scene_name=None, host="127.0.0.1", port=None, block=True, 
         ssr_mode=False,
         footer_links=[],
         theme=theme(),
+        js=SLIDER_ENTER_JS,
         max_file_size="200mb",
     )
     if block:  # until interrupted (Ctrl-C, or SIGTERM: SystemExit); then the server stops at once
