@@ -656,7 +656,7 @@ def write_controls(view: View, out: StrPath, stem: str) -> dict[str, str]:
 
 def job_init_image(job: Job, record_paths: bool = False) -> InitImage:
     """The job's init image (:class:`~sq2img.generation.InitImage`), refusing a file changed since planning."""
-    init = InitImage.from_file(job.init_image, record_paths)
+    init = InitImage.from_file(job.init_image, record_paths)  # type: ignore[arg-type]  # called for a job with one
     if init.sha256 != job.init_image_sha256:
         raise Sq2imgError(
             f"{job.init_image}: the init image changed since the job was planned (sha256 differs); plan the jobs again"
