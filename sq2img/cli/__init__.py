@@ -6,9 +6,12 @@ function that calls the library. User errors (:class:`Sq2imgError`) become one l
 exit status 2; ``--debug`` shows the traceback instead.
 """
 
+from __future__ import annotations
+
 import argparse
 import os
 import sys
+from typing import TYPE_CHECKING, NoReturn
 
 from ..errors import Problems, Sq2imgError
 from ..text import terminal_safe
@@ -26,6 +29,10 @@ from .scenes import (
     add_info_parser,
     add_validate_parser,
 )
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+    from types import FrameType
 
 _PARSERS = (
     add_info_parser,
@@ -47,18 +54,18 @@ _PARSERS = (
 class _Parser(argparse.ArgumentParser):
     """argparse with its usage errors as one escaped, bounded line (exit 2), like every other user error."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         text = terminal_safe(message)
         text = text if len(text) <= 300 else text[:300] + "..."
         self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
 
-def _command_of(add):
+def _command_of(add: Callable[..., object]) -> str:
     """The subcommand an ``add_<name>_parser`` function declares (``import_superdec`` -> ``import-superdec``)."""
     return add.__name__.removeprefix("add_").removesuffix("_parser").replace("_", "-")
 
 
-def build_parser(argv=None):
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The argument parser: every subcommand, or only the one ``argv`` runs.
 
     Declaring a subcommand's options imports what its defaults and choices come from (generation,
@@ -79,7 +86,7 @@ def build_parser(argv=None):
     return parser
 
 
-def parse_arguments(parser, argv):
+def parse_arguments(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
     """``parser.parse_args(argv)``, with unknown options reported by the subcommand that got them.
 
     argparse leaves options no subcommand knows to the top-level parser, whose error names
@@ -99,7 +106,7 @@ def parse_arguments(parser, argv):
     return args
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 user error)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_arguments(build_parser(argv), argv)
@@ -116,7 +123,7 @@ def main(argv=None):
             os.environ["SQ2IMG_DEBUG"] = previous
 
 
-def _run(args):
+def _run(args: argparse.Namespace) -> int:
     """Run the parsed command: user errors as one line (exit 2), the traceback with ``--debug``."""
     try:
         with library_noise(args.debug):
@@ -136,12 +143,12 @@ def _run(args):
         return 0
 
 
-def _terminated(signum, frame):
+def _terminated(signum: int, frame: FrameType | None) -> NoReturn:
     # SIGTERM (kill, a timeout) unwinds like an error: temporary files are removed, the folder lock freed
     raise SystemExit(128 + signum)
 
 
-def entry():
+def entry() -> NoReturn:
     """The ``sq2img`` console script and ``python -m sq2img``: :func:`main` with SIGTERM unwinding, then exit."""
     import signal
 

@@ -1,6 +1,9 @@
 """The ``app`` command: a local web page to load, look at, edit and render scenes (:mod:`sq2img.app`)."""
 
+from __future__ import annotations
+
 from pathlib import Path
+from typing import Any
 
 from ..app import KEEP_HOURS
 from ..errors import Sq2imgError
@@ -12,7 +15,7 @@ from .generation import add_model_options
 INSTALL_HINT = "the app needs Gradio: pip install 'sq2img[app]' (in a checkout: pip install -e '.[app]')"
 
 
-def add_app_parser(sub):
+def add_app_parser(sub: Any) -> None:
     p = sub.add_parser("app", help="a local web app: load, look at, edit and render scenes in the browser")
     p.add_argument("scene", nargs="?", help="a .sq.json file to open; its folder's scenes are offered as examples")
     p.add_argument(

@@ -1,6 +1,9 @@
 """The ``batch`` command: a job file run into a dataset folder, resumably, on a local or Ray engine."""
 
+from __future__ import annotations
+
 import sys
+from typing import Any
 
 from ..devices import DEVICES, DTYPES, resolve_placement
 from ..io import atomic_write_text
@@ -8,7 +11,7 @@ from ..text import terminal_safe
 from .common import WarningLines, add_gl_option, add_threads_option, echo
 
 
-def add_batch_parser(sub):
+def add_batch_parser(sub: Any) -> None:
     from ..engines import ENGINES
 
     p = sub.add_parser(

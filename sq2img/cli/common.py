@@ -1,12 +1,22 @@
 """What every subcommand shares: printing, view and backend options, warnings, flag names in errors."""
 
+from __future__ import annotations
+
 import contextlib
 import sys
+from typing import TYPE_CHECKING, Any
 
 from ..contact import ContactOptions
 from ..devices import THREADS_ENV, set_threads
 from ..errors import DemoModelWarning, Sq2imgError, Sq2imgWarning
 from ..text import terminal_safe
+
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Iterable, Iterator
+
+    from ..camera import Camera
+    from ..scene import Scene
 
 # Library parameters and the flags that set them, so library errors name the flag the user typed.
 FLAGS = {
@@ -15,7 +25,7 @@ FLAGS = {
 }
 
 
-def echo(*parts):
+def echo(*parts: object) -> None:
     print(*(terminal_safe(part) for part in parts), flush=True)
 
 
@@ -25,14 +35,18 @@ GENERATION_THREADS = (
 )
 
 
-def add_threads_option(p, default=None, default_text=GENERATION_THREADS):
+def add_threads_option(
+    p: argparse.ArgumentParser | argparse._ArgumentGroup,
+    default: int | None = None,
+    default_text: str = GENERATION_THREADS,
+) -> None:
     """``--threads N``: torch CPU threads, the same option on every command that runs torch."""
     p.add_argument(
         "--threads", type=int, default=default, metavar="N", help=f"torch CPU threads (default: {default_text})"
     )
 
 
-def apply_threads(args):
+def apply_threads(args: argparse.Namespace) -> None:
     """Set torch's CPU threads from ``--threads``, else ``$SQ2IMG_THREADS``; neither: torch's own default.
 
     Generation keeps torch's default where nothing is asked, as pixels depend on the thread count:
@@ -46,7 +60,7 @@ def apply_threads(args):
         set_threads(args.threads)
 
 
-def add_console_options(parser, subcommands):
+def add_console_options(parser: argparse.ArgumentParser, subcommands: Iterable[argparse.ArgumentParser]) -> None:
     """``-q``/``--quiet`` and ``--debug`` on the top-level parser and after every subcommand.
 
     A subcommand's own ``-q`` keeps its help; its default is suppressed (as ``--debug``'s), so
@@ -67,7 +81,7 @@ def add_console_options(parser, subcommands):
 
 
 # -- depth ---------------------------------------------------------------------------------------
-def add_camera_options(p, several=True):
+def add_camera_options(p: argparse.ArgumentParser, several: bool = True) -> None:
     """View selection shared by every rendering command (see :func:`sq2img.render.select_cameras`).
 
     ``several`` False (``edit``, one view per step) leaves out ``--all-cameras`` and ``--orbit``.
@@ -88,7 +102,7 @@ def add_camera_options(p, several=True):
     g.add_argument("--size", metavar="WxH", help="image size for every view (default: the camera's, or 512x512)")
 
 
-def add_gl_option(p):
+def add_gl_option(p: argparse.ArgumentParser) -> None:
     """``--gl``: the rendering backend (default ``$SQ2IMG_GL``, else auto)."""
     p.add_argument(
         "--gl",
@@ -98,7 +112,7 @@ def add_gl_option(p):
     )
 
 
-def selected_cameras(args, scene):
+def selected_cameras(args: argparse.Namespace, scene: Scene) -> list[tuple[str, Camera]]:
     """The ``(name, Camera)`` views chosen by the options of :func:`add_camera_options`."""
     from ..render import select_cameras
 
@@ -114,7 +128,7 @@ def selected_cameras(args, scene):
     )
 
 
-def add_depth_encoding_option(parser):
+def add_depth_encoding_option(parser: argparse.ArgumentParser) -> None:
     """``--depth-encoding``, shared by every command that writes control images."""
     parser.add_argument(
         "--depth-encoding",
@@ -124,7 +138,7 @@ def add_depth_encoding_option(parser):
     )
 
 
-def add_physics_options(p):
+def add_physics_options(p: argparse.ArgumentParser) -> None:
     """``--strict-physics`` and the tolerances of the interpenetration and floating checks (:mod:`sq2img.contact`)."""
     g = p.add_argument_group("physics")
     g.add_argument(
@@ -148,7 +162,7 @@ def add_physics_options(p):
     )
 
 
-def contact_options(args):
+def contact_options(args: argparse.Namespace) -> ContactOptions:
     """The :class:`~sq2img.contact.ContactOptions` of the options of :func:`add_physics_options`."""
     tolerances = {"contact_tolerance": args.contact_tolerance, "float_tolerance": args.float_tolerance}
     return ContactOptions(**tolerances, strict=args.strict_physics)
@@ -158,7 +172,7 @@ class WarningLines:
     """Shows library warnings (:class:`Sq2imgWarning`) as one ``sq2img: warning:`` line each, once
     (:class:`DemoModelWarning`: every time, one per image)."""
 
-    def __enter__(self):
+    def __enter__(self) -> WarningLines:
         import warnings
 
         self._context = warnings.catch_warnings()
@@ -180,7 +194,7 @@ class WarningLines:
         warnings.showwarning = show
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: Any) -> None:
         return self._context.__exit__(*exc)
 
 
@@ -190,7 +204,7 @@ LIBRARIES = ("torch", "torchvision", "transformers", "diffusers", "huggingface_h
 
 
 @contextlib.contextmanager
-def library_noise(debug=False):
+def library_noise(debug: bool = False) -> Iterator[None]:
     """Within the block, third-party libraries log errors only and their Python warnings are hidden.
 
     sq2img's own warnings (:class:`~sq2img.errors.Sq2imgWarning`) and every error still show;
@@ -226,7 +240,7 @@ def library_noise(debug=False):
                 logging.set_verbosity(level)
 
 
-def _flag(parameter):
+def _flag(parameter: str) -> str:
     """The CLI option for a library parameter named in an error (``controlnets['seg']`` -> ``--controlnet-seg``)."""
     import re
 
@@ -244,7 +258,7 @@ def _flag(parameter):
     return FLAGS.get(parameter) or special.get(parameter) or "--" + parameter.replace("_", "-")
 
 
-def in_flags(message):
+def in_flags(message: str) -> str:
     """An error message with the library parameters it names in backticks shown as CLI options."""
     import re
 

@@ -1,5 +1,9 @@
 """The ``edit`` command: an edit script applied to a scene, one rendered (and generated) view per step."""
 
+from __future__ import annotations
+
+from typing import Any
+
 from ..errors import Sq2imgError
 from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
 from ..scene import load_scene
@@ -29,7 +33,7 @@ from .generation import (
 )
 
 
-def add_edit_parser(sub):
+def add_edit_parser(sub: Any) -> None:
     p = sub.add_parser("edit", help="apply an edit script (.sqe) to a scene; render and generate each 'render' step")
     p.add_argument("scene", help="a .sq.json file (never modified)")
     p.add_argument("script", help="edit script (.sqe); see docs/edit-language.md")

@@ -1,6 +1,9 @@
 """Scene commands: ``info``, ``validate``, ``export``, ``import-superdec``, ``decompose``, ``depth``."""
 
+from __future__ import annotations
+
 import sys
+from typing import Any
 
 from ..camera import auto_camera
 from ..contact import check_physics
@@ -22,7 +25,7 @@ from .common import (
 
 
 # -- info ----------------------------------------------------------------------------------------
-def add_info_parser(sub):
+def add_info_parser(sub: Any) -> None:
     p = sub.add_parser("info", help="summarise a scene: objects, labels, primitives, bounds, cameras")
     p.add_argument("scene", help="a .sq.json file")
     p.set_defaults(func=_cmd_info)
@@ -56,7 +59,7 @@ def _cmd_info(args):
 
 
 # -- validate ------------------------------------------------------------------------------------
-def add_validate_parser(sub):
+def add_validate_parser(sub: Any) -> None:
     p = sub.add_parser("validate", help="check scene files; exit 0 when all are valid, 2 otherwise")
     p.add_argument("scenes", nargs="+", help=".sq.json files")
     p.add_argument(
@@ -102,7 +105,7 @@ def _physics_lines(path, scene, options):
 
 
 # -- export --------------------------------------------------------------------------------------
-def add_export_parser(sub):
+def add_export_parser(sub: Any) -> None:
     p = sub.add_parser(
         "export", help="write the meshed scene as .glb/.gltf (+Y up, materials, cameras), .obj or .ply (scene frame)"
     )
@@ -121,7 +124,7 @@ def _cmd_export(args):
 
 
 # -- import-superdec -----------------------------------------------------------------------------
-def add_import_superdec_parser(sub):
+def add_import_superdec_parser(sub: Any) -> None:
     p = sub.add_parser("import-superdec", help="convert an official SuperDec .npz output to a scene")
     p.add_argument("npz", help="SuperDec output (.npz)")
     p.add_argument("-o", "--out", required=True, help="output .sq.json")
@@ -144,7 +147,7 @@ def _cmd_import_superdec(args):
 
 
 # -- decompose -----------------------------------------------------------------------------------
-def add_decompose_parser(sub):
+def add_decompose_parser(sub: Any) -> None:
     # Options are declared here, not in sq2img.decompose, so that building the parser never imports torch.
     p = sub.add_parser("decompose", help="fit superquadrics to a point cloud, mesh or scene (SuperDec)")
     p.add_argument("input", help="point cloud (.ply .xyz .npy .npz), mesh (.obj .stl .off .ply) or scene (.glb .gltf)")
@@ -186,7 +189,7 @@ def _cmd_decompose(args):
     return run(args, echo)
 
 
-def add_depth_parser(sub):
+def add_depth_parser(sub: Any) -> None:
     p = sub.add_parser("depth", help="render depth maps, ControlNet images, instance masks and previews")
     p.add_argument("scene", help="a .sq.json file")
     p.add_argument("-o", "--out", default="out", help="output folder (default: out)")
