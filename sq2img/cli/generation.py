@@ -1,5 +1,9 @@
 """Image generation commands: ``render``, ``styles``, ``reproduce``, and the options ``edit`` shares."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from ..devices import DEVICES, DTYPES, resolve_placement
 from ..errors import Sq2imgError, gather, raise_problems
 from ..io import atomic_write_bytes, output_folder
@@ -20,8 +24,16 @@ from .common import (
     selected_cameras,
 )
 
+if TYPE_CHECKING:
+    import argparse
 
-def add_model_options(p, recorded=False):
+    from ..camera import Camera
+    from ..generation.generator import Generator
+    from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
+    from ..scene import Scene
+
+
+def add_model_options(p: argparse.ArgumentParser, recorded: bool = False) -> None:
     """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
     ``--dtype``, ``--cpu-offload``, ``--offline``, ``--threads``, ``--quiet``.
 
@@ -95,7 +107,7 @@ def add_model_options(p, recorded=False):
     )
 
 
-def add_condition_option(p):
+def add_condition_option(p: argparse.ArgumentParser) -> None:
     """``--condition NAME[=ID][:SCALE]``, repeatable: the ControlNet units of ``render`` and ``edit``."""
     from ..render.conditions import CONDITIONS
 
@@ -111,7 +123,7 @@ def add_condition_option(p):
         p.add_argument("--seg-map", metavar="FILE", help="JSON table of labels -> ADE20K classes for the seg condition")
 
 
-def _parse_condition(text):
+def _parse_condition(text: str) -> tuple[str, str | None, float | None]:
     """``(name, controlnet or None, scale or None)`` of a ``--condition``: ``seg``, ``seg:0.6``, ``seg=ID:0.6``."""
     from ..render.conditions import get_condition
 
@@ -134,7 +146,7 @@ def _parse_condition(text):
     return name, controlnet or None, scale
 
 
-def control_units(args):
+def control_units(args: argparse.Namespace) -> tuple[dict[str, str | None], dict[str, float]]:
     """``(controlnets, scales)`` of ``--condition`` and ``--controlnet-NAME``: dicts by condition, in unit order."""
     controlnets, scales = {}, {}
     for text in args.condition or ["depth"]:
@@ -150,7 +162,7 @@ def control_units(args):
     return controlnets, scales
 
 
-def add_generation_options(p):
+def add_generation_options(p: argparse.ArgumentParser) -> None:
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
     from ..generation.options import ControlUnit, SamplingOptions
 
@@ -202,7 +214,7 @@ def add_generation_options(p):
     add_model_options(p)
 
 
-def add_init_image_options(p):
+def add_init_image_options(p: argparse.ArgumentParser) -> None:
     """``--init-image`` and ``--strength``: ControlNet img2img from a given image."""
     from ..generation import DEFAULT_STRENGTH
 
@@ -222,7 +234,7 @@ def add_init_image_options(p):
     )
 
 
-def check_init_image(args):
+def check_init_image(args: argparse.Namespace) -> None:
     """Refuse ``--strength`` without ``--init-image``, and an init image that cannot be read."""
     from ..generation.img2img import InitImage
 
@@ -233,7 +245,7 @@ def check_init_image(args):
     InitImage.from_file(args.init_image)  # readable, or one line saying why not
 
 
-def _add_overwrite_option(group):
+def _add_overwrite_option(group: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     group.add_argument(
         "--overwrite",
         action="store_true",
@@ -242,7 +254,7 @@ def _add_overwrite_option(group):
 
 
 # -- flags -> option values: the one place the CLI maps its flags to the library's fields -----------
-def model_spec(args, controlnets: dict):
+def model_spec(args: argparse.Namespace, controlnets: dict) -> ModelSpec:
     """The :class:`~sq2img.generation.options.ModelSpec` of the model flags, for the units' ``controlnets``."""
     from ..generation.options import ModelSpec
 
@@ -260,7 +272,7 @@ def model_spec(args, controlnets: dict):
     )
 
 
-def lora_values(args) -> tuple:
+def lora_values(args: argparse.Namespace) -> tuple:
     """The :class:`~sq2img.generation.lora.Lora` s of ``--lora``, their errors naming the flag."""
     from ..generation.lora import as_loras
 
@@ -268,7 +280,7 @@ def lora_values(args) -> tuple:
     return as_loras(args.lora, names)
 
 
-def unit_values(args, controlnets: dict, scales: dict):
+def unit_values(args: argparse.Namespace, controlnets: dict, scales: dict) -> tuple[ControlUnit, ...]:
     """The :class:`~sq2img.generation.options.ControlUnit` s of ``--condition``, ``--controlnet-scale`` and
     the window flags (:func:`control_units`), their errors naming those flags."""
     from ..generation.options import ControlUnit, parameter_names
@@ -279,7 +291,13 @@ def unit_values(args, controlnets: dict, scales: dict):
         )
 
 
-def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed: int | None = None, styled=True):
+def sampling_values(
+    args: argparse.Namespace,
+    prompt: str = "",
+    seed: int | None = None,
+    scene_seed: int | None = None,
+    styled: bool = True,
+) -> SamplingOptions:
     """The :class:`~sq2img.generation.options.SamplingOptions` of the generation flags, their errors naming
     those flags. The seed is ``seed`` when given, else :func:`chosen_seed` of ``--seed`` and ``scene_seed``;
     ``styled`` False leaves ``--style`` out (``edit``: each step has its own)."""
@@ -303,7 +321,9 @@ def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed:
         )
 
 
-def generation_values(args, scene):
+def generation_values(
+    args: argparse.Namespace, scene: Scene
+) -> tuple[ModelSpec, tuple[ControlUnit, ...], SamplingOptions]:
     """``(ModelSpec, units, SamplingOptions)`` of ``render``'s flags; the scene gives the default prompt,
     negative prompt and seed."""
     controlnets, scales = control_units(args)
@@ -317,14 +337,14 @@ def generation_values(args, scene):
     return model_spec(args, controlnets), units, sampling
 
 
-def generator_from_args(args, controlnets: dict):
+def generator_from_args(args: argparse.Namespace, controlnets: dict) -> Generator:
     """The process-wide :class:`sq2img.generation.Generator` for the model options in ``args``."""
     from ..generation import load_generator
 
     return load_generator(model_spec(args, controlnets), progress=not args.quiet)
 
 
-def check_models(args, controlnets: dict) -> None:
+def check_models(args: argparse.Namespace, controlnets: dict) -> None:
     """Refuse, before anything is written and with every problem at once (exit 2): a device, dtype or
     offload this machine lacks, a base model or ControlNet that cannot be had (a missing local path,
     a hub id neither cached nor reachable) or does not fit, and LoRAs that cannot be had (a hub LoRA
@@ -346,7 +366,7 @@ def check_models(args, controlnets: dict) -> None:
     raise_problems(problems)
 
 
-def unit_flags(args):
+def unit_flags(args: argparse.Namespace) -> dict[str, str]:
     """:data:`FLAGS` with each unit's scale: ``--condition seg:SCALE`` where given so, else ``--controlnet-scale``."""
     flags = {
         f"controlnet_scale[{name!r}]": "--controlnet-scale" if scale is None else f"--condition {name}:SCALE"
@@ -355,7 +375,7 @@ def unit_flags(args):
     return {**FLAGS, **flags}
 
 
-def chosen_seed(seed, scene_seed, count=1):
+def chosen_seed(seed: int | None, scene_seed: int | None, count: int = 1) -> int:
     """The first image's seed: ``--seed``, else the scene's; -1 or neither is a random one (A1111), printed.
 
     Checked so that the ``count`` images' seeds ``seed .. seed + count - 1`` are all valid.
@@ -367,7 +387,7 @@ def chosen_seed(seed, scene_seed, count=1):
     return check_seed(seed, count, names=FLAGS)
 
 
-def _generation_cameras(args, scene):
+def _generation_cameras(args: argparse.Namespace, scene: Scene) -> list[tuple[str, Camera]]:
     """The selected views at generation size: ``--size`` (multiples of 8), else each camera's rounded to 8."""
     from ..generation import check_size, round_size
 
@@ -379,7 +399,7 @@ def _generation_cameras(args, scene):
     return [(name, camera.with_size(*round_size(camera.width, camera.height))) for name, camera in cameras]
 
 
-def add_render_parser(sub):
+def add_render_parser(sub: Any) -> None:
     p = sub.add_parser("render", help="render control images for the scene's cameras, then generate images")
     p.add_argument("scene", help="a .sq.json file")
     p.add_argument("-o", "--out", default="out", help="output folder (default: out)")
@@ -523,7 +543,7 @@ def _render_and_generate(args, models, units, sampling, cameras, stems, given=()
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
 
 
-def add_demo_model_parser(sub):
+def add_demo_model_parser(sub: Any) -> None:
     p = sub.add_parser(
         "demo-model",
         help="write a tiny random SD + ControlNet pipeline that runs every generation command offline (draws noise)",
@@ -544,7 +564,7 @@ def _cmd_demo_model(args):
     return 0
 
 
-def add_styles_parser(sub):
+def add_styles_parser(sub: Any) -> None:
     p = sub.add_parser("styles", help="list the prompt style presets (prompts/, or $SQ2IMG_PROMPTS)")
     p.add_argument("name", nargs="?", help="show this preset in full")
     p.set_defaults(func=_cmd_styles)
@@ -564,7 +584,7 @@ def _cmd_styles(args):
     return 0
 
 
-def add_reproduce_parser(sub):
+def add_reproduce_parser(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="regenerate an image from the metadata in its PNG")
     p.add_argument("image", help="a PNG written by sq2img render, with its control image beside it")
     p.add_argument("-o", "--out", required=True, help="output folder (not the image's own)")
