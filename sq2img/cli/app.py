@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..app import KEEP_HOURS
 from ..errors import Sq2imgError
@@ -11,6 +11,9 @@ from ..limits import check_number
 from ..scene import load_scene
 from .common import add_gl_option, apply_threads, echo
 from .generation import add_model_options
+
+if TYPE_CHECKING:
+    import argparse
 
 INSTALL_HINT = "the app needs Gradio: pip install 'sq2img[app]' (in a checkout: pip install -e '.[app]')"
 
@@ -36,13 +39,13 @@ def add_app_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_app)
 
 
-def _examples_folder():
+def _examples_folder() -> Path:
     """The repository's examples/ (a checkout), else the current folder."""
     bundled = Path(__file__).resolve().parents[2] / "examples"
     return bundled if bundled.is_dir() else Path.cwd()
 
 
-def _cmd_app(args):
+def _cmd_app(args: argparse.Namespace) -> int:
     import importlib.util
 
     if importlib.util.find_spec("gradio") is None:
@@ -72,7 +75,7 @@ def _cmd_app(args):
     controlnets = {name: getattr(args, f"controlnet_{name}") for name in CONDITIONS}
     models = ModelSpec(
         args.model,
-        {k: v for k, v in controlnets.items() if v} or None,
+        {k: v for k, v in controlnets.items() if v} or None,  # type: ignore[arg-type]  # None: depth, default ControlNet
         args.device,
         args.dtype,
         args.cpu_offload,

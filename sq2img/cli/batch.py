@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..devices import DEVICES, DTYPES, resolve_placement
 from ..io import atomic_write_text
 from ..text import terminal_safe
 from .common import WarningLines, add_gl_option, add_threads_option, echo
+
+if TYPE_CHECKING:
+    import argparse
 
 
 def add_batch_parser(sub: Any) -> None:
@@ -45,7 +48,7 @@ def add_batch_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_batch)
 
 
-def _cmd_batch(args):
+def _cmd_batch(args: argparse.Namespace) -> int:
     import json
 
     from ..batch import JobFileError, read_jobs, run_batch, unique_jobs

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import Sq2imgError
 from ..limits import MAX_TILE_WIDTH, MIN_TILE_WIDTH, check_integer, check_seed
@@ -32,6 +32,12 @@ from .generation import (
     unit_values,
 )
 
+if TYPE_CHECKING:
+    import argparse
+
+    from ..camera import Camera
+    from ..scene import Scene
+
 
 def add_edit_parser(sub: Any) -> None:
     p = sub.add_parser("edit", help="apply an edit script (.sqe) to a scene; render and generate each 'render' step")
@@ -53,7 +59,7 @@ def add_edit_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_edit)
 
 
-def _add_lock_options(p):
+def _add_lock_options(p: argparse.ArgumentParser) -> None:
     from ..edit.lock import DEFAULT_MARGIN
 
     g = p.add_argument_group("region lock")
@@ -87,7 +93,9 @@ def _add_lock_options(p):
     )
 
 
-def _checked_plan(args, scene, cameras, settings):
+def _checked_plan(
+    args: argparse.Namespace, scene: Scene, cameras: dict[str, Camera], settings: dict[str, Any]
+) -> list[Any]:
     """The script's plan; with several problems, one line each on stderr (as a compiler), then the count."""
     import sys
     from pathlib import Path
@@ -105,7 +113,7 @@ def _checked_plan(args, scene, cameras, settings):
         raise Sq2imgError(exc.summary) from None
 
 
-def _cmd_edit(args):
+def _cmd_edit(args: argparse.Namespace) -> int:
     from ..edit.lock import check_margin
     from ..edit.session import (
         CONTACT_SHEET,
@@ -134,6 +142,7 @@ def _cmd_edit(args):
     if generating and args.size:
         check_size(*parse_size(args.size))
     cameras, default = resolve_cameras(scene, views[0], args.size, multiple=8 if generating else 1)
+    seed: int | None
     if generating:
         seed = chosen_seed(args.seed, scene.seed, args.num_images)
     else:  # the step scenes record it; no images depend on it

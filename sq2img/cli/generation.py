@@ -26,11 +26,14 @@ from .common import (
 
 if TYPE_CHECKING:
     import argparse
+    from collections.abc import Sequence
+    from pathlib import Path
 
     from ..camera import Camera
     from ..generation.generator import Generator
     from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
     from ..scene import Scene
+    from ..views import CarrySource
 
 
 def add_model_options(p: argparse.ArgumentParser, recorded: bool = False) -> None:
@@ -435,12 +438,12 @@ def add_render_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_render)
 
 
-def _cmd_render(args):
+def _cmd_render(args: argparse.Namespace) -> int:
     from ..render import view_stems
 
     apply_threads(args)
     scene = load_scene(args.scene)
-    problems = []  # every problem of the options and models, one run, before anything is written
+    problems: list[str] = []  # every problem of the options and models, one run, before anything is written
     chosen = gather(problems, control_units, args)
     values = gather(problems, generation_values, args, scene) if chosen else None
     given = []
@@ -451,7 +454,8 @@ def _cmd_render(args):
             given = gather(problems, _carried_images, args, sampling) or []
     if chosen:
         gather(problems, check_models, args, chosen[0])
-    cameras = gather(problems, _generation_cameras, args, scene)
+    # None only with problems, which raise_problems raises
+    cameras: list[tuple[str, Camera]] = gather(problems, _generation_cameras, args, scene)  # type: ignore[assignment]
     raise_problems(problems)
     stems = view_stems(args.scene, [name for name, _ in cameras])
     with output_folder(args.out):
@@ -459,7 +463,7 @@ def _cmd_render(args):
     return 0
 
 
-def _carry_strength(args, steps, init_image):
+def _carry_strength(args: argparse.Namespace, steps: int, init_image: Any) -> float | None:
     """``--carry-strength`` checked against ``--carry``, ``--carry-from`` and ``--init-image`` (None without them)."""
     carrying = args.carry or args.carry_from
     if args.carry_strength is not None and not carrying:
@@ -474,7 +478,7 @@ def _carry_strength(args, steps, init_image):
     return check_strength(args.carry_strength or 0.0, steps, "--carry-strength")
 
 
-def _carried_images(args, sampling):
+def _carried_images(args: argparse.Namespace, sampling: SamplingOptions) -> list[tuple[CarrySource, Path]]:
     """The ``--carry-from`` images as carry sources (checked: nothing is written before), and where they go."""
     from pathlib import Path
 
@@ -494,7 +498,15 @@ def _carried_images(args, sampling):
     return [(source, Path(path)) for source, path in zip(sources, args.carry_from, strict=True)]
 
 
-def _render_and_generate(args, models, units, sampling, cameras, stems, given=()):
+def _render_and_generate(
+    args: argparse.Namespace,
+    models: ModelSpec,
+    units: tuple[ControlUnit, ...],
+    sampling: SamplingOptions,
+    cameras: list[tuple[str, Camera]],
+    stems: dict[str, str],
+    given: Sequence[tuple[CarrySource, Path]] = (),
+) -> None:
     """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images.
 
     ``given``: ``(CarrySource, path)`` of the ``--carry-from`` images, copied beside the images."""
@@ -552,7 +564,7 @@ def add_demo_model_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_demo_model)
 
 
-def _cmd_demo_model(args):
+def _cmd_demo_model(args: argparse.Namespace) -> int:
     from ..generation.demo_model import write_demo_model
 
     folder, written = write_demo_model(args.folder)
@@ -570,7 +582,7 @@ def add_styles_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_styles)
 
 
-def _cmd_styles(args):
+def _cmd_styles(args: argparse.Namespace) -> int:
     if args.name:
         style = get_style(args.name)
         echo(f"{style.name}: {style.description}\n  prompt:   {style.template}\n  negative: {style.negative_prompt}")
@@ -604,7 +616,7 @@ def add_reproduce_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _cmd_reproduce(args):
+def _cmd_reproduce(args: argparse.Namespace) -> int:
     from ..render.conditions import CONDITIONS
     from ..reproduce import reproduce
 

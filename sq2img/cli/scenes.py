@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..camera import auto_camera
 from ..contact import check_physics
@@ -23,6 +23,13 @@ from .common import (
     selected_cameras,
 )
 
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Iterable
+
+    from ..contact import ContactOptions
+    from ..scene import Scene
+
 
 # -- info ----------------------------------------------------------------------------------------
 def add_info_parser(sub: Any) -> None:
@@ -31,11 +38,11 @@ def add_info_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_info)
 
 
-def _format_vector(values):
+def _format_vector(values: Iterable[float]) -> str:
     return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
 
 
-def _cmd_info(args):
+def _cmd_info(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     primitive_count = sum(len(o.primitives) for o in scene.objects)
     counts = f"{len(scene.objects)} objects, {primitive_count} primitives"
@@ -71,7 +78,7 @@ def add_validate_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_validate)
 
 
-def _cmd_validate(args):
+def _cmd_validate(args: argparse.Namespace) -> int:
     options = contact_options(args) if args.physical else None
     failed = 0
     for path in args.scenes:
@@ -86,14 +93,15 @@ def _cmd_validate(args):
             print(terminal_safe(exc), file=sys.stderr)
         else:
             physics = _physics_lines(path, scene, options)
-            failed += bool(physics and options.strict)
-            if not (physics and options.strict):
+            # physics lines come only with options: not None there
+            failed += bool(physics and options.strict)  # type: ignore[union-attr]
+            if not (physics and options.strict):  # type: ignore[union-attr]
                 warned = f"; {len(physics)} physics warnings" if physics else ""
                 echo(f"{path}: ok ({len(scene.objects)} objects, {len(scene.cameras)} cameras{warned})")
     return 2 if failed else 0
 
 
-def _physics_lines(path, scene, options):
+def _physics_lines(path: str, scene: Scene, options: ContactOptions | None) -> list[str]:
     """Print the scene's interpenetrations and floating objects (``options`` None: none checked); return them."""
     if options is None:
         return []
@@ -115,7 +123,7 @@ def add_export_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_export)
 
 
-def _cmd_export(args):
+def _cmd_export(args: argparse.Namespace) -> int:
     from ..interop import export_scene
 
     path = export_scene(load_scene(args.scene), args.output, resolution=args.resolution)
@@ -133,7 +141,7 @@ def add_import_superdec_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_import_superdec)
 
 
-def _cmd_import_superdec(args):
+def _cmd_import_superdec(args: argparse.Namespace) -> int:
     from ..interop import import_superdec
 
     check_not_an_input(args.out, {"input": args.npz})
@@ -183,7 +191,7 @@ def add_decompose_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_decompose)
 
 
-def _cmd_decompose(args):
+def _cmd_decompose(args: argparse.Namespace) -> int:
     from ..decompose.command import run
 
     return run(args, echo)
@@ -208,7 +216,7 @@ def add_depth_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_depth)
 
 
-def _condition_names(text):
+def _condition_names(text: str) -> list[str]:
     """``"depth,seg"`` -> ``["depth", "seg"]``, each checked (with a suggestion) before anything renders."""
     from ..render.conditions import get_condition
 
@@ -218,7 +226,7 @@ def _condition_names(text):
     return [get_condition(name).name for name in names]
 
 
-def _cmd_depth(args):
+def _cmd_depth(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..render import Renderer, view_stems, write_outputs
