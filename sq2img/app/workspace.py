@@ -17,21 +17,25 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..camera import view_from_angles
+import numpy as np
+
+from ..camera import gltf_from_scene, view_from_angles
 from ..edit import Step
-from ..edit.lock import DEFAULT_MARGIN, feather, margin_pixels, mask_image
-from ..edit.session import RenderedStep, render_step
+from ..edit.lock import DEFAULT_MARGIN, mask_picture
+from ..edit.session import RenderedStep, layer_path, render_step
 from ..errors import Sq2imgError
 from ..generation import check_size, condition_images, load_generator, round_size
-from ..generation.options import ControlUnit, ModelSpec, SamplingOptions, units_for
+from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
 from ..interop import export_scene
 from ..io import atomic_path, atomic_write_text, make_folder
 from ..limits import SEED_RANGE, check_number, denoising_steps
 from ..metadata import METADATA_KEY, file_sha256, save_image
+from ..record import read_record
 from ..render import Renderer, parse_size
 from ..render.conditions import CONDITIONS
 from ..scene import dumps_scene, load_scene, save_scene, scene_from_dict, scene_to_dict
 from ..styles import get_style
+from ..text import terminal_safe
 from ..views import draw, job_fields, prepare, save_images, view_jobs
 from . import KEEP_HOURS
 from .state import AppState, object_centre, selector, with_lines
@@ -134,12 +138,37 @@ class RenderSettings:
     guidance_scale: float = SamplingOptions.guidance_scale
     conditions: dict = field(default_factory=lambda: {"depth": 1.0})  # condition -> ControlNet strength
     lock: bool = False
+    carry: bool = False  # region lock that also carries the moved objects' pixels (sq2img edit --carry)
     sampler: str = SamplingOptions.sampler
     num_images: int = SamplingOptions.num_images
-    control_start: float = ControlUnit.start  # the window of every unit (one per job)
+    control_start: float = ControlUnit.start  # the window of every unit not in control_windows
     control_end: float = ControlUnit.end
+    control_windows: dict = field(default_factory=dict)  # condition -> (start, end): a unit's own window
     init_image: str | None = None  # a file to start from (img2img)
     strength: float | None = None  # its denoising strength (None: the default)
+
+
+@dataclass(frozen=True)
+class Restored:
+    """The settings an sq2img PNG records, as the page's fields (:meth:`Workspace.restore_image`).
+
+    ``state`` is the recorded scene (an example, or an example with the recorded app edits
+    replayed), checked by SHA-256; None when the page has no such scene, and ``scene_note`` says
+    which one it needs.
+    """
+
+    state: AppState | None
+    scene_note: str
+    prompt: str
+    negative_prompt: str
+    seed: int
+    sampler: str
+    steps: int
+    guidance_scale: float
+    size: str
+    camera: str
+    conditions: dict  # condition -> strength
+    control_windows: dict  # condition -> (start, end)
 
 
 @dataclass
@@ -288,6 +317,8 @@ class Workspace:
     # -- loading -----------------------------------------------------------------------------
     def load_example(self, name):
         """The state of a scene of :meth:`examples` (``name`` must be one of them: nothing else is read)."""
+        if not name:
+            raise Sq2imgError(f"choose an example scene in the list first ({', '.join(self.examples())})")
         if name not in self.examples():
             raise Sq2imgError(f"unknown example {str(name)[:80]!r}; choose one of {', '.join(self.examples())}")
         return AppState.loaded(load_scene(self.scenes / name), name)
@@ -308,6 +339,65 @@ class Workspace:
             return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
         except Sq2imgError as exc:  # said with the file's name, not the server's upload path
             raise Sq2imgError(str(exc).replace(str(path), name)) from None
+
+    def restore_image(self, path, original_name=None):
+        """The :class:`Restored` settings of a PNG that sq2img drew (its record: :func:`sq2img.record.read_record`)."""
+        name = Path(original_name or path).name
+        try:
+            record = read_record(path)
+        except Sq2imgError as exc:  # said with the file's name, not the server's upload path
+            raise Sq2imgError(str(exc).replace(str(path), name)) from None
+        options = record.options
+        state, note = self._recorded_state(record)
+        camera = (record.camera or {}).get("name")
+        units = record.units()
+        return Restored(
+            state=state,
+            scene_note=note,
+            prompt=record.prompt,
+            negative_prompt=record.negative_prompt,
+            seed=int(options["seed"]),
+            sampler=options.get("sampler") or SamplingOptions.sampler,
+            steps=int(options["steps"]),
+            guidance_scale=float(options["guidance_scale"]),
+            size=f"{options['width']}x{options['height']}",
+            camera=camera if state is not None and camera in state.scene.cameras else ORBIT,
+            conditions={unit.condition: unit.scale for unit in units},
+            control_windows={unit.condition: (unit.start, unit.end) for unit in units},
+        )
+
+    def _recorded_state(self, record):
+        """``(AppState or None, note)``: the image's scene among the examples, by SHA-256, edits replayed."""
+        scene = record.scene or {}
+        if not scene.get("sha256"):
+            return None, "it was drawn from control images, not a scene"
+
+        def digest(scene):  # the app draws a scene as save_scene writes it
+            return hashlib.sha256(dumps_scene(scene).encode()).hexdigest()
+
+        wanted, examples = scene["sha256"], self.examples()
+        for example in sorted(examples, key=lambda e: e != scene.get("file")):  # the recorded name first
+            if file_sha256(self.scenes / example) == wanted:
+                return self.load_example(example), f"scene {example}"
+            if example == scene.get("file") and digest((state := self.load_example(example)).base) == wanted:
+                return state, f"scene {example}"
+        edit = record.edit or {}
+        base = edit.get("base")
+        if edit.get("app") and base in examples:
+            state = self.load_example(base)
+            if digest(state.base) == edit.get("base_sha256"):
+                try:
+                    state = with_lines(state, [str(line) for line in edit.get("commands", [])])
+                except Sq2imgError:
+                    state = None
+                if state is not None and digest(state.scene) == wanted:
+                    return state, f"scene {base} with its {len(state.lines)} edits"
+        needed = terminal_safe(str(scene.get("file") or "(unnamed)"))
+        hint = " (the app's 'edited scene' download of that render)" if edit.get("app") else ""
+        return (
+            None,
+            f"it needs the scene {needed}{hint}, sha256 {wanted[:12]}: upload it or add it to the scenes folder",
+        )
 
     # -- views -------------------------------------------------------------------------------
     def renderer(self):
@@ -497,7 +587,11 @@ class Workspace:
             init_image=settings.init_image or None,
             strength=settings.strength if settings.init_image else None,
         )
-        units = units_for(conditions, conditions, settings.control_start, settings.control_end)
+        window = (settings.control_start, settings.control_end)
+        units = tuple(
+            ControlUnit(condition, None, scale, *settings.control_windows.get(condition, window))
+            for condition, scale in conditions.items()
+        )
         missing = [c for c in conditions if c not in self.conditions()]
         if missing:
             hint = f"start the app with --controlnet-{missing[0]}"
@@ -517,13 +611,17 @@ class Workspace:
             view_files = self.on_gl_thread(lambda renderer: prepare(job, renderer, folder))
             view_files.extra["edit"] = edit_record(state, scene_file)
             progress.begin(denoising_steps(job.steps, job.strength if job.init_image else None), job.num_images)
-            if settings.lock:
-                images, record = self._locked(state, job, camera, view_files, generator, token, progress)
+            if settings.lock or settings.carry:
+                images, record = self._locked(
+                    state, job, camera, view_files, generator, token, progress, settings.carry
+                )
             else:
                 images, record = draw(view_files, generator, progress), None
             progress.check()  # a stop during the last step's decode: nothing saved either
         paths = save_images(images, job, folder)
-        self._previous[token] = RenderedStep(self._step(state, job), camera, view_files.result, images, paths)
+        self._previous[token] = RenderedStep(
+            self._step(state, job, settings.carry), camera, view_files.result, images, paths
+        )
         self._previous.move_to_end(token)
         while len(self._previous) > MAX_SESSIONS:  # the oldest pages' renders: their next render is drawn in full
             self._previous.popitem(last=False)
@@ -543,8 +641,8 @@ class Workspace:
             self._drawing.release()
 
     @staticmethod
-    def _step(state, job):
-        """The render as an edit :class:`~sq2img.edit.Step`: what the region lock compares."""
+    def _step(state, job, carry=False):
+        """The render as an edit :class:`~sq2img.edit.Step`: what the region lock (and carry) compares."""
         return Step(
             1,
             job.name,
@@ -558,24 +656,30 @@ class Workspace:
             True,
             (),
             0,
+            carry,
         )
 
-    def _locked(self, state, job, camera, view_files, generator, token, progress):
-        """Images of a render with the region lock on, drawn as ``sq2img edit --lock`` draws a step.
+    def _locked(self, state, job, camera, view_files, generator, token, progress, carry=False):
+        """Images of a render with the region lock on, drawn as ``sq2img edit --lock`` (``--carry``) draws a step.
 
-        A locked render's blend mask is written beside its images (``01_<name>_mask.png``).
+        A locked render's blend mask is written beside its images (``01_<name>_mask.png``); a
+        carried one's layers too (``<image stem>_carried.png``, what it kept of the previous images).
         """
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
-        step = self._step(state, job)
+        step = self._step(state, job, carry)
         view_files.extra["edit"].update(step=1, name=step.name, commands=list(state.lines), lock=True)
-        images, record, region, _ = render_step(
-            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, progress=progress
+        folder = self.session_folder(token)
+        names = job.image_names()
+        images, record, region, layers = render_step(
+            generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, image_paths=names, progress=progress
         )
         if record["mode"] == "locked":
             from PIL import Image
 
-            weights = feather(region, margin_pixels(DEFAULT_MARGIN, camera.width, camera.height))
-            save_image(Image.fromarray(mask_image(weights)), self.session_folder(token) / record["mask"])
+            kept = layers[0] if layers else None
+            save_image(mask_picture(region, record["feather_px"], kept), folder / record["mask"])
+            for layer, name in zip(layers, names if layers else [], strict=True):
+                save_image(Image.fromarray(layer), folder / layer_path(name))
         return images, record
 
 
@@ -622,6 +726,23 @@ def decompose_file(path, up="z"):
     return scene
 
 
+def model3d_camera(camera, scene):
+    """``(alpha, beta, radius)`` of Gradio's 3D view (a Babylon arc-rotate camera, degrees and metres) for ``camera``.
+
+    The view shows the scene's GLB in glTF's frame (:func:`sq2img.camera.gltf_from_scene`); its camera
+    orbits the model's centre, so it looks along the camera's direction from the camera's distance
+    to its ``look_at`` (the same view when the camera looks at the scene's centre).
+    """
+    to_gltf = gltf_from_scene(scene.up, scene.metres_per_unit)[:3, :3]
+    offset = to_gltf @ (np.asarray(camera.position, float) - np.asarray(camera.look_at, float))
+    radius = float(np.linalg.norm(offset))
+    if radius == 0.0:
+        return None, None, None
+    alpha = float(np.degrees(np.arctan2(offset[2], offset[0])))  # Babylon: x = r cos(a) sin(b), z = r sin(a) sin(b)
+    beta = float(np.degrees(np.arccos(np.clip(offset[1] / radius, -1.0, 1.0))))  # from +Y (up)
+    return round(alpha, 3), round(beta, 3), round(radius, 4)
+
+
 def metadata_text(metadata):
     """The images' metadata as indented JSON for the page."""
     return json.dumps(metadata, indent=1, sort_keys=True)
@@ -636,4 +757,15 @@ def picked_fields(state):
     return (*(round(value, 6) for value in centre), getattr(obj, "prompt", None) or "")
 
 
-__all__ = ["ORBIT", "Preview", "RenderProgress", "RenderSettings", "Stopped", "View", "Workspace", "selector"]
+__all__ = [
+    "ORBIT",
+    "Preview",
+    "Restored",
+    "model3d_camera",
+    "RenderProgress",
+    "RenderSettings",
+    "Stopped",
+    "View",
+    "Workspace",
+    "selector",
+]
