@@ -1,5 +1,9 @@
 """Image generation commands: ``render``, ``styles``, ``reproduce``, and the options ``edit`` shares."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from ..devices import DEVICES, DTYPES, resolve_placement
 from ..errors import Sq2imgError, gather, raise_problems
 from ..io import atomic_write_bytes, output_folder
@@ -20,8 +24,19 @@ from .common import (
     selected_cameras,
 )
 
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Sequence
+    from pathlib import Path
 
-def add_model_options(p, recorded=False):
+    from ..camera import Camera
+    from ..generation.generator import Generator
+    from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
+    from ..scene import Scene
+    from ..views import CarrySource
+
+
+def add_model_options(p: argparse.ArgumentParser, recorded: bool = False) -> None:
     """``--model``, ``--controlnet[-NAME]``, ``--lora``, ``--model-config``, ``--controlnet-config``, ``--device``,
     ``--dtype``, ``--cpu-offload``, ``--offline``, ``--threads``, ``--quiet``.
 
@@ -95,7 +110,7 @@ def add_model_options(p, recorded=False):
     )
 
 
-def add_condition_option(p):
+def add_condition_option(p: argparse.ArgumentParser) -> None:
     """``--condition NAME[=ID][:SCALE]``, repeatable: the ControlNet units of ``render`` and ``edit``."""
     from ..render.conditions import CONDITIONS
 
@@ -111,7 +126,7 @@ def add_condition_option(p):
         p.add_argument("--seg-map", metavar="FILE", help="JSON table of labels -> ADE20K classes for the seg condition")
 
 
-def _parse_condition(text):
+def _parse_condition(text: str) -> tuple[str, str | None, float | None]:
     """``(name, controlnet or None, scale or None)`` of a ``--condition``: ``seg``, ``seg:0.6``, ``seg=ID:0.6``."""
     from ..render.conditions import get_condition
 
@@ -134,7 +149,7 @@ def _parse_condition(text):
     return name, controlnet or None, scale
 
 
-def control_units(args):
+def control_units(args: argparse.Namespace) -> tuple[dict[str, str | None], dict[str, float]]:
     """``(controlnets, scales)`` of ``--condition`` and ``--controlnet-NAME``: dicts by condition, in unit order."""
     controlnets, scales = {}, {}
     for text in args.condition or ["depth"]:
@@ -150,7 +165,7 @@ def control_units(args):
     return controlnets, scales
 
 
-def add_generation_options(p):
+def add_generation_options(p: argparse.ArgumentParser) -> None:
     """Prompt, sampling and model options shared by ``render`` and ``edit`` (camera options are separate)."""
     from ..generation.options import ControlUnit, SamplingOptions
 
@@ -202,7 +217,7 @@ def add_generation_options(p):
     add_model_options(p)
 
 
-def add_init_image_options(p):
+def add_init_image_options(p: argparse.ArgumentParser) -> None:
     """``--init-image`` and ``--strength``: ControlNet img2img from a given image."""
     from ..generation import DEFAULT_STRENGTH
 
@@ -222,7 +237,7 @@ def add_init_image_options(p):
     )
 
 
-def check_init_image(args):
+def check_init_image(args: argparse.Namespace) -> None:
     """Refuse ``--strength`` without ``--init-image``, and an init image that cannot be read."""
     from ..generation.img2img import InitImage
 
@@ -233,7 +248,7 @@ def check_init_image(args):
     InitImage.from_file(args.init_image)  # readable, or one line saying why not
 
 
-def _add_overwrite_option(group):
+def _add_overwrite_option(group: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     group.add_argument(
         "--overwrite",
         action="store_true",
@@ -242,7 +257,7 @@ def _add_overwrite_option(group):
 
 
 # -- flags -> option values: the one place the CLI maps its flags to the library's fields -----------
-def model_spec(args, controlnets: dict):
+def model_spec(args: argparse.Namespace, controlnets: dict) -> ModelSpec:
     """The :class:`~sq2img.generation.options.ModelSpec` of the model flags, for the units' ``controlnets``."""
     from ..generation.options import ModelSpec
 
@@ -260,7 +275,7 @@ def model_spec(args, controlnets: dict):
     )
 
 
-def lora_values(args) -> tuple:
+def lora_values(args: argparse.Namespace) -> tuple:
     """The :class:`~sq2img.generation.lora.Lora` s of ``--lora``, their errors naming the flag."""
     from ..generation.lora import as_loras
 
@@ -268,7 +283,7 @@ def lora_values(args) -> tuple:
     return as_loras(args.lora, names)
 
 
-def unit_values(args, controlnets: dict, scales: dict):
+def unit_values(args: argparse.Namespace, controlnets: dict, scales: dict) -> tuple[ControlUnit, ...]:
     """The :class:`~sq2img.generation.options.ControlUnit` s of ``--condition``, ``--controlnet-scale`` and
     the window flags (:func:`control_units`), their errors naming those flags."""
     from ..generation.options import ControlUnit, parameter_names
@@ -279,7 +294,13 @@ def unit_values(args, controlnets: dict, scales: dict):
         )
 
 
-def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed: int | None = None, styled=True):
+def sampling_values(
+    args: argparse.Namespace,
+    prompt: str = "",
+    seed: int | None = None,
+    scene_seed: int | None = None,
+    styled: bool = True,
+) -> SamplingOptions:
     """The :class:`~sq2img.generation.options.SamplingOptions` of the generation flags, their errors naming
     those flags. The seed is ``seed`` when given, else :func:`chosen_seed` of ``--seed`` and ``scene_seed``;
     ``styled`` False leaves ``--style`` out (``edit``: each step has its own)."""
@@ -303,7 +324,9 @@ def sampling_values(args, prompt: str = "", seed: int | None = None, scene_seed:
         )
 
 
-def generation_values(args, scene):
+def generation_values(
+    args: argparse.Namespace, scene: Scene
+) -> tuple[ModelSpec, tuple[ControlUnit, ...], SamplingOptions]:
     """``(ModelSpec, units, SamplingOptions)`` of ``render``'s flags; the scene gives the default prompt,
     negative prompt and seed."""
     controlnets, scales = control_units(args)
@@ -317,14 +340,14 @@ def generation_values(args, scene):
     return model_spec(args, controlnets), units, sampling
 
 
-def generator_from_args(args, controlnets: dict):
+def generator_from_args(args: argparse.Namespace, controlnets: dict) -> Generator:
     """The process-wide :class:`sq2img.generation.Generator` for the model options in ``args``."""
     from ..generation import load_generator
 
     return load_generator(model_spec(args, controlnets), progress=not args.quiet)
 
 
-def check_models(args, controlnets: dict) -> None:
+def check_models(args: argparse.Namespace, controlnets: dict) -> None:
     """Refuse, before anything is written and with every problem at once (exit 2): a device, dtype or
     offload this machine lacks, a base model or ControlNet that cannot be had (a missing local path,
     a hub id neither cached nor reachable) or does not fit, and LoRAs that cannot be had (a hub LoRA
@@ -346,7 +369,7 @@ def check_models(args, controlnets: dict) -> None:
     raise_problems(problems)
 
 
-def unit_flags(args):
+def unit_flags(args: argparse.Namespace) -> dict[str, str]:
     """:data:`FLAGS` with each unit's scale: ``--condition seg:SCALE`` where given so, else ``--controlnet-scale``."""
     flags = {
         f"controlnet_scale[{name!r}]": "--controlnet-scale" if scale is None else f"--condition {name}:SCALE"
@@ -355,7 +378,7 @@ def unit_flags(args):
     return {**FLAGS, **flags}
 
 
-def chosen_seed(seed, scene_seed, count=1):
+def chosen_seed(seed: int | None, scene_seed: int | None, count: int = 1) -> int:
     """The first image's seed: ``--seed``, else the scene's; -1 or neither is a random one (A1111), printed.
 
     Checked so that the ``count`` images' seeds ``seed .. seed + count - 1`` are all valid.
@@ -367,7 +390,7 @@ def chosen_seed(seed, scene_seed, count=1):
     return check_seed(seed, count, names=FLAGS)
 
 
-def _generation_cameras(args, scene):
+def _generation_cameras(args: argparse.Namespace, scene: Scene) -> list[tuple[str, Camera]]:
     """The selected views at generation size: ``--size`` (multiples of 8), else each camera's rounded to 8."""
     from ..generation import check_size, round_size
 
@@ -379,7 +402,7 @@ def _generation_cameras(args, scene):
     return [(name, camera.with_size(*round_size(camera.width, camera.height))) for name, camera in cameras]
 
 
-def add_render_parser(sub):
+def add_render_parser(sub: Any) -> None:
     p = sub.add_parser("render", help="render control images for the scene's cameras, then generate images")
     p.add_argument("scene", help="a .sq.json file")
     p.add_argument("-o", "--out", default="out", help="output folder (default: out)")
@@ -415,12 +438,12 @@ def add_render_parser(sub):
     p.set_defaults(func=_cmd_render)
 
 
-def _cmd_render(args):
+def _cmd_render(args: argparse.Namespace) -> int:
     from ..render import view_stems
 
     apply_threads(args)
     scene = load_scene(args.scene)
-    problems = []  # every problem of the options and models, one run, before anything is written
+    problems: list[str] = []  # every problem of the options and models, one run, before anything is written
     chosen = gather(problems, control_units, args)
     values = gather(problems, generation_values, args, scene) if chosen else None
     given = []
@@ -431,7 +454,8 @@ def _cmd_render(args):
             given = gather(problems, _carried_images, args, sampling) or []
     if chosen:
         gather(problems, check_models, args, chosen[0])
-    cameras = gather(problems, _generation_cameras, args, scene)
+    # None only with problems, which raise_problems raises
+    cameras: list[tuple[str, Camera]] = gather(problems, _generation_cameras, args, scene)  # type: ignore[assignment]
     raise_problems(problems)
     stems = view_stems(args.scene, [name for name, _ in cameras])
     with output_folder(args.out):
@@ -439,7 +463,7 @@ def _cmd_render(args):
     return 0
 
 
-def _carry_strength(args, steps, init_image):
+def _carry_strength(args: argparse.Namespace, steps: int, init_image: Any) -> float | None:
     """``--carry-strength`` checked against ``--carry``, ``--carry-from`` and ``--init-image`` (None without them)."""
     carrying = args.carry or args.carry_from
     if args.carry_strength is not None and not carrying:
@@ -454,7 +478,7 @@ def _carry_strength(args, steps, init_image):
     return check_strength(args.carry_strength or 0.0, steps, "--carry-strength")
 
 
-def _carried_images(args, sampling):
+def _carried_images(args: argparse.Namespace, sampling: SamplingOptions) -> list[tuple[CarrySource, Path]]:
     """The ``--carry-from`` images as carry sources (checked: nothing is written before), and where they go."""
     from pathlib import Path
 
@@ -474,7 +498,15 @@ def _carried_images(args, sampling):
     return [(source, Path(path)) for source, path in zip(sources, args.carry_from, strict=True)]
 
 
-def _render_and_generate(args, models, units, sampling, cameras, stems, given=()):
+def _render_and_generate(
+    args: argparse.Namespace,
+    models: ModelSpec,
+    units: tuple[ControlUnit, ...],
+    sampling: SamplingOptions,
+    cameras: list[tuple[str, Camera]],
+    stems: dict[str, str],
+    given: Sequence[tuple[CarrySource, Path]] = (),
+) -> None:
     """The views as :class:`sq2img.views.Job` s: control images of every view first, then the images.
 
     ``given``: ``(CarrySource, path)`` of the ``--carry-from`` images, copied beside the images."""
@@ -523,7 +555,7 @@ def _render_and_generate(args, models, units, sampling, cameras, stems, given=()
                 (echo if args.quiet else tqdm.write)(terminal_safe(f"wrote {path}"))
 
 
-def add_demo_model_parser(sub):
+def add_demo_model_parser(sub: Any) -> None:
     p = sub.add_parser(
         "demo-model",
         help="write a tiny random SD + ControlNet pipeline that runs every generation command offline (draws noise)",
@@ -532,7 +564,7 @@ def add_demo_model_parser(sub):
     p.set_defaults(func=_cmd_demo_model)
 
 
-def _cmd_demo_model(args):
+def _cmd_demo_model(args: argparse.Namespace) -> int:
     from ..generation.demo_model import write_demo_model
 
     folder, written = write_demo_model(args.folder)
@@ -544,13 +576,13 @@ def _cmd_demo_model(args):
     return 0
 
 
-def add_styles_parser(sub):
+def add_styles_parser(sub: Any) -> None:
     p = sub.add_parser("styles", help="list the prompt style presets (prompts/, or $SQ2IMG_PROMPTS)")
     p.add_argument("name", nargs="?", help="show this preset in full")
     p.set_defaults(func=_cmd_styles)
 
 
-def _cmd_styles(args):
+def _cmd_styles(args: argparse.Namespace) -> int:
     if args.name:
         style = get_style(args.name)
         echo(f"{style.name}: {style.description}\n  prompt:   {style.template}\n  negative: {style.negative_prompt}")
@@ -564,7 +596,7 @@ def _cmd_styles(args):
     return 0
 
 
-def add_reproduce_parser(sub):
+def add_reproduce_parser(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="regenerate an image from the metadata in its PNG")
     p.add_argument("image", help="a PNG written by sq2img render, with its control image beside it")
     p.add_argument("-o", "--out", required=True, help="output folder (not the image's own)")
@@ -584,7 +616,7 @@ def add_reproduce_parser(sub):
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _cmd_reproduce(args):
+def _cmd_reproduce(args: argparse.Namespace) -> int:
     from ..render.conditions import CONDITIONS
     from ..reproduce import reproduce
 

@@ -1,6 +1,9 @@
 """Scene commands: ``info``, ``validate``, ``export``, ``import-superdec``, ``decompose``, ``depth``."""
 
+from __future__ import annotations
+
 import sys
+from typing import TYPE_CHECKING, Any
 
 from ..camera import auto_camera
 from ..contact import check_physics
@@ -20,19 +23,26 @@ from .common import (
     selected_cameras,
 )
 
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Iterable
+
+    from ..contact import ContactOptions
+    from ..scene import Scene
+
 
 # -- info ----------------------------------------------------------------------------------------
-def add_info_parser(sub):
+def add_info_parser(sub: Any) -> None:
     p = sub.add_parser("info", help="summarise a scene: objects, labels, primitives, bounds, cameras")
     p.add_argument("scene", help="a .sq.json file")
     p.set_defaults(func=_cmd_info)
 
 
-def _format_vector(values):
+def _format_vector(values: Iterable[float]) -> str:
     return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
 
 
-def _cmd_info(args):
+def _cmd_info(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     primitive_count = sum(len(o.primitives) for o in scene.objects)
     counts = f"{len(scene.objects)} objects, {primitive_count} primitives"
@@ -56,7 +66,7 @@ def _cmd_info(args):
 
 
 # -- validate ------------------------------------------------------------------------------------
-def add_validate_parser(sub):
+def add_validate_parser(sub: Any) -> None:
     p = sub.add_parser("validate", help="check scene files; exit 0 when all are valid, 2 otherwise")
     p.add_argument("scenes", nargs="+", help=".sq.json files")
     p.add_argument(
@@ -68,7 +78,7 @@ def add_validate_parser(sub):
     p.set_defaults(func=_cmd_validate)
 
 
-def _cmd_validate(args):
+def _cmd_validate(args: argparse.Namespace) -> int:
     options = contact_options(args) if args.physical else None
     failed = 0
     for path in args.scenes:
@@ -83,14 +93,15 @@ def _cmd_validate(args):
             print(terminal_safe(exc), file=sys.stderr)
         else:
             physics = _physics_lines(path, scene, options)
-            failed += bool(physics and options.strict)
-            if not (physics and options.strict):
+            # physics lines come only with options: not None there
+            failed += bool(physics and options.strict)  # type: ignore[union-attr]
+            if not (physics and options.strict):  # type: ignore[union-attr]
                 warned = f"; {len(physics)} physics warnings" if physics else ""
                 echo(f"{path}: ok ({len(scene.objects)} objects, {len(scene.cameras)} cameras{warned})")
     return 2 if failed else 0
 
 
-def _physics_lines(path, scene, options):
+def _physics_lines(path: str, scene: Scene, options: ContactOptions | None) -> list[str]:
     """Print the scene's interpenetrations and floating objects (``options`` None: none checked); return them."""
     if options is None:
         return []
@@ -102,7 +113,7 @@ def _physics_lines(path, scene, options):
 
 
 # -- export --------------------------------------------------------------------------------------
-def add_export_parser(sub):
+def add_export_parser(sub: Any) -> None:
     p = sub.add_parser(
         "export", help="write the meshed scene as .glb/.gltf (+Y up, materials, cameras), .obj or .ply (scene frame)"
     )
@@ -112,7 +123,7 @@ def add_export_parser(sub):
     p.set_defaults(func=_cmd_export)
 
 
-def _cmd_export(args):
+def _cmd_export(args: argparse.Namespace) -> int:
     from ..interop import export_scene
 
     path = export_scene(load_scene(args.scene), args.output, resolution=args.resolution)
@@ -121,7 +132,7 @@ def _cmd_export(args):
 
 
 # -- import-superdec -----------------------------------------------------------------------------
-def add_import_superdec_parser(sub):
+def add_import_superdec_parser(sub: Any) -> None:
     p = sub.add_parser("import-superdec", help="convert an official SuperDec .npz output to a scene")
     p.add_argument("npz", help="SuperDec output (.npz)")
     p.add_argument("-o", "--out", required=True, help="output .sq.json")
@@ -130,7 +141,7 @@ def add_import_superdec_parser(sub):
     p.set_defaults(func=_cmd_import_superdec)
 
 
-def _cmd_import_superdec(args):
+def _cmd_import_superdec(args: argparse.Namespace) -> int:
     from ..interop import import_superdec
 
     check_not_an_input(args.out, {"input": args.npz})
@@ -144,7 +155,7 @@ def _cmd_import_superdec(args):
 
 
 # -- decompose -----------------------------------------------------------------------------------
-def add_decompose_parser(sub):
+def add_decompose_parser(sub: Any) -> None:
     # Options are declared here, not in sq2img.decompose, so that building the parser never imports torch.
     p = sub.add_parser("decompose", help="fit superquadrics to a point cloud, mesh or scene (SuperDec)")
     p.add_argument("input", help="point cloud (.ply .xyz .npy .npz), mesh (.obj .stl .off .ply) or scene (.glb .gltf)")
@@ -180,13 +191,13 @@ def add_decompose_parser(sub):
     p.set_defaults(func=_cmd_decompose)
 
 
-def _cmd_decompose(args):
+def _cmd_decompose(args: argparse.Namespace) -> int:
     from ..decompose.command import run
 
     return run(args, echo)
 
 
-def add_depth_parser(sub):
+def add_depth_parser(sub: Any) -> None:
     p = sub.add_parser("depth", help="render depth maps, ControlNet images, instance masks and previews")
     p.add_argument("scene", help="a .sq.json file")
     p.add_argument("-o", "--out", default="out", help="output folder (default: out)")
@@ -205,7 +216,7 @@ def add_depth_parser(sub):
     p.set_defaults(func=_cmd_depth)
 
 
-def _condition_names(text):
+def _condition_names(text: str) -> list[str]:
     """``"depth,seg"`` -> ``["depth", "seg"]``, each checked (with a suggestion) before anything renders."""
     from ..render.conditions import get_condition
 
@@ -215,7 +226,7 @@ def _condition_names(text):
     return [get_condition(name).name for name in names]
 
 
-def _cmd_depth(args):
+def _cmd_depth(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..render import Renderer, view_stems, write_outputs
