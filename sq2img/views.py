@@ -495,7 +495,7 @@ def view_jobs(
     views: Iterable[tuple[str, Camera]],
     prompt: str | None = None,
     seed: int | None = None,
-    stem: Callable[[str], str] | None = None,
+    stem: Callable[[str], str | None] | None = None,
     **fields: Any,
 ) -> list[Job]:
     """One :class:`Job` per ``(camera name, Camera)`` of ``views`` (sizes as given), each checked.
