@@ -11,11 +11,18 @@ the loaded scene with the script replayed by :func:`sq2img.edit.apply_script`, s
 ('move plant to 0.5 0.2 0',)
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, cast
 
 from ..edit import apply_script
 from ..errors import Sq2imgError
+
+if TYPE_CHECKING:
+    from ..scene import Scene
 
 SCRIPT_HEADER = "# sq2img app: edits of {name}\n"
 AXES = ("up", "x", "y", "z")
@@ -39,39 +46,40 @@ class AppState:
         The picked object's id.
     """
 
-    base: object = None
+    base: Scene | None = None
     name: str = ""
-    lines: tuple = ()
-    scene: object = None
+    lines: tuple[str, ...] = ()
+    scene: Scene | None = None
     selected: str | None = None
 
     @classmethod
-    def loaded(cls, scene, name):
+    def loaded(cls, scene: Scene, name: str) -> AppState:
         """The state of a freshly loaded scene: no edits, its first object picked."""
         return cls(scene, name, (), scene, scene.ids[0] if scene.objects else None)
 
-    def require_scene(self):
+    def require_scene(self) -> Scene:
         if self.scene is None:
             raise Sq2imgError("no scene loaded: load an example or upload a .sq.json file first")
         return self.scene
 
     @property
-    def script(self):
+    def script(self) -> str:
         """The edit script as ``.sqe`` text (a comment naming the start scene, then the lines)."""
         return SCRIPT_HEADER.format(name=self.name or "a scene") + "".join(line + "\n" for line in self.lines)
 
 
-def with_lines(state, lines, selected=None):
+def with_lines(state: AppState, lines: Sequence[str], selected: str | None = None) -> AppState:
     """``state`` with the script ``lines``: the scene is the loaded one with every line replayed."""
     state.require_scene()
-    scene = apply_script(state.base, "\n".join(lines), source="edit")
+    # base and scene are set together (``loaded``), so base is a Scene once require_scene passed
+    scene = apply_script(cast("Scene", state.base), "\n".join(lines), source="edit")
     picked = selected if selected is not None else state.selected
     if picked not in scene.ids:
         picked = scene.ids[0] if scene.objects else None
     return replace(state, lines=tuple(lines), scene=scene, selected=picked)
 
 
-def apply_line(state, line, selected=None):
+def apply_line(state: AppState, line: str, selected: str | None = None) -> AppState:
     """``state`` with one more edit line; an invalid line raises and changes nothing.
 
     Errors are located in the new line (``edit:N:C: ...``), where N counts the script's lines.
@@ -80,10 +88,10 @@ def apply_line(state, line, selected=None):
 
 
 # -- writing edit-language lines ------------------------------------------------------------------
-def number(value, what="value"):
+def number(value: object, what: str = "value") -> str:
     """A number as the edit language writes it (7 significant digits); refuses NaN and infinities."""
     try:
-        value = float(value)
+        value = float(value)  # type: ignore[arg-type]  # any input; a non-number is refused below
     except (TypeError, ValueError):
         raise Sq2imgError(f"{what} must be a number, got {value!r}") from None
     if not math.isfinite(value):
@@ -92,7 +100,7 @@ def number(value, what="value"):
     return "0" if text == "-0" else text
 
 
-def selector(state, object_id):
+def selector(state: AppState, object_id: str | None) -> str:
     """``object_id`` as an edit-language selection matching exactly that object."""
     scene = state.require_scene()
     if not object_id:
@@ -104,7 +112,7 @@ def selector(state, object_id):
     return object_id
 
 
-def new_id_ok(text):
+def new_id_ok(text: str | None) -> bool:
     import re
 
     return bool(re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*", text or ""))
@@ -128,17 +136,17 @@ def _point(values, what):
 
 
 # -- the edits ------------------------------------------------------------------------------------
-def move(state, object_id, x, y, z):
+def move(state: AppState, object_id: str | None, x: float, y: float, z: float) -> AppState:
     """Put the object's bounds centre at ``(x, y, z)`` (``move ID to X Y Z``)."""
     return apply_line(state, f"move {selector(state, object_id)} to {_point((x, y, z), 'position')}")
 
 
-def drop(state, object_id):
+def drop(state: AppState, object_id: str | None) -> AppState:
     """Lower the object until it rests on what is below it, or the floor (``drop ID``)."""
     return apply_line(state, f"drop {selector(state, object_id)}")
 
 
-def place_on(state, object_id, target_id):
+def place_on(state: AppState, object_id: str | None, target_id: str | None) -> AppState:
     """Rest the object on the top of another (``place ID on TARGET``): where it stands over it, else centred."""
     target_id = (target_id or "").strip()
     if not target_id:
@@ -146,33 +154,47 @@ def place_on(state, object_id, target_id):
     return apply_line(state, f"place {selector(state, object_id)} on {selector(state, target_id)}")
 
 
-def rotate(state, object_id, degrees, axis="up"):
+def rotate(state: AppState, object_id: str | None, degrees: float, axis: str = "up") -> AppState:
     """Turn the object about its bounds centre (``rotate ID by DEG about AXIS``)."""
     if axis not in AXES:
         raise Sq2imgError(f"unknown axis {str(axis)[:20]!r}; use one of {', '.join(AXES)}")
     return apply_line(state, f"rotate {selector(state, object_id)} by {number(degrees, 'angle')} about {axis}")
 
 
-def scale(state, object_id, factor):
+def scale(state: AppState, object_id: str | None, factor: float) -> AppState:
     """Scale the object about its centre (``scale ID by F``)."""
     if not float(factor) > 0:
         raise Sq2imgError(f"scale factor must be positive, got {factor}")
     return apply_line(state, f"scale {selector(state, object_id)} by {number(factor, 'scale factor')}")
 
 
-def delete(state, object_id):
+def delete(state: AppState, object_id: str | None) -> AppState:
     """Remove the object (``delete ID``)."""
     return apply_line(state, f"delete {selector(state, object_id)}")
 
 
-def copy(state, object_id, new_id, dx=0.0, dy=0.0, dz=0.0):
+def copy(
+    state: AppState,
+    object_id: str | None,
+    new_id: str | None,
+    dx: float = 0.0,
+    dy: float = 0.0,
+    dz: float = 0.0,
+) -> AppState:
     """Duplicate the object under ``new_id``, offset (``add NEW copy ID offset X Y Z``); the copy is picked."""
     source, new_id = selector(state, object_id), _new_id(state, new_id)
     line = f"add {new_id} copy {source} offset {_point((dx, dy, dz), 'offset')}"
     return apply_line(state, line, selected=new_id)
 
 
-def add_primitive(state, new_id, label, size, exponents, at):
+def add_primitive(
+    state: AppState,
+    new_id: str | None,
+    label: str | None,
+    size: Sequence[float],
+    exponents: Sequence[float],
+    at: Sequence[float],
+) -> AppState:
     """A new one-superquadric object: semi-axes ``size`` (3), ``exponents`` (2), centre ``at`` (3); picked."""
     new_id = _new_id(state, new_id)
     label = (label or "").strip()
@@ -184,24 +206,24 @@ def add_primitive(state, new_id, label, size, exponents, at):
     return apply_line(state, line, selected=new_id)
 
 
-def describe(state, object_id, prompt):
+def describe(state: AppState, object_id: str | None, prompt: str | None) -> AppState:
     """The object's own prompt, drawn inside its mask (``describe ID "TEXT"``)."""
     return apply_line(state, f"describe {selector(state, object_id)} {_quoted(prompt or '')}")
 
 
-def undo(state):
+def undo(state: AppState) -> AppState:
     """The state before the last edit."""
     if not state.lines:
         raise Sq2imgError("nothing to undo")
     return with_lines(state, state.lines[:-1])
 
 
-def pick(state, object_id):
+def pick(state: AppState, object_id: str | None) -> AppState:
     """Pick an object by id."""
     return replace(state, selected=selector(state, object_id))
 
 
-def object_centre(state, object_id=None):
+def object_centre(state: AppState, object_id: str | None = None) -> list[float] | None:
     """The bounds centre (3,) of an object (default the picked one), as ``move`` places it; None if none."""
     scene, object_id = state.scene, object_id or state.selected
     if scene is None or object_id not in scene.ids:
