@@ -392,7 +392,8 @@ def build(workspace, scene_name=None):
             if chosen is None:
                 return [app, gr.skip(), "background: click an object"] + [gr.skip()] * 4
             app = edits.pick(app, chosen)
-            return [app, gr.update(value=chosen), f"picked {chosen}", *picked_fields(app)]
+            # an object was just picked, so its fields exist
+            return [app, gr.update(value=chosen), f"picked {chosen}", *picked_fields(app)]  # type: ignore[misc]
 
         preview.select(pick_at, inputs=[state, shown], outputs=[state, picked, edit_status, x, y, z, object_prompt])
 

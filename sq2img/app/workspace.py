@@ -7,15 +7,20 @@ generator. Its methods are the functions behind the page's widgets, over :class:
 values, and need no browser.
 """
 
+from __future__ import annotations
+
 import contextlib
 import hashlib
 import json
+import os
 import secrets
 import threading
 from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numpy as np
 
@@ -39,6 +44,14 @@ from ..text import terminal_safe
 from ..views import draw, job_fields, prepare, save_images, view_jobs
 from . import KEEP_HOURS
 from .state import AppState, object_centre, selector, with_lines
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
+
+    from ..camera import Camera
+    from ..scene import Scene
+
+_T = TypeVar("_T")
 
 PREVIEW_CONDITIONS = ("depth", "normal", "seg")
 ORBIT = "orbit"
@@ -179,8 +192,8 @@ class Preview:
     camera: object
     preview: object  # PIL.Image
     controls: dict  # condition -> PIL.Image
-    instances: object  # (H, W) uint16, 0 background, k: instance_ids[k - 1]
-    instance_ids: list
+    instances: np.ndarray  # (H, W) uint16, 0 background, k: instance_ids[k - 1]
+    instance_ids: list[str]
 
 
 def _is_token(text):
@@ -209,15 +222,20 @@ class Workspace:
     """
 
     def __init__(
-        self, scenes, out, models: ModelSpec | None = None, gl: str | None = None, keep_hours: float = KEEP_HOURS
-    ):
+        self,
+        scenes: str | os.PathLike[str],
+        out: str | os.PathLike[str],
+        models: ModelSpec | None = None,
+        gl: str | None = None,
+        keep_hours: float = KEEP_HOURS,
+    ) -> None:
         self.keep_hours = check_number(keep_hours, "keep_hours", 0.01, 24 * 365)
         self._pruned = 0.0  # monotonic time of the last look for old sessions
         self.scenes = Path(scenes).resolve()
         self.out = Path(out).resolve()
         self.models = models or ModelSpec()
         self.gl = gl
-        self._renderer = None
+        self._renderer: Renderer | None = None
         # GL contexts belong to a thread: every render runs in this one thread, one at a time
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sq2img-app-gl")
         self.generator = None  # the last one used (the process-wide one of load_generator)
@@ -231,23 +249,23 @@ class Workspace:
         self._running_lock = threading.Lock()
 
     # -- files -------------------------------------------------------------------------------
-    def conditions(self):
+    def conditions(self) -> list[str]:
         """The conditions the page offers: depth (its default ControlNet) and those given a ControlNet."""
         return [c for c in CONDITIONS if c == "depth" or self.models.controlnets.get(c)]
 
-    def examples(self):
+    def examples(self) -> list[str]:
         """The scene files offered, by file name."""
         if not self.scenes.is_dir():
             return []
         return sorted(p.name for p in self.scenes.iterdir() if p.name.endswith(SCENE_SUFFIX) and p.is_file())
 
-    def session_folder(self, token):
+    def session_folder(self, token: str) -> Path:
         """The output subfolder of one page session (``token``: hex from :meth:`new_token`)."""
         if not _is_token(token):
             raise Sq2imgError("this page's session expired; reload the page")
         return self.out / token
 
-    def new_token(self):
+    def new_token(self) -> str:
         """A new page session's token (16 hex digits); old sessions' folders are removed now and then."""
         import time
 
@@ -256,7 +274,7 @@ class Workspace:
             self.remove_old_sessions()
         return secrets.token_hex(8)
 
-    def remove_old_sessions(self, now=None):
+    def remove_old_sessions(self, now: float | None = None) -> list[str]:
         """Remove session folders unused for :attr:`keep_hours` (none rendering now); the names removed."""
         import shutil
         import time
@@ -272,7 +290,9 @@ class Workspace:
                 removed.append(folder.name)
         return removed
 
-    def save_session(self, token, state, gallery=None):
+    def save_session(
+        self, token: str, state: AppState, gallery: Sequence[str | os.PathLike[str]] | None = None
+    ) -> None:
         """Write the page's scene, edit script and gallery (paths; None: as saved) into its session folder."""
         if state.base is None:
             return
@@ -298,7 +318,7 @@ class Workspace:
             return {}
         return record if isinstance(record, dict) and record.get("format") == SESSION_FORMAT else {}
 
-    def restore_session(self, token):
+    def restore_session(self, token: str) -> tuple[AppState, list[Path]] | None:
         """``(AppState, gallery paths)`` saved by :meth:`save_session`, or None (no such session, or unreadable)."""
         record = self._session_record(token)
         if not record:
@@ -315,7 +335,7 @@ class Workspace:
         return state, [folder / name for name in names if (folder / name).is_file()]
 
     # -- loading -----------------------------------------------------------------------------
-    def load_example(self, name):
+    def load_example(self, name: str | None) -> AppState:
         """The state of a scene of :meth:`examples` (``name`` must be one of them: nothing else is read)."""
         if not name:
             raise Sq2imgError(f"choose an example scene in the list first ({', '.join(self.examples())})")
@@ -323,7 +343,9 @@ class Workspace:
             raise Sq2imgError(f"unknown example {str(name)[:80]!r}; choose one of {', '.join(self.examples())}")
         return AppState.loaded(load_scene(self.scenes / name), name)
 
-    def load_upload(self, path, original_name=None, up="z"):
+    def load_upload(
+        self, path: str | os.PathLike[str] | None, original_name: str | None = None, up: str = "z"
+    ) -> AppState:
         """The state of an uploaded file: a ``.sq.json`` scene, or a point cloud / mesh decomposed into one.
 
         Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis.
@@ -340,7 +362,7 @@ class Workspace:
         except Sq2imgError as exc:  # said with the file's name, not the server's upload path
             raise Sq2imgError(str(exc).replace(str(path), name)) from None
 
-    def restore_image(self, path, original_name=None):
+    def restore_image(self, path: str | Path, original_name: str | None = None) -> Restored:
         """The :class:`Restored` settings of a PNG that sq2img drew (its record: :func:`sq2img.record.read_record`)."""
         name = Path(original_name or path).name
         try:
@@ -361,7 +383,7 @@ class Workspace:
             steps=int(options["steps"]),
             guidance_scale=float(options["guidance_scale"]),
             size=f"{options['width']}x{options['height']}",
-            camera=camera if state is not None and camera in state.scene.cameras else ORBIT,
+            camera=cast(str, camera) if state is not None and camera in state.scene.cameras else ORBIT,
             conditions={unit.condition: unit.scale for unit in units},
             control_windows={unit.condition: (unit.start, unit.end) for unit in units},
         )
@@ -400,17 +422,17 @@ class Workspace:
         )
 
     # -- views -------------------------------------------------------------------------------
-    def renderer(self):
+    def renderer(self) -> Renderer:
         """The app's renderer; only for functions run by :meth:`on_gl_thread`."""
         if self._renderer is None:
-            self._renderer = Renderer(self.gl)
+            self._renderer = Renderer(self.gl)  # type: ignore[arg-type]  # None: resolve_backend chooses
         return self._renderer
 
-    def on_gl_thread(self, function, *args):
+    def on_gl_thread(self, function: Callable[..., _T], *args: Any) -> _T:
         """``function(renderer, *args)`` run in the app's GL thread; its result (or its exception)."""
         return self._gl.submit(lambda: function(self.renderer(), *args)).result()
 
-    def close(self):
+    def close(self) -> None:
         def release(renderer):
             renderer.close()
             self._renderer = None
@@ -422,7 +444,7 @@ class Workspace:
             self.on_gl_thread(release)
         self._gl.shutdown()
 
-    def camera(self, state, view):
+    def camera(self, state: AppState, view: View) -> tuple[str, Camera]:
         """``(name, Camera)`` of ``view`` for the current scene, at the view's size (multiples of 8)."""
         scene = state.require_scene()
         width, height = parse_size(view.size)
@@ -443,7 +465,7 @@ class Workspace:
         camera = view_from_angles(frame.bounds(), scene.up, azimuth, elevation, width, height, fov, distance)
         return ORBIT, camera
 
-    def preview(self, state, view):
+    def preview(self, state: AppState, view: View) -> Preview:
         """A :class:`Preview` of the current scene from ``view``."""
         from PIL import Image
 
@@ -454,7 +476,7 @@ class Workspace:
         return Preview(name, camera, Image.fromarray(result.color), controls, result.instances, ids)
 
     @staticmethod
-    def object_at(preview, x, y):
+    def object_at(preview: Preview | None, x: float, y: float) -> str | None:
         """The id of the object drawn at pixel ``(x, y)`` of a preview, or None for the background."""
         if preview is None:
             return None
@@ -465,14 +487,14 @@ class Workspace:
         index = int(preview.instances[y, x])
         return preview.instance_ids[index - 1] if index else None
 
-    def export_glb(self, state, token):
+    def export_glb(self, state: AppState, token: str) -> Path | None:
         """The current scene as a GLB in the session folder (for the 3D view); None for an empty scene."""
         scene = state.require_scene()
         if not scene.objects:
             return None
         return export_scene(scene, self.session_folder(token) / "scene.glb", resolution=24)
 
-    def downloads(self, state, token):
+    def downloads(self, state: AppState, token: str) -> tuple[Path, Path]:
         """``(script.sqe, scene.sq.json)`` of the current state, written into the session folder."""
         folder = self.session_folder(token)
         state.require_scene()
@@ -480,11 +502,11 @@ class Workspace:
         script, edited = folder / f"{stem}_edits.sqe", folder / f"{stem}_edited{SCENE_SUFFIX}"  # edited or not
         with atomic_path(script) as tmp:
             tmp.write_text(state.script, encoding="utf-8")
-        save_scene(state.scene, edited)
+        save_scene(cast("Scene", state.scene), edited)  # require_scene passed above
         return script, edited
 
     # -- rendering ---------------------------------------------------------------------------
-    def warm_up(self):
+    def warm_up(self) -> threading.Thread:
         """Load the depth pipeline in a background thread, so the first render does not wait for it.
 
         A model that cannot be loaded is reported by the render that needs it, in the page.
@@ -511,7 +533,9 @@ class Workspace:
             self.generator = load_generator(spec, progress=False)
         return self.generator
 
-    def start_render(self, state, view, settings, token, client=None):
+    def start_render(
+        self, state: AppState, view: View, settings: RenderSettings, token: str, client: str | None = None
+    ) -> tuple[Future[tuple[list[Path], dict[str, Any], int]], RenderProgress]:
         """:meth:`render` in a render thread: ``(Future, RenderProgress)``; one render per session at a time.
 
         ``client`` is the browser tab's id (Gradio's session hash): :meth:`stop_client` stops its render.
@@ -537,19 +561,26 @@ class Workspace:
             self._running.pop(token, None)
             raise Sq2imgError("the app is shutting down") from None
 
-    def stop(self, token):
+    def stop(self, token: str | None) -> bool:
         """Stop the session's running render (within one denoising step); False when none runs."""
         progress = self._running.get(token)
         if progress is not None:
             progress.stop()
         return progress is not None
 
-    def stop_client(self, client):
+    def stop_client(self, client: str) -> bool:
         """Stop the render a closed browser tab started (``client``: its Gradio session hash)."""
         token = self._clients.pop(client, None)
         return self.stop(token) if token else False
 
-    def render(self, state, view, settings, token, progress=None):
+    def render(
+        self,
+        state: AppState,
+        view: View,
+        settings: RenderSettings,
+        token: str,
+        progress: RenderProgress | None = None,
+    ) -> tuple[list[Path], dict[str, Any], int]:
         """Generate images of the current scene from ``view`` with the one view runner (:mod:`sq2img.views`).
 
         The scene is written to the session folder and planned as a :class:`~sq2img.views.Job`;
@@ -683,7 +714,7 @@ class Workspace:
         return images, record
 
 
-def edited_scene_name(state):
+def edited_scene_name(state: AppState) -> str:
     """The file name of the scene a render draws: ``<scene>_edited.sq.json`` once edited, else the loaded name.
 
     It is also the downloaded edited scene's name (:meth:`Workspace.downloads`): the same file, the
@@ -693,7 +724,7 @@ def edited_scene_name(state):
     return f"{stem}_edited{SCENE_SUFFIX}" if state.lines else f"{stem}{SCENE_SUFFIX}"
 
 
-def edit_record(state, scene_file):
+def edit_record(state: AppState, scene_file: str | os.PathLike[str]) -> dict[str, Any]:
     """The images' ``edit`` record of an app render: the start scene, the edit script and the drawn scene.
 
     ``script`` is the ``.sqe`` text the page offers (replayed on ``base`` it gives the scene drawn),
@@ -702,7 +733,7 @@ def edit_record(state, scene_file):
     return {
         "app": True,
         "base": state.name,
-        "base_sha256": hashlib.sha256(dumps_scene(state.base).encode()).hexdigest(),
+        "base_sha256": hashlib.sha256(dumps_scene(cast("Scene", state.base)).encode()).hexdigest(),  # a rendered state
         "script": state.script,
         "commands": list(state.lines),
         "scene": Path(scene_file).name,
@@ -710,7 +741,7 @@ def edit_record(state, scene_file):
     }
 
 
-def decompose_file(path, up="z"):
+def decompose_file(path: str | os.PathLike[str], up: str = "z") -> Scene:
     """A scene decomposed from a point cloud or mesh file (as ``sq2img decompose`` does), with progress."""
     from ..decompose import DecomposeSettings, decompose_scene, read_objects, usable_objects
     from ..decompose.settings import preset_for
@@ -726,7 +757,7 @@ def decompose_file(path, up="z"):
     return scene
 
 
-def model3d_camera(camera, scene):
+def model3d_camera(camera: Camera, scene: Scene) -> tuple[float, float, float] | tuple[None, None, None]:
     """``(alpha, beta, radius)`` of Gradio's 3D view (a Babylon arc-rotate camera, degrees and metres) for ``camera``.
 
     The view shows the scene's GLB in glTF's frame (:func:`sq2img.camera.gltf_from_scene`); its camera
@@ -743,17 +774,17 @@ def model3d_camera(camera, scene):
     return round(alpha, 3), round(beta, 3), round(radius, 4)
 
 
-def metadata_text(metadata):
+def metadata_text(metadata: dict[str, Any]) -> str:
     """The images' metadata as indented JSON for the page."""
     return json.dumps(metadata, indent=1, sort_keys=True)
 
 
-def picked_fields(state):
+def picked_fields(state: AppState) -> tuple[float | str, ...] | None:
     """``(x, y, z, prompt)`` of the picked object, for the edit fields."""
     centre = object_centre(state)
     if centre is None:
         return None
-    obj = state.scene.object(state.selected)
+    obj = state.scene.object(state.selected)  # type: ignore[union-attr, arg-type]  # a centre: both are set
     return (*(round(value, 6) for value in centre), getattr(obj, "prompt", None) or "")
 
 
