@@ -8,6 +8,7 @@ served (:func:`launch`), so no other file can be read or written through the pag
 
 import os
 from pathlib import Path
+from typing import Any
 
 from ..cli.common import in_flags
 from ..errors import Sq2imgError
@@ -45,7 +46,7 @@ def _message(exc):
     return "error: " + (text if len(text) <= 400 else text[:400] + "...")
 
 
-def build(workspace, scene_name=None):
+def build(workspace: Workspace, scene_name: str | None = None) -> Any:
     """The page (a ``gr.Blocks``) over ``workspace``; ``scene_name`` (one of its examples) is loaded on open."""
     import gradio as gr
 
@@ -568,15 +569,16 @@ def build(workspace, scene_name=None):
     return page
 
 
-def first_camera(state):
+def first_camera(state: edits.AppState) -> str:
     """The camera the CLI draws a scene from by default: its first one, else the orbit view."""
     return next(iter(state.scene.cameras), ORBIT) if state.scene is not None else ORBIT
 
 
-def scene_defaults(state):
+def scene_defaults(state: edits.AppState) -> list[str | int | bool]:
     """``(prompt, seed, random seed)`` of a loaded scene as the CLI takes them: its own, else a random seed."""
     scene = state.scene
-    return [scene.prompt or "", scene.seed if scene.seed is not None else 0, scene.seed is None]
+    # called once a scene is loaded
+    return [scene.prompt or "", scene.seed if scene.seed is not None else 0, scene.seed is None]  # type: ignore[union-attr]
 
 
 def _warned(exc):
@@ -619,14 +621,14 @@ def _whole(value, what):
     return int(number)
 
 
-def theme():
+def theme() -> Any:
     """Gradio's default theme with system fonts (the default one fetches Google fonts; the app is offline)."""
     import gradio as gr
 
     return gr.themes.Default(font=["ui-sans-serif", "system-ui", "sans-serif"], font_mono=["ui-monospace", "monospace"])
 
 
-def prepare_environment(out):
+def prepare_environment(out: str | os.PathLike[str]) -> Path:
     """Point Gradio's uploads and cache into ``out`` and turn its analytics off; before Gradio is imported."""
     folder = Path(out).resolve() / GRADIO_FOLDER
     folder.mkdir(parents=True, exist_ok=True)
@@ -636,7 +638,14 @@ def prepare_environment(out):
     return folder
 
 
-def launch(workspace, scene_name=None, host="127.0.0.1", port=None, block=True, quiet=False):
+def launch(
+    workspace: Workspace,
+    scene_name: str | None = None,
+    host: str = "127.0.0.1",
+    port: int | None = None,
+    block: bool = True,
+    quiet: bool = False,
+) -> tuple[Any, str]:
     """Serve the page on ``host:port`` (``port`` None: Gradio's first free one from 7860).
 
     Only ``workspace.out`` is served (Gradio's uploads and cache are in it); everything else is

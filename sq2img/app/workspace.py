@@ -568,7 +568,7 @@ class Workspace:
             progress.stop()
         return progress is not None
 
-    def stop_client(self, client: str) -> bool:
+    def stop_client(self, client: str | None) -> bool:
         """Stop the render a closed browser tab started (``client``: its Gradio session hash)."""
         token = self._clients.pop(client, None)
         return self.stop(token) if token else False
