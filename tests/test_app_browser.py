@@ -151,6 +151,17 @@ def _type(driver, element_id, text, enter=False):
     field.send_keys(text + (Keys.ENTER if enter else ""))
 
 
+def _type_settled(driver, element_id, text):
+    """Type into a field until it keeps the text: an event still running (a pick fills x, y, z) may
+    overwrite what was typed first, as it would for a person typing fast."""
+    for _ in range(20):
+        _type(driver, element_id, text)
+        time.sleep(0.5)
+        if _value(driver, element_id) == text:
+            return
+    raise AssertionError(f"#{element_id} did not keep {text!r}")
+
+
 def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     url, *_ = server
     wait = _Wait(browser, 120)
@@ -172,7 +183,7 @@ def test_load_move_and_render_in_the_browser(server, browser, tmp_path):
     picker.send_keys(Keys.CONTROL, "a")
     picker.send_keys("plant", Keys.ENTER)
     wait.until(lambda d: _status(d, "edit_status") == "picked plant")
-    _type(browser, "x", "0.6")
+    _type_settled(browser, "x", "0.6")
     browser.find_element(By.ID, "move").click()
     wait.until(lambda d: _status(d, "edit_status").startswith("move plant to 0.6 "))
     _tab(browser, "Script")
