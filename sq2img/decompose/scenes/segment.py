@@ -11,6 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sq2img.decompose.scenes import support
+from sq2img.decompose.scenes.boxparts import upright_frame
+
+# The floor's band above its own layer, in point spacings: rugs and the lowest centimetres of furniture.
+LOW_BAND = 2.0
+
 
 def point_spacing(points: np.ndarray, sample: int = 2000, seed: int = 0) -> float:
     """Median distance from a point to its nearest neighbour (input units), on a subsample."""
@@ -294,6 +300,15 @@ def segment_scene(
 ) -> tuple[np.ndarray, list[Plane]]:
     """Instance ids of a scene cloud: floor/walls and noise get -1, objects 0, 1, ...
 
+    After the room shell (:func:`remove_structure`), the floor keeps only its own layer
+    (:func:`sq2img.decompose.scenes.support.floor_layer`); the points of its band above that layer
+    are low points. Rugs and mats among them become objects
+    (:func:`sq2img.decompose.scenes.support.rug_pieces`), the points above the band are clustered
+    by DBSCAN (:func:`cluster`) and the other low points go to the object above or beside them
+    (:func:`sq2img.decompose.scenes.support.attach`), so that the lowest centimetres of furniture
+    stay with it and never join two objects. Last, what rests on a top of a cluster is split off
+    (:func:`sq2img.decompose.scenes.support.split_resting`).
+
     Parameters
     ----------
     points : (N, 3) ndarray
@@ -305,10 +320,41 @@ def segment_scene(
     -------
     labels : (N,) int ndarray
     planes : list of Plane
-        Removed structural planes (see :func:`remove_structure`).
+        Removed structural planes (see :func:`remove_structure`); the floor's inliers are its own
+        layer.
     """
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     spacing = point_spacing(points, seed=seed)
     keep, planes = remove_structure(points, up=up, spacing=spacing, seed=seed)
     labels = np.full(len(points), -1, dtype=int)
-    labels[keep] = cluster(points[keep], spacing=spacing, min_points=min_points)
-    return labels, planes
+    low = np.zeros(len(points), bool)
+    floors = [k for k, p in enumerate(planes) if p.label == "floor"]
+    if floors:
+        floor = planes[floors[0]]
+        normal, offset, thickness = support.floor_layer(points[floor.inliers], floor.normal, floor.offset, spacing)
+        height = points @ normal - offset
+        own = floor.inliers[height[floor.inliers] < thickness]
+        planes[floors[0]] = Plane("floor", normal, offset, own)
+        keep[np.setdiff1d(floor.inliers, own)] = True
+        low = keep & (height < thickness + LOW_BAND * spacing)
+        rest = np.flatnonzero(low)
+        rugs = support.rug_pieces(points[rest], spacing, up, min_points=min_points)
+        plan = points[keep] @ upright_frame(points[keep], up)[:, :2]
+        joined = support.joined_rugs(plan, _on_keep(rugs, rest, keep), ~low[keep], cell=4.0 * spacing)
+        labels[keep] = joined
+    high = keep & ~low
+    count = int(labels.max()) + 1
+    found = cluster(points[high], spacing=spacing, min_points=min_points)
+    labels[high] = np.where(found >= 0, found + count, -1)
+    labels = support.attach(points, labels, low, 2.0 * spacing)
+    loose = np.flatnonzero(low & (labels < 0))
+    found = cluster(points[loose], spacing=spacing, min_points=min_points)
+    labels[loose] = np.where(found >= 0, found + int(labels.max()) + 1, -1)
+    return support.split_resting(points, support.renumbered(labels), spacing, up, min_points=min_points), planes
+
+
+def _on_keep(values, rows, keep):
+    """``values`` (len(rows),) of the points ``rows`` spread over the points of ``keep`` (-1 elsewhere)."""
+    spread = np.full(len(keep), -1, dtype=int)
+    spread[rows] = values
+    return spread[keep]

@@ -1,0 +1,350 @@
+"""What rests on what in a scene cloud: the floor's own layer, rugs on it, and objects on tops.
+
+:func:`sq2img.decompose.scenes.segment.segment_scene` uses these after the room shell is found:
+
+- :func:`floor_layer`: the floor's plane and thickness from its lowest layer, so that the
+  floor keeps only its own points (its RANSAC band, a few point spacings thick, would also take a
+  rug and the lowest centimetres of every piece of furniture);
+- :func:`rug_pieces` and :func:`joined_rugs`: rugs and mats, thin up-facing layers just above
+  that floor, as objects of their own;
+- :func:`attach`: the other low points go to the object above or beside them, one spacing at a
+  time, so that they never join two objects;
+- :func:`split_resting` and :func:`split_tucked`: what rests on a horizontal top of a cluster (a lamp
+  on a nightstand, books on a shelf) and what stands under a top (a chair tucked under a table),
+  split off.
+
+Distances are in point spacings of the cloud, except the few sizes of things (a rug's smallest
+width, a resting object's smallest height) that are absolute, in the input's units (metres).
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from sq2img.decompose.scenes.boxparts import point_normals, upright_frame
+
+
+def components(points: np.ndarray, radius: float, min_points: int = 1) -> np.ndarray:
+    """Connected components (ids 0, 1, ... by decreasing size; -1 below ``min_points``) of
+    ``points`` (N, 3) linked within ``radius`` (input units)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0:
+        return np.zeros(0, int)
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
+    _, labels = connected_components(graph, directed=False)
+    values, counts = np.unique(labels, return_counts=True)
+    labels[np.isin(labels, values[counts < min_points])] = -1
+    return renumbered(labels)
+
+
+def renumbered(labels: np.ndarray) -> np.ndarray:
+    """``labels`` (N,) int renumbered 0, 1, ... by decreasing size, ties by first id (-1 kept)."""
+    values, counts = np.unique(labels[labels >= 0], return_counts=True)
+    remap = np.full(int(labels.max()) + 2 if len(values) else 1, -1)
+    remap[values[np.argsort(-counts, kind="stable")]] = np.arange(len(values))
+    return np.where(labels >= 0, remap[np.maximum(labels, 0)], -1)
+
+
+def _plan(points, up):
+    """Coordinates (N, 2) of ``points`` (N, 3) on two axes perpendicular to ``up``."""
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    u = np.cross(up, seed)
+    u /= np.linalg.norm(u)
+    return np.stack([points @ u, points @ np.cross(up, u)], 1)
+
+
+def floor_layer(
+    points: np.ndarray, normal: np.ndarray, offset: float, spacing: float, cell: float = 10.0, rounds: int = 2
+) -> tuple[np.ndarray, float, float]:
+    """The floor's own plane and thickness, from the points of its RANSAC band.
+
+    The band holds the floor and what lies on it (a rug 1 cm thick, the feet of furniture), and a
+    rug may hold more points than the floor it covers. The floor is the LOWEST layer: the band is
+    cut into square cells ``cell`` point spacings wide; the noise is the robust spread of the points
+    about their cell's median height (a cell is floor or rug, rarely both); the floor's cells are
+    those whose median lies within 2 noise of the lowest 5 % of cell medians, and the plane is refit
+    to their points.
+
+    Parameters
+    ----------
+    points : (M, 3) ndarray
+        The floor plane's band (its RANSAC inliers).
+    normal : (3,) ndarray
+        Unit normal, up.
+    offset : float
+        The band's plane ``normal . x = offset``.
+    spacing : float
+        The cloud's point spacing.
+    cell : float
+        Cell width in point spacings.
+    rounds : int
+
+    Returns
+    -------
+    normal : (3,) ndarray
+    offset : float
+    thickness : float
+        Points less than this above the plane are floor: 2 noise (at least 0.05 spacing, for
+        noise-free clouds).
+    """
+    from scipy import ndimage
+
+    plan = _plan(points, normal)
+    _, inverse, counts = np.unique(np.floor(plan / (cell * spacing)).astype(int), axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    index = np.arange(len(counts))
+    sigma = 0.0
+    for _ in range(rounds):
+        height = points @ normal - offset
+        median = np.asarray(ndimage.median(height, inverse, index))
+        busy = counts >= 3
+        if not busy.any():
+            break
+        spread = np.abs(height - median[inverse])[busy[inverse]]
+        sigma = max(1.4826 * float(np.median(spread)), 0.025 * spacing)
+        floor_cells = busy & (median <= np.percentile(median[busy], 5) + 2.0 * sigma)
+        core = floor_cells[inverse] & (np.abs(height - median[inverse]) < 3.0 * sigma)
+        if core.sum() < 3:
+            break
+        mean = points[core].mean(0)
+        fitted = np.linalg.svd(points[core] - mean, full_matrices=False)[2][-1]
+        normal = fitted if fitted @ normal >= 0 else -fitted
+        offset = float(normal @ mean)
+    return normal, offset, max(2.0 * sigma, 0.05 * spacing)
+
+
+def rug_pieces(
+    points: np.ndarray, spacing: float, up: np.ndarray, min_extent: float = 0.25, min_points: int = 30
+) -> np.ndarray:
+    """Rugs and mats among the low points of a scene (those just above the floor's own layer).
+
+    The up-facing points (normal within 37 degrees of ``up``) are linked within 2.5 point
+    spacings; a piece at least ``min_extent`` wide along both of its principal axes is a rug.
+    The sides of furniture standing on the floor or on the rug face sideways and stay out; the
+    floor's few noisy points above its layer are too sparse to link.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+        The low points.
+    spacing : float
+    up : (3,) ndarray
+    min_extent : float
+        Smallest width of a rug (input units; 25 cm for metric scans).
+    min_points : int
+
+    Returns
+    -------
+    (N,) int ndarray
+        Rug piece per point (0, 1, ...), -1 elsewhere.
+    """
+    labels = np.full(len(points), -1, dtype=int)
+    if len(points) < min_points:
+        return labels
+    facing = np.flatnonzero(np.abs(point_normals(points) @ up) > 0.8)
+    pieces = components(points[facing], 2.5 * spacing, min_points)
+    found = 0
+    for k in range(pieces.max() + 1 if len(pieces) else 0):
+        mine = facing[pieces == k]
+        plan = _plan(points[mine], up)
+        plan = plan - plan.mean(0)
+        axes = np.linalg.svd(plan[:: max(1, len(plan) // 5000)], full_matrices=False)[2]
+        along = plan @ axes.T
+        widths = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
+        if widths.min() >= min_extent:
+            labels[mine] = found
+            found += 1
+    return labels
+
+
+def joined_rugs(
+    plan: np.ndarray, rugs: np.ndarray, above: np.ndarray, cell: float, covered: float = 0.8
+) -> np.ndarray:
+    """Rug pieces that one rug makes, parted by what stands on it (a bed across it leaves two
+    strips), joined into one.
+
+    Two pieces are one rug when the box (in ``plan``) around both is covered, in a share
+    ``covered`` of its ``cell``-wide cells, by them and by what stands above (``above``): the floor
+    shows between two rugs, furniture between two strips of one.
+
+    Parameters
+    ----------
+    plan : (N, 2) ndarray
+        Plan coordinates of the scene's object points (input units).
+    rugs : (N,) int ndarray
+        Rug piece per point (-1 elsewhere).
+    above : (N,) bool ndarray
+        Points above the low band.
+    cell : float
+        Input units.
+    covered : float
+
+    Returns
+    -------
+    (N,) int ndarray
+        Rug per point, renumbered.
+    """
+    rugs = rugs.copy()
+    grid = np.floor(plan / cell).astype(int)
+    joined = True
+    while joined:
+        joined = False
+        values = [int(v) for v in np.unique(rugs[rugs >= 0])]
+        pairs = [(a, b) for i, a in enumerate(values) for b in values[i + 1 :]]
+        for a, b in pairs:
+            pair = np.isin(rugs, (a, b))
+            lo, hi = grid[pair].min(0), grid[pair].max(0)
+            inside = (grid >= lo).all(1) & (grid <= hi).all(1) & (pair | above)
+            cells = np.unique(grid[inside], axis=0)
+            if len(cells) >= covered * np.prod(hi - lo + 1):
+                rugs[rugs == b] = a
+                joined = True
+                break
+    return renumbered(rugs) if len(rugs) else rugs
+
+
+def attach(points: np.ndarray, labels: np.ndarray, loose: np.ndarray, radius: float, rounds: int = 50) -> np.ndarray:
+    """Labels with the ``loose`` points given to the labelled point nearest to them, within
+    ``radius``, one step at a time (a box's lowest centimetres to the box above them).
+
+    A loose point takes a label only from a labelled point, never links two labels: points that
+    would bridge two objects (a rug's edge between two sofas' feet) go to one of them.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+    labels : (N,) int ndarray
+        -1 where unlabelled; not modified.
+    loose : (N,) bool ndarray
+        The points that may be given a label.
+    radius : float
+    rounds : int
+        Most steps.
+
+    Returns
+    -------
+    (N,) int ndarray
+    """
+    from scipy.spatial import cKDTree
+
+    labels = labels.copy()
+    for _ in range(rounds):
+        source = np.flatnonzero(labels >= 0)
+        waiting = np.flatnonzero(loose & (labels < 0))
+        if len(source) == 0 or len(waiting) == 0:
+            break
+        distance, nearest = cKDTree(points[source]).query(points[waiting], distance_upper_bound=radius)
+        near = distance < np.inf
+        if not near.any():
+            break
+        labels[waiting[near]] = labels[source[nearest[near]]]
+    return labels
+
+
+def split_resting(
+    points: np.ndarray,
+    labels: np.ndarray,
+    spacing: float,
+    up: Sequence[float] | np.ndarray,
+    min_points: int = 30,
+    min_height: float = 0.02,
+    inset: float = 0.03,
+    max_share: float = 0.5,
+) -> np.ndarray:
+    """Split off what rests on a horizontal top of another object (a lamp on a nightstand, a
+    monitor on a desk, a kettle on a worktop).
+
+    In each cluster, every level where many points face up (a top) is a candidate support: a
+    connected piece of the points more than ``min_height`` above it rests on it when its footprint
+    lies over the top (inside its outline), at least ``inset`` in from the top's edges on every
+    side (a chair's back, flush with its seat's rear edge, is part of the chair), and covers at most
+    ``max_share`` of the top's footprint. The piece becomes an object, with the points just above
+    the top next to it (its base's sides).
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+    labels : (N,) int ndarray
+        Cluster ids (-1: not an object point); not modified.
+    spacing : float
+    up : (3,) sequence
+    min_points : int
+    min_height, inset : float
+        Input units (2 cm and 3 cm for metric scans).
+    max_share : float
+
+    Returns
+    -------
+    (N,) int ndarray
+        New ids (renumbered by decreasing size).
+    """
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    labels = labels.copy()
+    queue = [int(v) for v in np.unique(labels[labels >= 0])]
+    fresh = int(labels.max()) + 1 if queue else 0
+    while queue:
+        value = queue.pop()
+        members = np.flatnonzero(labels == value)
+        if len(members) < 2 * min_points:
+            continue
+        piece = _resting_piece(points[members], spacing, up, min_points, min_height, inset, max_share)
+        if piece is not None:
+            labels[members[piece]] = fresh
+            queue += [value, fresh]
+            fresh += 1
+    return renumbered(labels)
+
+
+def _top_levels(height, facing, min_points, bin_size):
+    """Heights of the levels where at least ``min_points`` up-facing points lie, busiest first."""
+    counts, edges = np.histogram(height[facing], bins=max(1, int(np.ptp(height) / bin_size) + 1))
+    order = [k for k in np.argsort(-counts, kind="stable") if counts[k] >= min_points]
+    return [0.5 * (edges[k] + edges[k + 1]) for k in order]
+
+
+def _resting_piece(points, spacing, up, min_points, min_height, inset, max_share, bin_size=0.01):
+    """(M,) bool mask of a piece of ``points`` resting on one of its tops, or None."""
+    from scipy.spatial import Delaunay, QhullError, cKDTree
+
+    height = points @ up
+    facing = np.abs(point_normals(points) @ up) > 0.95
+    if facing.sum() < min_points:
+        return None
+    plan = points @ upright_frame(points, up)[:, :2]
+    for level in _top_levels(height, facing, min_points, bin_size):
+        top = facing & (np.abs(height - level) < 1.5 * bin_size)
+        above = np.flatnonzero(height > level + min_height)
+        if len(above) < min_points:
+            continue
+        groups = components(points[above], 2.5 * spacing, min_points)
+        lo, hi = np.percentile(plan[top], 1, axis=0), np.percentile(plan[top], 99, axis=0)
+        try:
+            outline = Delaunay(plan[top])
+        except QhullError:  # a top whose points lie on a line
+            continue
+        for g in range(groups.max() + 1 if len(groups) else 0):
+            mine = above[groups == g]
+            base = mine[height[mine] < level + min_height + 0.05]
+            if len(base) < 5:
+                continue
+            b_lo, b_hi = plan[mine].min(0), plan[mine].max(0)
+            inside = (b_lo >= lo + inset).all() and (b_hi <= hi - inset).all()
+            if not inside or np.prod(b_hi - b_lo) > max_share * np.prod(hi - lo):
+                continue
+            # Over the top itself (inside its outline), not beside it within its box (a chair's
+            # back by a turned table); the top's points are missing under what stands on it.
+            if np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
+                continue
+            # Its base's sides, just above the top and next to it, are part of it too.
+            piece = np.zeros(len(points), bool)
+            piece[mine] = True
+            low = np.flatnonzero((height > level + 0.25 * min_height) & ~piece)
+            if len(low):
+                near = cKDTree(points[mine]).query(points[low], distance_upper_bound=2.0 * spacing)[0] < np.inf
+                piece[low[near]] = True
+            return piece
+    return None
