@@ -253,7 +253,7 @@ def split_resting(
     min_points: int = 30,
     min_height: float = 0.02,
     inset: float = 0.03,
-    max_share: float = 0.5,
+    max_share: float = 0.7,
 ) -> np.ndarray:
     """Split off what rests on a horizontal top of another object (a lamp on a nightstand, a
     monitor on a desk, a kettle on a worktop).
@@ -306,9 +306,31 @@ def _top_levels(height, facing, min_points, bin_size):
     return [0.5 * (edges[k] + edges[k + 1]) for k in order]
 
 
+def _tops(points, plan, slab, facing, spacing, min_points):
+    """The connected tops in a ``slab`` (M,) bool of the points at one level: (index array of its
+    up-``facing`` points, Delaunay outline, 1-99 % plan box (2, 2)) each. The whole slab is linked,
+    not only the points facing up: next to what stands on a top they face askew. Tops whose points
+    lie on a line are left out."""
+    from scipy.spatial import Delaunay, QhullError
+
+    rows = np.flatnonzero(slab)
+    pieces = components(points[rows], 2.5 * spacing)
+    found = []
+    for k in range(pieces.max() + 1 if len(pieces) else 0):
+        mine = rows[(pieces == k) & facing[rows]]
+        if len(mine) < min_points:
+            continue
+        try:
+            outline = Delaunay(plan[mine])
+        except QhullError:
+            continue
+        found.append((mine, outline, np.percentile(plan[mine], [1, 99], axis=0)))
+    return found
+
+
 def _resting_piece(points, spacing, up, min_points, min_height, inset, max_share, bin_size=0.01):
     """(M,) bool mask of a piece of ``points`` resting on one of its tops, or None."""
-    from scipy.spatial import Delaunay, QhullError, cKDTree
+    from scipy.spatial import cKDTree
 
     height = points @ up
     facing = np.abs(point_normals(points) @ up) > 0.95
@@ -316,35 +338,35 @@ def _resting_piece(points, spacing, up, min_points, min_height, inset, max_share
         return None
     plan = points @ upright_frame(points, up)[:, :2]
     for level in _top_levels(height, facing, min_points, bin_size):
-        top = facing & (np.abs(height - level) < 1.5 * bin_size)
         above = np.flatnonzero(height > level + min_height)
         if len(above) < min_points:
             continue
+        tops = _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points)
         groups = components(points[above], 2.5 * spacing, min_points)
-        lo, hi = np.percentile(plan[top], 1, axis=0), np.percentile(plan[top], 99, axis=0)
-        try:
-            outline = Delaunay(plan[top])
-        except QhullError:  # a top whose points lie on a line
-            continue
         for g in range(groups.max() + 1 if len(groups) else 0):
             mine = above[groups == g]
-            base = mine[height[mine] < level + min_height + 0.05]
+            # Its base, its lowest 5 cm: what stands on the top (a lamp's foot, not its shade that
+            # may overhang; the shade alone where the thin stem was missed).
+            base = mine[height[mine] <= max(height[mine].min() + 0.05, np.percentile(height[mine], 10))]
             if len(base) < 5:
                 continue
-            b_lo, b_hi = plan[mine].min(0), plan[mine].max(0)
-            inside = (b_lo >= lo + inset).all() and (b_hi <= hi - inset).all()
-            if not inside or np.prod(b_hi - b_lo) > max_share * np.prod(hi - lo):
-                continue
-            # Over the top itself (inside its outline), not beside it within its box (a chair's
-            # back by a turned table); the top's points are missing under what stands on it.
-            if np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
-                continue
-            # Its base's sides, just above the top and next to it, are part of it too.
-            piece = np.zeros(len(points), bool)
-            piece[mine] = True
-            low = np.flatnonzero((height > level + 0.25 * min_height) & ~piece)
-            if len(low):
-                near = cKDTree(points[mine]).query(points[low], distance_upper_bound=2.0 * spacing)[0] < np.inf
-                piece[low[near]] = True
-            return piece
+            for _, outline, (lo, hi) in tops:
+                # Over the top itself (inside its outline), not beside it within its box (a chair's
+                # back by a turned table); the top's points are missing under what stands on it.
+                if np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
+                    continue
+                inside = (plan[base].min(0) >= lo + inset).all() and (plan[base].max(0) <= hi - inset).all()
+                if inside and np.prod(np.ptp(plan[mine], 0)) <= max_share * np.prod(hi - lo):
+                    return _with_sides(points, mine, height > level + 0.25 * min_height, spacing, cKDTree)
     return None
+
+
+def _with_sides(points, mine, raised, spacing, tree):
+    """Mask (M,) of the points ``mine`` and of the ``raised`` points within 2 spacings of them (the
+    sides of a resting object's base, just above its top)."""
+    piece = np.zeros(len(points), bool)
+    piece[mine] = True
+    low = np.flatnonzero(raised & ~piece)
+    if len(low):
+        piece[low[tree(points[mine]).query(points[low], distance_upper_bound=2.0 * spacing)[0] < np.inf]] = True
+    return piece
