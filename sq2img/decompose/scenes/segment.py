@@ -220,7 +220,8 @@ def remove_structure(
         if behind > max_behind or _in_plane_extents(points[members], normal).min() < min_extent:
             continue
         if reclaim is not None:
-            normal, offset, front = _plane_layer(points[members], normal, offset, reclaim * spacing)
+            upright = up if label == "wall" else None
+            normal, offset, front = _plane_layer(points[members], normal, offset, reclaim * spacing, upright)
             distance = points @ normal - offset
             layer = np.flatnonzero(keep & (distance > -2.0 * spacing) & (distance < front))
             # A wall gives what stands in front of it back to the objects; a floor keeps its band
@@ -232,14 +233,16 @@ def remove_structure(
     return keep, planes
 
 
-def _plane_layer(members, normal, offset, width, rounds=3):
+def _plane_layer(members, normal, offset, width, up=None, rounds=3):
     """The plane of a structural plane's own layer: the back-most ``width`` of its RANSAC band.
 
     RANSAC's band is a few point spacings wide, and its plane the one that holds the most points,
     so it can lean to take in the back of a headboard 2 cm from its wall, a painting's face, a rug
     and a bed's underside over a floor. The wall or floor itself is the layer farthest back: nothing
     of the room lies behind it. Each round takes the ``members`` (M, 3) within ``width`` of the
-    band's back (its 1st percentile, robust to stray points) and refits the plane to them.
+    band's back (its 1st percentile, robust to stray points) and refits the plane to them; with
+    ``up`` (3,) given, a vertical plane (a wall: one leaning 3 degrees took 6 cm off the top of a
+    nightstand against it).
 
     Returns
     -------
@@ -255,7 +258,10 @@ def _plane_layer(members, normal, offset, width, rounds=3):
         if layer.sum() < 3:
             break
         mean = members[layer].mean(0)
-        fitted = np.linalg.svd(members[layer] - mean, full_matrices=False)[2][-1]
+        centred = members[layer] - mean
+        if up is not None:  # no spread along up: the least of the other two axes is the normal
+            centred = centred - np.outer(centred @ up, up)
+        fitted = np.linalg.svd(centred, full_matrices=False)[2][-1 if up is None else -2]
         normal = fitted if fitted @ normal >= 0 else -fitted
         offset = float(normal @ mean)
     return normal, offset, float(np.percentile(members @ normal - offset, 1) + width)
@@ -342,6 +348,12 @@ def segment_scene(
         plan = points[keep] @ upright_frame(points[keep], up)[:, :2]
         joined = support.joined_rugs(plan, _on_keep(rugs, rest, keep), ~low[keep], cell=4.0 * spacing)
         labels[keep] = joined
+        # A rug's points in the floor's noise, among its others, are the rug's (no floor under it).
+        near = np.zeros(len(points), bool)
+        near[own] = True
+        labels = support.attach(points, labels, near, 1.5 * spacing, rounds=1)
+        taken = own[labels[own] >= 0]
+        planes[floors[0]] = Plane("floor", normal, offset, np.setdiff1d(own, taken))
     high = keep & ~low
     count = int(labels.max()) + 1
     found = cluster(points[high], spacing=spacing, min_points=min_points)

@@ -88,8 +88,9 @@ def floor_layer(
     normal : (3,) ndarray
     offset : float
     thickness : float
-        Points less than this above the plane are floor: 2 noise (at least 0.05 spacing, for
-        noise-free clouds).
+        Points less than this above the plane are floor: 1.5 noise (at least 0.05 spacing, for
+        noise-free clouds), which leaves 7 % of the floor's points above it, too sparse to link
+        into a rug, and a 1 cm rug's points over 2 mm noise above it.
     """
     from scipy import ndimage
 
@@ -114,7 +115,10 @@ def floor_layer(
         fitted = np.linalg.svd(points[core] - mean, full_matrices=False)[2][-1]
         normal = fitted if fitted @ normal >= 0 else -fitted
         offset = float(normal @ mean)
-    return normal, offset, max(2.0 * sigma, 0.05 * spacing)
+        # The noise of the floor's own points (the cells' spread also holds rug edges and feet).
+        distance = points[core] @ normal - offset
+        sigma = max(1.4826 * float(np.median(np.abs(distance - np.median(distance)))), 0.025 * spacing)
+    return normal, offset, max(1.5 * sigma, 0.05 * spacing)
 
 
 def rug_pieces(
