@@ -256,18 +256,23 @@ def split_resting(
     up: Sequence[float] | np.ndarray,
     min_points: int = 30,
     min_height: float = 0.02,
-    inset: float = 0.03,
+    min_width: float = 0.05,
+    margin: float = 0.5,
     max_share: float = 0.7,
 ) -> np.ndarray:
-    """Split off what rests on a horizontal top of another object (a lamp on a nightstand, a
-    monitor on a desk, a kettle on a worktop).
+    """Split off what rests on a horizontal top of another object (a lamp on a nightstand, books
+    on a shelf, a monitor on a desk, a kettle on a worktop).
 
-    In each cluster, every level where many points face up (a top) is a candidate support: a
-    connected piece of the points more than ``min_height`` above it rests on it when its footprint
-    lies over the top (inside its outline), at least ``inset`` in from the top's edges on every
-    side (a chair's back, flush with its seat's rear edge, is part of the chair), and covers at most
-    ``max_share`` of the top's footprint. The piece becomes an object, with the points just above
-    the top next to it (its base's sides).
+    In each cluster, every level where many points face up is a candidate top, and each connected
+    top at that level (a shelf, a nightstand's top) a support. What stands on it is looked for over
+    it only: among the points more than ``min_height`` above it and inside its plan box, ``margin``
+    point spacings in from its edges (so that a bookshelf's sides and back, beside and behind a
+    shelf, are not over it, and books 2 cm from them are). A connected piece of those rests on the
+    top when its base (its lowest 5 cm, or lowest tenth) lies over the top's outline, it is at least
+    ``min_width`` wide both ways in plan (a chair's back, flush with its seat's rear edge, shows
+    only its front face over the seat) and covers at most ``max_share`` of the top's box (a board
+    above a shelf covers it all). The piece becomes an object, with the cluster's points above the
+    top within a spacing of it (its edges outside the box, a lamp shade's overhang).
 
     Parameters
     ----------
@@ -277,8 +282,10 @@ def split_resting(
     spacing : float
     up : (3,) sequence
     min_points : int
-    min_height, inset : float
-        Input units (2 cm and 3 cm for metric scans).
+    min_height, min_width : float
+        Input units (2 cm and 5 cm for metric scans).
+    margin : float
+        Point spacings.
     max_share : float
 
     Returns
@@ -290,12 +297,13 @@ def split_resting(
     labels = labels.copy()
     queue = [int(v) for v in np.unique(labels[labels >= 0])]
     fresh = int(labels.max()) + 1 if queue else 0
+    sizes = (min_height, min_width, margin * spacing, max_share)
     while queue:
         value = queue.pop()
         members = np.flatnonzero(labels == value)
         if len(members) < 2 * min_points:
             continue
-        piece = _resting_piece(points[members], spacing, up, min_points, min_height, inset, max_share)
+        piece = _resting_piece(points[members], spacing, up, min_points, *sizes)
         if piece is not None:
             labels[members[piece]] = fresh
             queue += [value, fresh]
@@ -312,9 +320,9 @@ def _top_levels(height, facing, min_points, bin_size):
 
 def _tops(points, plan, slab, facing, spacing, min_points):
     """The connected tops in a ``slab`` (M,) bool of the points at one level: (index array of its
-    up-``facing`` points, Delaunay outline, 1-99 % plan box (2, 2)) each. The whole slab is linked,
-    not only the points facing up: next to what stands on a top they face askew. Tops whose points
-    lie on a line are left out."""
+    up-``facing`` points, Delaunay outline, plan box (2, 2) of those points) each. The whole slab is
+    linked, not only the points facing up: next to what stands on a top they face askew. Tops
+    whose points lie on a line are left out."""
     from scipy.spatial import Delaunay, QhullError
 
     rows = np.flatnonzero(slab)
@@ -328,11 +336,11 @@ def _tops(points, plan, slab, facing, spacing, min_points):
             outline = Delaunay(plan[mine])
         except QhullError:
             continue
-        found.append((mine, outline, np.percentile(plan[mine], [1, 99], axis=0)))
+        found.append((mine, outline, np.stack([plan[mine].min(0), plan[mine].max(0)])))
     return found
 
 
-def _resting_piece(points, spacing, up, min_points, min_height, inset, max_share, bin_size=0.01):
+def _resting_piece(points, spacing, up, min_points, min_height, min_width, margin, max_share, bin_size=0.01):
     """(M,) bool mask of a piece of ``points`` resting on one of its tops, or None."""
     from scipy.spatial import cKDTree
 
@@ -342,35 +350,33 @@ def _resting_piece(points, spacing, up, min_points, min_height, inset, max_share
         return None
     plan = points @ upright_frame(points, up)[:, :2]
     for level in _top_levels(height, facing, min_points, bin_size):
-        above = np.flatnonzero(height > level + min_height)
-        if len(above) < min_points:
+        raised = height > level + min_height
+        if raised.sum() < min_points:
             continue
-        tops = _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points)
-        groups = components(points[above], 2.5 * spacing, min_points)
-        for g in range(groups.max() + 1 if len(groups) else 0):
-            mine = above[groups == g]
-            # Its base, its lowest 5 cm: what stands on the top (a lamp's foot, not its shade that
-            # may overhang; the shade alone where the thin stem was missed).
-            base = mine[height[mine] <= max(height[mine].min() + 0.05, np.percentile(height[mine], 10))]
-            if len(base) < 5:
-                continue
-            for _, outline, (lo, hi) in tops:
+        for _, outline, (lo, hi) in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
+            over = np.flatnonzero(raised & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
+            groups = components(points[over], 2.5 * spacing, min_points)
+            for g in range(groups.max() + 1 if len(groups) else 0):
+                mine = over[groups == g]
+                # Its base: what stands on the top (a lamp's foot, not its shade; the shade alone
+                # where the thin stem was missed).
+                cut = max(height[mine].min() + 0.05, np.percentile(height[mine], 10))
+                base = mine[height[mine] <= cut]
                 # Over the top itself (inside its outline), not beside it within its box (a chair's
                 # back by a turned table); the top's points are missing under what stands on it.
-                if np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
+                if len(base) < 5 or np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
                     continue
-                inside = (plan[base].min(0) >= lo + inset).all() and (plan[base].max(0) <= hi - inset).all()
-                if inside and np.prod(np.ptp(plan[mine], 0)) <= max_share * np.prod(hi - lo):
-                    return _with_sides(points, mine, height > level + 0.25 * min_height, spacing, cKDTree)
+                extent = np.ptp(plan[mine], 0)
+                if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
+                    return _with_edges(points, mine, raised, spacing, cKDTree)
     return None
 
 
-def _with_sides(points, mine, raised, spacing, tree):
-    """Mask (M,) of the points ``mine`` and of the ``raised`` points within 2 spacings of them (the
-    sides of a resting object's base, just above its top)."""
+def _with_edges(points, mine, raised, spacing, tree):
+    """Mask (M,) of the points ``mine`` and of the ``raised`` points within a spacing of them."""
     piece = np.zeros(len(points), bool)
     piece[mine] = True
-    low = np.flatnonzero(raised & ~piece)
-    if len(low):
-        piece[low[tree(points[mine]).query(points[low], distance_upper_bound=2.0 * spacing)[0] < np.inf]] = True
+    near = np.flatnonzero(raised & ~piece)
+    if len(near):
+        piece[near[tree(points[mine]).query(points[near], distance_upper_bound=spacing)[0] < np.inf]] = True
     return piece
