@@ -9,9 +9,8 @@
   that floor, as objects of their own;
 - :func:`attach`: the other low points go to the object above or beside them, one spacing at a
   time, so that they never join two objects;
-- :func:`split_resting` and :func:`split_tucked`: what rests on a horizontal top of a cluster (a lamp
-  on a nightstand, books on a shelf) and what stands under a top (a chair tucked under a table),
-  split off.
+- :func:`split_resting`: what rests on a horizontal top of a cluster (a lamp on a nightstand,
+  books on a shelf, a monitor on a desk), split off.
 
 Distances are in point spacings of the cloud, except the few sizes of things (a rug's smallest
 width, a resting object's smallest height) that are absolute, in the input's units (metres).
