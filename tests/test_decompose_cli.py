@@ -226,8 +226,11 @@ def test_decompose_counts_floating_objects_and_settle_drops_them(tmp_path, capsy
     rng = np.random.default_rng(0)
     floor = np.c_[rng.uniform(-2, 2, (3000, 2)), np.zeros(3000)]
     box = trimesh.creation.box((0.5, 0.5, 0.5))
-    a = trimesh.sample.sample_surface(box, 800, seed=1)[0] + [-1.0, 0.0, 0.3]  # 5 cm above the floor
-    b = trimesh.sample.sample_surface(box, 800, seed=2)[0] + [1.0, 0.5, 0.25]  # on it
+    # 15 cm above the floor: the network's fit without refinement (--no-refine) of a whole cube
+    # reaches 8 cm below its points, so a box 5 cm up would not float once fitted...
+    a = trimesh.sample.sample_surface(box, 800, seed=1)[0] + [-1.0, 0.0, 0.4]
+    # ...and one on the floor keeps its bottom (the floor keeps only its own layer) and does not.
+    b = trimesh.sample.sample_surface(box, 800, seed=2)[0] + [1.0, 0.5, 0.25]
     np.save(tmp_path / "room.npy", np.vstack([floor, a, b]))
     out = tmp_path / "room.sq.json"
     argv = ["decompose", str(tmp_path / "room.npy"), "--segment", "-o", str(out), "--no-refine"]

@@ -344,7 +344,7 @@ def segment_scene(
         keep[np.setdiff1d(floor.inliers, own)] = True
         low = keep & (height < thickness + LOW_BAND * spacing)
         rest = np.flatnonzero(low)
-        rugs = support.rug_pieces(points[rest], spacing, up, min_points=min_points)
+        rugs = support.rug_pieces(points[rest], height[rest], spacing, up, min_points=min_points)
         plan = points[keep] @ upright_frame(points[keep], up)[:, :2]
         joined = support.joined_rugs(plan, _on_keep(rugs, rest, keep), ~low[keep], cell=4.0 * spacing)
         labels[keep] = joined

@@ -121,23 +121,32 @@ def floor_layer(
 
 
 def rug_pieces(
-    points: np.ndarray, spacing: float, up: np.ndarray, min_extent: float = 0.25, min_points: int = 30
+    points: np.ndarray,
+    height: np.ndarray,
+    spacing: float,
+    up: np.ndarray,
+    min_extent: float = 0.25,
+    max_height: float = 0.03,
+    min_points: int = 30,
 ) -> np.ndarray:
     """Rugs and mats among the low points of a scene (those just above the floor's own layer).
 
     The up-facing points (normal within 37 degrees of ``up``) are linked within 2.5 point
-    spacings; a piece at least ``min_extent`` wide along both of its principal axes is a rug.
-    The sides of furniture standing on the floor or on the rug face sideways and stay out; the
-    floor's few noisy points above its layer are too sparse to link.
+    spacings; a piece at least ``min_extent`` wide along both of its principal axes whose median
+    height is at most ``max_height`` is a rug (the bottom face of a box floating 5 cm above the
+    floor is not). The sides of furniture standing on the floor or on the rug face sideways and
+    stay out; the floor's few noisy points above its layer are too sparse to link.
 
     Parameters
     ----------
     points : (N, 3) ndarray
         The low points.
+    height : (N,) ndarray
+        Their heights above the floor.
     spacing : float
     up : (3,) ndarray
-    min_extent : float
-        Smallest width of a rug (input units; 25 cm for metric scans).
+    min_extent, max_height : float
+        Smallest width and largest height of a rug (input units; 25 cm and 3 cm for metric scans).
     min_points : int
 
     Returns
@@ -158,7 +167,7 @@ def rug_pieces(
         axes = np.linalg.svd(plan[:: max(1, len(plan) // 5000)], full_matrices=False)[2]
         along = plan @ axes.T
         widths = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
-        if widths.min() >= min_extent:
+        if widths.min() >= min_extent and np.median(height[mine]) <= max_height:
             labels[mine] = found
             found += 1
     return labels
