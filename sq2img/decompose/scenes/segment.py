@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sq2img.decompose.scenes import support
-from sq2img.decompose.scenes.boxparts import upright_frame
+from sq2img.decompose.scenes.boxparts import point_normals, upright_frame
 
 # The floor's band above its own layer, in point spacings: rugs and the lowest centimetres of furniture.
 LOW_BAND = 2.0
@@ -344,7 +344,12 @@ def segment_scene(
         keep[np.setdiff1d(floor.inliers, own)] = True
         low = keep & (height < thickness + LOW_BAND * spacing)
         rest = np.flatnonzero(low)
-        rugs = support.rug_pieces(points[rest], height[rest], spacing, up, min_points=min_points)
+        # Normals from all the object points: a sofa's side just above a rug is a side.
+        objects = np.flatnonzero(keep)
+        upward = np.zeros(len(points), bool)
+        upward[objects] = np.abs(point_normals(points[objects]) @ normal) > 0.8
+        facing = upward[rest]
+        rugs = support.rug_pieces(points[rest], height[rest], facing, spacing, min_points=min_points)
         plan = points[keep] @ upright_frame(points[keep], up)[:, :2]
         joined = support.joined_rugs(plan, _on_keep(rugs, rest, keep), ~low[keep], cell=4.0 * spacing)
         labels[keep] = joined
@@ -358,6 +363,13 @@ def segment_scene(
     count = int(labels.max()) + 1
     found = cluster(points[high], spacing=spacing, min_points=min_points)
     labels[high] = np.where(found >= 0, found + count, -1)
+    # The low points that face sideways (the sides of what stands on the floor or a rug) go to what
+    # is above them first: from the rug, they would climb those sides.
+    side = np.zeros(len(points), bool)
+    if floors:
+        side[rest[~facing]] = True
+    above = support.attach(points, np.where(high, labels, -1), side, 2.0 * spacing)
+    labels = np.where(side & (labels < 0), above, labels)
     labels = support.attach(points, labels, low, 2.0 * spacing)
     loose = np.flatnonzero(low & (labels < 0))
     found = cluster(points[loose], spacing=spacing, min_points=min_points)

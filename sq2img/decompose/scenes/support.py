@@ -123,16 +123,15 @@ def floor_layer(
 def rug_pieces(
     points: np.ndarray,
     height: np.ndarray,
+    facing: np.ndarray,
     spacing: float,
-    up: np.ndarray,
     min_extent: float = 0.25,
     max_height: float = 0.03,
     min_points: int = 30,
 ) -> np.ndarray:
     """Rugs and mats among the low points of a scene (those just above the floor's own layer).
 
-    The up-facing points (normal within 37 degrees of ``up``) are linked within 2.5 point
-    spacings; a piece at least ``min_extent`` wide along both of its principal axes whose median
+    The up-``facing`` points are linked within 2.5 point spacings; a piece at least ``min_extent`` wide along both of its principal axes whose median
     height is at most ``max_height`` is a rug (the bottom face of a box floating 5 cm above the
     floor is not). The sides of furniture standing on the floor or on the rug face sideways and
     stay out; the floor's few noisy points above its layer are too sparse to link.
@@ -143,8 +142,9 @@ def rug_pieces(
         The low points.
     height : (N,) ndarray
         Their heights above the floor.
+    facing : (N,) bool ndarray
+        The points whose normal is near the floor's (within 37 degrees, say).
     spacing : float
-    up : (3,) ndarray
     min_extent, max_height : float
         Smallest width and largest height of a rug (input units; 25 cm and 3 cm for metric scans).
     min_points : int
@@ -157,14 +157,13 @@ def rug_pieces(
     labels = np.full(len(points), -1, dtype=int)
     if len(points) < min_points:
         return labels
-    facing = np.flatnonzero(np.abs(point_normals(points) @ up) > 0.8)
+    facing = np.flatnonzero(facing)
     pieces = components(points[facing], 2.5 * spacing, min_points)
     found = 0
     for k in range(pieces.max() + 1 if len(pieces) else 0):
         mine = facing[pieces == k]
-        plan = _plan(points[mine], up)
-        plan = plan - plan.mean(0)
-        axes = np.linalg.svd(plan[:: max(1, len(plan) // 5000)], full_matrices=False)[2]
+        plan = points[mine] - points[mine].mean(0)
+        axes = np.linalg.svd(plan[:: max(1, len(plan) // 5000)], full_matrices=False)[2][:2]
         along = plan @ axes.T
         widths = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
         if widths.min() >= min_extent and np.median(height[mine]) <= max_height:
