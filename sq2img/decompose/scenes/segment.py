@@ -362,6 +362,7 @@ def segment_scene(
     high = keep & ~low
     count = int(labels.max()) + 1
     found = cluster(points[high], spacing=spacing, min_points=min_points)
+    found = support.split_gaps(points[high], found, spacing, up, min_points=min_points)
     labels[high] = np.where(found >= 0, found + count, -1)
     # The low points that face sideways (the sides of what stands on the floor or a rug) go to what
     # is above them first: from the rug, they would climb those sides.

@@ -387,3 +387,59 @@ def _with_edges(points, mine, raised, spacing, tree):
     if len(near):
         piece[near[tree(points[mine]).query(points[near], distance_upper_bound=spacing)[0] < np.inf]] = True
     return piece
+
+
+def split_gaps(
+    points: np.ndarray,
+    labels: np.ndarray,
+    spacing: float,
+    up: Sequence[float] | np.ndarray,
+    link: float = 2.5,
+    min_width: float = 0.25,
+    min_points: int = 30,
+) -> np.ndarray:
+    """Split clusters that a gap parts at a shorter link (``link`` point spacings): a chair tucked
+    under a table, its seat a hand below the tabletop and its legs clear of the table's.
+
+    DBSCAN's radius (4 spacings) bridges gaps of 8 cm. Each cluster is relinked at ``link``
+    spacings; the pieces at least ``min_width`` wide both ways in plan (input units, 25 cm for
+    metric scans: a seat, not a leg or a lamp's shade parted from its foot) and of ``min_points``
+    points become objects when there are two or more, the smaller pieces join the big piece
+    nearest to them.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+    labels : (N,) int ndarray
+        Cluster ids (-1: not an object point); not modified.
+    spacing : float
+    up : (3,) sequence
+    link : float
+    min_width : float
+    min_points : int
+
+    Returns
+    -------
+    (N,) int ndarray
+        New ids (renumbered by decreasing size).
+    """
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    labels = labels.copy()
+    fresh = int(labels.max()) + 1 if len(labels) else 0
+    for value in [int(v) for v in np.unique(labels[labels >= 0])]:
+        members = np.flatnonzero(labels == value)
+        pieces = components(points[members], link * spacing)
+        plan = points[members] @ upright_frame(points[members], up)[:, :2]
+        big = [
+            k
+            for k in range(pieces.max() + 1)
+            if (pieces == k).sum() >= min_points and np.ptp(plan[pieces == k], 0).min() >= min_width
+        ]
+        if len(big) < 2:
+            continue
+        parted = np.where(np.isin(pieces, big), pieces, -1)
+        parted = attach(points[members], parted, parted < 0, np.inf, rounds=1)
+        for k in big[1:]:
+            labels[members[parted == k]] = fresh
+            fresh += 1
+    return renumbered(labels)
