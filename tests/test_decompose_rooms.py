@@ -85,7 +85,9 @@ def test_a_rug_is_its_own_object_and_what_stands_on_it_keeps_its_feet():
     assert len({f[0] for f in found}) == 3 and min(f[0] for f in found) >= 0  # rug, sofa, table: three objects
     assert all(share > 0.8 for _, share in found), found
     for k, (value, _) in zip((1, 2, 3), found, strict=True):
-        assert np.mean(owner[labels == value] == k) > 0.9, np.bincount(owner[labels == value])  # and none holds much of another
+        assert np.mean(owner[labels == value] == k) > 0.9, np.bincount(
+            owner[labels == value]
+        )  # and none holds much of another
     # The sofa and table keep their lowest centimetres (their sides from the rug's top up).
     for k, (value, _) in zip((2, 3), found[1:], strict=True):
         assert np.percentile(np.vstack(parts)[labels == value, 2], 1) < 0.03
@@ -94,7 +96,9 @@ def test_a_rug_is_its_own_object_and_what_stands_on_it_keeps_its_feet():
 def test_a_lamp_on_a_nightstand_is_its_own_object():
     rng = np.random.default_rng(1)
     stand = ((0.45, 0.4, 0.55), (0.0, 0.0, 0.275))
-    lamp = np.vstack([_cylinder(0.08, 0.03, 0.55, rng), _cylinder(0.015, 0.25, 0.58, rng), _cylinder(0.13, 0.18, 0.83, rng)])
+    lamp = np.vstack(
+        [_cylinder(0.08, 0.03, 0.55, rng), _cylinder(0.015, 0.25, 0.58, rng), _cylinder(0.13, 0.18, 0.83, rng)]
+    )
     parts = [_floor(rng), _box(*stand, rng, others=(((1.0, 1.0, 0.02), (0.0, 0.0, -0.01)),)), lamp]  # no bottom
     labels, _ = segment_scene(np.vstack(parts))
     owner = np.repeat(np.arange(len(parts)), [len(p) for p in parts])

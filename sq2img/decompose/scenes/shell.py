@@ -63,10 +63,13 @@ class ShellBox:
         return Primitive.from_arrays(scale, (SHELL_EXPONENT, SHELL_EXPONENT), rotation, centre)
 
 
-def _in_plane_axes(points, normal, label, up):
-    """Unit axes (2, 3) in the plane: a wall's horizontal direction and up, else the principal axes."""
+def _in_plane_axes(points, normal, label, up, along=None):
+    """Unit axes (2, 3) in the plane: a wall's horizontal direction and up, else ``along`` (3,)
+    (a wall's direction: a floor is square with its walls) or the principal axes."""
     if label == "wall":
         u = np.cross(up, normal)
+    elif along is not None:
+        u = along - (along @ normal) * normal
     else:
         centred = points - points.mean(0)
         flat = centred - np.outer(centred @ normal, normal)
@@ -83,6 +86,7 @@ def plane_box(
     min_thickness: float = 0.02,
     low: float = 0.5,
     high: float = 99.5,
+    along: Sequence[float] | np.ndarray | None = None,
 ) -> ShellBox:
     """The thin box of one plane, before the joints are closed.
 
@@ -96,6 +100,10 @@ def plane_box(
         Thinnest box (input units; 2 cm for metric scans).
     low, high : float
         Percentiles of the inliers spanned in the plane (robust to stray inliers).
+    along : (3,) sequence, optional
+        First in-plane axis of a floor or ceiling (a wall's horizontal direction); by default its
+        inliers' principal axis, which turns a near-square floor by a few degrees, its corners out
+        past the walls.
 
     Returns
     -------
@@ -106,7 +114,9 @@ def plane_box(
     members = points[plane.inliers]
     origin = members.mean(0)
     origin = origin - (normal @ origin - offset) * normal
-    axes = _in_plane_axes(members, normal, plane.label, up)
+    axes = _in_plane_axes(
+        members, normal, plane.label, up, None if along is None else np.asarray(along, dtype=np.float64)
+    )
     along = (members - origin) @ axes.T
     extents = np.stack([np.percentile(along, low, axis=0), np.percentile(along, high, axis=0)], 1)
     distance = members @ normal - offset
@@ -166,6 +176,8 @@ def shell_objects(
 ) -> list[SceneObject]:
     """One scene object per structural plane: ids ``floor``, ``ceiling``, ``wall_0``, ...
 
+    A floor or ceiling is squared with the first wall (its axes along and across the wall).
+
     Parameters
     ----------
     points : (N, 3) ndarray
@@ -182,7 +194,10 @@ def shell_objects(
         ceiling, which :func:`sq2img.decompose.scenes.segment.remove_structure` does not return, would
         get a numbered id such as ``floor_1``).
     """
-    boxes = close_joints([plane_box(points, p, up, min_thickness) for p in planes], max_gap=max_gap)
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    walls = [p for p in planes if p.label == "wall"]
+    along = np.cross(up, walls[0].normal) if walls else None
+    boxes = close_joints([plane_box(points, p, up, min_thickness, along=along) for p in planes], max_gap=max_gap)
     counts: dict[str, int] = {}
     objects = []
     for box in boxes:

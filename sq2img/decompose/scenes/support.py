@@ -94,7 +94,9 @@ def floor_layer(
     from scipy import ndimage
 
     plan = _plan(points, normal)
-    _, inverse, counts = np.unique(np.floor(plan / (cell * spacing)).astype(int), axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(
+        np.floor(plan / (cell * spacing)).astype(int), axis=0, return_inverse=True, return_counts=True
+    )
     inverse = inverse.ravel()
     index = np.arange(len(counts))
     sigma = 0.0
@@ -172,9 +174,7 @@ def rug_pieces(
     return labels
 
 
-def joined_rugs(
-    plan: np.ndarray, rugs: np.ndarray, above: np.ndarray, cell: float, covered: float = 0.8
-) -> np.ndarray:
+def joined_rugs(plan: np.ndarray, rugs: np.ndarray, above: np.ndarray, cell: float, covered: float = 0.8) -> np.ndarray:
     """Rug pieces that one rug makes, parted by what stands on it (a bed across it leaves two
     strips), joined into one.
 
@@ -360,7 +360,9 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         raised = height > level + min_height
         if raised.sum() < min_points:
             continue
-        for _, outline, (lo, hi) in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
+        for _, outline, (lo, hi) in _tops(
+            points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points
+        ):
             over = np.flatnonzero(raised & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
