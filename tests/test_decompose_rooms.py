@@ -83,13 +83,11 @@ def test_a_rug_is_its_own_object_and_what_stands_on_it_keeps_its_feet():
     assert [p.label for p in planes] == ["floor"]
     found = [_majority(labels[owner == k]) for k in (1, 2, 3)]
     assert len({f[0] for f in found}) == 3 and min(f[0] for f in found) >= 0  # rug, sofa, table: three objects
-    assert all(share > 0.8 for _, share in found), found
+    assert all(share > 0.8 for _, share in found)
     for k, (value, _) in zip((1, 2, 3), found, strict=True):
-        assert np.mean(owner[labels == value] == k) > 0.9, np.bincount(
-            owner[labels == value]
-        )  # and none holds much of another
+        assert np.mean(owner[labels == value] == k) > 0.9  # and none holds much of another
     # The sofa and table keep their lowest centimetres (their sides from the rug's top up).
-    for k, (value, _) in zip((2, 3), found[1:], strict=True):
+    for value, _ in found[1:]:
         assert np.percentile(np.vstack(parts)[labels == value, 2], 1) < 0.03
 
 

@@ -133,8 +133,9 @@ def rug_pieces(
 ) -> np.ndarray:
     """Rugs and mats among the low points of a scene (those just above the floor's own layer).
 
-    The up-``facing`` points are linked within 2.5 point spacings; a piece at least ``min_extent`` wide along both of its principal axes whose median
-    height is at most ``max_height`` is a rug (the bottom face of a box floating 5 cm above the
+    The up-``facing`` points are linked within 2.5 point spacings; a piece at least
+    ``min_extent`` wide along both of its principal axes whose median height is at most
+    ``max_height`` is a rug (the bottom face of a box floating 5 cm above the
     floor is not). The sides of furniture standing on the floor or on the rug face sideways and
     stay out; the floor's few noisy points above its layer are too sparse to link.
 
