@@ -168,3 +168,19 @@ def test_coverage_counts_the_gap_between_two_tiles():
     chamfer = torch.tensor([1e-4, 1e-4])
     active = torch.cat([tiles.active, slab.active])
     assert int(_best_rows(chamfer, active, 2, torch.tensor([gap, 0.0]), 2.0)[0]) == 1
+
+
+def test_a_plane_through_the_fronts_of_furniture_is_not_a_wall():
+    # Three 30 cm wide, 2 m tall fronts in one vertical plane y = 2.5 with nothing behind them: a
+    # RANSAC plane 3 m by 2 m that bounds the scene, but a few strips, not a sheet.
+    rng = np.random.default_rng(3)
+    floor = _plane(rng, 3000, (0, 4), (0, 2.6), lambda u, v, w: (u, v, w))
+    wall = _plane(rng, 2000, (0, 2.6), (0, 2.5), lambda u, v, w: (w, u, v))
+    fronts = [_plane(rng, 400, (x, x + 0.3), (0, 2.0), lambda u, v, w: (u, w + 2.5, v)) for x in (0.5, 1.9, 3.3)]
+    points = np.vstack([floor, wall, *fronts])
+    _, planes = remove_structure(points)
+    assert sorted(p.label for p in planes) == ["floor", "wall"]
+    (wall_plane,) = [p for p in planes if p.label == "wall"]
+    assert abs(abs(wall_plane.normal[0]) - 1.0) < 0.01  # the real wall x = 0
+    _, unchecked = remove_structure(points, min_filled=0.0)
+    assert sorted(p.label for p in unchecked) == ["floor", "wall", "wall"]  # the fronts' plane passed before

@@ -115,13 +115,30 @@ class Plane:
     inliers: np.ndarray
 
 
-def _in_plane_extents(points, normal):
-    """2-98 % extents (2,) of ``points`` (M, 3) along the principal axes of their plane."""
+def _in_plane_coordinates(points, normal):
+    """Coordinates (M, 2) of ``points`` (M, 3) along the principal axes of their plane."""
     centred = points - points.mean(0)
     flat = centred - np.outer(centred @ normal, normal)
     _, _, vt = np.linalg.svd(flat[:: max(1, len(flat) // 5000)], full_matrices=False)
-    along = flat @ vt[:2].T
+    return flat @ vt[:2].T
+
+
+def _in_plane_extents(along):
+    """2-98 % extents (2,) of in-plane coordinates (M, 2)."""
     return np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
+
+
+def _filled_share(along, cell):
+    """Share of the cells (``cell`` wide) of the 2-98 % rectangle of ``along`` (M, 2) holding a point.
+
+    A wall, even behind furniture, is a sheet that fills most of its rectangle; a RANSAC plane
+    that slices through the fronts of a wardrobe, a table and a bookshelf is a few strips.
+    """
+    low, high = np.percentile(along, 2, axis=0), np.percentile(along, 98, axis=0)
+    inside = np.all((along >= low) & (along <= high), axis=1)
+    shape = np.maximum(np.ceil((high - low) / cell).astype(int), 1)
+    cells = np.minimum(((along[inside] - low) / cell).astype(int), shape - 1)
+    return len(np.unique(cells[:, 0] * shape[1] + cells[:, 1])) / float(shape.prod())
 
 
 def remove_structure(
@@ -131,6 +148,7 @@ def remove_structure(
     min_share: float = 0.03,
     min_extent: float = 1.0,
     max_behind: float = 0.1,
+    min_filled: float = 0.4,
     spacing: float | None = None,
     reclaim: float | None = 1.0,
     seed: int = 0,
@@ -141,8 +159,10 @@ def remove_structure(
     least ``min_extent`` (input units, 1 m for metric scans) along both of its in-plane axes, bounds
     the scene (at most ``max_behind`` of the points lie behind it, away from the room: a wardrobe's
     front is not a wall) and is either horizontal at the bottom of the scene (floor) or at its top
-    (ceiling), or vertical (wall). A plane that fails is set aside (its points stay object points)
-    and the search goes on; it stops after ``max_planes`` planes or when no plane holds enough points.
+    (ceiling), or vertical (wall) and filling at least ``min_filled`` of its rectangle (not a slice
+    through the fronts of a wardrobe, a table and a bookshelf). A plane that fails is set aside
+    (its points stay object points) and the search goes on; it stops after ``max_planes`` planes
+    or when no plane holds enough points.
 
     Parameters
     ----------
@@ -153,9 +173,13 @@ def remove_structure(
     min_share : float
         Minimum fraction of all points for a plane to be structure.
     max_behind : float
-        Largest fraction of all points beyond the plane (farther than the inlier distance).
+        Largest fraction of all points beyond the plane's back layer (farther than the inlier
+        distance).
     min_extent : float
         Minimum in-plane extent (2-98 % of its inliers) on both axes, input units.
+    min_filled : float
+        Smallest share of the cells (a tenth of ``min_extent`` wide, at least 5 point spacings) of
+        a wall's 2-98 % rectangle that hold an inlier.
     spacing : float, optional
         Point spacing (computed when omitted).
     reclaim : float or None
@@ -210,9 +234,18 @@ def remove_structure(
             if np.median(np.abs(points[members] @ same[0].normal - same[0].offset)) < 2.0 * spacing:
                 keep[members] = False
             continue
-        behind = np.mean(points @ normal - offset < -2.0 * spacing)
-        if behind > max_behind or _in_plane_extents(points[members], normal).min() < min_extent:
+        # Behind the band's back layer, not RANSAC's plane: that leans to the headboard in front.
+        back = _plane_layer(points[members], normal, offset, reclaim * spacing) if reclaim is not None else None
+        behind = (
+            np.mean(points @ back[0] - back[1] < -2.0 * spacing)
+            if back
+            else np.mean(points @ normal - offset < -2.0 * spacing)
+        )
+        along = _in_plane_coordinates(points[members], normal)
+        if behind > max_behind or _in_plane_extents(along).min() < min_extent:
             continue
+        if label == "wall" and _filled_share(along, max(0.1 * min_extent, 5.0 * spacing)) < min_filled:
+            continue  # the floor of a furnished room is mostly hidden; a wall is not
         if reclaim is not None:
             normal, offset, front = _plane_layer(points[members], normal, offset, reclaim * spacing)
             distance = points @ normal - offset
