@@ -2,8 +2,10 @@
 
 import argparse
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-from sq2img.decompose.inputs.read import read_objects, usable_objects
+from sq2img.decompose.inputs.read import SCENE_SUFFIXES, ObjectCloud, read_objects, usable_objects
 from sq2img.decompose.scenes.scan import ScanSegmentation, decompose_clusters, segment_scan, with_shell
 from sq2img.decompose.settings import DecomposeSettings, preset_for
 from sq2img.devices import set_threads
@@ -11,15 +13,54 @@ from sq2img.errors import Sq2imgError
 from sq2img.io import check_not_an_input, check_writable
 from sq2img.scene import Scene, save_scene
 
+MESH_SCENE_SUFFIXES = SCENE_SUFFIXES | {".obj"}
+"""Inputs whose nodes are objects (:func:`read_objects`); in other files, instance labels are."""
 
-def _say_segmentation(found: ScanSegmentation, say: Callable[[str], object]) -> None:
-    """One line on what ``--segment`` found: objects, and the shell planes or their absence."""
-    names = [p.label for p in found.planes]
-    if names:
-        planes = f"; room shell: {', '.join(names)}"
-    else:
-        planes = "; no floor, ceiling or wall plane (3% of the points, 1 m wide, bounding the room): no room shell"
-    say(f"--segment: found {len(found.objects)} objects{planes}")
+
+def segmentation_line(found: ScanSegmentation, shell: bool = True) -> str:
+    """The line saying what ``--segment`` found (``segmented: floor, 3 walls, 9 objects``) and what of it is kept."""
+    line = f"segmented: {found.summary()}" + ("" if shell or not found.planes else " (room shell not kept)")
+    if found.has_floor:
+        return line
+    single = "; a single object needs no --segment" if len(found.objects) == 1 else ""
+    return f"{line}: decomposing what was found, with no floor{single}; a room scan needs its floor (check --up)"
+
+
+def unlabelled_cloud(
+    path: str, objects: list[ObjectCloud], is_scene: bool, say: Callable[[str], object], **read: Any
+) -> ObjectCloud:
+    """The whole cloud of an input read as ``objects`` (``is_scene``: split by its labels or mesh nodes,
+    which are then said to be ignored), for :func:`segment_scan`."""
+    if not is_scene:
+        return objects[0]
+    kind = "mesh nodes" if Path(path).suffix.lower() in MESH_SCENE_SUFFIXES else "labelled instances"
+    say(f"{path}: its {len(objects)} {kind} are ignored: segmenting all its points as one unlabelled scan")
+    return read_objects(path, as_object=True, **read)[0][0]
+
+
+def decompose_segmented(
+    found: ScanSegmentation,
+    source: str,
+    up: str = "z",
+    settings: DecomposeSettings | None = None,
+    say: Callable[[str], object] = print,
+    **runtime: Any,
+) -> Scene:
+    """The scene of what :func:`segment_scan` found in ``source``: its usable clusters decomposed
+    (:func:`decompose_clusters` with ``settings``), its room shell first, cameras framing the room.
+
+    Raises
+    ------
+    Sq2imgError
+        When it found no object besides the room's planes.
+    """
+    if not found.objects:
+        raise Sq2imgError(
+            f"{source}: segmenting found {found.summary()}: no object to decompose besides the room's planes: "
+            "decompose the cloud as one object instead, or give a scan with furniture"
+        )
+    objects = usable_objects(found.objects, source, say)
+    return with_shell(decompose_clusters(objects, up=up, settings=settings, **runtime), found.shell)
 
 
 def settings_from_args(args: argparse.Namespace, objects: int, preset: str | None = None) -> DecomposeSettings:
@@ -66,21 +107,18 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
     check_not_an_input(args.out, {"input": args.input, "--labels": args.labels, "--weights": args.weights})
     check_writable(args.out)  # before the (slow) fit
     set_threads(args.threads)
-    objects, _ = read_objects(
-        args.input,
-        labels_path=args.labels,
-        as_object=args.as_object or args.segment,
-        label_names=args.label_names,
-        up=args.up,
-    )
+    read = dict(label_names=args.label_names, up=args.up)
+    objects, is_scene = read_objects(args.input, labels_path=args.labels, as_object=args.as_object, **read)
     runtime = dict(device=args.device, weights=args.weights, progress=not getattr(args, "quiet", False))
     if args.segment:
-        found = segment_scan(objects[0].points, objects[0].normals, up=args.up, shell=not args.no_shell)
-        _say_segmentation(found, say)
-        objects = usable_objects(found.objects, args.input, say) if found.objects else []
-        # A scan's clusters are a scene even when one is found (see decompose_scan).
-        settings = settings_from_args(args, max(2, len(objects)))
-        scene = with_shell(decompose_clusters(objects, up=args.up, settings=settings, **runtime), found.shell)
+        cloud = unlabelled_cloud(args.input, objects, is_scene, say, **read)
+        try:
+            found = segment_scan(cloud.points, cloud.normals, up=args.up, shell=not args.no_shell)
+        except Sq2imgError as exc:
+            raise Sq2imgError(f"{args.input}: {exc} (without --segment)") from None
+        say(segmentation_line(found, not args.no_shell))
+        # A scan's clusters are a scene even when one is found (see decompose_scan): never the 1-object preset.
+        scene = decompose_segmented(found, args.input, args.up, settings_from_args(args, 2), say, **runtime)
     else:
         objects = usable_objects(objects, args.input, say)
         scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)

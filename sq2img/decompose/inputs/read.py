@@ -430,6 +430,8 @@ def split_by_labels(
     taken: set[str] = set()
     names = names or {}
     labels = np.asarray(labels)
+    if labels.size == 0:  # np.split would give one empty piece for no value
+        return []
     order = np.argsort(labels, kind="stable")  # one sort, not a mask per value: linear in ids, points in file order
     values, starts = np.unique(labels[order], return_index=True)
     for value, members in zip(values, np.split(order, starts[1:]), strict=True):

@@ -42,6 +42,24 @@ class ScanSegmentation:
     shell: list[SceneObject]
     planes: list[Plane]
 
+    @property
+    def has_floor(self) -> bool:
+        """Whether a floor plane was found: the cloud is a room scan, not an object or a pile."""
+        return any(p.label == "floor" for p in self.planes)
+
+    def summary(self) -> str:
+        """What was found, in words: ``"floor, 3 walls, 9 objects"``; ``"no floor plane (0 walls, 1 object)"``."""
+        walls = _count(sum(p.label == "wall" for p in self.planes), "wall")
+        objects = _count(len(self.objects), "object")
+        if not self.has_floor:
+            return f"no floor plane ({walls}, {objects})"
+        ceiling = ["ceiling"] if any(p.label == "ceiling" for p in self.planes) else []
+        return ", ".join(["floor", *ceiling, walls, objects])
+
+
+def _count(count: int, noun: str) -> str:
+    return f"{count} {noun}" + ("" if count == 1 else "s")
+
 
 def segment_scan(
     points: ArrayLike,
@@ -72,18 +90,31 @@ def segment_scan(
     Raises
     ------
     Sq2imgError
-        When neither a shell plane nor an object is found.
+        When the cloud has fewer than ``min_points`` points, or neither a shell box nor an object
+        is found (the message says what was).
     """
     if up not in UP_VECTORS:
         raise Sq2imgError(f"segment_scan: up={up!r}: use 'z' or 'y'")
     points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
+        raise Sq2imgError(f"segment_scan: points of shape {points.shape}: give finite (N, 3) coordinates")
+    if len(points) < min_points:
+        raise Sq2imgError(
+            f"segment_scan: nothing segmentable in {len(points)} points: an object needs at least "
+            f"min_points={min_points}: give a denser scan, or decompose the cloud as one object"
+        )
     labels, planes = segment_scene(points, up=UP_VECTORS[up], min_points=min_points, seed=seed)
     keep = labels >= 0  # -1: floor, ceiling, walls and noise
     found = split_by_labels(points[keep], None if normals is None else np.asarray(normals)[keep], labels[keep])
     room = shell_objects(points, planes, UP_VECTORS[up]) if shell else []
+    segmentation = ScanSegmentation(found, room, planes)
     if not found and not room:
-        raise Sq2imgError("segment_scan: no objects found: the cloud may be too sparse; give instance labels instead")
-    return ScanSegmentation(found, room, planes)
+        raise Sq2imgError(
+            f"segment_scan: nothing segmentable in {len(points)} points: found {segmentation.summary()}, no "
+            f"cluster of at least min_points={min_points} points: give a denser scan, or decompose the cloud "
+            "as one object"
+        )
+    return segmentation
 
 
 def decompose_clusters(
