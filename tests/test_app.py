@@ -167,6 +167,55 @@ def test_an_uploaded_point_cloud_is_decomposed(workspace, tmp_path):
     assert edits.object_centre(state) == pytest.approx([1.0, 0.0, 0.2], abs=0.05)
 
 
+def _room_scan(labelled=False):
+    """A floor and two boxes standing on it (a tiny room's scan), and its per-point instance ids."""
+    import trimesh
+
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-2, 2, (3000, 2)), np.zeros(3000)]
+    box = trimesh.creation.box((0.5, 0.5, 0.5))
+    a = trimesh.sample.sample_surface(box, 800, seed=1)[0] + [-1.0, 0.0, 0.25]
+    b = trimesh.sample.sample_surface(box, 800, seed=2)[0] + [1.0, 0.5, 0.25]
+    return np.vstack([floor, a, b]), np.repeat([0, 1, 2], [len(floor), len(a), len(b)])
+
+
+def test_an_unlabelled_room_scan_upload_is_segmented_unless_asked_not_to(workspace, tmp_path):
+    np.save(tmp_path / "scan.npy", _room_scan()[0])
+    state = workspace.load_upload(tmp_path / "scan.npy", "scan.npy")  # auto: no labels, a floor: a room scan
+    assert sorted(o.label for o in state.scene.objects) == ["floor", "object", "object"]
+    assert state.note.startswith("segmented: floor, 0 walls, 2 objects (no labels, a floor plane: a room scan")
+    whole = workspace.load_upload(tmp_path / "scan.npy", "scan.npy", objects="labels")  # as sq2img decompose
+    assert len(whole.scene.objects) == 1 and whole.note == "one object: no labels"
+
+
+def test_a_labelled_upload_keeps_its_labels_unless_segmented(workspace, tmp_path):
+    points, labels = _room_scan()
+    properties = "".join(f"property float {axis}\n" for axis in "xyz") + "property int label\n"
+    header = f"ply\nformat ascii 1.0\nelement vertex {len(points)}\n{properties}end_header\n"
+    body = "\n".join(f"{x} {y} {z} {k}" for (x, y, z), k in zip(points, labels, strict=True))
+    (tmp_path / "upload_1234.ply").write_text(header + body + "\n")
+    state = workspace.load_upload(tmp_path / "upload_1234.ply", "room.ply")
+    assert len(state.scene.objects) == 3 and state.note == "3 objects from its labels or mesh nodes"
+    state = workspace.load_upload(tmp_path / "upload_1234.ply", "room.ply", objects="segment")
+    assert sorted(o.label for o in state.scene.objects) == ["floor", "object", "object"]
+    assert "room.ply: its 3 labelled instances are ignored" in state.note and str(tmp_path) not in state.note
+
+
+def test_an_uploaded_object_stays_one_object_and_segmenting_it_says_what_it_found(workspace, tmp_path):
+    import trimesh
+
+    np.save(tmp_path / "box.npy", trimesh.sample.sample_surface(trimesh.creation.box((0.5, 0.4, 0.3)), 2000, seed=0)[0])
+    state = workspace.load_upload(tmp_path / "box.npy", "box.npy")
+    assert len(state.scene.objects) == 1 and "no floor plane found: not a room scan" in state.note
+    state = workspace.load_upload(tmp_path / "box.npy", "box.npy", objects="segment")
+    assert state.note.startswith("segmented: no floor plane (0 walls, 1 object)")
+    np.save(tmp_path / "few.npy", np.random.default_rng(0).normal(size=(10, 3)))
+    with pytest.raises(Sq2imgError, match="^few.npy: segment_scan: nothing segmentable in 10 points"):
+        workspace.load_upload(tmp_path / "few.npy", "few.npy", objects="segment")
+    with pytest.raises(Sq2imgError, match="objects must be one of auto, labels, segment"):
+        workspace.load_upload(tmp_path / "box.npy", "box.npy", objects="rooms")
+
+
 def test_views_cameras_sizes_and_picking(workspace, corner):
     name, camera = workspace.camera(corner, View(ORBIT, azimuth=20, elevation=10, fov=40, size="96x64"))
     assert name == ORBIT and (camera.width, camera.height, camera.fov_deg) == (96, 64, 40)

@@ -139,7 +139,7 @@ def test_segment_removes_floor_and_counts_objects(tmp_path, capsys):
         ["decompose", str(tmp_path / "room.npy"), "--segment", "--no-shell", "-o", str(out), "--no-refine"], capsys
     )
     assert status == 0
-    assert "found 2 objects" in stdout and "floor" in stdout
+    assert "segmented: floor, 0 walls, 2 objects (room shell not kept)" in stdout.splitlines()
     _check_scene(out, 2)  # --no-shell: the floor is found but not kept
 
 
@@ -149,6 +149,49 @@ def _assert_one_line_error(status, err, *words):
     assert len(lines) == 1 and lines[0].startswith("sq2img: error:")
     for word in words:
         assert word in lines[0]
+
+
+def test_segment_says_what_it_could_not_segment_in_one_line(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    clouds = {
+        "few.npy": (rng.normal(size=(10, 3)), "segment_scan: nothing segmentable in 10 points"),
+        "floor.npy": (
+            np.c_[rng.uniform(-2, 2, (3000, 2)), np.zeros(3000)],
+            "segmenting found floor, 0 walls, 0 objects: no object to decompose besides the room's planes",
+        ),
+    }
+    for name, (points, message) in clouds.items():
+        np.save(tmp_path / name, points)
+        out = tmp_path / "o.sq.json"
+        status, _, err = _run(["decompose", str(tmp_path / name), "--segment", "-o", str(out)], capsys)
+        _assert_one_line_error(status, err, name, message, "as one object")
+        assert not out.exists()
+
+
+def test_segment_of_one_object_says_no_floor_and_fits_it(tmp_path, capsys):
+    box = trimesh.sample.sample_surface(trimesh.creation.box((0.5, 0.4, 0.3)), 2000, seed=0)[0]
+    np.save(tmp_path / "box.npy", box)
+    out = tmp_path / "box.sq.json"
+    status, stdout, _ = _run(["decompose", str(tmp_path / "box.npy"), "--segment", "-o", str(out), "--no-refine"], capsys)
+    assert status == 0
+    (line,) = [line for line in stdout.splitlines() if line.startswith("segmented:")]
+    assert line.startswith("segmented: no floor plane (0 walls, 1 object): decomposing what was found")
+    assert "a single object needs no --segment" in line and "check --up" in line
+    _check_scene(out, 1)
+
+
+def test_segment_of_a_labelled_scan_says_its_labels_are_ignored(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-2, 2, (3000, 2)), np.zeros(3000)]
+    box = trimesh.sample.sample_surface(trimesh.creation.box((0.5, 0.5, 0.5)), 800, seed=1)[0] + [0.0, 0.0, 0.25]
+    points, labels = np.vstack([floor, box]), np.repeat([0, 1], [len(floor), len(box)])
+    np.savez(tmp_path / "room.npz", points=points, labels=labels)
+    out = tmp_path / "room.sq.json"
+    status, stdout, _ = _run(["decompose", str(tmp_path / "room.npz"), "--segment", "-o", str(out), "--no-refine"], capsys)
+    assert status == 0
+    assert f"{tmp_path / 'room.npz'}: its 2 labelled instances are ignored" in stdout
+    assert "segmented: floor, 0 walls, 1 object" in stdout.splitlines()
+    assert sorted(o.label for o in _check_scene(out, 2).objects) == ["floor", "object"]
 
 
 def test_empty_and_unreadable_files(tmp_path, capsys):

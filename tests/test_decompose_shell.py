@@ -127,7 +127,7 @@ def test_no_plane_found_says_so_and_carries_on(tmp_path, capsys):
     out = tmp_path / "blobs.sq.json"
     assert main(["decompose", str(tmp_path / "blobs.npy"), "--segment", "-o", str(out), "--no-refine"]) == 0
     stdout = capsys.readouterr().out
-    assert "found 2 objects" in stdout and "no room shell" in stdout
+    assert "segmented: no floor plane (0 walls, 2 objects): decomposing what was found, with no floor" in stdout
     assert [o.label for o in load_scene(out).objects] == ["object", "object"]
 
 

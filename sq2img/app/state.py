@@ -44,6 +44,9 @@ class AppState:
         ``base`` with ``lines`` applied.
     selected : str or None
         The picked object's id.
+    note : str
+        How the loaded scene was made, for the status line (an upload's objects: its labels, or
+        segmented), or empty.
     """
 
     base: Scene | None = None
@@ -51,11 +54,12 @@ class AppState:
     lines: tuple[str, ...] = ()
     scene: Scene | None = None
     selected: str | None = None
+    note: str = ""
 
     @classmethod
-    def loaded(cls, scene: Scene, name: str) -> AppState:
+    def loaded(cls, scene: Scene, name: str, note: str = "") -> AppState:
         """The state of a freshly loaded scene: no edits, its first object picked."""
-        return cls(scene, name, (), scene, scene.ids[0] if scene.objects else None)
+        return cls(scene, name, (), scene, scene.ids[0] if scene.objects else None, note)
 
     def require_scene(self) -> Scene:
         if self.scene is None:

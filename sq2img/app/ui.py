@@ -19,6 +19,7 @@ from ..text import terminal_safe
 from . import state as edits
 from .workspace import (
     ORBIT,
+    UPLOAD_OBJECTS,
     RenderSettings,
     Stopped,
     View,
@@ -116,6 +117,15 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
                             height=120,
                         )
                         up_axis = gr.Radio(["z", "y"], value="z", label="up axis of an uploaded cloud")
+                        upload_objects = gr.Radio(
+                            list(UPLOAD_OBJECTS),
+                            value="auto",
+                            label="objects of an uploaded cloud or mesh",
+                            info="labels: its instance labels or mesh nodes, else one object (as sq2img decompose); "
+                            "segment: room shell and clusters (as --segment); auto: labels where it has them, "
+                            "else segment when a floor is found",
+                            elem_id="upload_objects",
+                        )
                     with gr.Tab("Camera", id="camera", elem_id="tab_camera") as camera_tab:
                         view_status = _status_line("view_status")
                         camera = gr.Dropdown([ORBIT], value=ORBIT, label="camera", elem_id="camera")
@@ -294,7 +304,8 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
 
         def loaded_message(app):
             count = sum(len(obj.primitives) for obj in app.scene.objects)
-            return f"loaded {app.name}: {len(app.scene.objects)} objects, {count} primitives"
+            note = f"; {app.note}" if app.note else ""
+            return f"loaded {app.name}: {len(app.scene.objects)} objects, {count} primitives{note}"
 
         load = (lambda app, name: workspace.load_example(name), [example], loaded_message)
         wire(load_button.click, *load, status=scene_status, fresh="example")
@@ -302,9 +313,9 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
         def uploaded(file):
             return None if file is None else Path(file if isinstance(file, str) else file.name)
 
-        def load_upload(app, file, up):
+        def load_upload(app, file, up, objects):
             path = uploaded(file)
-            return app if path is None else workspace.load_upload(path, path.name, up)
+            return app if path is None else workspace.load_upload(path, path.name, up, objects)
 
         load_scene_file = changed(load_upload, loaded_message, fresh="upload")
         settings_outputs = [negative, sampler, steps, guidance, size, conditions, *units]
@@ -361,7 +372,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
 
         upload.upload(
             upload_any,
-            inputs=[state, token, *view_inputs, upload, up_axis],
+            inputs=[state, token, *view_inputs, upload, up_axis, upload_objects],
             outputs=[state, token, scene_status, *scene_outputs, *view_outputs, *load_outputs, *settings_outputs],
             show_progress="minimal",
         )

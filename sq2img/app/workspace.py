@@ -344,11 +344,17 @@ class Workspace:
         return AppState.loaded(load_scene(self.scenes / name), name)
 
     def load_upload(
-        self, path: str | os.PathLike[str] | None, original_name: str | None = None, up: str = "z"
+        self,
+        path: str | os.PathLike[str] | None,
+        original_name: str | None = None,
+        up: str = "z",
+        objects: str = "auto",
     ) -> AppState:
         """The state of an uploaded file: a ``.sq.json`` scene, or a point cloud / mesh decomposed into one.
 
-        Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis.
+        Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis and
+        ``objects`` (one of :data:`UPLOAD_OBJECTS`) how it splits into objects; the state's ``note``
+        says how it did.
         """
         if not path:
             raise Sq2imgError("no file uploaded")
@@ -358,7 +364,8 @@ class Workspace:
             if name.endswith(SCENE_SUFFIX) or path.name.endswith(SCENE_SUFFIX):
                 scene = load_scene(path)
                 return AppState.loaded(scene, name if name.endswith(SCENE_SUFFIX) else path.name)
-            return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
+            scene, note = decompose_file(path, up, objects)
+            return AppState.loaded(scene, Path(name).stem + SCENE_SUFFIX, note.replace(str(path), name))
         except Sq2imgError as exc:  # said with the file's name, not the server's upload path
             raise Sq2imgError(str(exc).replace(str(path), name)) from None
 
@@ -741,20 +748,80 @@ def edit_record(state: AppState, scene_file: str | os.PathLike[str]) -> dict[str
     }
 
 
-def decompose_file(path: str | os.PathLike[str], up: str = "z") -> Scene:
-    """A scene decomposed from a point cloud or mesh file (as ``sq2img decompose`` does), with progress."""
-    from ..decompose import DecomposeSettings, decompose_scene, read_objects, usable_objects
-    from ..decompose.settings import preset_for
+UPLOAD_OBJECTS = ("auto", "labels", "segment")
+"""How :func:`decompose_file` splits a cloud or mesh into objects: ``"labels"`` as ``sq2img decompose``
+(its instance labels or mesh nodes, else one object), ``"segment"`` as ``sq2img decompose --segment``
+(room shell and clusters, labels ignored), ``"auto"`` its labels or nodes where it has them, else
+segmented when a floor plane is found (a room scan), else one object."""
+
+
+def decompose_file(path: str | os.PathLike[str], up: str = "z", objects: str = "auto") -> tuple[Scene, str]:
+    """A scene decomposed from a point cloud or mesh file, with progress, and how it split (a note).
+
+    Parameters
+    ----------
+    path : str or PathLike
+    up : {"z", "y"}
+    objects : str
+        One of :data:`UPLOAD_OBJECTS`.
+
+    Returns
+    -------
+    scene : Scene
+    note : str
+        E.g. ``"segmented: floor, 3 walls, 9 objects (no labels, a floor plane: a room scan)"``.
+    """
+    from ..decompose import read_objects
 
     if up not in ("z", "y"):
         raise Sq2imgError(f"up axis must be z or y, got {str(up)[:10]!r}")
-    objects, _ = read_objects(path)
-    objects = usable_objects(objects, Path(path).name, say=lambda line: None)
-    settings = DecomposeSettings.preset(preset_for(len(objects)))
-    scene = decompose_scene(objects, up=up, settings=settings, progress=True)
+    if objects not in UPLOAD_OBJECTS:
+        raise Sq2imgError(f"objects must be one of {', '.join(UPLOAD_OBJECTS)}, got {str(objects)[:20]!r}")
+    read, is_scene = read_objects(path, up=up)
+    if objects == "segment" or (objects == "auto" and not is_scene):
+        segmented = _segmented_scene(path, read, is_scene, up, strict=objects == "segment")
+        if segmented is not None:
+            return segmented
+    scene = _labelled_scene(path, read, up)
+    if is_scene:
+        return scene, f"{len(read)} objects from its labels or mesh nodes"
+    why = "no floor plane found: not a room scan, choose segment to split it anyway" if objects == "auto" else ""
+    return scene, "one object: no labels" + (f", {why}" if why else "")
+
+
+def _labelled_scene(path, read, up):
+    """The scene of a file's ``read`` objects, as ``sq2img decompose`` fits them."""
+    from ..decompose import DecomposeSettings, decompose_scene, usable_objects
+    from ..decompose.settings import preset_for
+
+    read = usable_objects(read, Path(path).name, say=lambda line: None)
+    settings = DecomposeSettings.preset(preset_for(len(read)))
+    scene = decompose_scene(read, up=up, settings=settings, progress=True)
     if not scene.objects:
         raise Sq2imgError(f"{Path(path).name}: no primitives could be fitted: check the file holds surface points")
     return scene
+
+
+def _segmented_scene(path, read, is_scene, up, strict):
+    """``(scene, note)`` of a cloud segmented as ``sq2img decompose --segment`` does; None when not
+    ``strict`` and it is no room scan (nothing segmentable, no floor or no object besides it)."""
+    from ..decompose.command import decompose_segmented, segment_cloud, unlabelled_cloud
+
+    notes: list[str] = []
+    cloud = unlabelled_cloud(str(path), read, is_scene, notes.append, up=up)
+    try:
+        found = segment_cloud(cloud, str(path), up)
+    except Sq2imgError:
+        if strict:
+            raise
+        return None
+    if not strict and not (found.has_floor and found.objects):
+        return None
+    scene = decompose_segmented(found, str(path), up, say=notes.append, progress=True)
+    why = " (no labels, a floor plane: a room scan; choose labels to fit it as one object)" if not strict else ""
+    if strict and not found.has_floor:
+        why = " (no floor: decomposed what was found)"
+    return scene, "; ".join([f"segmented: {found.summary()}{why}", *notes])
 
 
 def model3d_camera(camera: Camera, scene: Scene) -> tuple[float, float, float] | tuple[None, None, None]:
@@ -790,6 +857,7 @@ def picked_fields(state: AppState) -> tuple[float | str, ...] | None:
 
 __all__ = [
     "ORBIT",
+    "UPLOAD_OBJECTS",
     "Preview",
     "Restored",
     "model3d_camera",

@@ -38,6 +38,14 @@ def unlabelled_cloud(
     return read_objects(path, as_object=True, **read)[0][0]
 
 
+def segment_cloud(cloud: ObjectCloud, source: str, up: str = "z", shell: bool = True) -> ScanSegmentation:
+    """:func:`segment_scan` of the cloud of ``source`` (a file name), its errors saying the file's name."""
+    try:
+        return segment_scan(cloud.points, cloud.normals, up=up, shell=shell)
+    except Sq2imgError as exc:
+        raise Sq2imgError(f"{source}: {exc}") from None
+
+
 def decompose_segmented(
     found: ScanSegmentation,
     source: str,
@@ -112,10 +120,7 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
     runtime = dict(device=args.device, weights=args.weights, progress=not getattr(args, "quiet", False))
     if args.segment:
         cloud = unlabelled_cloud(args.input, objects, is_scene, say, **read)
-        try:
-            found = segment_scan(cloud.points, cloud.normals, up=args.up, shell=not args.no_shell)
-        except Sq2imgError as exc:
-            raise Sq2imgError(f"{args.input}: {exc} (without --segment)") from None
+        found = segment_cloud(cloud, args.input, args.up, shell=not args.no_shell)
         say(segmentation_line(found, not args.no_shell))
         # A scan's clusters are a scene even when one is found (see decompose_scan): never the 1-object preset.
         scene = decompose_segmented(found, args.input, args.up, settings_from_args(args, 2), say, **runtime)
