@@ -300,6 +300,9 @@ def test_an_uploaded_point_cloud_is_decomposed_in_the_page(server, browser, tmp_
     _Wait(browser, 120).until(lambda d: _status(d, "scene_status") not in (before, ""))
     loaded = _status(browser, "scene_status")
     assert loaded.startswith("loaded crate.sq.json: 1 objects"), loaded
+    assert loaded.endswith(
+        "; one object: no labels, no floor plane found: not a room scan, choose segment to split it anyway"
+    )
     assert not _value(browser, "example")  # the example list no longer names an example
     _tab(browser, "Camera")  # the decomposed scene's "auto" camera, as the CLI; orbit makes the sliders live
     wait = _Wait(browser, 60)

@@ -172,7 +172,9 @@ def test_segment_of_one_object_says_no_floor_and_fits_it(tmp_path, capsys):
     box = trimesh.sample.sample_surface(trimesh.creation.box((0.5, 0.4, 0.3)), 2000, seed=0)[0]
     np.save(tmp_path / "box.npy", box)
     out = tmp_path / "box.sq.json"
-    status, stdout, _ = _run(["decompose", str(tmp_path / "box.npy"), "--segment", "-o", str(out), "--no-refine"], capsys)
+    status, stdout, _ = _run(
+        ["decompose", str(tmp_path / "box.npy"), "--segment", "-o", str(out), "--no-refine"], capsys
+    )
     assert status == 0
     (line,) = [line for line in stdout.splitlines() if line.startswith("segmented:")]
     assert line.startswith("segmented: no floor plane (0 walls, 1 object): decomposing what was found")
@@ -187,7 +189,9 @@ def test_segment_of_a_labelled_scan_says_its_labels_are_ignored(tmp_path, capsys
     points, labels = np.vstack([floor, box]), np.repeat([0, 1], [len(floor), len(box)])
     np.savez(tmp_path / "room.npz", points=points, labels=labels)
     out = tmp_path / "room.sq.json"
-    status, stdout, _ = _run(["decompose", str(tmp_path / "room.npz"), "--segment", "-o", str(out), "--no-refine"], capsys)
+    status, stdout, _ = _run(
+        ["decompose", str(tmp_path / "room.npz"), "--segment", "-o", str(out), "--no-refine"], capsys
+    )
     assert status == 0
     assert f"{tmp_path / 'room.npz'}: its 2 labelled instances are ignored" in stdout
     assert "segmented: floor, 0 walls, 1 object" in stdout.splitlines()

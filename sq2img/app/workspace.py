@@ -49,6 +49,7 @@ if TYPE_CHECKING:
     from concurrent.futures import Future
 
     from ..camera import Camera
+    from ..decompose.inputs.read import ObjectCloud
     from ..scene import Scene
 
 _T = TypeVar("_T")
@@ -789,7 +790,7 @@ def decompose_file(path: str | os.PathLike[str], up: str = "z", objects: str = "
     return scene, "one object: no labels" + (f", {why}" if why else "")
 
 
-def _labelled_scene(path, read, up):
+def _labelled_scene(path: str | os.PathLike[str], read: list[ObjectCloud], up: str) -> Scene:
     """The scene of a file's ``read`` objects, as ``sq2img decompose`` fits them."""
     from ..decompose import DecomposeSettings, decompose_scene, usable_objects
     from ..decompose.settings import preset_for
@@ -802,7 +803,9 @@ def _labelled_scene(path, read, up):
     return scene
 
 
-def _segmented_scene(path, read, is_scene, up, strict):
+def _segmented_scene(
+    path: str | os.PathLike[str], read: list[ObjectCloud], is_scene: bool, up: str, strict: bool
+) -> tuple[Scene, str] | None:
     """``(scene, note)`` of a cloud segmented as ``sq2img decompose --segment`` does; None when not
     ``strict`` and it is no room scan (nothing segmentable, no floor or no object besides it)."""
     from ..decompose.command import decompose_segmented, segment_cloud, unlabelled_cloud
