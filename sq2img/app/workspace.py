@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 
     from ..camera import Camera
     from ..decompose.inputs.read import ObjectCloud
+    from ..decompose.scenes.scan import ScanSegmentation
     from ..scene import Scene
 
 _T = TypeVar("_T")
@@ -773,16 +774,22 @@ def decompose_file(path: str | os.PathLike[str], up: str = "z", objects: str = "
         E.g. ``"segmented: floor, 3 walls, 9 objects (no labels, a floor plane: a room scan)"``.
     """
     from ..decompose import read_objects
+    from ..decompose.command import segment_cloud, unlabelled_cloud
 
     if up not in ("z", "y"):
         raise Sq2imgError(f"up axis must be z or y, got {str(up)[:10]!r}")
     if objects not in UPLOAD_OBJECTS:
         raise Sq2imgError(f"objects must be one of {', '.join(UPLOAD_OBJECTS)}, got {str(objects)[:20]!r}")
+    if objects == "segment":
+        notes: list[str] = []
+        found = segment_cloud(unlabelled_cloud(str(path), notes.append, up=up), str(path), up)
+        why = "" if found.has_floor else " (no floor: decomposed what was found)"
+        return _segmented_scene(path, found, up, why, notes)
     read, is_scene = read_objects(path, up=up)
-    if objects == "segment" or (objects == "auto" and not is_scene):
-        segmented = _segmented_scene(path, read, is_scene, up, strict=objects == "segment")
-        if segmented is not None:
-            return segmented
+    room = _room_scan(read[0], path, up) if objects == "auto" and not is_scene else None
+    if room is not None:
+        why = " (no labels, a floor plane: a room scan; choose labels to fit it as one object)"
+        return _segmented_scene(path, room, up, why)
     scene = _labelled_scene(path, read, up)
     if is_scene:
         return scene, f"{len(read)} objects from its labels or mesh nodes"
@@ -803,28 +810,27 @@ def _labelled_scene(path: str | os.PathLike[str], read: list[ObjectCloud], up: s
     return scene
 
 
-def _segmented_scene(
-    path: str | os.PathLike[str], read: list[ObjectCloud], is_scene: bool, up: str, strict: bool
-) -> tuple[Scene, str] | None:
-    """``(scene, note)`` of a cloud segmented as ``sq2img decompose --segment`` does; None when not
-    ``strict`` and it is no room scan (nothing segmentable, no floor or no object besides it)."""
-    from ..decompose.command import decompose_segmented, segment_cloud, unlabelled_cloud
+def _room_scan(cloud: ObjectCloud, path: str | os.PathLike[str], up: str) -> ScanSegmentation | None:
+    """What segmenting ``cloud`` finds when it is a room scan (a floor plane, an object besides it), else None."""
+    from ..decompose.command import segment_cloud
 
-    notes: list[str] = []
-    cloud = unlabelled_cloud(str(path), read, is_scene, notes.append, up=up)
     try:
         found = segment_cloud(cloud, str(path), up)
-    except Sq2imgError:
-        if strict:
-            raise
+    except Sq2imgError:  # nothing segmentable: no room
         return None
-    if not strict and not (found.has_floor and found.objects):
-        return None
-    scene = decompose_segmented(found, str(path), up, say=notes.append, progress=True)
-    why = " (no labels, a floor plane: a room scan; choose labels to fit it as one object)" if not strict else ""
-    if strict and not found.has_floor:
-        why = " (no floor: decomposed what was found)"
-    return scene, "; ".join([f"segmented: {found.summary()}{why}", *notes])
+    return found if found.has_floor and found.objects else None
+
+
+def _segmented_scene(
+    path: str | os.PathLike[str], found: ScanSegmentation, up: str, why: str, notes: Sequence[str] = ()
+) -> tuple[Scene, str]:
+    """``(scene, note)``: what ``found`` holds decomposed as ``sq2img decompose --segment`` does, and
+    the note saying what it found, ``why`` and the ``notes`` (on the input, skipped clusters)."""
+    from ..decompose.command import decompose_segmented
+
+    said = list(notes)
+    scene = decompose_segmented(found, str(path), up, say=said.append, progress=True)
+    return scene, "; ".join([f"segmented: {found.summary()}{why}", *said])
 
 
 def model3d_camera(camera: Camera, scene: Scene) -> tuple[float, float, float] | tuple[None, None, None]:

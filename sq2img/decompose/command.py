@@ -26,15 +26,19 @@ def segmentation_line(found: ScanSegmentation, shell: bool = True) -> str:
     return f"{line}: decomposing what was found, with no floor{single}; a room scan needs its floor (check --up)"
 
 
-def unlabelled_cloud(
-    path: str, objects: list[ObjectCloud], is_scene: bool, say: Callable[[str], object], **read: Any
-) -> ObjectCloud:
-    """The whole cloud of an input read as ``objects`` (``is_scene``: split by its labels or mesh nodes,
-    which are then said to be ignored), for :func:`segment_scan`."""
-    if not is_scene:
-        return objects[0]
-    kind = "mesh nodes" if Path(path).suffix.lower() in MESH_SCENE_SUFFIXES else "labelled instances"
-    say(f"{path}: its {len(objects)} {kind} are ignored: segmenting all its points as one unlabelled scan")
+def unlabelled_cloud(path: str, say: Callable[[str], object], as_object: bool = False, **read: Any) -> ObjectCloud:
+    """The whole cloud of the input ``path`` for :func:`segment_scan`; its instance labels or mesh
+    nodes, where it has them, are said to be ignored. ``read``: as for :func:`read_objects`."""
+    if not as_object:
+        try:
+            objects, is_scene = read_objects(path, **read)
+        except Sq2imgError:  # e.g. more instance ids than sq2img splits: ignored anyway; a bad file fails below
+            is_scene = False
+        else:
+            if not is_scene:
+                return objects[0]
+            kind = "mesh nodes" if Path(path).suffix.lower() in MESH_SCENE_SUFFIXES else "labelled instances"
+            say(f"{path}: its {len(objects)} {kind} are ignored: segmenting all its points as one unlabelled scan")
     return read_objects(path, as_object=True, **read)[0][0]
 
 
@@ -115,17 +119,16 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
     check_not_an_input(args.out, {"input": args.input, "--labels": args.labels, "--weights": args.weights})
     check_writable(args.out)  # before the (slow) fit
     set_threads(args.threads)
-    read = dict(label_names=args.label_names, up=args.up)
-    objects, is_scene = read_objects(args.input, labels_path=args.labels, as_object=args.as_object, **read)
+    read = dict(as_object=args.as_object, label_names=args.label_names, up=args.up)
     runtime = dict(device=args.device, weights=args.weights, progress=not getattr(args, "quiet", False))
     if args.segment:
-        cloud = unlabelled_cloud(args.input, objects, is_scene, say, **read)
+        cloud = unlabelled_cloud(args.input, say, **read)
         found = segment_cloud(cloud, args.input, args.up, shell=not args.no_shell)
         say(segmentation_line(found, not args.no_shell))
         # A scan's clusters are a scene even when one is found (see decompose_scan): never the 1-object preset.
         scene = decompose_segmented(found, args.input, args.up, settings_from_args(args, 2), say, **runtime)
     else:
-        objects = usable_objects(objects, args.input, say)
+        objects = usable_objects(read_objects(args.input, labels_path=args.labels, **read)[0], args.input, say)
         scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
     if not scene.objects:
         raise Sq2imgError(f"{args.input}: no primitives could be fitted: check the input holds surface points")
