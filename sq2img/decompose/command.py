@@ -17,7 +17,7 @@ MESH_SCENE_SUFFIXES = SCENE_SUFFIXES | {".obj"}
 """Inputs whose nodes are objects (:func:`read_objects`); in other files, instance labels are."""
 
 
-def segmentation_line(found: ScanSegmentation, shell: bool = True) -> str:
+def _segmentation_line(found: ScanSegmentation, shell: bool = True) -> str:
     """The line saying what ``--segment`` found (``segmented: floor, 3 walls, 9 objects``) and what of it is kept."""
     line = f"segmented: {found.summary()}" + ("" if shell or not found.planes else " (room shell not kept)")
     if found.has_floor:
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
     if args.segment:
         cloud = unlabelled_cloud(args.input, say, **read)
         found = segment_cloud(cloud, args.input, args.up, shell=not args.no_shell)
-        say(segmentation_line(found, not args.no_shell))
+        say(_segmentation_line(found, not args.no_shell))
         # A scan's clusters are a scene even when one is found (see decompose_scan): never the 1-object preset.
         scene = decompose_segmented(found, args.input, args.up, settings_from_args(args, 2), say, **runtime)
     else:
