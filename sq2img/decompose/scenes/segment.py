@@ -366,7 +366,7 @@ def segment_scene(
     spacing = point_spacing(points, seed=seed)
     keep, planes = remove_structure(points, up=up, spacing=spacing, seed=seed)
     labels = np.full(len(points), -1, dtype=int)
-    low = np.zeros(len(points), bool)
+    low, upward = np.zeros(len(points), bool), np.zeros(len(points), bool)
     floors = [k for k, p in enumerate(planes) if p.label == "floor"]
     if floors:
         floor = planes[floors[0]]
@@ -376,22 +376,12 @@ def segment_scene(
         planes[floors[0]] = Plane("floor", normal, offset, own)
         keep[np.setdiff1d(floor.inliers, own)] = True
         low = keep & (height < thickness + LOW_BAND * spacing)
-        rest = np.flatnonzero(low)
         # Normals from all the object points: a sofa's side just above a rug is a side.
         objects = np.flatnonzero(keep)
-        upward = np.zeros(len(points), bool)
-        upward[objects] = np.abs(point_normals(points[objects]) @ normal) > 0.8
-        facing = upward[rest]
-        rugs = support.rug_pieces(points[rest], height[rest], facing, spacing, min_points=min_points)
-        plan = points[keep] @ upright_frame(points[keep], up)[:, :2]
-        joined = support.joined_rugs(plan, _on_keep(rugs, rest, keep), ~low[keep], cell=4.0 * spacing)
-        labels[keep] = joined
-        # A rug's points in the floor's noise, among its others, are the rug's (no floor under it).
-        near = np.zeros(len(points), bool)
-        near[own] = True
-        labels = support.attach(points, labels, near, 1.5 * spacing, rounds=1)
-        taken = own[labels[own] >= 0]
-        planes[floors[0]] = Plane("floor", normal, offset, np.setdiff1d(own, taken))
+        if len(objects) >= min_points:
+            upward[objects] = np.abs(point_normals(points[objects]) @ normal) > 0.8
+            labels = _rugs(points, keep, low, height, upward, own, spacing, up, min_points)
+            planes[floors[0]] = Plane("floor", normal, offset, own[labels[own] < 0])
     high = keep & ~low
     count = int(labels.max()) + 1
     found = cluster(points[high], spacing=spacing, min_points=min_points)
@@ -399,9 +389,7 @@ def segment_scene(
     labels[high] = np.where(found >= 0, found + count, -1)
     # The low points that face sideways (the sides of what stands on the floor or a rug) go to what
     # is above them first: from the rug, they would climb those sides.
-    side = np.zeros(len(points), bool)
-    if floors:
-        side[rest[~facing]] = True
+    side = low & ~upward
     above = support.attach(points, np.where(high, labels, -1), side, 2.0 * spacing)
     labels = np.where(side & (labels < 0), above, labels)
     labels = support.attach(points, labels, low, 2.0 * spacing)
@@ -409,6 +397,19 @@ def segment_scene(
     found = cluster(points[loose], spacing=spacing, min_points=min_points)
     labels[loose] = np.where(found >= 0, found + int(labels.max()) + 1, -1)
     return support.split_resting(points, support.renumbered(labels), spacing, up, min_points=min_points), planes
+
+
+def _rugs(points, keep, low, height, upward, floor, spacing, up, min_points):
+    """Rug ids (N,) (-1 elsewhere) of a cloud's ``low`` object points (see :func:`segment_scene`),
+    with the ``floor`` layer's points among a rug's (no floor shows under a rug)."""
+    rest = np.flatnonzero(low)
+    rugs = support.rug_pieces(points[rest], height[rest], upward[rest], spacing, min_points=min_points)
+    plan = points[keep] @ upright_frame(points[keep], up)[:, :2]
+    labels = np.full(len(points), -1, dtype=int)
+    labels[keep] = support.joined_rugs(plan, _on_keep(rugs, rest, keep), ~low[keep], cell=4.0 * spacing)
+    near = np.zeros(len(points), bool)
+    near[floor] = True
+    return support.attach(points, labels, near, 1.5 * spacing, rounds=1)
 
 
 def _on_keep(values, rows, keep):
