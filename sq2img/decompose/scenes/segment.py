@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sq2img.decompose.scenes.creases import split_clusters
+
 
 def point_spacing(points: np.ndarray, sample: int = 2000, seed: int = 0) -> float:
     """Median distance from a point to its nearest neighbour (input units), on a subsample."""
@@ -311,4 +313,4 @@ def segment_scene(
     keep, planes = remove_structure(points, up=up, spacing=spacing, seed=seed)
     labels = np.full(len(points), -1, dtype=int)
     labels[keep] = cluster(points[keep], spacing=spacing, min_points=min_points)
-    return labels, planes
+    return split_clusters(points, labels, planes, spacing, up), planes

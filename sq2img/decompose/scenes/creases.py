@@ -1,0 +1,511 @@
+"""Splitting a cluster of touching objects at its concave creases, then merging the parts back.
+
+Objects that stand side by side (a bed and its nightstands, a desk and a filing cabinet, a ball
+against a bed) touch, so density clustering keeps them as one cluster; but where two solids meet,
+their surfaces form a concave crease. In the spirit of LCCP (locally convex connected patches,
+Stein et al., CVPR 2014): the cluster is cut into supervoxels (voxel cells of a few point spacings,
+each with its centroid and a normal), neighbouring supervoxels are joined where the surface between
+them is smooth and flat or convex and cut where it is concave (:func:`convex_edges`), and the
+connected patches are the pieces. Normals are oriented out of the solid by free space: a flood
+from the open room (:func:`free_space_distance`) reaches the outside of a surface sooner than its
+inside.
+
+Concave creases also separate the parts of one object (a bed's mattress and headboard, a sofa's
+back, a chair's legs), so the patches are merged back (:func:`merge_patches`): a piece stays an
+object of its own only while it stands on the floor on a footprint of its own (a nightstand, a
+filing cabinet, a ball: :class:`CreaseOptions`); everything else (what rests on something, a plate
+such as a headboard or a bookshelf's side, a leg) joins the neighbour it shares the longest crease
+with, smallest first, until it grows into such an object (a desk's top and its legs) or has no
+neighbour left.
+
+Resolutions are in point spacings; object sizes in the input's units (metres for metric scans).
+"""
+
+import heapq
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+# The 13 half of the 26 voxel neighbours: each adjacency found once.
+_HALF_NEIGHBOURS = np.array(
+    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)]
+)
+
+
+@dataclass(frozen=True)
+class CreaseOptions:
+    """Settings of :func:`split_at_creases`.
+
+    Attributes
+    ----------
+    voxel : float
+        Supervoxel edge, in point spacings.
+    normal_neighbours : int
+        Points (nearest to a supervoxel's centroid) its normal is fitted to.
+    free_cell : float
+        Cell of the occupancy grid that orients the normals, in point spacings.
+    seal : float
+        Radius about each point that is solid in that grid (closes the sampling's holes), in
+        point spacings.
+    smooth_degrees : float
+        Neighbours whose normals differ by less are joined if they lie in one plane (not a step).
+    step : float
+        Largest offset along the normal between two such neighbours, as a share of their distance.
+    convex_margin : float
+        A joint is convex when ``(n_i - n_j) . (c_i - c_j) / |c_i - c_j|`` exceeds this share of
+        ``|n_i - n_j|``; otherwise (concave, or too close to call) it is cut.
+    floor_band : float
+        Height above the floor (input units) within which a piece stands on the floor.
+    footprint : float
+        Smallest extent, both ways across the floor, of the points of an object's ``floor_band``.
+    height : float
+        Smallest height (5-95 %) of an object.
+    min_points : int
+        Fewest points of an object.
+    """
+
+    voxel: float = 2.5
+    normal_neighbours: int = 10
+    free_cell: float = 1.5
+    seal: float = 3.0
+    smooth_degrees: float = 20.0
+    step: float = 0.35
+    convex_margin: float = 0.2
+    floor_band: float = 0.15
+    footprint: float = 0.15
+    height: float = 0.15
+    min_points: int = 60
+
+    def __post_init__(self) -> None:
+        from sq2img.errors import Sq2imgError
+
+        for name in ("voxel", "free_cell", "floor_band", "footprint", "height"):
+            if not getattr(self, name) > 0:
+                raise Sq2imgError(f"CreaseOptions: {name}={getattr(self, name)!r}: must be > 0")
+        if self.normal_neighbours < 3:
+            raise Sq2imgError(f"CreaseOptions: normal_neighbours={self.normal_neighbours}: needs at least 3")
+        if not 0 < self.smooth_degrees < 90:
+            raise Sq2imgError(f"CreaseOptions: smooth_degrees={self.smooth_degrees}: must be in (0, 90)")
+
+
+def supervoxels(points: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Voxel cells of ``size`` (input units) holding points, and each point's cell.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+    size : float
+
+    Returns
+    -------
+    cell_of : (N,) int ndarray
+        Index of each point's supervoxel.
+    keys : (V, 3) int ndarray
+        Integer grid coordinates of each supervoxel.
+    centroids : (V, 3) ndarray
+        Mean of each supervoxel's points.
+    """
+    grid = np.floor(points / size).astype(np.int64)
+    keys, cell_of = np.unique(grid, axis=0, return_inverse=True)
+    cell_of = cell_of.ravel()
+    counts = np.bincount(cell_of, minlength=len(keys)).astype(np.float64)
+    centroids = np.stack([np.bincount(cell_of, points[:, d], len(keys)) for d in range(3)], 1) / counts[:, None]
+    return cell_of, keys, centroids
+
+
+def voxel_adjacency(keys: np.ndarray) -> np.ndarray:
+    """Pairs (E, 2) of supervoxels whose cells ``keys`` (V, 3) touch (26-neighbourhood), ``i < j``."""
+    if len(keys) < 2:
+        return np.zeros((0, 2), np.int64)
+    low = keys.min(0) - 1
+    span = keys.max(0) - low + 2
+    code = _encode(keys - low, span)
+    order = np.argsort(code)
+    edges = []
+    for offset in _HALF_NEIGHBOURS:
+        other = _encode(keys - low + offset, span)
+        at = np.clip(np.searchsorted(code, other, sorter=order), 0, len(code) - 1)
+        found = code[order[at]] == other
+        edges.append(np.c_[np.flatnonzero(found), order[at[found]]])
+    pairs = np.concatenate(edges)
+    return np.sort(pairs, axis=1)
+
+
+def _encode(keys, span):
+    return (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+
+
+def fitted_normals(points: np.ndarray, centroids: np.ndarray, neighbours: int) -> np.ndarray:
+    """Unit normals (V, 3), unoriented: the least-variance axis of the ``neighbours`` points of
+    ``points`` (N, 3) nearest to each of ``centroids`` (V, 3)."""
+    from scipy.spatial import cKDTree
+
+    k = min(neighbours, len(points))
+    _, near = cKDTree(points).query(centroids, k=k)
+    near = near.reshape(len(centroids), k)
+    local = points[near] - points[near].mean(1, keepdims=True)
+    _, vectors = np.linalg.eigh(np.einsum("vki,vkj->vij", local, local))
+    return vectors[:, :, 0]
+
+
+def blocked_cells(
+    points: np.ndarray, cell: float, seal: float, half_spaces: np.ndarray | None = None, margin: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Occupancy grid around ``points``: cells within ``seal`` of a point or outside the room.
+
+    Sampled surfaces have gaps (a random sample of 700 points a square metre leaves holes of
+    10 cm), so a cell is solid when a point lies within ``seal`` of it: the surface closed over its
+    gaps. What lies outside the room (behind a wall, below the floor: ``half_spaces``) is solid too.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+    cell : float
+        Cell edge (input units).
+    seal : float
+        Radius (input units) around each point that is solid.
+    half_spaces : (K, 4) ndarray, optional
+        Rows ``(nx, ny, nz, offset)``: the room is where ``n . x > offset`` for every row.
+    margin : float
+        Free space (input units) kept around the points' bounds.
+
+    Returns
+    -------
+    blocked : (X, Y, Z) bool ndarray
+    origin : (3,) ndarray
+        Corner of cell (0, 0, 0).
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    pad = margin + seal + cell
+    origin = points.min(0) - pad
+    shape = tuple(np.floor((points.max(0) + pad - origin) / cell).astype(int) + 1)
+    empty = np.ones(shape, bool)
+    empty[tuple(np.floor((points - origin) / cell).astype(int).T)] = False
+    blocked = distance_transform_edt(empty) * cell <= seal
+    if half_spaces is not None and len(half_spaces):
+        axes = [origin[d] + cell * (np.arange(shape[d]) + 0.5) for d in range(3)]
+        for nx, ny, nz, offset in np.asarray(half_spaces, np.float64):
+            height = axes[0][:, None, None] * nx + axes[1][None, :, None] * ny + axes[2][None, None, :] * nz
+            blocked |= height < offset + 0.5 * cell
+    return blocked, origin
+
+
+def _directions(count: int) -> np.ndarray:
+    """``count`` unit vectors (count, 3) spread evenly over the sphere (a Fibonacci lattice)."""
+    k = np.arange(count) + 0.5
+    z = 1 - 2 * k / count
+    angle = np.pi * (1 + 5**0.5) * k
+    r = np.sqrt(1 - z**2)
+    return np.c_[r * np.cos(angle), r * np.sin(angle), z]
+
+
+def orient_normals(
+    centroids: np.ndarray,
+    normals: np.ndarray,
+    blocked: np.ndarray,
+    origin: np.ndarray,
+    cell: float,
+    start: float,
+    rays: int = 48,
+    cone: float = 0.5,
+) -> np.ndarray:
+    """Normals (V, 3) turned to the side of each centroid that is open to the room.
+
+    From each centroid, rays within a cone about ``+n`` and about ``-n`` (direction . n above
+    ``cone``) march through ``blocked`` from ``start`` (input units: past the surface's own solid
+    cells). Inside a closed solid every ray meets its far side or the floor or wall it stands on;
+    outside, some leave the grid. The side more of whose rays leave is the outside; where as many
+    leave, the side whose rays run farther.
+
+    Returns
+    -------
+    normals : (V, 3) ndarray
+    open_ : (V,) bool ndarray
+        Whether any ray leaves: False for a surface enclosed on both sides (the faces of two
+        objects that touch, a top under what stands on it), which no scanner would see.
+    """
+    directions = _directions(rays)
+    shape = np.array(blocked.shape)
+    steps = np.arange(start, cell * shape.sum(), cell)
+
+    def openness(sign):
+        escaped = np.zeros(len(centroids))
+        run = np.zeros(len(centroids))
+        weight = np.zeros(len(centroids))
+        for d in directions:
+            facing = sign * (normals @ d) > cone
+            if not facing.any():
+                continue
+            index = np.floor((centroids[facing][:, None, :] + steps[None, :, None] * d - origin) / cell).astype(int)
+            outside = np.any((index < 0) | (index >= shape), axis=2)
+            index = np.clip(index, 0, shape - 1)
+            stop = blocked[index[..., 0], index[..., 1], index[..., 2]] | outside
+            first = np.argmax(stop, axis=1)
+            escaped[facing] += outside[np.arange(len(first)), first]
+            run[facing] += np.minimum(steps[first] - start, 1.0)
+            weight[facing] += 1
+        weight = np.maximum(weight, 1)
+        return escaped / weight, run / weight
+
+    ahead, behind = openness(1.0), openness(-1.0)
+    flip = np.where(ahead[0] != behind[0], behind[0] > ahead[0], behind[1] > ahead[1])
+    return np.where(flip[:, None], -normals, normals), (ahead[0] > 0) | (behind[0] > 0)
+
+
+def convex_edges(
+    centroids: np.ndarray, normals: np.ndarray, edges: np.ndarray, smooth_degrees: float, step: float, convex_margin: float
+) -> np.ndarray:
+    """Which edges (E, 2) between supervoxels join them: (E,) bool.
+
+    Nearly parallel normals (within ``smooth_degrees``) join when the two centroids lie in one
+    plane (offset along the mean normal at most ``step`` of their distance: not a step up onto a
+    neighbour's top); other pairs join when their joint is convex: the normals turn away from each
+    other, ``(n_i - n_j) . d > convex_margin |n_i - n_j|`` with ``d`` the unit offset ``c_i - c_j``
+    (LCCP's test). Concave joints, and those too close to call, are cut.
+    """
+    ni, nj = normals[edges[:, 0]], normals[edges[:, 1]]
+    offset = centroids[edges[:, 0]] - centroids[edges[:, 1]]
+    offset /= np.linalg.norm(offset, axis=1, keepdims=True) + 1e-12
+    smooth = np.einsum("ij,ij->i", ni, nj) > np.cos(np.radians(smooth_degrees))
+    mean = ni + nj
+    mean /= np.linalg.norm(mean, axis=1, keepdims=True) + 1e-12
+    flat = np.abs(np.einsum("ij,ij->i", offset, mean)) <= step
+    turn = ni - nj
+    convex = np.einsum("ij,ij->i", turn, offset) > convex_margin * np.linalg.norm(turn, axis=1)
+    return np.where(smooth, flat, convex)
+
+
+def patches(centroids: np.ndarray, edges: np.ndarray, joined: np.ndarray, open_: np.ndarray) -> np.ndarray:
+    """Patch (V,) of each supervoxel: connected over the ``joined`` edges (E, 2) between open ones.
+
+    A supervoxel that is not open (``open_`` (V,) bool: an enclosed face, see
+    :func:`orient_normals`) takes the patch of the open one nearest to it along the adjacency graph
+    (Euclidean steps between ``centroids`` (V, 3)); one that no open supervoxel reaches stays with
+    the enclosed ones it touches.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, dijkstra
+
+    count = len(centroids)
+    kept = edges[joined & open_[edges[:, 0]] & open_[edges[:, 1]]]
+    graph = coo_matrix((np.ones(len(kept)), (kept[:, 0], kept[:, 1])), shape=(count, count))
+    patch = connected_components(graph, directed=False)[1]
+    sources = np.flatnonzero(open_)
+    if len(sources) == count or len(sources) == 0:
+        return patch if len(sources) else connected_components(_graph(centroids, edges, count), directed=False)[1]
+    _, _, nearest = dijkstra(_graph(centroids, edges, count), directed=False, indices=sources, min_only=True, return_predecessors=True)
+    reached = nearest >= 0
+    patch[reached] = patch[nearest[reached]]
+    if not reached.all():
+        lonely = np.flatnonzero(~reached)
+        inner = edges[np.isin(edges[:, 0], lonely) & np.isin(edges[:, 1], lonely)]
+        own = connected_components(coo_matrix((np.ones(len(inner)), (inner[:, 0], inner[:, 1])), shape=(count, count)), directed=False)[1]
+        patch[lonely] = patch.max() + 1 + own[lonely]
+    return np.unique(patch, return_inverse=True)[1].ravel()
+
+
+def _graph(centroids, edges, count):
+    """The adjacency (sparse (V, V)) weighted by centroid distance."""
+    from scipy.sparse import coo_matrix
+
+    length = np.linalg.norm(centroids[edges[:, 0]] - centroids[edges[:, 1]], axis=1) + 1e-9
+    return coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(count, count)).tocsr()
+
+
+def _footing(plan: np.ndarray, heights: np.ndarray, floor: float, options: CreaseOptions) -> bool:
+    """Whether points (plan (M, 2), heights (M,)) make an object of their own: enough of them,
+    tall enough, standing on the floor on a footprint wide both ways."""
+    if len(heights) < options.min_points:
+        return False
+    low, high = np.percentile(heights, [2, 98])
+    if high - low < options.height:
+        return False
+    foot = plan[heights - floor < options.floor_band]
+    if len(foot) < 5:
+        return False
+    centred = foot - foot.mean(0)
+    axes = np.linalg.svd(centred, full_matrices=False)[2]
+    along = centred @ axes.T
+    extents = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
+    return bool(extents.min() >= options.footprint)
+
+
+def merge_patches(
+    patch_of: np.ndarray,
+    contacts: np.ndarray,
+    plan: np.ndarray,
+    heights: np.ndarray,
+    floor: float,
+    options: CreaseOptions,
+) -> np.ndarray:
+    """Object (P,) of each of P patches: the patches merged back into objects.
+
+    A group of patches is an object of its own when it stands on the floor on a footprint of its
+    own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``); such
+    groups never merge with each other. Every other group, smallest first, joins the neighbour it
+    shares the most crease with (``contacts``), and is looked at again with its new size.
+
+    Parameters
+    ----------
+    patch_of : (N,) int ndarray
+        Patch of each point, 0 .. P-1.
+    contacts : (C, 3) int ndarray
+        Rows ``(a, b, count)``: patches ``a`` and ``b`` meet across ``count`` cut edges.
+    plan : (N, 2) ndarray
+        Each point's coordinates across the floor.
+    heights : (N,) ndarray
+        Each point's height (along up).
+    floor : float
+        The floor's height.
+    options : CreaseOptions
+
+    Returns
+    -------
+    (P,) int ndarray
+        Object id of each patch (ids are patch ids of the groups' first members).
+    """
+    count = int(patch_of.max()) + 1 if len(patch_of) else 0
+    members = {p: [p] for p in range(count)}
+    points_of = {p: np.flatnonzero(patch_of == p) for p in range(count)}
+    near: dict[int, dict[int, int]] = {p: {} for p in range(count)}
+    for a, b, c in contacts:
+        if a != b:
+            near[a][b] = near[a].get(b, 0) + int(c)
+            near[b][a] = near[b].get(a, 0) + int(c)
+    def standing(g: int) -> bool:
+        idx = points_of[g]
+        return _footing(plan[idx], heights[idx], floor, options)
+
+    heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
+    heapq.heapify(heap)
+    while heap:
+        size, g = heapq.heappop(heap)
+        if g not in members or size != len(points_of[g]) or not near[g]:
+            continue
+        h = max(near[g], key=lambda k: (near[g][k], len(points_of[k])))
+        members[h] += members.pop(g)
+        points_of[h] = np.concatenate([points_of[h], points_of.pop(g)])
+        for k, c in near.pop(g).items():
+            near[k].pop(g)
+            if k != h:
+                near[h][k] = near[h].get(k, 0) + c
+                near[k][h] = near[k].get(h, 0) + c
+        if not standing(h):
+            heapq.heappush(heap, (len(points_of[h]), h))
+    group = np.empty(count, np.int64)
+    for g, ps in members.items():
+        group[ps] = g
+    return group
+
+
+def split_at_creases(
+    points: np.ndarray,
+    spacing: float,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    floor: float | None = None,
+    half_spaces: np.ndarray | None = None,
+    options: CreaseOptions | None = None,
+) -> np.ndarray:
+    """Object ids (N,) of a cluster's points: split at its concave creases, merged back into objects.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+        One cluster (input units).
+    spacing : float
+        Point spacing of the scan.
+    up : (3,) sequence
+        Up direction.
+    floor : float, optional
+        Height (``up . x``) of the floor; default the cluster's lowest point.
+    half_spaces : (K, 4) ndarray, optional
+        The room (floor, walls) as rows ``(nx, ny, nz, offset)``, inside where ``n . x > offset``:
+        what lies beyond is not open space (see :func:`free_space_distance`).
+    options : CreaseOptions, optional
+
+    Returns
+    -------
+    (N,) int ndarray
+        0, 1, ... by decreasing size; all 0 when nothing splits off.
+    """
+    options = options or CreaseOptions()
+    points = np.asarray(points, np.float64)
+    if len(points) < 2 * options.min_points:
+        return np.zeros(len(points), np.int64)
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    heights = points @ up
+    floor = float(heights.min()) if floor is None else float(floor)
+    across = np.linalg.svd(np.eye(3) - np.outer(up, up))[0][:, :2]
+    cell_of, keys, centroids = supervoxels(points, options.voxel * spacing)
+    edges = voxel_adjacency(keys)
+    normals = fitted_normals(points, centroids, options.normal_neighbours)
+    cell = options.free_cell * spacing
+    seal = options.seal * spacing
+    blocked, origin = blocked_cells(points, cell, seal, half_spaces)
+    normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
+    joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
+    patch_of_voxel = patches(centroids, edges, joined, open_)
+    cut = edges
+    pairs = np.sort(patch_of_voxel[cut], axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    unique, counts = np.unique(pairs, axis=0, return_counts=True) if len(pairs) else (np.zeros((0, 2), int), np.zeros(0, int))
+    contacts = np.c_[unique, counts]
+    group = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
+    labels = group[patch_of_voxel[cell_of]]
+    values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
+    rank = np.empty(len(values), np.int64)
+    rank[np.argsort(-sizes, kind="stable")] = np.arange(len(values))
+    return rank[inverse.ravel()]
+
+
+def split_clusters(
+    points: np.ndarray,
+    labels: np.ndarray,
+    planes: Sequence,
+    spacing: float,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    options: CreaseOptions | None = None,
+) -> np.ndarray:
+    """Instance ids (N,) of a scene with every cluster of ``labels`` split by :func:`split_at_creases`.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+        The whole scene.
+    labels : (N,) int ndarray
+        Cluster ids, -1 for the shell and noise (kept).
+    planes : sequence of sq2img.decompose.scenes.segment.Plane
+        The room's structural planes: the floor sets the height objects stand at, and the floor's
+        and the walls' removed layers bound the open space.
+    spacing : float
+        Point spacing.
+    up : (3,) sequence
+    options : CreaseOptions, optional
+
+    Returns
+    -------
+    (N,) int ndarray
+        0, 1, ... by decreasing size, -1 where ``labels`` is.
+    """
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    bounds = [
+        (*plane.normal, plane.offset + float(np.percentile(points[plane.inliers] @ plane.normal - plane.offset, 98)))
+        for plane in planes
+        if plane.label in ("floor", "wall") and len(plane.inliers)
+    ]
+    floors = [plane.offset / float(plane.normal @ up) for plane in planes if plane.label == "floor"]
+    out = np.full(len(labels), -1, np.int64)
+    pieces = []
+    for k in range(int(labels.max()) + 1 if len(labels) else 0):
+        mine = np.flatnonzero(labels == k)
+        if len(mine) == 0:
+            continue
+        split = split_at_creases(
+            points[mine], spacing, up, floors[0] if floors else None, np.array(bounds) if bounds else None, options
+        )
+        pieces += [mine[split == j] for j in range(int(split.max()) + 1)]
+    for rank, k in enumerate(np.argsort([-len(p) for p in pieces], kind="stable")):
+        out[pieces[k]] = rank
+    return out
