@@ -316,17 +316,14 @@ def _graph(centroids, edges, count):
 
 def _footing(plan: np.ndarray, heights: np.ndarray, floor: float, options: CreaseOptions) -> bool:
     """Whether points (plan (M, 2), heights (M,)) make an object of their own: enough of them,
-    tall enough, standing on the floor on a footprint wide both ways."""
-    if len(heights) < options.min_points:
+    tall enough, reaching down to the floor and wide both ways across it."""
+    if len(heights) < options.min_points or (heights - floor < options.floor_band).sum() < 5:
         return False
     low, high = np.percentile(heights, [2, 98])
     if high - low < options.height:
         return False
-    foot = plan[heights - floor < options.floor_band]
-    if len(foot) < 5:
-        return False
-    centred = foot - foot.mean(0)
-    axes = np.linalg.svd(centred, full_matrices=False)[2]
+    centred = plan - plan.mean(0)
+    axes = np.linalg.svd(centred[:: max(1, len(centred) // 2000)], full_matrices=False)[2]
     along = centred @ axes.T
     extents = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
     return bool(extents.min() >= options.footprint)
