@@ -228,7 +228,8 @@ def orient_normals(
     """
     directions = _directions(rays)
     shape = np.array(blocked.shape)
-    steps = np.arange(start, cell * shape.sum(), cell)
+    # Solid cells come in layers 2 ``seal`` thick at least: strides of 1.5 cells step over none.
+    steps = np.arange(start, cell * float(np.linalg.norm(shape)), 1.5 * cell)
 
     def openness(sign):
         escaped = np.zeros(len(centroids))
@@ -360,8 +361,10 @@ def merge_patches(
 
     Returns
     -------
-    (P,) int ndarray
+    group : (P,) int ndarray
         Object id of each patch (ids are patch ids of the groups' first members).
+    standing : (P,) bool ndarray
+        Whether its group stands on its own; one that does not has no neighbour left.
     """
     count = int(patch_of.max()) + 1 if len(patch_of) else 0
     members = {p: [p] for p in range(count)}
@@ -392,9 +395,11 @@ def merge_patches(
         if not standing(h):
             heapq.heappush(heap, (len(points_of[h]), h))
     group = np.empty(count, np.int64)
+    alone = np.zeros(count, bool)
     for g, ps in members.items():
         group[ps] = g
-    return group
+        alone[ps] = standing(g)
+    return group, alone
 
 
 def split_at_creases(
@@ -449,12 +454,28 @@ def split_at_creases(
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     unique, counts = np.unique(pairs, axis=0, return_counts=True) if len(pairs) else (np.zeros((0, 2), int), np.zeros(0, int))
     contacts = np.c_[unique, counts]
-    group = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
-    labels = group[patch_of_voxel[cell_of]]
+    group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
+    labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
     rank = np.empty(len(values), np.int64)
     rank[np.argsort(-sizes, kind="stable")] = np.arange(len(values))
     return rank[inverse.ravel()]
+
+
+def _fold(points, labels, kept):
+    """``labels`` (N,) with the points not ``kept`` (N,) bool given to the nearest kept point's group:
+    what stands on nothing of its own and touches no neighbour (a lamp's shade over a gap) joins
+    the object nearest to it, as density clustering had it. All 0 when nothing is kept."""
+    from scipy.spatial import cKDTree
+
+    if not kept.any():
+        return np.zeros_like(labels)
+    if kept.all():
+        return labels
+    labels = labels.copy()
+    _, nearest = cKDTree(points[kept]).query(points[~kept])
+    labels[~kept] = labels[kept][nearest]
+    return labels
 
 
 def split_clusters(
