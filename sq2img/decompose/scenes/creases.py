@@ -50,6 +50,9 @@ class CreaseOptions:
         point spacings.
     smooth_degrees : float
         Neighbours whose normals differ by less are joined if they lie in one plane (not a step).
+    crease_degrees : float
+        Joints whose normals differ by more, turned towards each other, are creases (see
+        :func:`concave_edges`).
     step : float
         Largest offset along the normal between two such neighbours, as a share of their distance.
     convex_margin : float
@@ -63,19 +66,24 @@ class CreaseOptions:
         Smallest height (5-95 %) of an object.
     min_points : int
         Fewest points of an object.
+    rejoin : float
+        Two objects of their own that meet with less than this share of concave edges between
+        them are one (see :func:`merge_patches`).
     """
 
     voxel: float = 2.5
     normal_neighbours: int = 10
     free_cell: float = 1.5
-    seal: float = 3.0
-    smooth_degrees: float = 20.0
+    seal: float = 4.0
+    smooth_degrees: float = 10.0
+    crease_degrees: float = 30.0
     step: float = 0.35
     convex_margin: float = 0.2
     floor_band: float = 0.15
     footprint: float = 0.15
     height: float = 0.15
     min_points: int = 60
+    rejoin: float = 0.0
 
     def __post_init__(self) -> None:
         from sq2img.errors import Sq2imgError
@@ -256,7 +264,13 @@ def orient_normals(
 
 
 def convex_edges(
-    centroids: np.ndarray, normals: np.ndarray, edges: np.ndarray, smooth_degrees: float, step: float, convex_margin: float
+    centroids: np.ndarray,
+    normals: np.ndarray,
+    edges: np.ndarray,
+    smooth_degrees: float,
+    step: float,
+    convex_margin: float,
+    sanity_degrees: float = 60.0,
 ) -> np.ndarray:
     """Which edges (E, 2) between supervoxels join them: (E,) bool.
 
@@ -264,7 +278,8 @@ def convex_edges(
     plane (offset along the mean normal at most ``step`` of their distance: not a step up onto a
     neighbour's top); other pairs join when their joint is convex: the normals turn away from each
     other, ``(n_i - n_j) . d > convex_margin |n_i - n_j|`` with ``d`` the unit offset ``c_i - c_j``
-    (LCCP's test). Concave joints, and those too close to call, are cut.
+    (LCCP's test), and ``d`` is at least ``sanity_degrees`` off the line where the two planes meet
+    (LCCP's sanity criterion). Concave joints, and those too close to call, are cut.
     """
     ni, nj = normals[edges[:, 0]], normals[edges[:, 1]]
     offset = centroids[edges[:, 0]] - centroids[edges[:, 1]]
@@ -275,7 +290,12 @@ def convex_edges(
     flat = np.abs(np.einsum("ij,ij->i", offset, mean)) <= step
     turn = ni - nj
     convex = np.einsum("ij,ij->i", turn, offset) > convex_margin * np.linalg.norm(turn, axis=1)
-    return np.where(smooth, flat, convex)
+    # LCCP's sanity criterion: along the line where the two planes meet (offset near n_i x n_j) the
+    # test says nothing (two supervoxels side by side on one crease, or round a corner).
+    line = np.cross(ni, nj)
+    line /= np.linalg.norm(line, axis=1, keepdims=True) + 1e-12
+    across = np.abs(np.einsum("ij,ij->i", offset, line)) < np.cos(np.radians(sanity_degrees))
+    return np.where(smooth, flat, convex & across)
 
 
 def patches(centroids: np.ndarray, edges: np.ndarray, joined: np.ndarray, open_: np.ndarray) -> np.ndarray:
@@ -315,19 +335,69 @@ def _graph(centroids, edges, count):
     return coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(count, count)).tocsr()
 
 
-def _footing(plan: np.ndarray, heights: np.ndarray, floor: float, options: CreaseOptions) -> bool:
-    """Whether points (plan (M, 2), heights (M,)) make an object of their own: enough of them,
-    tall enough, reaching down to the floor and wide both ways across it."""
-    if len(heights) < options.min_points or (heights - floor < options.floor_band).sum() < 5:
-        return False
-    low, high = np.percentile(heights, [2, 98])
-    if high - low < options.height:
-        return False
+def concave_edges(
+    centroids: np.ndarray,
+    normals: np.ndarray,
+    edges: np.ndarray,
+    open_: np.ndarray,
+    crease_degrees: float,
+    convex_margin: float,
+) -> np.ndarray:
+    """Which edges (E, 2) cross a clear concave crease: (E,) bool.
+
+    Both supervoxels open (``open_`` (V,)), normals at least ``crease_degrees`` apart and turned
+    towards each other, ``(n_i - n_j) . d < -convex_margin |n_i - n_j|`` (see :func:`convex_edges`).
+    """
+    ni, nj = normals[edges[:, 0]], normals[edges[:, 1]]
+    offset = centroids[edges[:, 0]] - centroids[edges[:, 1]]
+    offset /= np.linalg.norm(offset, axis=1, keepdims=True) + 1e-12
+    turn = ni - nj
+    towards = np.einsum("ij,ij->i", turn, offset) < -convex_margin * np.linalg.norm(turn, axis=1)
+    bent = np.einsum("ij,ij->i", ni, nj) < np.cos(np.radians(crease_degrees))
+    return towards & bent & open_[edges[:, 0]] & open_[edges[:, 1]]
+
+
+def _pair_counts(pairs, flags):
+    """Rows ``(a, b, edges, flagged)`` (C, 4) per distinct pair of ``pairs`` (M, 2)."""
+    if len(pairs) == 0:
+        return np.zeros((0, 4), np.int64)
+    unique, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
+    flagged = np.bincount(inverse.ravel(), flags.astype(np.int64), len(unique)).astype(np.int64)
+    return np.c_[unique, counts, flagged]
+
+
+def _extents(plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """2-98 % extents (2,) of ``plan`` (M, 2) along its principal axes, and the coordinates (M, 2)."""
     centred = plan - plan.mean(0)
     axes = np.linalg.svd(centred[:: max(1, len(centred) // 2000)], full_matrices=False)[2]
     along = centred @ axes.T
-    extents = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
-    return bool(extents.min() >= options.footprint)
+    return np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0), along
+
+
+def _footing(plan: np.ndarray, heights: np.ndarray, floor: float, options: CreaseOptions) -> bool:
+    """Whether points (plan (M, 2), heights (M,)) make an object of their own.
+
+    Enough of them, tall enough, wide both ways across the floor, and standing on it: either what
+    is within ``floor_band`` of the floor is wide both ways too (legs at the corners, the sides of
+    a box) or it is one unbroken line at least half as long as the object (the front of a
+    nightstand that scanners see only from the front and above), not a leg or two under a top.
+    """
+    low = heights - floor < options.floor_band
+    if len(heights) < options.min_points or low.sum() < 5:
+        return False
+    bottom, top = np.percentile(heights, [2, 98])
+    if top - bottom < options.height:
+        return False
+    extents, _ = _extents(plan)
+    if extents.min() < options.footprint:
+        return False
+    foot, along = _extents(plan[low])
+    if foot.min() >= options.footprint:
+        return True
+    if foot.max() < max(options.footprint, 0.5 * extents.max()):
+        return False
+    bins = np.floor((along[:, 0] - along[:, 0].min()) / options.footprint * 3).astype(int)
+    return bool(len(np.unique(bins)) >= 0.8 * (bins.max() + 1))
 
 
 def merge_patches(
@@ -337,20 +407,23 @@ def merge_patches(
     heights: np.ndarray,
     floor: float,
     options: CreaseOptions,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Object (P,) of each of P patches: the patches merged back into objects.
 
     A group of patches is an object of its own when it stands on the floor on a footprint of its
-    own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``); such
-    groups never merge with each other. Every other group, smallest first, joins the neighbour it
-    shares the most crease with (``contacts``), and is looked at again with its new size.
+    own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``). Every
+    other group, smallest first, joins the neighbour it shares the most edges with
+    (``contacts``), and is looked at again with its new size. Two objects of their own that meet
+    mostly where no crease is (less than ``rejoin`` of their shared edges concave: a table's top
+    cut between its legs) are one.
 
     Parameters
     ----------
     patch_of : (N,) int ndarray
         Patch of each point, 0 .. P-1.
-    contacts : (C, 3) int ndarray
-        Rows ``(a, b, count)``: patches ``a`` and ``b`` meet across ``count`` cut edges.
+    contacts : (C, 4) int ndarray
+        Rows ``(a, b, edges, concave)``: patches ``a`` and ``b`` meet across ``edges`` supervoxel
+        edges, ``concave`` of them at a crease (:func:`concave_edges`).
     plan : (N, 2) ndarray
         Each point's coordinates across the floor.
     heights : (N,) ndarray
@@ -369,22 +442,17 @@ def merge_patches(
     count = int(patch_of.max()) + 1 if len(patch_of) else 0
     members = {p: [p] for p in range(count)}
     points_of = {p: np.flatnonzero(patch_of == p) for p in range(count)}
-    near: dict[int, dict[int, int]] = {p: {} for p in range(count)}
-    for a, b, c in contacts:
+    near: dict[int, dict[int, np.ndarray]] = {p: {} for p in range(count)}
+    for a, b, edges, concave in contacts:
         if a != b:
-            near[a][b] = near[a].get(b, 0) + int(c)
-            near[b][a] = near[b].get(a, 0) + int(c)
+            near[a][b] = near[a].get(b, 0) + np.array([edges, concave])
+            near[b][a] = near[b].get(a, 0) + np.array([edges, concave])
+
     def standing(g: int) -> bool:
         idx = points_of[g]
         return _footing(plan[idx], heights[idx], floor, options)
 
-    heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
-    heapq.heapify(heap)
-    while heap:
-        size, g = heapq.heappop(heap)
-        if g not in members or size != len(points_of[g]) or not near[g]:
-            continue
-        h = max(near[g], key=lambda k: (near[g][k], len(points_of[k])))
+    def join(g: int, h: int) -> None:
         members[h] += members.pop(g)
         points_of[h] = np.concatenate([points_of[h], points_of.pop(g)])
         for k, c in near.pop(g).items():
@@ -392,8 +460,23 @@ def merge_patches(
             if k != h:
                 near[h][k] = near[h].get(k, 0) + c
                 near[k][h] = near[k].get(h, 0) + c
+
+    heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
+    heapq.heapify(heap)
+    while heap:
+        size, g = heapq.heappop(heap)
+        if g not in members or size != len(points_of[g]) or not near[g]:
+            continue
+        h = max(near[g], key=lambda k: (near[g][k][0], len(points_of[k])))
+        join(g, h)
         if not standing(h):
             heapq.heappush(heap, (len(points_of[h]), h))
+    while True:
+        smooth = [(c[1] / c[0], g, h) for g in near for h, c in near[g].items() if g < h and c[1] < options.rejoin * c[0]]
+        if not smooth:
+            break
+        _, g, h = min(smooth)
+        join(g, h)
     group = np.empty(count, np.int64)
     alone = np.zeros(count, bool)
     for g, ps in members.items():
@@ -449,11 +532,10 @@ def split_at_creases(
     normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
     joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
     patch_of_voxel = patches(centroids, edges, joined, open_)
-    cut = edges
-    pairs = np.sort(patch_of_voxel[cut], axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    unique, counts = np.unique(pairs, axis=0, return_counts=True) if len(pairs) else (np.zeros((0, 2), int), np.zeros(0, int))
-    contacts = np.c_[unique, counts]
+    concave = concave_edges(centroids, normals, edges, open_, options.crease_degrees, options.convex_margin)
+    pairs = np.sort(patch_of_voxel[edges], axis=1)
+    between = pairs[:, 0] != pairs[:, 1]
+    contacts = _pair_counts(pairs[between], concave[between])
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
     labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)

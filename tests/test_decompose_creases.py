@@ -1,0 +1,97 @@
+"""Splitting touching objects at concave creases (sq2img.decompose.scenes.creases) on synthetic scans."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from sq2img.decompose.scenes import creases
+from sq2img.decompose.scenes.segment import point_spacing
+from sq2img.errors import Sq2imgError
+
+DENSITY = 700.0  # points per square metre, as the room corpus's furniture
+# The room: above the floor's 1 cm layer, in front of a wall at y = 2 (its 1 cm layer too).
+ROOM = np.array([[0.0, 0.0, 1.0, 0.01], [0.0, -1.0, 0.0, -1.99]])
+
+
+def _scan(boxes, seed=0):
+    """Surface samples (N, 3) of the union of axis-aligned ``boxes`` ((lo, hi) pairs, metres)
+    standing on the floor z = 0 against the wall y = 2: no samples inside another box or on the
+    floor or the wall, 3 mm noise;
+    and each sample's box (N,)."""
+    rng = np.random.default_rng(seed)
+    points, owner = [], []
+    for k, (lo, hi) in enumerate(boxes):
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        box = trimesh.creation.box(hi - lo)
+        box.apply_translation((lo + hi) / 2)
+        samples = trimesh.sample.sample_surface(box, int(DENSITY * box.area), seed=int(rng.integers(2**31)))[0]
+        hidden = (samples[:, 2] < 0.005) | (samples[:, 1] > 1.995)
+        for j, (olo, ohi) in enumerate(boxes):
+            if j != k:
+                hidden |= np.all((samples > np.asarray(olo) - 0.005) & (samples < np.asarray(ohi) + 0.005), axis=1)
+        points.append(samples[~hidden])
+        owner.append(np.full((~hidden).sum(), k))
+    points = np.concatenate(points)
+    return points + rng.normal(scale=0.003, size=points.shape), np.concatenate(owner)
+
+
+def _split(points):
+    return creases.split_at_creases(points, point_spacing(points), floor=0.0, half_spaces=ROOM)
+
+
+def test_a_nightstand_beside_a_bed_is_its_own_object():
+    bed = ((0.0, 0.0, 0.0), (1.4, 2.0, 0.45))
+    nightstand = ((1.4, 1.55, 0.0), (1.85, 2.0, 0.6))  # touching the bed's side, taller than it
+    points, owner = _scan([bed, nightstand])
+    labels = _split(points)
+    assert labels.max() == 1
+    for k in (0, 1):  # each object is one piece, and the pieces are the objects (a few points at the crease aside)
+        ids, counts = np.unique(labels[owner == k], return_counts=True)
+        assert counts.max() > 0.9 * (owner == k).sum()
+    assert len(set(np.unique(labels[owner == 0])) & set(np.unique(labels[owner == 1]))) <= 2
+
+
+def test_a_sofa_seat_and_its_back_stay_one_object():
+    seat = ((0.0, 0.0, 0.0), (1.8, 0.9, 0.42))
+    back = ((0.0, 0.7, 0.42), (1.8, 0.9, 0.85))  # on the seat's rear, not on the floor
+    points, _ = _scan([seat, back])
+    assert (_split(points) == 0).all()
+
+
+def test_a_bed_with_its_headboard_stays_one_object():
+    frame = ((0.0, 0.0, 0.0), (1.4, 2.0, 0.45))
+    headboard = ((0.0, 2.0, 0.0), (1.4, 2.06, 1.0))  # a plate standing on the floor against the frame
+    points, _ = _scan([frame, headboard])
+    assert (_split(points) == 0).all()
+
+
+def test_a_box_is_one_object():
+    points, _ = _scan([((0.0, 0.0, 0.0), (0.8, 0.5, 0.7))])
+    assert (_split(points) == 0).all()
+
+
+def test_supervoxels_and_their_adjacency():
+    points = np.array([[0.01, 0.01, 0.01], [0.02, 0.02, 0.02], [0.11, 0.01, 0.01], [0.51, 0.5, 0.5]])
+    cell_of, keys, centroids = creases.supervoxels(points, 0.1)
+    assert len(keys) == 3 and cell_of[0] == cell_of[1]
+    np.testing.assert_allclose(centroids[cell_of[0]], [0.015, 0.015, 0.015])
+    edges = creases.voxel_adjacency(keys)
+    assert edges.tolist() == [sorted([cell_of[0], cell_of[2]])]
+
+
+def test_convex_and_concave_joints():
+    # two faces of a box meeting at its top edge (convex) and a top meeting a taller neighbour's side (concave)
+    centroids = np.array([[0.0, 0.0, 0.45], [0.05, 0.0, 0.5], [0.1, 0.0, 0.55], [0.15, 0.0, 0.5]])
+    normals = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    edges = np.array([[0, 1], [1, 2], [1, 3]])
+    joined = creases.convex_edges(centroids, normals, edges, smooth_degrees=20.0, step=0.35, convex_margin=0.2)
+    # 0-1: the side below the top's edge, convex; 1-2: the top against a wall rising beside it, concave;
+    # 1-3: two tops at one height, flat
+    assert joined.tolist() == [True, False, True]
+
+
+def test_bad_options_say_which():
+    with pytest.raises(Sq2imgError, match="voxel"):
+        creases.CreaseOptions(voxel=0)
+    with pytest.raises(Sq2imgError, match="smooth_degrees"):
+        creases.CreaseOptions(smooth_degrees=95)
