@@ -66,9 +66,7 @@ class CreaseOptions:
         Smallest height (5-95 %) of an object.
     min_points : int
         Fewest points of an object.
-    rejoin : float
-        Two objects of their own that meet with less than this share of concave edges between
-        them are one (see :func:`merge_patches`).
+
     """
 
     voxel: float = 2.5
@@ -83,7 +81,6 @@ class CreaseOptions:
     footprint: float = 0.15
     height: float = 0.15
     min_points: int = 60
-    rejoin: float = 0.0
 
     def __post_init__(self) -> None:
         from sq2img.errors import Sq2imgError
@@ -357,13 +354,14 @@ def concave_edges(
     return towards & bent & open_[edges[:, 0]] & open_[edges[:, 1]]
 
 
-def _pair_counts(pairs, flags):
-    """Rows ``(a, b, edges, flagged)`` (C, 4) per distinct pair of ``pairs`` (M, 2)."""
+def _pair_counts(pairs, concave, below):
+    """Rows ``(a, b, edges, concave, below)`` (C, 5) per distinct ordered pair of ``pairs`` (M, 2)."""
     if len(pairs) == 0:
-        return np.zeros((0, 4), np.int64)
+        return np.zeros((0, 5), np.int64)
     unique, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
-    flagged = np.bincount(inverse.ravel(), flags.astype(np.int64), len(unique)).astype(np.int64)
-    return np.c_[unique, counts, flagged]
+    inverse = inverse.ravel()
+    flags = [np.bincount(inverse, f.astype(np.int64), len(unique)).astype(np.int64) for f in (concave, below)]
+    return np.c_[unique, counts, flags[0], flags[1]]
 
 
 def _extents(plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -413,17 +411,17 @@ def merge_patches(
     A group of patches is an object of its own when it stands on the floor on a footprint of its
     own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``). Every
     other group, smallest first, joins the neighbour it shares the most edges with
-    (``contacts``), and is looked at again with its new size. Two objects of their own that meet
-    mostly where no crease is (less than ``rejoin`` of their shared edges concave: a table's top
-    cut between its legs) are one.
+    (``contacts``; an edge down onto the neighbour counts twice: a pillow rests on its mattress,
+    not on the nightstand beside it), and is looked at again with its new size.
 
     Parameters
     ----------
     patch_of : (N,) int ndarray
         Patch of each point, 0 .. P-1.
-    contacts : (C, 4) int ndarray
-        Rows ``(a, b, edges, concave)``: patches ``a`` and ``b`` meet across ``edges`` supervoxel
-        edges, ``concave`` of them at a crease (:func:`concave_edges`).
+    contacts : (C, 5) int ndarray
+        Rows ``(a, b, edges, concave, below)``, each pair both ways: patches ``a`` and ``b`` meet
+        across ``edges`` supervoxel edges, ``concave`` of them at a crease
+        (:func:`concave_edges`), ``below`` of them going down from ``a`` to ``b``.
     plan : (N, 2) ndarray
         Each point's coordinates across the floor.
     heights : (N,) ndarray
@@ -442,11 +440,11 @@ def merge_patches(
     count = int(patch_of.max()) + 1 if len(patch_of) else 0
     members = {p: [p] for p in range(count)}
     points_of = {p: np.flatnonzero(patch_of == p) for p in range(count)}
+    # near[g][h]: edges, concave edges and edges where h lies below g, between groups g and h.
     near: dict[int, dict[int, np.ndarray]] = {p: {} for p in range(count)}
-    for a, b, edges, concave in contacts:
+    for a, b, edges, concave, below in contacts:
         if a != b:
-            near[a][b] = near[a].get(b, 0) + np.array([edges, concave])
-            near[b][a] = near[b].get(a, 0) + np.array([edges, concave])
+            near[a][b] = near[a].get(b, 0) + np.array([edges, concave, below])
 
     def standing(g: int) -> bool:
         idx = points_of[g]
@@ -456,10 +454,10 @@ def merge_patches(
         members[h] += members.pop(g)
         points_of[h] = np.concatenate([points_of[h], points_of.pop(g)])
         for k, c in near.pop(g).items():
-            near[k].pop(g)
+            back = near[k].pop(g)
             if k != h:
                 near[h][k] = near[h].get(k, 0) + c
-                near[k][h] = near[k].get(h, 0) + c
+                near[k][h] = near[k].get(h, 0) + back
 
     heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
     heapq.heapify(heap)
@@ -467,22 +465,26 @@ def merge_patches(
         size, g = heapq.heappop(heap)
         if g not in members or size != len(points_of[g]) or not near[g]:
             continue
-        h = max(near[g], key=lambda k: (near[g][k][0], len(points_of[k])))
+        h = _best_neighbour(near[g], {k: standing(k) for k in near[g]}, {k: len(points_of[k]) for k in near[g]})
         join(g, h)
         if not standing(h):
             heapq.heappush(heap, (len(points_of[h]), h))
-    while True:
-        smooth = [(c[1] / c[0], g, h) for g in near for h, c in near[g].items() if g < h and c[1] < options.rejoin * c[0]]
-        if not smooth:
-            break
-        _, g, h = min(smooth)
-        join(g, h)
     group = np.empty(count, np.int64)
     alone = np.zeros(count, bool)
     for g, ps in members.items():
         group[ps] = g
         alone[ps] = standing(g)
     return group, alone
+
+
+def _best_neighbour(near: dict, standing: dict, sizes: dict) -> int:
+    """The neighbour a group that does not stand joins, of ``near`` (neighbour -> edges, concave,
+    below). What rests on a neighbour belongs to it: an edge down onto it counts twice. The parts of
+    one object meet each other before they meet the next object, so a neighbour that does not stand
+    either (a mattress, for a pillow beside a nightstand) goes first if it shares half as much."""
+    score = {k: int(c[0] + c[2]) for k, c in near.items()}
+    best = max(score.values())
+    return max(score, key=lambda k: (not standing[k] and 2 * score[k] >= best, score[k], sizes[k]))
 
 
 def split_at_creases(
@@ -533,9 +535,13 @@ def split_at_creases(
     joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
     patch_of_voxel = patches(centroids, edges, joined, open_)
     concave = concave_edges(centroids, normals, edges, open_, options.crease_degrees, options.convex_margin)
-    pairs = np.sort(patch_of_voxel[edges], axis=1)
+    rise = (centroids[edges[:, 1]] - centroids[edges[:, 0]]) @ up
+    pairs = patch_of_voxel[edges]
     between = pairs[:, 0] != pairs[:, 1]
-    contacts = _pair_counts(pairs[between], concave[between])
+    # Each edge once per direction: (a, b) counts where b's supervoxel is below a's (a rests on b).
+    directed = np.concatenate([pairs[between], pairs[between][:, ::-1]])
+    below = np.concatenate([rise[between], -rise[between]]) < -0.5 * options.voxel * spacing
+    contacts = _pair_counts(directed, np.concatenate([concave[between]] * 2), below)
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
     labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
