@@ -50,9 +50,6 @@ class CreaseOptions:
         point spacings.
     smooth_degrees : float
         Neighbours whose normals differ by less are joined if they lie in one plane (not a step).
-    crease_degrees : float
-        Joints whose normals differ by more, turned towards each other, are creases (see
-        :func:`concave_edges`).
     step : float
         Largest offset along the normal between two such neighbours, as a share of their distance.
     convex_margin : float
@@ -74,7 +71,6 @@ class CreaseOptions:
     free_cell: float = 1.5
     seal: float = 4.0
     smooth_degrees: float = 10.0
-    crease_degrees: float = 30.0
     step: float = 0.35
     convex_margin: float = 0.2
     floor_band: float = 0.15
@@ -332,36 +328,13 @@ def _graph(centroids, edges, count):
     return coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(count, count)).tocsr()
 
 
-def concave_edges(
-    centroids: np.ndarray,
-    normals: np.ndarray,
-    edges: np.ndarray,
-    open_: np.ndarray,
-    crease_degrees: float,
-    convex_margin: float,
-) -> np.ndarray:
-    """Which edges (E, 2) cross a clear concave crease: (E,) bool.
-
-    Both supervoxels open (``open_`` (V,)), normals at least ``crease_degrees`` apart and turned
-    towards each other, ``(n_i - n_j) . d < -convex_margin |n_i - n_j|`` (see :func:`convex_edges`).
-    """
-    ni, nj = normals[edges[:, 0]], normals[edges[:, 1]]
-    offset = centroids[edges[:, 0]] - centroids[edges[:, 1]]
-    offset /= np.linalg.norm(offset, axis=1, keepdims=True) + 1e-12
-    turn = ni - nj
-    towards = np.einsum("ij,ij->i", turn, offset) < -convex_margin * np.linalg.norm(turn, axis=1)
-    bent = np.einsum("ij,ij->i", ni, nj) < np.cos(np.radians(crease_degrees))
-    return towards & bent & open_[edges[:, 0]] & open_[edges[:, 1]]
-
-
-def _pair_counts(pairs, concave, below):
-    """Rows ``(a, b, edges, concave, below)`` (C, 5) per distinct ordered pair of ``pairs`` (M, 2)."""
+def _pair_counts(pairs, below):
+    """Rows ``(a, b, edges, below)`` (C, 4) per distinct ordered pair of ``pairs`` (M, 2)."""
     if len(pairs) == 0:
-        return np.zeros((0, 5), np.int64)
+        return np.zeros((0, 4), np.int64)
     unique, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    flags = [np.bincount(inverse, f.astype(np.int64), len(unique)).astype(np.int64) for f in (concave, below)]
-    return np.c_[unique, counts, flags[0], flags[1]]
+    down = np.bincount(inverse.ravel(), below.astype(np.int64), len(unique)).astype(np.int64)
+    return np.c_[unique, counts, down]
 
 
 def _extents(plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -418,10 +391,9 @@ def merge_patches(
     ----------
     patch_of : (N,) int ndarray
         Patch of each point, 0 .. P-1.
-    contacts : (C, 5) int ndarray
-        Rows ``(a, b, edges, concave, below)``, each pair both ways: patches ``a`` and ``b`` meet
-        across ``edges`` supervoxel edges, ``concave`` of them at a crease
-        (:func:`concave_edges`), ``below`` of them going down from ``a`` to ``b``.
+    contacts : (C, 4) int ndarray
+        Rows ``(a, b, edges, below)``, each pair both ways: patches ``a`` and ``b`` meet across
+        ``edges`` supervoxel edges, ``below`` of them going down from ``a`` to ``b``.
     plan : (N, 2) ndarray
         Each point's coordinates across the floor.
     heights : (N,) ndarray
@@ -440,11 +412,11 @@ def merge_patches(
     count = int(patch_of.max()) + 1 if len(patch_of) else 0
     members = {p: [p] for p in range(count)}
     points_of = {p: np.flatnonzero(patch_of == p) for p in range(count)}
-    # near[g][h]: edges, concave edges and edges where h lies below g, between groups g and h.
+    # near[g][h]: edges between groups g and h, and those of them going down from g to h.
     near: dict[int, dict[int, np.ndarray]] = {p: {} for p in range(count)}
-    for a, b, edges, concave, below in contacts:
+    for a, b, edges, below in contacts:
         if a != b:
-            near[a][b] = near[a].get(b, 0) + np.array([edges, concave, below])
+            near[a][b] = near[a].get(b, 0) + np.array([edges, below])
 
     def standing(g: int) -> bool:
         idx = points_of[g]
@@ -478,11 +450,10 @@ def merge_patches(
 
 
 def _best_neighbour(near: dict, standing: dict, sizes: dict) -> int:
-    """The neighbour a group that does not stand joins, of ``near`` (neighbour -> edges, concave,
-    below). What rests on a neighbour belongs to it: an edge down onto it counts twice. The parts of
+    """The neighbour a group that does not stand joins, of ``near`` (neighbour -> edges, below). What rests on a neighbour belongs to it: an edge down onto it counts twice. The parts of
     one object meet each other before they meet the next object, so a neighbour that does not stand
     either (a mattress, for a pillow beside a nightstand) goes first if it shares half as much."""
-    score = {k: int(c[0] + c[2]) for k, c in near.items()}
+    score = {k: int(c[0] + c[1]) for k, c in near.items()}
     best = max(score.values())
     return max(score, key=lambda k: (not standing[k] and 2 * score[k] >= best, score[k], sizes[k]))
 
@@ -534,14 +505,13 @@ def split_at_creases(
     normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
     joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
     patch_of_voxel = patches(centroids, edges, joined, open_)
-    concave = concave_edges(centroids, normals, edges, open_, options.crease_degrees, options.convex_margin)
     rise = (centroids[edges[:, 1]] - centroids[edges[:, 0]]) @ up
     pairs = patch_of_voxel[edges]
     between = pairs[:, 0] != pairs[:, 1]
     # Each edge once per direction: (a, b) counts where b's supervoxel is below a's (a rests on b).
     directed = np.concatenate([pairs[between], pairs[between][:, ::-1]])
     below = np.concatenate([rise[between], -rise[between]]) < -0.5 * options.voxel * spacing
-    contacts = _pair_counts(directed, np.concatenate([concave[between]] * 2), below)
+    contacts = _pair_counts(directed, below)
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
     labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
