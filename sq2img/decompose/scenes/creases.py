@@ -6,9 +6,10 @@ their surfaces form a concave crease. In the spirit of LCCP (locally convex conn
 Stein et al., CVPR 2014): the cluster is cut into supervoxels (voxel cells of a few point spacings,
 each with its centroid and a normal), neighbouring supervoxels are joined where the surface between
 them is smooth and flat or convex and cut where it is concave (:func:`convex_edges`), and the
-connected patches are the pieces. Normals are oriented out of the solid by free space: a flood
-from the open room (:func:`free_space_distance`) reaches the outside of a surface sooner than its
-inside.
+connected patches are the pieces. Normals are oriented out of the solid by rays through an
+occupancy grid (:func:`orient_normals`): outside a surface some reach the open room, inside a
+closed solid none do. A face enclosed on both sides (where two objects touch, a sample the scan
+holds between them) joins nothing and goes to the nearest open patch (:func:`patches`).
 
 Concave creases also separate the parts of one object (a bed's mattress and headboard, a sofa's
 back, a chair's legs), so the patches are merged back (:func:`merge_patches`): a piece stays an
@@ -16,7 +17,8 @@ object of its own only while it stands on the floor on a footprint of its own (a
 filing cabinet, a ball: :class:`CreaseOptions`); everything else (what rests on something, a plate
 such as a headboard or a bookshelf's side, a leg) joins the neighbour it shares the longest crease
 with, smallest first, until it grows into such an object (a desk's top and its legs) or has no
-neighbour left.
+neighbour left. Identical units in a row (kitchen cabinets of one height and depth) meet in one
+plane with no crease, and stay one object.
 
 Resolutions are in point spacings; object sizes in the input's units (metres for metric scans).
 """
@@ -56,14 +58,14 @@ class CreaseOptions:
         A joint is convex when ``(n_i - n_j) . (c_i - c_j) / |c_i - c_j|`` exceeds this share of
         ``|n_i - n_j|``; otherwise (concave, or too close to call) it is cut.
     floor_band : float
-        Height above the floor (input units) within which a piece stands on the floor.
+        Height above the floor (input units) of what an object stands on the floor with.
     footprint : float
-        Smallest extent, both ways across the floor, of the points of an object's ``floor_band``.
+        Smallest extent (input units, 2-98 %) both ways across the floor of an object, and of its
+        points within ``floor_band`` unless these are one unbroken line (see :func:`_footing`).
     height : float
-        Smallest height (5-95 %) of an object.
+        Smallest height (input units, 2-98 %) of an object.
     min_points : int
         Fewest points of an object.
-
     """
 
     voxel: float = 2.5
@@ -309,13 +311,17 @@ def patches(centroids: np.ndarray, edges: np.ndarray, joined: np.ndarray, open_:
     sources = np.flatnonzero(open_)
     if len(sources) == count or len(sources) == 0:
         return patch if len(sources) else connected_components(_graph(centroids, edges, count), directed=False)[1]
-    _, _, nearest = dijkstra(_graph(centroids, edges, count), directed=False, indices=sources, min_only=True, return_predecessors=True)
+    _, _, nearest = dijkstra(
+        _graph(centroids, edges, count), directed=False, indices=sources, min_only=True, return_predecessors=True
+    )
     reached = nearest >= 0
     patch[reached] = patch[nearest[reached]]
     if not reached.all():
         lonely = np.flatnonzero(~reached)
         inner = edges[np.isin(edges[:, 0], lonely) & np.isin(edges[:, 1], lonely)]
-        own = connected_components(coo_matrix((np.ones(len(inner)), (inner[:, 0], inner[:, 1])), shape=(count, count)), directed=False)[1]
+        own = connected_components(
+            coo_matrix((np.ones(len(inner)), (inner[:, 0], inner[:, 1])), shape=(count, count)), directed=False
+        )[1]
         patch[lonely] = patch.max() + 1 + own[lonely]
     return np.unique(patch, return_inverse=True)[1].ravel()
 
@@ -450,9 +456,12 @@ def merge_patches(
 
 
 def _best_neighbour(near: dict, standing: dict, sizes: dict) -> int:
-    """The neighbour a group that does not stand joins, of ``near`` (neighbour -> edges, below). What rests on a neighbour belongs to it: an edge down onto it counts twice. The parts of
-    one object meet each other before they meet the next object, so a neighbour that does not stand
-    either (a mattress, for a pillow beside a nightstand) goes first if it shares half as much."""
+    """The neighbour a group that does not stand joins, of ``near`` (neighbour -> edges, below).
+
+    What rests on a neighbour belongs to it: an edge down onto it counts twice. The parts of one
+    object meet each other before they meet the next object, so a neighbour that does not stand
+    either (a mattress, for a pillow beside a nightstand) goes first if it shares half as much.
+    """
     score = {k: int(c[0] + c[1]) for k, c in near.items()}
     best = max(score.values())
     return max(score, key=lambda k: (not standing[k] and 2 * score[k] >= best, score[k], sizes[k]))
