@@ -213,7 +213,7 @@ def orient_normals(
     start: float,
     rays: int = 48,
     cone: float = 0.5,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Normals (V, 3) turned to the side of each centroid that is open to the room.
 
     From each centroid, rays within a cone about ``+n`` and about ``-n`` (direction . n above
