@@ -49,6 +49,8 @@ if TYPE_CHECKING:
     from concurrent.futures import Future
 
     from ..camera import Camera
+    from ..decompose.inputs.read import ObjectCloud
+    from ..decompose.scenes.scan import ScanSegmentation
     from ..scene import Scene
 
 _T = TypeVar("_T")
@@ -344,11 +346,17 @@ class Workspace:
         return AppState.loaded(load_scene(self.scenes / name), name)
 
     def load_upload(
-        self, path: str | os.PathLike[str] | None, original_name: str | None = None, up: str = "z"
+        self,
+        path: str | os.PathLike[str] | None,
+        original_name: str | None = None,
+        up: str = "z",
+        objects: str = "auto",
     ) -> AppState:
         """The state of an uploaded file: a ``.sq.json`` scene, or a point cloud / mesh decomposed into one.
 
-        Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis.
+        Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis and
+        ``objects`` (one of :data:`UPLOAD_OBJECTS`) how it splits into objects; the state's ``note``
+        says how it did.
         """
         if not path:
             raise Sq2imgError("no file uploaded")
@@ -358,7 +366,8 @@ class Workspace:
             if name.endswith(SCENE_SUFFIX) or path.name.endswith(SCENE_SUFFIX):
                 scene = load_scene(path)
                 return AppState.loaded(scene, name if name.endswith(SCENE_SUFFIX) else path.name)
-            return AppState.loaded(decompose_file(path, up), Path(name).stem + SCENE_SUFFIX)
+            scene, note = decompose_file(path, up, objects)
+            return AppState.loaded(scene, Path(name).stem + SCENE_SUFFIX, note.replace(str(path), name))
         except Sq2imgError as exc:  # said with the file's name, not the server's upload path
             raise Sq2imgError(str(exc).replace(str(path), name)) from None
 
@@ -741,20 +750,87 @@ def edit_record(state: AppState, scene_file: str | os.PathLike[str]) -> dict[str
     }
 
 
-def decompose_file(path: str | os.PathLike[str], up: str = "z") -> Scene:
-    """A scene decomposed from a point cloud or mesh file (as ``sq2img decompose`` does), with progress."""
-    from ..decompose import DecomposeSettings, decompose_scene, read_objects, usable_objects
-    from ..decompose.settings import preset_for
+UPLOAD_OBJECTS = ("auto", "labels", "segment")
+"""How :func:`decompose_file` splits a cloud or mesh into objects: ``"labels"`` as ``sq2img decompose``
+(its instance labels or mesh nodes, else one object), ``"segment"`` as ``sq2img decompose --segment``
+(room shell and clusters, labels ignored), ``"auto"`` its labels or nodes where it has them, else
+segmented when a floor plane is found (a room scan), else one object."""
+
+
+def decompose_file(path: str | os.PathLike[str], up: str = "z", objects: str = "auto") -> tuple[Scene, str]:
+    """A scene decomposed from a point cloud or mesh file, with progress, and how it split (a note).
+
+    Parameters
+    ----------
+    path : str or PathLike
+    up : {"z", "y"}
+    objects : str
+        One of :data:`UPLOAD_OBJECTS`.
+
+    Returns
+    -------
+    scene : Scene
+    note : str
+        E.g. ``"segmented: floor, 3 walls, 9 objects (no labels, a floor plane: a room scan)"``.
+    """
+    from ..decompose import read_objects
+    from ..decompose.command import segment_cloud, unlabelled_cloud
 
     if up not in ("z", "y"):
         raise Sq2imgError(f"up axis must be z or y, got {str(up)[:10]!r}")
-    objects, _ = read_objects(path)
-    objects = usable_objects(objects, Path(path).name, say=lambda line: None)
-    settings = DecomposeSettings.preset(preset_for(len(objects)))
-    scene = decompose_scene(objects, up=up, settings=settings, progress=True)
+    if objects not in UPLOAD_OBJECTS:
+        raise Sq2imgError(f"objects must be one of {', '.join(UPLOAD_OBJECTS)}, got {str(objects)[:20]!r}")
+    if objects == "segment":
+        notes: list[str] = []
+        found = segment_cloud(unlabelled_cloud(str(path), notes.append, up=up), str(path), up)
+        why = "" if found.has_floor else " (no floor: decomposed what was found)"
+        return _segmented_scene(path, found, up, why, notes)
+    read, is_scene = read_objects(path, up=up)
+    room = _room_scan(read[0], path, up) if objects == "auto" and not is_scene else None
+    if room is not None:
+        why = " (no labels, a floor plane: a room scan; choose labels to fit it as one object)"
+        return _segmented_scene(path, room, up, why)
+    scene = _labelled_scene(path, read, up)
+    if is_scene:
+        return scene, f"{len(read)} objects from its labels or mesh nodes"
+    why = "no floor plane found: not a room scan, choose segment to split it anyway" if objects == "auto" else ""
+    return scene, "one object: no labels" + (f", {why}" if why else "")
+
+
+def _labelled_scene(path: str | os.PathLike[str], read: list[ObjectCloud], up: str) -> Scene:
+    """The scene of a file's ``read`` objects, as ``sq2img decompose`` fits them."""
+    from ..decompose import DecomposeSettings, decompose_scene, usable_objects
+    from ..decompose.settings import preset_for
+
+    read = usable_objects(read, Path(path).name, say=lambda line: None)
+    settings = DecomposeSettings.preset(preset_for(len(read)))
+    scene = decompose_scene(read, up=up, settings=settings, progress=True)
     if not scene.objects:
         raise Sq2imgError(f"{Path(path).name}: no primitives could be fitted: check the file holds surface points")
     return scene
+
+
+def _room_scan(cloud: ObjectCloud, path: str | os.PathLike[str], up: str) -> ScanSegmentation | None:
+    """What segmenting ``cloud`` finds when it is a room scan (a floor plane, an object besides it), else None."""
+    from ..decompose.command import segment_cloud
+
+    try:
+        found = segment_cloud(cloud, str(path), up)
+    except Sq2imgError:  # nothing segmentable: no room
+        return None
+    return found if found.has_floor and found.objects else None
+
+
+def _segmented_scene(
+    path: str | os.PathLike[str], found: ScanSegmentation, up: str, why: str, notes: Sequence[str] = ()
+) -> tuple[Scene, str]:
+    """``(scene, note)``: what ``found`` holds decomposed as ``sq2img decompose --segment`` does, and
+    the note saying what it found, ``why`` and the ``notes`` (on the input, skipped clusters)."""
+    from ..decompose.command import decompose_segmented
+
+    said = list(notes)
+    scene = decompose_segmented(found, str(path), up, say=said.append, progress=True)
+    return scene, "; ".join([f"segmented: {found.summary()}{why}", *said])
 
 
 def model3d_camera(camera: Camera, scene: Scene) -> tuple[float, float, float] | tuple[None, None, None]:
@@ -790,6 +866,7 @@ def picked_fields(state: AppState) -> tuple[float | str, ...] | None:
 
 __all__ = [
     "ORBIT",
+    "UPLOAD_OBJECTS",
     "Preview",
     "Restored",
     "model3d_camera",
