@@ -66,6 +66,9 @@ class CreaseOptions:
         Smallest height (input units, 2-98 %) of an object.
     min_points : int
         Fewest points of an object.
+    inside : float
+        An object with this share of its points within a larger neighbour's outline across the
+        floor is a part of it (see :func:`merge_patches`).
     """
 
     voxel: float = 2.5
@@ -79,6 +82,7 @@ class CreaseOptions:
     footprint: float = 0.15
     height: float = 0.15
     min_points: int = 60
+    inside: float = 0.5
 
     def __post_init__(self) -> None:
         from sq2img.errors import Sq2imgError
@@ -391,7 +395,8 @@ def merge_patches(
     own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``). Every
     other group, smallest first, joins the neighbour it shares the most edges with
     (``contacts``; an edge down onto the neighbour counts twice: a pillow rests on its mattress,
-    not on the nightstand beside it), and is looked at again with its new size.
+    not on the nightstand beside it), and is looked at again with its new size. At last an object of its own with
+    ``inside`` of its points within a larger neighbour's outline across the floor joins it.
 
     Parameters
     ----------
@@ -447,12 +452,38 @@ def merge_patches(
         join(g, h)
         if not standing(h):
             heapq.heappush(heap, (len(points_of[h]), h))
+    # An object of its own within another's outline across the floor is a part of it (a sofa's
+    # seat blocks between its arms, a table's low shelf), not a nightstand beside a bed.
+    inner = _enclosed(members, points_of, near, plan, options.inside)
+    while inner is not None:
+        join(*inner)
+        inner = _enclosed(members, points_of, near, plan, options.inside)
     group = np.empty(count, np.int64)
     alone = np.zeros(count, bool)
     for g, ps in members.items():
         group[ps] = g
         alone[ps] = standing(g)
     return group, alone
+
+
+def _enclosed(members: dict, points_of: dict, near: dict, plan: np.ndarray, share: float) -> tuple[int, int] | None:
+    """A group and the larger neighbour whose outline across the floor (convex hull of ``plan``
+    (N, 2) of its points) holds at least ``share`` of the group's points; None when none does."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    for g in sorted(members, key=lambda k: len(points_of[k])):
+        for h in near[g]:
+            if len(points_of[h]) <= len(points_of[g]):
+                continue
+            outline = plan[points_of[h][:: max(1, len(points_of[h]) // 2000)]]
+            try:
+                planes = ConvexHull(outline).equations
+            except QhullError:
+                continue
+            mine = plan[points_of[g]]
+            if np.mean(np.all(mine @ planes[:, :2].T + planes[:, 2] <= 0, axis=1)) >= share:
+                return g, h
+    return None
 
 
 def _best_neighbour(near: dict, standing: dict, sizes: dict) -> int:
