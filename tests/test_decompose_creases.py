@@ -95,3 +95,17 @@ def test_bad_options_say_which():
         creases.CreaseOptions(voxel=0)
     with pytest.raises(Sq2imgError, match="smooth_degrees"):
         creases.CreaseOptions(smooth_degrees=95)
+
+
+def test_normals_point_out_of_a_closed_box():
+    points, _ = _scan([((0.0, 0.5, 0.0), (0.8, 1.2, 0.7))])
+    spacing = point_spacing(points)
+    _, _, centroids = creases.supervoxels(points, 2.5 * spacing)
+    normals = creases.fitted_normals(points, centroids, 10)
+    blocked, origin, cell = creases.blocked_cells(points, 1.5 * spacing, 4 * spacing, ROOM)
+    normals, open_ = creases.orient_normals(centroids, normals, blocked, origin, cell, 4 * spacing + cell)
+    inner = np.all((centroids[:, :2] > [0.1, 0.6]) & (centroids[:, :2] < [0.7, 1.1]), axis=1)
+    top = inner & (centroids[:, 2] > 0.68)  # the top away from its edges
+    front = (centroids[:, 1] < 0.52) & (centroids[:, 2] > 0.1) & (centroids[:, 2] < 0.6)
+    assert open_[top].all() and (normals[top, 2] > 0.9).mean() > 0.9
+    assert (normals[front, 1] < 0).mean() > 0.9  # the front faces the room, away from the wall

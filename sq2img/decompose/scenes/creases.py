@@ -158,7 +158,7 @@ def fitted_normals(points: np.ndarray, centroids: np.ndarray, neighbours: int) -
 
 def blocked_cells(
     points: np.ndarray, cell: float, seal: float, half_spaces: np.ndarray | None = None, margin: float = 0.0
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Occupancy grid around ``points``: cells within ``seal`` of a point or outside the room.
 
     Sampled surfaces have gaps (a random sample of 700 points a square metre leaves holes of
@@ -182,9 +182,13 @@ def blocked_cells(
     blocked : (X, Y, Z) bool ndarray
     origin : (3,) ndarray
         Corner of cell (0, 0, 0).
+    cell : float
+        The cell edge used: ``cell``, or more where the grid would pass 20 million cells.
     """
     from scipy.ndimage import distance_transform_edt
 
+    # At most about 20 million cells (a whole room at once): coarser cells for a larger cluster.
+    cell = max(cell, float(np.prod(np.ptp(points, 0) + 2 * (margin + seal + cell)) / 2e7) ** (1 / 3))
     pad = margin + seal + cell
     origin = points.min(0) - pad
     shape = tuple(np.floor((points.max(0) + pad - origin) / cell).astype(int) + 1)
@@ -196,7 +200,7 @@ def blocked_cells(
         for nx, ny, nz, offset in np.asarray(half_spaces, np.float64):
             height = axes[0][:, None, None] * nx + axes[1][None, :, None] * ny + axes[2][None, None, :] * nz
             blocked |= height < offset + 0.5 * cell
-    return blocked, origin
+    return blocked, origin, cell
 
 
 def _directions(count: int) -> np.ndarray:
@@ -338,11 +342,18 @@ def _graph(centroids, edges, count):
     return coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(count, count)).tocsr()
 
 
-def _pair_counts(pairs, below):
-    """Rows ``(a, b, edges, below)`` (C, 4) per distinct ordered pair of ``pairs`` (M, 2)."""
-    if len(pairs) == 0:
+def _contacts(patch_of: np.ndarray, edges: np.ndarray, heights: np.ndarray, drop: float) -> np.ndarray:
+    """Rows ``(a, b, edges, below)`` (C, 4), each pair of patches both ways: the supervoxel edges
+    (E, 2) between patches ``a`` and ``b`` (``patch_of`` (V,)), and how many of them go down by more
+    than ``drop`` from ``a`` to ``b`` (``heights`` (V,) of the supervoxels): ``a`` rests on ``b``."""
+    pairs = patch_of[edges]
+    between = pairs[:, 0] != pairs[:, 1]
+    if not between.any():
         return np.zeros((0, 4), np.int64)
-    unique, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
+    rise = heights[edges[between, 1]] - heights[edges[between, 0]]
+    directed = np.concatenate([pairs[between], pairs[between][:, ::-1]])
+    below = np.concatenate([rise, -rise]) < -drop
+    unique, inverse, counts = np.unique(directed, axis=0, return_inverse=True, return_counts=True)
     down = np.bincount(inverse.ravel(), below.astype(np.int64), len(unique)).astype(np.int64)
     return np.c_[unique, counts, down]
 
@@ -520,7 +531,7 @@ def split_at_creases(
         Height (``up . x``) of the floor; default the cluster's lowest point.
     half_spaces : (K, 4) ndarray, optional
         The room (floor, walls) as rows ``(nx, ny, nz, offset)``, inside where ``n . x > offset``:
-        what lies beyond is not open space (see :func:`free_space_distance`).
+        what lies beyond is not open space (see :func:`blocked_cells`).
     options : CreaseOptions, optional
 
     Returns
@@ -539,19 +550,12 @@ def split_at_creases(
     cell_of, keys, centroids = supervoxels(points, options.voxel * spacing)
     edges = voxel_adjacency(keys)
     normals = fitted_normals(points, centroids, options.normal_neighbours)
-    cell = options.free_cell * spacing
     seal = options.seal * spacing
-    blocked, origin = blocked_cells(points, cell, seal, half_spaces)
+    blocked, origin, cell = blocked_cells(points, options.free_cell * spacing, seal, half_spaces)
     normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
     joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
     patch_of_voxel = patches(centroids, edges, joined, open_)
-    rise = (centroids[edges[:, 1]] - centroids[edges[:, 0]]) @ up
-    pairs = patch_of_voxel[edges]
-    between = pairs[:, 0] != pairs[:, 1]
-    # Each edge once per direction: (a, b) counts where b's supervoxel is below a's (a rests on b).
-    directed = np.concatenate([pairs[between], pairs[between][:, ::-1]])
-    below = np.concatenate([rise[between], -rise[between]]) < -0.5 * options.voxel * spacing
-    contacts = _pair_counts(directed, below)
+    contacts = _contacts(patch_of_voxel, edges, centroids @ up, 0.5 * options.voxel * spacing)
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
     labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
