@@ -13,6 +13,7 @@ import numpy as np
 
 from sq2img.decompose.scenes import support
 from sq2img.decompose.scenes.boxparts import point_normals, upright_frame
+from sq2img.decompose.scenes.creases import split_clusters
 
 # The floor's band above its own layer, in point spacings: rugs and the lowest centimetres of furniture.
 LOW_BAND = 2.0
@@ -396,7 +397,8 @@ def segment_scene(
     loose = np.flatnonzero(low & (labels < 0))
     found = cluster(points[loose], spacing=spacing, min_points=min_points)
     labels[loose] = np.where(found >= 0, found + int(labels.max()) + 1, -1)
-    return support.split_resting(points, support.renumbered(labels), spacing, up, min_points=min_points), planes
+    labels = support.split_resting(points, support.renumbered(labels), spacing, up, min_points=min_points)
+    return split_clusters(points, labels, planes, spacing, up), planes
 
 
 def _rugs(points, keep, low, height, upward, floor, spacing, up, min_points):
