@@ -346,8 +346,11 @@ def segment_scene(
     (:func:`sq2img.decompose.scenes.support.rug_pieces`), the points above the band are clustered
     by DBSCAN (:func:`cluster`) and the other low points go to the object above or beside them
     (:func:`sq2img.decompose.scenes.support.attach`), so that the lowest centimetres of furniture
-    stay with it and never join two objects. Last, what rests on a top of a cluster is split off
-    (:func:`sq2img.decompose.scenes.support.split_resting`).
+    stay with it and never join two objects; the clusters are relinked across gaps
+    (:func:`sq2img.decompose.scenes.support.split_gaps`: a chair tucked under a table) and split at
+    concave creases (:func:`sq2img.decompose.scenes.creases.split_clusters`: objects side by side).
+    Last, what rests on a top of a cluster is split off
+    (:func:`sq2img.decompose.scenes.support.split_resting`: a lamp on a nightstand).
 
     Parameters
     ----------
@@ -397,8 +400,8 @@ def segment_scene(
     loose = np.flatnonzero(low & (labels < 0))
     found = cluster(points[loose], spacing=spacing, min_points=min_points)
     labels[loose] = np.where(found >= 0, found + int(labels.max()) + 1, -1)
-    labels = support.split_resting(points, support.renumbered(labels), spacing, up, min_points=min_points)
-    return split_clusters(points, labels, planes, spacing, up), planes
+    labels = split_clusters(points, support.renumbered(labels), planes, spacing, up)
+    return support.split_resting(points, labels, spacing, up, min_points=min_points), planes
 
 
 def _rugs(points, keep, low, height, upward, floor, spacing, up, min_points):
