@@ -12,6 +12,10 @@ decompose_scene(objects, ...) -> sq2img.scene.Scene
 decompose_scan(points, normals=None, up="z", shell=True, ...) -> (Scene, ScanSegmentation)
     An unlabelled room scan: floor, ceiling and walls as thin boxes (:mod:`.scenes.shell`), the other
     points clustered into objects and decomposed (:mod:`.scenes.scan`).
+decompose_room(objects, up="z", ...) -> sq2img.scene.Scene
+    A scene's objects (labelled points, mesh nodes): a room of 2-25 gets its labelled floor and walls
+    as shell boxes and each other object fitted whole, as one part and as box parts, keeping what its
+    depth shows best for its primitives; other counts as decompose_scene.
 load_model(path=None, device="cpu")
     The shipped (or a given) safetensors checkpoint.
 
@@ -63,6 +67,7 @@ _EXPORTS = {
     "decompose_scene": "sq2img.decompose.pipeline",
     "resolve_device": "sq2img.decompose.pipeline",
     "decompose_scan": "sq2img.decompose.scenes.scan",
+    "decompose_room": "sq2img.decompose.scenes.scan",
     "segment_scan": "sq2img.decompose.scenes.scan",
     "DecomposeSettings": "sq2img.decompose.settings",
     "PRESETS": "sq2img.decompose.settings",

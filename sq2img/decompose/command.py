@@ -4,7 +4,13 @@ import argparse
 from collections.abc import Callable
 
 from sq2img.decompose.inputs.read import read_objects, usable_objects
-from sq2img.decompose.scenes.scan import ScanSegmentation, decompose_clusters, segment_scan, with_shell
+from sq2img.decompose.scenes.scan import (
+    ScanSegmentation,
+    decompose_clusters,
+    decompose_room,
+    segment_scan,
+    with_shell,
+)
 from sq2img.decompose.settings import DecomposeSettings, preset_for
 from sq2img.devices import set_threads
 from sq2img.errors import Sq2imgError
@@ -66,7 +72,7 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
     check_not_an_input(args.out, {"input": args.input, "--labels": args.labels, "--weights": args.weights})
     check_writable(args.out)  # before the (slow) fit
     set_threads(args.threads)
-    objects, _ = read_objects(
+    objects, is_scene = read_objects(
         args.input,
         labels_path=args.labels,
         as_object=args.as_object or args.segment,
@@ -83,7 +89,8 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
         scene = with_shell(decompose_clusters(objects, up=args.up, settings=settings, **runtime), found.shell)
     else:
         objects = usable_objects(objects, args.input, say)
-        scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
+        fit = decompose_room if is_scene else decompose_scene  # a room's shell and few primitives
+        scene = fit(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
     if not scene.objects:
         raise Sq2imgError(f"{args.input}: no primitives could be fitted: check the input holds surface points")
     scene, physics = _checked_physics(scene, args.settle, say)

@@ -3,6 +3,7 @@
 The public functions are re-exported by :mod:`sq2img.decompose`; see its docstring for the API.
 """
 
+import hashlib
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -142,10 +143,27 @@ def _normalisation(points):
     return centre, 0.5 / max(radius, floor)
 
 
-def _normalised_batch(clouds, frames, count, rng):
-    """(B, count, 3) float32 tensor: each cloud subsampled (or repeated) and mapped by its frame."""
+def object_seed(points: np.ndarray) -> int:
+    """A seed (32 bits) of an object's points (N, 3): a hash of their float64 bytes."""
+    digest = hashlib.blake2b(np.ascontiguousarray(points, dtype=np.float64).tobytes(), digest_size=4).digest()
+    return int.from_bytes(digest, "little")
+
+
+def _generators(originals, settings):
+    """The subsampling generator of every object: one shared, or with ``settings.independent_objects``
+    one per object seeded by ``settings.seed`` and its points (:func:`object_seed`); and the objects'
+    seeds for k-means (None when shared)."""
+    if not settings.independent_objects:
+        return [np.random.default_rng(settings.seed)] * len(originals), None
+    seeds = [object_seed(points) for points in originals]
+    return [np.random.default_rng([settings.seed, s]) for s in seeds], torch.as_tensor(seeds, dtype=torch.long)
+
+
+def _normalised_batch(clouds, frames, count, rngs):
+    """(B, count, 3) float32 tensor: each cloud subsampled (or repeated, by its generator of ``rngs``)
+    and mapped by its frame."""
     batch = []
-    for points, (centre, factor) in zip(clouds, frames, strict=True):
+    for points, (centre, factor), rng in zip(clouds, frames, rngs, strict=True):
         pick = rng.choice(len(points), size=count, replace=len(points) < count)
         batch.append(((points[pick] - centre) * factor).astype(np.float32))
     return torch.as_tensor(np.stack(batch))
@@ -252,8 +270,9 @@ def _initial(strategy, batch, model, weights, device, cap, kmeans, views=1):
     return start.compact(active)
 
 
-def _starts(strategies, batch, model, weights, device, cap, settings):
-    """Every start of every object, stacked start by start: a PrimitiveBatch (len(strategies) * B, P)."""
+def _starts(strategies, batch, model, weights, device, cap, settings, object_seeds=None):
+    """Every start of every object, stacked start by start: a PrimitiveBatch (len(strategies) * B, P);
+    ``object_seeds`` (B,) seed each object's k-means apart (:func:`kmeans_starts`)."""
     clustered = [s for s in strategies if s not in ("network", "network-all")]
     ks = [_kmeans_clusters(s, settings.kmeans_k) for s in clustered]
     kmeans = {}
@@ -262,7 +281,8 @@ def _starts(strategies, batch, model, weights, device, cap, settings):
         if settings.kmeans_frame == "object":  # every cluster on the object's own box axes, box-like
             frames = torch.as_tensor(principal_boxes(batch.double().numpy())[0])
         exponent = _OBJECT_FRAME_EXPONENT if frames is not None else 0.5
-        found = kmeans_starts(batch, ks, settings.seed, frames, exponent, settings.kmeans_restarts)
+        restarts = settings.kmeans_restarts
+        found = kmeans_starts(batch, ks, settings.seed, frames, exponent, restarts, object_seeds)
         kmeans = dict(zip(clustered, found, strict=True))
     views = settings.network_views
     return PrimitiveBatch.cat([_initial(s, batch, model, weights, device, cap, kmeans, views) for s in strategies])
@@ -295,6 +315,7 @@ def _refined(points, start, device, settings, stages):
             rounds=settings.grow_rounds,
             dtype=torch.float32,
             lm_tolerance=settings.lm_tolerance,
+            independent=settings.independent_objects,
         )
         stages.next()
     if settings.prune_tolerance is not None:
@@ -306,6 +327,7 @@ def _refined(points, start, device, settings, stages):
             iterations=settings.prune_iterations,
             dtype=torch.float32,
             lm_tolerance=settings.lm_tolerance,
+            independent=settings.independent_objects,
         )
         stages.next()
     return Fit(fit.primitives.to("cpu"), fit.chamfer.cpu())
@@ -406,11 +428,11 @@ def decompose_objects(
     if settings.network_fallback is not None and len(settings.init) > 1 and "network" in settings.init:
         return _network_first(clouds, settings, runtime)
     device = resolve_device(device)
-    rng = np.random.default_rng(settings.seed)
     originals, frames = _clouds(clouds)
     if not originals:
         return []
-    batch = _normalised_batch(originals, frames, settings.points_per_object, rng)
+    rngs, object_seeds = _generators(originals, settings)
+    batch = _normalised_batch(originals, frames, settings.points_per_object, rngs)
     # The one-box hypothesis first; the search below runs on the other objects only.
     tolerance = coverage_tolerance(batch)
     boxes = one_box_fits(batch, tolerance) if settings.one_box else [None] * len(originals)
@@ -434,7 +456,7 @@ def decompose_objects(
     names = ["starts"] + (["LM"] + ["growing"] * growing if refine else [])
     names += ["pruning"] * pruning + ["polish"] * polishing
     stages = _StageBar(names, len(originals), progress)
-    starts = _starts(strategies, batch, model, weights, device, cap, settings)
+    starts = _starts(strategies, batch, model, weights, device, cap, settings, object_seeds)
     if settings.select == "before" and len(strategies) > 1:
         # Keep each object's best start by the proxy of the unrefined primitives; refine only that.
         stacked = batch.repeat(len(strategies), 1, 1)
@@ -450,7 +472,7 @@ def decompose_objects(
         # A last LM pass on each object's chosen fit only (growing and pruning end with short ones).
         dense = batch
         if settings.polish_points is not None and settings.polish_points != settings.points_per_object:
-            dense = _normalised_batch(originals, frames, settings.polish_points, rng)
+            dense = _normalised_batch(originals, frames, settings.polish_points, rngs)
         lm_device = _lm_device(device)
         fit = levenberg_marquardt(
             dense.to(lm_device),

@@ -94,6 +94,14 @@ class DecomposeSettings:
         it off. Tuned on the procedural set only (``benchmarks/tune_coverage.py``).
     seed : int
         Seed of the subsampling and of k-means.
+    independent_objects : bool
+        Make each object's fit depend on its own points only, not on the other objects fitted in
+        the same batch: its subsample and k-means seeding are drawn from a generator seeded by
+        ``seed`` and a hash of its points, and growing and pruning refine again only the objects
+        they changed. Off by default (the single-object default's figures were measured without
+        it; one object is its own batch anyway); on in the scene presets, whose choices between
+        fits (:func:`sq2img.decompose.scenes.scan.decompose_clusters`) must not change with what
+        else is in the scene.
     """
 
     refine: bool = True
@@ -119,6 +127,7 @@ class DecomposeSettings:
     kmeans_frame: str = "cluster"
     coverage_weight: float = 2.0
     seed: int = 0
+    independent_objects: bool = False
 
     def __post_init__(self) -> None:
         init = (self.init,) if isinstance(self.init, str) else tuple(self.init)
@@ -219,6 +228,7 @@ PRESETS = {
         points_per_object=1024,
         polish_iterations=0,
         kmeans_frame="cluster",
+        independent_objects=True,
     ),
     # One part of an object (a connected surface of a mesh node: a table top, a leg, a cushion):
     # most are one superquadric, so one principal box refined by LM (20 iterations), grown only
@@ -233,6 +243,7 @@ PRESETS = {
         grow_limit=4,
         prune_tolerance=None,
         polish_iterations=0,
+        independent_objects=True,
     ),
 }
 # One box-like part cut from a scan's cluster (sq2img.decompose.scenes.boxparts): the "part" preset with

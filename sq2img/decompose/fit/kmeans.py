@@ -11,6 +11,7 @@ exponents (0.5, 0.5), the optimisation-only baseline's start.
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from sq2img.decompose.fit.primitives import PrimitiveBatch
@@ -24,24 +25,47 @@ def _distances(points, centres, penalty):
     return torch.cdist(points, centres).square() + penalty[:, None, :]
 
 
-def _seed_centres(points, ks, generator):
+def _row_uniforms(row_seeds, width, trials):
+    """Uniform draws (R, width, 1 + trials) in [0, 1) of every row, each from its own seed (R,)
+    (so a row draws the same whatever the other rows are)."""
+    draws = [np.random.default_rng(int(s)).random((width, 1 + trials)) for s in row_seeds.tolist()]
+    return torch.as_tensor(np.stack(draws))
+
+
+def _drawn(weight, uniforms):
+    """Indices (R, T) drawn with probability proportional to ``weight`` (R, N) by the inverse of its
+    cumulative sum at ``uniforms`` (R, T)."""
+    cumulative = weight.double().cumsum(1)
+    target = uniforms.to(cumulative) * cumulative[:, -1:]
+    return torch.searchsorted(cumulative, target, right=True).clamp_max(weight.shape[1] - 1)
+
+
+def _seed_centres(points, ks, generator, row_seeds=None):
     """Greedy k-means++ seeding (as scikit-learn's): (R, K, 3) centres for rows of ``ks`` (R,) clusters.
 
     Each new centre is the best, by the resulting sum of squared distances, of ``2 + log(K)``
     points drawn with probability proportional to their squared distance to the nearest centre
-    so far (a row whose points all coincide with its centres draws uniformly).
+    so far (a row whose points all coincide with its centres draws uniformly). The draws come from
+    ``generator``, or with ``row_seeds`` (R,) from each row's own seed.
     """
     r, n, _ = points.shape
     width = int(ks.max())
     trials = 2 + int(math.log(width))
     rows = torch.arange(r, device=points.device)
     centres = points.new_zeros(r, width, 3)
-    first = torch.randint(n, (r,), generator=generator, device=points.device)
+    if row_seeds is None:
+        first = torch.randint(n, (r,), generator=generator, device=points.device)
+    else:
+        uniforms = _row_uniforms(row_seeds, width, trials).to(points.device)
+        first = (uniforms[:, 0, 0] * n).long().clamp_max(n - 1)
     centres[:, 0] = points[rows, first]
     d2 = (points - centres[:, :1]).square().sum(-1)
     for c in range(1, width):
         weight = torch.where(d2.sum(1, keepdim=True) > 0, d2, torch.ones_like(d2))
-        picks = torch.multinomial(weight, trials, replacement=True, generator=generator)  # (R, T)
+        if row_seeds is None:
+            picks = torch.multinomial(weight, trials, replacement=True, generator=generator)  # (R, T)
+        else:
+            picks = _drawn(weight, uniforms[:, c, 1:])
         candidates = points[rows[:, None], picks]  # (R, T, 3)
         trial = torch.minimum(d2[:, None, :], torch.cdist(candidates, points).square())  # (R, T, N)
         best = trial.sum(-1).min(1).indices
@@ -51,7 +75,12 @@ def _seed_centres(points, ks, generator):
 
 
 def kmeans_labels(
-    points: torch.Tensor, ks: torch.Tensor, seed: int = 0, iterations: int = 30, restarts: int = 3
+    points: torch.Tensor,
+    ks: torch.Tensor,
+    seed: int = 0,
+    iterations: int = 30,
+    restarts: int = 3,
+    row_seeds: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cluster labels of every row: the best (lowest sum of squared distances) of ``restarts`` runs.
 
@@ -65,6 +94,10 @@ def kmeans_labels(
         Lloyd iterations at most (a row stops when none of its labels changes).
     restarts : int
         Independent seedings per row, run in the same batch.
+    row_seeds : (R,) torch.LongTensor, optional
+        A seed per row (with ``seed`` and the restart): each row's labels then depend on its own
+        points and seed only, not on the other rows; without it one generator seeded by ``seed``
+        draws for all rows.
 
     Returns
     -------
@@ -74,10 +107,13 @@ def kmeans_labels(
     r = points.shape[0]
     generator = torch.Generator(device=points.device).manual_seed(seed)
     points, ks = points.repeat(restarts, 1, 1), ks.repeat(restarts)
+    if row_seeds is not None:  # one stream per (seed, row seed, restart)
+        restart = torch.arange(restarts).repeat_interleave(r)
+        row_seeds = (row_seeds.long().repeat(restarts) * 1000003 + restart * 7919 + seed) % (2**63 - 1)
     width = int(ks.max())
     valid = torch.arange(width, device=points.device)[None, :] < ks[:, None]
     penalty = torch.zeros(valid.shape, dtype=points.dtype, device=points.device).masked_fill(~valid, float("inf"))
-    centres = _seed_centres(points, ks, generator)
+    centres = _seed_centres(points, ks, generator, row_seeds)
     distances = _distances(points, centres, penalty)
     labels = distances.min(-1).indices  # as argmin(-1), faster on a CPU
     # Lloyd iterations on the rows whose labels still change: a row whose labels stayed the same
@@ -158,6 +194,7 @@ def kmeans_starts(
     frames: torch.Tensor | None = None,
     exponent: float = 0.5,
     restarts: int = 3,
+    object_seeds: torch.Tensor | None = None,
 ) -> list[PrimitiveBatch]:
     """k-means starts of every object of ``batch`` for every cluster count in ``ks``.
 
@@ -174,6 +211,9 @@ def kmeans_starts(
         Shape exponents of the starts.
     restarts : int
         Independent k-means seedings per object and ``k`` (the best is kept).
+    object_seeds : (B,) torch.LongTensor, optional
+        A seed per object (e.g. from its points): each object's starts then do not depend on the
+        other objects of the batch (:func:`kmeans_labels`' ``row_seeds``).
 
     Returns
     -------
@@ -186,7 +226,10 @@ def kmeans_starts(
     distinct = _distinct_points(batch)
     row_k = torch.cat([torch.minimum(distinct, torch.full_like(distinct, k)) for k in ks])
     points = batch.repeat(len(ks), 1, 1)
-    labels = kmeans_labels(points, row_k, seed, restarts=restarts)
+    row_seeds = None
+    if object_seeds is not None:
+        row_seeds = torch.cat([torch.as_tensor(object_seeds).long() * 31 + k for k in ks])
+    labels = kmeans_labels(points, row_k, seed, restarts=restarts, row_seeds=row_seeds)
     width = max(ks)
     if frames is not None:
         frames = frames.repeat(len(ks), 1, 1)

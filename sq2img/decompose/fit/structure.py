@@ -54,6 +54,7 @@ def prune(
     iterations: int = 4,
     dtype: torch.dtype = torch.float64,
     lm_tolerance: float = 0.0,
+    independent: bool = False,
 ) -> Fit:
     """Greedily remove primitives that the fit does not need, re-refining after each removal.
 
@@ -75,6 +76,11 @@ def prune(
         LM precision.
     lm_tolerance : float
         LM's early-stopping ``tolerance``.
+    independent : bool
+        Refine after a round only the objects that lost a primitive in it, and stop pruning an
+        object at its first round without a removal (as it would alone), so that an object's
+        result does not depend on the others of the batch; without it every object is refined
+        after every round.
 
     Returns
     -------
@@ -84,24 +90,32 @@ def prune(
     valid = torch.ones(b, n, dtype=torch.bool, device=points.device) if valid is None else valid
     directions = geometry.fibonacci_directions(128, device=points.device, dtype=points.dtype)
     fit = None
+    pruning = torch.ones(b, dtype=torch.bool, device=points.device)
     for _ in range(primitives.width):
         current, without = removal_costs(points, primitives, valid, directions)
+        chamfer = current if fit is None else fit.chamfer
         best, index = without.min(1)
         cap = max_primitives if max_primitives is not None else primitives.width
-        remove = torch.isfinite(best) & ((best <= current * (1 + tolerance)) | (primitives.counts > cap))
+        remove = torch.isfinite(best) & ((best <= current * (1 + tolerance)) | (primitives.counts > cap)) & pruning
         if not remove.any():
             break
         active = primitives.active.clone()
         active[remove, index[remove]] = False
-        fit = levenberg_marquardt(
-            points,
-            primitives.replace(active=active),
-            valid=valid,
+        rows = torch.nonzero(remove)[:, 0] if independent else slice(None)
+        refined = levenberg_marquardt(
+            points[rows],
+            primitives.replace(active=active).select(rows) if independent else primitives.replace(active=active),
+            valid=valid[rows],
             iterations=iterations,
             dtype=dtype,
             tolerance=lm_tolerance,
         )
-        primitives = fit.primitives
+        if independent:  # the others keep their fit, and stop
+            primitives = _scatter_rows(primitives, rows, refined.primitives).replace(assignment=None)
+            fit = Fit(primitives, _scatter(chamfer, rows, refined.chamfer))
+            pruning &= remove
+        else:
+            fit, primitives = refined, refined.primitives
     return fit if fit is not None else Fit(primitives, current)
 
 
@@ -186,6 +200,7 @@ def grow(
     rounds: int | None = None,
     dtype: torch.dtype = torch.float64,
     lm_tolerance: float = 0.0,
+    independent: bool = False,
 ) -> Fit:
     """Add primitives where the fit is poor, one round at a time, refining after each round.
 
@@ -210,6 +225,10 @@ def grow(
     dtype : torch.dtype
     lm_tolerance : float
         LM's early-stopping ``tolerance``.
+    independent : bool
+        Refine after a round only the objects that got a primitive in it, and stop growing an
+        object at its first round without one (as it would alone), so that an object's result does
+        not depend on the others of the batch; without it every object still growing is refined.
 
     Returns
     -------
@@ -235,7 +254,7 @@ def grow(
         samples, normals = samples_and_normals(sub[0], sub[1], sub[2], sub[3], directions)
         point_to_prim, _ = primitive_distances(points[index], valid[index], samples, normals)
         distance = point_to_prim.masked_fill(~active[index][:, None, :], float("inf")).amin(-1)
-        added = False
+        added = torch.zeros(b, dtype=torch.bool, device=points.device)
         for row, k in enumerate(index.tolist()):
             pts = points[k][valid[k]]
             members = _poorly_fitted_cluster(
@@ -247,9 +266,12 @@ def grow(
             for tensor, value in zip(params, box_initialisation(pts[members]), strict=True):
                 tensor[k, slot] = value
             active[k, slot] = True
-            added = True
-        if not added:
+            added[k] = True
+        if not added.any():
             break
+        if independent:
+            growing &= added
+            index = torch.nonzero(added)[:, 0]
         current = primitives.with_params(*params, active=active)
         fit = levenberg_marquardt(
             points[index],

@@ -16,12 +16,12 @@ from numpy.typing import ArrayLike
 from sq2img.camera import UP_VECTORS
 from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
 from sq2img.decompose.scenes.boxparts import box_parts
-from sq2img.decompose.scenes.segment import Plane, point_spacing, segment_scene
-from sq2img.decompose.scenes.shell import shell_objects
+from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
+from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
 from sq2img.decompose.scenes.viewcheck import view_disagreement
 from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
-from sq2img.scene import Scene, SceneObject
+from sq2img.scene import Primitive, Scene, SceneObject
 
 
 @dataclass
@@ -86,6 +86,14 @@ def segment_scan(
     return ScanSegmentation(found, room, planes)
 
 
+# Disagreeing share of the view check that one more primitive must buy (a ball as one primitive,
+# not the 12 of a k-means start that agree a little better). Chosen on the labelled furniture of
+# tuning rooms 1, 3 and 8 (sq2img.decompose.scenes.rooms, 37 objects, ground truth 3.6 primitives
+# each; branch i23-rooms): 0.004 kept 7.1 primitives per object at a mean disagreement of 0.083,
+# 0.01 kept 5.4 at 0.094, 0.03 kept 4.2 at 0.118 (the best of the three fits each: 0.080).
+PRIMITIVE_COST = 0.01
+
+
 def decompose_clusters(
     objects: list[ObjectCloud],
     up: str = "z",
@@ -93,17 +101,24 @@ def decompose_clusters(
     parts: bool = True,
     part_tolerance: float = 1.25,
     part_settings: DecomposeSettings | None = None,
+    primitive_cost: float = PRIMITIVE_COST,
     **options: Any,
 ) -> Scene:
-    """The scene (no cameras) of a scan's clusters, each fitted whole and, with ``parts``, as box parts.
+    """The scene (no cameras) of a scan's clusters (or a room's labelled objects), each fitted three
+    ways, keeping the fit that a depth image shows best for its primitives.
 
-    A cluster is fitted whole with ``settings`` and also cut into box-like parts
-    (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point spacings)
-    fitted part by part (``part_settings``, as a mesh node's surfaces are); each keeps the
-    fit whose depth, seen from its four sides and from above, disagrees with its points' less
-    (:func:`sq2img.decompose.scenes.viewcheck.view_disagreement`; the Chamfer proxy prefers a pile of
-    rounded tiles that a depth image shows wrong): parts for furniture (a bed's frame, mattress
-    and headboard), the whole fit for a round cluster (a plant) that no cut makes boxes.
+    Each object is fitted (1) whole with ``settings`` (or part by part with the ``"part"`` preset
+    where its input tells its parts apart: a mesh node's surfaces, kept), and the others (2) as one
+    part (``part_settings``: one box that LM rounds and growing extends where points stay far: a
+    ball, a cushion) and, with ``parts``, (3) cut into box-like parts
+    (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point
+    spacings) fitted part by part: a bed's frame, mattress and headboard. It keeps the fit whose
+    depth, seen from its four sides and from above, disagrees with its points' least, counting
+    ``primitive_cost`` per primitive (:func:`sq2img.decompose.scenes.viewcheck.view_disagreement`;
+    the Chamfer proxy prefers a pile of rounded tiles that a depth image shows wrong): few
+    primitives where few fit. Every fit is seeded by its object's own points
+    (``DecomposeSettings.independent_objects``), so an object gets the same fit whatever else is fitted
+    with it.
 
     Parameters
     ----------
@@ -112,11 +127,14 @@ def decompose_clusters(
     settings : sq2img.decompose.settings.DecomposeSettings, optional
         For the whole fits (default the ``"large-scene"`` preset).
     parts : bool
+        Also fit each object without given parts as box parts.
     part_tolerance : float
         Distance (in point spacings of the cluster) within which a point lies on its part's box.
     part_settings : sq2img.decompose.settings.DecomposeSettings, optional
-        For the parts (default the ``"scan-part"`` preset: one box and 5 LM iterations, grown
-        where points stay far), with ``settings``' ``refine`` and ``max_primitives``.
+        For the one part and the box parts (default the ``"scan-part"`` preset: one box and 5 LM
+        iterations, grown where points stay far), with ``settings``' ``refine`` and ``max_primitives``.
+    primitive_cost : float
+        Added to a fit's view disagreement per primitive when the fits are compared.
     **options
         As for :func:`sq2img.decompose.decompose_scene` (``device``, ``progress``...).
 
@@ -129,20 +147,116 @@ def decompose_clusters(
 
     runtime, overrides = runtime_options(options)
     whole = resolve_settings(PRESETS["large-scene"] if settings is None else settings, overrides)
+    whole = whole.replace(independent_objects=True)
+    given = PRESETS["part"].replace(refine=whole.refine, max_primitives=whole.max_primitives, independent_objects=True)
     part = PRESETS["scan-part"] if part_settings is None else part_settings
-    part = part.replace(refine=whole.refine, max_primitives=whole.max_primitives)
-    fits = fit_objects(objects, whole, part, **runtime) if objects else []
-    pieces: list[ObjectCloud | None] = []
-    for o in objects if parts else []:
-        labels = box_parts(o.points, part_tolerance * point_spacing(o.points), up=UP_VECTORS[up])
-        pieces.append(replace(o, parts=labels) if labels.max() > 0 else None)
-    cut = [k for k, o in enumerate(pieces) if o is not None]
-    for k, fit in zip(cut, fit_objects([p for p in pieces if p is not None], whole, part, **runtime), strict=True):
-        score = [view_disagreement(objects[k].points, f, UP_VECTORS[up]) for f in (fit, fits[k])]
-        if fit and score[0] < score[1]:
-            fits[k] = fit
+    part = part.replace(refine=whole.refine, max_primitives=whole.max_primitives, independent_objects=True)
+    up_vector = UP_VECTORS[up]
+
+    def cost(k: int, fit: list[Primitive]) -> float:
+        return view_disagreement(objects[k].points, fit, up_vector) + primitive_cost * len(fit) if fit else np.inf
+
+    fits = fit_objects(objects, whole, given, **runtime) if objects else []
+    costs = [cost(k, f) for k, f in enumerate(fits)]
+    # A mesh node's surfaces are its parts; the others are also fitted as one part and as box parts.
+    owners = [k for k, o in enumerate(objects) if o.parts is None]
+    others = [replace(objects[k], parts=np.zeros(len(objects[k].points), int)) for k in owners]
+    for k in list(owners) if parts else []:
+        cut = box_parts(objects[k].points, part_tolerance * point_spacing(objects[k].points), up_vector)
+        if cut.max() > 0:
+            owners.append(k)
+            others.append(replace(objects[k], parts=cut))
+    for k, fit in zip(owners, fit_objects(others, whole, part, **runtime) if others else [], strict=True):
+        score = cost(k, fit)
+        if score < costs[k]:
+            fits[k], costs[k] = fit, score
     kept = [SceneObject(o.id, o.label, tuple(f)) for o, f in zip(objects, fits, strict=True) if f]
     return Scene(objects=tuple(kept), up=up)
+
+
+# A scene (a labelled point cloud, a GLB's nodes) of 2 to this many objects (a room) is fitted as
+# clusters (whole, one part or box parts, whichever its views agree with, few primitives where few
+# fit); more (a benchmark's 50 objects) get the large-scene fit alone, for speed.
+MAX_ROOM_OBJECTS = 25
+
+
+def decompose_room(
+    objects: list[ObjectCloud], up: str = "z", settings: DecomposeSettings | None = None, **options: Any
+) -> Scene:
+    """A scene's objects (instance-labelled points, mesh nodes) decomposed, with framing cameras.
+
+    Two to :data:`MAX_ROOM_OBJECTS` objects (a room) get their labelled floor, ceiling and walls as
+    shell boxes (:func:`labelled_shell`) and the rest through :func:`decompose_clusters`; any other
+    count goes through :func:`sq2img.decompose.decompose_scene` (one object: the single-object
+    default; 50: the large-scene fit alone).
+
+    Parameters
+    ----------
+    objects : list of sq2img.decompose.inputs.read.ObjectCloud
+    up : {"z", "y"}
+    settings : sq2img.decompose.settings.DecomposeSettings, optional
+        For the whole fits (default: the preset for the number of objects).
+    **options
+        As for :func:`sq2img.decompose.decompose_scene`.
+
+    Returns
+    -------
+    sq2img.scene.Scene
+    """
+    from sq2img.decompose.pipeline import decompose_scene  # torch
+
+    if 1 < len(objects) <= MAX_ROOM_OBJECTS:
+        shell, rest = labelled_shell(objects, up)
+        return with_shell(decompose_clusters(rest, up=up, settings=settings, **options), shell)
+    return decompose_scene(objects, up=up, settings=settings, **options)
+
+
+# A labelled floor, ceiling or wall (a label of SHELL_LABELS) is a shell box when this share of its
+# points lies within this distance (input units, metres) of its plane (the rest: the slab's edges and
+# back, which a scan through the open side sees).
+MIN_SHELL_SHARE = 0.6
+MAX_SHELL_DISTANCE = 0.015
+
+
+def labelled_shell(objects: list[ObjectCloud], up: str = "z") -> tuple[list[SceneObject], list[ObjectCloud]]:
+    """A room's labelled floor, ceiling and walls as thin boxes (:mod:`.shell`, as ``--segment``'s
+    shell), and the other objects.
+
+    A scan sees a wall with holes where furniture stands before it; fitted as an object it becomes
+    tiles with gaps between them, as a shell box it stays one wall. An object counts when its label
+    is one of :data:`sq2img.decompose.scenes.shell.SHELL_LABELS` and :data:`MIN_SHELL_SHARE` of its
+    points lie within :data:`MAX_SHELL_DISTANCE` of a plane (robust,
+    :func:`sq2img.decompose.scenes.segment.core_plane`); its box keeps its id and label.
+
+    Parameters
+    ----------
+    objects : list of sq2img.decompose.inputs.read.ObjectCloud
+    up : {"z", "y"}
+
+    Returns
+    -------
+    shell : list of sq2img.scene.SceneObject
+    rest : list of sq2img.decompose.inputs.read.ObjectCloud
+        The objects that are not shell boxes, in order.
+    """
+    inside = np.concatenate([o.points for o in objects]).mean(0)  # the room's middle: walls face it
+    planar, planes, start = [], [], 0
+    for o in objects:
+        if o.label not in SHELL_LABELS or len(o.points) < 3:
+            continue
+        centre = o.points.mean(0)
+        normal, offset = core_plane(o.points, np.linalg.svd(o.points - centre, full_matrices=False)[2][-1], 0.0)
+        normal, offset = (normal, offset) if normal @ inside >= offset else (-normal, -offset)
+        near = np.abs(o.points @ normal - offset) <= MAX_SHELL_DISTANCE  # not the slab's edge faces
+        if near.mean() >= MIN_SHELL_SHARE:
+            planar.append(o)
+            planes.append(Plane(o.label, normal, offset, start + np.flatnonzero(near)))
+            start += len(o.points)
+    if not planar:
+        return [], list(objects)
+    boxes = shell_objects(np.concatenate([o.points for o in planar]), planes, UP_VECTORS[up])
+    shell = [SceneObject(o.id, o.label, box.primitives) for o, box in zip(planar, boxes, strict=True)]
+    return shell, [o for o in objects if all(o is not p for p in planar)]
 
 
 def with_shell(scene: Scene, shell: Sequence[SceneObject], camera_count: int = 4) -> Scene:
