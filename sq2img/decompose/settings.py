@@ -251,7 +251,7 @@ PRESETS = {
 # benchmarks/eval_scene_fidelity.py --scan-seed; 20 iterations: decompose_clusters(part_settings=)
 # in-process) 2, 5 and 10 iterations gave the same wrong depth (3.50 / 3.98 %), 20 gave
 # 3.63 / 4.09 % and cost a quarter more time (the parts start on boxes on their points).
-PRESETS["scan-part"] = PRESETS["part"].replace(iterations=5)
+PRESETS["scan-part"] = PRESETS["part"].replace(iterations=5, kmeans_frame="object")
 
 
 def preset_for(objects: int) -> str:

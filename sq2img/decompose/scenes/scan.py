@@ -18,7 +18,7 @@ from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
 from sq2img.decompose.scenes.boxparts import box_parts
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
-from sq2img.decompose.scenes.viewcheck import view_disagreement
+from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives
 from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
 from sq2img.scene import Primitive, Scene, SceneObject
@@ -152,12 +152,18 @@ def decompose_clusters(
     part = PRESETS["scan-part"] if part_settings is None else part_settings
     part = part.replace(refine=whole.refine, max_primitives=whole.max_primitives, independent_objects=True)
     up_vector = UP_VECTORS[up]
+    hidden = [occluders(objects, k) for k in range(len(objects))]
 
-    def cost(k: int, fit: list[Primitive]) -> float:
-        return view_disagreement(objects[k].points, fit, up_vector) + primitive_cost * len(fit) if fit else np.inf
+    def chosen(k: int, fit: list[Primitive]) -> tuple[list[Primitive], float]:
+        if not fit:
+            return fit, np.inf
+        check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k])
+        keep, score = fewest_primitives(check, primitive_cost)
+        return [p for p, kept in zip(fit, keep, strict=True) if kept], score
 
-    fits = fit_objects(objects, whole, given, **runtime) if objects else []
-    costs = [cost(k, f) for k, f in enumerate(fits)]
+    whole_fits = fit_objects(objects, whole, given, **runtime) if objects else []
+    best = [chosen(k, f) for k, f in enumerate(whole_fits)]
+    fits, costs = [f for f, _ in best], [c for _, c in best]
     # A mesh node's surfaces are its parts; the others are also fitted as one part and as box parts.
     owners = [k for k, o in enumerate(objects) if o.parts is None]
     others = [replace(objects[k], parts=np.zeros(len(objects[k].points), int)) for k in owners]
@@ -167,11 +173,29 @@ def decompose_clusters(
             owners.append(k)
             others.append(replace(objects[k], parts=cut))
     for k, fit in zip(owners, fit_objects(others, whole, part, **runtime) if others else [], strict=True):
-        score = cost(k, fit)
+        fit, score = chosen(k, fit)
         if score < costs[k]:
             fits[k], costs[k] = fit, score
     kept = [SceneObject(o.id, o.label, tuple(f)) for o, f in zip(objects, fits, strict=True) if f]
     return Scene(objects=tuple(kept), up=up)
+
+
+# Other objects' points within this share of an object's diagonal of its bounding box hide what
+# they stand in front of, in the view check (a bed on a rug, a lamp on a nightstand).
+OCCLUDER_MARGIN = 0.25
+
+
+def occluders(objects: Sequence[ObjectCloud], k: int, margin: float = OCCLUDER_MARGIN) -> np.ndarray:
+    """The points (M, 3) of the objects other than ``objects[k]`` within ``margin`` times its
+    bounding box's diagonal of that box."""
+    points = objects[k].points
+    low, high = points.min(0), points.max(0)
+    reach = margin * float(np.linalg.norm(high - low))
+    others = [o.points for j, o in enumerate(objects) if j != k]
+    if not others:
+        return np.zeros((0, 3))
+    near = np.concatenate(others)
+    return near[((near >= low - reach) & (near <= high + reach)).all(1)]
 
 
 # A scene (a labelled point cloud, a GLB's nodes) of 2 to this many objects (a room) is fitted as

@@ -37,6 +37,12 @@ def _views(up):
 def fit_samples(primitives: Sequence[Primitive], pixel: float, seed: int = 0) -> np.ndarray:
     """Surface samples (M, 3) of ``primitives`` (sq2img.scene.Primitive), about ``_SAMPLES_PER_PIXEL``
     per ``pixel`` x ``pixel`` of their area (input units)."""
+    samples = _primitive_samples(primitives, pixel, seed)
+    return np.concatenate(samples) if samples else np.zeros((0, 3))
+
+
+def _primitive_samples(primitives, pixel, seed):
+    """:func:`fit_samples` of each primitive: a list of (M_j, 3) arrays."""
     rng = np.random.default_rng(seed)
     samples = []
     for prim in primitives:
@@ -44,7 +50,7 @@ def fit_samples(primitives: Sequence[Primitive], pixel: float, seed: int = 0) ->
         count = int(np.clip(_SAMPLES_PER_PIXEL * area / pixel**2, 64, _MAX_SAMPLES))
         local = superquadric.sample_surface(prim.scale, prim.exponents, count, seed=rng, resolution=48)
         samples.append(local @ prim.rotation_matrix.T + np.asarray(prim.translation))
-    return np.concatenate(samples) if samples else np.zeros((0, 3))
+    return samples
 
 
 def _zbuffer(points, direction, axes, origin, pixel, shape):
@@ -56,6 +62,89 @@ def _zbuffer(points, direction, axes, origin, pixel, shape):
     return depth
 
 
+class ViewCheck:
+    """The five views of one object's points and of a fit's primitives, to score the fit and its subsets.
+
+    Per view (four sides and from above), orthographic z-buffers of the points, of the
+    ``occluders`` (other objects' points: where one of them lies in front of the fit, what the fit
+    shows there no camera sees, so a pixel the fit covers and the points do not is not counted;
+    a rug's fit under the bed standing on it) and of each primitive's surface samples.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        The object's points (input units).
+    primitives : list of sq2img.scene.Primitive
+    up : (3,) sequence
+    pixel : float, optional
+        Pixel size (input units); default 4 point spacings (a few points fall in each pixel).
+    tolerance : float, optional
+        Largest depth difference that agrees; default 2 pixels.
+    occluders : (M, 3) array_like, optional
+    seed : int
+    """
+
+    def __init__(
+        self,
+        points: ArrayLike,
+        primitives: Sequence[Primitive],
+        up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+        pixel: float | None = None,
+        tolerance: float | None = None,
+        occluders: ArrayLike | None = None,
+        seed: int = 0,
+    ) -> None:
+        points = np.asarray(points, dtype=np.float64)
+        pixel = pixel or 4.0 * point_spacing(points, seed=seed)
+        self.tolerance = tolerance or 2.0 * pixel
+        samples = _primitive_samples(primitives, pixel, seed)
+        both = np.concatenate([points, *samples])
+        hidden = np.zeros((0, 3)) if occluders is None else np.asarray(occluders, dtype=np.float64).reshape(-1, 3)
+        self.views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # seen, occluder, (P, H, W) fit
+        for direction in _views(up):
+            seed_axis = np.eye(3)[int(np.argmin(np.abs(direction)))]
+            a = np.cross(direction, seed_axis)
+            a /= np.linalg.norm(a)
+            axes = np.stack([a, np.cross(direction, a)])
+            flat = both @ axes.T
+            origin = flat.min(0) @ axes
+            shape = tuple(np.floor((flat.max(0) - flat.min(0)) / pixel).astype(int) + 1)
+            grid = (direction, axes, origin, pixel, shape)
+            fits = np.stack([_zbuffer(s, *grid) for s in samples]) if samples else np.full((0, *shape), np.inf)
+            self.views.append((_zbuffer(points, *grid), _zbuffer(hidden, *grid), fits))
+
+    def _counts(self, seen, hidden, fit):
+        """Disagreeing and covered pixels of one view for the fit's z-buffer ``fit``."""
+        hit, got = np.isfinite(seen), np.isfinite(fit)
+        gap = np.abs(np.where(hit & got, seen, 0.0) - np.where(hit & got, fit, 0.0))
+        unseen = got & ~hit & (hidden < fit - self.tolerance)  # behind another object
+        union = (hit | got) & ~unseen
+        differ = ((hit != got) | (gap > self.tolerance)) & union
+        return int(differ.sum()), int(union.sum())
+
+    def disagreement(self, keep: np.ndarray | None = None) -> float:
+        """Disagreeing pixels over the covered ones, summed over the views, of the primitives ``keep``
+        ((P,) bool; default all); 1.0 for none."""
+        wrong = covered = 0
+        for seen, hidden, fits in self.views:
+            chosen = fits if keep is None else fits[keep]
+            if not len(chosen):
+                return 1.0
+            w, c = self._counts(seen, hidden, chosen.min(0))
+            wrong, covered = wrong + w, covered + c
+        return wrong / max(covered, 1)
+
+    def without_each(self, keep: np.ndarray) -> np.ndarray:
+        """:meth:`disagreement` (P,) of ``keep`` less each of its primitives (inf for those not kept)."""
+        count = len(keep)
+        scores = np.full(count, np.inf)
+        for j in np.flatnonzero(keep):
+            rest = keep.copy()
+            rest[j] = False
+            scores[j] = self.disagreement(rest) if rest.any() else 1.0
+        return scores
+
+
 def view_disagreement(
     points: ArrayLike,
     primitives: Sequence[Primitive],
@@ -63,6 +152,7 @@ def view_disagreement(
     pixel: float | None = None,
     tolerance: float | None = None,
     seed: int = 0,
+    occluders: ArrayLike | None = None,
 ) -> float:
     """Share of the covered pixels where the fit's depth and the points' disagree, over five views.
 
@@ -79,6 +169,8 @@ def view_disagreement(
     tolerance : float, optional
         Largest depth difference that agrees; default 2 pixels.
     seed : int
+    occluders : (M, 3) array_like, optional
+        Other objects' points: a pixel the fit covers behind one of them is not counted (:class:`ViewCheck`).
 
     Returns
     -------
@@ -86,28 +178,29 @@ def view_disagreement(
         Disagreeing pixels (one covered, the other not, or depths more than ``tolerance`` apart)
         over the pixels either covers, summed over the views; 1.0 for an empty fit.
     """
-    points = np.asarray(points, dtype=np.float64)
     if not primitives:
         return 1.0
-    pixel = pixel or 4.0 * point_spacing(points, seed=seed)
-    tolerance = tolerance or 2.0 * pixel
-    samples = fit_samples(primitives, pixel, seed)
-    both = np.concatenate([points, samples])
-    wrong = covered = 0
-    for direction in _views(up):
-        seed_axis = np.eye(3)[int(np.argmin(np.abs(direction)))]
-        a = np.cross(direction, seed_axis)
-        a /= np.linalg.norm(a)
-        axes = np.stack([a, np.cross(direction, a)])
-        flat = both @ axes.T
-        origin = flat.min(0) @ axes
-        shape = tuple(np.floor((flat.max(0) - flat.min(0)) / pixel).astype(int) + 1)
-        seen = _zbuffer(points, direction, axes, origin, pixel, shape)
-        fit = _zbuffer(samples, direction, axes, origin, pixel, shape)
-        hit, got = np.isfinite(seen), np.isfinite(fit)
-        union = hit | got
-        gap = np.abs(np.where(hit & got, seen, 0.0) - np.where(hit & got, fit, 0.0))
-        differ = (hit != got) | (gap > tolerance)
-        wrong += int(differ[union].sum())
-        covered += int(union.sum())
-    return wrong / max(covered, 1)
+    return ViewCheck(points, primitives, up, pixel, tolerance, occluders, seed).disagreement()
+
+
+def fewest_primitives(check: ViewCheck, cost: float, keep: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """The primitives a fit keeps when each must lower its :meth:`ViewCheck.disagreement` by ``cost``.
+
+    Greedily drops the primitive whose removal raises the disagreement least while that rise is
+    below ``cost`` (a blob of a k-means pile hidden by the others, a sliver).
+
+    Returns
+    -------
+    keep : (P,) bool ndarray
+    score : float
+        The kept primitives' disagreement plus ``cost`` per primitive.
+    """
+    keep = np.ones(len(check.views[0][2]), dtype=bool) if keep is None else keep.copy()
+    score = check.disagreement(keep)
+    while keep.sum() > 1:
+        without = check.without_each(keep)
+        j = int(np.argmin(without))
+        if without[j] - score >= cost:
+            break
+        keep[j], score = False, float(without[j])
+    return keep, score + cost * int(keep.sum())
