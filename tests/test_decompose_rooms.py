@@ -9,6 +9,7 @@ from sq2img.decompose.scenes import rooms
 torch.set_num_threads(1)
 
 NOISE = 0.003
+UP = (0.0, 0.0, 1.0)
 
 
 def test_rooms_are_deterministic_and_the_splits_disjoint():
@@ -55,3 +56,80 @@ def _box(size, centre, rng, density=1500, others=()):
 
 def _floor(rng, count=6000):
     return np.c_[rng.uniform(-2, 2, (count, 2)), rng.normal(0, NOISE, count)]
+
+
+def _ball(rng, radius=0.15, centre=(0.0, 0.0, 0.0), count=3000):
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    return trimesh.sample.sample_surface(sphere, count, seed=int(rng.integers(2**31)))[0] + centre
+
+
+def _table(rng, at=(0.0, 0.0)):
+    """A table's points: a top and four legs (5 boxes), standing at ``at``."""
+    x, y = at
+    top = ((1.0, 0.6, 0.04), (x, y, 0.72))
+    legs = [((0.05, 0.05, 0.7), (x + sx * 0.45, y + sy * 0.25, 0.35)) for sx in (-1, 1) for sy in (-1, 1)]
+    parts = [top, *legs]
+    return np.vstack([_box(*p, rng, others=[q for q in parts if q is not p]) for p in parts])
+
+
+def test_a_labelled_rooms_floor_and_walls_become_shell_boxes_and_a_ball_one_primitive():
+    from sq2img.decompose.inputs.read import ObjectCloud
+    from sq2img.decompose.scenes.scan import decompose_room
+
+    rng = np.random.default_rng(6)
+    u, v = rng.uniform(0, 3, 5000), rng.uniform(0, 2.5, 5000)
+    floor = np.c_[rng.uniform(0, 3, (6000, 2)), rng.normal(0, NOISE, 6000)]
+    floor = floor[~((np.abs(floor[:, 0] - 1.5) < 0.3) & (np.abs(floor[:, 1] - 1.5) < 0.2))]  # under the box
+    back = np.c_[u, rng.normal(3, NOISE, 5000), v]
+    back = back[~((back[:, 0] > 1.2) & (back[:, 0] < 1.8) & (back[:, 2] < 0.5))]  # a hole behind the box
+    objects = [
+        ObjectCloud("floor", "floor", floor),
+        ObjectCloud("wall_left", "wall", np.c_[rng.normal(0, NOISE, 5000), u, v]),
+        ObjectCloud("wall_back", "wall", back),
+        ObjectCloud("box", "cabinet", _box((0.6, 0.4, 0.5), (1.5, 1.5, 0.25), rng)),
+        ObjectCloud("ball", "ball", _ball(rng, centre=(0.6, 0.6, 0.15)) + rng.normal(0, NOISE, (3000, 3))),
+    ]
+    scene = decompose_room(objects, device="cpu")
+    counts = {o.id: len(o.primitives) for o in scene.objects}
+    assert counts == {"floor": 1, "wall_left": 1, "wall_back": 1, "box": 1, "ball": 1}
+    wall = next(o for o in scene.objects if o.id == "wall_back").primitives[0]
+    assert min(wall.scale) <= 0.05 and sorted(wall.scale)[1] > 1.0  # one thin wall, its hole closed
+    assert scene.cameras  # framed as a scene
+
+
+def test_an_object_gets_the_same_fit_alone_and_beside_others():
+    from sq2img.decompose.inputs.read import ObjectCloud
+    from sq2img.decompose.scenes.scan import decompose_clusters
+
+    rng = np.random.default_rng(7)
+    table = ObjectCloud("table", "table", _table(rng))
+    others = [
+        ObjectCloud("ball", "ball", _ball(rng, 0.2, (2.0, 0.0, 0.2)) + rng.normal(0, NOISE, (3000, 3))),
+        ObjectCloud("desk", "desk", _table(rng, at=(0.0, 2.0))[::2]),
+    ]
+    alone = decompose_clusters([table], device="cpu").objects[0]
+    beside = next(o for o in decompose_clusters([others[0], table, others[1]], device="cpu").objects if o.id == "table")
+    assert 1 < len(alone.primitives) <= 7  # the table's parts, not a 12-blob pile
+    assert len(alone.primitives) == len(beside.primitives)
+    # The same kernels on other batch shapes: equal to float32 rounding, not bit for bit.
+    for a, b in zip(alone.primitives, beside.primitives, strict=True):
+        assert np.allclose(a.scale, b.scale, atol=1e-3) and np.allclose(a.translation, b.translation, atol=1e-3)
+
+
+def test_the_view_check_drops_primitives_that_buy_nothing_and_excuses_what_is_hidden():
+    from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives
+    from sq2img.scene import Primitive
+
+    rng = np.random.default_rng(8)
+    box = Primitive.from_arrays((0.3, 0.2, 0.25), (0.1, 0.1), np.eye(3), (0.0, 0.0, 0.25))
+    inside = Primitive.from_arrays((0.1, 0.1, 0.1), (0.5, 0.5), np.eye(3), (0.05, 0.0, 0.25))
+    points = _box((0.6, 0.4, 0.5), (0.0, 0.0, 0.25), rng)
+    keep, score = fewest_primitives(ViewCheck(points, [box, inside], UP), cost=0.01)
+    assert keep.tolist() == [True, False] and score < 0.2
+    # A rug's middle is under a box standing on it: the box's points hide the rug's fit there.
+    rug = _box((2.0, 1.4, 0.02), (0.0, 0.0, 0.01), rng, density=700)
+    rug = rug[~((np.abs(rug[:, 0]) < 0.5) & (np.abs(rug[:, 1]) < 0.4))]
+    above = _box((1.0, 0.8, 0.4), (0.0, 0.0, 0.22), rng)
+    slab = Primitive.from_arrays((1.0, 0.7, 0.01), (0.1, 0.1), np.eye(3), (0.0, 0.0, 0.01))
+    seen = ViewCheck(rug, [slab], UP).disagreement()
+    assert ViewCheck(rug, [slab], UP, occluders=above).disagreement() < 0.5 * seen
