@@ -86,11 +86,14 @@ def segment_scan(
     return ScanSegmentation(found, room, planes)
 
 
-# Disagreeing share of the view check that one more primitive must buy (a ball as one primitive,
-# not the 12 of a k-means start that agree a little better). Chosen on the labelled furniture of
-# tuning rooms 1, 3 and 8 (sq2img.decompose.scenes.rooms, 37 objects, ground truth 3.6 primitives
-# each; branch i23-rooms): 0.004 kept 7.1 primitives per object at a mean disagreement of 0.083,
-# 0.01 kept 5.4 at 0.094, 0.03 kept 4.2 at 0.118 (the best of the three fits each: 0.080).
+# Disagreeing share of the view check that one more primitive must buy, for a room's labelled objects
+# (decompose_room: a ball as one primitive, not the 12 of a k-means start that agree a little
+# better). Chosen on the labelled furniture of tuning rooms 1, 3 and 8 (sq2img.decompose.scenes.rooms,
+# 37 objects, ground truth 3.6 primitives each; branch i23-rooms): 0.004 kept 7.1 primitives per
+# object at a mean disagreement of 0.083, 0.01 kept 5.4 at 0.094, 0.03 kept 4.2 at 0.118. A
+# segmented scan's clusters get none: a cluster may hold several touching objects (a bed and its
+# nightstands), whose primitives each buy a smaller share of its views (tuning rooms 0 and 7 through
+# --segment, benchmarks/eval_rooms.py: 6.49 % wrong depth with 0.01, 4.44 % with 0).
 PRIMITIVE_COST = 0.01
 
 
@@ -101,24 +104,26 @@ def decompose_clusters(
     parts: bool = True,
     part_tolerance: float = 1.25,
     part_settings: DecomposeSettings | None = None,
-    primitive_cost: float = PRIMITIVE_COST,
+    primitive_cost: float = 0.0,
     **options: Any,
 ) -> Scene:
     """The scene (no cameras) of a scan's clusters (or a room's labelled objects), each fitted three
-    ways, keeping the fit that a depth image shows best for its primitives.
+    ways, keeping the fit that a depth image shows best (for its primitives).
 
     Each object is fitted (1) whole with ``settings`` (or part by part with the ``"part"`` preset
     where its input tells its parts apart: a mesh node's surfaces, kept), and the others (2) as one
     part (``part_settings``: one box that LM rounds and growing extends where points stay far: a
     ball, a cushion) and, with ``parts``, (3) cut into box-like parts
     (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point
-    spacings) fitted part by part: a bed's frame, mattress and headboard. It keeps the fit whose
-    depth, seen from its four sides and from above, disagrees with its points' least, counting
-    ``primitive_cost`` per primitive (:func:`sq2img.decompose.scenes.viewcheck.view_disagreement`;
-    the Chamfer proxy prefers a pile of rounded tiles that a depth image shows wrong): few
-    primitives where few fit. Every fit is seeded by its object's own points
-    (``DecomposeSettings.independent_objects``), so an object gets the same fit whatever else is fitted
-    with it.
+    spacings) fitted part by part: a bed's frame, mattress and headboard. Each fit first drops the
+    primitives that do not lower its view disagreement by ``primitive_cost`` each
+    (:func:`sq2img.decompose.scenes.viewcheck.fewest_primitives`), then the object keeps the fit
+    whose depth, seen from its four sides and from above, disagrees with its points' least,
+    counting ``primitive_cost`` per primitive (:class:`sq2img.decompose.scenes.viewcheck.ViewCheck`;
+    the other objects' points near it hide what lies behind them, a rug under a bed; the Chamfer
+    proxy prefers a pile of rounded tiles that a depth image shows wrong). Every fit is seeded by
+    its object's own points (``DecomposeSettings.independent_objects``), so an object gets the same
+    fit whatever else is fitted with it.
 
     Parameters
     ----------
@@ -134,7 +139,9 @@ def decompose_clusters(
         For the one part and the box parts (default the ``"scan-part"`` preset: one box and 5 LM
         iterations, grown where points stay far), with ``settings``' ``refine`` and ``max_primitives``.
     primitive_cost : float
-        Added to a fit's view disagreement per primitive when the fits are compared.
+        Added to a fit's view disagreement per primitive when the fits are compared, and the least
+        rise of the disagreement for which a primitive is kept: 0 for
+        a scan's clusters (the default), :data:`PRIMITIVE_COST` for objects known to be one each.
     **options
         As for :func:`sq2img.decompose.decompose_scene` (``device``, ``progress``...).
 
@@ -231,7 +238,8 @@ def decompose_room(
 
     if 1 < len(objects) <= MAX_ROOM_OBJECTS:
         shell, rest = labelled_shell(objects, up)
-        return with_shell(decompose_clusters(rest, up=up, settings=settings, **options), shell)
+        scene = decompose_clusters(rest, up=up, settings=settings, primitive_cost=PRIMITIVE_COST, **options)
+        return with_shell(scene, shell)
     return decompose_scene(objects, up=up, settings=settings, **options)
 
 
