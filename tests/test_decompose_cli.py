@@ -276,8 +276,12 @@ def test_decompose_counts_floating_objects_and_settle_drops_them(tmp_path, capsy
     a = trimesh.sample.sample_surface(box, 800, seed=1)[0] + [-1.0, 0.0, 0.3]  # 5 cm above the floor
     b = trimesh.sample.sample_surface(box, 800, seed=2)[0] + [1.0, 0.5, 0.25]  # on it
     np.save(tmp_path / "room.npy", np.vstack([floor, a, b]))
+    # Labelled (floor, a, b): --segment's floor band would take the lowest centimetres of b too.
+    np.save(tmp_path / "labels.npy", np.repeat([0, 1, 2], [3000, 800, 800]))
+    (tmp_path / "names.json").write_text('{"0": "floor", "1": "box", "2": "box"}')
+    labels = ["--labels", str(tmp_path / "labels.npy"), "--label-names", str(tmp_path / "names.json")]
     out = tmp_path / "room.sq.json"
-    argv = ["decompose", str(tmp_path / "room.npy"), "--segment", "-o", str(out), "--no-refine"]
+    argv = ["decompose", str(tmp_path / "room.npy"), *labels, "-o", str(out), "--no-refine"]
     status, stdout, _ = _run(argv, capsys)
     assert status == 0
     physics = [line for line in stdout.splitlines() if line.startswith("physics:")]

@@ -142,7 +142,7 @@ def decompose_clusters(
     ways, keeping the fit that a depth image shows best (for its primitives).
 
     Each object is fitted (1) whole with ``settings`` (or part by part with the ``"part"`` preset
-    where its input tells its parts apart: a mesh node's surfaces, kept), and the others (2) as one
+    where its input tells its parts apart: a mesh node's surfaces, kept as fitted), and the others (2) as one
     part (``part_settings``: one box that LM rounds and growing extends where points stay far: a
     ball, a cushion) and, with ``parts``, (3) cut into box-like parts
     (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point
@@ -195,6 +195,8 @@ def decompose_clusters(
     def chosen(k: int, fit: list[Primitive]) -> tuple[list[Primitive], float]:
         if not fit:
             return fit, np.inf
+        if objects[k].parts is not None:  # a mesh node's surfaces are its parts: kept as fitted
+            return fit, 0.0
         check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k])
         keep, score = fewest_primitives(check, primitive_cost)
         return [p for p, kept in zip(fit, keep, strict=True) if kept], score
