@@ -101,11 +101,12 @@ def prune(
             break
         active = primitives.active.clone()
         active[remove, index[remove]] = False
-        rows = torch.nonzero(remove)[:, 0] if independent else slice(None)
+        rows = torch.nonzero(remove)[:, 0] if independent else torch.arange(b, device=points.device)
+        start = primitives.replace(active=active)
         refined = levenberg_marquardt(
-            points[rows],
-            primitives.replace(active=active).select(rows) if independent else primitives.replace(active=active),
-            valid=valid[rows],
+            points[rows] if independent else points,
+            start.select(rows) if independent else start,
+            valid=valid[rows] if independent else valid,
             iterations=iterations,
             dtype=dtype,
             tolerance=lm_tolerance,
