@@ -312,6 +312,7 @@ def sample_surface(
     count: int,
     seed: int | np.random.Generator | None = None,
     resolution: int = 96,
+    surface: "trimesh.Trimesh | None" = None,
 ) -> np.ndarray:
     """Near-uniform random points on the surface of one superquadric (local frame).
 
@@ -328,13 +329,15 @@ def sample_surface(
         Makes the sample repeatable.
     resolution : int
         Resolution of the intermediate mesh.
+    surface : trimesh.Trimesh, optional
+        That mesh (local frame, :func:`mesh` at ``resolution``) when the caller has built it.
 
     Returns
     -------
     (count, 3) ndarray
         Points with ``F = 1`` up to rounding.
     """
-    surface = mesh(scale, exponents, resolution=resolution)
+    surface = mesh(scale, exponents, resolution=resolution) if surface is None else surface
     rng = np.random.default_rng(seed)
     triangles = surface.triangles
     area = surface.area_faces

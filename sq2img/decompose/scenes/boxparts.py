@@ -28,6 +28,17 @@ _PARALLEL_SEAM = 0.5
 _CUTS = 40
 
 
+def _percentiles(values, low, high):
+    """``np.percentile(values, [low, high], axis=0)`` (linear interpolation) of ``values`` (M, 3), by one
+    partial sort (this is most of the cost of the cuts' trials)."""
+    m = len(values)
+    at = np.array([low, high]) / 100.0 * (m - 1)
+    below, above = np.floor(at).astype(int), np.ceil(at).astype(int)
+    ranked = np.partition(values, np.unique(np.r_[below, above]), axis=0)
+    weight = (at - below)[:, None]
+    return ranked[below] + weight * (ranked[above] - ranked[below])
+
+
 def _off_box(local, tolerance, low=0.5, high=99.5):
     """How far box-frame points ``local`` (M, 3) lie off their box (robust extent).
 
@@ -40,7 +51,7 @@ def _off_box(local, tolerance, low=0.5, high=99.5):
     """
     if len(local) < 4:
         return 0.0, 0.0
-    lo, hi = np.percentile(local, [low, high], axis=0)
+    lo, hi = _percentiles(local, low, high)
     half = np.maximum(0.5 * (hi - lo), 1e-6)
     beyond = box_surface_distance(local - 0.5 * (lo + hi), half) - tolerance
     return float(np.maximum(beyond, 0.0).sum()), float(np.mean(beyond > 0))

@@ -46,9 +46,9 @@ def _primitive_samples(primitives, pixel, seed):
     rng = np.random.default_rng(seed)
     samples = []
     for prim in primitives:
-        area = prim.mesh(16).area
-        count = int(np.clip(_SAMPLES_PER_PIXEL * area / pixel**2, 64, _MAX_SAMPLES))
-        local = superquadric.sample_surface(prim.scale, prim.exponents, count, seed=rng, resolution=48)
+        surface = superquadric.mesh(prim.scale, prim.exponents, resolution=48)  # one mesh: area and samples
+        count = int(np.clip(_SAMPLES_PER_PIXEL * surface.area / pixel**2, 64, _MAX_SAMPLES))
+        local = superquadric.sample_surface(prim.scale, prim.exponents, count, rng, 48, surface)
         samples.append(local @ prim.rotation_matrix.T + np.asarray(prim.translation))
     return samples
 
