@@ -798,13 +798,14 @@ def decompose_file(path: str | os.PathLike[str], up: str = "z", objects: str = "
 
 
 def _labelled_scene(path: str | os.PathLike[str], read: list[ObjectCloud], up: str) -> Scene:
-    """The scene of a file's ``read`` objects, as ``sq2img decompose`` fits them."""
-    from ..decompose import DecomposeSettings, decompose_scene, usable_objects
+    """The scene of a file's ``read`` objects, as ``sq2img decompose`` fits them (a room of labelled
+    objects or mesh nodes: its shell and few primitives, :func:`sq2img.decompose.decompose_room`)."""
+    from ..decompose import DecomposeSettings, decompose_room, usable_objects
     from ..decompose.settings import preset_for
 
     read = usable_objects(read, Path(path).name, say=lambda line: None)
     settings = DecomposeSettings.preset(preset_for(len(read)))
-    scene = decompose_scene(read, up=up, settings=settings, progress=True)
+    scene = decompose_room(read, up=up, settings=settings, progress=True)
     if not scene.objects:
         raise Sq2imgError(f"{Path(path).name}: no primitives could be fitted: check the file holds surface points")
     return scene
