@@ -6,7 +6,13 @@ from pathlib import Path
 from typing import Any
 
 from sq2img.decompose.inputs.read import SCENE_SUFFIXES, ObjectCloud, read_objects, usable_objects
-from sq2img.decompose.scenes.scan import ScanSegmentation, decompose_clusters, segment_scan, with_shell
+from sq2img.decompose.scenes.scan import (
+    ScanSegmentation,
+    decompose_clusters,
+    decompose_room,
+    segment_scan,
+    with_shell,
+)
 from sq2img.decompose.settings import DecomposeSettings, preset_for
 from sq2img.devices import set_threads
 from sq2img.errors import Sq2imgError
@@ -128,8 +134,10 @@ def run(args: argparse.Namespace, say: Callable[[str], object] = print) -> int:
         # A scan's clusters are a scene even when one is found (see decompose_scan): never the 1-object preset.
         scene = decompose_segmented(found, args.input, args.up, settings_from_args(args, 2), say, **runtime)
     else:
-        objects = usable_objects(read_objects(args.input, labels_path=args.labels, **read)[0], args.input, say)
-        scene = decompose_scene(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
+        objects, is_scene = read_objects(args.input, labels_path=args.labels, **read)
+        objects = usable_objects(objects, args.input, say)
+        fit = decompose_room if is_scene else decompose_scene  # a room's shell and few primitives
+        scene = fit(objects, up=args.up, settings=settings_from_args(args, len(objects)), **runtime)
     if not scene.objects:
         raise Sq2imgError(f"{args.input}: no primitives could be fitted: check the input holds surface points")
     scene, physics = _checked_physics(scene, args.settle, say)
