@@ -122,9 +122,10 @@ def segment_scan(
 # better). Chosen on the labelled furniture of tuning rooms 1, 3 and 8 (sq2img.decompose.scenes.rooms,
 # 37 objects, ground truth 3.6 primitives each; branch i23-rooms): 0.004 kept 7.1 primitives per
 # object at a mean disagreement of 0.083, 0.01 kept 5.4 at 0.094, 0.03 kept 4.2 at 0.118. A
-# segmented scan's clusters get none: a cluster may hold several touching objects (a bed and its
-# nightstands), whose primitives each buy a smaller share of its views (tuning rooms 0 and 7 through
-# --segment, benchmarks/eval_rooms.py: 6.49 % wrong depth with 0.01, 4.44 % with 0).
+# segmented scan's clusters pay it too since they part touching objects and rugs (six tuning rooms
+# through --segment, benchmarks/eval_rooms.py --split tuning --rooms 6 --paths segment: 6.00 %
+# wrong depth and 5.6 primitives per object with 0.01, 5.94 % and 10.0 with 0; when a cluster still
+# held a bed and its nightstands, 0 had been better: 4.44 against 6.49 % on tuning rooms 0 and 7).
 PRIMITIVE_COST = 0.01
 
 
@@ -135,7 +136,7 @@ def decompose_clusters(
     parts: bool = True,
     part_tolerance: float = 1.25,
     part_settings: DecomposeSettings | None = None,
-    primitive_cost: float = 0.0,
+    primitive_cost: float = PRIMITIVE_COST,
     **options: Any,
 ) -> Scene:
     """The scene (no cameras) of a scan's clusters (or a room's labelled objects), each fitted three
@@ -171,8 +172,8 @@ def decompose_clusters(
         iterations, grown where points stay far), with ``settings``' ``refine`` and ``max_primitives``.
     primitive_cost : float
         Added to a fit's view disagreement per primitive when the fits are compared, and the least
-        rise of the disagreement for which a primitive is kept: 0 for
-        a scan's clusters (the default), :data:`PRIMITIVE_COST` for objects known to be one each.
+        rise of the disagreement for which a primitive is kept (default :data:`PRIMITIVE_COST`;
+        0 keeps every primitive of the fit that agrees best).
     **options
         As for :func:`sq2img.decompose.decompose_scene` (``device``, ``progress``...).
 
@@ -271,7 +272,7 @@ def decompose_room(
 
     if 1 < len(objects) <= MAX_ROOM_OBJECTS:
         shell, rest = labelled_shell(objects, up)
-        scene = decompose_clusters(rest, up=up, settings=settings, primitive_cost=PRIMITIVE_COST, **options)
+        scene = decompose_clusters(rest, up=up, settings=settings, **options)
         return with_shell(scene, shell)
     return decompose_scene(objects, up=up, settings=settings, **options)
 
