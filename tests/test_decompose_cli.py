@@ -279,19 +279,19 @@ def test_decompose_counts_floating_objects_and_settle_drops_them(tmp_path, capsy
     # ...and one on the floor keeps its bottom (the floor keeps only its own layer) and does not.
     b = trimesh.sample.sample_surface(box, 800, seed=2)[0] + [1.0, 0.5, 0.25]
     np.save(tmp_path / "room.npy", np.vstack([floor, a, b]))
-    # Labelled (floor, a, b): --segment's floor band would take the lowest centimetres of b too.
     np.save(tmp_path / "labels.npy", np.repeat([0, 1, 2], [3000, 800, 800]))
     (tmp_path / "names.json").write_text('{"0": "floor", "1": "box", "2": "box"}')
     labels = ["--labels", str(tmp_path / "labels.npy"), "--label-names", str(tmp_path / "names.json")]
     out = tmp_path / "room.sq.json"
-    argv = ["decompose", str(tmp_path / "room.npy"), *labels, "-o", str(out), "--no-refine"]
-    status, stdout, _ = _run(argv, capsys)
-    assert status == 0
-    physics = [line for line in stdout.splitlines() if line.startswith("physics:")]
-    assert len(physics) == 1 and ", 1 float (more than 1.0 cm above what is below them)" in physics[0]
-    status, stdout, _ = _run([*argv, "--settle"], capsys)
-    assert status == 0 and "--settle: dropped 1 floating objects onto what is below them" in stdout
-    assert ", 0 float " in stdout
+    for how in (labels, ["--segment"]):  # the labelled scan, and the same points segmented
+        argv = ["decompose", str(tmp_path / "room.npy"), *how, "-o", str(out), "--no-refine"]
+        status, stdout, _ = _run(argv, capsys)
+        assert status == 0
+        physics = [line for line in stdout.splitlines() if line.startswith("physics:")]
+        assert len(physics) == 1 and ", 1 float (more than 1.0 cm above what is below them)" in physics[0]
+        status, stdout, _ = _run([*argv, "--settle"], capsys)
+        assert status == 0 and "--settle: dropped 1 floating objects onto what is below them" in stdout
+        assert ", 0 float " in stdout
     from sq2img.contact import gap_below
 
     settled = load_scene(out)
