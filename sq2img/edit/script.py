@@ -141,39 +141,46 @@ def _intended_id(line):
     return words[1].rpartition("#")[2].strip('"') or None
 
 
+@dataclass(frozen=True)
+class _Start:
+    """What a replay starts from besides the scene: the render settings the script's commands
+    change (``camera`` ... ``lock``), and what it may do (save, where, carry, physics checks)."""
+
+    camera: str | None = None
+    prompt: str | None = None
+    negative: str | None = None
+    seed: int | None = None
+    style: str | None = None
+    can_save: bool = True
+    lock: bool = False
+    folder: StrPath | None = None  # None: the script file's folder (or ".")
+    carry: bool = False
+    physics: contact.ContactOptions | None = None
+
+
 class _Checker:
     """Replays commands, keeping the evolving scene and settings, and locates every problem."""
 
-    def __init__(
-        self,
-        scene,
-        source,
-        cameras,
-        styles,
-        camera,
-        prompt,
-        negative,
-        seed,
-        style,
-        can_save,
-        lock=False,
-        folder=".",
-        carry=False,
-        physics=None,
-    ):
-        self.scene, self.source, self.folder = scene, source, Path(folder)
-        self.failed_ids, self.imported = set(), {}
+    def __init__(self, scene: Scene, source: str, cameras: Iterable[str] | None, styles: Any, start: _Start) -> None:
+        self.scene, self.source, self.folder = scene, source, Path(start.folder or ".")
+        self.failed_ids: set[str | None] = set()
+        self.imported: dict[Any, Any] = {}
         self.cameras = list(scene.cameras) if cameras is None else list(cameras)
         self.styles = styles
-        self.camera, self.prompt, self.negative = camera, prompt, negative
-        self.seed, self.style, self.style_preset, self.lock = seed, style, style is not None, bool(lock)
-        self.carry = bool(carry)
-        self.can_save = can_save
-        self.deleted, self.render_lines, self.saved = {}, {}, {}
-        self.pending, self.items = [], []
-        self.physics, self.contact = physics, physics or contact.ContactOptions()
-        self.physics_problems, self.changed = [], {}
-        self.checked, self.known_problems = scene, None
+        self.camera, self.prompt, self.negative = start.camera, start.prompt, start.negative
+        self.seed, self.style, self.style_preset = start.seed, start.style, start.style is not None
+        self.lock, self.carry = bool(start.lock), bool(start.carry)
+        self.can_save = start.can_save
+        self.deleted: dict[str, int] = {}
+        self.render_lines: dict[Any, Any] = {}
+        self.saved: dict[Any, Any] = {}
+        self.pending: list[Any] = []
+        self.items: list[Any] = []
+        self.physics, self.contact = start.physics, start.physics or contact.ContactOptions()
+        self.physics_problems: list[Any] = []
+        self.changed: dict[Any, Any] = {}
+        self.checked: Scene = scene
+        self.known_problems: Any = None
 
     def error(self, line, column, message):
         return EditError(self.source, line, column, message)
@@ -547,8 +554,8 @@ def check_script(
         most :data:`~sq2img.edit.language.MAX_ERRORS`. A failing command changes nothing, so the
         replay goes on; lines naming an object whose ``add`` failed are not reported again.
     """
-    settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
-    return _replay(scene, script, source, cameras, styles, *settings, carry=carry, physics=physics).items
+    start = _Start(camera, prompt, negative, seed, style, can_save, lock, folder, carry, physics)
+    return _replay(scene, script, source, cameras, styles, start).items
 
 
 def apply_script(
@@ -575,36 +582,24 @@ def apply_script(
     EditError
         As :func:`check_script`.
     """
-    settings = (None, None, None, None, None, can_save, False, folder)
-    return _replay(scene, script, source, cameras, styles, *settings).scene
+    return _replay(scene, script, source, cameras, styles, _Start(can_save=can_save, folder=folder)).scene
 
 
-def _replay(
-    scene,
-    script,
-    source,
-    cameras,
-    styles,
-    camera,
-    prompt,
-    negative,
-    seed,
-    style,
-    can_save,
-    lock,
-    folder,
-    carry=False,
-    physics=None,
-):
+def _replay(scene, script, source, cameras, styles, start: _Start):
     """The :class:`_Checker` after every command of ``script`` (see :func:`check_script`)."""
+    folder = start.folder
     if folder is None:
         folder = Path(script).parent if isinstance(script, os.PathLike) else Path(".")
     commands, errors, source, lines = _commands(script, source)
-    seed = seed if seed is not None else scene.seed if scene.seed is not None else 0
-    prompt = prompt if prompt is not None else scene.prompt
-    negative = negative if negative is not None else scene.negative_prompt
-    settings = (camera, prompt, negative, seed, style, can_save, lock, folder)
-    checker = _Checker(scene, source, cameras, styles, *settings, carry=carry, physics=physics)
+    start = dataclasses.replace(
+        start,
+        folder=folder,
+        seed=next(s for s in (start.seed, scene.seed, 0) if s is not None),
+        prompt=start.prompt if start.prompt is not None else scene.prompt,
+        negative=start.negative if start.negative is not None else scene.negative_prompt,
+    )
+    checker = _Checker(scene, source, cameras, styles, start)
+    style = start.style
     if style is not None and (styles is None or style not in styles):
         get_style(style)  # an unknown preset fails before the script runs
     checker.failed_ids |= {_intended_id(lines[e.line - 1]) for e in errors if 0 < e.line <= len(lines)} - {None}
@@ -617,7 +612,7 @@ def _replay(
             errors.append(exc)
         except _Skipped:
             pass
-    strict = physics is not None and physics.strict
+    strict = start.physics is not None and start.physics.strict
     language.raise_errors(errors + checker.physics_problems if strict else errors)
     for problem in sorted(checker.physics_problems, key=lambda problem: (problem.line, problem.column)):
         warnings.warn(Sq2imgWarning(str(problem)), stacklevel=3)
