@@ -57,6 +57,17 @@ def _off_box(local, tolerance, low=0.5, high=99.5):
     return float(np.maximum(beyond, 0.0).sum()), float(np.mean(beyond > 0))
 
 
+# Shares of the points left out at each end of every box axis when a piece is tested for being one
+# box: the least off-box share over them counts, so that a wardrobe's handles (1 % of its points,
+# 2 cm proud of its doors) do not pull its front face off the doors.
+_TRIMS = (0.5, 1.5)
+
+
+def _box_share(local, tolerance):
+    """Share of the box-frame points ``local`` (M, 3) off their box, for the best of :data:`_TRIMS`."""
+    return min(_off_box(local, tolerance, trim, 100.0 - trim)[1] for trim in _TRIMS)
+
+
 def upright_frame(points: np.ndarray, up: Sequence[float] | np.ndarray) -> np.ndarray:
     """Box axes (3, 3) (columns; the last one ``up``) turned about ``up`` to the smallest robust footprint.
 
@@ -72,8 +83,8 @@ def upright_frame(points: np.ndarray, up: Sequence[float] | np.ndarray) -> np.nd
     c, s = np.cos(_TURNS), np.sin(_TURNS)
     # (M, T) coordinates along every turned u and v axis.
     along_u, along_v = flat[:, :1] * c + flat[:, 1:] * s, flat[:, 1:] * c - flat[:, :1] * s
-    width = np.subtract(*np.percentile(along_u, [99.5, 0.5], axis=0))
-    depth = np.subtract(*np.percentile(along_v, [99.5, 0.5], axis=0))
+    width = np.subtract(*_percentiles(along_u, 99.5, 0.5))
+    depth = np.subtract(*_percentiles(along_v, 99.5, 0.5))
     t = int(np.argmin(width * depth))
     turned_u = c[t] * u + s[t] * v
     return np.stack([turned_u, np.cross(up, turned_u), up], 1)
@@ -127,7 +138,7 @@ def _best_cut(
     crossing = (
         np.ones((len(pick), 3)) if crossing is None else np.where(np.abs(crossing @ frame) < 0.5, 1.0, _PARALLEL_SEAM)
     )
-    off, share = _off_box(local, tolerance)
+    off, share = _off_box(local, tolerance)[0], _box_share(local, tolerance)
     found = {"cut": [off, None], "peel": [np.inf, None]}  # cost and (axis, position) of each kind
 
     def trial(axis, position):
@@ -171,6 +182,7 @@ def box_parts(
     max_outliers: float = 0.03,
     min_gain: float = 0.2,
     seam_weight: float = 1.0,
+    merge_cost: float | None = 0.01,
 ) -> np.ndarray:
     """Part id (N,) of every point of ``points``: pieces that each lie on one box.
 
@@ -196,6 +208,9 @@ def box_parts(
         as this many tolerances off a box, so that cuts go through gaps, thin joints (between a bed
         and its nightstand, under a table top) and faces that touch, rather than through the middle
         of a surface.
+    merge_cost : float or None
+        After the cuts, touching pieces that one box fits are merged back while a merge costs at
+        most this share of the points a tolerance each (:func:`merged_parts`); None keeps every cut.
 
     Returns
     -------
@@ -233,10 +248,57 @@ def box_parts(
         assert chosen is not None  # k is open
         pieces[k : k + 1] = [piece[chosen], piece[~chosen]]
         plans[k : k + 1] = [None, None]
+    if merge_cost is not None:
+        pieces = merged_parts(points, pieces, tolerance, up, merge_cost)
     labels = np.zeros(len(points), dtype=int)
     for k, piece in enumerate(sorted(pieces, key=len, reverse=True)):
         labels[piece] = k
     return labels
+
+
+# Most points a merged piece's box axes are searched on.
+_FRAME_SAMPLE = 1000
+
+
+def _robust_box(points, up):
+    """(frame (3, 3), centre (3,) in the frame, half sizes (3,)) of the robust box of ``points``."""
+    step = max(len(points) // _FRAME_SAMPLE, 1)  # the axes from a subsample: they are most of the cost
+    frame = principal_box(points[::step])[0] if up is None else upright_frame(points[::step], up)
+    lo, hi = _percentiles(points @ frame, 0.5, 99.5)
+    return frame, 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
+
+
+def _box_surface(box, spacing):
+    """Samples (M, 3) of the faces of ``box`` (as :func:`_robust_box`), on a grid ``spacing`` apart."""
+    frame, centre, half = box
+    faces = []
+    for axis in range(3):
+        a, b = [i for i in range(3) if i != axis]
+        grid = [np.linspace(-half[i], half[i], max(int(2 * half[i] / spacing) + 1, 2)) for i in (a, b)]
+        ua, ub = (g.ravel() for g in np.meshgrid(*grid))
+        for sign in (-1.0, 1.0):
+            local = np.empty((len(ua), 3))
+            local[:, a], local[:, b], local[:, axis] = ua, ub, sign * half[axis]
+            faces.append(local)
+    return (np.concatenate(faces) + centre) @ frame.T
+
+
+def _inside(samples, box, margin):
+    """(M,) bool: ``samples`` (M, 3) within ``box`` grown by ``margin``."""
+    frame, centre, half = box
+    return (np.abs(samples @ frame - centre) <= half + margin).all(1)
+
+
+def _part_cost(points, box, tree, others, tolerance, spacing):
+    """How far a part's points lie off its box plus how far its box's faces lie from every point
+    of the object (``tree``), but where another part's box (``others``) hides them (input units)."""
+    frame, centre, half = box
+    off = box_surface_distance(points @ frame - centre, half) - tolerance
+    samples = _box_surface(box, spacing)
+    for other in others:
+        samples = samples[~_inside(samples, other, tolerance)]
+    far = tree.query(samples)[0] - 2 * tolerance if len(samples) else np.zeros(0)
+    return float(np.maximum(off, 0).sum() + np.maximum(far, 0).sum())
 
 
 def off_box_share(
@@ -250,3 +312,61 @@ def off_box_share(
         frame = principal_box(piece)[0] if up is None else upright_frame(piece, up)
         off += _off_box(piece @ frame, tolerance)[1] * len(piece)
     return off / max(len(points), 1)
+
+
+def merged_parts(
+    points: np.ndarray,
+    pieces: list[np.ndarray],
+    tolerance: float,
+    up: Sequence[float] | np.ndarray | None = None,
+    merge_cost: float = 0.01,
+) -> list[np.ndarray]:
+    """``pieces`` (index arrays into ``points`` (N, 3)) with touching ones merged where one box fits both.
+
+    A top-down cut cannot take back a cut that a later cut made pointless: a bed frame cut from
+    its headboard in two steps comes back as four slabs, each on one face of the frame's box. Two
+    pieces whose bounds touch (within two ``tolerance``) are merged, cheapest first, while the
+    merge adds at most ``merge_cost`` times ``N`` tolerances to the cost of the two: the points'
+    distances beyond ``tolerance`` off the merged box, plus its faces' distances beyond two
+    tolerances from every point of the object where no other piece's box hides them (two shelf
+    boards are not one block: the block's front face between them has no points).
+
+    Returns
+    -------
+    list of (M_k,) int ndarray
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    spacing = 2.0 * tolerance  # the boxes' faces sampled that far apart, each sample worth four
+    parts = {k: (piece, _robust_box(points[piece], up)) for k, piece in enumerate(pieces)}
+    budget = merge_cost * len(points) * tolerance
+
+    def cost(piece, box, skip):
+        others = [b for j, (_, b) in parts.items() if j not in skip]
+        return 4.0 * _part_cost(points[piece], box, tree, others, tolerance, spacing)
+
+    def touch(a, b):
+        (pa, _), (pb, _) = parts[a], parts[b]
+        gap = np.maximum(points[pa].min(0) - points[pb].max(0), points[pb].min(0) - points[pa].max(0))
+        return bool((gap <= tolerance).all())
+
+    def plan(a, b):  # (cost rise, merged piece, its box)
+        both = np.concatenate([parts[a][0], parts[b][0]])
+        box = _robust_box(points[both], up)
+        return cost(both, box, {a, b}) - own[a] - own[b], both, box
+
+    own = {k: cost(piece, box, {k}) for k, (piece, box) in parts.items()}
+    plans = {(a, b): plan(a, b) for a in parts for b in parts if a < b and touch(a, b)}
+    fresh = len(pieces)
+    while plans:
+        (a, b), (rise, both, box) = min(plans.items(), key=lambda item: item[1][0])
+        if rise > budget:
+            break
+        del parts[a], parts[b]
+        plans = {pair: p for pair, p in plans.items() if a not in pair and b not in pair}
+        parts[fresh] = (both, box)
+        own[fresh] = cost(both, box, {fresh})
+        plans.update({(k, fresh): plan(k, fresh) for k in parts if k != fresh and touch(k, fresh)})
+        fresh += 1
+    return [piece for piece, _ in parts.values()]
