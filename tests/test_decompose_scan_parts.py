@@ -6,7 +6,7 @@ import torch
 import trimesh
 
 from sq2img.decompose.inputs.read import ObjectCloud
-from sq2img.decompose.scenes.boxparts import box_parts, upright_frame
+from sq2img.decompose.scenes.boxparts import box_parts, merged_parts, upright_frame
 from sq2img.decompose.scenes.scan import decompose_clusters
 from sq2img.decompose.scenes.segment import remove_structure
 from sq2img.decompose.scenes.viewcheck import view_disagreement
@@ -114,3 +114,22 @@ def test_a_shelf_a_hand_above_the_floor_is_not_the_floor():
     keep, planes = remove_structure(np.vstack([floor, wall, shelf]), up=UP)
     assert [p.label for p in planes].count("floor") == 1
     assert np.mean(keep[-len(shelf) :]) > 0.95
+
+
+def test_merged_parts_takes_back_cuts_through_one_box():
+    points = _box_points((1.6, 0.8, 0.3), (0.0, 0.0, 0.15), 2500, np.random.default_rng(7))
+    slabs = np.digitize(points[:, 0], [-0.5, 0.1, 0.6])  # four slabs across the box's length
+    pieces = [np.flatnonzero(slabs == k) for k in range(4)]
+    (merged,) = merged_parts(points, pieces, 0.02, up=UP)
+    assert len(merged) == len(points)
+
+
+def test_merged_parts_keeps_an_l_of_two_plates_apart():
+    rng = np.random.default_rng(8)
+    plate = _box_points((0.8, 0.4, 0.02), (0.0, 0.0, 0.01), 2500, rng)
+    upright = _box_points((0.8, 0.02, 0.4), (0.0, -0.19, 0.2), 2500, rng)
+    points = np.vstack([plate, upright])
+    pieces = [np.arange(len(plate)), np.arange(len(plate), len(points))]
+    # Both plates lie on the faces of one box: only its empty faces tell that a block is wrong.
+    assert len(merged_parts(points, pieces, 0.02, up=UP)) == 2
+    assert len(merged_parts(points, pieces, 0.02, up=UP, merge_cost=10.0)) == 1

@@ -90,6 +90,16 @@ def upright_frame(points: np.ndarray, up: Sequence[float] | np.ndarray) -> np.nd
     return np.stack([turned_u, np.cross(up, turned_u), up], 1)
 
 
+def _piece_frame(points, up, parent, tolerance):
+    """Box axes (3, 3) of ``points``: their own (upright with ``up``) or ``parent``'s (3, 3, or None),
+    whichever leaves the points less far off their box. A thin slice of a bookshelf's side turns its
+    own box a few degrees off the shelf's, and a merge or a cut in that frame sees a slanted panel."""
+    own = principal_box(points)[0] if up is None else upright_frame(points, up)
+    if parent is None:
+        return own
+    return min((own, parent), key=lambda frame: _off_box(points @ frame, tolerance)[0])
+
+
 def point_normals(points: np.ndarray, neighbours: int = 12) -> np.ndarray:
     """Unit normals (N, 3) of ``points`` (N, 3), up to sign: the least principal axis of each
     point's ``neighbours`` nearest points."""
@@ -102,14 +112,24 @@ def point_normals(points: np.ndarray, neighbours: int = 12) -> np.ndarray:
 
 
 def _best_cut(
-    points, tolerance, min_points, up=None, seam_weight=1.0, max_outliers=0.03, normals=None, sample=2000, seed=0
+    points,
+    tolerance,
+    min_points,
+    up=None,
+    seam_weight=1.0,
+    max_outliers=0.03,
+    normals=None,
+    sample=2000,
+    seed=0,
+    parent=None,
 ):
     """The cut of ``points`` (M, 3) that brings the points closest to the halves' boxes.
 
     Cuts are scored on at most ``sample`` of the points (sums scaled to all of them). The seam of
     a cut is its points within ``tolerance`` of the plane on a surface that crosses it (``normals``
     (M, 3) more than 60 degrees from the cut's axis; every point near it without normals): a face
-    lying in the plane, where two boxes touch, is where the cut belongs.
+    lying in the plane, where two boxes touch, is where the cut belongs. The piece's box axes are
+    its own or ``parent`` (3, 3), the object's, whichever its points lie closer to.
 
     Returns
     -------
@@ -132,7 +152,7 @@ def _best_cut(
         index = np.random.default_rng(seed).choice(len(points), sample, replace=False)
         pick, crossing = points[index], None if normals is None else normals[index]
     weight = len(points) / len(pick)
-    frame = principal_box(pick)[0] if up is None else upright_frame(pick, up)
+    frame = _piece_frame(pick, up, parent, tolerance)
     local = pick @ frame
     # Seam cost per point and cut axis: 1 on a surface crossing the cut, PARALLEL_SEAM on one along it.
     crossing = (
@@ -219,6 +239,7 @@ def box_parts(
     """
     points = np.asarray(points, dtype=np.float64)
     normals = point_normals(points) if seam_weight else None
+    whole = principal_box(points)[0] if up is None else upright_frame(points, up)
     pieces = [np.arange(len(points))]
     # Per piece: (points off its box, a worthwhile cut or None); cut the worst piece first.
     plans: list[tuple[float, np.ndarray | None] | None] = [None]
@@ -233,6 +254,7 @@ def box_parts(
                     seam_weight,
                     max_outliers,
                     None if normals is None else normals[piece],
+                    parent=whole,
                 )
                 if share <= max_outliers:
                     side = None
@@ -248,22 +270,58 @@ def box_parts(
         assert chosen is not None  # k is open
         pieces[k : k + 1] = [piece[chosen], piece[~chosen]]
         plans[k : k + 1] = [None, None]
+    pieces = [part for piece in pieces for part in _components(points, piece, 4.0 * tolerance, min_points // 3)]
     if merge_cost is not None:
-        pieces = merged_parts(points, pieces, tolerance, up, merge_cost)
+        pieces = merged_parts(points, pieces, tolerance, up, merge_cost, MERGE_OUTLIERS, whole)
     labels = np.zeros(len(points), dtype=int)
     for k, piece in enumerate(sorted(pieces, key=len, reverse=True)):
         labels[piece] = k
     return labels
 
 
+def _components(points, piece, reach, min_points):
+    """``piece`` (indices into ``points``) split into its parts that no points within ``reach`` join
+    (two chair legs that one cut left together), those of at least ``min_points``; the smaller ones
+    stay with the largest."""
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(points[piece]).query_pairs(reach, output_type="ndarray")
+    graph = _adjacency(pairs, len(piece))
+    count, labels = connected_components(graph, directed=False)
+    if count == 1:
+        return [piece]
+    sizes = np.bincount(labels)
+    big = np.flatnonzero(sizes >= min_points)
+    if len(big) < 2:
+        return [piece]
+    labels = np.where(np.isin(labels, big), labels, int(np.argmax(sizes)))
+    return [piece[labels == k] for k in np.unique(labels)]
+
+
+def _adjacency(pairs, count):
+    """Sparse (count, count) adjacency of the index ``pairs`` (P, 2)."""
+    from scipy.sparse import coo_matrix
+
+    ones = np.ones(len(pairs), dtype=np.int8)
+    return coo_matrix((ones, (pairs[:, 0], pairs[:, 1])), shape=(count, count))
+
+
+# Most share of a merged piece's points off its box (:func:`merged_parts`). Chosen on tuning rooms
+# (benchmarks/eval_box_parts.py): the slabs a bed frame is cut into, with the mattress's and the
+# headboard's points that the cuts left on them, lie 12 % off the frame's box, which is right to
+# merge; a bookshelf's sides, back and shelves lie 32 % off its whole box, which is not.
+MERGE_OUTLIERS = 0.15
+
 # Most points a merged piece's box axes are searched on.
 _FRAME_SAMPLE = 1000
 
 
-def _robust_box(points, up):
-    """(frame (3, 3), centre (3,) in the frame, half sizes (3,)) of the robust box of ``points``."""
+def _robust_box(points, up, parent, tolerance):
+    """(frame (3, 3), centre (3,) in the frame, half sizes (3,)) of the robust box of ``points``
+    (axes by :func:`_piece_frame`)."""
     step = max(len(points) // _FRAME_SAMPLE, 1)  # the axes from a subsample: they are most of the cost
-    frame = principal_box(points[::step])[0] if up is None else upright_frame(points[::step], up)
+    frame = _piece_frame(points[::step], up, parent, tolerance)
     lo, hi = _percentiles(points @ frame, 0.5, 99.5)
     return frame, 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
 
@@ -320,16 +378,19 @@ def merged_parts(
     tolerance: float,
     up: Sequence[float] | np.ndarray | None = None,
     merge_cost: float = 0.01,
+    max_outliers: float = 0.15,
+    frame: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """``pieces`` (index arrays into ``points`` (N, 3)) with touching ones merged where one box fits both.
 
     A top-down cut cannot take back a cut that a later cut made pointless: a bed frame cut from
     its headboard in two steps comes back as four slabs, each on one face of the frame's box. Two
-    pieces whose bounds touch (within two ``tolerance``) are merged, cheapest first, while the
-    merge adds at most ``merge_cost`` times ``N`` tolerances to the cost of the two: the points'
+    pieces whose bounds touch (within ``tolerance``) and whose points lie on one box (at most
+    ``max_outliers`` of them off it) are merged, cheapest first, while the merge adds at most ``merge_cost`` times ``N`` tolerances to the cost of the two: the points'
     distances beyond ``tolerance`` off the merged box, plus its faces' distances beyond two
     tolerances from every point of the object where no other piece's box hides them (two shelf
-    boards are not one block: the block's front face between them has no points).
+    boards are not one block: the block's front face between them has no points). A piece's box
+    has its own axes or ``frame``'s (3, 3, the object's), whichever its points lie closer to.
 
     Returns
     -------
@@ -339,7 +400,7 @@ def merged_parts(
 
     tree = cKDTree(points)
     spacing = 2.0 * tolerance  # the boxes' faces sampled that far apart, each sample worth four
-    parts = {k: (piece, _robust_box(points[piece], up)) for k, piece in enumerate(pieces)}
+    parts = {k: (piece, _robust_box(points[piece], up, frame, tolerance)) for k, piece in enumerate(pieces)}
     budget = merge_cost * len(points) * tolerance
 
     def cost(piece, box, skip):
@@ -351,9 +412,11 @@ def merged_parts(
         gap = np.maximum(points[pa].min(0) - points[pb].max(0), points[pb].min(0) - points[pa].max(0))
         return bool((gap <= tolerance).all())
 
-    def plan(a, b):  # (cost rise, merged piece, its box)
+    def plan(a, b):  # (cost rise, merged piece, its box); an infinite rise where the two are not one box
         both = np.concatenate([parts[a][0], parts[b][0]])
-        box = _robust_box(points[both], up)
+        box = _robust_box(points[both], up, frame, tolerance)
+        if _box_share(points[both] @ box[0], tolerance) > max_outliers:
+            return np.inf, both, box
         return cost(both, box, {a, b}) - own[a] - own[b], both, box
 
     own = {k: cost(piece, box, {k}) for k, (piece, box) in parts.items()}
