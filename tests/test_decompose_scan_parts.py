@@ -126,10 +126,25 @@ def test_merged_parts_takes_back_cuts_through_one_box():
 
 def test_merged_parts_keeps_an_l_of_two_plates_apart():
     rng = np.random.default_rng(8)
-    plate = _box_points((0.8, 0.4, 0.02), (0.0, 0.0, 0.01), 2500, rng)
-    upright = _box_points((0.8, 0.02, 0.4), (0.0, -0.19, 0.2), 2500, rng)
+    plate = _box_points((0.8, 0.4, 0.01), (0.0, 0.0, 0.005), 2500, rng)
+    upright = _box_points((0.8, 0.01, 0.4), (0.0, -0.195, 0.2), 2500, rng)
     points = np.vstack([plate, upright])
     pieces = [np.arange(len(plate)), np.arange(len(plate), len(points))]
     # Both plates lie on the faces of one box: only its empty faces tell that a block is wrong.
     assert len(merged_parts(points, pieces, 0.02, up=UP)) == 2
     assert len(merged_parts(points, pieces, 0.02, up=UP, merge_cost=10.0)) == 1
+
+
+def test_box_parts_gives_a_table_its_legs_apart():
+    rng = np.random.default_rng(9)
+    top = ((1.0, 0.6, 0.04), (0.0, 0.0, 0.72))
+    legs = [((0.05, 0.05, 0.7), (sx * 0.45, sy * 0.25, 0.35)) for sx in (-1, 1) for sy in (-1, 1)]
+    clouds = [_box_points(*top, 2500, rng, others=legs)]
+    clouds += [_box_points(*leg, 2500, rng, others=[top]) for leg in legs]
+    points, source = np.vstack(clouds), np.repeat(np.arange(5), [len(c) for c in clouds])
+    parts = box_parts(points, 0.02, up=UP)
+    for k in range(parts.max() + 1):  # no part spans two legs (a block under the top)
+        assert np.sum(np.bincount(source[parts == k], minlength=5)[1:] > 50) <= 1
+    for leg in range(1, 5):  # each leg mostly one part of its own
+        assert np.bincount(parts[source == leg]).max() >= 0.85 * np.sum(source == leg)
+    assert 5 <= parts.max() + 1 <= 7

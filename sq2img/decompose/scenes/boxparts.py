@@ -25,7 +25,7 @@ _TURNS = np.radians(np.arange(0, 90))
 # faces touch is right, cutting through one box's face splits it.
 _PARALLEL_SEAM = 0.5
 # Most cut positions tried along each axis (evenly spaced, at least a tolerance apart).
-_CUTS = 40
+_CUTS = 24
 
 
 def _percentiles(values, low, high):
@@ -119,7 +119,7 @@ def _best_cut(
     seam_weight=1.0,
     max_outliers=0.03,
     normals=None,
-    sample=2000,
+    sample=1000,
     seed=0,
     parent=None,
 ):
@@ -386,10 +386,11 @@ def merged_parts(
     A top-down cut cannot take back a cut that a later cut made pointless: a bed frame cut from
     its headboard in two steps comes back as four slabs, each on one face of the frame's box. Two
     pieces whose bounds touch (within ``tolerance``) and whose points lie on one box (at most
-    ``max_outliers`` of them off it) are merged, cheapest first, while the merge adds at most ``merge_cost`` times ``N`` tolerances to the cost of the two: the points'
-    distances beyond ``tolerance`` off the merged box, plus its faces' distances beyond two
-    tolerances from every point of the object where no other piece's box hides them (two shelf
-    boards are not one block: the block's front face between them has no points). A piece's box
+    ``max_outliers`` of them off it) are merged, cheapest first, while the merge adds at most
+    ``merge_cost`` times ``N`` tolerances to the cost of the two: the points' distances beyond
+    ``tolerance`` off the merged box, plus its faces' distances beyond two tolerances from every
+    point of the object where no other piece's box hides them (an L of two plates is not one
+    block: the block's top and back faces have no points). A piece's box
     has its own axes or ``frame``'s (3, 3, the object's), whichever its points lie closer to.
 
     Returns
