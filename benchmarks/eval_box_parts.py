@@ -5,9 +5,9 @@ room's own scan mode), :func:`sq2img.decompose.scenes.boxparts.box_parts` cuts i
 ``decompose_clusters`` does (upright, within 1.25 point spacings) and the parts are compared with
 the ground truth's (one primitive per part). Figures per object kind and overall:
 
-* ``GT``: ground-truth parts with at least 60 scan points (``box_parts``' smallest piece), and
-  ``parts``: parts found;
-* ``IoU``: mean over those ground-truth parts of the best point IoU with a found part;
+* ``GT``: ground-truth parts (primitives), ``seen``: those with at least 30 scan points
+  (``box_parts``' smallest piece), and ``parts``: parts found;
+* ``IoU``: mean over the seen ground-truth parts of the best point IoU with a found part;
 * ``pure``: share of the points whose part's majority ground-truth part is their own (1: no part
   holds two ground-truth parts' points);
 * ``off``: share of the points farther than the tolerance from their part's box;
@@ -38,7 +38,7 @@ from sq2img.decompose.scenes import rooms  # noqa: E402
 from sq2img.decompose.scenes.boxparts import box_parts, upright_frame  # noqa: E402
 from sq2img.decompose.scenes.segment import point_spacing  # noqa: E402
 
-MIN_PART = 60  # scan points of a ground-truth part for it to count (box_parts' min_points)
+MIN_PART = 30  # scan points of a ground-truth part for it to count as seen (box_parts' min_points)
 PART_TOLERANCE = 1.25  # point spacings, as decompose_clusters
 
 
@@ -82,8 +82,8 @@ def extra_share(points, boxes, tolerance, spacing):
     return float(far.mean()) if outer.any() else 0.0
 
 
-def score(points, truth_parts, labels, tolerance, up, spacing):
-    """Figures of one object's parts (dict)."""
+def score(points, truth_parts, labels, tolerance, up, spacing, primitives):
+    """Figures of one object's parts (dict); ``primitives``: its ground-truth part count."""
     counts = np.bincount(truth_parts)
     visible = np.flatnonzero(counts >= MIN_PART)
     found = labels.max() + 1
@@ -98,7 +98,8 @@ def score(points, truth_parts, labels, tolerance, up, spacing):
         local = points[labels == k] @ frame - centre
         off += int(np.sum(box_surface_distance(local, half) > tolerance))
     return {
-        "GT": len(visible),
+        "GT": primitives,
+        "seen": len(visible),
         "parts": found,
         "IoU": float(np.mean(ious)) if ious else 1.0,
         "pure": float(pure),
@@ -122,12 +123,12 @@ def evaluate(seed):
         start = time.perf_counter()
         labels = box_parts(points[mine], tolerance, up)
         seconds = time.perf_counter() - start
-        row = score(points[mine], part[mine], labels, tolerance, up, spacing)
+        row = score(points[mine], part[mine], labels, tolerance, up, spacing, truth.primitive_count)
         rows.append({"room": room.name, "id": truth.id, "kind": truth.label, "s": seconds, **row})
     return rows
 
 
-FIGURES = ("GT", "parts", "IoU", "pure", "off", "extra", "s")
+FIGURES = ("GT", "seen", "parts", "IoU", "pure", "off", "extra", "s")
 
 
 def line(name, rows):
@@ -155,7 +156,7 @@ def main(argv=None):
     print(line("ALL", rows))
     print("worst by IoU:")
     for r in sorted(rows, key=lambda r: r["IoU"])[: args.worst]:
-        print(f"  {r['room']:16s} {r['id']:18s} GT {r['GT']} parts {r['parts']} IoU {r['IoU']:.2f} off {r['off']:.3f}")
+        print(f"  {r['room']:16s} {r['id']:18s} GT {r['GT']} seen {r['seen']} parts {r['parts']} IoU {r['IoU']:.2f}")
 
 
 if __name__ == "__main__":

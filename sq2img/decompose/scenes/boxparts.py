@@ -25,7 +25,7 @@ _TURNS = np.radians(np.arange(0, 90))
 # faces touch is right, cutting through one box's face splits it.
 _PARALLEL_SEAM = 0.5
 # Most cut positions tried along each axis (evenly spaced, at least a tolerance apart).
-_CUTS = 24
+_CUTS = 40
 
 
 def _percentiles(values, low, high):
@@ -119,7 +119,7 @@ def _best_cut(
     seam_weight=1.0,
     max_outliers=0.03,
     normals=None,
-    sample=1000,
+    sample=2000,
     seed=0,
     parent=None,
 ):
@@ -198,7 +198,7 @@ def box_parts(
     tolerance: float,
     up: Sequence[float] | np.ndarray | None = None,
     max_parts: int = 12,
-    min_points: int = 60,
+    min_points: int = 30,
     max_outliers: float = 0.03,
     min_gain: float = 0.2,
     seam_weight: float = 1.0,
