@@ -70,7 +70,7 @@ def controlnet_unit_text(index: int, unit: dict[str, Any]) -> str:
     Mode: Balanced"``. The module (the extension's preprocessor) is ``none``: sq2img renders the control
     image itself. The model is named as the extension names its files: the hub repository's or the
     folder's name, then the extension's short hash of the weights file where there is one file
-    (:func:`sq2img.generation.models.controlnet_hash`).
+    (:func:`sq2img.generation.fingerprints.controlnet_hash`).
     """
     name = _unit_field(Path(a1111_model_name(unit["model"])).name)  # a hub id's repository name
     model = f"{name} [{unit['model_hash']}]" if unit.get("model_hash") else name

@@ -18,6 +18,7 @@ from .edit.lock import locked_start, regenerate
 from .errors import Sq2imgError, gather, raise_problems
 from .generation import checkpoints
 from .generation.controls import as_control_image
+from .generation.fingerprints import local_sha256
 from .generation.generator import load_generator
 from .generation.img2img import InitImage
 from .generation.lora import Lora, lora_file
@@ -25,7 +26,6 @@ from .generation.models import (
     CONTROLNET_ENV,
     MODEL_ENV,
     check_model_choices,
-    local_sha256,
     saved_controlnets,
 )
 from .generation.options import ModelSpec

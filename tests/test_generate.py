@@ -9,7 +9,7 @@ from PIL import Image
 from sq2img import __version__, devices
 from sq2img import generation as generate
 from sq2img.errors import Sq2imgError
-from sq2img.generation import Generator, load_generator, model_family
+from sq2img.generation import Generator, fingerprints, load_generator, model_family
 from sq2img.metadata import read_metadata, save_image
 from sq2img.reproduce import reproduce
 
@@ -263,7 +263,7 @@ def test_infotext_fields_parse_as_a1111_and_its_controlnet_extension_read_them(g
     assert fields["Steps"] == "2" and fields["Seed"] == "3" and fields["Model"] == "model"
     assert "Model hash" not in fields  # a diffusers folder: no checkpoint file A1111 would hash
     unit = dict(item.strip().split(": ") for item in fields["ControlNet 0"].split(","))  # the extension's split
-    short = generate.models.a1111_short_hash(generator.controlnets["depth"] + "/diffusion_pytorch_model.safetensors")
+    short = fingerprints.a1111_short_hash(generator.controlnets["depth"] + "/diffusion_pytorch_model.safetensors")
     assert unit == {
         "Module": "none",
         "Model": f"controlnet [{short}]",
@@ -284,17 +284,15 @@ def test_infotext_fields_parse_as_a1111_and_its_controlnet_extension_read_them(g
 def test_a1111_model_hashes(tmp_path):
     import hashlib
 
-    from sq2img.generation import models
-
     data = np.random.RandomState(0).bytes(0x100000 + 0x20000)
     (tmp_path / "model.safetensors").write_bytes(data)
     checkpoint = tmp_path / "model.safetensors"
-    assert models.a1111_model_hash(checkpoint) == hashlib.sha256(data).hexdigest()[:10]  # A1111's Model hash
-    assert models.model_hash(checkpoint) == models.a1111_model_hash(checkpoint)
+    assert fingerprints.a1111_model_hash(checkpoint) == hashlib.sha256(data).hexdigest()[:10]  # A1111's Model hash
+    assert fingerprints.model_hash(checkpoint) == fingerprints.a1111_model_hash(checkpoint)
     old = hashlib.sha256(data[0x100000 : 0x100000 + 0x10000]).hexdigest()[:8]  # the extension's name [hash]
-    assert models.a1111_short_hash(checkpoint) == old and models.controlnet_hash(checkpoint) == old
+    assert fingerprints.a1111_short_hash(checkpoint) == old and fingerprints.controlnet_hash(checkpoint) == old
     folder = tmp_path / "controlnet"
     folder.mkdir()
     (folder / "diffusion_pytorch_model.safetensors").write_bytes(data)
-    assert models.controlnet_hash(folder) == old and models.model_hash(folder) is None
-    assert models.model_hash("some/hub-id") is None and models.controlnet_hash("some/not-cached") is None
+    assert fingerprints.controlnet_hash(folder) == old and fingerprints.model_hash(folder) is None
+    assert fingerprints.model_hash("some/hub-id") is None and fingerprints.controlnet_hash("some/not-cached") is None

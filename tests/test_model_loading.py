@@ -10,7 +10,7 @@ from PIL import Image
 
 from sq2img.cli import main
 from sq2img.errors import Sq2imgError
-from sq2img.generation import checkpoints, models
+from sq2img.generation import checkpoints, fingerprints, hub, models
 from sq2img.metadata import read_metadata
 from tests.ldm_format import save_ldm_checkpoint, save_ldm_controlnet
 
@@ -101,7 +101,7 @@ def test_single_file_checkpoints_load_like_their_folders(render, files, tiny_pip
     assert unit["sha256"] == checkpoints.file_sha256(files / "depth.safetensors")
     parameters = Image.open(image).info["parameters"]  # A1111's hashes of the files, its names for them
     assert f"Model hash: {record['model']['model_sha256'][:10]}, Model: model, " in parameters
-    short = models.a1111_short_hash(files / "depth.safetensors")
+    short = fingerprints.a1111_short_hash(files / "depth.safetensors")
     assert f'ControlNet 0: "Module: none, Model: depth [{short}], ' in parameters
     config = ["--controlnet-config", str(tiny_pipeline_dir / "controlnet")]
     status, image = render(
@@ -322,7 +322,7 @@ def online_but_unreachable(monkeypatch):
 
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
     monkeypatch.setattr(constants, "ENDPOINT", "https://sq2img-no-such-hub.invalid")
-    monkeypatch.setattr(models, "_HUB_PROBES", {})
+    monkeypatch.setattr(hub, "_HUB_PROBES", {})
 
 
 def test_unreachable_hub_means_the_cache_at_once(online_but_unreachable, monkeypatch):
@@ -337,7 +337,7 @@ def test_unreachable_hub_means_the_cache_at_once(online_but_unreachable, monkeyp
 
     monkeypatch.setattr(file_download, "hf_hub_download", download)
     monkeypatch.setattr("huggingface_hub.hf_hub_download", download)
-    assert not models.hub_reachable() and models.local_files_only(None)
+    assert not hub.hub_reachable() and hub.local_files_only(None)
     with pytest.raises(Sq2imgError) as caught:
         models.read_model_config("sq2img-tests/no-such-model", "model_index.json")
     assert asked == [True]  # straight to the cache: no retries of a hub that cannot be resolved
@@ -354,14 +354,14 @@ def test_hub_probe_gives_up_within_its_timeout(monkeypatch):
             raise OSError("timed out")
 
     monkeypatch.setattr("huggingface_hub.utils.get_session", lambda: Hanging())
-    monkeypatch.setattr(models, "_HUB_PROBES", {})
-    assert models.hub_reachable(timeout=0.1) is False  # unreachable after 0.1 s, not 2
-    assert models.hub_reachable(timeout=0.1) is False  # kept: not asked again
+    monkeypatch.setattr(hub, "_HUB_PROBES", {})
+    assert hub.hub_reachable(timeout=0.1) is False  # unreachable after 0.1 s, not 2
+    assert hub.hub_reachable(timeout=0.1) is False  # kept: not asked again
 
 
 def test_local_models_never_probe_the_hub(online_but_unreachable, tiny_pipeline_dir, monkeypatch):
-    monkeypatch.setattr(models, "hub_reachable", lambda timeout=None: pytest.fail("probed the hub"))
-    assert models.local_files_only(None, tiny_pipeline_dir / "model") is False
+    monkeypatch.setattr(hub, "hub_reachable", lambda timeout=None: pytest.fail("probed the hub"))
+    assert hub.local_files_only(None, tiny_pipeline_dir / "model") is False
 
 
 # -- edit and batch take the same models ---------------------------------------------------------

@@ -9,7 +9,7 @@ from PIL import Image
 
 from sq2img.cli import main
 from sq2img.generation import Generator, load_generator
-from sq2img.generation.models import WEIGHTS_NAMES, a1111_short_hash
+from sq2img.generation.fingerprints import WEIGHTS_NAMES, a1111_short_hash
 from sq2img.metadata import read_metadata
 
 ROOT = Path(__file__).resolve().parent.parent

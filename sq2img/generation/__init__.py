@@ -15,6 +15,7 @@
 from ..render.outputs import control_file_name, region_map_name
 from .controls import as_control_image, condition_images, render_controls
 from .generator import Generator, clear_generators, load_generator
+from .hub import hub_cache_folder, hub_revision
 from .img2img import DEFAULT_STRENGTH, InitImage, img2img_pipeline
 from .inpainting import Inpainting, inpaint_pipeline
 from .models import (
@@ -25,8 +26,6 @@ from .models import (
     DEFAULT_SDXL_CONTROLNET,
     MODEL_ENV,
     default_controlnet,
-    hub_cache_folder,
-    hub_revision,
     model_family,
     resolve_controlnets,
 )

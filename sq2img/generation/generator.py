@@ -27,7 +27,7 @@ from ..record import ImageRecord
 from ..render import Renderer
 from ..styles import Style, get_style
 from ..version import __version__
-from . import models
+from . import fingerprints, hub, models
 from .checkpoints import is_checkpoint_file
 from .controls import as_control_image, render_controls
 from .demo_model import DEMO_WARNING, is_demo_model
@@ -133,7 +133,7 @@ class Generator:
         self.model = models.base_model(spec.model)
         self.device, self.dtype, torch_dtype = resolve_placement(spec.device, spec.dtype, spec.cpu_offload)
         self.cpu_offload = spec.cpu_offload
-        self.offline = models.is_offline(spec.offline)
+        self.offline = hub.is_offline(spec.offline)
         self.progress = progress
         self.model_config, self.controlnet_config = spec.model_config, spec.controlnet_config
         for lora in spec.loras:  # fetched, or refused, before the (slow) pipeline load
@@ -186,11 +186,12 @@ class Generator:
     def model_hashes(self) -> tuple[str | None, dict[str, str | None]]:
         """A1111's hashes of the models' files: ``(base model hash or None, {condition: ControlNet hash or None})``.
 
-        See :func:`~sq2img.generation.models.model_hash` and :func:`~sq2img.generation.models.controlnet_hash`;
+        See :func:`~sq2img.generation.fingerprints.model_hash` and
+        :func:`~sq2img.generation.fingerprints.controlnet_hash`;
         computed once (a checkpoint's hash reads the whole file).
         """
-        controlnets = {condition: models.controlnet_hash(name) for condition, name in self.controlnets.items()}
-        return models.model_hash(self.model), controlnets
+        controlnets = {condition: fingerprints.controlnet_hash(name) for condition, name in self.controlnets.items()}
+        return fingerprints.model_hash(self.model), controlnets
 
     @property
     def info(self) -> dict[str, Any]:
@@ -200,10 +201,10 @@ class Generator:
         (:func:`~sq2img.generation.lora.lora_record`)."""
         single_file = is_checkpoint_file(self.model)
         return {
-            "model": models.model_record(self.model, self.record_paths),
+            "model": fingerprints.model_record(self.model, self.record_paths),
             **({"model_hash": self.model_hashes[0]} if self.model_hashes[0] else {}),
-            "model_config_sha256": None if single_file else models.local_sha256(self.model, "model_index.json"),
-            "model_revision": models.hub_revision(self.model, "model_index.json"),
+            "model_config_sha256": None if single_file else fingerprints.local_sha256(self.model, "model_index.json"),
+            "model_revision": hub.hub_revision(self.model, "model_index.json"),
             **(
                 self._single_file_record(self.model, self.model_config, "model", prefix="model_") if single_file else {}
             ),
@@ -223,8 +224,8 @@ class Generator:
         """``{prefix + "sha256": the file's SHA-256, prefix + "config": its config source}`` for a single file."""
         source = models.config_source(name, config, role, condition)
         return {
-            f"{prefix}sha256": models.local_sha256(name, None),
-            f"{prefix}config": models.model_record(source, self.record_paths),
+            f"{prefix}sha256": fingerprints.local_sha256(name, None),
+            f"{prefix}config": fingerprints.model_record(source, self.record_paths),
         }
 
     def unit_records(self, controls: Sequence, units: Sequence[ControlUnit]) -> list[dict]:
@@ -233,11 +234,11 @@ class Generator:
         return [
             {
                 **unit.to_record(),
-                "model": models.model_record(controlnet, self.record_paths),
+                "model": fingerprints.model_record(controlnet, self.record_paths),
                 "config_sha256": None
                 if is_checkpoint_file(controlnet)
-                else models.local_sha256(controlnet, "config.json"),
-                "revision": models.hub_revision(controlnet, "config.json"),
+                else fingerprints.local_sha256(controlnet, "config.json"),
+                "revision": hub.hub_revision(controlnet, "config.json"),
                 **({"model_hash": self.model_hashes[1][condition]} if self.model_hashes[1][condition] else {}),
                 **(
                     self._single_file_record(controlnet, self.controlnet_config, "controlnet", condition)
@@ -634,15 +635,16 @@ def load_generator(model: ModelSpec | str | None = None, *args: Any, progress: b
     spec = _model_spec(model, args, kwargs)
     placement = resolve_placement(spec.device, spec.dtype, spec.cpu_offload)[:2]
     key = (
-        models.model_record(models.base_model(spec.model)),
-        tuple((condition, models.model_record(choice or "")) for condition, choice in spec.controlnets.items()),
+        fingerprints.model_record(models.base_model(spec.model)),
+        tuple((condition, fingerprints.model_record(choice or "")) for condition, choice in spec.controlnets.items()),
         os.environ.get(models.CONTROLNET_ENV),
         *placement,
         spec.cpu_offload,
-        models.is_offline(spec.offline),
-        tuple((models.model_record(lora.source), lora.weight) for lora in spec.loras),
+        hub.is_offline(spec.offline),
+        tuple((fingerprints.model_record(lora.source), lora.weight) for lora in spec.loras),
         tuple(
-            models.model_record(config) if config else None for config in (spec.model_config, spec.controlnet_config)
+            fingerprints.model_record(config) if config else None
+            for config in (spec.model_config, spec.controlnet_config)
         ),
     )
     generator = _SHARED.get(key)

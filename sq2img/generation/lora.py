@@ -15,7 +15,7 @@ from typing import Any
 
 from ..errors import ModelUnavailable, Sq2imgError, reason
 from ..limits import Names, check_number
-from . import models
+from . import fingerprints, hub
 from .checkpoints import file_sha256
 
 LORA_FILE = "pytorch_lora_weights.safetensors"  # what diffusers' save_lora_weights writes
@@ -122,18 +122,18 @@ def lora_file(lora: Lora, offline: bool | None = None) -> Path:
     from huggingface_hub import hf_hub_download, list_repo_files
 
     repo, filename = _hub_parts(lora.source)
-    local = models.local_files_only(offline)
+    local = hub.local_files_only(offline)
     try:
         if filename is None and not local:
             files = [name for name in list_repo_files(repo) if name.endswith(".safetensors") and "/" not in name]
             filename = LORA_FILE if LORA_FILE in files or len(files) != 1 else files[0]
         return Path(hf_hub_download(repo, filename or LORA_FILE, local_files_only=local))
     except Exception as exc:  # hub errors have many types (HTTP, validation, cache); all mean "not available"
-        failure = models.hub_failure_reason(exc)
-        state = models.hub_state(offline) if failure is None else failure
+        failure = hub.hub_failure_reason(exc)
+        state = hub.hub_state(offline) if failure is None else failure
         raise ModelUnavailable(
             f"LoRA {lora.source!r} is neither a local file or folder nor in the Hugging Face cache"
-            f" {models.hub_cache_folder()} ({state}); set `loras` to a .safetensors file, or go online once"
+            f" {hub.hub_cache_folder()} ({state}); set `loras` to a .safetensors file, or go online once"
             " (a repository with several files: owner/repo/FILE.safetensors)"
         ) from exc
 
@@ -191,12 +191,12 @@ def _quiet_diffusers():
 def lora_record(lora: Lora, file: str | os.PathLike[str], record_paths: bool = False) -> dict[str, Any]:
     """What an image records about a LoRA: A1111 name, source (a local one by name, or absolute path with
     ``record_paths``), the file's SHA-256, hub revision and weight."""
-    local = models.is_local(lora.source)
+    local = hub.is_local(lora.source)
     repo, filename = _hub_parts(lora.source)
     return {
         "name": lora.name,
-        "model": models.model_record(lora.source, record_paths),
+        "model": fingerprints.model_record(lora.source, record_paths),
         "sha256": file_sha256(file),
-        "revision": None if local else models.hub_revision(repo, filename or Path(file).name),
+        "revision": None if local else hub.hub_revision(repo, filename or Path(file).name),
         "weight": float(lora.weight),
     }

@@ -10,14 +10,21 @@ import contextlib
 import json
 import os
 import re
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from ..errors import ModelUnavailable, Sq2imgError, gather, raise_problems
-from ..metadata import file_sha256
 from . import checkpoints
+from .hub import (
+    hub_cache_folder,
+    hub_failure_reason,
+    hub_files,
+    hub_state,
+    local_files_only,
+    looks_like_path,
+    missing_path,
+)
 
 DEFAULT_MODEL = "stable-diffusion-v1-5/stable-diffusion-v1-5"
 DEFAULT_CONTROLNET = "lllyasviel/control_v11f1p_sd15_depth"
@@ -38,107 +45,6 @@ DEFAULT_CONTROLNETS = {
 def base_model(model: object = None) -> str:
     """The base model to use: ``model``, else ``$SQ2IMG_MODEL``, else :data:`DEFAULT_MODEL` (str)."""
     return str(model or os.environ.get(MODEL_ENV) or DEFAULT_MODEL)
-
-
-def is_offline(offline: bool | None = None) -> bool:
-    """Whether downloads are off: ``offline`` when given, else the ``HF_HUB_OFFLINE`` variable."""
-    if offline is not None:
-        return bool(offline)
-    return os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
-
-
-# -- reaching the hub -----------------------------------------------------------------------------
-HUB_PROBE_TIMEOUT = 1.5  # seconds; huggingface_hub itself retries an unreachable hub for ~25 s
-HUB_PROBE_TTL = 60.0  # a long-running process asks again after this many seconds
-_HUB_PROBES: dict = {}
-
-
-def hub_reachable(timeout: float = HUB_PROBE_TIMEOUT) -> bool:
-    """Whether the Hugging Face hub answers an HTTP request within ``timeout`` s.
-
-    Asked through huggingface_hub's own session (its endpoint, proxies and certificates), in a
-    thread, so that a resolver that hangs costs at most ``timeout`` too; a TCP connection alone is
-    not enough (middleboxes accept any). An answer of 500 or more counts as unreachable (the hub
-    is down). The answer is kept for :data:`HUB_PROBE_TTL` seconds.
-    """
-    import threading
-
-    from huggingface_hub import constants
-    from huggingface_hub.utils import get_session
-
-    endpoint = constants.ENDPOINT
-    known = _HUB_PROBES.get(endpoint)
-    if known is not None and time.monotonic() - known[0] < HUB_PROBE_TTL:
-        return known[1]
-    answer = []
-
-    def probe():
-        try:
-            answer.append(get_session().head(endpoint, timeout=timeout).status_code < 500)
-        except Exception:  # no network, DNS, TLS, proxy, timeout: all mean "cannot be reached"
-            answer.append(False)
-
-    thread = threading.Thread(target=probe, daemon=True, name="sq2img-hub-probe")
-    thread.start()
-    thread.join(timeout)
-    _HUB_PROBES[endpoint] = (time.monotonic(), bool(answer and answer[0]))
-    return _HUB_PROBES[endpoint][1]
-
-
-def is_local(name: object) -> bool:
-    """Whether ``name`` is an existing folder or file (so loading it needs no hub)."""
-    return Path(str(name)).expanduser().exists()
-
-
-FILE_SUFFIXES = (".safetensors", ".ckpt", ".bin", ".pt", ".pth", ".json")
-
-
-def looks_like_path(name: object) -> bool:
-    """Whether ``name`` is meant as a local file or folder, not a hub id (``owner/name``).
-
-    A path starts with ``/``, ``./``, ``../`` or ``~``, ends with a weights suffix (``.safetensors``),
-    has more than one ``/`` or a Windows separator; ``owner/name`` stays a hub id, as on the Hub.
-    """
-    text = str(name)
-    return (
-        text in (".", "..")
-        or text.startswith(("/", "./", "../", "~", ".\\", "..\\"))
-        or text.lower().endswith(FILE_SUFFIXES)
-        or text.count("/") > 1
-        or (os.sep != "/" and os.sep in text)
-    )
-
-
-def missing_path(name: object, parameter: str) -> Sq2imgError:
-    """The one-line error for a local model path (:func:`looks_like_path`) that does not exist."""
-    return Sq2imgError(f"no such file or folder: {name} ({parameter}); check the path, or give a hub id (owner/name)")
-
-
-def local_files_only(offline: bool | None = None, *names: object) -> bool:
-    """Whether loads must stay in the cache: downloads are off, or the hub cannot be reached.
-
-    The hub is probed (at most :data:`HUB_PROBE_TIMEOUT` s, once a minute) only when downloads
-    are on and some of ``names`` is a hub id; with no ``names`` it always is.
-    """
-    if is_offline(offline):
-        return True
-    if names and all(is_local(name) for name in names):
-        return False
-    return not hub_reachable()
-
-
-def hub_state(offline: bool | None) -> str:
-    """Why the hub was not asked: downloads off (``offline``/HF_HUB_OFFLINE), or the hub could not be reached."""
-    if is_offline(offline):
-        return "downloads are off (`offline` or HF_HUB_OFFLINE)"
-    return "the Hub could not be reached"
-
-
-def hub_cache_folder() -> str:
-    """The Hugging Face hub cache folder that downloads go to and offline loads look in."""
-    from huggingface_hub import constants
-
-    return constants.HF_HUB_CACHE
 
 
 def parameter_for(condition: str | None = None) -> str:
@@ -169,15 +75,6 @@ def unavailable(
         f"{role} {name!r} could not be had ({reason}) and is not in {where}; check the id (HF_TOKEN for gated"
         f" models), or {fix}"
     )
-
-
-def hub_failure_reason(exc: BaseException) -> str | None:
-    """None when the hub was unreachable or not asked (offline), else a short description of ``exc``."""
-    from huggingface_hub import errors as hub_errors
-
-    if isinstance(exc, hub_errors.LocalEntryNotFoundError):
-        return None
-    return f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
 
 
 def read_model_config(
@@ -332,85 +229,6 @@ def dtype_keyword() -> str:
     return "dtype" if hasattr(deprecation_utils, "_resolve_dtype") else "torch_dtype"
 
 
-def hub_revision(name: object, filename: str, cache_dir: str | Path | None = None) -> str | None:
-    """The commit of the cached hub snapshot holding ``name``'s ``filename``; None for local models and uncached ids."""
-    if is_local(name):
-        return None
-    from huggingface_hub import try_to_load_from_cache
-
-    path = try_to_load_from_cache(str(name), filename, cache_dir=cache_dir)
-    if not isinstance(path, str) or Path(path).parent.parent.name != "snapshots":
-        return None
-    return Path(path).parent.name
-
-
-def model_record(name: object, record_paths: bool = True) -> str:
-    """How a model is recorded: hub ids as given; folders and files by name (absolute path with ``record_paths``)."""
-    path = Path(str(name)).expanduser()
-    if not path.exists():
-        return str(name)
-    return str(path.resolve()) if record_paths else path.resolve().name
-
-
-def local_sha256(name: str | os.PathLike[str], filename: str) -> str | None:
-    """What identifies a local model without its path: SHA-256 of a folder's ``filename``, or of a
-    single-file checkpoint itself; None for hub ids."""
-    if checkpoints.is_checkpoint_file(name):
-        return checkpoints.file_sha256(name)
-    path = Path(str(name)).expanduser() / filename
-    return file_sha256(path) if path.is_file() else None
-
-
-# -- A1111's model hashes (for the infotext) ----------------------------------------------------
-WEIGHTS_NAMES = ("diffusion_pytorch_model.safetensors", "diffusion_pytorch_model.fp16.safetensors")
-
-
-def weights_file(name: str | os.PathLike[str]) -> Path | None:
-    """The one safetensors weights file of a ControlNet: the file itself, the folder's, or the cached hub
-    snapshot's (``diffusion_pytorch_model[.fp16].safetensors``); None when sharded or not on disk."""
-    path = Path(name).expanduser()
-    if path.is_file():
-        return path
-    if path.is_dir():
-        found = [path / weights for weights in WEIGHTS_NAMES if (path / weights).is_file()]
-        return found[0] if found else None
-    from huggingface_hub import try_to_load_from_cache
-
-    for weights in WEIGHTS_NAMES:
-        cached = try_to_load_from_cache(str(name), weights)
-        if isinstance(cached, str):
-            return Path(cached)
-    return None
-
-
-def a1111_short_hash(path: str | os.PathLike[str]) -> str:
-    """The 8-hex-digit hash A1111's ControlNet extension names model files by (``name [hash]``):
-    SHA-256 of the 64 KiB at offset 1 MiB (A1111's original ``model_hash``); cheap for any size."""
-    import hashlib
-
-    with open(path, "rb") as handle:
-        handle.seek(0x100000)
-        return hashlib.sha256(handle.read(0x10000)).hexdigest()[:8]
-
-
-def a1111_model_hash(path: str | os.PathLike[str]) -> str:
-    """A1111's ``Model hash`` of a checkpoint file: the first 10 hex digits of its SHA-256 (what civitai
-    matches); the SHA-256 is the one the single-file record has, computed once per file version."""
-    return checkpoints.file_sha256(path)[:10]
-
-
-def model_hash(name: str | os.PathLike[str]) -> str | None:
-    """A1111's ``Model hash`` of a base model: for a single checkpoint file; None for diffusers folders and
-    hub ids, which have no one file A1111 would hash (their record has the config SHA-256 or the revision)."""
-    return a1111_model_hash(name) if checkpoints.is_checkpoint_file(name) else None
-
-
-def controlnet_hash(name: str | os.PathLike[str]) -> str | None:
-    """The ControlNet extension's short hash of a ControlNet's weights file (:func:`weights_file`), or None."""
-    path = weights_file(name)
-    return a1111_short_hash(path) if path is not None else None
-
-
 # What from_pretrained raises for a broken or foreign model folder (a model_index.json naming an
 # unknown library raises ValueError, missing classes AttributeError or ImportError).
 LOAD_ERRORS = (OSError, ValueError, ImportError, AttributeError, KeyError)
@@ -552,22 +370,6 @@ def check_model_choices(
 
 # -- fp16 weight files ----------------------------------------------------------------------------
 FP16_FILE = re.compile(r"\.fp16(-\d+-of-\d+)?\.safetensors$")  # diffusers' variant names, sharded too
-
-
-def hub_files(name: object, offline: bool | None = None) -> list[str]:
-    """The files of hub repository ``name``: listed by the hub when reachable, else the cached snapshot's."""
-    from huggingface_hub import list_repo_files, snapshot_download
-
-    if not local_files_only(offline, name):
-        try:
-            return list_repo_files(str(name))
-        except Exception:  # a listing is an optimisation; the cache below still answers
-            pass
-    try:
-        snapshot = Path(snapshot_download(str(name), local_files_only=True))
-    except Exception:  # not cached: nothing known
-        return []
-    return [path.relative_to(snapshot).as_posix() for path in snapshot.rglob("*") if path.is_file()]
 
 
 def weights_variant(name: str | os.PathLike[str], torch_dtype: Any, offline: bool | None = None) -> str | None:
