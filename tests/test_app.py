@@ -349,7 +349,7 @@ def test_without_gradio_the_command_says_how_to_install_it(monkeypatch, capsys):
 def test_a_render_says_its_steps_and_stop_ends_it_before_anything_is_saved(tiny_workspace, corner):
     import time
 
-    from sq2img.app.workspace import RenderProgress, Stopped
+    from sq2img.app.progress import RenderProgress, Stopped
 
     settings = RenderSettings(prompt="a corner", steps=200, seed=1)
     running, progress = tiny_workspace.start_render(corner, TINY_VIEW, settings, TOKEN)

@@ -921,7 +921,7 @@ def _many_instances(tmp, count=600, each=40):
 
 
 def test_29_9_the_number_of_objects_is_bounded_before_any_fit(tmp_path, capsys):
-    from sq2img.app.workspace import decompose_file
+    from sq2img.app.uploads import decompose_file
     from sq2img.limits import MAX_OBJECTS
 
     own = _many_instances(tmp_path)

@@ -4,6 +4,8 @@
   (no browser, no GL);
 - :mod:`.workspace`: loading, views and control images, GLB and downloads, rendering with the one
   view runner (:mod:`sq2img.views`);
+- :mod:`.uploads`: a point cloud or mesh upload decomposed as ``sq2img decompose`` splits it;
+- :mod:`.progress`: a render's progress and its Stop;
 - :mod:`.ui`: the Gradio layout and wiring (Gradio is the optional extra ``app``).
 """
 

@@ -17,11 +17,11 @@ from ..sampler_names import SAMPLERS
 from ..styles import load_styles
 from ..text import terminal_safe
 from . import state as edits
+from .progress import Stopped
+from .uploads import UPLOAD_OBJECTS
 from .workspace import (
     ORBIT,
-    UPLOAD_OBJECTS,
     RenderSettings,
-    Stopped,
     View,
     Workspace,
     metadata_text,

@@ -43,14 +43,14 @@ from ..styles import get_style
 from ..text import terminal_safe
 from ..views import draw, job_fields, prepare, save_images, view_jobs
 from . import KEEP_HOURS
+from .progress import RenderProgress
 from .state import AppState, object_centre, selector, with_lines
+from .uploads import decompose_file
 
 if TYPE_CHECKING:
     from concurrent.futures import Future
 
     from ..camera import Camera
-    from ..decompose.inputs.read import ObjectCloud
-    from ..decompose.scenes.scan import ScanSegmentation
     from ..scene import Scene
 
 _T = TypeVar("_T")
@@ -71,62 +71,6 @@ PRUNE_SECONDS = 600
 """Old session folders are looked for at most this often (on a new page)."""
 RENDER_THREADS = 4
 """Renders a server runs or holds at once (one draws, the others wait their turn, each stoppable)."""
-
-
-class Stopped(Sq2imgError):
-    """A render ended by its page's Stop (or its tab closing) between two denoising steps; nothing saved."""
-
-
-class RenderProgress:
-    """What a render is doing, as the page shows it, and its stop switch: a tqdm-like bar.
-
-    The generator advances it once per denoising step (from diffusers' ``callback_on_step_end``);
-    once :meth:`stop` is called the next step raises :class:`Stopped`, which ends the diffusers
-    loop within one step.
-    """
-
-    def __init__(self) -> None:
-        self._stop = threading.Event()
-        self.phase = "waiting for another page's render to finish"
-        self.steps = 1  # denoising steps per image
-        self.images = 1
-        self.done = 0  # steps drawn, all images together
-
-    def begin(self, steps: int, images: int) -> None:
-        """Drawing starts: ``images`` images of ``steps`` denoising steps each."""
-        self.check()
-        self.steps, self.images, self.done, self.phase = max(1, steps), max(1, images), 0, "drawing"
-
-    def update(self, n: int = 1) -> None:
-        """One more step (the bar's interface); raises :class:`Stopped` once stopped."""
-        self.done += n
-        self.check()
-
-    def set_postfix_str(self, text: str, refresh: bool = True) -> None:
-        """The bar's label (the generator's "image i/n"): :attr:`text` counts images itself."""
-
-    def close(self) -> None:
-        """Nothing to release (the bar's interface)."""
-
-    def stop(self) -> None:
-        self._stop.set()
-
-    @property
-    def stopped(self) -> bool:
-        return self._stop.is_set()
-
-    def check(self) -> None:
-        if self._stop.is_set():
-            raise Stopped("stopped: no image saved")
-
-    @property
-    def text(self) -> str:
-        """``image k/n, step N/M`` while drawing, else the phase (waiting, rendering the view)."""
-        if self.phase != "drawing":
-            return self.phase
-        image = min(self.done // self.steps, self.images - 1)
-        step = min(self.done - image * self.steps, self.steps)
-        return f"image {image + 1}/{self.images}, step {step}/{self.steps}"
 
 
 @dataclass(frozen=True)
@@ -355,7 +299,7 @@ class Workspace:
         """The state of an uploaded file: a ``.sq.json`` scene, or a point cloud / mesh decomposed into one.
 
         Decomposition shows tqdm progress (the page mirrors it); ``up`` is the cloud's up axis and
-        ``objects`` (one of :data:`UPLOAD_OBJECTS`) how it splits into objects; the state's ``note``
+        ``objects`` (one of :data:`~sq2img.app.uploads.UPLOAD_OBJECTS`) how it splits into objects; the state's ``note``
         says how it did.
         """
         if not path:
@@ -750,90 +694,6 @@ def edit_record(state: AppState, scene_file: str | os.PathLike[str]) -> dict[str
     }
 
 
-UPLOAD_OBJECTS = ("auto", "labels", "segment")
-"""How :func:`decompose_file` splits a cloud or mesh into objects: ``"labels"`` as ``sq2img decompose``
-(its instance labels or mesh nodes, else one object), ``"segment"`` as ``sq2img decompose --segment``
-(room shell and clusters, labels ignored), ``"auto"`` its labels or nodes where it has them, else
-segmented when a floor plane is found (a room scan), else one object."""
-
-
-def decompose_file(path: str | os.PathLike[str], up: str = "z", objects: str = "auto") -> tuple[Scene, str]:
-    """A scene decomposed from a point cloud or mesh file, with progress, and how it split (a note).
-
-    Parameters
-    ----------
-    path : str or PathLike
-    up : {"z", "y"}
-    objects : str
-        One of :data:`UPLOAD_OBJECTS`.
-
-    Returns
-    -------
-    scene : Scene
-    note : str
-        E.g. ``"segmented: floor, 3 walls, 9 objects (no labels, a floor plane: a room scan)"``.
-    """
-    from ..decompose import read_objects
-    from ..decompose.command import segment_cloud, unlabelled_cloud
-
-    if up not in ("z", "y"):
-        raise Sq2imgError(f"up axis must be z or y, got {str(up)[:10]!r}")
-    if objects not in UPLOAD_OBJECTS:
-        raise Sq2imgError(f"objects must be one of {', '.join(UPLOAD_OBJECTS)}, got {str(objects)[:20]!r}")
-    if objects == "segment":
-        notes: list[str] = []
-        found = segment_cloud(unlabelled_cloud(str(path), notes.append, up=up), str(path), up)
-        why = "" if found.has_floor else " (no floor: decomposed what was found)"
-        return _segmented_scene(path, found, up, why, notes)
-    read, is_scene = read_objects(path, up=up)
-    room = _room_scan(read[0], path, up) if objects == "auto" and not is_scene else None
-    if room is not None:
-        why = " (no labels, a floor plane: a room scan; choose labels to fit it as one object)"
-        return _segmented_scene(path, room, up, why)
-    scene = _labelled_scene(path, read, up)
-    if is_scene:
-        return scene, f"{len(read)} objects from its labels or mesh nodes"
-    why = "no floor plane found: not a room scan, choose segment to split it anyway" if objects == "auto" else ""
-    return scene, "one object: no labels" + (f", {why}" if why else "")
-
-
-def _labelled_scene(path: str | os.PathLike[str], read: list[ObjectCloud], up: str) -> Scene:
-    """The scene of a file's ``read`` objects, as ``sq2img decompose`` fits them (a room of labelled
-    objects or mesh nodes: its shell and few primitives, :func:`sq2img.decompose.decompose_room`)."""
-    from ..decompose import DecomposeSettings, decompose_room, usable_objects
-    from ..decompose.settings import preset_for
-
-    read = usable_objects(read, Path(path).name, say=lambda line: None)
-    settings = DecomposeSettings.preset(preset_for(len(read)))
-    scene = decompose_room(read, up=up, settings=settings, progress=True)
-    if not scene.objects:
-        raise Sq2imgError(f"{Path(path).name}: no primitives could be fitted: check the file holds surface points")
-    return scene
-
-
-def _room_scan(cloud: ObjectCloud, path: str | os.PathLike[str], up: str) -> ScanSegmentation | None:
-    """What segmenting ``cloud`` finds when it is a room scan (a floor plane, an object besides it), else None."""
-    from ..decompose.command import segment_cloud
-
-    try:
-        found = segment_cloud(cloud, str(path), up)
-    except Sq2imgError:  # nothing segmentable: no room
-        return None
-    return found if found.has_floor and found.objects else None
-
-
-def _segmented_scene(
-    path: str | os.PathLike[str], found: ScanSegmentation, up: str, why: str, notes: Sequence[str] = ()
-) -> tuple[Scene, str]:
-    """``(scene, note)``: what ``found`` holds decomposed as ``sq2img decompose --segment`` does, and
-    the note saying what it found, ``why`` and the ``notes`` (on the input, skipped clusters)."""
-    from ..decompose.command import decompose_segmented
-
-    said = list(notes)
-    scene = decompose_segmented(found, str(path), up, say=said.append, progress=True)
-    return scene, "; ".join([f"segmented: {found.summary()}{why}", *said])
-
-
 def model3d_camera(camera: Camera, scene: Scene) -> tuple[float, float, float] | tuple[None, None, None]:
     """``(alpha, beta, radius)`` of Gradio's 3D view (a Babylon arc-rotate camera, degrees and metres) for ``camera``.
 
@@ -867,13 +727,10 @@ def picked_fields(state: AppState) -> tuple[float | str, ...] | None:
 
 __all__ = [
     "ORBIT",
-    "UPLOAD_OBJECTS",
     "Preview",
     "Restored",
     "model3d_camera",
-    "RenderProgress",
     "RenderSettings",
-    "Stopped",
     "View",
     "Workspace",
     "selector",
