@@ -192,3 +192,51 @@ def test_the_view_check_drops_primitives_that_buy_nothing_and_excuses_what_is_hi
     slab = Primitive.from_arrays((1.0, 0.7, 0.01), (0.1, 0.1), np.eye(3), (0.0, 0.0, 0.01))
     seen = ViewCheck(rug, [slab], UP).disagreement()
     assert ViewCheck(rug, [slab], UP, occluders=above).disagreement() < 0.5 * seen
+
+
+def test_a_room_object_is_seen_from_the_rooms_middle_and_an_object_there_from_all_sides():
+    from sq2img.decompose.scenes.viewcheck import room_views
+
+    rng = np.random.default_rng(9)
+    against_wall = _box((1.0, 0.6, 0.9), (0.0, 1.6, 0.45), rng)  # its back at y = 1.9, the wall's face
+    views = room_views(against_wall, middle=(0.0, 0.0, 1.25), up=UP)
+    assert np.allclose(np.linalg.norm(views, axis=1), 1.0)
+    assert np.allclose(views[-1], (0.0, 0.0, -1.0))  # from above
+    assert (views[:-1, 1] > 0.3).all() and (views[:-1, 2] < -0.3).all()  # towards the wall, looking down
+    middle = room_views(_box((1.0, 0.6, 0.4), (0.1, 0.0, 0.2), rng), middle=(0.0, 0.0, 1.25), up=UP)
+    assert len(middle) == 5 and np.allclose(middle[:4, 2], 0.0)  # the four sides and from above
+
+
+def test_a_cabinet_against_a_wall_is_judged_by_what_the_room_sees_of_it():
+    from sq2img.decompose.scenes.scan import wall_samples
+    from sq2img.decompose.scenes.viewcheck import ViewCheck, room_views
+    from sq2img.scene import Primitive, SceneObject
+
+    rng = np.random.default_rng(10)
+    size, centre = np.array([1.0, 0.6, 0.9]), np.array([0.0, 1.6, 0.45])
+    points = _box(tuple(size), tuple(centre), rng)
+    points = points[points[:, 1] < 1.88]  # the scanners never saw its back, against the wall at y = 1.9
+    box = Primitive.from_arrays(0.5 * size, (0.1, 0.1), np.eye(3), centre)
+    wall = SceneObject(
+        "wall", "wall", (Primitive.from_arrays((2.0, 0.02, 1.25), (0.05, 0.05), np.eye(3), (0, 1.92, 1.25)),)
+    )
+    occluding = wall_samples([wall])
+    assert len(occluding) and np.allclose(occluding[:, 1].mean(), 1.92, atol=0.03)
+    alone = ViewCheck(points, [box], UP).disagreement()  # seen from behind the wall: the back is missing
+    in_room = ViewCheck(points, [box], UP, occluders=occluding, directions=room_views(points, (0, 0, 1.25), UP))
+    assert in_room.disagreement() < 0.05 < 0.1 < alone
+
+
+def test_the_choice_says_which_fit_each_object_kept_and_why():
+    from sq2img.decompose.inputs.read import ObjectCloud
+    from sq2img.decompose.scenes.scan import choose_fits
+
+    rng = np.random.default_rng(11)
+    ball = ObjectCloud("ball", "ball", _ball(rng, 0.2, (0.0, 0.0, 0.2)) + rng.normal(0, NOISE, (3000, 3)))
+    table = ObjectCloud("table", "table", _table(rng, at=(2.0, 0.0)))
+    chosen = choose_fits([ball, table], device="cpu")
+    assert [c.kind for c in chosen] == ["one part", "box parts"]
+    assert len(chosen[0].primitives) == 1 and 1 < len(chosen[1].primitives) <= 7
+    for choice in chosen:
+        assert {"whole", "one part"} <= set(choice.scores)
+        assert choice.scores[choice.kind] == min(choice.scores.values())

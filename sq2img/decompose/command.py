@@ -11,6 +11,7 @@ from sq2img.decompose.scenes.scan import (
     decompose_clusters,
     decompose_room,
     segment_scan,
+    wall_samples,
     with_shell,
 )
 from sq2img.decompose.settings import DecomposeSettings, preset_for
@@ -78,7 +79,8 @@ def decompose_segmented(
             "decompose the cloud as one object instead, or give a scan with furniture"
         )
     objects = usable_objects(found.objects, source, say)
-    return with_shell(decompose_clusters(objects, up=up, settings=settings, **runtime), found.shell)
+    scene = decompose_clusters(objects, up=up, settings=settings, occluding=wall_samples(found.shell), **runtime)
+    return with_shell(scene, found.shell)
 
 
 def settings_from_args(args: argparse.Namespace, objects: int, preset: str | None = None) -> DecomposeSettings:

@@ -18,7 +18,7 @@ from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
 from sq2img.decompose.scenes.boxparts import box_parts
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
-from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives
+from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives, fit_samples, room_views
 from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
 from sq2img.scene import Primitive, Scene, SceneObject
@@ -129,6 +129,27 @@ def segment_scan(
 PRIMITIVE_COST = 0.01
 
 
+@dataclass(frozen=True)
+class ClusterChoice:
+    """How :func:`choose_fits` fitted one object.
+
+    Attributes
+    ----------
+    primitives : tuple of sq2img.scene.Primitive
+        The kept primitives of the chosen fit (empty where no fit kept one).
+    kind : str
+        The chosen fit: ``"whole"`` (the ``settings`` fit), ``"given parts"`` (a mesh node's
+        surfaces), ``"one part"`` or ``"box parts"``.
+    scores : dict of str to float
+        Each tried fit's view disagreement plus the primitive cost of its kept primitives (the
+        chosen one is the least).
+    """
+
+    primitives: tuple[Primitive, ...]
+    kind: str
+    scores: dict[str, float]
+
+
 def decompose_clusters(
     objects: list[ObjectCloud],
     up: str = "z",
@@ -137,10 +158,41 @@ def decompose_clusters(
     part_tolerance: float = 1.25,
     part_settings: DecomposeSettings | None = None,
     primitive_cost: float = PRIMITIVE_COST,
+    occluding: ArrayLike | None = None,
     **options: Any,
 ) -> Scene:
     """The scene (no cameras) of a scan's clusters (or a room's labelled objects), each fitted three
-    ways, keeping the fit that a depth image shows best (for its primitives).
+    ways, keeping the fit that a depth image shows best (for its primitives): :func:`choose_fits`.
+
+    Parameters
+    ----------
+    objects, up, settings, parts, part_tolerance, part_settings, primitive_cost, occluding, **options
+        As for :func:`choose_fits`.
+
+    Returns
+    -------
+    sq2img.scene.Scene
+        One object per cluster that kept a primitive (its id and label), no cameras.
+    """
+    chosen = choose_fits(
+        objects, up, settings, parts, part_tolerance, part_settings, primitive_cost, occluding, **options
+    )
+    kept = [SceneObject(o.id, o.label, c.primitives) for o, c in zip(objects, chosen, strict=True) if c.primitives]
+    return Scene(objects=tuple(kept), up=up)
+
+
+def choose_fits(
+    objects: list[ObjectCloud],
+    up: str = "z",
+    settings: DecomposeSettings | None = None,
+    parts: bool = True,
+    part_tolerance: float = 1.25,
+    part_settings: DecomposeSettings | None = None,
+    primitive_cost: float = PRIMITIVE_COST,
+    occluding: ArrayLike | None = None,
+    **options: Any,
+) -> list[ClusterChoice]:
+    """Each object fitted three ways, and the fit that a depth image shows best (for its primitives).
 
     Each object is fitted (1) whole with ``settings`` (or part by part with the ``"part"`` preset
     where its input tells its parts apart: a mesh node's surfaces, kept as fitted), and the others (2) as one
@@ -152,10 +204,11 @@ def decompose_clusters(
     (:func:`sq2img.decompose.scenes.viewcheck.fewest_primitives`), then the object keeps the fit
     whose depth, seen from its four sides and from above, disagrees with its points' least,
     counting ``primitive_cost`` per primitive (:class:`sq2img.decompose.scenes.viewcheck.ViewCheck`;
-    the other objects' points near it hide what lies behind them, a rug under a bed; the Chamfer
-    proxy prefers a pile of rounded tiles that a depth image shows wrong). Every fit is seeded by
-    its object's own points (``DecomposeSettings.independent_objects``), so an object gets the same
-    fit whatever else is fitted with it.
+    the other objects' points near it, and the ``occluding`` points, hide what lies behind them: a
+    rug under a bed, a wardrobe's back against its wall; the Chamfer proxy prefers a pile of rounded
+    tiles that a depth image shows wrong). Every fit is seeded by its object's own points
+    (``DecomposeSettings.independent_objects``), so an object gets the same fit whatever else is
+    fitted with it.
 
     Parameters
     ----------
@@ -174,13 +227,15 @@ def decompose_clusters(
         Added to a fit's view disagreement per primitive when the fits are compared, and the least
         rise of the disagreement for which a primitive is kept (default :data:`PRIMITIVE_COST`;
         0 keeps every primitive of the fit that agrees best).
+    occluding : (M, 3) array_like, optional
+        Points of what is not fitted here but hides the objects (the room's floor and walls).
     **options
         As for :func:`sq2img.decompose.decompose_scene` (``device``, ``progress``...).
 
     Returns
     -------
-    sq2img.scene.Scene
-        One object per cluster that kept a primitive (its id and label), no cameras.
+    list of ClusterChoice
+        One per object, in order.
     """
     from sq2img.decompose.pipeline import fit_objects, runtime_options  # torch
 
@@ -191,34 +246,50 @@ def decompose_clusters(
     part = PRESETS["scan-part"] if part_settings is None else part_settings
     part = part.replace(refine=whole.refine, max_primitives=whole.max_primitives, independent_objects=True)
     up_vector = UP_VECTORS[up]
-    hidden = [occluders(objects, k) for k in range(len(objects))]
+    hidden = [occluders(objects, k, extra=occluding) for k in range(len(objects))]
+    middle = room_middle(objects, occluding)
 
-    def chosen(k: int, fit: list[Primitive]) -> tuple[list[Primitive], float]:
+    def scored(k: int, fit: list[Primitive]) -> tuple[tuple[Primitive, ...], float]:
         if not fit:
-            return fit, np.inf
+            return (), np.inf
         if objects[k].parts is not None:  # a mesh node's surfaces are its parts: kept as fitted
-            return fit, 0.0
-        check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k])
+            return tuple(fit), 0.0
+        views = None if middle is None else room_views(objects[k].points, middle, up_vector)
+        check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k], directions=views)
         keep, score = fewest_primitives(check, primitive_cost)
-        return [p for p, kept in zip(fit, keep, strict=True) if kept], score
+        return tuple(p for p, kept in zip(fit, keep, strict=True) if kept), score
 
-    whole_fits = fit_objects(objects, whole, given, **runtime) if objects else []
-    best = [chosen(k, f) for k, f in enumerate(whole_fits)]
-    fits, costs = [f for f, _ in best], [c for _, c in best]
+    tried: list[dict[str, tuple[tuple[Primitive, ...], float]]] = [{} for _ in objects]
+    for k, fit in enumerate(fit_objects(objects, whole, given, **runtime) if objects else []):
+        tried[k]["whole" if objects[k].parts is None else "given parts"] = scored(k, fit)
     # A mesh node's surfaces are its parts; the others are also fitted as one part and as box parts.
     owners = [k for k, o in enumerate(objects) if o.parts is None]
+    kinds = ["one part"] * len(owners)
     others = [replace(objects[k], parts=np.zeros(len(objects[k].points), int)) for k in owners]
     for k in list(owners) if parts else []:
         cut = box_parts(objects[k].points, part_tolerance * point_spacing(objects[k].points), up_vector)
         if cut.max() > 0:
             owners.append(k)
+            kinds.append("box parts")
             others.append(replace(objects[k], parts=cut))
-    for k, fit in zip(owners, fit_objects(others, whole, part, **runtime) if others else [], strict=True):
-        fit, score = chosen(k, fit)
-        if score < costs[k]:
-            fits[k], costs[k] = fit, score
-    kept = [SceneObject(o.id, o.label, tuple(f)) for o, f in zip(objects, fits, strict=True) if f]
-    return Scene(objects=tuple(kept), up=up)
+    fitted = fit_objects(others, whole, part, **runtime) if others else []
+    for k, kind, fit in zip(owners, kinds, fitted, strict=True):
+        tried[k][kind] = scored(k, fit)
+    choices = []
+    for fits in tried:
+        kind = min(fits, key=lambda name: fits[name][1])  # the first tried on a tie: whole before parts
+        choices.append(ClusterChoice(fits[kind][0], kind, {name: score for name, (_, score) in fits.items()}))
+    return choices
+
+
+def room_middle(objects: Sequence[ObjectCloud], occluding: ArrayLike | None) -> np.ndarray | None:
+    """The middle (3,) of the bounding box of the objects' points and the ``occluding`` ones (a room's
+    walls), or None without ``occluding`` points (a pile of objects, not a room: seen from all sides)."""
+    hiding = np.zeros((0, 3)) if occluding is None else np.asarray(occluding, dtype=np.float64).reshape(-1, 3)
+    if not len(hiding):
+        return None
+    every = np.concatenate([*(o.points for o in objects), hiding])
+    return 0.5 * (every.min(0) + every.max(0))
 
 
 # Other objects' points within this share of an object's diagonal of its bounding box hide what
@@ -226,13 +297,17 @@ def decompose_clusters(
 OCCLUDER_MARGIN = 0.25
 
 
-def occluders(objects: Sequence[ObjectCloud], k: int, margin: float = OCCLUDER_MARGIN) -> np.ndarray:
-    """The points (M, 3) of the objects other than ``objects[k]`` within ``margin`` times its
-    bounding box's diagonal of that box."""
+def occluders(
+    objects: Sequence[ObjectCloud], k: int, margin: float = OCCLUDER_MARGIN, extra: ArrayLike | None = None
+) -> np.ndarray:
+    """The points (M, 3) of the objects other than ``objects[k]`` (and of ``extra``, (E, 3): a room's
+    floor and walls) within ``margin`` times its bounding box's diagonal of that box."""
     points = objects[k].points
     low, high = points.min(0), points.max(0)
     reach = margin * float(np.linalg.norm(high - low))
     others = [o.points for j, o in enumerate(objects) if j != k]
+    if extra is not None:
+        others.append(np.asarray(extra, dtype=np.float64).reshape(-1, 3))
     if not others:
         return np.zeros((0, 3))
     near = np.concatenate(others)
@@ -272,7 +347,7 @@ def decompose_room(
 
     if 1 < len(objects) <= MAX_ROOM_OBJECTS:
         shell, rest = labelled_shell(objects, up)
-        scene = decompose_clusters(rest, up=up, settings=settings, **options)
+        scene = decompose_clusters(rest, up=up, settings=settings, occluding=wall_samples(shell), **options)
         return with_shell(scene, shell)
     return decompose_scene(objects, up=up, settings=settings, **options)
 
@@ -325,6 +400,18 @@ def labelled_shell(objects: list[ObjectCloud], up: str = "z") -> tuple[list[Scen
     return shell, [o for o in objects if all(o is not p for p in planar)]
 
 
+# Spacing (input units, metres) of the samples of a room's walls that hide the objects' backs in the
+# view check (choose_fits): a scan has no points on a wall where furniture stands before it.
+WALL_SAMPLE_SPACING = 0.04
+
+
+def wall_samples(shell: Sequence[SceneObject], spacing: float = WALL_SAMPLE_SPACING) -> np.ndarray:
+    """Surface samples (M, 3) of the walls (label ``"wall"``) of a room's ``shell`` boxes, a few per
+    ``spacing`` x ``spacing``: what no camera in the room looks through (:func:`choose_fits`'s ``occluding``)."""
+    walls = [p for o in shell if o.label == "wall" for p in o.primitives]
+    return fit_samples(walls, spacing)
+
+
 def with_shell(scene: Scene, shell: Sequence[SceneObject], camera_count: int = 4) -> Scene:
     """``scene`` with the ``shell`` objects first and cameras framing the whole room."""
     from sq2img.decompose.pipeline import framed  # torch
@@ -365,5 +452,7 @@ def decompose_scan(
     segmentation : ScanSegmentation
     """
     found = segment_scan(points, normals, up=up, shell=shell)
-    scene = decompose_clusters(found.objects, up=up, settings=settings, parts=parts, **options)
+    scene = decompose_clusters(
+        found.objects, up=up, settings=settings, parts=parts, occluding=wall_samples(found.shell), **options
+    )
     return with_shell(scene, found.shell, camera_count), found

@@ -34,6 +34,36 @@ def _views(up):
     return np.stack([u, -u, v, -v, -up])
 
 
+# Views of an object from the room's middle (room_views): turned this far either side of the line from
+# the middle, and looking down this much (a room camera at eye height sees furniture from above).
+ROOM_VIEW_TURN = np.radians(60.0)
+ROOM_VIEW_TILT = np.radians(30.0)
+
+
+def room_views(points: ArrayLike, middle: ArrayLike, up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """Viewing directions (V, 3) that a camera inside the room has on the object ``points`` (N, 3).
+
+    Three looking from the room's ``middle`` (3,) towards the object, turned by
+    :data:`ROOM_VIEW_TURN` either side and tilted down by :data:`ROOM_VIEW_TILT`, and straight down:
+    no camera looks at the back of a wardrobe against its wall. An object about the middle (its
+    centre within a quarter of its footprint's diagonal of it) gets the four sides and from above.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    low, high = points.min(0), points.max(0)
+    away = 0.5 * (low + high) - np.asarray(middle, dtype=np.float64)
+    away -= (away @ up) * up
+    size = high - low
+    size -= (size @ up) * up
+    if np.linalg.norm(away) <= 0.25 * np.linalg.norm(size):
+        return _views(up)
+    ahead = away / np.linalg.norm(away)
+    side = np.cross(up, ahead)
+    turned = [np.cos(t) * ahead + np.sin(t) * side for t in (-ROOM_VIEW_TURN, 0.0, ROOM_VIEW_TURN)]
+    tilted = [np.cos(ROOM_VIEW_TILT) * d - np.sin(ROOM_VIEW_TILT) * up for d in turned]
+    return np.stack([*tilted, -up])
+
+
 def fit_samples(primitives: Sequence[Primitive], pixel: float, seed: int = 0) -> np.ndarray:
     """Surface samples (M, 3) of ``primitives`` (sq2img.scene.Primitive), about ``_SAMPLES_PER_PIXEL``
     per ``pixel`` x ``pixel`` of their area (input units)."""
@@ -82,6 +112,8 @@ class ViewCheck:
         Largest depth difference that agrees; default 2 pixels.
     occluders : (M, 3) array_like, optional
     seed : int
+    directions : (V, 3) array_like, optional
+        Unit viewing directions instead of the four sides and from above (:func:`room_views`).
     """
 
     def __init__(
@@ -93,15 +125,17 @@ class ViewCheck:
         tolerance: float | None = None,
         occluders: ArrayLike | None = None,
         seed: int = 0,
+        directions: ArrayLike | None = None,
     ) -> None:
         points = np.asarray(points, dtype=np.float64)
         pixel = pixel or 4.0 * point_spacing(points, seed=seed)
         self.tolerance = tolerance or 2.0 * pixel
+        self.contact = 0.5 * pixel
         samples = _primitive_samples(primitives, pixel, seed)
         both = np.concatenate([points, *samples])
         hidden = np.zeros((0, 3)) if occluders is None else np.asarray(occluders, dtype=np.float64).reshape(-1, 3)
         self.views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # seen, occluder, (P, H, W) fit
-        for direction in _views(up):
+        for direction in _views(up) if directions is None else np.asarray(directions, dtype=np.float64):
             seed_axis = np.eye(3)[int(np.argmin(np.abs(direction)))]
             a = np.cross(direction, seed_axis)
             a /= np.linalg.norm(a)
@@ -117,7 +151,8 @@ class ViewCheck:
         """Disagreeing and covered pixels of one view for the fit's z-buffer ``fit``."""
         hit, got = np.isfinite(seen), np.isfinite(fit)
         gap = np.abs(np.where(hit & got, seen, 0.0) - np.where(hit & got, fit, 0.0))
-        unseen = got & ~hit & (hidden < fit - self.tolerance)  # behind another object
+        # Another object (a wall) in front of both, or touching the nearer: no camera in the room sees it.
+        unseen = hidden < np.minimum(seen, fit) + self.contact
         union = (hit | got) & ~unseen
         differ = ((hit != got) | (gap > self.tolerance)) & union
         return int(differ.sum()), int(union.sum())
