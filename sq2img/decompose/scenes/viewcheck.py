@@ -34,6 +34,12 @@ def _views(up):
     return np.stack([u, -u, v, -v, -up])
 
 
+# Largest depth difference (pixels of the view check) that agrees. On the labelled scans of the 12
+# tuning rooms (benchmarks/diagnose_room_choice.py, with room_views and the walls as occluders): 2
+# pixels (8 point spacings, as before) gave 3.62 % wrong depth, 1 pixel 3.48 %; pixels 2 spacings wide
+# (scan gaps closed) with a tolerance of 8 spacings gave 4.04 % (a living room 9.5 %).
+TOLERANCE_PIXELS = 1.0
+
 # Views of an object from the room's middle (room_views): turned this far either side of the line from
 # the middle, and looking down this much (a room camera at eye height sees furniture from above).
 ROOM_VIEW_TURN = np.radians(60.0)
@@ -109,7 +115,7 @@ class ViewCheck:
     pixel : float, optional
         Pixel size (input units); default 4 point spacings (a few points fall in each pixel).
     tolerance : float, optional
-        Largest depth difference that agrees; default 2 pixels.
+        Largest depth difference that agrees; default :data:`TOLERANCE_PIXELS` pixels.
     occluders : (M, 3) array_like, optional
     seed : int
     directions : (V, 3) array_like, optional
@@ -129,7 +135,7 @@ class ViewCheck:
     ) -> None:
         points = np.asarray(points, dtype=np.float64)
         pixel = pixel or 4.0 * point_spacing(points, seed=seed)
-        self.tolerance = tolerance or 2.0 * pixel
+        self.tolerance = tolerance or TOLERANCE_PIXELS * pixel
         self.contact = 0.5 * pixel
         samples = _primitive_samples(primitives, pixel, seed)
         both = np.concatenate([points, *samples])
@@ -202,7 +208,7 @@ def view_disagreement(
     pixel : float, optional
         Pixel size (input units); default 4 point spacings (a few points fall in each pixel).
     tolerance : float, optional
-        Largest depth difference that agrees; default 2 pixels.
+        Largest depth difference that agrees; default :data:`TOLERANCE_PIXELS` pixels.
     seed : int
     occluders : (M, 3) array_like, optional
         Other objects' points: a pixel the fit covers behind one of them is not counted (:class:`ViewCheck`).
