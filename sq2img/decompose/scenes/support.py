@@ -327,26 +327,25 @@ def _top_levels(height, facing, min_points, bin_size):
 
 
 def _tops(points, plan, slab, facing, spacing, min_points):
-    """The connected tops in a ``slab`` (M,) bool of the points at one level: (index array of its
-    up-``facing`` points, Delaunay outline of the whole connected slab, plan box (2, 2) of the
-    up-facing points) each. The whole slab is linked and outlined, not only the points facing up:
-    next to what stands on a top, and at its edges, they face askew, and under it they are
-    missing (books at the end of a shelf hide it to the bookshelf's side). Tops whose points lie
-    on a line are left out."""
+    """The connected tops in a ``slab`` (M,) bool of the points at one level, with at least
+    ``min_points`` up-``facing`` points: (Delaunay outline, plan box (2, 2)) of each, of the whole
+    connected slab, not only of the points facing up: next to what stands on a top, and at its
+    edges, they face askew, and under it they are missing (books at the end of a shelf hide it to
+    the bookshelf's side). Tops whose points lie on a line are left out."""
     from scipy.spatial import Delaunay, QhullError
 
     rows = np.flatnonzero(slab)
     pieces = components(points[rows], 2.5 * spacing)
     found = []
     for k in range(pieces.max() + 1 if len(pieces) else 0):
-        mine = rows[(pieces == k) & facing[rows]]
-        if len(mine) < min_points:
+        if ((pieces == k) & facing[rows]).sum() < min_points:
             continue
+        mine = rows[pieces == k]
         try:
-            outline = Delaunay(plan[rows[pieces == k]])
+            outline = Delaunay(plan[mine])
         except QhullError:
             continue
-        found.append((mine, outline, np.stack([plan[mine].min(0), plan[mine].max(0)])))
+        found.append((outline, np.stack([plan[mine].min(0), plan[mine].max(0)])))
     return found
 
 
@@ -366,38 +365,24 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         # What rests on a top starts at it; a bookshelf's side or back, or a chair's back beside a
         # table, goes on below it: the columns that hold points under the top's own thickness.
         free = raised & ~_through(plan, height, level, min_height, spacing)
-        for top, outline, (lo, hi) in _tops(
-            points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points
-        ):
-            # The top's points are missing under what stands on it, to its very end (books against a
-            # bookshelf's side): the box reaches ``reach`` beyond them, and its margin is kept only
-            # from what goes on below the top.
-            reach = _REACH * spacing
-            over = np.flatnonzero(free & (plan > lo + margin - reach).all(1) & (plan < hi - margin + reach).all(1))
+        slab = np.abs(height - level) < 1.5 * bin_size
+        for outline, (lo, hi) in _tops(points, plan, slab, facing, spacing, min_points):
+            over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
-            edge = cKDTree(plan[top])
             for g in range(groups.max() + 1 if len(groups) else 0):
                 mine = over[groups == g]
                 # Its base: what stands on the top (a lamp's foot, not its shade; the shade alone
                 # where the thin stem was missed).
                 cut = max(height[mine].min() + 0.05, np.percentile(height[mine], 10))
                 base = mine[height[mine] <= cut]
-                # Over the top itself (inside its outline, or within ``reach`` of its points), not
-                # beside it within its box (a chair's back by a turned table).
-                if len(base) < 5:
-                    continue
-                on = (outline.find_simplex(plan[base]) >= 0) | (edge.query(plan[base])[0] < reach)
-                if np.mean(on) < 0.9:
+                # Over the top itself (inside its outline), not beside it within its box (a chair's
+                # back by a turned table).
+                if len(base) < 5 or np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
                     return _with_edges(points, mine, free, spacing, cKDTree)
     return None
-
-
-# How far (point spacings) beyond its up-facing points a top reaches: what rests at its end hides
-# its points there, and normals turn at its edge.
-_REACH = 2.0
 
 
 def _through(plan, height, level, min_height, spacing):
@@ -415,7 +400,9 @@ def _through(plan, height, level, min_height, spacing):
     code = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
     keys, inverse = np.unique(code[below], return_inverse=True)
     index = np.arange(len(keys))
-    spread = ndimage.maximum(height[below], inverse.ravel(), index) - ndimage.minimum(height[below], inverse.ravel(), index)
+    spread = ndimage.maximum(height[below], inverse.ravel(), index) - ndimage.minimum(
+        height[below], inverse.ravel(), index
+    )
     return np.isin(code, keys[np.asarray(spread) >= 3.0 * min_height])
 
 
