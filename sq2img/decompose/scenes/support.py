@@ -327,26 +327,41 @@ def _top_levels(height, facing, min_points, bin_size):
 
 
 def _tops(points, plan, slab, facing, spacing, min_points):
-    """The connected tops in a ``slab`` (M,) bool of the points at one level, with at least
-    ``min_points`` up-``facing`` points: (Delaunay outline, plan box (2, 2)) of each, of the whole
-    connected slab, not only of the points facing up: next to what stands on a top, and at its
-    edges, they face askew, and under it they are missing (books at the end of a shelf hide it to
-    the bookshelf's side). Tops whose points lie on a line are left out."""
-    from scipy.spatial import Delaunay, QhullError
-
+    """The connected tops in a ``slab`` (M,) bool of the points at one level: (index array of its
+    up-``facing`` points, index array of the whole connected slab) each, with at least
+    ``min_points`` of the first. The whole slab is linked, not only the points facing up: next to
+    what stands on a top they face askew."""
     rows = np.flatnonzero(slab)
     pieces = components(points[rows], 2.5 * spacing)
     found = []
     for k in range(pieces.max() + 1 if len(pieces) else 0):
-        if ((pieces == k) & facing[rows]).sum() < min_points:
-            continue
-        mine = rows[pieces == k]
-        try:
-            outline = Delaunay(plan[mine])
-        except QhullError:
-            continue
-        found.append((outline, np.stack([plan[mine].min(0), plan[mine].max(0)])))
+        mine = rows[(pieces == k) & facing[rows]]
+        if len(mine) >= min_points:
+            found.append((mine, rows[pieces == k]))
     return found
+
+
+def _outline(plan):
+    """(Delaunay outline, plan box (2, 2)) of points ``plan`` (K, 2); None when they lie on a line."""
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return Delaunay(plan), np.stack([plan.min(0), plan.max(0)])
+    except QhullError:
+        return None
+
+
+def _is_board(plan, height, facing, top, level, min_height, spacing):
+    """Whether the top (its up-``facing`` points ``top``) at ``level`` is a board: its underside shows
+    ``min_height / 2`` to ``3 min_height`` below it under most of it (a shelf, a table's top), not the
+    top of a solid block (a mattress, a seat, a cabinet)."""
+    from scipy.spatial import cKDTree
+
+    under = facing & (height < level - 0.5 * min_height) & (height > level - 3.0 * min_height)
+    if under.sum() < 3:
+        return False
+    near = cKDTree(plan[under]).query(plan[top], distance_upper_bound=1.5 * spacing)[0] < np.inf
+    return bool(np.mean(near) > 0.5)
 
 
 def _resting_piece(points, spacing, up, min_points, min_height, min_width, margin, max_share, bin_size=0.01):
@@ -362,11 +377,20 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         raised = height > level + min_height
         if raised.sum() < min_points:
             continue
-        # What rests on a top starts at it; a bookshelf's side or back, or a chair's back beside a
-        # table, goes on below it: the columns that hold points under the top's own thickness.
-        free = raised & ~_through(plan, height, level, min_height, spacing)
-        slab = np.abs(height - level) < 1.5 * bin_size
-        for outline, (lo, hi) in _tops(points, plan, slab, facing, spacing, min_points):
+        # What rests on a board of a frame (a bookshelf's shelf) starts at it; the frame's sides and
+        # back go on below it: the columns that hold points under the board's own thickness.
+        through = _through(plan, height, level, min_height, spacing)
+        for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
+            board = _is_board(plan, height, facing, top, level, min_height, spacing)
+            # A board is the whole connected slab at its level, not only its points facing up:
+            # under what stands on it they are missing, to its very end (books against the
+            # bookshelf's side), and at its edges they face askew.
+            shape = _outline(plan[slab] if board else plan[top])
+            if shape is None:
+                continue
+            outline, (lo, hi) = shape
+            edge = cKDTree(plan[slab] if board else plan[top])
+            free = raised & ~through if board else raised
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
@@ -376,8 +400,12 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 cut = max(height[mine].min() + 0.05, np.percentile(height[mine], 10))
                 base = mine[height[mine] <= cut]
                 # Over the top itself (inside its outline), not beside it within its box (a chair's
-                # back by a turned table).
-                if len(base) < 5 or np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
+                # back by a turned table); the top's points are missing under what stands on it.
+                # The outline is sampled a spacing apart: its corners cut, within a spacing, count.
+                if len(base) < 5:
+                    continue
+                inside = outline.find_simplex(plan[base]) >= 0
+                if np.mean(inside | (edge.query(plan[base], distance_upper_bound=spacing)[0] < np.inf)) < 0.9:
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
