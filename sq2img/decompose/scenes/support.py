@@ -364,6 +364,21 @@ def _is_board(plan, height, facing, top, level, min_height, spacing):
     return bool(np.mean(near) > 0.5)
 
 
+def _next_board(plan, height, facing, top, levels, level, min_height, spacing):
+    """The height (``2 min_height`` under the lowest of the ``levels`` more than ``2 min_height``
+    above ``level``) of the next board up that covers most of the top (its up-``facing`` points
+    ``top``): a bookshelf's next shelf; infinity when there is none."""
+    from scipy.spatial import cKDTree
+
+    for above in sorted(v for v in levels if v > level + 2.0 * min_height):
+        lid = facing & (np.abs(height - above) < 1.5 * min_height)
+        if lid.sum() < 3:
+            continue
+        if np.mean(cKDTree(plan[lid]).query(plan[top], distance_upper_bound=1.5 * spacing)[0] < np.inf) > 0.5:
+            return above - 2.0 * min_height
+    return np.inf
+
+
 def _resting_piece(points, spacing, up, min_points, min_height, min_width, margin, max_share, bin_size=0.01):
     """(M,) bool mask of a piece of ``points`` resting on one of its tops, or None."""
     from scipy.spatial import cKDTree
@@ -373,7 +388,8 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
     if facing.sum() < min_points:
         return None
     plan = points @ upright_frame(points, up)[:, :2]
-    for level in _top_levels(height, facing, min_points, bin_size):
+    levels = _top_levels(height, facing, min_points, bin_size)
+    for level in levels:
         raised = height > level + min_height
         if raised.sum() < min_points:
             continue
@@ -389,8 +405,10 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
             if shape is None:
                 continue
             outline, (lo, hi) = shape
-            edge = cKDTree(plan[slab] if board else plan[top])
+            edge = cKDTree(plan[slab]) if board else None
             free = raised & ~through if board else raised
+            if board:  # and what rests on a shelf lies below the next shelf up
+                free &= height < _next_board(plan, height, facing, top, levels, level, min_height, spacing)
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
@@ -401,11 +419,13 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 base = mine[height[mine] <= cut]
                 # Over the top itself (inside its outline), not beside it within its box (a chair's
                 # back by a turned table); the top's points are missing under what stands on it.
-                # The outline is sampled a spacing apart: its corners cut, within a spacing, count.
+                # A board's outline is sampled a spacing apart: its corners cut, within a spacing, count.
                 if len(base) < 5:
                     continue
                 inside = outline.find_simplex(plan[base]) >= 0
-                if np.mean(inside | (edge.query(plan[base], distance_upper_bound=spacing)[0] < np.inf)) < 0.9:
+                if edge is not None:
+                    inside |= edge.query(plan[base], distance_upper_bound=spacing)[0] < np.inf
+                if np.mean(inside) < 0.9:
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
