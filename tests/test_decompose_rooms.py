@@ -194,33 +194,14 @@ def test_the_view_check_drops_primitives_that_buy_nothing_and_excuses_what_is_hi
     assert ViewCheck(rug, [slab], UP, occluders=above).disagreement() < 0.5 * seen
 
 
-def _bookshelf(rng, density=800):
-    """A bookshelf 0.8 x 0.3 x 1.6 m (sides, back, three boards 2 cm thick) and a row of books on its
-    middle board, 2 cm from its left side: the points of both (owner 0 and 1)."""
-    w, d, h, t = 0.8, 0.3, 1.6, 0.02
-    boards = [((w - 2 * t, d - 0.02, t), (0.0, -0.01, z)) for z in (0.05, 0.8, 1.55)]
-    frame = [((t, d, h), (sx * (w - t) / 2, 0.0, h / 2)) for sx in (-1, 1)] + [
-        ((w - 2 * t, 0.01, h), (0.0, d / 2 - 0.005, h / 2))
-    ]
-    books = ((0.2, d - 0.06, 0.24), (-w / 2 + t + 0.02 + 0.1, 0.0, 0.8 + t / 2 + 0.12))
-    parts = frame + boards
-    shelf = np.vstack([_box(*part, rng, density, others=parts[:k] + parts[k + 1 :]) for k, part in enumerate(parts)])
-    shelf = shelf[~(np.abs(shelf - books[1]) < 0.5 * np.asarray(books[0]) + 1e-3).all(1)]
-    return shelf, _box(*books, rng, density, others=boards)
-
-
-def test_books_at_the_end_of_a_shelf_come_off_the_bookshelf():
-    from sq2img.decompose.scenes.segment import point_spacing
-    from sq2img.decompose.scenes.support import split_resting
-
-    rng = np.random.default_rng(3)
-    shelf, books = _bookshelf(rng)
-    points = np.vstack([shelf, books])
-    owner = np.repeat([0, 1], [len(shelf), len(books)])
-    labels = split_resting(points, np.zeros(len(points), int), point_spacing(points), UP)
-    (frame_id, frame_share), (books_id, _) = _majority(labels[owner == 0]), _majority(labels[owner == 1])
-    # The books rest on the middle board against the side: their own object (matched as the room
-    # benchmarks match, IoU >= 0.5); the side, back and boards (which go on below that board, or
-    # cover it all) stay one.
-    overlap = np.sum((owner == 1) & (labels == books_id)) / np.sum((owner == 1) | (labels == books_id))
-    assert frame_id != books_id and overlap >= 0.5 and frame_share > 0.95
+def test_the_corpus_office_gets_the_books_off_both_bookshelves():
+    room = rooms.room(2)  # a tuning room: a row of books on a board of each of two bookshelves
+    points, instance, _ = rooms.room_scan(room)
+    labels, _ = segment_scene(points, up=UP)
+    found = {}
+    for k in [i for i, t in enumerate(room.truth) if t.label in ("books", "bookshelf")]:
+        value, _ = _majority(labels[instance == k])
+        overlap = np.sum((instance == k) & (labels == value)) / np.sum((instance == k) | (labels == value))
+        assert value >= 0 and overlap >= 0.5, room.truth[k].id  # matched as the room benchmarks match
+        found[room.truth[k].id] = value
+    assert len(set(found.values())) == 4  # two bookshelves, two rows of books: four objects

@@ -434,24 +434,26 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
 
 
 def _through(plan, height, level, min_height, spacing):
-    """(M,) bool: points whose plan column (cells 2 ``spacing`` wide) holds points spread over at
-    least ``3 min_height`` of the ``7 min_height`` below ``level``: a wall of the frame that goes on
+    """(M,) bool: points whose plan column (cells 2.5 ``spacing`` wide) holds points spread over at
+    least ``2 min_height`` of the ``7 min_height`` below ``level`` (half the room there is, down
+    to the lowest point, over a board a hand above the floor): a wall of the frame that goes on
     below a top (a bookshelf's side), not the top's own underside, one layer, nor its edge, a few
     centimetres tall."""
     from scipy import ndimage
 
-    cells = np.floor(plan / (2.0 * spacing)).astype(np.int64)
+    room = level - float(height.min())
+    need = min(2.0 * min_height, 0.5 * (room - 0.5 * min_height))
+    cells = np.floor(plan / (2.5 * spacing)).astype(np.int64)
     below = (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
-    if not below.any():
+    if not below.any() or need <= 0:
         return np.zeros(len(plan), bool)
     cells -= cells.min(0)
     code = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
     keys, inverse = np.unique(code[below], return_inverse=True)
     index = np.arange(len(keys))
-    spread = ndimage.maximum(height[below], inverse.ravel(), index) - ndimage.minimum(
-        height[below], inverse.ravel(), index
-    )
-    return np.isin(code, keys[np.asarray(spread) >= 3.0 * min_height])
+    top = ndimage.maximum(height[below], inverse.ravel(), index)
+    spread = np.asarray(top) - np.asarray(ndimage.minimum(height[below], inverse.ravel(), index))
+    return np.isin(code, keys[spread >= need])
 
 
 def _with_edges(points, mine, raised, spacing, tree):
