@@ -351,14 +351,22 @@ def _outline(plan):
         return None
 
 
-def _is_board(plan, height, facing, top, level, min_height, spacing):
-    """Whether the top (its up-``facing`` points ``top``) at ``level`` is a board: its underside shows
-    ``min_height / 2`` to ``3 min_height`` below it under most of it (a shelf, a table's top), not the
-    top of a solid block (a mattress, a seat, a cabinet)."""
+def _extents(plan):
+    """2-98 % extents (2,) of points ``plan`` (K, 2) along their principal axes."""
+    centred = plan - plan.mean(0)
+    along = centred @ np.linalg.svd(centred[:: max(1, len(centred) // 2000)], full_matrices=False)[2].T
+    return np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
+
+
+def _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
+    """Whether the top (its up-``facing`` points ``top``) at ``level`` is a board: at least
+    ``2 min_width`` wide both ways (something rests on it) and its underside shows ``min_height / 2``
+    to ``3 min_height`` below it under most of it (a shelf, a table's top), not the top of a solid
+    block (a mattress, a seat, a cabinet) nor the rim of a bed's frame round its mattress."""
     from scipy.spatial import cKDTree
 
     under = facing & (height < level - 0.5 * min_height) & (height > level - 3.0 * min_height)
-    if under.sum() < 3:
+    if under.sum() < 3 or _extents(plan[top]).min() < 2.0 * min_width:
         return False
     near = cKDTree(plan[under]).query(plan[top], distance_upper_bound=1.5 * spacing)[0] < np.inf
     return bool(np.mean(near) > 0.5)
@@ -397,7 +405,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         # back go on below it: the columns that hold points under the board's own thickness.
         through = _through(plan, height, level, min_height, spacing)
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
-            board = _is_board(plan, height, facing, top, level, min_height, spacing)
+            board = _is_board(plan, height, facing, top, level, min_height, min_width, spacing)
             # A board is the whole connected slab at its level, not only its points facing up:
             # under what stands on it they are missing, to its very end (books against the
             # bookshelf's side), and at its edges they face askew.
