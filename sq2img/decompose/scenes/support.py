@@ -412,7 +412,12 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         # back go on below it: the columns that hold points under the board's own thickness.
         through = _through(plan, height, level, min_height, spacing)
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
-            board = _is_board(plan, height, facing, top, level, min_height, min_width, spacing)
+            # An interior board of a frame: a board with another board above it (a bookshelf's
+            # shelf), not a sofa's seat or a bed's mattress that cushions lean on.
+            ceiling = np.inf
+            if _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
+                ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
+            board = bool(np.isfinite(ceiling))
             # A board is the whole connected slab at its level, not only its points facing up:
             # under what stands on it they are missing, to its very end (books against the
             # bookshelf's side), and at its edges they face askew.
@@ -423,7 +428,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
             edge = cKDTree(plan[slab]) if board else None
             free = raised & ~through if board else raised
             if board:  # and what rests on a shelf lies below the next shelf up
-                free &= height < _next_board(plan, height, facing, top, levels, level, min_height, spacing)
+                free &= height < ceiling
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
