@@ -282,12 +282,13 @@ def split_resting(
     above a shelf covers it all). The piece becomes an object, with the cluster's points above the
     top within a spacing of it (its edges outside the box, a lamp shade's overhang).
 
-    A top that is a board of a frame (a bookshelf's shelf, a wall shelf, a table's top: at least
-    ``2 min_width`` wide, its underside showing just below it) is its whole connected slab at its
-    level, not only its points that face up: what rests on it hides it, to its very end (books
-    against the bookshelf's side). On it, what goes on below the board (the frame's sides and back,
-    a chair's back beside a table: columns with points spread over ``2 min_height`` of the
-    ``7 min_height`` under it) is not over it, nor what reaches the next board up that covers it.
+    A top that is an interior board of a frame (a bookshelf's shelf: at least ``2 min_width`` wide,
+    its underside showing just below it, another board above that covers it) is its whole connected
+    slab at its level, not only its points that face up: what rests on it hides it, to its very end
+    (books against the bookshelf's side). On it, what goes on below the board (the frame's sides and
+    back: columns with points spread over ``2 min_height`` of the ``7 min_height`` under it) is not
+    over it, nor what reaches the next board up. A sofa's seat or a bed's mattress, that cushions
+    and pillows lean on, has no board above it.
 
     Parameters
     ----------
