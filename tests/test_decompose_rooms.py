@@ -240,3 +240,16 @@ def test_the_choice_says_which_fit_each_object_kept_and_why():
     for choice in chosen:
         assert {"whole", "one part"} <= set(choice.scores)
         assert choice.scores[choice.kind] == min(choice.scores.values())
+
+
+def test_the_corpus_office_gets_the_books_off_both_bookshelves():
+    room = rooms.room(2)  # a tuning room: a row of books on a board of each of two bookshelves
+    points, instance, _ = rooms.room_scan(room)
+    labels, _ = segment_scene(points, up=UP)
+    found = {}
+    for k in [i for i, t in enumerate(room.truth) if t.label in ("books", "bookshelf")]:
+        value, _ = _majority(labels[instance == k])
+        overlap = np.sum((instance == k) & (labels == value)) / np.sum((instance == k) | (labels == value))
+        assert value >= 0 and overlap >= 0.5, room.truth[k].id  # matched as the room benchmarks match
+        found[room.truth[k].id] = value
+    assert len(set(found.values())) == 4  # two bookshelves, two rows of books: four objects

@@ -282,6 +282,14 @@ def split_resting(
     above a shelf covers it all). The piece becomes an object, with the cluster's points above the
     top within a spacing of it (its edges outside the box, a lamp shade's overhang).
 
+    A top that is an interior board of a frame (a bookshelf's shelf: at least ``2 min_width`` wide,
+    its underside showing just below it, another board above that covers it) is its whole connected
+    slab at its level, not only its points that face up: what rests on it hides it, to its very end
+    (books against the bookshelf's side). On it, what goes on below the board (the frame's sides and
+    back: columns with points spread over ``2 min_height`` of the ``7 min_height`` under it) is not
+    over it, nor what reaches the next board up. A sofa's seat or a bed's mattress, that cushions
+    and pillows lean on, has no board above it.
+
     Parameters
     ----------
     points : (N, 3) ndarray
@@ -328,24 +336,63 @@ def _top_levels(height, facing, min_points, bin_size):
 
 def _tops(points, plan, slab, facing, spacing, min_points):
     """The connected tops in a ``slab`` (M,) bool of the points at one level: (index array of its
-    up-``facing`` points, Delaunay outline, plan box (2, 2) of those points) each. The whole slab is
-    linked, not only the points facing up: next to what stands on a top they face askew. Tops
-    whose points lie on a line are left out."""
-    from scipy.spatial import Delaunay, QhullError
-
+    up-``facing`` points, index array of the whole connected slab) each, with at least
+    ``min_points`` of the first. The whole slab is linked, not only the points facing up: next to
+    what stands on a top they face askew."""
     rows = np.flatnonzero(slab)
     pieces = components(points[rows], 2.5 * spacing)
     found = []
     for k in range(pieces.max() + 1 if len(pieces) else 0):
         mine = rows[(pieces == k) & facing[rows]]
-        if len(mine) < min_points:
-            continue
-        try:
-            outline = Delaunay(plan[mine])
-        except QhullError:
-            continue
-        found.append((mine, outline, np.stack([plan[mine].min(0), plan[mine].max(0)])))
+        if len(mine) >= min_points:
+            found.append((mine, rows[pieces == k]))
     return found
+
+
+def _outline(plan):
+    """(Delaunay outline, plan box (2, 2)) of points ``plan`` (K, 2); None when they lie on a line."""
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return Delaunay(plan), np.stack([plan.min(0), plan.max(0)])
+    except QhullError:
+        return None
+
+
+def _extents(plan):
+    """2-98 % extents (2,) of points ``plan`` (K, 2) along their principal axes."""
+    centred = plan - plan.mean(0)
+    along = centred @ np.linalg.svd(centred[:: max(1, len(centred) // 2000)], full_matrices=False)[2].T
+    return np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
+
+
+def _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
+    """Whether the top (its up-``facing`` points ``top``) at ``level`` is a board: at least
+    ``2 min_width`` wide both ways (something rests on it) and its underside shows ``min_height / 2``
+    to ``3 min_height`` below it under most of it (a shelf, a table's top), not the top of a solid
+    block (a mattress, a seat, a cabinet) nor the rim of a bed's frame round its mattress."""
+    from scipy.spatial import cKDTree
+
+    under = facing & (height < level - 0.5 * min_height) & (height > level - 3.0 * min_height)
+    if under.sum() < 3 or _extents(plan[top]).min() < 2.0 * min_width:
+        return False
+    near = cKDTree(plan[under]).query(plan[top], distance_upper_bound=1.5 * spacing)[0] < np.inf
+    return bool(np.mean(near) > 0.5)
+
+
+def _next_board(plan, height, facing, top, levels, level, min_height, spacing):
+    """The height (``2 min_height`` under the lowest of the ``levels`` more than ``2 min_height``
+    above ``level``) of the next board up that covers most of the top (its up-``facing`` points
+    ``top``): a bookshelf's next shelf; infinity when there is none."""
+    from scipy.spatial import cKDTree
+
+    for above in sorted(v for v in levels if v > level + 2.0 * min_height):
+        lid = facing & (np.abs(height - above) < 1.5 * min_height)
+        if lid.sum() < 3:
+            continue
+        if np.mean(cKDTree(plan[lid]).query(plan[top], distance_upper_bound=1.5 * spacing)[0] < np.inf) > 0.5:
+            return above - 2.0 * min_height
+    return np.inf
 
 
 def _resting_piece(points, spacing, up, min_points, min_height, min_width, margin, max_share, bin_size=0.01):
@@ -357,14 +404,33 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
     if facing.sum() < min_points:
         return None
     plan = points @ upright_frame(points, up)[:, :2]
-    for level in _top_levels(height, facing, min_points, bin_size):
+    levels = _top_levels(height, facing, min_points, bin_size)
+    for level in levels:
         raised = height > level + min_height
         if raised.sum() < min_points:
             continue
-        for _, outline, (lo, hi) in _tops(
-            points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points
-        ):
-            over = np.flatnonzero(raised & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
+        # What rests on a board of a frame (a bookshelf's shelf) starts at it; the frame's sides and
+        # back go on below it: the columns that hold points under the board's own thickness.
+        through = _through(plan, height, level, min_height, spacing)
+        for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
+            # An interior board of a frame: a board with another board above it (a bookshelf's
+            # shelf), not a sofa's seat or a bed's mattress that cushions lean on.
+            ceiling = np.inf
+            if _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
+                ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
+            board = bool(np.isfinite(ceiling))
+            # A board is the whole connected slab at its level, not only its points facing up:
+            # under what stands on it they are missing, to its very end (books against the
+            # bookshelf's side), and at its edges they face askew.
+            shape = _outline(plan[slab] if board else plan[top])
+            if shape is None:
+                continue
+            outline, (lo, hi) = shape
+            edge = cKDTree(plan[slab]) if board else None
+            free = raised & ~through if board else raised
+            if board:  # and what rests on a shelf lies below the next shelf up
+                free &= height < ceiling
+            over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
                 mine = over[groups == g]
@@ -374,12 +440,41 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 base = mine[height[mine] <= cut]
                 # Over the top itself (inside its outline), not beside it within its box (a chair's
                 # back by a turned table); the top's points are missing under what stands on it.
-                if len(base) < 5 or np.mean(outline.find_simplex(plan[base]) >= 0) < 0.9:
+                # A board's outline is sampled a spacing apart: its corners cut, within a spacing, count.
+                if len(base) < 5:
+                    continue
+                inside = outline.find_simplex(plan[base]) >= 0
+                if edge is not None:
+                    inside |= edge.query(plan[base], distance_upper_bound=spacing)[0] < np.inf
+                if np.mean(inside) < 0.9:
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
-                    return _with_edges(points, mine, raised, spacing, cKDTree)
+                    return _with_edges(points, mine, free, spacing, cKDTree)
     return None
+
+
+def _through(plan, height, level, min_height, spacing):
+    """(M,) bool: points whose plan column (cells 2.5 ``spacing`` wide) holds points spread over at
+    least ``2 min_height`` of the ``7 min_height`` below ``level`` (half the room there is, down
+    to the lowest point, over a board a hand above the floor): a wall of the frame that goes on
+    below a top (a bookshelf's side), not the top's own underside, one layer, nor its edge, a few
+    centimetres tall."""
+    from scipy import ndimage
+
+    room = level - float(height.min())
+    need = min(2.0 * min_height, 0.5 * (room - 0.5 * min_height))
+    cells = np.floor(plan / (2.5 * spacing)).astype(np.int64)
+    below = (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
+    if not below.any() or need <= 0:
+        return np.zeros(len(plan), bool)
+    cells -= cells.min(0)
+    code = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
+    keys, inverse = np.unique(code[below], return_inverse=True)
+    index = np.arange(len(keys))
+    top = ndimage.maximum(height[below], inverse.ravel(), index)
+    spread = np.asarray(top) - np.asarray(ndimage.minimum(height[below], inverse.ravel(), index))
+    return np.isin(code, keys[spread >= need])
 
 
 def _with_edges(points, mine, raised, spacing, tree):
