@@ -54,16 +54,20 @@ def _generator():
     return module
 
 
-def write_scan(scene, path, seed=2026):
-    """A scan-like PLY of every object of ``scene`` with ``instance`` and ``label`` properties."""
+def scan_points(scene, seed=2026):
+    """A scan-like cloud (N, 3) of every object of ``scene`` and each point's object index (N,)."""
     gen = _generator()
     rng = np.random.default_rng(seed)
     centre = scene.bounds().mean(0)
     clouds = [gen.object_points(obj, rng, centre) for obj in scene.objects]
-    points = np.concatenate(clouds)
-    instance = np.repeat(np.arange(len(clouds)), [len(c) for c in clouds])
+    return np.concatenate(clouds), np.repeat(np.arange(len(clouds)), [len(c) for c in clouds])
+
+
+def write_scan(scene, path, seed=2026):
+    """A scan-like PLY of every object of ``scene`` with ``instance`` and ``label`` properties."""
+    points, instance = scan_points(scene, seed)
     names = [scene.objects[k].label for k in instance]
-    atomic_write_bytes(path, gen.ply_bytes(points, instance, names))
+    atomic_write_bytes(path, _generator().ply_bytes(points, instance, names))
     return len(points)
 
 

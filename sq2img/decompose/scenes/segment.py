@@ -14,6 +14,7 @@ import numpy as np
 from sq2img.decompose.scenes import support
 from sq2img.decompose.scenes.boxparts import point_normals, upright_frame
 from sq2img.decompose.scenes.creases import split_clusters
+from sq2img.decompose.scenes.fragments import join_fragments
 
 # The floor's band above its own layer, in point spacings: rugs and the lowest centimetres of furniture.
 LOW_BAND = 2.0
@@ -350,7 +351,9 @@ def segment_scene(
     (:func:`sq2img.decompose.scenes.support.split_gaps`: a chair tucked under a table) and split at
     concave creases (:func:`sq2img.decompose.scenes.creases.split_clusters`: objects side by side).
     Last, what rests on a top of a cluster is split off
-    (:func:`sq2img.decompose.scenes.support.split_resting`: a lamp on a nightstand).
+    (:func:`sq2img.decompose.scenes.support.split_resting`: a lamp on a nightstand), and the
+    fragments all this leaves are joined to their objects
+    (:func:`sq2img.decompose.scenes.fragments.join_fragments`: rug scraps, slices of a top).
 
     Parameters
     ----------
@@ -401,7 +404,8 @@ def segment_scene(
     found = cluster(points[loose], spacing=spacing, min_points=min_points)
     labels[loose] = np.where(found >= 0, found + int(labels.max()) + 1, -1)
     labels = split_clusters(points, support.renumbered(labels), planes, spacing, up)
-    return support.split_resting(points, labels, spacing, up, min_points=min_points), planes
+    labels = support.split_resting(points, labels, spacing, up, min_points=min_points)
+    return join_fragments(points, labels, planes, spacing, up)[0], planes
 
 
 def _rugs(points, keep, low, height, upward, floor, spacing, up, min_points):
