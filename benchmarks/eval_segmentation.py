@@ -7,10 +7,11 @@ matched one to one to a cluster by point IoU >= 0.5 (as ``benchmarks/eval_rooms.
 decomposed objects). Printed per room: furniture recovered, clusters, and the failures by name:
 ``merged`` (a cluster holding most of the points of two or more objects: ``bed+nightstand``),
 ``split`` (an object whose points are spread over clusters, none with IoU >= 0.5), ``lost`` (an
-object whose points mostly went to the shell or noise) and ``extra`` clusters (those matched to
-no ground-truth object: a rug's scrap, a slice of a table's top, a piece of a wall; each with its
-point count and the object most of its points belong to: ``rug:70``), which the recovered share
-does not penalise; then the means per split and room kind.
+object whose points mostly went to the shell or noise) and ``extra`` clusters (over-splitting,
+which the recovered share does not penalise: clusters matched to no ground-truth object and
+holding most of the points of none: a rug's scrap, a slice of a table's top, a piece of a wall;
+each with its point count and the object most of its points belong to: ``rug:70``); then the
+means per split and room kind.
 
 Usage::
 
@@ -59,13 +60,19 @@ def failures(instance, labels, names, furniture):
 
 
 def extra_clusters(instance, labels, matched, names):
-    """The clusters (ids of ``labels`` (N,)) matched to no ground-truth object, largest first, as
-    ``name:points`` (``name`` of the ground-truth ``instance`` (N,) most of its points belong to)."""
-    used = {p for p, _ in matched.values()}
+    """The clusters (ids of ``labels`` (N,)) that match no ground-truth object and hold most of the
+    points of none (a cluster of two merged objects is counted as merged, not here), largest
+    first, as ``name:points`` (``name`` of the ground-truth ``instance`` (N,) most of its points
+    belong to)."""
+    homes = {p for p, _ in matched.values()}
+    for k in np.unique(instance[instance >= 0]):
+        ids, counts = np.unique(labels[instance == k], return_counts=True)
+        if ids[counts.argmax()] >= 0 and counts.max() > 0.5 * counts.sum():
+            homes.add(int(ids[counts.argmax()]))
     extra = []
     for p in range(int(labels.max()) + 1):
         mine = instance[labels == p]
-        if p in used or len(mine) == 0:
+        if p in homes or len(mine) == 0:
             continue
         ids, counts = np.unique(mine, return_counts=True)
         owner = int(ids[counts.argmax()])

@@ -106,12 +106,12 @@ def test_real_separate_objects_stay_apart():
         ((0.0, 0.0, 0.0), (1.4, 2.0, 0.5)),  # bed
         ((1.4, 1.55, 0.0), (1.85, 2.0, 0.6)),  # nightstand touching its side
         ((1.55, 1.7, 0.6), (1.7, 1.85, 0.95)),  # lamp on the nightstand
-        ((3.0, 0.0, 0.0), (3.9, 0.3, 0.04)),  # bookshelf: its bottom board,
-        ((3.0, 0.0, 0.04), (3.02, 0.3, 0.9)),  # sides
-        ((3.88, 0.0, 0.04), (3.9, 0.3, 0.9)),
+        ((3.0, 0.0, 0.0), (3.9, 0.3, 0.08)),  # bookshelf: its bottom board on a plinth,
+        ((3.0, 0.0, 0.08), (3.02, 0.3, 0.9)),  # sides
+        ((3.88, 0.0, 0.08), (3.9, 0.3, 0.9)),
         ((3.0, 0.0, 0.45), (3.9, 0.3, 0.47)),  # middle board
         ((3.02, 0.02, 0.47), (3.5, 0.24, 0.7)),  # books on the middle board, against a side
-        ((3.5, 0.02, 0.04), (3.88, 0.24, 0.3)),  # books on the bottom board, against the other
+        ((3.5, 0.02, 0.08), (3.88, 0.24, 0.3)),  # books on the bottom board, against the other
         ((5.0, 0.0, 0.70), (6.2, 0.8, 0.75)),  # table top
         *[((x, y, 0.0), (x + 0.05, y + 0.05, 0.70)) for x in (5.0, 6.15) for y in (0.0, 0.75)],
         ((5.4, 0.3, 0.40), (5.85, 0.75, 0.45)),  # a chair's seat tucked under the table,

@@ -57,7 +57,11 @@ class FragmentOptions:
         A piece within this many point spacings of a wall hangs on it (a painting, a shelf).
     hold : float
         Largest gap (input units) across which a piece in the air that touches nothing joins what
-        holds it from above or below (a lamp's stem under its shade).
+        holds it from above (a lamp's stem under its shade).
+    rod : float
+        Widest (input units, both ways across the floor) piece in the air that joins what holds it.
+    plate : float
+        Thickest (input units, 2-98 % of its height) piece in the air that joins what it touches.
     tiny : float
         A piece whose extent is below this many point spacings every way is tiny.
     min_points : int
@@ -66,7 +70,7 @@ class FragmentOptions:
 
     reach: float = 3.0
     flat: float = 0.015
-    level: float = 0.012
+    level: float = 0.008
     rug_height: float = 0.03
     rug_width: float = 0.25
     standing: float = 0.05
@@ -74,13 +78,27 @@ class FragmentOptions:
     along: float = 0.6
     wall: float = 3.0
     hold: float = 0.15
+    rod: float = 0.1
+    plate: float = 0.1
     tiny: float = 5.0
     min_points: int = 30
 
     def __post_init__(self) -> None:
         from sq2img.errors import Sq2imgError
 
-        for name in ("reach", "flat", "level", "rug_height", "rug_width", "standing", "slab", "wall", "hold"):
+        for name in (
+            "reach",
+            "flat",
+            "level",
+            "rug_height",
+            "rug_width",
+            "standing",
+            "slab",
+            "wall",
+            "hold",
+            "rod",
+            "plate",
+        ):
             if not getattr(self, name) > 0:
                 raise Sq2imgError(f"FragmentOptions: {name}={getattr(self, name)!r}: must be > 0")
         if not 0 < self.along <= 1:
@@ -132,9 +150,10 @@ def join_fragments(
     while joined:
         joined = False
         for a in scene.by_size():
-            target = scene.target(a)
-            if target is None:
+            found = scene.target(a)
+            if found is None:
                 continue
+            target = found[0]
             if target == _DROP:
                 dropped += int((scene.labels == a).sum())
             scene.labels[scene.labels == a] = target
@@ -179,46 +198,52 @@ class _Scene:
         """Neighbour -> (the points of ``a`` within reach of it, its points within reach of ``a``)."""
         mine = self.labels[self.cross[:, 0]] == a
         other = self.labels[self.cross[mine, 1]]
-        pairs = self.cross[mine][other != a]
-        other = other[other != a]
+        keep = (other != a) & (other >= 0)  # not itself, nor a piece dropped
+        pairs, other = self.cross[mine][keep], other[keep]
         return {int(b): (np.unique(pairs[other == b, 0]), np.unique(pairs[other == b, 1])) for b in np.unique(other)}
 
-    def is_rug(self, a: int) -> bool:
-        idx = self.members(a)
-        high = np.percentile(self.height[idx], 98)
-        return bool(high <= self.options.rug_height and _widths(self.plan[idx]).min() >= self.options.rug_width)
+    def is_low(self, a: int) -> bool:
+        """Whether ``a`` lies on the floor: a rug, a scrap of one."""
+        return bool(np.percentile(self.height[self.members(a)], 98) <= self.options.rug_height)
 
-    def target(self, a: int) -> int | None:
-        """What ``a`` joins (a cluster id or ``_DROP``), or None when it is an object of its own."""
+    def is_rug(self, a: int) -> bool:
+        return self.is_low(a) and bool(_widths(self.plan[self.members(a)]).min() >= self.options.rug_width)
+
+    def target(self, a: int) -> tuple[int, str] | None:
+        """What ``a`` joins (a cluster id or ``_DROP``) and why, or None when it is an object of its own."""
         o = self.options
         idx = self.members(a)
         height = self.height[idx]
         base, top = np.percentile(height, [2, 98])
         near = self.contacts(a)
-        flat = top - base <= o.flat
         if top <= o.rug_height:
             return self._rug_for(a, idx, near)
-        if flat:
+        # Only a low piece joins a rug or a scrap: the rest of what touches one stands on it.
+        near = {b: c for b, c in near.items() if not self.is_low(b)}
+        if top - base <= o.flat:
             level = float(np.median(height))
             for b in sorted(near, key=lambda k: -len(near[k][0])):
                 if len(self.members(b)) > len(idx) and self._top_at(near[b][1], level):
-                    return b
-        # Only a low flat piece joins a rug: the rest of what touches one stands on it.
-        near = {b: c for b, c in near.items() if not self.is_rug(b)}
-        rests = self._rests(idx, base, near)
+                    return b, "flat in its top"
+        # What stands on the floor rests on nothing else (the underside of a sofa's seat beside
+        # its arm, at the arm's base, is no top).
+        rests = self._rests(idx, base, near) if base > o.standing else set()
         if base > o.standing and not rests and not self._on_wall(idx):
-            # A piece in the air that rests on nothing and hangs on no wall is a part of what it
-            # touches, or of what holds it from above or below across a gap (a lamp's stem, its shade).
-            if near:
-                return max(near, key=lambda k: len(near[k][0]))
-            holder = self._holder(a, idx)
-            if holder is not None:
-                return holder
+            # A plate or a small piece in the air that rests on nothing and hangs on no wall is a part
+            # of what it touches (the underside of a table's top); a rod, of what holds it from
+            # above across a gap (a lamp's stem under its shade). Anything larger may stand on
+            # what the scan missed (a chair whose legs are hidden).
+            if near and (top - base <= o.plate or len(idx) < 2 * o.min_points):
+                return max(near, key=lambda k: len(near[k][0])), "in the air, touching"
+            if not near and _widths(self.plan[idx]).max() < o.rod:
+                holder = self._holder(a, idx)
+                if holder is not None:
+                    return holder, "in the air, held"
         for b in sorted(near, key=lambda k: -len(near[k][0])):
             if b not in rests and len(self.members(b)) > len(idx) and self._slab_along(idx, b, near[b][0]):
-                return b
+                return b, "slab along it"
         if len(idx) < o.min_points or np.ptp(self.points[idx], 0).max() < o.tiny * self.spacing:
-            return max(near, key=lambda k: len(near[k][0])) if near else _DROP
+            return (max(near, key=lambda k: len(near[k][0])), "tiny") if near else (_DROP, "tiny, alone")
         return None
 
     def _rug_for(self, a, idx, near):
@@ -230,24 +255,27 @@ class _Scene:
             if b == a or len(self.members(b)) <= len(idx) or not self.is_rug(b):
                 continue
             if b in near and self._top_at(near[b][1], level):
-                return b
+                return b, "rug scrap, continues it"
             theirs = self.members(b)
             try:
                 outline = Delaunay(self.plan[theirs[:: max(1, len(theirs) // 3000)]])
             except QhullError:
                 continue
             if np.mean(outline.find_simplex(self.plan[idx]) >= 0) >= 0.5:
-                return b
-        return _DROP if _widths(self.plan[idx]).min() < self.options.rug_width else None
+                return b, "rug scrap, in its outline"
+        return (_DROP, "floor scrap") if _widths(self.plan[idx]).min() < self.options.rug_width else None
 
     def _holder(self, a, idx):
-        """The nearest object within ``hold`` whose outline across the floor holds the piece."""
+        """The nearest object within ``hold`` above the piece whose outline across the floor holds
+        it (a lamp's shade over its stem; what is below a piece in the air, a monitor over a desk,
+        rests on it on what the scan missed)."""
         from scipy.spatial import Delaunay, QhullError, cKDTree
 
         best, gap = None, self.options.hold
+        top = np.percentile(self.height[idx], 98)
         for b in self.by_size():
             theirs = self.members(b)
-            if b == a or self.is_rug(b):
+            if b == a or np.percentile(self.height[theirs], 2) < top - self.options.level:
                 continue
             distance = float(cKDTree(self.points[theirs]).query(self.points[idx])[0].min())
             if distance >= gap:
@@ -274,10 +302,24 @@ class _Scene:
             if not np.isin(mine, bottom).any():
                 continue
             under = theirs[(self.height[theirs] <= base + self.options.level) & (self.height[theirs] >= base - band)]
+            under = self._tops(b, under[self.facing[under]])
             # The top shows around the base only (what rests on it hides the rest): a few points.
-            if self.facing[under].sum() >= max(5, 0.1 * len(bottom)):
+            if len(under) >= max(5, 0.1 * len(bottom)):
                 found.add(b)
         return found
+
+    def _tops(self, b, rows, clear=0.25):
+        """The points ``rows`` of ``b`` (horizontal ones) that nothing of ``b`` covers within
+        ``clear`` above (input units): a top, not an underside with its object's top over it."""
+        from scipy.spatial import cKDTree
+
+        if len(rows) == 0:
+            return rows
+        theirs = self.members(b)
+        near = cKDTree(self.plan[theirs]).query_ball_point(self.plan[rows], 1.5 * self.spacing)
+        rise = [self.height[theirs[n]] - self.height[r] for r, n in zip(rows, near, strict=True)]
+        covered = np.array([bool(np.any((d > 2.0 * self.spacing) & (d < clear))) for d in rise])
+        return rows[~covered]
 
     def _on_wall(self, idx):
         reach = self.options.wall * self.spacing
