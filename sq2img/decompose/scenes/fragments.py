@@ -289,22 +289,27 @@ class _Scene:
         return best
 
     def _top_at(self, theirs, level):
-        """Whether the points ``theirs`` hold a top (up-facing) at ``level``."""
-        at = theirs[np.abs(self.height[theirs] - level) <= self.options.level]
-        return len(at) >= 3 and bool(self.facing[at].mean() >= 0.5)
+        """Whether the points ``theirs`` hold a top (up-facing) whose height is ``level``, within
+        ``level`` of the options (a keyboard's top 2 cm over its desk's is not in it)."""
+        at = theirs[(np.abs(self.height[theirs] - level) <= 2.0 * self.spacing) & self.facing[theirs]]
+        return len(at) >= 3 and abs(float(np.median(self.height[at])) - level) <= self.options.level
 
     def _rests(self, idx, base, near):
         """The neighbours on whose top the piece's base rests (a lamp on a nightstand, books on a shelf)."""
+        from scipy.spatial import cKDTree
+
         band = max(2.0 * self.spacing, 0.02)
         bottom = idx[self.height[idx] <= base + band]
+        plan_tree = cKDTree(self.plan[idx])
         found = set()
         for b, (mine, theirs) in near.items():
             if not np.isin(mine, bottom).any():
                 continue
             under = theirs[(self.height[theirs] <= base + self.options.level) & (self.height[theirs] >= base - band)]
             under = self._tops(b, under[self.facing[under]])
-            # The top shows around the base only (what rests on it hides the rest): a few points.
-            if len(under) >= max(5, 0.1 * len(bottom)):
+            # The top shows around the base only (what rests on it hides the rest): a few points,
+            # off the piece's own footprint (a board's underside lies under its top face).
+            if len(under) and np.sum(plan_tree.query(self.plan[under])[0] > self.spacing) >= max(5, 0.1 * len(bottom)):
                 found.add(b)
         return found
 
