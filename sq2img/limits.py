@@ -8,7 +8,7 @@ CLI passes its flag names through ``names`` where they differ. The bounds are st
 """
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from numbers import Integral, Real
 from typing import Any
 
@@ -117,6 +117,15 @@ def check_number(value: Any, parameter: str, low: float, high: float, names: Nam
     if not (math.isfinite(value) and low <= value <= high):
         raise Sq2imgError(f"{name} must be a finite number from {low:g} to {high:g}, got {short_repr(value)}")
     return value
+
+
+def check_positive(options: object, fields: Sequence[str]) -> None:
+    """Raise :class:`Sq2imgError` naming ``options``' class and the first of its ``fields`` that is not
+    a number > 0 (the settings of a frozen options value, in its ``__post_init__``)."""
+    for field in fields:
+        value = getattr(options, field)
+        if not (_is_real(value) and value > 0):
+            raise Sq2imgError(f"{type(options).__name__}: {field}={short_repr(value)}: must be > 0")
 
 
 def short_repr(value: Any, length: int = 40) -> str:

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-import trimesh
 
 from sq2img.decompose.scenes import creases
 from sq2img.decompose.scenes.segment import point_spacing
 from sq2img.errors import Sq2imgError
+from tests.box_scans import box_scan
 
 DENSITY = 700.0  # points per square metre, as the room corpus's furniture
 # The room: above the floor's 1 cm layer, in front of a wall at y = 2 (its 1 cm layer too).
@@ -14,25 +14,11 @@ ROOM = np.array([[0.0, 0.0, 1.0, 0.01], [0.0, -1.0, 0.0, -1.99]])
 
 
 def _scan(boxes, seed=0):
-    """Surface samples (N, 3) of the union of axis-aligned ``boxes`` ((lo, hi) pairs, metres)
-    standing on the floor z = 0 against the wall y = 2: no samples inside another box or on the
-    floor or the wall, 3 mm noise;
-    and each sample's box (N,)."""
-    rng = np.random.default_rng(seed)
-    points, owner = [], []
-    for k, (lo, hi) in enumerate(boxes):
-        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-        box = trimesh.creation.box(hi - lo)
-        box.apply_translation((lo + hi) / 2)
-        samples = trimesh.sample.sample_surface(box, int(DENSITY * box.area), seed=int(rng.integers(2**31)))[0]
-        hidden = (samples[:, 2] < 0.005) | (samples[:, 1] > 1.995)
-        for j, (olo, ohi) in enumerate(boxes):
-            if j != k:
-                hidden |= np.all((samples > np.asarray(olo) - 0.005) & (samples < np.asarray(ohi) + 0.005), axis=1)
-        points.append(samples[~hidden])
-        owner.append(np.full((~hidden).sum(), k))
-    points = np.concatenate(points)
-    return points + rng.normal(scale=0.003, size=points.shape), np.concatenate(owner)
+    """Samples of ``boxes`` standing on the floor z = 0 against the wall y = 2 (none inside another box
+    or on the floor or the wall), 3 mm noise; and each sample's box."""
+    return box_scan(
+        boxes, DENSITY, 0.003, 0.005, lambda samples: (samples[:, 2] < 0.005) | (samples[:, 1] > 1.995), seed
+    )
 
 
 def _split(points):

@@ -2,34 +2,20 @@
 
 import numpy as np
 import pytest
-import trimesh
 
 from sq2img.decompose.scenes.fragments import FragmentOptions, join_fragments
 from sq2img.decompose.scenes.segment import Plane, point_spacing
 from sq2img.errors import Sq2imgError
+from tests.box_scans import box_scan
 
 DENSITY = 1500.0  # points per square metre
 FLOOR = [Plane("floor", np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(0, int))]
 
 
 def _boxes(boxes, seed=0):
-    """Surface samples (N, 3) of axis-aligned ``boxes`` ((lo, hi) pairs, metres) on the floor z = 0:
-    none on the floor or inside another box, 2 mm noise; and each sample's box (N,)."""
-    rng = np.random.default_rng(seed)
-    points, owner = [], []
-    for k, (lo, hi) in enumerate(boxes):
-        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-        box = trimesh.creation.box(hi - lo)
-        box.apply_translation((lo + hi) / 2)
-        samples = trimesh.sample.sample_surface(box, int(DENSITY * box.area), seed=int(rng.integers(2**31)))[0]
-        hidden = samples[:, 2] < 0.004
-        for j, (olo, ohi) in enumerate(boxes):
-            if j != k:
-                hidden |= np.all((samples > np.asarray(olo) - 0.004) & (samples < np.asarray(ohi) + 0.004), axis=1)
-        points.append(samples[~hidden])
-        owner.append(np.full((~hidden).sum(), k))
-    points = np.concatenate(points)
-    return points + rng.normal(scale=0.002, size=points.shape), np.concatenate(owner)
+    """Samples of ``boxes`` on the floor z = 0 (none on the floor or inside another box), 2 mm noise;
+    and each sample's box."""
+    return box_scan(boxes, DENSITY, 0.002, 0.004, lambda samples: samples[:, 2] < 0.004, seed)
 
 
 def _join(points, labels):

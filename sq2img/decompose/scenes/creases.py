@@ -29,6 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sq2img.errors import Sq2imgError
+from sq2img.limits import check_positive
+
 # The 13 half of the 26 voxel neighbours: each adjacency found once.
 _HALF_NEIGHBOURS = np.array(
     [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)]
@@ -85,11 +88,7 @@ class CreaseOptions:
     inside: float = 0.5
 
     def __post_init__(self) -> None:
-        from sq2img.errors import Sq2imgError
-
-        for name in ("voxel", "free_cell", "floor_band", "footprint", "height"):
-            if not getattr(self, name) > 0:
-                raise Sq2imgError(f"CreaseOptions: {name}={getattr(self, name)!r}: must be > 0")
+        check_positive(self, ("voxel", "free_cell", "floor_band", "footprint", "height"))
         if self.normal_neighbours < 3:
             raise Sq2imgError(f"CreaseOptions: normal_neighbours={self.normal_neighbours}: needs at least 3")
         if not 0 < self.smooth_degrees < 90:

@@ -29,6 +29,8 @@ import numpy as np
 
 from sq2img.decompose.scenes.boxparts import point_normals
 from sq2img.decompose.scenes.support import renumbered
+from sq2img.errors import Sq2imgError
+from sq2img.limits import check_positive
 
 
 @dataclass(frozen=True)
@@ -84,23 +86,10 @@ class FragmentOptions:
     min_points: int = 30
 
     def __post_init__(self) -> None:
-        from sq2img.errors import Sq2imgError
-
-        for name in (
-            "reach",
-            "flat",
-            "level",
-            "rug_height",
-            "rug_width",
-            "standing",
-            "slab",
-            "wall",
-            "hold",
-            "rod",
-            "plate",
-        ):
-            if not getattr(self, name) > 0:
-                raise Sq2imgError(f"FragmentOptions: {name}={getattr(self, name)!r}: must be > 0")
+        check_positive(
+            self,
+            ("reach", "flat", "level", "rug_height", "rug_width", "standing", "slab", "wall", "hold", "rod", "plate"),
+        )
         if not 0 < self.along <= 1:
             raise Sq2imgError(f"FragmentOptions: along={self.along!r}: must be in (0, 1]")
 
