@@ -359,19 +359,6 @@ def _part_cost(points, box, tree, others, tolerance, spacing):
     return float(np.maximum(off, 0).sum() + np.maximum(far, 0).sum())
 
 
-def off_box_share(
-    points: np.ndarray, labels: np.ndarray, tolerance: float, up: Sequence[float] | np.ndarray | None = None
-) -> float:
-    """Share of ``points`` (N, 3) farther than ``tolerance`` from the box of their part (``labels`` (N,))."""
-    points = np.asarray(points, dtype=np.float64)
-    off = 0.0
-    for k in np.unique(labels):
-        piece = points[labels == k]
-        frame = principal_box(piece)[0] if up is None else upright_frame(piece, up)
-        off += _off_box(piece @ frame, tolerance)[1] * len(piece)
-    return off / max(len(points), 1)
-
-
 def merged_parts(
     points: np.ndarray,
     pieces: list[np.ndarray],

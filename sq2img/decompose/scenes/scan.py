@@ -150,33 +150,24 @@ class ClusterChoice:
     scores: dict[str, float]
 
 
-def decompose_clusters(
-    objects: list[ObjectCloud],
-    up: str = "z",
-    settings: DecomposeSettings | None = None,
-    parts: bool = True,
-    part_tolerance: float = 1.25,
-    part_settings: DecomposeSettings | None = None,
-    primitive_cost: float = PRIMITIVE_COST,
-    occluding: ArrayLike | None = None,
-    **options: Any,
-) -> Scene:
+def decompose_clusters(objects: list[ObjectCloud], up: str = "z", **choice: Any) -> Scene:
     """The scene (no cameras) of a scan's clusters (or a room's labelled objects), each fitted three
     ways, keeping the fit that a depth image shows best (for its primitives): :func:`choose_fits`.
 
     Parameters
     ----------
-    objects, up, settings, parts, part_tolerance, part_settings, primitive_cost, occluding, **options
+    objects, up
         As for :func:`choose_fits`.
+    **choice
+        :func:`choose_fits`' other parameters (``settings``, ``parts``, ``occluding``...) and the
+        runtime options (``device``, ``progress``...).
 
     Returns
     -------
     sq2img.scene.Scene
         One object per cluster that kept a primitive (its id and label), no cameras.
     """
-    chosen = choose_fits(
-        objects, up, settings, parts, part_tolerance, part_settings, primitive_cost, occluding, **options
-    )
+    chosen = choose_fits(objects, up, **choice)
     kept = [SceneObject(o.id, o.label, c.primitives) for o, c in zip(objects, chosen, strict=True) if c.primitives]
     return Scene(objects=tuple(kept), up=up)
 
