@@ -508,6 +508,32 @@ def _best_neighbour(near: dict, standing: dict, sizes: dict) -> int:
     return max(score, key=lambda k: (not standing[k] and 2 * score[k] >= best, score[k], sizes[k]))
 
 
+def crease_patches(
+    points: np.ndarray, spacing: float, half_spaces: np.ndarray | None, options: CreaseOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Supervoxels of ``points`` (N, 3) and their locally convex patches (see :func:`split_at_creases`).
+
+    Returns
+    -------
+    cell_of : (N,) int ndarray
+        Supervoxel of each point.
+    patch_of : (V,) int ndarray
+        Patch of each supervoxel.
+    centroids : (V, 3) ndarray
+    edges : (E, 2) int ndarray
+        Adjacent supervoxels.
+    """
+    cell_of, keys, centroids = supervoxels(points, options.voxel * spacing)
+    edges = voxel_adjacency(keys)
+    normals = fitted_normals(points, centroids, options.normal_neighbours)
+    seal = options.seal * spacing
+    blocked, origin, cell = blocked_cells(points, options.free_cell * spacing, seal, half_spaces)
+    normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
+    joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
+    patch_of_voxel = patches(centroids, edges, joined, open_)
+    return cell_of, patch_of_voxel, centroids, edges
+
+
 def split_at_creases(
     points: np.ndarray,
     spacing: float,
@@ -546,14 +572,7 @@ def split_at_creases(
     heights = points @ up
     floor = float(heights.min()) if floor is None else float(floor)
     across = np.linalg.svd(np.eye(3) - np.outer(up, up))[0][:, :2]
-    cell_of, keys, centroids = supervoxels(points, options.voxel * spacing)
-    edges = voxel_adjacency(keys)
-    normals = fitted_normals(points, centroids, options.normal_neighbours)
-    seal = options.seal * spacing
-    blocked, origin, cell = blocked_cells(points, options.free_cell * spacing, seal, half_spaces)
-    normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
-    joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
-    patch_of_voxel = patches(centroids, edges, joined, open_)
+    cell_of, patch_of_voxel, centroids, edges = crease_patches(points, spacing, half_spaces, options)
     contacts = _contacts(patch_of_voxel, edges, centroids @ up, 0.5 * options.voxel * spacing)
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
     labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
