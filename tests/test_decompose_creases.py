@@ -95,3 +95,28 @@ def test_normals_point_out_of_a_closed_box():
     front = (centroids[:, 1] < 0.52) & (centroids[:, 2] > 0.1) & (centroids[:, 2] < 0.6)
     assert open_[top].all() and (normals[top, 2] > 0.9).mean() > 0.9
     assert (normals[front, 1] < 0).mean() > 0.9  # the front faces the room, away from the wall
+
+
+def _pieces(labels, owner):
+    """The label holding most of each box's points (list of int)."""
+    return [int(np.bincount(labels[owner == k]).argmax()) for k in range(int(owner.max()) + 1)]
+
+
+def test_a_desk_on_the_legs_the_scan_shows_beside_a_cabinet_is_its_own_object():
+    # A desk's top with only its two far legs (the scan hid the near ones), its edge on a filing
+    # cabinet's side: the top over no part of the cabinet is not the cabinet's.
+    cabinet = ((1.4, 1.3, 0.0), (1.85, 1.9, 0.7))
+    top = ((0.0, 1.25, 0.7), (1.4, 1.95, 0.74))
+    legs = [((0.03, y, 0.0), (0.08, y + 0.05, 0.7)) for y in (1.28, 1.87)]
+    points, owner = _scan([cabinet, top, *legs])
+    labels = _split(points)
+    cabinet_id, top_id, *leg_ids = _pieces(labels, owner)
+    assert cabinet_id != top_id and set(leg_ids) == {top_id}
+
+
+def test_a_mirror_hung_over_a_cabinet_is_its_own_object():
+    cabinet = ((0.0, 1.5, 0.0), (0.8, 2.0, 0.85))
+    mirror = ((0.1, 1.98, 0.9), (0.7, 2.0, 1.3))  # on the wall, 5 cm over the cabinet's top
+    points, owner = _scan([cabinet, mirror])
+    cabinet_id, mirror_id = _pieces(_split(points), owner)
+    assert cabinet_id != mirror_id

@@ -86,6 +86,8 @@ class CreaseOptions:
     height: float = 0.15
     min_points: int = 60
     inside: float = 0.5
+    level: float = 0.01
+    wall_reach: float = 3.0
 
     def __post_init__(self) -> None:
         check_positive(self, ("voxel", "free_cell", "floor_band", "footprint", "height"))
@@ -387,8 +389,26 @@ def _footing(plan: np.ndarray, heights: np.ndarray, floor: float, options: Creas
         return True
     if foot.max() < max(options.footprint, 0.5 * extents.max()):
         return False
-    bins = np.floor((along[:, 0] - along[:, 0].min()) / options.footprint * 3).astype(int)
-    return bool(len(np.unique(bins)) >= 0.8 * (bins.max() + 1))
+    bins = _foot_bins(along, options.footprint)
+    return bool(len(bins) >= 0.8 * (bins.max() + 1))
+
+
+def _foot_bins(along: np.ndarray, footprint: float) -> np.ndarray:
+    """The occupied bins (a third of ``footprint`` long) along the first axis of ``along`` (M, 2)."""
+    return np.unique(np.floor((along[:, 0] - along[:, 0].min()) / footprint * 3).astype(int))
+
+
+def _on_legs(plan: np.ndarray, heights: np.ndarray, floor: float, options: CreaseOptions) -> bool:
+    """Whether points (plan (M, 2), heights (M,)) stand on legs apart: a group as tall and wide as
+    an object whose points on the floor (within ``floor_band``) are feet at least ``footprint``
+    apart (a desk's top on the two legs a scan shows), not one unbroken line."""
+    low = heights - floor < options.floor_band
+    if len(heights) < options.min_points or low.sum() < 5:
+        return False
+    if np.ptp(np.percentile(heights, [2, 98])) < options.height or _extents(plan)[0].min() < options.footprint:
+        return False
+    bins = _foot_bins(_extents(plan[low])[1], options.footprint)
+    return bool(np.diff(bins).max(initial=0) > 3)
 
 
 def merge_patches(
@@ -431,6 +451,7 @@ def merge_patches(
         Whether its group stands on its own; one that does not has no neighbour left.
     """
     count = int(patch_of.max()) + 1 if len(patch_of) else 0
+    free: set = set()  # groups on legs beside their neighbours, objects of their own
     members = {p: [p] for p in range(count)}
     points_of = {p: np.flatnonzero(patch_of == p) for p in range(count)}
     # near[g][h]: edges between groups g and h, and those of them going down from g to h.
@@ -452,16 +473,49 @@ def merge_patches(
                 near[h][k] = near[h].get(k, 0) + c
                 near[k][h] = near[k].get(h, 0) + back
 
-    heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
-    heapq.heapify(heap)
-    while heap:
-        size, g = heapq.heappop(heap)
-        if g not in members or size != len(points_of[g]) or not near[g]:
-            continue
-        h = _best_neighbour(near[g], {k: standing(k) for k in near[g]}, {k: len(points_of[k]) for k in near[g]})
+    def plate(g: int) -> bool:
+        return bool(_extents(plan[points_of[g]])[0].min() < options.footprint)
+
+    def one_with(g: int, k: int) -> bool:
+        mine, theirs = points_of[g], points_of[k]
+        if abs(np.percentile(heights[mine], 90) - np.percentile(heights[theirs], 90)) <= options.level:
+            return True
+        return max(_within(plan[mine], plan[theirs]), _within(plan[theirs], plan[mine])) >= options.inside
+
+    def join_best(g: int, among: dict) -> None:
+        h = _best_neighbour(among, {k: standing(k) for k in among}, {k: len(points_of[k]) for k in among})
         join(g, h)
         if not standing(h):
             heapq.heappush(heap, (len(points_of[h]), h))
+
+    # First the parts of one object: what lies over or under a neighbour, level with it, or a plate.
+    # What lies beside all its neighbours waits: it may be an object on legs the scan shows only
+    # some of (a desk's top beside a filing cabinet), once its other parts have joined it.
+    heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
+    heapq.heapify(heap)
+    beside: set = set()
+    while heap or beside:
+        if not heap:  # the smallest that waits is settled; the others are looked at again
+            waiting = sorted((b for b in beside if b in members), key=lambda b: len(points_of[b]))
+            beside.clear()
+            if not waiting:
+                break
+            g = waiting[0]
+            if _on_legs(plan[points_of[g]], heights[points_of[g]], floor, options):
+                free.add(g)
+            else:
+                join_best(g, near[g])
+            heap += [(len(points_of[b]), b) for b in waiting[1:] if b in members]
+            heapq.heapify(heap)
+            continue
+        size, g = heapq.heappop(heap)
+        if g not in members or g in free or size != len(points_of[g]) or not near[g]:
+            continue
+        mine = near[g] if plate(g) else {k: c for k, c in near[g].items() if one_with(g, k)}
+        if mine:
+            join_best(g, mine)
+        else:
+            beside.add(g)
     # An object of its own within another's outline across the floor is a part of it (a sofa's
     # seat blocks between its arms, a table's low shelf), not a nightstand beside a bed.
     inner = _enclosed(members, points_of, near, plan, options.inside)
@@ -472,8 +526,19 @@ def merge_patches(
     alone = np.zeros(count, bool)
     for g, ps in members.items():
         group[ps] = g
-        alone[ps] = standing(g)
+        alone[ps] = standing(g) or g in free
     return group, alone
+
+
+def _within(mine: np.ndarray, theirs: np.ndarray) -> float:
+    """Share of the points ``mine`` (M, 2) within the convex hull of ``theirs`` (K, 2); 0 when flat."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        planes = ConvexHull(theirs[:: max(1, len(theirs) // 2000)]).equations
+    except (QhullError, ValueError):
+        return 0.0
+    return float(np.mean(np.all(mine @ planes[:, :2].T + planes[:, 2] <= 0, axis=1)))
 
 
 def _enclosed(members: dict, points_of: dict, near: dict, plan: np.ndarray, share: float) -> tuple[int, int] | None:
@@ -575,11 +640,49 @@ def split_at_creases(
     cell_of, patch_of_voxel, centroids, edges = crease_patches(points, spacing, half_spaces, options)
     contacts = _contacts(patch_of_voxel, edges, centroids @ up, 0.5 * options.voxel * spacing)
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
-    labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
+    labels = group[patch_of_voxel[cell_of]]
+    reach = options.wall_reach * spacing
+    kept = standing[patch_of_voxel[cell_of]] | hung(points, labels, up, heights - floor, half_spaces, reach, options)
+    labels = _fold(points, labels, kept)
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
     rank = np.empty(len(values), np.int64)
     rank[np.argsort(-sizes, kind="stable")] = np.arange(len(values))
     return rank[inverse.ravel()]
+
+
+def hung(
+    points: np.ndarray,
+    labels: np.ndarray,
+    up: np.ndarray,
+    heights: np.ndarray,
+    half_spaces: np.ndarray | None,
+    reach: float,
+    options: CreaseOptions,
+) -> np.ndarray:
+    """(N,) bool: the points of the groups of ``labels`` (N,) that hang on a wall (a mirror over a sink).
+
+    A group hangs when it is off the floor (``heights`` (N,) above it all over ``floor_band``),
+    holds ``min_points`` points, lies within ``reach`` (input units) of a wall of ``half_spaces``
+    (rows ``(nx, ny, nz, offset)`` whose normal is across ``up`` (3,)), is thinner than
+    ``footprint`` out from that wall and at least ``footprint`` wide along it.
+    """
+    out = np.zeros(len(points), bool)
+    if half_spaces is None:
+        return out
+    walls = [row for row in np.asarray(half_spaces, np.float64) if abs(row[:3] @ up) < 0.1]
+    for g in np.unique(labels):
+        mine = np.flatnonzero(labels == g)
+        if len(mine) < options.min_points or np.percentile(heights[mine], 2) < options.floor_band:
+            continue
+        for row in walls:
+            out_from = points[mine] @ row[:3] - row[3]
+            along = points[mine] @ np.cross(up, row[:3])
+            low, high = np.percentile(out_from, [2, 98])
+            wide = np.ptp(np.percentile(along, [2, 98])) >= options.footprint
+            if low <= reach and high - low < options.footprint and wide:
+                out[mine] = True
+                break
+    return out
 
 
 def _fold(points, labels, kept):
