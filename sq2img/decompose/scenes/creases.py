@@ -14,11 +14,16 @@ holds between them) joins nothing and goes to the nearest open patch (:func:`pat
 Concave creases also separate the parts of one object (a bed's mattress and headboard, a sofa's
 back, a chair's legs), so the patches are merged back (:func:`merge_patches`): a piece stays an
 object of its own only while it stands on the floor on a footprint of its own (a nightstand, a
-filing cabinet, a ball: :class:`CreaseOptions`); everything else (what rests on something, a plate
-such as a headboard or a bookshelf's side, a leg) joins the neighbour it shares the longest crease
-with, smallest first, until it grows into such an object (a desk's top and its legs) or has no
-neighbour left. Identical units in a row (kitchen cabinets of one height and depth) meet in one
-plane with no crease, and stay one object.
+filing cabinet, a ball: :class:`CreaseOptions`); everything else joins a neighbour, smallest first,
+until it grows into such an object (a desk's top and its legs) or has no neighbour left. First the
+parts of one object: a plate (a headboard, a bookshelf's side, a leg) joins the neighbour it shares
+the longest crease with, a wider piece only a neighbour it lies over or under across the floor or
+whose top is level with its own (a pillow its mattress, a slice of a table's top the rest). What
+lies beside all its neighbours waits until nothing else joins: then, if it stands on legs apart (a
+desk's top on the two legs a scan shows, its edge against a filing cabinet's side), it is an object
+of its own; if not, it joins as the rest did. Last, a flat thing hung on a wall (a mirror over a
+sink cabinet, :func:`hung`) that joined nothing stays an object of its own. Identical units in a
+row (kitchen cabinets of one height and depth) meet in one plane with no crease, and stay one object.
 
 Resolutions are in point spacings; object sizes in the input's units (metres for metric scans).
 """
@@ -71,7 +76,13 @@ class CreaseOptions:
         Fewest points of an object.
     inside : float
         An object with this share of its points within a larger neighbour's outline across the
-        floor is a part of it (see :func:`merge_patches`).
+        floor is a part of it, and a piece with this share within a neighbour's outline (or the
+        neighbour's within its own) lies over or under it (see :func:`merge_patches`).
+    level : float
+        Largest difference (input units) between the 90th percentile heights of two pieces whose
+        tops are level (slices of one top).
+    wall_reach : float
+        A piece within this many point spacings of a wall hangs on it (see :func:`hung`).
     """
 
     voxel: float = 2.5
@@ -425,8 +436,12 @@ def merge_patches(
     own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``). Every
     other group, smallest first, joins the neighbour it shares the most edges with
     (``contacts``; an edge down onto the neighbour counts twice: a pillow rests on its mattress,
-    not on the nightstand beside it), and is looked at again with its new size. At last an object of its own with
-    ``inside`` of its points within a larger neighbour's outline across the floor joins it.
+    not on the nightstand beside it), and is looked at again with its new size; a group that is no
+    plate joins only a neighbour it lies over or under (``inside``) or level with (``level``).
+    One beside all its neighbours waits; when nothing else joins, the smallest waiting is an object
+    of its own if it stands on legs apart (:func:`_on_legs`: a desk's top beside a filing cabinet)
+    and otherwise joins as the others did. At last an object of its own with ``inside`` of its
+    points within a larger neighbour's outline across the floor joins it.
 
     Parameters
     ----------
@@ -488,34 +503,21 @@ def merge_patches(
         if not standing(h):
             heapq.heappush(heap, (len(points_of[h]), h))
 
-    # First the parts of one object: what lies over or under a neighbour, level with it, or a plate.
-    # What lies beside all its neighbours waits: it may be an object on legs the scan shows only
-    # some of (a desk's top beside a filing cabinet), once its other parts have joined it.
     heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
     heapq.heapify(heap)
-    beside: set = set()
-    while heap or beside:
-        if not heap:  # the smallest that waits is settled; the others are looked at again
-            waiting = sorted((b for b in beside if b in members), key=lambda b: len(points_of[b]))
-            beside.clear()
-            if not waiting:
-                break
-            g = waiting[0]
-            if _on_legs(plan[points_of[g]], heights[points_of[g]], floor, options):
-                free.add(g)
-            else:
-                join_best(g, near[g])
-            heap += [(len(points_of[b]), b) for b in waiting[1:] if b in members]
-            heapq.heapify(heap)
-            continue
+    while heap:
         size, g = heapq.heappop(heap)
         if g not in members or g in free or size != len(points_of[g]) or not near[g]:
             continue
-        mine = near[g] if plate(g) else {k: c for k, c in near[g].items() if one_with(g, k)}
-        if mine:
-            join_best(g, mine)
-        else:
-            beside.add(g)
+        mine = near[g]
+        if not plate(g) and _on_legs(plan[points_of[g]], heights[points_of[g]], floor, options):
+            # On legs apart (a desk's top on the two legs a scan shows), it joins only a neighbour
+            # it lies over or under or is level with, not one it stands beside (a filing cabinet).
+            mine = {k: c for k, c in near[g].items() if one_with(g, k)}
+            if not mine:
+                free.add(g)
+                continue
+        join_best(g, mine)
     # An object of its own within another's outline across the floor is a part of it (a sofa's
     # seat blocks between its arms, a table's low shelf), not a nightstand beside a bed.
     inner = _enclosed(members, points_of, near, plan, options.inside)
