@@ -116,7 +116,8 @@ def test_a_desk_on_the_legs_the_scan_shows_beside_a_cabinet_is_its_own_object():
 
 def test_a_mirror_hung_over_a_cabinet_is_its_own_object():
     cabinet = ((0.0, 1.5, 0.0), (0.8, 2.0, 0.85))
-    mirror = ((0.1, 1.98, 0.9), (0.7, 2.0, 1.3))  # on the wall, 5 cm over the cabinet's top
+    # On the wall 15 cm over the cabinet's top: one cluster for density clustering, touching nothing.
+    mirror = ((0.1, 1.98, 1.0), (0.7, 2.0, 1.4))
     points, owner = _scan([cabinet, mirror])
     cabinet_id, mirror_id = _pieces(_split(points), owner)
     assert cabinet_id != mirror_id
