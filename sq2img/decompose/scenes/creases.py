@@ -511,9 +511,11 @@ def merge_patches(
             continue
         mine = near[g]
         if not plate(g) and _on_legs(plan[points_of[g]], heights[points_of[g]], floor, options):
-            # On legs apart (a desk's top on the two legs a scan shows), it joins only a neighbour
-            # it lies over or under or is level with, not one it stands beside (a filing cabinet).
-            mine = {k: c for k, c in near[g].items() if one_with(g, k)}
+            # On legs apart (a desk's top on the two legs a scan shows), it joins no object of its
+            # own that it stands beside (a filing cabinet), only one it lies over or under or is
+            # level with; the rest of its own object (a chair's back on the other two legs) stands
+            # on no footprint of its own.
+            mine = {k: c for k, c in near[g].items() if not standing(k) or one_with(g, k)}
             if not mine:
                 free.add(g)
                 continue
