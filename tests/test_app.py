@@ -332,8 +332,8 @@ def test_a_missing_model_is_the_clis_one_line_message(workspace, corner, tmp_pat
 def test_session_folders_are_hex_tokens_only(workspace):
     for token in ("", "../x", "0123456789ABCDEF", "/etc", None, "0" * 17):
         with pytest.raises(Sq2imgError, match="session"):
-            workspace.session_folder(token)
-    assert workspace.session_folder(workspace.new_token()).parent == workspace.out
+            workspace.sessions.folder(token)
+    assert workspace.sessions.folder(workspace.sessions.new_token()).parent == workspace.out
 
 
 def test_without_gradio_the_command_says_how_to_install_it(monkeypatch, capsys):
@@ -381,20 +381,20 @@ def test_a_session_is_restored_from_its_folder_and_old_ones_are_removed(workspac
     image = workspace.out / TOKEN / "a_seed1.png"
     image.parent.mkdir(parents=True)
     image.write_bytes(b"png")
-    workspace.save_session(TOKEN, state, [image, "/etc/passwd"])
-    restored, gallery = workspace.restore_session(TOKEN)
+    workspace.sessions.save(TOKEN, state, [image, "/etc/passwd"])
+    restored, gallery = workspace.sessions.restore(TOKEN)
     assert restored.lines == state.lines and restored.scene == state.scene and restored.name == "corner.sq.json"
     assert gallery == [image]  # only the session folder's own files
-    workspace.save_session(TOKEN, edits.undo(state))  # no gallery given: the saved one is kept
-    assert workspace.restore_session(TOKEN)[0].lines == () and workspace.restore_session(TOKEN)[1] == [image]
-    assert workspace.restore_session("fedcba9876543210") is None and workspace.restore_session("../x") is None
+    workspace.sessions.save(TOKEN, edits.undo(state))  # no gallery given: the saved one is kept
+    assert workspace.sessions.restore(TOKEN)[0].lines == () and workspace.sessions.restore(TOKEN)[1] == [image]
+    assert workspace.sessions.restore("fedcba9876543210") is None and workspace.sessions.restore("../x") is None
     other = workspace.out / "fedcba9876543210"
     other.mkdir()
     old = time.time() - 25 * 3600
     for path in (other, workspace.out / TOKEN, *(workspace.out / TOKEN).iterdir()):
         os.utime(path, (old, old))
     os.utime(image, None)  # used an hour ago or now: kept
-    assert workspace.remove_old_sessions() == ["fedcba9876543210"] and (workspace.out / TOKEN).is_dir()
+    assert workspace.sessions.remove_old() == ["fedcba9876543210"] and (workspace.out / TOKEN).is_dir()
 
 
 def test_an_edited_render_records_its_script_and_the_downloaded_scene(tiny_workspace, corner):

@@ -57,7 +57,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
         styles = ["(none)"]
     examples = workspace.examples()
 
-    keep = int(workspace.keep_hours * 3600)  # Gradio's uploads and cache go with the sessions' folders
+    keep = int(workspace.sessions.keep_hours * 3600)  # Gradio's uploads and cache go with the sessions' folders
     with gr.Blocks(title="sq2img", fill_width=True, delete_cache=(min(3600, keep), keep)) as page:
         state = gr.State(edits.AppState())
         token = gr.State("")
@@ -271,7 +271,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
 
             def handle(app, session, *values):
                 view_values, args = values[: len(view_inputs)], values[len(view_inputs) :]
-                session = session or workspace.new_token()
+                session = session or workspace.sessions.new_token()
                 try:
                     new = change(app, *args)
                     if fresh:
@@ -280,7 +280,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
                 except Sq2imgError as exc:
                     skipped = len(scene_outputs) + len(view_outputs) + extra
                     return [app, session, _warned(exc)] + [gr.skip()] * skipped
-                workspace.save_session(session, new)
+                workspace.sessions.save(session, new)
                 if fresh:
                     outputs += [*scene_defaults(new), None if fresh == "upload" else gr.skip()]
                 return [new, session, say(new)] + outputs
@@ -325,7 +325,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
             path = uploaded(values[len(view_inputs)])
             if path is None or path.suffix.lower() != ".png":
                 return load_scene_file(app, session, *values) + [gr.skip()] * len(settings_outputs)
-            return restore_png(app, session or workspace.new_token(), path, values[: len(view_inputs)])
+            return restore_png(app, session or workspace.sessions.new_token(), path, values[: len(view_inputs)])
 
         def restore_png(app, session, path, view_values):
             skipped = [gr.skip()] * (len(scene_outputs) + len(view_outputs))
@@ -344,7 +344,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
                     len(load_outputs) + len(settings_outputs)
                 )
             if restored.state is not None:
-                workspace.save_session(session, new)
+                workspace.sessions.save(session, new)
             else:
                 gr.Warning(f"{path.name}: {restored.scene_note}")
             offered_units = {name: restored.conditions[name] for name in offered if name in restored.conditions}
@@ -432,7 +432,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
             text, negative_text, preset, is_random, seed_value, step_count, cfg, chosen, locked = values[:9]
             picked_sampler, image_count, init, init_strength, carried = values[9:14]
             unit_values = {name: values[14 + 3 * i : 17 + 3 * i] for i, name in enumerate(offered)}  # strength, window
-            session = session or workspace.new_token()
+            session = session or workspace.sessions.new_token()
             try:
                 settings = RenderSettings(
                     prompt=text or "",
@@ -478,7 +478,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
                 if not running.done():
                     progress.stop()
             items = [*[str(p) for p in paths], *items][:24]
-            workspace.save_session(session, app, [Path(p) for p in items])
+            workspace.sessions.save(session, app, [Path(p) for p in items])
             lock_note = f", {record['region_lock']['mode']}" if "region_lock" in record else ""
             message = f"rendered {len(paths)} image{'s' * (len(paths) > 1)} (seed {used}{lock_note})"
             yield [session, items, items, metadata_text(record), used, message]
@@ -538,8 +538,8 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
 
         def open_page(saved, *view_values):
             """A reload (the token kept in the browser) restores its session; a new page loads the scene given."""
-            restored = workspace.restore_session(saved) if saved else None
-            session = saved if restored else workspace.new_token()
+            restored = workspace.sessions.restore(saved) if saved else None
+            session = saved if restored else workspace.sessions.new_token()
             skipped = [gr.skip()] * (len(scene_outputs) + len(view_outputs) + 2)
             try:
                 if restored:
@@ -555,7 +555,7 @@ def build(workspace: Workspace, scene_name: str | None = None) -> Any:
                 outputs = with_3d(app, described(app, session, view_values[0]) + looked(app, session, view_values))
             except Sq2imgError as exc:
                 return [gr.skip(), session, session, _warned(exc), *skipped, *defaults_skipped]
-            workspace.save_session(session, app, [Path(p) for p in items])
+            workspace.sessions.save(session, app, [Path(p) for p in items])
             defaults = defaults_skipped if restored else scene_defaults(app)
             return [app, session, session, message, *outputs, items, items, *defaults]
 

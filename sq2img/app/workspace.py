@@ -2,9 +2,9 @@
 
 A :class:`Workspace` is the app's server side: the folder it lists scenes from, the one output
 folder it writes (renders, downloads, the GLB shown, and Gradio's own uploads and cache, see
-:mod:`sq2img.app.ui`), the model options it was started with, one renderer and the process-wide
-generator. Its methods are the functions behind the page's widgets, over :class:`AppState`
-values, and need no browser.
+:mod:`sq2img.app.ui`; one subfolder per page session, :mod:`sq2img.app.sessions`), the model
+options it was started with, one renderer and the process-wide generator. Its methods are the
+functions behind the page's widgets, over :class:`AppState` values, and need no browser.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import os
 import secrets
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,18 +32,19 @@ from ..errors import Sq2imgError
 from ..generation import check_size, condition_images, load_generator, round_size
 from ..generation.options import ControlUnit, ModelSpec, SamplingOptions
 from ..interop import export_scene
-from ..io import atomic_path, atomic_write_text, make_folder
+from ..io import atomic_path
 from ..limits import SEED_RANGE, check_number, denoising_steps
 from ..metadata import METADATA_KEY, file_sha256, save_image
 from ..record import read_record
 from ..render import Renderer, parse_size
 from ..render.conditions import CONDITIONS
-from ..scene import dumps_scene, load_scene, save_scene, scene_from_dict, scene_to_dict
+from ..scene import dumps_scene, load_scene, save_scene
 from ..styles import get_style
 from ..text import terminal_safe
 from ..views import draw, job_fields, prepare, save_images, view_jobs
 from . import KEEP_HOURS
 from .progress import RenderProgress
+from .sessions import Sessions
 from .state import AppState, object_centre, selector, with_lines
 from .uploads import decompose_file
 
@@ -63,12 +64,7 @@ MAX_APP_SIDE = 2048
 SCENE_SUFFIX = ".sq.json"
 MAX_SESSIONS = 16
 """Pages whose last render is kept for the region lock."""
-SESSION_FILE = "session.json"
-"""A page session's state in its folder: what a reload of the page (same browser) restores."""
-SESSION_FORMAT = "sq2img.app-session"
 """Default age after which a session folder nobody used is removed (``sq2img app --keep-sessions``)."""
-PRUNE_SECONDS = 600
-"""Old session folders are looked for at most this often (on a new page)."""
 RENDER_THREADS = 4
 """Renders a server runs or holds at once (one draws, the others wait their turn, each stoppable)."""
 
@@ -142,10 +138,6 @@ class Preview:
     instance_ids: list[str]
 
 
-def _is_token(text):
-    return isinstance(text, str) and len(text) == 16 and all(c in "0123456789abcdef" for c in text)
-
-
 def _random_seed():
     return secrets.randbelow(SEED_RANGE[1] - 64)
 
@@ -165,6 +157,8 @@ class Workspace:
         A render uses the spec's ControlNets of its conditions.
     gl : str or None
         The renderer's backend (:class:`sq2img.render.Renderer`).
+    keep_hours : float
+        Age after which a page session's folder nobody used is removed (:attr:`sessions`).
     """
 
     def __init__(
@@ -175,8 +169,6 @@ class Workspace:
         gl: str | None = None,
         keep_hours: float = KEEP_HOURS,
     ) -> None:
-        self.keep_hours = check_number(keep_hours, "keep_hours", 0.01, 24 * 365)
-        self._pruned = 0.0  # monotonic time of the last look for old sessions
         self.scenes = Path(scenes).resolve()
         self.out = Path(out).resolve()
         self.models = models or ModelSpec()
@@ -193,6 +185,7 @@ class Workspace:
         self._running: dict = {}  # session token -> RenderProgress of its render
         self._clients: dict = {}  # Gradio session (a browser tab) -> the session token it renders for
         self._running_lock = threading.Lock()
+        self.sessions = Sessions(self.out, keep_hours, busy=lambda: list(self._running))
 
     # -- files -------------------------------------------------------------------------------
     def conditions(self) -> list[str]:
@@ -204,81 +197,6 @@ class Workspace:
         if not self.scenes.is_dir():
             return []
         return sorted(p.name for p in self.scenes.iterdir() if p.name.endswith(SCENE_SUFFIX) and p.is_file())
-
-    def session_folder(self, token: str) -> Path:
-        """The output subfolder of one page session (``token``: hex from :meth:`new_token`)."""
-        if not _is_token(token):
-            raise Sq2imgError("this page's session expired; reload the page")
-        return self.out / token
-
-    def new_token(self) -> str:
-        """A new page session's token (16 hex digits); old sessions' folders are removed now and then."""
-        import time
-
-        if time.monotonic() - self._pruned > PRUNE_SECONDS:
-            self._pruned = time.monotonic()
-            self.remove_old_sessions()
-        return secrets.token_hex(8)
-
-    def remove_old_sessions(self, now: float | None = None) -> list[str]:
-        """Remove session folders unused for :attr:`keep_hours` (none rendering now); the names removed."""
-        import shutil
-        import time
-
-        now = time.time() if now is None else now
-        removed = []
-        for folder in self.out.iterdir() if self.out.is_dir() else ():
-            if not (folder.is_dir() and _is_token(folder.name)) or folder.name in self._running:
-                continue
-            used = max((p.stat().st_mtime for p in (folder, *folder.iterdir())), default=0.0)
-            if now - used > self.keep_hours * 3600:
-                shutil.rmtree(folder, ignore_errors=True)
-                removed.append(folder.name)
-        return removed
-
-    def save_session(
-        self, token: str, state: AppState, gallery: Sequence[str | os.PathLike[str]] | None = None
-    ) -> None:
-        """Write the page's scene, edit script and gallery (paths; None: as saved) into its session folder."""
-        if state.base is None:
-            return
-        folder = self.session_folder(token)
-        make_folder(folder)
-        if gallery is None:
-            gallery = [folder / name for name in self._session_record(token).get("gallery", [])]
-        record = {
-            "format": SESSION_FORMAT,
-            "version": 1,
-            "name": state.name,
-            "base": scene_to_dict(state.base),
-            "lines": list(state.lines),
-            "selected": state.selected,
-            "gallery": [Path(p).name for p in gallery if Path(p).parent == folder],
-        }
-        atomic_write_text(folder / SESSION_FILE, json.dumps(record))
-
-    def _session_record(self, token):
-        try:
-            record = json.loads((self.session_folder(token) / SESSION_FILE).read_text(encoding="utf-8"))
-        except (OSError, ValueError, Sq2imgError):
-            return {}
-        return record if isinstance(record, dict) and record.get("format") == SESSION_FORMAT else {}
-
-    def restore_session(self, token: str) -> tuple[AppState, list[Path]] | None:
-        """``(AppState, gallery paths)`` saved by :meth:`save_session`, or None (no such session, or unreadable)."""
-        record = self._session_record(token)
-        if not record:
-            return None
-        folder = self.session_folder(token)
-        try:
-            state = AppState.loaded(scene_from_dict(record["base"], SESSION_FILE), str(record["name"]))
-            lines = [str(line) for line in record["lines"]]
-            if lines:
-                state = with_lines(state, lines, record.get("selected"))
-        except (Sq2imgError, KeyError, TypeError, ValueError):
-            return None
-        names = [name for name in record.get("gallery", []) if isinstance(name, str) and Path(name).name == name]
-        return state, [folder / name for name in names if (folder / name).is_file()]
 
     # -- loading -----------------------------------------------------------------------------
     def load_example(self, name: str | None) -> AppState:
@@ -445,11 +363,11 @@ class Workspace:
         scene = state.require_scene()
         if not scene.objects:
             return None
-        return export_scene(scene, self.session_folder(token) / "scene.glb", resolution=24)
+        return export_scene(scene, self.sessions.folder(token) / "scene.glb", resolution=24)
 
     def downloads(self, state: AppState, token: str) -> tuple[Path, Path]:
         """``(script.sqe, scene.sq.json)`` of the current state, written into the session folder."""
-        folder = self.session_folder(token)
+        folder = self.sessions.folder(token)
         state.require_scene()
         stem = state.name.removesuffix(SCENE_SUFFIX) or "scene"
         script, edited = folder / f"{stem}_edits.sqe", folder / f"{stem}_edited{SCENE_SUFFIX}"  # edited or not
@@ -551,7 +469,7 @@ class Workspace:
         scene = state.require_scene()
         name, camera = self.camera(state, view)
         seed = _random_seed() if settings.seed is None else settings.seed
-        folder = self.session_folder(token)
+        folder = self.sessions.folder(token)
         scene_file = folder / edited_scene_name(state)
         conditions = dict(settings.conditions)
         if not conditions:
@@ -652,7 +570,7 @@ class Workspace:
         previous = self._previous.get(token)  # another camera or size: drawn in full ("camera changed")
         step = self._step(state, job, carry)
         view_files.extra["edit"].update(step=1, name=step.name, commands=list(state.lines), lock=True)
-        folder = self.session_folder(token)
+        folder = self.sessions.folder(token)
         names = job.image_names()
         images, record, region, layers = render_step(
             generator, step, view_files, camera, previous, None, DEFAULT_MARGIN, image_paths=names, progress=progress
