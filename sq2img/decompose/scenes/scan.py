@@ -18,6 +18,7 @@ from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
 from sq2img.decompose.scenes.boxparts import box_parts
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
+from sq2img.decompose.scenes.slabs import flat_box
 from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives, fit_samples, room_views
 from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
@@ -266,6 +267,10 @@ def choose_fits(
     fitted = fit_objects(others, whole, part, **runtime) if others else []
     for k, kind, fit in zip(owners, kinds, fitted, strict=True):
         tried[k][kind] = scored(k, fit)
+    for k in [k for k, o in enumerate(objects) if o.parts is None]:
+        slab = flat_box(objects[k].points, up_vector)
+        if slab is not None:
+            tried[k]["flat box"] = scored(k, [slab])
     choices = []
     for fits in tried:
         kind = min(fits, key=lambda name: fits[name][1])  # the first tried on a tie: whole before parts
