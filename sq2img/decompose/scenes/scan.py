@@ -18,7 +18,7 @@ from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
 from sq2img.decompose.scenes.boxparts import box_parts
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
-from sq2img.decompose.scenes.slabs import flat_box
+from sq2img.decompose.scenes.slabs import flat_box, flat_parts
 from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives, fit_samples, room_views
 from sq2img.decompose.settings import PRESETS, DecomposeSettings, resolve_settings
 from sq2img.errors import Sq2imgError
@@ -265,10 +265,14 @@ def choose_fits(
             kinds.append("box parts")
             others.append(replace(objects[k], parts=cut))
     fitted = fit_objects(others, whole, part, **runtime) if others else []
-    for k, kind, fit in zip(owners, kinds, fitted, strict=True):
+    # A flat thing lying level (a rug) is also one level box, and its box parts level boxes, not LM's
+    # tilted, thick ones whose tops stand above its own.
+    flat = {k: flat_box(objects[k].points, up_vector) for k, o in enumerate(objects) if o.parts is None}
+    for k, kind, fit, other in zip(owners, kinds, fitted, others, strict=True):
+        if kind == "box parts" and flat[k] is not None and other.parts is not None:
+            fit = flat_parts(other.points, other.parts, up_vector) or fit
         tried[k][kind] = scored(k, fit)
-    for k in [k for k, o in enumerate(objects) if o.parts is None]:
-        slab = flat_box(objects[k].points, up_vector)
+    for k, slab in flat.items():
         if slab is not None:
             tried[k]["flat box"] = scored(k, [slab])
     choices = []

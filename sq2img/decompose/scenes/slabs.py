@@ -53,3 +53,10 @@ def flat_box(points: np.ndarray, up: Sequence[float] | np.ndarray, flat_ratio: f
     centre = np.r_[0.5 * (low + high), 0.5 * (bottom + top)]
     half = np.r_[0.5 * (high - low), 0.5 * (top - bottom)]
     return Primitive.from_arrays(np.maximum(half, 1e-6), (BOX_EXPONENT, BOX_EXPONENT), frame, frame @ centre)
+
+
+def flat_parts(points: np.ndarray, parts: np.ndarray, up: Sequence[float] | np.ndarray) -> list[Primitive] | None:
+    """:func:`flat_box` of each part of ``points`` (N, 3) (``parts`` (N,) int, -1: in none), or None
+    when one of them does not lie flat."""
+    boxes = [flat_box(points[parts == part], up) for part in np.unique(parts[parts >= 0])]
+    return None if any(box is None for box in boxes) else [box for box in boxes if box is not None]
