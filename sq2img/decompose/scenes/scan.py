@@ -140,7 +140,8 @@ class ClusterChoice:
         The kept primitives of the chosen fit (empty where no fit kept one).
     kind : str
         The chosen fit: ``"whole"`` (the ``settings`` fit), ``"given parts"`` (a mesh node's
-        surfaces), ``"one part"`` or ``"box parts"``.
+        surfaces), ``"one part"``, ``"box parts"`` or ``"flat box"`` (a flat thing lying level:
+        :func:`sq2img.decompose.scenes.slabs.flat_box`).
     scores : dict of str to float
         Each tried fit's view disagreement plus the primitive cost of its kept primitives (the
         chosen one is the least).
@@ -198,7 +199,9 @@ def choose_fits(
     counting ``primitive_cost`` per primitive (:class:`sq2img.decompose.scenes.viewcheck.ViewCheck`;
     the other objects' points near it, and the ``occluding`` points, hide what lies behind them: a
     rug under a bed, a wardrobe's back against its wall; the Chamfer proxy prefers a pile of rounded
-    tiles that a depth image shows wrong). Every fit is seeded by its object's own points
+    tiles that a depth image shows wrong). A flat thing lying level (a rug, a mat:
+    :func:`sq2img.decompose.scenes.slabs.flat_box`) is only fitted as one level box and as level
+    box parts. Every fit is seeded by its object's own points
     (``DecomposeSettings.independent_objects``), so an object gets the same fit whatever else is
     fitted with it.
 
@@ -251,30 +254,37 @@ def choose_fits(
         keep, score = fewest_primitives(check, primitive_cost)
         return tuple(p for p, kept in zip(fit, keep, strict=True) if kept), score
 
+    # A flat thing lying level (a rug) is one level box or level box parts, not LM's tilted, thick
+    # tiles whose tops stand above its own (its points then lie nearer the floor); a depth image
+    # hardly tells them apart, so only level boxes are tried.
+    flat = [flat_box(o.points, up_vector) if o.parts is None else None for o in objects]
     tried: list[dict[str, tuple[tuple[Primitive, ...], float]]] = [{} for _ in objects]
-    for k, fit in enumerate(fit_objects(objects, whole, given, **runtime) if objects else []):
+    for k, slab in enumerate(flat):
+        if slab is not None:
+            tried[k]["flat box"] = scored(k, [slab])
+    rest = [k for k, slab in enumerate(flat) if slab is None]
+    for k, fit in zip(
+        rest, fit_objects([objects[k] for k in rest], whole, given, **runtime) if rest else [], strict=True
+    ):
         tried[k]["whole" if objects[k].parts is None else "given parts"] = scored(k, fit)
     # A mesh node's surfaces are its parts; the others are also fitted as one part and as box parts.
-    owners = [k for k, o in enumerate(objects) if o.parts is None]
+    owners = [k for k, o in enumerate(objects) if o.parts is None and flat[k] is None]
     kinds = ["one part"] * len(owners)
     others = [replace(objects[k], parts=np.zeros(len(objects[k].points), int)) for k in owners]
-    for k in list(owners) if parts else []:
+    for k in [k for k, o in enumerate(objects) if o.parts is None] if parts else []:
         cut = box_parts(objects[k].points, part_tolerance * point_spacing(objects[k].points), up_vector)
-        if cut.max() > 0:
+        if cut.max() == 0:
+            continue
+        level = flat_parts(objects[k].points, cut, up_vector) if flat[k] is not None else None
+        if level is not None:
+            tried[k]["box parts"] = scored(k, level)
+        elif flat[k] is None:
             owners.append(k)
             kinds.append("box parts")
             others.append(replace(objects[k], parts=cut))
     fitted = fit_objects(others, whole, part, **runtime) if others else []
-    # A flat thing lying level (a rug) is also one level box, and its box parts level boxes, not LM's
-    # tilted, thick ones whose tops stand above its own.
-    flat = {k: flat_box(objects[k].points, up_vector) for k, o in enumerate(objects) if o.parts is None}
-    for k, kind, fit, other in zip(owners, kinds, fitted, others, strict=True):
-        if kind == "box parts" and flat[k] is not None and other.parts is not None:
-            fit = flat_parts(other.points, other.parts, up_vector) or fit
+    for k, kind, fit in zip(owners, kinds, fitted, strict=True):
         tried[k][kind] = scored(k, fit)
-    for k, slab in flat.items():
-        if slab is not None:
-            tried[k]["flat box"] = scored(k, [slab])
     choices = []
     for fits in tried:
         kind = min(fits, key=lambda name: fits[name][1])  # the first tried on a tie: whole before parts
