@@ -1,6 +1,7 @@
 """The procedural room corpus and what its rooms ask of the segmentation and the scan fits (issue 23)."""
 
 import numpy as np
+import pytest
 import torch
 import trimesh
 
@@ -240,6 +241,31 @@ def test_the_choice_says_which_fit_each_object_kept_and_why():
     for choice in chosen:
         assert {"whole", "one part"} <= set(choice.scores)
         assert choice.scores[choice.kind] == min(choice.scores.values())
+
+
+def test_a_rug_under_a_sofa_comes_back_as_level_boxes_with_its_top_at_the_scanned_top():
+    from sq2img.decompose.fit.boxfit import box_surface_distance
+    from sq2img.decompose.inputs.read import ObjectCloud
+    from sq2img.decompose.scenes.scan import choose_fits
+
+    rng = np.random.default_rng(3)
+    rug_size, sofa = (2.0, 1.4, 0.01), ((0.9, 1.6, 0.4), (0.0, 0.0, 0.21))  # the sofa parts the rug in two
+    rug = _box(rug_size, (0.0, 0.0, 0.005), rng, others=(sofa,))
+    rug = rug[rug[:, 2] > 0.005 + NOISE]  # its top and sides
+    sofa_points = _box(*sofa, rng, others=((rug_size, (0.0, 0.0, 0.005)),))
+    clouds = [ObjectCloud("rug", "rug", rug), ObjectCloud("sofa", "sofa", sofa_points)]
+    chosen = choose_fits(clouds, device="cpu", occluding=_floor(rng))[0]
+    assert chosen.kind in ("flat box", "box parts") and set(chosen.scores) <= {"flat box", "box parts"}
+    assert 1 <= len(chosen.primitives) <= 2
+    for prim in chosen.primitives:
+        assert abs(prim.rotation_matrix[2, 2]) == pytest.approx(1.0, abs=1e-9)  # level
+        assert prim.translation[2] + prim.scale[2] == pytest.approx(0.01, abs=0.003)  # its top, not above it
+    # The rug's points lie on its boxes' faces, nearer them than the floor 1 cm below them.
+    local = [(rug - p.translation) @ p.rotation_matrix for p in chosen.primitives]
+    distance = np.min(
+        [box_surface_distance(q, np.array(p.scale)) for q, p in zip(local, chosen.primitives, strict=True)], axis=0
+    )
+    assert np.median(distance) < 0.004 and np.mean(distance < 0.008) > 0.9
 
 
 def test_the_corpus_office_gets_the_books_off_both_bookshelves():
