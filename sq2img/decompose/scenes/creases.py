@@ -15,15 +15,15 @@ Concave creases also separate the parts of one object (a bed's mattress and head
 back, a chair's legs), so the patches are merged back (:func:`merge_patches`): a piece stays an
 object of its own only while it stands on the floor on a footprint of its own (a nightstand, a
 filing cabinet, a ball: :class:`CreaseOptions`); everything else joins a neighbour, smallest first,
-until it grows into such an object (a desk's top and its legs) or has no neighbour left. First the
-parts of one object: a plate (a headboard, a bookshelf's side, a leg) joins the neighbour it shares
-the longest crease with, a wider piece only a neighbour it lies over or under across the floor or
-whose top is level with its own (a pillow its mattress, a slice of a table's top the rest). What
-lies beside all its neighbours waits until nothing else joins: then, if it stands on legs apart (a
-desk's top on the two legs a scan shows, its edge against a filing cabinet's side), it is an object
-of its own; if not, it joins as the rest did. Last, a flat thing hung on a wall (a mirror over a
-sink cabinet, :func:`hung`) that joined nothing stays an object of its own. Identical units in a
-row (kitchen cabinets of one height and depth) meet in one plane with no crease, and stay one object.
+until it grows into such an object (a desk's top and its legs) or has no neighbour left: the
+neighbour it shares the longest crease with. A piece that stands on legs apart (a desk's top on the
+two legs a scan shows, its edge against a filing cabinet's side) joins no object of its own that it
+merely stands beside, only one it lies over or under across the floor or whose top is level with
+its own (a slice of a table's top), or one standing on no footprint of its own (a chair's back half
+on its other two legs); with none, it is an object of its own. Last, a flat thing hung on a wall
+(a mirror over a sink cabinet, :func:`hung`) that joined nothing stays an object of its own.
+Identical units in a row (kitchen cabinets of one height and depth) meet in one plane with no
+crease, and stay one object.
 
 Resolutions are in point spacings; object sizes in the input's units (metres for metric scans).
 """
@@ -436,12 +436,11 @@ def merge_patches(
     own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``). Every
     other group, smallest first, joins the neighbour it shares the most edges with
     (``contacts``; an edge down onto the neighbour counts twice: a pillow rests on its mattress,
-    not on the nightstand beside it), and is looked at again with its new size; a group that is no
-    plate joins only a neighbour it lies over or under (``inside``) or level with (``level``).
-    One beside all its neighbours waits; when nothing else joins, the smallest waiting is an object
-    of its own if it stands on legs apart (:func:`_on_legs`: a desk's top beside a filing cabinet)
-    and otherwise joins as the others did. At last an object of its own with ``inside`` of its
-    points within a larger neighbour's outline across the floor joins it.
+    not on the nightstand beside it), and is looked at again with its new size. A group that is
+    no plate and stands on legs apart (:func:`_on_legs`: a desk's top beside a filing cabinet) joins
+    only a neighbour that does not stand or that it lies over or under (``inside``) or is level
+    with (``level``); with none, it is an object of its own. At last an object of its own with
+    ``inside`` of its points within a larger neighbour's outline across the floor joins it.
 
     Parameters
     ----------
