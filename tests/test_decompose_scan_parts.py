@@ -1,5 +1,6 @@
 """Scan clusters as box parts (boxparts.py), the depth check between fits (viewcheck.py), and the
-structural planes' own layer (a headboard before a wall, a shelf above the floor stay objects)."""
+structural planes' own layer (a headboard before a wall, a mirror on it, a shelf above the floor
+stay objects; a wall seen past its end keeps its points)."""
 
 import numpy as np
 import torch
@@ -105,6 +106,25 @@ def test_a_headboard_two_centimetres_before_a_wall_is_not_the_wall():
     assert np.mean(keep[-len(headboard) :]) > 0.95  # the headboard's points stay object points
     assert np.mean(keep[len(floor) : -len(headboard)]) < 0.02  # the wall's are the wall
     assert abs(np.median(wall @ plane.normal) - 0.0) < 0.005 or abs(plane.offset) < 0.005
+
+
+def test_a_wall_seen_past_its_end_keeps_all_its_points_and_a_mirror_on_it_stays():
+    # Scanners see a wall's end face past an open side and its top edge, up to its 10 cm
+    # thickness behind it: the wall is still its whole sheet, upright, and the mirror 2 cm proud
+    # of it stays an object.
+    rng = np.random.default_rng(8)
+    floor, wall = _floor_and_wall(rng)
+    end = np.c_[rng.uniform(-0.1, 0.0, 100), np.full(100, 4.0), rng.uniform(0.0, 2.5, 100)]
+    top = np.c_[rng.uniform(-0.1, 0.0, 60), rng.uniform(0.0, 4.0, 60), np.full(60, 2.5)]
+    stray = np.vstack([end, top]) + rng.normal(0.0, NOISE, (160, 3))
+    back = ((0.004, 1.0, 1.0), (0.0, 1.5, 1.5))  # its back face, on the wall, is hidden
+    mirror = _box_points((0.02, 0.6, 0.4), (0.01, 1.5, 1.5), 2500, rng, others=[back])
+    keep, planes = remove_structure(np.vstack([floor, wall, stray, mirror]), up=UP)
+    (plane,) = [p for p in planes if p.label == "wall"]
+    assert abs(plane.normal[0]) > 0.99999 and abs(plane.offset) < 0.002
+    assert np.mean(keep[len(floor) : len(floor) + len(wall)]) < 0.01  # the wall's own points are the wall
+    face = mirror[:, 0] > 0.015
+    assert np.mean(keep[-len(mirror) :][face]) > 0.95
 
 
 def test_a_shelf_a_hand_above_the_floor_is_not_the_floor():

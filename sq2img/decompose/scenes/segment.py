@@ -158,7 +158,7 @@ def remove_structure(
     max_behind: float = 0.1,
     min_filled: float = 0.4,
     spacing: float | None = None,
-    reclaim: float | None = 1.0,
+    reclaim: float | None = 2.0,
     seed: int = 0,
 ) -> tuple[np.ndarray, list[Plane]]:
     """Mask of points that do not belong to the floor, the ceiling or the walls, and those planes.
@@ -191,10 +191,10 @@ def remove_structure(
     spacing : float, optional
         Point spacing (computed when omitted).
     reclaim : float or None
-        Thickness (in point spacings) of a structural plane's own layer, the back of its RANSAC
-        band, to which the plane is refitted (see :func:`_plane_layer`); the layer's points are
-        structure, a wall's inliers in front of it object points. ``None`` keeps RANSAC's plane
-        and band.
+        Thickness of a structural plane's own layer in front of its plane, in thicknesses of its
+        sheet (1.5 noise, :func:`sq2img.decompose.scenes.support.floor_layer`): 2 takes a wall's own
+        points (3 noise), not a mirror or a painting 1.5 cm proud of it. The layer's points are structure, a wall's inliers in front of it
+        object points. ``None`` keeps RANSAC's plane and band.
     seed : int
 
     Returns
@@ -242,23 +242,23 @@ def remove_structure(
             if np.median(np.abs(points[members] @ same[0].normal - same[0].offset)) < 2.0 * spacing:
                 keep[members] = False
             continue
-        # Behind the band's back layer, not RANSAC's plane: that leans to the headboard in front.
-        back = _plane_layer(points[members], normal, offset, reclaim * spacing) if reclaim is not None else None
-        behind = (
-            np.mean(points @ back[0] - back[1] < -2.0 * spacing)
-            if back
-            else np.mean(points @ normal - offset < -2.0 * spacing)
-        )
+        # Behind the band's own layer, not RANSAC's plane: that leans to the headboard in front.
+        # The layer is the back-most sheet of the band's cells, not the back of the band: a scan
+        # from a few scanners also sees a wall's end face past an open side and its top edge, up
+        # to a wall's thickness behind it, and a layer measured from those took half the wall's
+        # own points out of it, leaned it (a few of them at one end) and left it in pieces.
+        if reclaim is not None:
+            upright = up if label == "wall" else None
+            normal, offset, own = support.floor_layer(points[members], normal, offset, spacing, upright=upright)
+        behind = np.mean(points @ normal - offset < -2.0 * spacing)
         along = _in_plane_coordinates(points[members], normal)
         if behind > max_behind or _in_plane_extents(along).min() < min_extent:
             continue
         if label == "wall" and _filled_share(along, max(0.1 * min_extent, 5.0 * spacing)) < min_filled:
             continue  # the floor of a furnished room is mostly hidden; a wall is not
         if reclaim is not None:
-            upright = up if label == "wall" else None
-            normal, offset, front = _plane_layer(points[members], normal, offset, reclaim * spacing, upright)
             distance = points @ normal - offset
-            layer = np.flatnonzero(keep & (distance > -2.0 * spacing) & (distance < front))
+            layer = np.flatnonzero(keep & (distance > -2.0 * spacing) & (distance < reclaim * own))
             # A wall gives what stands in front of it back to the objects; a floor keeps its band
             # too (what lies a centimetre above it, a rug, would join the furniture on it).
             members = layer if label == "wall" else np.union1d(members, layer)
@@ -266,40 +266,6 @@ def remove_structure(
         planes.append(Plane(label, normal, float(offset), members))
         keep[members] = False
     return keep, planes
-
-
-def _plane_layer(members, normal, offset, width, up=None, rounds=3):
-    """The plane of a structural plane's own layer: the back-most ``width`` of its RANSAC band.
-
-    RANSAC's band is a few point spacings wide, and its plane the one that holds the most points,
-    so it can lean to take in the back of a headboard 2 cm from its wall, a painting's face, a rug
-    and a bed's underside over a floor. The wall or floor itself is the layer farthest back: nothing
-    of the room lies behind it. Each round takes the ``members`` (M, 3) within ``width`` of the
-    band's back (its 1st percentile, robust to stray points) and refits the plane to them; with
-    ``up`` (3,) given, a vertical plane (a wall: one leaning 3 degrees took 6 cm off the top of a
-    nightstand against it).
-
-    Returns
-    -------
-    normal : (3,) ndarray
-        Unit normal (same side as ``normal``: into the room).
-    offset : float
-    front : float
-        Distance from that plane of the layer's front: points of the layer lie below it.
-    """
-    for _ in range(rounds):
-        distance = members @ normal - offset
-        layer = distance < np.percentile(distance, 1) + width
-        if layer.sum() < 3:
-            break
-        mean = members[layer].mean(0)
-        centred = members[layer] - mean
-        if up is not None:  # no spread along up: the least of the other two axes is the normal
-            centred = centred - np.outer(centred @ up, up)
-        fitted = np.linalg.svd(centred, full_matrices=False)[2][-1 if up is None else -2]
-        normal = fitted if fitted @ normal >= 0 else -fitted
-        offset = float(normal @ mean)
-    return normal, offset, float(np.percentile(members @ normal - offset, 1) + width)
 
 
 def cluster(

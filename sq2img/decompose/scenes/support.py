@@ -57,7 +57,13 @@ def _plan(points, up):
 
 
 def floor_layer(
-    points: np.ndarray, normal: np.ndarray, offset: float, spacing: float, cell: float = 10.0, rounds: int = 2
+    points: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    spacing: float,
+    cell: float = 10.0,
+    rounds: int = 2,
+    upright: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, float]:
     """The floor's own plane and thickness, from the points of its RANSAC band.
 
@@ -66,7 +72,9 @@ def floor_layer(
     cut into square cells ``cell`` point spacings wide; the noise is the robust spread of the points
     about their cell's median height (a cell is floor or rug, rarely both); the floor's cells are
     those whose median lies within 2 noise of the lowest 5 % of cell medians, and the plane is refit
-    to their points.
+    to their points. A wall is the back-most layer of its band the same way (``normal`` into the
+    room; what stands against it, a headboard, a bookshelf's back, lies in front), refit vertical
+    with ``upright``.
 
     Parameters
     ----------
@@ -81,6 +89,8 @@ def floor_layer(
     cell : float
         Cell width in point spacings.
     rounds : int
+    upright : (3,) ndarray, optional
+        A unit direction the plane must contain (the up axis, for a wall).
 
     Returns
     -------
@@ -113,7 +123,10 @@ def floor_layer(
         if core.sum() < 3:
             break
         mean = points[core].mean(0)
-        fitted = np.linalg.svd(points[core] - mean, full_matrices=False)[2][-1]
+        centred = points[core] - mean
+        if upright is not None:  # no spread along it: the least of the other two axes is the normal
+            centred = centred - np.outer(centred @ upright, upright)
+        fitted = np.linalg.svd(centred, full_matrices=False)[2][-1 if upright is None else -2]
         normal = fitted if fitted @ normal >= 0 else -fitted
         offset = float(normal @ mean)
         # The noise of the floor's own points (the cells' spread also holds rug edges and feet).
