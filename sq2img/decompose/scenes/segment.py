@@ -193,8 +193,9 @@ def remove_structure(
     reclaim : float or None
         Thickness of a structural plane's own layer in front of its plane, in thicknesses of its
         sheet (1.5 noise, :func:`sq2img.decompose.scenes.support.floor_layer`): 2 takes a wall's own
-        points (3 noise), not a mirror or a painting 1.5 cm proud of it. The layer's points are structure, a wall's inliers in front of it
-        object points. ``None`` keeps RANSAC's plane and band.
+        points (3 noise), not a mirror or a painting 1.5 cm proud of it. The layer's points are
+        structure, a wall's inliers in front of it object points. ``None`` keeps RANSAC's plane
+        and band.
     seed : int
 
     Returns
