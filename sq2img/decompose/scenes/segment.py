@@ -251,9 +251,18 @@ def remove_structure(
         if reclaim is not None:
             upright = up if label == "wall" else None
             normal, offset, own = support.floor_layer(points[members], normal, offset, spacing, upright=upright)
+            if label == "wall":
+                # RANSAC's plane may cross the wall askew through what stands against it (a headboard,
+                # paintings), its band holding only one end of the wall: band again about the sheet.
+                band = keep & (np.abs(points @ normal - offset) < 2.0 * spacing)
+                members = np.flatnonzero(band)
+                normal, offset, own = support.floor_layer(points[members], normal, offset, spacing, upright=upright)
+                searched[members] = False
         behind = np.mean(points @ normal - offset < -2.0 * spacing)
         along = _in_plane_coordinates(points[members], normal)
         if behind > max_behind or _in_plane_extents(along).min() < min_extent:
+            continue
+        if label == "wall" and not _is_wall(points[members], normal, planes, heights[members], high, extent):
             continue
         if label == "wall" and _filled_share(along, max(0.1 * min_extent, 5.0 * spacing)) < min_filled:
             continue  # the floor of a furnished room is mostly hidden; a wall is not
@@ -267,6 +276,21 @@ def remove_structure(
         planes.append(Plane(label, normal, float(offset), members))
         keep[members] = False
     return keep, planes
+
+
+def _is_wall(members, normal, planes, heights, top, extent):
+    """Whether a vertical plane (its ``members`` (M, 3), their ``heights`` (M,)) is a wall: it
+    reaches the top of the scene (``top``, its 98 % height, within a tenth of the scene's height
+    ``extent``: the back of a bookshelf along an open side does not) and lies no closer than a tenth
+    of ``extent`` in front of a wall found before and parallel to it (what stands against that
+    wall, once the wall's own layer is gone: a headboard, paintings, a shelf's board)."""
+    if top - np.percentile(heights, 98) > 0.1 * extent:
+        return False
+    for wall in planes:
+        if wall.label == "wall" and wall.normal @ normal > 0.99:
+            if 0.0 < np.median(members @ wall.normal) - wall.offset < 0.1 * extent:
+                return False
+    return True
 
 
 def cluster(
