@@ -171,12 +171,13 @@ def test_coverage_counts_the_gap_between_two_tiles():
 
 
 def test_a_plane_through_the_fronts_of_furniture_is_not_a_wall():
-    # Three 30 cm wide, 2 m tall fronts in one vertical plane y = 2.5 with nothing behind them: a
-    # RANSAC plane 3 m by 2 m that bounds the scene, but a few strips, not a sheet.
+    # Three 30 cm wide fronts as tall as the wall in one vertical plane y = 2.5 with nothing behind
+    # them: a RANSAC plane 3 m by 2.5 m that bounds the scene and reaches its top, but a few
+    # strips, not a sheet.
     rng = np.random.default_rng(3)
     floor = _plane(rng, 3000, (0, 4), (0, 2.6), lambda u, v, w: (u, v, w))
     wall = _plane(rng, 2000, (0, 2.6), (0, 2.5), lambda u, v, w: (w, u, v))
-    fronts = [_plane(rng, 400, (x, x + 0.3), (0, 2.0), lambda u, v, w: (u, w + 2.5, v)) for x in (0.5, 1.9, 3.3)]
+    fronts = [_plane(rng, 400, (x, x + 0.3), (0, 2.5), lambda u, v, w: (u, w + 2.5, v)) for x in (0.5, 1.9, 3.3)]
     points = np.vstack([floor, wall, *fronts])
     _, planes = remove_structure(points)
     assert sorted(p.label for p in planes) == ["floor", "wall"]
@@ -184,3 +185,15 @@ def test_a_plane_through_the_fronts_of_furniture_is_not_a_wall():
     assert abs(abs(wall_plane.normal[0]) - 1.0) < 0.01  # the real wall x = 0
     _, unchecked = remove_structure(points, min_filled=0.0)
     assert sorted(p.label for p in unchecked) == ["floor", "wall", "wall"]  # the fronts' plane passed before
+
+
+def test_the_back_of_a_bookshelf_along_an_open_side_is_not_a_wall():
+    # A sheet 1.2 m wide and 1.8 m tall at y = 4, where the room has no wall: it bounds the scene
+    # and fills its rectangle, but stops well below the walls' top.
+    rng = np.random.default_rng(4)
+    floor = _plane(rng, 3000, (0, 4), (0, 4), lambda u, v, w: (u, v, w))
+    wall = _plane(rng, 2500, (0, 4), (0, 2.5), lambda u, v, w: (w, u, v))
+    back = _plane(rng, 1500, (1.0, 2.2), (0, 1.8), lambda u, v, w: (u, w + 4.0, v))
+    keep, planes = remove_structure(np.vstack([floor, wall, back]))
+    assert sorted(p.label for p in planes) == ["floor", "wall"]
+    assert np.mean(keep[-len(back) :]) > 0.95
