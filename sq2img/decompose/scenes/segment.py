@@ -158,7 +158,7 @@ def remove_structure(
     max_behind: float = 0.1,
     min_filled: float = 0.4,
     spacing: float | None = None,
-    reclaim: float | None = 2.0,
+    reclaim: float | None = 3.0,
     seed: int = 0,
 ) -> tuple[np.ndarray, list[Plane]]:
     """Mask of points that do not belong to the floor, the ceiling or the walls, and those planes.
@@ -192,8 +192,9 @@ def remove_structure(
         Point spacing (computed when omitted).
     reclaim : float or None
         Thickness of a structural plane's own layer in front of its plane, in thicknesses of its
-        sheet (1.5 noise, :func:`sq2img.decompose.scenes.support.floor_layer`): 2 takes a wall's own
-        points (3 noise), not a mirror or a painting 1.5 cm proud of it. The layer's points are
+        sheet (1.5 noise, :func:`sq2img.decompose.scenes.support.floor_layer`): 3 takes a wall's own
+        points and a bookshelf's back panel 1 cm off it (4.5 noise of a 3 mm scan), not a mirror
+        or a painting 2-3 cm proud of it. The layer's points are
         structure, a wall's inliers in front of it object points. ``None`` keeps RANSAC's plane
         and band.
     seed : int
