@@ -400,7 +400,8 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
     from scipy.spatial import cKDTree
 
     height = points @ up
-    facing = np.abs(point_normals(points) @ up) > 0.95
+    upward = np.abs(point_normals(points) @ up)
+    facing = upward > 0.95
     if facing.sum() < min_points:
         return None
     plan = points @ upright_frame(points, up)[:, :2]
@@ -409,9 +410,6 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         raised = height > level + min_height
         if raised.sum() < min_points:
             continue
-        # What rests on a board of a frame (a bookshelf's shelf) starts at it; the frame's sides and
-        # back go on below it: the columns that hold points under the board's own thickness.
-        through = _through(plan, height, level, min_height, spacing)
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
             # An interior board of a frame: a board with another board above it (a bookshelf's
             # shelf), not a sofa's seat or a bed's mattress that cushions lean on.
@@ -421,15 +419,16 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
             board = bool(np.isfinite(ceiling))
             # A board is the whole connected slab at its level, not only its points facing up:
             # under what stands on it they are missing, to its very end (books against the
-            # bookshelf's side), and at its edges they face askew.
-            shape = _outline(plan[slab] if board else plan[top])
-            if shape is None:
+            # bookshelf's side), and at its edges they face askew. Its frame bounds it: its box is
+            # its outline (the slab's hull, sampled sparsely under what hides it, is not).
+            shape = None if board else _outline(plan[top])
+            if shape is None and not board:
                 continue
-            outline, (lo, hi) = shape
-            edge = cKDTree(plan[slab]) if board else None
-            free = raised & ~through if board else raised
-            if board:  # and what rests on a shelf lies below the next shelf up
-                free &= height < ceiling
+            lo, hi = (plan[slab].min(0), plan[slab].max(0)) if board else shape[1]
+            free = raised
+            if board:  # what rests on a shelf lies below the next shelf up, clear of the frame's walls
+                through = _through(plan, height, upward < 0.5, level, ceiling, min_height, spacing)
+                free = raised & ~through & (height < ceiling)
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
@@ -440,13 +439,9 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 base = mine[height[mine] <= cut]
                 # Over the top itself (inside its outline), not beside it within its box (a chair's
                 # back by a turned table); the top's points are missing under what stands on it.
-                # A board's outline is sampled a spacing apart: its corners cut, within a spacing, count.
                 if len(base) < 5:
                     continue
-                inside = outline.find_simplex(plan[base]) >= 0
-                if edge is not None:
-                    inside |= edge.query(plan[base], distance_upper_bound=spacing)[0] < np.inf
-                if np.mean(inside) < 0.9:
+                if not board and np.mean(shape[0].find_simplex(plan[base]) >= 0) < 0.9:
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
@@ -454,27 +449,34 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
     return None
 
 
-def _through(plan, height, level, min_height, spacing):
-    """(M,) bool: points whose plan column (cells 2.5 ``spacing`` wide) holds points spread over at
-    least ``2 min_height`` of the ``7 min_height`` below ``level`` (half the room there is, down
-    to the lowest point, over a board a hand above the floor): a wall of the frame that goes on
-    below a top (a bookshelf's side), not the top's own underside, one layer, nor its edge, a few
-    centimetres tall."""
-    from scipy import ndimage
-
+def _through(plan, height, sideways, level, ceiling, min_height, spacing, reach=0.75):
+    """(M,) bool: the walls of a frame round a board at ``level`` (a bookshelf's sides and back):
+    points within a spacing in plan of sideways-facing points (``sideways`` (M,) bool) that spread
+    over at least ``2 min_height`` of the ``7 min_height`` below the board (half the room there is,
+    down to the lowest point, over a board a hand above the floor), or over ``reach`` of the room
+    from the board up to the next board (``ceiling``). Not the board's own underside or edge, a few
+    centimetres tall, nor stray floor points under a bottom board (they face up), nor what stands
+    on the board, clear of the next board."""
     room = level - float(height.min())
     need = min(2.0 * min_height, 0.5 * (room - 0.5 * min_height))
-    cells = np.floor(plan / (2.5 * spacing)).astype(np.int64)
-    below = (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
-    if not below.any() or need <= 0:
-        return np.zeros(len(plan), bool)
-    cells -= cells.min(0)
-    code = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
-    keys, inverse = np.unique(code[below], return_inverse=True)
-    index = np.arange(len(keys))
-    top = ndimage.maximum(height[below], inverse.ravel(), index)
-    spread = np.asarray(top) - np.asarray(ndimage.minimum(height[below], inverse.ravel(), index))
-    return np.isin(code, keys[spread >= need])
+    below = sideways & (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
+    walls = _spread(plan, height, below, spacing) >= need if need > 0 else np.zeros(len(plan), bool)
+    between = sideways & (height > level + 0.5 * min_height) & (height < ceiling)
+    return walls | (_spread(plan, height, between, spacing) >= reach * (ceiling - level - 0.5 * min_height))
+
+
+def _spread(plan, height, chosen, radius):
+    """(M,) spread of the heights of the ``chosen`` (M,) bool points within ``radius`` in ``plan``
+    of each point (-inf where there are none)."""
+    from scipy.spatial import cKDTree
+
+    rows = np.flatnonzero(chosen)
+    low, high = np.full(len(plan), np.inf), np.full(len(plan), -np.inf)
+    if len(rows):
+        pairs = cKDTree(plan).sparse_distance_matrix(cKDTree(plan[rows]), radius, output_type="ndarray")
+        np.minimum.at(low, pairs["i"], height[rows][pairs["j"]])
+        np.maximum.at(high, pairs["i"], height[rows][pairs["j"]])
+    return np.where(np.isfinite(low), high - low, -np.inf)
 
 
 def _with_edges(points, mine, raised, spacing, tree):
