@@ -418,17 +418,22 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
             board = bool(np.isfinite(ceiling))
             # A board is the whole connected slab at its level, not only its points facing up:
-            # under what stands on it they are missing, to its very end (books against the
-            # bookshelf's side), and at its edges they face askew. Its frame bounds it: its box is
-            # its outline (the slab's hull, sampled sparsely under what hides it, is not).
-            shape = None if board else _outline(plan[top])
-            if shape is None and not board:
-                continue
-            lo, hi = (plan[slab].min(0), plan[slab].max(0)) if board else shape[1]
-            free = raised
-            if board:  # what rests on a shelf lies below the next shelf up, clear of the frame's walls
+            # under what stands on it they are missing, and at its edges they face askew. Its
+            # frame bounds it: its box, with the frame's walls between it and the next board, is
+            # its outline (the slab's hull, sampled sparsely round what hides it, is not; what
+            # stands against the frame's side may hide the board's end from the slab).
+            if board:
                 through = _through(plan, height, upward < 0.5, level, ceiling, min_height, spacing)
+                walls = np.flatnonzero(through & (height > level) & (height < ceiling))
+                box = plan[np.concatenate([slab, walls])]
+                lo, hi = box.min(0), box.max(0)
                 free = raised & ~through & (height < ceiling)
+            else:
+                shape = _outline(plan[top])
+                if shape is None:
+                    continue
+                lo, hi = shape[1]
+                free = raised
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
