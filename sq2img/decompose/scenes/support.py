@@ -413,10 +413,9 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
             # An interior board of a frame: a board with another board above it (a bookshelf's
             # shelf), not a sofa's seat or a bed's mattress that cushions lean on.
-            ceiling = np.inf
-            if _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
-                ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
-            board = bool(np.isfinite(ceiling))
+            # What rests on any top lies below what covers it (the next board up).
+            ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
+            board = np.isfinite(ceiling) and _is_board(plan, height, facing, top, level, min_height, min_width, spacing)
             # A board is the whole connected slab at its level, not only its points facing up:
             # under what stands on it they are missing, and at its edges they face askew. Its
             # frame bounds it: its box, with the frame's walls between it and the next board, is
@@ -433,7 +432,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 if shape is None:
                     continue
                 lo, hi = shape[1]
-                free = raised
+                free, through = raised & (height < ceiling), np.zeros(len(points), bool)
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
@@ -450,13 +449,15 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
-                    return _with_edges(points, mine, free, spacing, cKDTree)
+                    # With its foot: its sides' lowest points, under the raised ones (not the top's).
+                    foot = (height > level + 0.25 * min_height) & (upward < 0.5)
+                    return _with_edges(points, mine, free | (foot & ~through), spacing, cKDTree)
     return None
 
 
 def _through(plan, height, sideways, level, ceiling, min_height, spacing, reach=0.75):
     """(M,) bool: the walls of a frame round a board at ``level`` (a bookshelf's sides and back):
-    points within a spacing in plan of sideways-facing points (``sideways`` (M,) bool) that spread
+    points within 3/4 of a spacing in plan of sideways-facing points (``sideways`` (M,) bool) that spread
     over at least ``2 min_height`` of the ``7 min_height`` below the board (half the room there is,
     down to the lowest point, over a board a hand above the floor), or over ``reach`` of the room
     from the board up to the next board (``ceiling``). Not the board's own underside or edge, a few
@@ -465,9 +466,10 @@ def _through(plan, height, sideways, level, ceiling, min_height, spacing, reach=
     room = level - float(height.min())
     need = min(2.0 * min_height, 0.5 * (room - 0.5 * min_height))
     below = sideways & (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
-    walls = _spread(plan, height, below, spacing) >= need if need > 0 else np.zeros(len(plan), bool)
+    near = 0.75 * spacing  # a wall's own points, not what stands a spacing from it
+    walls = _spread(plan, height, below, near) >= need if need > 0 else np.zeros(len(plan), bool)
     between = sideways & (height > level + 0.5 * min_height) & (height < ceiling)
-    return walls | (_spread(plan, height, between, spacing) >= reach * (ceiling - level - 0.5 * min_height))
+    return walls | (_spread(plan, height, between, near) >= reach * (ceiling - level - 0.5 * min_height))
 
 
 def _spread(plan, height, chosen, radius):
