@@ -380,6 +380,21 @@ def _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
     return bool(np.mean(near) > 0.5)
 
 
+def _upper_face(plan, height, facing, top, level, min_height, spacing):
+    """The height of the top (its up-``facing`` points ``top``) at ``level`` that things rest on:
+    its own, or, when up-facing points ``min_height / 2`` to ``2 min_height`` above cover most of
+    it, theirs: ``level`` is then the underside of a board (a wall shelf's, whose upper face a
+    scanner below sees only at a glance) and its upper face the top."""
+    from scipy.spatial import cKDTree
+
+    lid = np.flatnonzero(facing & (height > level + 0.5 * min_height) & (height < level + 2.0 * min_height))
+    if len(lid) < 3:
+        return level
+    distance, nearest = cKDTree(plan[lid]).query(plan[top], distance_upper_bound=1.5 * spacing)
+    covered = distance < np.inf
+    return float(np.median(height[lid[nearest[covered]]])) if np.mean(covered) > 0.5 else level
+
+
 def _next_board(plan, height, facing, top, levels, level, min_height, spacing):
     """The height (``2 min_height`` under the lowest of the ``levels`` more than ``2 min_height``
     above ``level``) of the next board up that covers most of the top (its up-``facing`` points
@@ -407,28 +422,30 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
     plan = points @ upright_frame(points, up)[:, :2]
     levels = _top_levels(height, facing, min_points, bin_size)
     for level in levels:
-        raised = height > level + min_height
-        if raised.sum() < min_points:
+        if np.sum(height > level + min_height) < min_points:
             continue
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
-            # An interior board of a frame: a board with another board above it (a bookshelf's
-            # shelf), not a sofa's seat or a bed's mattress that cushions lean on.
-            # What rests on any top lies below what covers it (the next board up).
-            ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
-            board = np.isfinite(ceiling) and _is_board(plan, height, facing, top, level, min_height, min_width, spacing)
+            # What rests on a board rests on its upper face, not its underside.
+            surface = _upper_face(plan, height, facing, top, level, min_height, spacing)
+            raised = height > surface + min_height
+            # What rests on any top lies below what covers it (the next board up); a board of a
+            # frame (a bookshelf's shelf, not a sofa's seat or a bed's mattress that cushions lean
+            # on) has its underside just below it and another board above it.
+            ceiling = _next_board(plan, height, facing, top, levels, surface, min_height, spacing)
+            board = np.isfinite(ceiling) and _is_board(plan, height, facing, top, surface, min_height, min_width, spacing)
             # A board is the whole connected slab at its level, not only its points facing up:
             # under what stands on it they are missing, and at its edges they face askew. Its
             # frame bounds it: its box, with the frame's walls between it and the next board, is
             # its outline (the slab's hull, sampled sparsely round what hides it, is not; what
             # stands against the frame's side may hide the board's end from the slab).
             if board:
-                through = _through(plan, height, upward < 0.5, level, ceiling, min_height, spacing)
-                walls = np.flatnonzero(through & (height > level) & (height < ceiling))
+                through = _through(plan, height, upward < 0.5, surface, ceiling, min_height, spacing)
+                walls = np.flatnonzero(through & (height > surface) & (height < ceiling))
                 box = plan[np.concatenate([slab, walls])]
                 lo, hi = box.min(0), box.max(0)
                 free = raised & ~through & (height < ceiling)
-            else:
-                shape = _outline(plan[top])
+            else:  # a board seen from below: its outline is its slab's, edges and all
+                shape = _outline(plan[slab] if surface > level else plan[top])
                 if shape is None:
                     continue
                 lo, hi = shape[1]
@@ -450,7 +467,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
                     # With its foot: its sides' lowest points, under the raised ones (not the top's).
-                    foot = (height > level + 0.25 * min_height) & (upward < 0.5)
+                    foot = (height > surface + 0.25 * min_height) & (upward < 0.5)
                     return _with_edges(points, mine, free | (foot & ~through), spacing, cKDTree)
     return None
 
