@@ -380,19 +380,25 @@ def _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
     return bool(np.mean(near) > 0.5)
 
 
-def _upper_face(plan, height, facing, top, level, min_height, spacing):
-    """The height of the top (its up-``facing`` points ``top``) at ``level`` that things rest on:
-    its own, or, when up-facing points ``min_height / 2`` to ``2 min_height`` above cover most of
-    it, theirs: ``level`` is then the underside of a board (a wall shelf's, whose upper face a
-    scanner below sees only at a glance) and its upper face the top."""
+def _upper_face(points, plan, height, facing, top, slab, level, min_height, spacing):
+    """(height, outline points) of the top (its up-``facing`` points ``top``, its slab ``slab``) at
+    ``level`` that things rest on: its own height and slab, or, when up-facing points
+    ``min_height / 2`` to ``2 min_height`` above cover most of it, their height, and the slab with
+    those of them linked to it: ``level`` is then the underside of a board (a wall shelf's, whose
+    upper face a scanner below sees only at a glance, parts of its underside too)."""
     from scipy.spatial import cKDTree
 
     lid = np.flatnonzero(facing & (height > level + 0.5 * min_height) & (height < level + 2.0 * min_height))
     if len(lid) < 3:
-        return level
+        return level, slab
     distance, nearest = cKDTree(plan[lid]).query(plan[top], distance_upper_bound=1.5 * spacing)
     covered = distance < np.inf
-    return float(np.median(height[lid[nearest[covered]]])) if np.mean(covered) > 0.5 else level
+    if np.mean(covered) <= 0.5:
+        return level, slab
+    board = np.union1d(slab, lid)
+    pieces = components(points[board], 2.5 * spacing)
+    linked = board[np.isin(pieces, pieces[np.isin(board, slab)])]
+    return float(np.median(height[lid[nearest[covered]]])), linked
 
 
 def _next_board(plan, height, facing, top, levels, level, min_height, spacing):
@@ -426,7 +432,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
             continue
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
             # What rests on a board rests on its upper face, not its underside.
-            surface = _upper_face(plan, height, facing, top, level, min_height, spacing)
+            surface, outline = _upper_face(points, plan, height, facing, top, slab, level, min_height, spacing)
             raised = height > surface + min_height
             # What rests on any top lies below what covers it (the next board up); a board of a
             # frame (a bookshelf's shelf, not a sofa's seat or a bed's mattress that cushions lean
@@ -445,7 +451,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 lo, hi = box.min(0), box.max(0)
                 free = raised & ~through & (height < ceiling)
             else:  # a board seen from below: its outline is its slab's, edges and all
-                shape = _outline(plan[slab] if surface > level else plan[top])
+                shape = _outline(plan[outline] if surface > level else plan[top])
                 if shape is None:
                     continue
                 lo, hi = shape[1]
