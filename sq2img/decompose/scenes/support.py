@@ -434,11 +434,13 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
             # What rests on a board rests on its upper face, not its underside.
             surface, outline = _upper_face(points, plan, height, facing, top, slab, level, min_height, spacing)
             raised = height > surface + min_height
-            # What rests on any top lies below what covers it (the next board up); a board of a
-            # frame (a bookshelf's shelf, not a sofa's seat or a bed's mattress that cushions lean
-            # on) has its underside just below it and another board above it.
-            ceiling = _next_board(plan, height, facing, top, levels, surface, min_height, spacing)
-            board = np.isfinite(ceiling) and _is_board(plan, height, facing, top, surface, min_height, min_width, spacing)
+            # A board of a frame (a bookshelf's shelf, not a sofa's seat or a bed's mattress that
+            # cushions lean on) has its underside just below it and another board above it: what
+            # rests on it lies below that (a ceiling on every top splits the shipped scan's sofa).
+            ceiling = np.inf
+            if _is_board(plan, height, facing, top, surface, min_height, min_width, spacing):
+                ceiling = _next_board(plan, height, facing, top, levels, surface, min_height, spacing)
+            board = bool(np.isfinite(ceiling))
             # A board is the whole connected slab at its level, not only its points facing up:
             # under what stands on it they are missing, and at its edges they face askew. Its
             # frame bounds it: its box, with the frame's walls between it and the next board, is
@@ -455,7 +457,7 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 if shape is None:
                     continue
                 lo, hi = shape[1]
-                free, through = raised & (height < ceiling), np.zeros(len(points), bool)
+                free, through = raised, np.zeros(len(points), bool)
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
