@@ -14,11 +14,16 @@ holds between them) joins nothing and goes to the nearest open patch (:func:`pat
 Concave creases also separate the parts of one object (a bed's mattress and headboard, a sofa's
 back, a chair's legs), so the patches are merged back (:func:`merge_patches`): a piece stays an
 object of its own only while it stands on the floor on a footprint of its own (a nightstand, a
-filing cabinet, a ball: :class:`CreaseOptions`); everything else (what rests on something, a plate
-such as a headboard or a bookshelf's side, a leg) joins the neighbour it shares the longest crease
-with, smallest first, until it grows into such an object (a desk's top and its legs) or has no
-neighbour left. Identical units in a row (kitchen cabinets of one height and depth) meet in one
-plane with no crease, and stay one object.
+filing cabinet, a ball: :class:`CreaseOptions`); everything else joins a neighbour, smallest first,
+until it grows into such an object (a desk's top and its legs) or has no neighbour left: the
+neighbour it shares the longest crease with. A piece that stands on legs apart (a desk's top on the
+two legs a scan shows, its edge against a filing cabinet's side) joins no object of its own that it
+merely stands beside, only one it lies over or under across the floor or whose top is level with
+its own (a slice of a table's top), or one standing on no footprint of its own (a chair's back half
+on its other two legs); with none, it is an object of its own. Last, a flat thing hung on a wall
+(a mirror over a sink cabinet, :func:`hung`) that joined nothing stays an object of its own.
+Identical units in a row (kitchen cabinets of one height and depth) meet in one plane with no
+crease, and stay one object.
 
 Resolutions are in point spacings; object sizes in the input's units (metres for metric scans).
 """
@@ -71,7 +76,13 @@ class CreaseOptions:
         Fewest points of an object.
     inside : float
         An object with this share of its points within a larger neighbour's outline across the
-        floor is a part of it (see :func:`merge_patches`).
+        floor is a part of it, and a piece with this share within a neighbour's outline (or the
+        neighbour's within its own) lies over or under it (see :func:`merge_patches`).
+    level : float
+        Largest difference (input units) between the 90th percentile heights of two pieces whose
+        tops are level (slices of one top).
+    wall_reach : float
+        A piece within this many point spacings of a wall hangs on it (see :func:`hung`).
     """
 
     voxel: float = 2.5
@@ -86,6 +97,8 @@ class CreaseOptions:
     height: float = 0.15
     min_points: int = 60
     inside: float = 0.5
+    level: float = 0.01
+    wall_reach: float = 3.0
 
     def __post_init__(self) -> None:
         check_positive(self, ("voxel", "free_cell", "floor_band", "footprint", "height"))
@@ -387,8 +400,26 @@ def _footing(plan: np.ndarray, heights: np.ndarray, floor: float, options: Creas
         return True
     if foot.max() < max(options.footprint, 0.5 * extents.max()):
         return False
-    bins = np.floor((along[:, 0] - along[:, 0].min()) / options.footprint * 3).astype(int)
-    return bool(len(np.unique(bins)) >= 0.8 * (bins.max() + 1))
+    bins = _foot_bins(along, options.footprint)
+    return bool(len(bins) >= 0.8 * (bins.max() + 1))
+
+
+def _foot_bins(along: np.ndarray, footprint: float) -> np.ndarray:
+    """The occupied bins (a third of ``footprint`` long) along the first axis of ``along`` (M, 2)."""
+    return np.unique(np.floor((along[:, 0] - along[:, 0].min()) / footprint * 3).astype(int))
+
+
+def _on_legs(plan: np.ndarray, heights: np.ndarray, floor: float, options: CreaseOptions) -> bool:
+    """Whether points (plan (M, 2), heights (M,)) stand on legs apart: a group as tall and wide as
+    an object whose points on the floor (within ``floor_band``) are feet at least ``footprint``
+    apart (a desk's top on the two legs a scan shows), not one unbroken line."""
+    low = heights - floor < options.floor_band
+    if len(heights) < options.min_points or low.sum() < 5:
+        return False
+    if np.ptp(np.percentile(heights, [2, 98])) < options.height or _extents(plan)[0].min() < options.footprint:
+        return False
+    bins = _foot_bins(_extents(plan[low])[1], options.footprint)
+    return bool(np.diff(bins).max(initial=0) > 3)
 
 
 def merge_patches(
@@ -405,7 +436,10 @@ def merge_patches(
     own (:class:`CreaseOptions` ``floor_band``, ``footprint``, ``height``, ``min_points``). Every
     other group, smallest first, joins the neighbour it shares the most edges with
     (``contacts``; an edge down onto the neighbour counts twice: a pillow rests on its mattress,
-    not on the nightstand beside it), and is looked at again with its new size. At last an object of its own with
+    not on the nightstand beside it), and is looked at again with its new size. A group that is
+    no plate and stands on legs apart (:func:`_on_legs`: a desk's top beside a filing cabinet) joins
+    only a neighbour that does not stand or that it lies over or under (``inside``) or is level
+    with (``level``); with none, it is an object of its own. At last an object of its own with
     ``inside`` of its points within a larger neighbour's outline across the floor joins it.
 
     Parameters
@@ -431,6 +465,7 @@ def merge_patches(
         Whether its group stands on its own; one that does not has no neighbour left.
     """
     count = int(patch_of.max()) + 1 if len(patch_of) else 0
+    free: set = set()  # groups on legs beside their neighbours, objects of their own
     members = {p: [p] for p in range(count)}
     points_of = {p: np.flatnonzero(patch_of == p) for p in range(count)}
     # near[g][h]: edges between groups g and h, and those of them going down from g to h.
@@ -452,16 +487,38 @@ def merge_patches(
                 near[h][k] = near[h].get(k, 0) + c
                 near[k][h] = near[k].get(h, 0) + back
 
+    def plate(g: int) -> bool:
+        return bool(_extents(plan[points_of[g]])[0].min() < options.footprint)
+
+    def one_with(g: int, k: int) -> bool:
+        mine, theirs = points_of[g], points_of[k]
+        if abs(np.percentile(heights[mine], 90) - np.percentile(heights[theirs], 90)) <= options.level:
+            return True
+        return max(_within(plan[mine], plan[theirs]), _within(plan[theirs], plan[mine])) >= options.inside
+
+    def join_best(g: int, among: dict) -> None:
+        h = _best_neighbour(among, {k: standing(k) for k in among}, {k: len(points_of[k]) for k in among})
+        join(g, h)
+        if not standing(h):
+            heapq.heappush(heap, (len(points_of[h]), h))
+
     heap = [(len(points_of[p]), p) for p in range(count) if not standing(p)]
     heapq.heapify(heap)
     while heap:
         size, g = heapq.heappop(heap)
-        if g not in members or size != len(points_of[g]) or not near[g]:
+        if g not in members or g in free or size != len(points_of[g]) or not near[g]:
             continue
-        h = _best_neighbour(near[g], {k: standing(k) for k in near[g]}, {k: len(points_of[k]) for k in near[g]})
-        join(g, h)
-        if not standing(h):
-            heapq.heappush(heap, (len(points_of[h]), h))
+        mine = near[g]
+        if not plate(g) and _on_legs(plan[points_of[g]], heights[points_of[g]], floor, options):
+            # On legs apart (a desk's top on the two legs a scan shows), it joins no object of its
+            # own that it stands beside (a filing cabinet), only one it lies over or under or is
+            # level with; the rest of its own object (a chair's back on the other two legs) stands
+            # on no footprint of its own.
+            mine = {k: c for k, c in near[g].items() if not standing(k) or one_with(g, k)}
+            if not mine:
+                free.add(g)
+                continue
+        join_best(g, mine)
     # An object of its own within another's outline across the floor is a part of it (a sofa's
     # seat blocks between its arms, a table's low shelf), not a nightstand beside a bed.
     inner = _enclosed(members, points_of, near, plan, options.inside)
@@ -472,8 +529,19 @@ def merge_patches(
     alone = np.zeros(count, bool)
     for g, ps in members.items():
         group[ps] = g
-        alone[ps] = standing(g)
+        alone[ps] = standing(g) or g in free
     return group, alone
+
+
+def _within(mine: np.ndarray, theirs: np.ndarray) -> float:
+    """Share of the points ``mine`` (M, 2) within the convex hull of ``theirs`` (K, 2); 0 when flat."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        planes = ConvexHull(theirs[:: max(1, len(theirs) // 2000)]).equations
+    except (QhullError, ValueError):
+        return 0.0
+    return float(np.mean(np.all(mine @ planes[:, :2].T + planes[:, 2] <= 0, axis=1)))
 
 
 def _enclosed(members: dict, points_of: dict, near: dict, plan: np.ndarray, share: float) -> tuple[int, int] | None:
@@ -506,6 +574,32 @@ def _best_neighbour(near: dict, standing: dict, sizes: dict) -> int:
     score = {k: int(c[0] + c[1]) for k, c in near.items()}
     best = max(score.values())
     return max(score, key=lambda k: (not standing[k] and 2 * score[k] >= best, score[k], sizes[k]))
+
+
+def crease_patches(
+    points: np.ndarray, spacing: float, half_spaces: np.ndarray | None, options: CreaseOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Supervoxels of ``points`` (N, 3) and their locally convex patches (see :func:`split_at_creases`).
+
+    Returns
+    -------
+    cell_of : (N,) int ndarray
+        Supervoxel of each point.
+    patch_of : (V,) int ndarray
+        Patch of each supervoxel.
+    centroids : (V, 3) ndarray
+    edges : (E, 2) int ndarray
+        Adjacent supervoxels.
+    """
+    cell_of, keys, centroids = supervoxels(points, options.voxel * spacing)
+    edges = voxel_adjacency(keys)
+    normals = fitted_normals(points, centroids, options.normal_neighbours)
+    seal = options.seal * spacing
+    blocked, origin, cell = blocked_cells(points, options.free_cell * spacing, seal, half_spaces)
+    normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
+    joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
+    patch_of_voxel = patches(centroids, edges, joined, open_)
+    return cell_of, patch_of_voxel, centroids, edges
 
 
 def split_at_creases(
@@ -546,21 +640,52 @@ def split_at_creases(
     heights = points @ up
     floor = float(heights.min()) if floor is None else float(floor)
     across = np.linalg.svd(np.eye(3) - np.outer(up, up))[0][:, :2]
-    cell_of, keys, centroids = supervoxels(points, options.voxel * spacing)
-    edges = voxel_adjacency(keys)
-    normals = fitted_normals(points, centroids, options.normal_neighbours)
-    seal = options.seal * spacing
-    blocked, origin, cell = blocked_cells(points, options.free_cell * spacing, seal, half_spaces)
-    normals, open_ = orient_normals(centroids, normals, blocked, origin, cell, seal + cell)
-    joined = convex_edges(centroids, normals, edges, options.smooth_degrees, options.step, options.convex_margin)
-    patch_of_voxel = patches(centroids, edges, joined, open_)
+    cell_of, patch_of_voxel, centroids, edges = crease_patches(points, spacing, half_spaces, options)
     contacts = _contacts(patch_of_voxel, edges, centroids @ up, 0.5 * options.voxel * spacing)
     group, standing = merge_patches(patch_of_voxel[cell_of], contacts, points @ across, heights, floor, options)
-    labels = _fold(points, group[patch_of_voxel[cell_of]], standing[patch_of_voxel[cell_of]])
+    labels = group[patch_of_voxel[cell_of]]
+    reach = options.wall_reach * spacing
+    kept = standing[patch_of_voxel[cell_of]] | hung(points, labels, up, heights - floor, half_spaces, reach, options)
+    labels = _fold(points, labels, kept)
     values, inverse, sizes = np.unique(labels, return_inverse=True, return_counts=True)
     rank = np.empty(len(values), np.int64)
     rank[np.argsort(-sizes, kind="stable")] = np.arange(len(values))
     return rank[inverse.ravel()]
+
+
+def hung(
+    points: np.ndarray,
+    labels: np.ndarray,
+    up: np.ndarray,
+    heights: np.ndarray,
+    half_spaces: np.ndarray | None,
+    reach: float,
+    options: CreaseOptions,
+) -> np.ndarray:
+    """(N,) bool: the points of the groups of ``labels`` (N,) that hang on a wall (a mirror over a sink).
+
+    A group hangs when it is off the floor (``heights`` (N,) above it all over ``floor_band``),
+    holds ``min_points`` points, lies within ``reach`` (input units) of a wall of ``half_spaces``
+    (rows ``(nx, ny, nz, offset)`` whose normal is across ``up`` (3,)), is thinner than
+    ``footprint`` out from that wall and at least ``footprint`` wide along it.
+    """
+    out = np.zeros(len(points), bool)
+    if half_spaces is None:
+        return out
+    walls = [row for row in np.asarray(half_spaces, np.float64) if abs(row[:3] @ up) < 0.1]
+    for g in np.unique(labels):
+        mine = np.flatnonzero(labels == g)
+        if len(mine) < options.min_points or np.percentile(heights[mine], 2) < options.floor_band:
+            continue
+        for row in walls:
+            out_from = points[mine] @ row[:3] - row[3]
+            along = points[mine] @ np.cross(up, row[:3])
+            low, high = np.percentile(out_from, [2, 98])
+            wide = np.ptp(np.percentile(along, [2, 98])) >= options.footprint
+            if low <= reach and high - low < options.footprint and wide:
+                out[mine] = True
+                break
+    return out
 
 
 def _fold(points, labels, kept):
