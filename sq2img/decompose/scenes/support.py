@@ -393,6 +393,27 @@ def _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
     return bool(np.mean(near) > 0.5)
 
 
+def _upper_face(points, plan, height, facing, top, slab, level, min_height, spacing):
+    """(height, outline points) of the top (its up-``facing`` points ``top``, its slab ``slab``) at
+    ``level`` that things rest on: its own height and slab, or, when up-facing points
+    ``min_height / 2`` to ``2 min_height`` above cover most of it, their height, and the slab with
+    those of them linked to it: ``level`` is then the underside of a board (a wall shelf's, whose
+    upper face a scanner below sees only at a glance, parts of its underside too)."""
+    from scipy.spatial import cKDTree
+
+    lid = np.flatnonzero(facing & (height > level + 0.5 * min_height) & (height < level + 2.0 * min_height))
+    if len(lid) < 3:
+        return level, slab
+    distance, nearest = cKDTree(plan[lid]).query(plan[top], distance_upper_bound=1.5 * spacing)
+    covered = distance < np.inf
+    if np.mean(covered) <= 0.5:
+        return level, slab
+    board = np.union1d(slab, lid)
+    pieces = components(points[board], 2.5 * spacing)
+    linked = board[np.isin(pieces, pieces[np.isin(board, slab)])]
+    return float(np.median(height[lid[nearest[covered]]])), linked
+
+
 def _next_board(plan, height, facing, top, levels, level, min_height, spacing):
     """The height (``2 min_height`` under the lowest of the ``levels`` more than ``2 min_height``
     above ``level``) of the next board up that covers most of the top (its up-``facing`` points
@@ -413,36 +434,43 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
     from scipy.spatial import cKDTree
 
     height = points @ up
-    facing = np.abs(point_normals(points) @ up) > 0.95
+    upward = np.abs(point_normals(points) @ up)
+    facing = upward > 0.95
     if facing.sum() < min_points:
         return None
     plan = points @ upright_frame(points, up)[:, :2]
     levels = _top_levels(height, facing, min_points, bin_size)
     for level in levels:
-        raised = height > level + min_height
-        if raised.sum() < min_points:
+        if np.sum(height > level + min_height) < min_points:
             continue
-        # What rests on a board of a frame (a bookshelf's shelf) starts at it; the frame's sides and
-        # back go on below it: the columns that hold points under the board's own thickness.
-        through = _through(plan, height, level, min_height, spacing)
         for top, slab in _tops(points, plan, np.abs(height - level) < 1.5 * bin_size, facing, spacing, min_points):
-            # An interior board of a frame: a board with another board above it (a bookshelf's
-            # shelf), not a sofa's seat or a bed's mattress that cushions lean on.
+            # What rests on a board rests on its upper face, not its underside.
+            surface, outline = _upper_face(points, plan, height, facing, top, slab, level, min_height, spacing)
+            raised = height > surface + min_height
+            # A board of a frame (a bookshelf's shelf, not a sofa's seat or a bed's mattress that
+            # cushions lean on) has its underside just below it and another board above it: what
+            # rests on it lies below that (a ceiling on every top splits the shipped scan's sofa).
             ceiling = np.inf
-            if _is_board(plan, height, facing, top, level, min_height, min_width, spacing):
-                ceiling = _next_board(plan, height, facing, top, levels, level, min_height, spacing)
+            if _is_board(plan, height, facing, top, surface, min_height, min_width, spacing):
+                ceiling = _next_board(plan, height, facing, top, levels, surface, min_height, spacing)
             board = bool(np.isfinite(ceiling))
             # A board is the whole connected slab at its level, not only its points facing up:
-            # under what stands on it they are missing, to its very end (books against the
-            # bookshelf's side), and at its edges they face askew.
-            shape = _outline(plan[slab] if board else plan[top])
-            if shape is None:
-                continue
-            outline, (lo, hi) = shape
-            edge = cKDTree(plan[slab]) if board else None
-            free = raised & ~through if board else raised
-            if board:  # and what rests on a shelf lies below the next shelf up
-                free &= height < ceiling
+            # under what stands on it they are missing, and at its edges they face askew. Its
+            # frame bounds it: its box, with the frame's walls between it and the next board, is
+            # its outline (the slab's hull, sampled sparsely round what hides it, is not; what
+            # stands against the frame's side may hide the board's end from the slab).
+            if board:
+                through = _through(plan, height, upward < 0.5, surface, ceiling, min_height, spacing)
+                walls = np.flatnonzero(through & (height > surface) & (height < ceiling))
+                box = plan[np.concatenate([slab, walls])]
+                lo, hi = box.min(0), box.max(0)
+                free = raised & ~through & (height < ceiling)
+            else:  # a board seen from below: its outline is its slab's, edges and all
+                shape = _outline(plan[outline] if surface > level else plan[top])
+                if shape is None:
+                    continue
+                lo, hi = shape[1]
+                free, through = raised, np.zeros(len(points), bool)
             over = np.flatnonzero(free & (plan > lo + margin).all(1) & (plan < hi - margin).all(1))
             groups = components(points[over], 2.5 * spacing, min_points)
             for g in range(groups.max() + 1 if len(groups) else 0):
@@ -453,41 +481,47 @@ def _resting_piece(points, spacing, up, min_points, min_height, min_width, margi
                 base = mine[height[mine] <= cut]
                 # Over the top itself (inside its outline), not beside it within its box (a chair's
                 # back by a turned table); the top's points are missing under what stands on it.
-                # A board's outline is sampled a spacing apart: its corners cut, within a spacing, count.
                 if len(base) < 5:
                     continue
-                inside = outline.find_simplex(plan[base]) >= 0
-                if edge is not None:
-                    inside |= edge.query(plan[base], distance_upper_bound=spacing)[0] < np.inf
-                if np.mean(inside) < 0.9:
+                if not board and np.mean(shape[0].find_simplex(plan[base]) >= 0) < 0.9:
                     continue
                 extent = np.ptp(plan[mine], 0)
                 if extent.min() >= min_width and np.prod(extent) <= max_share * np.prod(hi - lo):
-                    return _with_edges(points, mine, free, spacing, cKDTree)
+                    # With its foot: its sides' lowest points, under the raised ones (not the top's).
+                    foot = (height > surface + 0.25 * min_height) & (upward < 0.5)
+                    return _with_edges(points, mine, free | (foot & ~through), spacing, cKDTree)
     return None
 
 
-def _through(plan, height, level, min_height, spacing):
-    """(M,) bool: points whose plan column (cells 2.5 ``spacing`` wide) holds points spread over at
-    least ``2 min_height`` of the ``7 min_height`` below ``level`` (half the room there is, down
-    to the lowest point, over a board a hand above the floor): a wall of the frame that goes on
-    below a top (a bookshelf's side), not the top's own underside, one layer, nor its edge, a few
-    centimetres tall."""
-    from scipy import ndimage
-
+def _through(plan, height, sideways, level, ceiling, min_height, spacing, reach=0.75):
+    """(M,) bool: the walls of a frame round a board at ``level`` (a bookshelf's sides and back):
+    points within 3/4 of a spacing in plan of sideways-facing points (``sideways`` (M,) bool) that spread
+    over at least ``2 min_height`` of the ``7 min_height`` below the board (half the room there is,
+    down to the lowest point, over a board a hand above the floor), or over ``reach`` of the room
+    from the board up to the next board (``ceiling``). Not the board's own underside or edge, a few
+    centimetres tall, nor stray floor points under a bottom board (they face up), nor what stands
+    on the board, clear of the next board."""
     room = level - float(height.min())
     need = min(2.0 * min_height, 0.5 * (room - 0.5 * min_height))
-    cells = np.floor(plan / (2.5 * spacing)).astype(np.int64)
-    below = (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
-    if not below.any() or need <= 0:
-        return np.zeros(len(plan), bool)
-    cells -= cells.min(0)
-    code = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
-    keys, inverse = np.unique(code[below], return_inverse=True)
-    index = np.arange(len(keys))
-    top = ndimage.maximum(height[below], inverse.ravel(), index)
-    spread = np.asarray(top) - np.asarray(ndimage.minimum(height[below], inverse.ravel(), index))
-    return np.isin(code, keys[spread >= need])
+    below = sideways & (height < level - 0.5 * min_height) & (height > level - 7.0 * min_height)
+    near = 0.75 * spacing  # a wall's own points, not what stands a spacing from it
+    walls = _spread(plan, height, below, near) >= need if need > 0 else np.zeros(len(plan), bool)
+    between = sideways & (height > level + 0.5 * min_height) & (height < ceiling)
+    return walls | (_spread(plan, height, between, near) >= reach * (ceiling - level - 0.5 * min_height))
+
+
+def _spread(plan, height, chosen, radius):
+    """(M,) spread of the heights of the ``chosen`` (M,) bool points within ``radius`` in ``plan``
+    of each point (-inf where there are none)."""
+    from scipy.spatial import cKDTree
+
+    rows = np.flatnonzero(chosen)
+    low, high = np.full(len(plan), np.inf), np.full(len(plan), -np.inf)
+    if len(rows):
+        pairs = cKDTree(plan).sparse_distance_matrix(cKDTree(plan[rows]), radius, output_type="ndarray")
+        np.minimum.at(low, pairs["i"], height[rows][pairs["j"]])
+        np.maximum.at(high, pairs["i"], height[rows][pairs["j"]])
+    return np.where(np.isfinite(low), high - low, -np.inf)
 
 
 def _with_edges(points, mine, raised, spacing, tree):
