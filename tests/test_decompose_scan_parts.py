@@ -6,7 +6,7 @@ import torch
 import trimesh
 
 from sq2img.decompose.inputs.read import ObjectCloud
-from sq2img.decompose.scenes.boxparts import box_parts, merged_parts, upright_frame
+from sq2img.decompose.scenes.boxparts import box_parts, merged_parts, squared_boxes, upright_frame
 from sq2img.decompose.scenes.scan import decompose_clusters
 from sq2img.decompose.scenes.segment import remove_structure
 from sq2img.decompose.scenes.viewcheck import view_disagreement
@@ -148,3 +148,31 @@ def test_box_parts_gives_a_table_its_legs_apart():
     for leg in range(1, 5):  # each leg mostly one part of its own
         assert np.bincount(parts[source == leg]).max() >= 0.85 * np.sum(source == leg)
     assert 5 <= parts.max() + 1 <= 7
+
+
+def test_squared_boxes_puts_a_wardrobe_front_on_its_doors_not_its_handles():
+    rng = np.random.default_rng(5)
+    body = ((0.6, 1.2, 2.0), (0.0, 0.0, 1.0))  # front face at x = 0.3
+    handles = [((0.024, 0.04, 0.3), (0.312, y, 1.0)) for y in (-0.06, 0.06)]  # 2.4 cm proud
+    points = np.vstack([_box_points(*body, 700, rng)] + [_box_points(*h, 700, rng, others=[body]) for h in handles])
+    # The box of the points' robust extent, a degree off upright: what the one-box test gives.
+    tilt = np.radians(1.0)
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(tilt), -np.sin(tilt)], [0.0, np.sin(tilt), np.cos(tilt)]])
+    box = Primitive.from_arrays((0.316, 0.6, 1.0), (0.1, 0.1), turn, (0.004, 0.0, 1.0))
+    (squared,) = squared_boxes(points, [box], 0.024, UP)
+    front = squared.translation[0] + squared.scale[0]
+    assert abs(front - 0.3) < 0.004  # on the doors (the handles' face is at 0.324)
+    assert abs(squared.translation[0] - squared.scale[0] + 0.3) < 0.004  # and its back on the back
+    assert np.allclose(squared.rotation_matrix[:, 2], UP, atol=1e-9)  # stood upright
+    assert np.allclose(squared.scale[1:], (0.6, 1.0), atol=0.01)
+
+
+def test_squared_boxes_leaves_round_primitives_and_thin_legs_whole():
+    rng = np.random.default_rng(6)
+    leg = ((0.04, 0.04, 0.7), (0.0, 0.0, 0.35))
+    points = _box_points(*leg, 2500, rng)
+    box = Primitive.from_arrays((0.02, 0.02, 0.35), (0.1, 0.1), None, (0.0, 0.0, 0.35))
+    ball = Primitive.from_arrays((0.3, 0.3, 0.3), (1.0, 1.0), None, (2.0, 0.0, 0.3))
+    squared, same = squared_boxes(points, [box, ball], 0.024, UP)
+    assert same == ball
+    assert np.allclose(squared.scale, (0.02, 0.02, 0.35), atol=0.004)  # both faces of a leg kept apart

@@ -16,7 +16,9 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sq2img.decompose.fit.boxfit import box_surface_distance, principal_box
+from sq2img import superquadric
+from sq2img.decompose.fit.boxfit import BOX_EXPONENT, box_surface_distance, principal_box
+from sq2img.scene import Primitive
 
 # Turns about the up axis tried for an upright piece's box (1 degree steps over a quarter turn).
 _TURNS = np.radians(np.arange(0, 90))
@@ -421,3 +423,134 @@ def merged_parts(
         plans.update({(k, fresh): plan(k, fresh) for k in parts if k != fresh and touch(k, fresh)})
         fresh += 1
     return [piece for piece, _ in parts.values()]
+
+
+# Largest exponent of a box-like primitive (squared_boxes); the corpus's cushions are 0.3 round.
+SQUARE_EXPONENT = 0.25
+# A box axis this close to the up direction is turned onto it (squared_boxes): furniture stands upright.
+UPRIGHT_SNAP = np.radians(5.0)
+# Points of a box's face: normals within this angle of its axis, within this many tolerances of it.
+_FACE_NORMAL = np.cos(np.radians(30.0))
+_FACE_BAND = 2.0
+# Fewest points on a face to place it (a face with fewer keeps its place: one against a wall).
+_FACE_POINTS = 8
+
+
+def _upright(rotation, up):
+    """``rotation`` (3, 3) turned so that its axis nearest ``up`` lies on it, when within
+    :data:`UPRIGHT_SNAP`; else unchanged."""
+    along = rotation.T @ up
+    j = int(np.argmax(np.abs(along)))
+    target = np.sign(along[j]) * up
+    axis = np.cross(rotation[:, j], target)
+    sine = float(np.linalg.norm(axis))
+    if sine < 1e-12 or np.arcsin(min(sine, 1.0)) > UPRIGHT_SNAP:
+        return rotation
+    axis /= sine
+    cosine = float(rotation[:, j] @ target)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return (np.eye(3) + sine * k + (1 - cosine) * (k @ k)) @ rotation
+
+
+def squared_boxes(
+    points: ArrayLike,
+    primitives: Sequence[Primitive],
+    tolerance: float,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+    normals: ArrayLike | None = None,
+) -> list[Primitive]:
+    """``primitives`` with each box-like one stood upright and its faces on its points' surfaces.
+
+    A box from the robust extent of its points (or from LM) sits a noise width or a handle proud
+    of the surface it stands for: the 99.5th percentile of a wardrobe's front is its handles, 2 cm
+    before its doors, which a camera beside it sees as a strip of wrong depth along its edge; a
+    part cut from a tilted box inherits a degree of tilt. Each primitive whose exponents are at most
+    :data:`SQUARE_EXPONENT` has its axis nearest ``up`` turned onto it when within
+    :data:`UPRIGHT_SNAP`, and each of its faces moved to the median of the points it owns (nearest
+    to it of all the primitives) that face the same way, within two ``tolerance`` of the face, on
+    its half of the box and on its rectangle (at least a few of them; the others stay: a face
+    against a wall has none).
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        The object's points (input units).
+    primitives : sequence of sq2img.scene.Primitive
+    tolerance : float
+        Distance within which a point lies on a face (input units).
+    up : (3,) sequence
+    normals : (N, 3) array_like, optional
+        Unit normals of ``points`` (up to sign); default :func:`point_normals`.
+
+    Returns
+    -------
+    list of sq2img.scene.Primitive
+        In order; the primitives that are not box-like as given.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    if not primitives or len(points) < _FACE_POINTS:
+        return list(primitives)
+    normals = point_normals(points) if normals is None else np.asarray(normals, dtype=np.float64)
+    poses = [(p.rotation_matrix, np.asarray(p.translation, dtype=np.float64)) for p in primitives]
+    distance = np.stack(
+        [
+            superquadric.radial_distance((points - t) @ r, p.scale, p.exponents)
+            for p, (r, t) in zip(primitives, poses, strict=True)
+        ]
+    )
+    owner = np.argmin(distance, 0)
+    squared = []
+    for j, (prim, (rotation, centre)) in enumerate(zip(primitives, poses, strict=True)):
+        if max(prim.exponents) > SQUARE_EXPONENT:
+            squared.append(prim)
+            continue
+        rotation = _upright(rotation, up)
+        mine = owner == j
+        local, facing = (points[mine] - centre) @ rotation, np.abs(normals[mine] @ rotation)
+        half = np.asarray(prim.scale, dtype=np.float64)
+        low, high = -half.copy(), half.copy()
+        for a in range(3):
+            others = [b for b in range(3) if b != a]
+            on_rectangle = (np.abs(local[:, others]) <= half[others] + tolerance).all(1)
+            on_rectangle &= facing[:, a] >= _FACE_NORMAL
+            for bound, side in ((low, -1.0), (high, 1.0)):
+                # On the face's own half: both faces of a leg lie within the band of either.
+                along = side * local[:, a]
+                near = on_rectangle & (along > 0) & (np.abs(along - half[a]) <= _FACE_BAND * tolerance)
+                if near.sum() >= _FACE_POINTS:
+                    bound[a] = float(np.median(local[near, a]))
+        new_half = np.maximum(0.5 * (high - low), 0.25 * tolerance)
+        shift = rotation @ (0.5 * (low + high))
+        squared.append(Primitive.from_arrays(new_half, prim.exponents, rotation, centre + shift))
+    return squared
+
+
+def piece_boxes(
+    points: ArrayLike, labels: ArrayLike, tolerance: float, up: Sequence[float] | np.ndarray | None = None
+) -> list[Primitive]:
+    """The robust box of every part of ``points`` (N, 3) by ``labels`` (N,): upright with ``up`` (or
+    on the object's axes, whichever its points lie closer to), spanning the 0.5th to 99.5th
+    percentiles of its points, with box exponents.
+
+    A part seen from one or two sides (a bed's frame under its mattress, beside the floor) fails the
+    one-box test's completeness, and LM rounds it to a blob that leaves the floor showing under
+    its edge; its box is what :func:`sq2img.decompose.scenes.scan.choose_fits` offers the view
+    check beside the fit, which then keeps whichever a depth image shows better.
+
+    Returns
+    -------
+    list of sq2img.scene.Primitive
+        One per part of at least 4 points, in label order.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    labels = np.asarray(labels)
+    whole = principal_box(points)[0] if up is None else upright_frame(points, up)
+    boxes = []
+    for v in np.unique(labels):
+        piece = points[labels == v]
+        if len(piece) < 4:
+            continue
+        frame, centre, half = _robust_box(piece, up, whole, tolerance)
+        boxes.append(Primitive.from_arrays(half, (BOX_EXPONENT, BOX_EXPONENT), frame, frame @ centre))
+    return boxes

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 
 from sq2img.camera import UP_VECTORS
 from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
-from sq2img.decompose.scenes.boxparts import box_parts
+from sq2img.decompose.scenes.boxparts import box_parts, point_normals, squared_boxes
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
 from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives, fit_samples, room_views
@@ -143,11 +143,14 @@ class ClusterChoice:
     scores : dict of str to float
         Each tried fit's view disagreement plus the primitive cost of its kept primitives (the
         chosen one is the least).
+    fits : dict of str to tuple of sq2img.scene.Primitive
+        Each tried fit's kept primitives (``fits[kind]`` is ``primitives``).
     """
 
     primitives: tuple[Primitive, ...]
     kind: str
     scores: dict[str, float]
+    fits: dict[str, tuple[Primitive, ...]]
 
 
 def decompose_clusters(objects: list[ObjectCloud], up: str = "z", **choice: Any) -> Scene:
@@ -190,7 +193,9 @@ def choose_fits(
     part (``part_settings``: one box that LM rounds and growing extends where points stay far: a
     ball, a cushion) and, with ``parts``, (3) cut into box-like parts
     (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point
-    spacings) fitted part by part: a bed's frame, mattress and headboard. Each fit first drops the
+    spacings) fitted part by part: a bed's frame, mattress and headboard. Each fit's box-like
+    primitives are stood upright and their faces put on their points' surfaces
+    (:func:`sq2img.decompose.scenes.boxparts.squared_boxes`: not a wardrobe's handles), then it drops the
     primitives that do not lower its view disagreement by ``primitive_cost`` each
     (:func:`sq2img.decompose.scenes.viewcheck.fewest_primitives`), then the object keeps the fit
     whose depth, seen from its four sides and from above, disagrees with its points' least,
@@ -239,12 +244,20 @@ def choose_fits(
     up_vector = UP_VECTORS[up]
     hidden = [occluders(objects, k, extra=occluding) for k in range(len(objects))]
     middle = room_middle(objects, occluding)
+    normals: dict[int, np.ndarray] = {}
+
+    def squared(k: int, fit: list[Primitive]) -> list[Primitive]:
+        points = objects[k].points
+        if k not in normals:
+            normals[k] = point_normals(points)
+        return squared_boxes(points, fit, part_tolerance * point_spacing(points), up_vector, normals[k])
 
     def scored(k: int, fit: list[Primitive]) -> tuple[tuple[Primitive, ...], float]:
         if not fit:
             return (), np.inf
         if objects[k].parts is not None:  # a mesh node's surfaces are its parts: kept as fitted
             return tuple(fit), 0.0
+        fit = squared(k, fit)
         views = None if middle is None else room_views(objects[k].points, middle, up_vector)
         check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k], directions=views)
         keep, score = fewest_primitives(check, primitive_cost)
@@ -269,7 +282,8 @@ def choose_fits(
     choices = []
     for fits in tried:
         kind = min(fits, key=lambda name: fits[name][1])  # the first tried on a tie: whole before parts
-        choices.append(ClusterChoice(fits[kind][0], kind, {name: score for name, (_, score) in fits.items()}))
+        scores = {name: score for name, (_, score) in fits.items()}
+        choices.append(ClusterChoice(fits[kind][0], kind, scores, {name: kept for name, (kept, _) in fits.items()}))
     return choices
 
 
