@@ -6,8 +6,8 @@ import torch
 import trimesh
 
 from sq2img.decompose.inputs.read import ObjectCloud
-from sq2img.decompose.scenes.boxparts import box_parts, merged_parts, squared_boxes, upright_frame
-from sq2img.decompose.scenes.scan import decompose_clusters
+from sq2img.decompose.scenes.boxparts import box_parts, merged_parts, piece_boxes, squared_boxes, upright_frame
+from sq2img.decompose.scenes.scan import PRIMITIVE_COST, decompose_clusters
 from sq2img.decompose.scenes.segment import remove_structure
 from sq2img.decompose.scenes.viewcheck import view_disagreement
 from sq2img.scene import Primitive
@@ -81,9 +81,13 @@ def test_a_chair_cluster_keeps_the_fit_that_agrees_with_its_points():
     whole = decompose_clusters([cloud], up="z", parts=False, device="cpu")
     (obj,) = with_parts.objects
     assert obj.id == "object_0" and with_parts.cameras == {}
-    chosen = view_disagreement(points, list(obj.primitives), UP)
-    assert chosen <= view_disagreement(points, list(whole.objects[0].primitives), UP)
-    assert chosen < 0.15
+
+    # The choice counts PRIMITIVE_COST per primitive: 12 k-means blobs agree no better than the two boxes.
+    def score(primitives):
+        return view_disagreement(points, list(primitives), UP) + PRIMITIVE_COST * len(primitives)
+
+    assert score(obj.primitives) <= score(whole.objects[0].primitives)
+    assert view_disagreement(points, list(obj.primitives), UP) < 0.15
 
 
 def _floor_and_wall(rng):
@@ -176,3 +180,21 @@ def test_squared_boxes_leaves_round_primitives_and_thin_legs_whole():
     squared, same = squared_boxes(points, [box, ball], 0.024, UP)
     assert same == ball
     assert np.allclose(squared.scale, (0.02, 0.02, 0.35), atol=0.004)  # both faces of a leg kept apart
+
+
+def test_piece_boxes_gives_a_part_seen_from_one_side_its_box():
+    rng = np.random.default_rng(7)
+    # A bed frame under its mattress, on the floor, against a wall: only its front face is scanned.
+    frame, mattress = ((1.6, 2.0, 0.3), (0.0, 0.0, 0.15)), ((1.5, 1.9, 0.2), (0.0, 0.0, 0.4))
+    front = _box_points(*frame, 1500, rng)
+    front = front[front[:, 1] < -0.99]
+    top = _box_points(*mattress, 1500, rng)
+    top = top[(top[:, 2] > 0.31) & (top[:, 1] < 0.94)]
+    points = np.vstack([front, top])
+    labels = np.repeat([0, 1], [len(front), len(top)])
+    boxes = piece_boxes(points, labels, 0.02, UP)
+    assert len(boxes) == 2
+    for box in boxes:
+        assert np.allclose(box.rotation_matrix[:, 2], UP, atol=1e-9) and max(box.exponents) <= 0.1
+    low, high = boxes[0].bounds()
+    assert low[2] < 0.01 and high[2] > 0.29  # the front face's whole height: to the floor

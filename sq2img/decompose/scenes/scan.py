@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 
 from sq2img.camera import UP_VECTORS
 from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
-from sq2img.decompose.scenes.boxparts import box_parts, point_normals, squared_boxes
+from sq2img.decompose.scenes.boxparts import box_parts, piece_boxes, point_normals, squared_boxes
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
 from sq2img.decompose.scenes.viewcheck import ViewCheck, fewest_primitives, fit_samples, room_views
@@ -193,7 +193,10 @@ def choose_fits(
     part (``part_settings``: one box that LM rounds and growing extends where points stay far: a
     ball, a cushion) and, with ``parts``, (3) cut into box-like parts
     (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point
-    spacings) fitted part by part: a bed's frame, mattress and headboard. Each fit's box-like
+    spacings) fitted part by part: a bed's frame, mattress and headboard; each part (and the one
+    part) also offers its robust upright box beside its fit
+    (:func:`sq2img.decompose.scenes.boxparts.piece_boxes`: a frame seen only from the front, which
+    LM rounds off above the floor), and the pruning below keeps whichever shows better. Each fit's box-like
     primitives are stood upright and their faces put on their points' surfaces
     (:func:`sq2img.decompose.scenes.boxparts.squared_boxes`: not a wardrobe's handles), then it drops the
     primitives that do not lower its view disagreement by ``primitive_cost`` each
@@ -277,8 +280,10 @@ def choose_fits(
             kinds.append("box parts")
             others.append(replace(objects[k], parts=cut))
     fitted = fit_objects(others, whole, part, **runtime) if others else []
-    for k, kind, fit in zip(owners, kinds, fitted, strict=True):
-        tried[k][kind] = scored(k, fit)
+    for k, kind, other, fit in zip(owners, kinds, others, fitted, strict=True):
+        # Each part's box beside its fit: the view check keeps whichever shows better, part by part.
+        tolerance = part_tolerance * point_spacing(other.points)
+        tried[k][kind] = scored(k, fit + piece_boxes(other.points, other.parts, tolerance, up_vector))
     choices = []
     for fits in tried:
         kind = min(fits, key=lambda name: fits[name][1])  # the first tried on a tie: whole before parts
