@@ -282,6 +282,7 @@ def choose_fits(
     fitted = fit_objects(others, whole, part, **runtime) if others else []
     for k, kind, other, fit in zip(owners, kinds, others, fitted, strict=True):
         # Each part's box beside its fit: the view check keeps whichever shows better, part by part.
+        assert other.parts is not None  # one part or box parts: labelled above
         tolerance = part_tolerance * point_spacing(other.points)
         tried[k][kind] = scored(k, fit + piece_boxes(other.points, other.parts, tolerance, up_vector))
     choices = []
