@@ -259,12 +259,13 @@ def choose_fits(
             normals[k] = point_normals(points)
         return squared_boxes(points, fit, part_tolerance * point_spacing(points), up_vector, normals[k])
 
-    def scored(k: int, fit: list[Primitive]) -> tuple[tuple[Primitive, ...], float]:
+    def scored(k: int, fit: list[Primitive], square: bool = True) -> tuple[tuple[Primitive, ...], float]:
         if not fit:
             return (), np.inf
         if objects[k].parts is not None:  # a mesh node's surfaces are its parts: kept as fitted
             return tuple(fit), 0.0
-        fit = squared(k, fit)
+        if square:  # level boxes (a rug's) keep their top at their points' median height
+            fit = squared(k, fit)
         views = None if middle is None else room_views(objects[k].points, middle, up_vector)
         check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k], directions=views)
         keep, score = fewest_primitives(check, primitive_cost)
@@ -277,7 +278,7 @@ def choose_fits(
     tried: list[dict[str, tuple[tuple[Primitive, ...], float]]] = [{} for _ in objects]
     for k, slab in enumerate(flat):
         if slab is not None:
-            tried[k]["flat box"] = scored(k, [slab])
+            tried[k]["flat box"] = scored(k, [slab], square=False)
     rest = [k for k, slab in enumerate(flat) if slab is None]
     for k, fit in zip(
         rest, fit_objects([objects[k] for k in rest], whole, given, **runtime) if rest else [], strict=True
@@ -293,7 +294,7 @@ def choose_fits(
             continue
         level = flat_parts(objects[k].points, cut, up_vector) if flat[k] is not None else None
         if level is not None:
-            tried[k]["box parts"] = scored(k, level)
+            tried[k]["box parts"] = scored(k, level, square=False)
         elif flat[k] is None:
             owners.append(k)
             kinds.append("box parts")
