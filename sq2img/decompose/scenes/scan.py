@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 
 from sq2img.camera import UP_VECTORS
 from sq2img.decompose.inputs.read import ObjectCloud, split_by_labels
-from sq2img.decompose.scenes.boxparts import box_parts
+from sq2img.decompose.scenes.boxparts import box_parts, piece_boxes, point_normals, squared_boxes
 from sq2img.decompose.scenes.segment import Plane, core_plane, point_spacing, segment_scene
 from sq2img.decompose.scenes.shell import SHELL_LABELS, shell_objects
 from sq2img.decompose.scenes.slabs import flat_box, flat_parts
@@ -145,11 +145,14 @@ class ClusterChoice:
     scores : dict of str to float
         Each tried fit's view disagreement plus the primitive cost of its kept primitives (the
         chosen one is the least).
+    fits : dict of str to tuple of sq2img.scene.Primitive
+        Each tried fit's kept primitives (``fits[kind]`` is ``primitives``).
     """
 
     primitives: tuple[Primitive, ...]
     kind: str
     scores: dict[str, float]
+    fits: dict[str, tuple[Primitive, ...]]
 
 
 def decompose_clusters(objects: list[ObjectCloud], up: str = "z", **choice: Any) -> Scene:
@@ -192,7 +195,12 @@ def choose_fits(
     part (``part_settings``: one box that LM rounds and growing extends where points stay far: a
     ball, a cushion) and, with ``parts``, (3) cut into box-like parts
     (:func:`sq2img.decompose.scenes.boxparts.box_parts`, upright, within ``part_tolerance`` point
-    spacings) fitted part by part: a bed's frame, mattress and headboard. Each fit first drops the
+    spacings) fitted part by part: a bed's frame, mattress and headboard; each part (and the one
+    part) also offers its robust upright box beside its fit
+    (:func:`sq2img.decompose.scenes.boxparts.piece_boxes`: a frame seen only from the front, which
+    LM rounds off above the floor), and the pruning below keeps whichever shows better. Each fit's box-like
+    primitives are stood upright and their faces put on their points' surfaces
+    (:func:`sq2img.decompose.scenes.boxparts.squared_boxes`: not a wardrobe's handles), then it drops the
     primitives that do not lower its view disagreement by ``primitive_cost`` each
     (:func:`sq2img.decompose.scenes.viewcheck.fewest_primitives`), then the object keeps the fit
     whose depth, seen from its four sides and from above, disagrees with its points' least,
@@ -243,12 +251,21 @@ def choose_fits(
     up_vector = UP_VECTORS[up]
     hidden = [occluders(objects, k, extra=occluding) for k in range(len(objects))]
     middle = room_middle(objects, occluding)
+    normals: dict[int, np.ndarray] = {}
 
-    def scored(k: int, fit: list[Primitive]) -> tuple[tuple[Primitive, ...], float]:
+    def squared(k: int, fit: list[Primitive]) -> list[Primitive]:
+        points = objects[k].points
+        if k not in normals:
+            normals[k] = point_normals(points)
+        return squared_boxes(points, fit, part_tolerance * point_spacing(points), up_vector, normals[k])
+
+    def scored(k: int, fit: list[Primitive], square: bool = True) -> tuple[tuple[Primitive, ...], float]:
         if not fit:
             return (), np.inf
         if objects[k].parts is not None:  # a mesh node's surfaces are its parts: kept as fitted
             return tuple(fit), 0.0
+        if square:  # level boxes (a rug's) keep their top at their points' median height
+            fit = squared(k, fit)
         views = None if middle is None else room_views(objects[k].points, middle, up_vector)
         check = ViewCheck(objects[k].points, fit, up_vector, occluders=hidden[k], directions=views)
         keep, score = fewest_primitives(check, primitive_cost)
@@ -261,7 +278,7 @@ def choose_fits(
     tried: list[dict[str, tuple[tuple[Primitive, ...], float]]] = [{} for _ in objects]
     for k, slab in enumerate(flat):
         if slab is not None:
-            tried[k]["flat box"] = scored(k, [slab])
+            tried[k]["flat box"] = scored(k, [slab], square=False)
     rest = [k for k, slab in enumerate(flat) if slab is None]
     for k, fit in zip(
         rest, fit_objects([objects[k] for k in rest], whole, given, **runtime) if rest else [], strict=True
@@ -277,18 +294,22 @@ def choose_fits(
             continue
         level = flat_parts(objects[k].points, cut, up_vector) if flat[k] is not None else None
         if level is not None:
-            tried[k]["box parts"] = scored(k, level)
+            tried[k]["box parts"] = scored(k, level, square=False)
         elif flat[k] is None:
             owners.append(k)
             kinds.append("box parts")
             others.append(replace(objects[k], parts=cut))
     fitted = fit_objects(others, whole, part, **runtime) if others else []
-    for k, kind, fit in zip(owners, kinds, fitted, strict=True):
-        tried[k][kind] = scored(k, fit)
+    for k, kind, other, fit in zip(owners, kinds, others, fitted, strict=True):
+        # Each part's box beside its fit: the view check keeps whichever shows better, part by part.
+        assert other.parts is not None  # one part or box parts: labelled above
+        tolerance = part_tolerance * point_spacing(other.points)
+        tried[k][kind] = scored(k, fit + piece_boxes(other.points, other.parts, tolerance, up_vector))
     choices = []
     for fits in tried:
         kind = min(fits, key=lambda name: fits[name][1])  # the first tried on a tie: whole before parts
-        choices.append(ClusterChoice(fits[kind][0], kind, {name: score for name, (_, score) in fits.items()}))
+        scores = {name: score for name, (_, score) in fits.items()}
+        choices.append(ClusterChoice(fits[kind][0], kind, scores, {name: kept for name, (kept, _) in fits.items()}))
     return choices
 
 
