@@ -40,3 +40,13 @@ def test_what_is_not_flat_gets_no_flat_box():
     assert flat_box(_rug(rng)[:5], (0, 0, 1)) is None  # too few points to tell
     standing = _rug(rng)[:, [0, 2, 1]]  # a painting: flat, but along a horizontal axis
     assert flat_box(standing, (0, 0, 1)) is None
+
+
+def test_a_slab_sampled_on_both_faces_keeps_its_top():
+    rng = np.random.default_rng(2)
+    plan = rng.uniform(-1.5, 1.5, (6000, 2))
+    floor = np.c_[plan, np.where(np.arange(6000) % 2 == 0, 0.0, -0.1)]  # a mesh floor's top and bottom
+    box = flat_box(floor, (0, 0, 1))
+    assert box is not None
+    assert box.translation[2] + box.scale[2] == pytest.approx(0.0, abs=1e-6)
+    assert box.translation[2] - box.scale[2] == pytest.approx(-0.1, abs=1e-6)

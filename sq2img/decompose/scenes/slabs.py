@@ -25,8 +25,9 @@ def flat_box(points: np.ndarray, up: Sequence[float] | np.ndarray, flat_ratio: f
 
     The footprint is turned about ``up`` to the smallest area of the points' 0.5-99.5 % extent
     (:func:`sq2img.decompose.scenes.boxparts.upright_frame`) and spans that extent; the top is at
-    the median height (most of a slab's points are on its top, so the noise and the edges do not
-    lift it) and the bottom at the 1st percentile.
+    the median height of the points in the upper half of their 1-99 % range (a scan sees a slab's
+    top, a mesh's samples cover its top and bottom: the noise and the edges do not lift it, the
+    bottom face does not lower it) and the bottom at the 1st percentile.
 
     Parameters
     ----------
@@ -46,8 +47,9 @@ def flat_box(points: np.ndarray, up: Sequence[float] | np.ndarray, flat_ratio: f
     frame = upright_frame(points, up)
     local = points @ frame
     low, high = np.percentile(local[:, :2], [0.5, 99.5], axis=0)
-    bottom, top = np.percentile(local[:, 2], 1), np.median(local[:, 2])
-    height = np.subtract(*np.percentile(local[:, 2], [99, 1]))
+    bottom, high_end = np.percentile(local[:, 2], [1, 99])
+    top = np.median(local[local[:, 2] >= 0.5 * (bottom + high_end), 2])  # the upper layer's middle
+    height = high_end - bottom
     if height > flat_ratio * float((high - low).min()) or top <= bottom:
         return None
     centre = np.r_[0.5 * (low + high), 0.5 * (bottom + top)]
