@@ -25,9 +25,9 @@ def flat_box(points: np.ndarray, up: Sequence[float] | np.ndarray, flat_ratio: f
 
     The footprint is turned about ``up`` to the smallest area of the points' 0.5-99.5 % extent
     (:func:`sq2img.decompose.scenes.boxparts.upright_frame`) and spans that extent; the top is at
-    the median height of the points in the upper half of their 1-99 % range (a scan sees a slab's
-    top, a mesh's samples cover its top and bottom: the noise and the edges do not lift it, the
-    bottom face does not lower it) and the bottom at the 1st percentile.
+    the median height (a scan sees a slab's top: the noise and the edges do not lift it), or of the
+    upper layer where the points lie in two (a mesh's samples of its top and bottom faces), and the
+    bottom at the 1st percentile.
 
     Parameters
     ----------
@@ -48,13 +48,23 @@ def flat_box(points: np.ndarray, up: Sequence[float] | np.ndarray, flat_ratio: f
     local = points @ frame
     low, high = np.percentile(local[:, :2], [0.5, 99.5], axis=0)
     bottom, high_end = np.percentile(local[:, 2], [1, 99])
-    top = np.median(local[local[:, 2] >= 0.5 * (bottom + high_end), 2])  # the upper layer's middle
+    top = _top(local[:, 2], 0.5 * (bottom + high_end))
     height = high_end - bottom
     if height > flat_ratio * float((high - low).min()) or top <= bottom:
         return None
     centre = np.r_[0.5 * (low + high), 0.5 * (bottom + top)]
     half = np.r_[0.5 * (high - low), 0.5 * (top - bottom)]
     return Primitive.from_arrays(np.maximum(half, 1e-6), (BOX_EXPONENT, BOX_EXPONENT), frame, frame @ centre)
+
+
+def _top(heights, middle):
+    """The median of ``heights`` (M,), or of those above ``middle`` when they form a layer of their own:
+    the halves' medians further apart than 6 robust sigmas of the upper half (one noisy layer: 2.3)."""
+    upper, lower = heights[heights >= middle], heights[heights < middle]
+    sigma = 1.4826 * np.median(np.abs(upper - np.median(upper)))
+    if len(lower) and np.median(upper) - np.median(lower) > 6.0 * sigma:
+        return float(np.median(upper))
+    return float(np.median(heights))
 
 
 def flat_parts(points: np.ndarray, parts: np.ndarray, up: Sequence[float] | np.ndarray) -> list[Primitive] | None:
